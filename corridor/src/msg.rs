@@ -1,0 +1,476 @@
+//! The messages of DESIGN.md §5: `#[repr(C)]`, self-contained, fixed capacity, so they can live
+//! in iceoryx2 shared memory as they are (with the `ipc` feature they derive `ZeroCopySend`).
+//! Validation maps every check to its own error variant, so the executor can count each class.
+
+#[cfg(feature = "ipc")]
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+#[cfg(feature = "ipc")]
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+use crate::geom::{norm, V3};
+use crate::{D_MAX, JOINTS_MAX, K_MAX, T_MAX};
+
+/// Column layout of an extended action `[a, Δp]` (D = 10 by default): Δ EE position 3,
+/// Δ EE rotation (axis-angle) 3, gripper 1, then the realized Δp 3. Columns past 10 are free.
+pub mod layout {
+    /// Δ EE position, metres per chunk step.
+    pub const DPOS: core::ops::Range<usize> = 0..3;
+    /// Δ EE rotation, axis-angle, radians per chunk step.
+    pub const DROT: core::ops::Range<usize> = 3..6;
+    /// Gripper command in [0, 1] (0 open, 1 closed).
+    pub const GRIPPER: usize = 6;
+    /// Expected realized EE displacement Δp, metres per chunk step.
+    pub const DP: core::ops::Range<usize> = 7..10;
+    /// The smallest D that carries all of the above.
+    pub const D_MIN: usize = 10;
+}
+
+/// An action chunk with its predicted anchors, as the policy publishes it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v1"))]
+#[repr(C)]
+pub struct ActionChunk {
+    /// Chunk sequence number, strictly increasing per policy run.
+    pub seq: u64,
+    /// Sequence number of the observation the chunk was computed from.
+    pub obs_seq: u64,
+    /// Time stamp of that observation (ns, the executor's clock).
+    pub obs_time_ns: u64,
+    /// When the policy sent the chunk (ns, CLOCK_MONOTONIC of the policy host).
+    pub send_time_ns: u64,
+    /// Duration of one chunk step (ns); 50 ms for a 20 Hz policy.
+    pub step_period_ns: u64,
+    /// Number of steps T (1..=T_MAX).
+    pub t: u32,
+    /// Width D of an extended action (`layout::D_MIN..=D_MAX`).
+    pub d: u32,
+    /// Number of anchors K (1..=min(K_MAX, T)).
+    pub k: u32,
+    /// Reserved, zero.
+    pub flags: u32,
+    /// `actions[τ][..D]`, the extended actions (see [`layout`]).
+    pub actions: [[f32; D_MAX]; T_MAX],
+    /// `anchors[k]`: the predicted anchor increments Δp̃ (metres).
+    pub anchors: [[f32; 3]; K_MAX],
+}
+
+impl ActionChunk {
+    /// An all-zero chunk (T = D = K = 0, so it does not validate until filled in).
+    pub const fn zeroed() -> Self {
+        Self {
+            seq: 0,
+            obs_seq: 0,
+            obs_time_ns: 0,
+            send_time_ns: 0,
+            step_period_ns: 0,
+            t: 0,
+            d: 0,
+            k: 0,
+            flags: 0,
+            actions: [[0.0; D_MAX]; T_MAX],
+            anchors: [[0.0; 3]; K_MAX],
+        }
+    }
+
+    /// The planned Δp of step `i` as f64.
+    #[inline]
+    pub fn dp(&self, i: usize) -> V3 {
+        let a = &self.actions[i];
+        [a[layout::DP.start] as f64, a[layout::DP.start + 1] as f64, a[layout::DP.start + 2] as f64]
+    }
+
+    /// The commanded Δ EE position of step `i` as f64.
+    #[inline]
+    pub fn dpos(&self, i: usize) -> V3 {
+        let a = &self.actions[i];
+        [a[0] as f64, a[1] as f64, a[2] as f64]
+    }
+
+    /// The commanded Δ EE rotation (axis-angle) of step `i` as f64.
+    #[inline]
+    pub fn drot(&self, i: usize) -> V3 {
+        let a = &self.actions[i];
+        [a[3] as f64, a[4] as f64, a[5] as f64]
+    }
+
+    /// Anchor `k` as f64.
+    #[inline]
+    pub fn anchor(&self, k: usize) -> V3 {
+        let a = &self.anchors[k];
+        [a[0] as f64, a[1] as f64, a[2] as f64]
+    }
+
+    /// Copy the planned Δp (T×3) and anchors (K×3) into f64 buffers; returns (T, K). Call
+    /// only on a validated chunk.
+    pub fn planned_and_anchors(&self, dp: &mut [V3; T_MAX], anchors: &mut [V3; K_MAX]) -> (usize, usize) {
+        let (t, k) = (self.t as usize, self.k as usize);
+        for (i, d) in dp.iter_mut().enumerate().take(t) {
+            *d = self.dp(i);
+        }
+        for (j, a) in anchors.iter_mut().enumerate().take(k) {
+            *a = self.anchor(j);
+        }
+        (t, k)
+    }
+
+    /// Stateless checks: shape, finiteness and per-step bounds. Sequence, age and the
+    /// corridor ceiling need state and live in the executor and the monitor.
+    pub fn validate(&self, lim: &ChunkLimits) -> Result<(), ChunkError> {
+        let (t, d, k) = (self.t as usize, self.d as usize, self.k as usize);
+        if t == 0 || t > T_MAX {
+            return Err(ChunkError::BadSteps { t: self.t });
+        }
+        if !(layout::D_MIN..=D_MAX).contains(&d) {
+            return Err(ChunkError::BadWidth { d: self.d });
+        }
+        if k == 0 || k > K_MAX || k > t {
+            return Err(ChunkError::BadAnchors { k: self.k });
+        }
+        if self.step_period_ns < lim.min_step_period_ns || self.step_period_ns > lim.max_step_period_ns {
+            return Err(ChunkError::BadStepPeriod { ns: self.step_period_ns });
+        }
+        for i in 0..t {
+            if let Some(c) = self.actions[i][..d].iter().position(|x| !x.is_finite()) {
+                return Err(ChunkError::NonFiniteAction { step: i as u16, col: c as u16 });
+            }
+        }
+        for j in 0..k {
+            if !self.anchors[j].iter().all(|x| x.is_finite()) {
+                return Err(ChunkError::NonFiniteAnchor { k: j as u16 });
+            }
+        }
+        for i in 0..t {
+            let step = i as u16;
+            if norm(self.dpos(i)) > lim.max_step_translation {
+                return Err(ChunkError::TranslationTooLarge { step });
+            }
+            if norm(self.drot(i)) > lim.max_step_rotation {
+                return Err(ChunkError::RotationTooLarge { step });
+            }
+            let g = self.actions[i][layout::GRIPPER] as f64;
+            if !(0.0..=1.0).contains(&g) {
+                return Err(ChunkError::GripperOutOfRange { step });
+            }
+            if norm(self.dp(i)) > lim.max_step_translation {
+                return Err(ChunkError::DisplacementTooLarge { step });
+            }
+        }
+        for j in 0..k {
+            if norm(self.anchor(j)) > lim.max_step_translation {
+                return Err(ChunkError::AnchorTooLarge { k: j as u16 });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Bounds a chunk must respect (per chunk step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChunkLimits {
+    /// Largest commanded/realized EE translation per step, and largest anchor increment (m).
+    pub max_step_translation: f64,
+    /// Largest EE rotation per step (rad).
+    pub max_step_rotation: f64,
+    /// Shortest accepted chunk step (ns).
+    pub min_step_period_ns: u64,
+    /// Longest accepted chunk step (ns).
+    pub max_step_period_ns: u64,
+}
+
+impl Default for ChunkLimits {
+    fn default() -> Self {
+        // 5 cm and 0.5 rad per 50 ms step: 1 m/s and 10 rad/s, beyond any sane manipulation
+        // command yet well inside the Panda's Cartesian limits' order of magnitude.
+        Self { max_step_translation: 0.05, max_step_rotation: 0.5, min_step_period_ns: 1_000_000, max_step_period_ns: 1_000_000_000 }
+    }
+}
+
+/// Why a chunk was rejected. Each variant is its own counter in the executor's telemetry
+/// ([`ChunkError::class`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChunkError {
+    /// T = 0 or T > T_MAX.
+    BadSteps {
+        /// T as sent.
+        t: u32,
+    },
+    /// D outside `layout::D_MIN..=D_MAX`.
+    BadWidth {
+        /// D as sent.
+        d: u32,
+    },
+    /// K = 0, K > K_MAX or K > T.
+    BadAnchors {
+        /// K as sent.
+        k: u32,
+    },
+    /// Step period outside the configured range.
+    BadStepPeriod {
+        /// Period as sent (ns).
+        ns: u64,
+    },
+    /// A NaN or infinity in the actions.
+    NonFiniteAction {
+        /// Step.
+        step: u16,
+        /// Column.
+        col: u16,
+    },
+    /// A NaN or infinity in an anchor.
+    NonFiniteAnchor {
+        /// Anchor.
+        k: u16,
+    },
+    /// Commanded Δ position beyond the per-step limit.
+    TranslationTooLarge {
+        /// Step.
+        step: u16,
+    },
+    /// Commanded Δ rotation beyond the per-step limit.
+    RotationTooLarge {
+        /// Step.
+        step: u16,
+    },
+    /// Gripper command outside [0, 1].
+    GripperOutOfRange {
+        /// Step.
+        step: u16,
+    },
+    /// Planned Δp beyond the per-step limit.
+    DisplacementTooLarge {
+        /// Step.
+        step: u16,
+    },
+    /// Anchor increment beyond the per-step limit.
+    AnchorTooLarge {
+        /// Anchor.
+        k: u16,
+    },
+}
+
+/// Number of [`ChunkError`] classes.
+pub const CHUNK_ERROR_CLASSES: usize = 11;
+
+impl ChunkError {
+    /// A dense class index in `0..CHUNK_ERROR_CLASSES`, for counters.
+    pub const fn class(&self) -> usize {
+        match self {
+            Self::BadSteps { .. } => 0,
+            Self::BadWidth { .. } => 1,
+            Self::BadAnchors { .. } => 2,
+            Self::BadStepPeriod { .. } => 3,
+            Self::NonFiniteAction { .. } => 4,
+            Self::NonFiniteAnchor { .. } => 5,
+            Self::TranslationTooLarge { .. } => 6,
+            Self::RotationTooLarge { .. } => 7,
+            Self::GripperOutOfRange { .. } => 8,
+            Self::DisplacementTooLarge { .. } => 9,
+            Self::AnchorTooLarge { .. } => 10,
+        }
+    }
+
+    /// Short snake_case names of the classes, indexed by [`ChunkError::class`].
+    pub const CLASS_NAMES: [&'static str; CHUNK_ERROR_CLASSES] = [
+        "bad_steps",
+        "bad_width",
+        "bad_anchors",
+        "bad_step_period",
+        "non_finite_action",
+        "non_finite_anchor",
+        "translation_too_large",
+        "rotation_too_large",
+        "gripper_out_of_range",
+        "displacement_too_large",
+        "anchor_too_large",
+    ];
+}
+
+impl core::fmt::Display for ChunkError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::BadSteps { t } => write!(f, "T = {t} not in 1..={T_MAX}"),
+            Self::BadWidth { d } => write!(f, "D = {d} not in {}..={D_MAX}", layout::D_MIN),
+            Self::BadAnchors { k } => write!(f, "K = {k} not in 1..=min({K_MAX}, T)"),
+            Self::BadStepPeriod { ns } => write!(f, "step period {ns} ns out of range"),
+            Self::NonFiniteAction { step, col } => write!(f, "non-finite action at step {step}, column {col}"),
+            Self::NonFiniteAnchor { k } => write!(f, "non-finite anchor {k}"),
+            Self::TranslationTooLarge { step } => write!(f, "commanded translation too large at step {step}"),
+            Self::RotationTooLarge { step } => write!(f, "commanded rotation too large at step {step}"),
+            Self::GripperOutOfRange { step } => write!(f, "gripper command outside [0, 1] at step {step}"),
+            Self::DisplacementTooLarge { step } => write!(f, "planned displacement too large at step {step}"),
+            Self::AnchorTooLarge { k } => write!(f, "anchor {k} too large"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ChunkError {}
+
+/// `Observation::flags` bit: the executor asks for a new chunk now (lockstep mode).
+pub const OBS_FLAG_REQUEST_CHUNK: u32 = 1;
+/// `Observation::flags` bit: a new episode starts with this observation.
+pub const OBS_FLAG_EPISODE_START: u32 = 2;
+
+/// What the executor publishes at the chunk-step rate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Observation/v1"))]
+#[repr(C)]
+pub struct Observation {
+    /// Observation sequence number.
+    pub seq: u64,
+    /// Time stamp (ns, the executor's clock: simulated or monotonic).
+    pub time_ns: u64,
+    /// Episode counter.
+    pub episode: u32,
+    /// Task id (0 reach, 1 push, 2 pick_place for the bundled tasks).
+    pub task_id: u32,
+    /// Number of valid entries in `q`/`qd`.
+    pub n_joints: u32,
+    /// `OBS_FLAG_*` bits.
+    pub flags: u32,
+    /// Joint positions (rad).
+    pub q: [f64; JOINTS_MAX],
+    /// Joint velocities (rad/s).
+    pub qd: [f64; JOINTS_MAX],
+    /// EE position in the world frame (m).
+    pub ee_pos: [f64; 3],
+    /// EE orientation quaternion (w, x, y, z).
+    pub ee_quat: [f64; 4],
+    /// Gripper opening in [0, 1] (0 open, 1 closed).
+    pub gripper: f64,
+    /// Task goal position (m).
+    pub goal: [f64; 3],
+    /// Task object position (m); the goal again for tasks without an object.
+    pub object: [f64; 3],
+}
+
+impl Observation {
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        Self {
+            seq: 0,
+            time_ns: 0,
+            episode: 0,
+            task_id: 0,
+            n_joints: 0,
+            flags: 0,
+            q: [0.0; JOINTS_MAX],
+            qd: [0.0; JOINTS_MAX],
+            ee_pos: [0.0; 3],
+            ee_quat: [1.0, 0.0, 0.0, 0.0],
+            gripper: 0.0,
+            goal: [0.0; 3],
+            object: [0.0; 3],
+        }
+    }
+
+    /// Joint count in range and every used number finite.
+    pub fn validate(&self) -> Result<(), ObservationError> {
+        let n = self.n_joints as usize;
+        if n == 0 || n > JOINTS_MAX {
+            return Err(ObservationError::BadJointCount { n: self.n_joints });
+        }
+        let finite = self.q[..n].iter().chain(&self.qd[..n]).chain(&self.ee_pos).chain(&self.ee_quat).chain(&self.goal).chain(&self.object).all(|x| x.is_finite())
+            && self.gripper.is_finite();
+        if !finite {
+            return Err(ObservationError::NonFinite);
+        }
+        Ok(())
+    }
+}
+
+/// Why an observation is unusable.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObservationError {
+    /// `n_joints` = 0 or > JOINTS_MAX.
+    BadJointCount {
+        /// As sent.
+        n: u32,
+    },
+    /// A NaN or infinity.
+    NonFinite,
+}
+
+impl core::fmt::Display for ObservationError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::BadJointCount { n } => write!(f, "n_joints = {n} not in 1..={JOINTS_MAX}"),
+            Self::NonFinite => write!(f, "non-finite value in observation"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ObservationError {}
+
+/// Number of fault counters in [`Telemetry::faults`].
+pub const FAULT_COUNTERS: usize = 24;
+/// Number of executor states tracked in [`Telemetry::transitions_into`].
+pub const EXECUTOR_STATES: usize = 8;
+
+/// What the executor publishes about itself.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Telemetry/v1"))]
+#[repr(C)]
+pub struct Telemetry {
+    /// Telemetry sequence number.
+    pub seq: u64,
+    /// Time stamp (ns, executor clock).
+    pub time_ns: u64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks whose compute ran past the period.
+    pub overruns: u64,
+    /// Tick lateness against the ideal schedule (ns): p50, p99, p99.9, max.
+    pub lateness_ns: [u64; 4],
+    /// Tick compute time (ns): p50, p99, p99.9, max.
+    pub compute_ns: [u64; 4],
+    /// Sequence of the chunk being executed (0: none).
+    pub chunk_seq: u64,
+    /// Age of that chunk's observation at the last tick (ns).
+    pub chunk_age_ns: u64,
+    /// Chunks accepted.
+    pub chunks_accepted: u64,
+    /// Executor state (the executor's own enum as u32).
+    pub state: u32,
+    /// Consecutive outside corridor checks.
+    pub consecutive_outside: u32,
+    /// δ_chunk of the current chunk (m).
+    pub delta_chunk: f32,
+    /// Increment tolerance of the current chunk (m).
+    pub tolerance: f32,
+    /// Last increment-corridor distance (m).
+    pub increment_distance: f32,
+    /// Last cumulative drift at an anchor step (m).
+    pub drift: f32,
+    /// Fault counters (rejection classes, corridor violations, staleness, IK failures, …);
+    /// the executor documents the index map.
+    pub faults: [u64; FAULT_COUNTERS],
+    /// Transitions into each executor state.
+    pub transitions_into: [u64; EXECUTOR_STATES],
+}
+
+impl Telemetry {
+    /// All zeros.
+    pub const fn zeroed() -> Self {
+        Self {
+            seq: 0,
+            time_ns: 0,
+            ticks: 0,
+            overruns: 0,
+            lateness_ns: [0; 4],
+            compute_ns: [0; 4],
+            chunk_seq: 0,
+            chunk_age_ns: 0,
+            chunks_accepted: 0,
+            state: 0,
+            consecutive_outside: 0,
+            delta_chunk: 0.0,
+            tolerance: 0.0,
+            increment_distance: 0.0,
+            drift: 0.0,
+            faults: [0; FAULT_COUNTERS],
+            transitions_into: [0; EXECUTOR_STATES],
+        }
+    }
+}

@@ -1,0 +1,188 @@
+//! Corridor width δ (DESIGN.md §3): the scaled worst distance of a chunk's Δp sequence to the
+//! polyline of its anchors.
+
+use crate::geom::{add, is_finite3, Polyline, PolylineProjection, V3};
+use crate::{K_MAX, T_MAX};
+
+/// Which space the corridor lives in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CorridorSpace {
+    /// The paper's definition (default): each per-step increment `Δp_τ` against the polyline
+    /// through the K anchor increments `Δp_{τ_1}, …, Δp_{τ_K}`.
+    #[default]
+    Increment,
+    /// Ablation: each cumulative point `P_τ` against the polyline `0, P_{τ_1}, …, P_{τ_K}`.
+    Position,
+}
+
+/// Errors of the width and loss functions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CorridorError {
+    /// T = 0 or T > `T_MAX`.
+    BadSteps {
+        /// The T given.
+        t: usize,
+    },
+    /// K = 0 or K > `K_MAX`.
+    BadAnchorCount {
+        /// The K given.
+        k: usize,
+    },
+    /// Two buffers that must have the same length do not.
+    LengthMismatch,
+    /// An anchor index ≥ T, or indices not strictly increasing.
+    BadAnchorIndex {
+        /// Position in the anchor list.
+        anchor: usize,
+    },
+    /// A non-finite input value.
+    NonFinite,
+    /// σ or β negative or not finite (β must be > 0).
+    BadParameter,
+}
+
+impl core::fmt::Display for CorridorError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::BadSteps { t } => write!(f, "T = {t} is not in 1..={T_MAX}"),
+            Self::BadAnchorCount { k } => write!(f, "K = {k} is not in 1..={K_MAX}"),
+            Self::LengthMismatch => write!(f, "buffer lengths disagree"),
+            Self::BadAnchorIndex { anchor } => {
+                write!(f, "anchor {anchor}: index out of range or not strictly increasing")
+            }
+            Self::NonFinite => write!(f, "non-finite input"),
+            Self::BadParameter => write!(f, "bad parameter (sigma >= 0, beta > 0, finite)"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for CorridorError {}
+
+/// A measured corridor width.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Width {
+    /// `σ · max_τ dist(...)`.
+    pub delta: f64,
+    /// 0-based step index of the arg-max (first one on ties).
+    pub argmax: usize,
+    /// The arg-max point's projection onto the polyline (unscaled).
+    pub proj: PolylineProjection,
+    /// The arg-max query point itself (increment or cumulative point, per the space).
+    pub point: V3,
+}
+
+/// Check `t`, `k` and that `anchors` are strictly increasing indices below T.
+pub(crate) fn check_anchors(t: usize, anchors: &[u16]) -> Result<(), CorridorError> {
+    if t == 0 || t > T_MAX {
+        return Err(CorridorError::BadSteps { t });
+    }
+    if anchors.is_empty() || anchors.len() > K_MAX {
+        return Err(CorridorError::BadAnchorCount { k: anchors.len() });
+    }
+    let mut prev: i32 = -1;
+    for (j, &a) in anchors.iter().enumerate() {
+        if a as usize >= t || (a as i32) <= prev {
+            return Err(CorridorError::BadAnchorIndex { anchor: j });
+        }
+        prev = a as i32;
+    }
+    Ok(())
+}
+
+/// The ground-truth anchor polyline of `gt` at `anchors`, in `space`; returns its vertex count.
+pub(crate) fn anchor_polyline(gt: &[V3], anchors: &[u16], space: CorridorSpace, out: &mut [V3; K_MAX + 1]) -> usize {
+    match space {
+        CorridorSpace::Increment => {
+            for (j, &a) in anchors.iter().enumerate() {
+                out[j] = gt[a as usize];
+            }
+            anchors.len()
+        }
+        CorridorSpace::Position => {
+            out[0] = [0.0; 3];
+            let mut acc = [0.0; 3];
+            let mut next = 0usize;
+            for (i, d) in gt.iter().enumerate() {
+                acc = add(acc, *d);
+                if next < anchors.len() && anchors[next] as usize == i {
+                    out[next + 1] = acc;
+                    next += 1;
+                }
+            }
+            anchors.len() + 1
+        }
+    }
+}
+
+/// Width of the points of `dp` (per the space) against an explicit polyline `vertices`,
+/// unscaled by σ. Assumes validated, finite input.
+pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Width {
+    let mut best = Width {
+        delta: -1.0,
+        argmax: 0,
+        proj: PolylineProjection { dist: 0.0, segment: 0, t: 0.0, closest: [0.0; 3] },
+        point: [0.0; 3],
+    };
+    // Callers check 1 ≤ vertices ≤ K_MAX + 1, so the polyline always exists.
+    let Some(pl) = Polyline::new(vertices) else { return best };
+    let mut acc = [0.0; 3];
+    for (i, d) in dp.iter().enumerate() {
+        let p = match space {
+            CorridorSpace::Increment => *d,
+            CorridorSpace::Position => {
+                acc = add(acc, *d);
+                acc
+            }
+        };
+        let proj = pl.project(p);
+        if proj.dist > best.delta {
+            best = Width { delta: proj.dist, argmax: i, proj, point: p };
+        }
+    }
+    best
+}
+
+pub(crate) fn all_finite(v: &[V3]) -> bool {
+    v.iter().all(|p| is_finite3(*p))
+}
+
+/// δ of `dp` against the anchor polyline of `gt` at `anchors` (`δ(Ã)` when `dp` is the
+/// prediction, `δ(A)` when `dp` is `gt` itself), scaled by `sigma`.
+pub fn corridor_width(dp: &[V3], gt: &[V3], anchors: &[u16], space: CorridorSpace, sigma: f64) -> Result<Width, CorridorError> {
+    if dp.len() != gt.len() {
+        return Err(CorridorError::LengthMismatch);
+    }
+    check_anchors(dp.len(), anchors)?;
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(CorridorError::BadParameter);
+    }
+    if !all_finite(dp) || !all_finite(gt) {
+        return Err(CorridorError::NonFinite);
+    }
+    let mut verts = [[0.0; 3]; K_MAX + 1];
+    let n = anchor_polyline(gt, anchors, space, &mut verts);
+    let mut w = width_raw(dp, &verts[..n], space);
+    w.delta *= sigma;
+    Ok(w)
+}
+
+/// δ of `dp` against an explicit polyline (the run-time check: a chunk's Δp against the
+/// anchor increments the policy predicted). Increment space, scaled by `sigma`.
+pub fn width_to_polyline(dp: &[V3], vertices: &[V3], sigma: f64) -> Result<Width, CorridorError> {
+    if dp.is_empty() || dp.len() > T_MAX {
+        return Err(CorridorError::BadSteps { t: dp.len() });
+    }
+    if vertices.is_empty() || vertices.len() > K_MAX + 1 {
+        return Err(CorridorError::BadAnchorCount { k: vertices.len() });
+    }
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(CorridorError::BadParameter);
+    }
+    if !all_finite(dp) || !all_finite(vertices) {
+        return Err(CorridorError::NonFinite);
+    }
+    let mut w = width_raw(dp, vertices, CorridorSpace::Increment);
+    w.delta *= sigma;
+    Ok(w)
+}

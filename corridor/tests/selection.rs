@@ -1,0 +1,196 @@
+//! Anchor selection: the DP is the exact minimax optimum (brute force), RDP keeps every point
+//! within ε, degenerate inputs give defined results.
+mod common;
+
+use common::{cases, points, rng, trajectory};
+use corridor::anchors::rdp_keep;
+use corridor::{point_segment, polyline_error, AnchorError, AnchorSelector, SelectionMode, V3};
+use rand::Rng;
+
+/// All (k−1)-subsets of `pool` (sorted), each completed with `last`, as strictly increasing
+/// index lists; returns the optimum and the selection the documented tie rule picks (smallest
+/// τ_{K−1}, then τ_{K−2}, …).
+fn brute_force(dp: &[V3], pool: &[u16], k: usize) -> (f64, Vec<u16>) {
+    let last = (dp.len() - 1) as u16;
+    let pool: Vec<u16> = pool.iter().copied().filter(|&i| i != last).collect();
+    let mut best: Option<(f64, Vec<u16>)> = None;
+    let mut idx: Vec<usize> = (0..k - 1).collect();
+    loop {
+        if k - 1 <= pool.len() {
+            let mut sel: Vec<u16> = idx.iter().map(|&i| pool[i]).collect();
+            sel.push(last);
+            let e = polyline_error(dp, &sel).unwrap();
+            let better = match &best {
+                None => true,
+                Some((be, bs)) => e < *be || (e == *be && sel.iter().rev().lt(bs.iter().rev())),
+            };
+            if better {
+                best = Some((e, sel));
+            }
+        }
+        // next combination
+        let n = pool.len();
+        let mut i = k - 1;
+        loop {
+            if i == 0 {
+                return best.unwrap();
+            }
+            i -= 1;
+            if idx[i] < n - (k - 1 - i) {
+                idx[i] += 1;
+                for j in i + 1..k - 1 {
+                    idx[j] = idx[j - 1] + 1;
+                }
+                break;
+            }
+        }
+        if k == 1 {
+            return best.unwrap();
+        }
+    }
+}
+
+#[test]
+fn dp_with_zero_epsilon_equals_brute_force_over_all_subsets() {
+    let mut r = rng(1);
+    let mut sel = AnchorSelector::new();
+    for case in 0..cases(300) {
+        let t = r.random_range(1..=14);
+        let k = r.random_range(1..=t.min(6));
+        let dp = if case % 3 == 0 { points(&mut r, t, 0.01) } else { trajectory(&mut r, t) };
+        let s = sel.select(&dp, k, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
+        let all: Vec<u16> = (0..t as u16).collect();
+        let (opt, pick) = brute_force(&dp, &all, k);
+        assert_eq!(s.max_error, opt, "case {case}: t={t} k={k}");
+        assert_eq!(s.indices(), &pick[..], "case {case}: tie rule");
+        assert_eq!(polyline_error(&dp, s.indices()).unwrap(), s.max_error);
+        assert_eq!(*s.indices().last().unwrap() as usize, t - 1);
+    }
+}
+
+#[test]
+fn dp_is_exactly_optimal_over_rdp_candidates() {
+    let mut r = rng(2);
+    let mut sel = AnchorSelector::new();
+    let mut keep = [false; 65];
+    for case in 0..cases(200) {
+        let t = r.random_range(4..=40);
+        let k = r.random_range(1..=4.min(t));
+        let eps = r.random_range(0.0..0.01);
+        let dp = trajectory(&mut r, t);
+        let s = sel.select(&dp, k, SelectionMode::Rdp { epsilon: eps }).unwrap();
+        rdp_keep(&dp, eps, &mut keep).unwrap();
+        // candidate step indices: kept points 1..=T, i.e. steps n-1
+        let mut pool: Vec<u16> = (1..=t).filter(|&n| keep[n]).map(|n| (n - 1) as u16).collect();
+        if pool.len() < k {
+            pool = (0..t as u16).collect();
+        }
+        assert_eq!(s.candidates, pool.len(), "case {case}");
+        // every selected index is a candidate
+        assert!(s.indices().iter().all(|i| pool.contains(i)), "case {case}");
+        if pool.len() <= 16 {
+            let (opt, pick) = brute_force(&dp, &pool, k);
+            assert_eq!(s.max_error, opt, "case {case}: t={t} k={k} eps={eps}");
+            assert_eq!(s.indices(), &pick[..], "case {case}");
+        }
+        // never better than the global optimum, which ε = 0 finds
+        let g = sel.select(&dp, k, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
+        assert!(g.max_error <= s.max_error, "case {case}");
+    }
+}
+
+#[test]
+fn rdp_keeps_every_point_within_epsilon_and_the_ends() {
+    let mut r = rng(3);
+    let mut keep = [false; 65];
+    for case in 0..cases(300) {
+        let t = r.random_range(1..=64);
+        let eps = r.random_range(0.0..0.02);
+        let dp = trajectory(&mut r, t);
+        let n = rdp_keep(&dp, eps, &mut keep).unwrap();
+        assert!(keep[0] && keep[t], "case {case}: end points kept");
+        assert_eq!(n, keep[..=t].iter().filter(|k| **k).count());
+        let mut pts = vec![[0.0; 3]];
+        for d in &dp {
+            let p = *pts.last().unwrap();
+            pts.push([p[0] + d[0], p[1] + d[1], p[2] + d[2]]);
+        }
+        let kept: Vec<usize> = (0..=t).filter(|&i| keep[i]).collect();
+        for w in kept.windows(2) {
+            for p in &pts[w[0] + 1..w[1]] {
+                let d = point_segment(*p, pts[w[0]], pts[w[1]]).dist;
+                assert!(d <= eps + 1e-15, "case {case}: point {d} > eps {eps}");
+            }
+        }
+    }
+}
+
+#[test]
+fn degenerate_inputs_give_defined_results() {
+    let mut sel = AnchorSelector::new();
+    let rdp = SelectionMode::Rdp { epsilon: 0.001 };
+    // all-zero motion: RDP keeps only the ends, so the DP runs over all indices; error 0
+    let zero = vec![[0.0; 3]; 50];
+    let s = sel.select(&zero, 3, rdp).unwrap();
+    assert_eq!((s.indices(), s.max_error, s.candidates), (&[0u16, 1, 49][..], 0.0, 50));
+    // repeated points (a stop in the middle)
+    let mut stop = vec![[0.01, 0.0, 0.0]; 10];
+    stop.extend(vec![[0.0; 3]; 10]);
+    stop.extend(vec![[0.0, 0.01, 0.0]; 10]);
+    let s = sel.select(&stop, 3, rdp).unwrap();
+    assert!(s.max_error.is_finite() && s.max_error < 1e-12, "{s:?}");
+    // T = 1
+    let s = sel.select(&[[0.1, 0.0, 0.0]], 1, rdp).unwrap();
+    assert_eq!((s.indices(), s.max_error), (&[0u16][..], 0.0));
+    // K > T
+    assert_eq!(sel.select(&zero[..2], 3, rdp), Err(AnchorError::MoreAnchorsThanSteps { k: 3, t: 2 }));
+    // RDP yields fewer than K candidates on a straight line: falls back to every index
+    let line = vec![[0.01, 0.0, 0.0]; 20];
+    let s = sel.select(&line, 4, rdp).unwrap();
+    // (rounding puts the cumulative points ~1e-18 off the line, so the error is not exactly 0)
+    assert_eq!(s.candidates, 20);
+    assert!(s.max_error < 1e-15, "{s:?}");
+    // invalid inputs
+    assert_eq!(sel.select(&[], 1, rdp), Err(AnchorError::EmptyTrajectory));
+    assert_eq!(sel.select(&vec![[0.0; 3]; 65], 1, rdp), Err(AnchorError::TooManySteps { t: 65 }));
+    assert_eq!(sel.select(&zero, 0, rdp), Err(AnchorError::BadAnchorCount { k: 0 }));
+    assert_eq!(sel.select(&zero, 9, rdp), Err(AnchorError::BadAnchorCount { k: 9 }));
+    let mut nan = zero.clone();
+    nan[7][1] = f64::NAN;
+    assert_eq!(sel.select(&nan, 3, rdp), Err(AnchorError::NonFinite { step: 7 }));
+    assert_eq!(sel.select(&zero, 3, SelectionMode::Rdp { epsilon: -1.0 }), Err(AnchorError::BadEpsilon));
+    assert_eq!(sel.select(&zero, 3, SelectionMode::Rdp { epsilon: f64::NAN }), Err(AnchorError::BadEpsilon));
+}
+
+#[test]
+fn uniform_mode_is_round_k_t_over_k() {
+    let mut sel = AnchorSelector::new();
+    let dp = vec![[0.001, 0.0, 0.0]; 50];
+    let s = sel.select(&dp, 3, SelectionMode::Uniform).unwrap();
+    // τ = round(50/3)=17, round(100/3)=33, 50 → 0-based 16, 32, 49
+    assert_eq!(s.indices(), &[16, 32, 49]);
+    let s = sel.select(&dp[..7], 2, SelectionMode::Uniform).unwrap();
+    // τ = round(3.5) = 4 (half up), 7
+    assert_eq!(s.indices(), &[3, 6]);
+    let mut r = rng(4);
+    for _ in 0..cases(200) {
+        let t = r.random_range(1..=64);
+        let k = r.random_range(1..=t.min(8));
+        let s = sel.select(&trajectory(&mut r, t), k, SelectionMode::Uniform).unwrap();
+        assert!(s.indices().windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(*s.indices().last().unwrap() as usize, t - 1);
+    }
+}
+
+#[test]
+fn selection_is_deterministic() {
+    let mut r = rng(5);
+    let dp = trajectory(&mut r, 50);
+    let a = AnchorSelector::new().select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }).unwrap();
+    let mut sel = AnchorSelector::new();
+    for _ in 0..10 {
+        // reuse of the workspace after other inputs does not change the answer
+        let _ = sel.select(&trajectory(&mut r, 37), 5, SelectionMode::Rdp { epsilon: 0.0 });
+        assert_eq!(sel.select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }).unwrap(), a);
+    }
+}

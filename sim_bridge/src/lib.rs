@@ -1,0 +1,52 @@
+//! # sim_bridge — a headless MuJoCo arm behind a [`Plant`] trait
+//!
+//! * [`MujocoPlant`]: the bundled Panda-like arm ([`BUNDLED_MJCF`]) or any MJCF arm given by path
+//!   and an [`ArmConfig`]; [`KinematicPlant`]: a physics-free mock with the same interface.
+//! * Kinematics: [`Kinematics`] (EE pose + 6×7 world-frame Jacobian) implemented by
+//!   [`MjKinematics`] (MuJoCo `mj_kinematics`/`mj_comPos`/`mj_jacSite` into buffers allocated
+//!   once) and [`PandaDh`] (analytic Panda DH model); [`Ik`]: damped-least-squares IK.
+//! * [`Task`] (reach = 0, push = 1, pick_place = 2) with seeded [`Scene`]s, time limits and
+//!   success predicates; [`Expert`]: scripted LIBERO-style 7-D actions at 20 Hz.
+//! * [`action_to_ee_target`]: 7-D action → Cartesian EE target; [`CartesianTracker`]: turns
+//!   that target into a per-tick joint-target stream through the IK.
+//! * [`episode`]: runs expert episodes; [`dataset`]: writes them as parquet.
+//!
+//! ## Hot-path contract
+//! Constructors (`new`, `bundled`, `from_path`, `make_kinematics`, `Ik::new`, …) may allocate.
+//! [`Plant::read`], [`Plant::write_joint_targets`], [`Plant::write_gripper`], [`Plant::step`],
+//! [`Kinematics`] calls, [`Ik::solve`], [`action_to_ee_target`] and [`CartesianTracker`]'s
+//! per-tick methods allocate nothing (checked by `tests/no_alloc.rs` with a counting global
+//! allocator and MuJoCo's `mju_user_malloc` hook).
+#![warn(missing_docs)]
+
+pub mod action;
+pub mod control;
+pub mod dataset;
+pub mod episode;
+pub mod error;
+pub mod expert;
+pub mod ik;
+pub mod kinematics;
+pub mod limits;
+pub mod mock;
+pub mod mujoco_plant;
+pub mod plant;
+pub mod pose;
+pub mod rng;
+pub mod task;
+
+pub use action::{action_to_ee_target, ActionLimits, EeTarget, GRIPPER_CLOSED, GRIPPER_OPEN};
+pub use control::{CartesianTracker, TrackerConfig};
+pub use error::{CommandError, SimError};
+pub use expert::{Expert, ExpertConfig};
+pub use ik::{Ik, IkConfig, IkError, IkReport, IkStatus};
+pub use kinematics::{Jacobian, Kinematics, MjKinematics, PandaDh};
+pub use limits::{ArmLimits, ARM_DOF};
+pub use mock::KinematicPlant;
+pub use mujoco_plant::{ArmConfig, MujocoPlant, BUNDLED_MJCF};
+pub use plant::{Plant, PlantState, Scene};
+pub use pose::Pose;
+pub use task::Task;
+
+/// Chunk-step (action) rate of the experts and of the recorded datasets, in Hz.
+pub const CHUNK_STEP_HZ: f64 = 20.0;
