@@ -1,0 +1,1 @@
+//! The executor (being written).
