@@ -1,1 +1,75 @@
-fn main() {}
+//! Criterion micro-benchmarks of the corridor core (not tests):
+//!   cargo bench -p corridor --bench corridor
+//! Goals (issue 2): anchor selection ≥ 100,000 chunks/s on one core; loss forward + backward
+//! for B = 256, T = 50, K = 3 in ≤ 200 µs.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
+use corridor::batch::{corridor_loss_batch, select_anchors_batch, anchor_loss_batch, CorridorLossOut};
+use corridor::{AnchorSelector, LossConfig, Penalty, SelectionMode, V3};
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::hint::black_box;
+
+/// A manipulation-like Δp chunk: approach, slow down, turn, with 0.5 mm noise.
+fn chunk(r: &mut ChaCha8Rng, t: usize) -> Vec<V3> {
+    let mut v = [r.random_range(-0.01..0.01), r.random_range(-0.01..0.01), r.random_range(-0.01..0.01)];
+    (0..t)
+        .map(|i| {
+            if i % 17 == 0 {
+                v = [r.random_range(-0.01..0.01), r.random_range(-0.01..0.01), r.random_range(-0.01..0.01)];
+            }
+            [v[0] + r.random_range(-5e-4..5e-4), v[1] + r.random_range(-5e-4..5e-4), v[2] + r.random_range(-5e-4..5e-4)]
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut r = ChaCha8Rng::seed_from_u64(1);
+    let (b, t, k) = (256usize, 50usize, 3usize);
+    let chunks: Vec<Vec<V3>> = (0..b).map(|_| chunk(&mut r, t)).collect();
+    let mut sel = AnchorSelector::new();
+
+    let mut g = c.benchmark_group("anchor_selection");
+    g.throughput(Throughput::Elements(1));
+    for (name, mode) in [("rdp_eps1mm_T50_K3", SelectionMode::Rdp { epsilon: 0.001 }), ("dp_all_T50_K3", SelectionMode::Rdp { epsilon: 0.0 }), ("uniform_T50_K3", SelectionMode::Uniform)] {
+        let mut i = 0;
+        g.bench_function(name, |bch| {
+            bch.iter(|| {
+                i = (i + 1) % b;
+                black_box(sel.select(black_box(&chunks[i]), k, mode).map(|s| s.max_error).unwrap_or(0.0))
+            })
+        });
+    }
+    g.finish();
+
+    let gt: Vec<f32> = chunks.iter().flatten().flatten().map(|&x| x as f32).collect();
+    let pred: Vec<f32> = gt.iter().map(|&x| x + r.random_range(-0.002..0.002)).collect();
+    let mut idx = vec![0i64; b * k];
+    select_anchors_batch(&gt, b, t, k, SelectionMode::Rdp { epsilon: 0.001 }, &mut sel, &mut idx, None).unwrap();
+    let w: Vec<f32> = (0..b).map(|_| r.random_range(0.0..1.0)).collect();
+    let (mut lb, mut lc) = (vec![0f32; b], vec![0f32; b]);
+    let (mut gb, mut gc) = (vec![0f32; b * t * 3], vec![0f32; b * t * 3]);
+    let cfg = LossConfig::default();
+    let mut g = c.benchmark_group("loss");
+    g.throughput(Throughput::Elements(b as u64));
+    g.bench_function("corridor_fwd_bwd_B256_T50_K3", |bch| {
+        bch.iter(|| {
+            corridor_loss_batch(black_box(&pred), &gt, &idx, Some(&w), b, t, k, &cfg, CorridorLossOut { l_buf: &mut lb, l_cons: &mut lc, grad_buf: Some(&mut gb), grad_cons: Some(&mut gc) }).unwrap();
+            black_box(lb[0] + lc[0])
+        })
+    });
+    let pa: Vec<f32> = pred[..b * k * 3].to_vec();
+    let ta: Vec<f32> = gt[..b * k * 3].to_vec();
+    let mut la = vec![0f32; b];
+    let mut ga = vec![0f32; b * k * 3];
+    g.bench_function("anchor_fwd_bwd_B256_K3", |bch| {
+        bch.iter(|| {
+            anchor_loss_batch(black_box(&pa), &ta, b, k, Penalty::default(), &mut la, Some(&mut ga)).unwrap();
+            black_box(la[0])
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -134,6 +134,43 @@ impl Polyline {
         &self.a[..self.n]
     }
 
+    /// Squared distance from `p` to the polyline. Branch-free over the segments, so the
+    /// width scans (the loss's inner loop) do not pay a mispredicted branch per segment.
+    #[inline]
+    pub fn dist2(&self, p: V3) -> f64 {
+        if self.n == 1 {
+            let d = sub(p, self.a[0]);
+            return dot(d, d);
+        }
+        let mut best = f64::INFINITY;
+        for i in 0..self.n - 1 {
+            best = best.min(seg_d2(p, self.a[i], self.ab[i], self.inv_l2[i]).0);
+        }
+        best
+    }
+
+    /// `out[i] = dist2(pts[i])` for many points, segment-major so the points pipeline.
+    /// Inputs are finite (callers validate), so a plain `<` is a valid min.
+    #[inline]
+    pub fn dist2_many(&self, pts: &[V3], out: &mut [f64]) {
+        let n = pts.len().min(out.len());
+        if self.n == 1 {
+            for (o, p) in out[..n].iter_mut().zip(pts) {
+                let d = sub(*p, self.a[0]);
+                *o = dot(d, d);
+            }
+            return;
+        }
+        out[..n].fill(f64::INFINITY);
+        for s in 0..self.n - 1 {
+            let (a, ab, inv) = (self.a[s], self.ab[s], self.inv_l2[s]);
+            for (o, p) in out[..n].iter_mut().zip(pts) {
+                let d2 = seg_d2(*p, a, ab, inv).0;
+                *o = if d2 < *o { d2 } else { *o }; // minsd, not a branch
+            }
+        }
+    }
+
     /// Project `p` onto the polyline; the first segment wins a tie.
     #[inline]
     pub fn project(&self, p: V3) -> PolylineProjection {

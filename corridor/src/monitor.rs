@@ -28,8 +28,13 @@ pub struct MonitorConfig {
     pub drift_min: f64,
     /// Drift tolerance = `drift_min + drift_frac · ‖planned cumulative displacement‖`.
     pub drift_frac: f64,
-    /// Consecutive outside checks that make a sustained violation (≥ 1).
+    /// Consecutive outside increment checks (one per chunk step) that make a sustained
+    /// violation (≥ 1).
     pub sustain_checks: u32,
+    /// Consecutive outside drift checks (one per anchor step, so a few per chunk) that make a
+    /// sustained violation (≥ 1). Counted apart from the increment checks: the steps between
+    /// two anchors would otherwise reset a drift that never went away.
+    pub drift_sustain_checks: u32,
     /// Corridor scale σ applied to δ_chunk.
     pub sigma: f64,
     /// How anchor steps are found on the planned Δp.
@@ -43,8 +48,9 @@ impl Default for MonitorConfig {
             delta_min: 0.004,
             alpha: 2.0,
             drift_min: 0.01,
-            drift_frac: 0.5,
+            drift_frac: 0.1,
             sustain_checks: 3,
+            drift_sustain_checks: 1,
             sigma: 1.0,
             selection: SelectionMode::Rdp { epsilon: 0.001 },
         }
@@ -119,12 +125,13 @@ impl ChunkAssessment {
 pub enum Verdict {
     /// Within both tolerances; the consecutive counter is reset.
     Inside,
-    /// Outside, `consecutive` times in a row (< `sustain_checks`).
+    /// Outside, but not yet sustained.
     Outside {
-        /// Consecutive outside checks so far.
+        /// Consecutive outside increment checks so far.
         consecutive: u32,
     },
-    /// Outside `sustain_checks` or more times in a row: fall back.
+    /// Outside `sustain_checks` increment checks in a row, or `drift_sustain_checks` drift
+    /// checks in a row: fall back.
     Sustained,
 }
 
@@ -161,6 +168,7 @@ pub struct CorridorMonitor {
     planned_cum: V3,
     next_anchor: usize,
     consecutive: u32,
+    consecutive_drift: u32,
 }
 
 impl CorridorMonitor {
@@ -173,6 +181,7 @@ impl CorridorMonitor {
         };
         if !(ok(cfg.delta_ceiling) && ok(cfg.delta_min) && ok(cfg.alpha) && ok(cfg.drift_min) && ok(cfg.drift_frac) && ok(cfg.sigma))
             || cfg.sustain_checks == 0
+            || cfg.drift_sustain_checks == 0
             || !eps_ok
         {
             return Err(MonitorError::BadConfig);
@@ -190,6 +199,7 @@ impl CorridorMonitor {
             planned_cum: [0.0; 3],
             next_anchor: 0,
             consecutive: 0,
+            consecutive_drift: 0,
         })
     }
 
@@ -275,22 +285,23 @@ impl CorridorMonitor {
         let inc = sub(pos, self.prev_pos);
         let increment_distance = pl.project(inc).dist;
         let tolerance = a.tolerance;
-        let mut outside = increment_distance > tolerance;
+        let inc_out = increment_distance > tolerance;
+        self.consecutive = if inc_out { self.consecutive.saturating_add(1) } else { 0 };
         self.planned_cum = add(self.planned_cum, self.planned[step]);
-        let (mut drift, mut drift_tolerance) = (None, 0.0);
+        let (mut drift, mut drift_tolerance, mut drift_out) = (None, 0.0, false);
         if self.next_anchor < a.k && a.anchor_steps[self.next_anchor] as usize == step {
             let realized = sub(pos, self.start_pos);
             let d = norm(sub(realized, self.planned_cum));
             let tol = self.cfg.drift_min + self.cfg.drift_frac * norm(self.planned_cum);
-            outside |= d > tol;
+            drift_out = d > tol;
+            self.consecutive_drift = if drift_out { self.consecutive_drift.saturating_add(1) } else { 0 };
             drift = Some(d);
             drift_tolerance = tol;
             self.next_anchor += 1;
         }
-        self.consecutive = if outside { self.consecutive.saturating_add(1) } else { 0 };
-        let verdict = if !outside {
+        let verdict = if !(inc_out || drift_out) {
             Verdict::Inside
-        } else if self.consecutive >= self.cfg.sustain_checks {
+        } else if self.consecutive >= self.cfg.sustain_checks || (drift_out && self.consecutive_drift >= self.cfg.drift_sustain_checks) {
             Verdict::Sustained
         } else {
             Verdict::Outside { consecutive: self.consecutive }
@@ -307,6 +318,7 @@ impl CorridorMonitor {
         self.t = 0;
         self.next_step = 0;
         self.consecutive = 0;
+        self.consecutive_drift = 0;
     }
 
     /// Consecutive outside checks so far.

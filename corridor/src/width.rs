@@ -116,31 +116,39 @@ pub(crate) fn anchor_polyline(gt: &[V3], anchors: &[u16], space: CorridorSpace, 
 }
 
 /// Width of the points of `dp` (per the space) against an explicit polyline `vertices`,
-/// unscaled by σ. Assumes validated, finite input.
+/// unscaled by σ. Assumes validated, finite input with 1 ≤ vertices ≤ K_MAX + 1.
 pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Width {
-    let mut best = Width {
-        delta: -1.0,
-        argmax: 0,
-        proj: PolylineProjection { dist: 0.0, segment: 0, t: 0.0, closest: [0.0; 3] },
-        point: [0.0; 3],
-    };
-    // Callers check 1 ≤ vertices ≤ K_MAX + 1, so the polyline always exists.
-    let Some(pl) = Polyline::new(vertices) else { return best };
-    let mut acc = [0.0; 3];
-    for (i, d) in dp.iter().enumerate() {
-        let p = match space {
-            CorridorSpace::Increment => *d,
-            CorridorSpace::Position => {
+    let empty = Width { delta: 0.0, argmax: 0, proj: PolylineProjection { dist: 0.0, segment: 0, t: 0.0, closest: [0.0; 3] }, point: [0.0; 3] };
+    let Some(pl) = Polyline::new(vertices) else { return empty };
+    // Squared distances only, segment-major: the points are independent, so the inner loop
+    // pipelines (a point-major scan is one long min-chain per point and runs latency-bound).
+    // The arg-max point is projected once at the end.
+    let t = dp.len().min(T_MAX);
+    let mut pts = [[0.0; 3]; T_MAX];
+    match space {
+        CorridorSpace::Increment => pts[..t].copy_from_slice(&dp[..t]),
+        CorridorSpace::Position => {
+            let mut acc = [0.0; 3];
+            for (p, d) in pts.iter_mut().zip(&dp[..t]) {
                 acc = add(acc, *d);
-                acc
+                *p = acc;
             }
-        };
-        let proj = pl.project(p);
-        if proj.dist > best.delta {
-            best = Width { delta: proj.dist, argmax: i, proj, point: p };
         }
     }
-    best
+    let mut d2 = [f64::INFINITY; T_MAX];
+    pl.dist2_many(&pts[..t], &mut d2[..t]);
+    let (mut best, mut argmax) = (-1.0f64, 0usize);
+    for (i, &x) in d2[..t].iter().enumerate() {
+        if x > best {
+            (best, argmax) = (x, i);
+        }
+    }
+    let point = pts[argmax];
+    if dp.is_empty() {
+        return empty;
+    }
+    let proj = pl.project(point);
+    Width { delta: proj.dist, argmax, proj, point }
 }
 
 pub(crate) fn all_finite(v: &[V3]) -> bool {

@@ -1,5 +1,6 @@
 //! The monitor, the losses, the batch entry points and anchor selection allocate nothing: a
 //! counting global allocator sees zero allocations on this thread while they run.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
 use std::alloc::{GlobalAlloc, Layout, System};

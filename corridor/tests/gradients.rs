@@ -1,5 +1,6 @@
 //! Every analytic gradient against central finite differences (f64, away from kinks), the
 //! losses' zeros, and the batch entry points against the per-sample functions.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
 use common::{cases, perturb, rng, trajectory};

@@ -1,5 +1,6 @@
 //! Message validation: every check has its own error variant and class; a valid chunk passes;
 //! random bytes never panic.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
 use common::{cases, rng};

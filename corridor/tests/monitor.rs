@@ -1,5 +1,6 @@
 //! The run-time monitor: accepts a chunk's own planned path, flags a path that leaves the
 //! corridor only after the configured number of checks, rejects chunks over the ceiling.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
 use common::{cases, rng, trajectory};
@@ -43,7 +44,8 @@ fn flags_a_blocked_path_only_after_the_configured_checks() {
     let mut r = rng(21);
     for case in 0..cases(100) {
         let n = r.random_range(1..=5u32);
-        let cfg = MonitorConfig { sustain_checks: n, delta_ceiling: 1.0, ..MonitorConfig::default() };
+        // drift tolerance out of the way: this test is about the increment check's count
+        let cfg = MonitorConfig { sustain_checks: n, delta_ceiling: 1.0, drift_min: 1.0, ..MonitorConfig::default() };
         let mut m = CorridorMonitor::new(cfg).unwrap();
         // a straight, fast chunk: 1 cm per step along +x
         let dp = vec![[0.01, 0.0, 0.0]; 20];
@@ -100,7 +102,7 @@ fn drift_at_anchor_steps_is_checked() {
 
 #[test]
 fn violations_reset_on_inside_and_carry_across_chunk_loads() {
-    let cfg = MonitorConfig { sustain_checks: 3, delta_ceiling: 1.0, ..MonitorConfig::default() };
+    let cfg = MonitorConfig { sustain_checks: 3, delta_ceiling: 1.0, drift_min: 1.0, ..MonitorConfig::default() };
     let mut m = CorridorMonitor::new(cfg).unwrap();
     let dp = vec![[0.01, 0.0, 0.0]; 10];
     let anchors = [[0.01, 0.0, 0.0]; 2];
@@ -155,4 +157,31 @@ fn a_late_start_skips_passed_anchor_steps() {
             assert!(d < 1e-9, "drift is measured from the start step");
         }
     }
+}
+
+#[test]
+fn a_blocked_arm_is_caught_by_drift_even_when_increments_look_inside() {
+    // A decelerating chunk: its anchor polyline passes near zero increment, so a stopped arm's
+    // Δp = 0 is inside the increment corridor; the cumulative check at the next anchor step
+    // catches it.
+    let dp: Vec<V3> = (0..50).map(|i| if i < 30 { [0.008 * (1.0 - i as f64 / 60.0), 0.001, 0.0] } else { [0.0005, 0.0, -0.004] }).collect();
+    let s = corridor::AnchorSelector::new().select(&dp, 3, corridor::SelectionMode::Rdp { epsilon: 0.001 }).unwrap();
+    let anchors: Vec<V3> = s.indices().iter().map(|&i| dp[i as usize]).collect();
+    let mut m = CorridorMonitor::new(MonitorConfig::default()).unwrap();
+    m.load(&dp, &anchors, 0, [0.0; 3]).unwrap();
+    let mut p = [0.0; 3];
+    let mut sustained = None;
+    for (i, d) in dp.iter().enumerate() {
+        if i < 20 {
+            p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]];
+        }
+        let c = m.observe(p).unwrap();
+        if c.verdict == Verdict::Sustained {
+            sustained = Some((i, c));
+            break;
+        }
+    }
+    let (i, c) = sustained.expect("the blocked arm is flagged");
+    assert!(c.drift.is_some(), "flagged by the drift check: {c:?}");
+    assert_eq!(i, s.indices()[1] as usize, "at the first anchor step after the block");
 }

@@ -1,5 +1,6 @@
 //! Anchor selection: the DP is the exact minimax optimum (brute force), RDP keeps every point
 //! within ε, degenerate inputs give defined results.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
 use common::{cases, points, rng, trajectory};

@@ -1,4 +1,5 @@
 //! Shared helpers for the corridor tests: seeded generators and a configurable case count.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
 #![allow(dead_code)]
 
 use corridor::V3;
