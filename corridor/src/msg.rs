@@ -11,14 +11,17 @@ use crate::geom::{norm, V3};
 use crate::{D_MAX, JOINTS_MAX, K_MAX, T_MAX};
 
 /// Column layout of an extended action `[a, Δp]` (D = 10 by default): Δ EE position 3,
-/// Δ EE rotation (axis-angle) 3, gripper 1, then the realized Δp 3. Columns past 10 are free.
+/// Δ EE rotation (axis-angle) 3, gripper 1 (LIBERO convention), then the realized Δp 3.
+/// Columns past 10 are free.
 pub mod layout {
     /// Δ EE position, metres per chunk step.
     pub const DPOS: core::ops::Range<usize> = 0..3;
     /// Δ EE rotation, axis-angle, radians per chunk step.
     pub const DROT: core::ops::Range<usize> = 3..6;
-    /// Gripper command in [0, 1] (0 open, 1 closed).
+    /// Gripper command in [−1, 1] (−1 open, +1 closed: the LIBERO convention).
     pub const GRIPPER: usize = 6;
+    /// Gripper command range.
+    pub const GRIPPER_RANGE: core::ops::RangeInclusive<f64> = -1.0..=1.0;
     /// Expected realized EE displacement Δp, metres per chunk step.
     pub const DP: core::ops::Range<usize> = 7..10;
     /// The smallest D that carries all of the above.
@@ -148,7 +151,7 @@ impl ActionChunk {
                 return Err(ChunkError::RotationTooLarge { step });
             }
             let g = self.actions[i][layout::GRIPPER] as f64;
-            if !(0.0..=1.0).contains(&g) {
+            if !layout::GRIPPER_RANGE.contains(&g) {
                 return Err(ChunkError::GripperOutOfRange { step });
             }
             if norm(self.dp(i)) > lim.max_step_translation {
@@ -231,7 +234,7 @@ pub enum ChunkError {
         /// Step.
         step: u16,
     },
-    /// Gripper command outside [0, 1].
+    /// Gripper command outside [−1, 1].
     GripperOutOfRange {
         /// Step.
         step: u16,
@@ -296,7 +299,7 @@ impl core::fmt::Display for ChunkError {
             Self::NonFiniteAnchor { k } => write!(f, "non-finite anchor {k}"),
             Self::TranslationTooLarge { step } => write!(f, "commanded translation too large at step {step}"),
             Self::RotationTooLarge { step } => write!(f, "commanded rotation too large at step {step}"),
-            Self::GripperOutOfRange { step } => write!(f, "gripper command outside [0, 1] at step {step}"),
+            Self::GripperOutOfRange { step } => write!(f, "gripper command outside [-1, 1] at step {step}"),
             Self::DisplacementTooLarge { step } => write!(f, "planned displacement too large at step {step}"),
             Self::AnchorTooLarge { k } => write!(f, "anchor {k} too large"),
         }
@@ -336,7 +339,7 @@ pub struct Observation {
     pub ee_pos: [f64; 3],
     /// EE orientation quaternion (w, x, y, z).
     pub ee_quat: [f64; 4],
-    /// Gripper opening in [0, 1] (0 open, 1 closed).
+    /// Gripper opening width (m, sum of the finger positions).
     pub gripper: f64,
     /// Task goal position (m).
     pub goal: [f64; 3],

@@ -44,7 +44,7 @@ fn each_check_maps_to_its_own_error() {
         (Box::new(|c| c.anchors[2][1] = f32::NAN), ChunkError::NonFiniteAnchor { k: 2 }),
         (Box::new(|c| c.actions[5][1] = 0.2), ChunkError::TranslationTooLarge { step: 5 }),
         (Box::new(|c| c.actions[6][5] = 1.0), ChunkError::RotationTooLarge { step: 6 }),
-        (Box::new(|c| c.actions[8][layout::GRIPPER] = 1.5), ChunkError::GripperOutOfRange { step: 8 }),
+        (Box::new(|c| c.actions[8][layout::GRIPPER] = -1.5), ChunkError::GripperOutOfRange { step: 8 }),
         (Box::new(|c| c.actions[9][layout::DP.start + 2] = -0.3), ChunkError::DisplacementTooLarge { step: 9 }),
         (Box::new(|c| c.anchors[1] = [0.0, 0.0, 0.4]), ChunkError::AnchorTooLarge { k: 1 }),
     ];
