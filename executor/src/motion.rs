@@ -1,0 +1,182 @@
+//! Joint-space time-parameterization with `rsruckig` (const-generic DoF, no heap on the update
+//! path). Every command the loop sends to the plant comes out of here, so position, velocity,
+//! acceleration and jerk are continuous and within the arm's limits by construction, at chunk
+//! switches and during fallback alike.
+
+use rsruckig::prelude::*;
+use sim_bridge::{ArmLimits, ARM_DOF};
+
+/// Ruckig error handler that formats nothing and propagates nothing: failures come back as
+/// [`RuckigResult`] codes (mapped to [`MotionError`]), so the tick never builds an error
+/// `String`.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct CodesOnly;
+
+impl RuckigErrorHandler for CodesOnly {
+    fn handle_validation_error(_message: &str) -> Result<(), RuckigError> {
+        Ok(())
+    }
+    fn handle_calculator_error(_message: &str) -> Result<(), RuckigError> {
+        Ok(())
+    }
+}
+
+/// Why a motion update failed (each Ruckig error code mapped, none transmuted).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum MotionError {
+    /// Invalid input (limits, states).
+    #[error("ruckig: invalid input")]
+    InvalidInput,
+    /// Duration exceeds numerical limits.
+    #[error("ruckig: trajectory duration out of range")]
+    Duration,
+    /// No profile within the position limits.
+    #[error("ruckig: position limits cannot be respected")]
+    PositionLimits,
+    /// Zero limits conflict.
+    #[error("ruckig: zero limits")]
+    ZeroLimits,
+    /// Step 1 / step 2 calculation failed.
+    #[error("ruckig: calculation failed")]
+    Calculation,
+    /// Unclassified.
+    #[error("ruckig: unclassified error")]
+    Other,
+}
+
+fn map(r: RuckigResult) -> Result<bool, MotionError> {
+    match r {
+        RuckigResult::Working => Ok(false),
+        RuckigResult::Finished => Ok(true),
+        RuckigResult::ErrorInvalidInput => Err(MotionError::InvalidInput),
+        RuckigResult::ErrorTrajectoryDuration => Err(MotionError::Duration),
+        RuckigResult::ErrorPositionalLimits => Err(MotionError::PositionLimits),
+        RuckigResult::ErrorZeroLimits => Err(MotionError::ZeroLimits),
+        RuckigResult::ErrorExecutionTimeCalculation | RuckigResult::ErrorSynchronizationCalculation => Err(MotionError::Calculation),
+        _ => Err(MotionError::Other),
+    }
+}
+
+/// The commanded joint state after an update.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointState {
+    /// Position (rad).
+    pub q: [f64; ARM_DOF],
+    /// Velocity (rad/s).
+    pub qd: [f64; ARM_DOF],
+    /// Acceleration (rad/s²).
+    pub qdd: [f64; ARM_DOF],
+    /// Jerk (rad/s³).
+    pub qddd: [f64; ARM_DOF],
+}
+
+/// The joint-space motion generator: tracks one target at a time (a waypoint with a target
+/// velocity and an arrival time), or brakes to rest.
+pub struct Motion {
+    otg: Ruckig<ARM_DOF, CodesOnly>,
+    input: InputParameter<ARM_DOF>,
+    output: OutputParameter<ARM_DOF>,
+    state: JointState,
+    finished: bool,
+    /// Fraction of the arm's velocity/acceleration/jerk limits used (safety margin).
+    pub limit_scale: f64,
+}
+
+impl core::fmt::Debug for Motion {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Motion").field("state", &self.state).field("finished", &self.finished).finish()
+    }
+}
+
+impl Motion {
+    /// A generator with period `dt` (s) and the arm's limits scaled by `limit_scale` (0, 1].
+    pub fn new(dt: f64, limits: &ArmLimits, limit_scale: f64, q0: &[f64; ARM_DOF]) -> Self {
+        let mut input = InputParameter::new(None);
+        for i in 0..ARM_DOF {
+            input.max_velocity[i] = limits.qd_max[i] * limit_scale;
+            input.max_acceleration[i] = limits.qdd_max[i] * limit_scale;
+            input.max_jerk[i] = limits.qddd_max[i] * limit_scale;
+        }
+        let mut minp = input.current_position.clone();
+        let mut maxp = input.current_position.clone();
+        for i in 0..ARM_DOF {
+            minp[i] = limits.q_min[i];
+            maxp[i] = limits.q_max[i];
+        }
+        input.min_position = Some(minp);
+        input.max_position = Some(maxp);
+        let mut m = Self { otg: Ruckig::new(None, dt), input, output: OutputParameter::new(None), state: JointState::default(), finished: true, limit_scale };
+        m.reset(q0);
+        m
+    }
+
+    /// Forget all motion: at rest at `q`.
+    pub fn reset(&mut self, q: &[f64; ARM_DOF]) {
+        for i in 0..ARM_DOF {
+            self.input.current_position[i] = q[i];
+            self.input.current_velocity[i] = 0.0;
+            self.input.current_acceleration[i] = 0.0;
+            self.input.target_position[i] = q[i];
+            self.input.target_velocity[i] = 0.0;
+            self.input.target_acceleration[i] = 0.0;
+        }
+        self.input.control_interface = ControlInterface::Position;
+        self.input.minimum_duration = None;
+        self.otg.reset();
+        self.state = JointState { q: *q, ..JointState::default() };
+        self.finished = true;
+    }
+
+    /// Track `q` with velocity `qd` at arrival, arriving no earlier than `min_duration` s from
+    /// now (Ruckig extends it when the limits need more). Target velocities are clipped to the
+    /// limits.
+    pub fn track(&mut self, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
+        self.input.control_interface = ControlInterface::Position;
+        for i in 0..ARM_DOF {
+            let vmax = self.input.max_velocity[i] * 0.95;
+            self.input.target_position[i] = q[i];
+            self.input.target_velocity[i] = qd[i].clamp(-vmax, vmax);
+            self.input.target_acceleration[i] = 0.0;
+        }
+        self.input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
+    }
+
+    /// Brake to rest as fast as the acceleration and jerk limits allow.
+    pub fn brake(&mut self) {
+        self.input.control_interface = ControlInterface::Velocity;
+        for i in 0..ARM_DOF {
+            self.input.target_velocity[i] = 0.0;
+            self.input.target_acceleration[i] = 0.0;
+        }
+        self.input.minimum_duration = None;
+    }
+
+    /// Advance one period; returns the new commanded state.
+    pub fn update(&mut self) -> Result<&JointState, MotionError> {
+        let r = self.otg.update(&self.input, &mut self.output).map_err(|_| MotionError::Other)?;
+        self.finished = map(r)?;
+        for i in 0..ARM_DOF {
+            self.state.q[i] = self.output.new_position[i];
+            self.state.qd[i] = self.output.new_velocity[i];
+            self.state.qdd[i] = self.output.new_acceleration[i];
+            self.state.qddd[i] = self.output.new_jerk[i];
+        }
+        self.output.pass_to_input(&mut self.input);
+        Ok(&self.state)
+    }
+
+    /// Last commanded state.
+    pub fn state(&self) -> &JointState {
+        &self.state
+    }
+
+    /// The current target was reached (or the brake finished).
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// All joint speeds below `eps` rad/s and accelerations below `eps` rad/s².
+    pub fn at_rest(&self, eps: f64) -> bool {
+        self.state.qd.iter().all(|v| v.abs() < eps) && self.state.qdd.iter().all(|a| a.abs() < eps)
+    }
+}

@@ -1,0 +1,151 @@
+//! Test harness: the executor on the kinematic mock plant in simulated time, with a scripted
+//! "policy" that answers observations with straight-line chunks after a configurable latency.
+#![allow(dead_code, clippy::unwrap_used)]
+
+use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
+use corridor::{ActionChunk, AnchorSelector, Observation, SelectionMode};
+use corridor_executor::{Executor, ExecutorConfig, Fault, State};
+use sim_bridge::{KinematicPlant, Plant, ARM_DOF};
+
+pub const T: usize = 50;
+pub const STEP_NS: u64 = 50_000_000;
+
+/// A chunk answering `obs`: `T` steps at `vel` (m/s) along world axes, gripper open.
+pub fn line_chunk(obs: &Observation, seq: u64, vel: [f64; 3]) -> ActionChunk {
+    let mut c = ActionChunk::zeroed();
+    c.seq = seq;
+    c.obs_seq = obs.seq;
+    c.obs_time_ns = obs.time_ns;
+    c.send_time_ns = obs.time_ns;
+    c.step_period_ns = STEP_NS;
+    c.t = T as u32;
+    c.d = 10;
+    c.k = 3;
+    let dt = STEP_NS as f64 * 1e-9;
+    let mut dp = [[0.0; 3]; T];
+    for i in 0..T {
+        for a in 0..3 {
+            c.actions[i][a] = (vel[a] * dt) as f32;
+            c.actions[i][7 + a] = (vel[a] * dt) as f32;
+            dp[i][a] = c.actions[i][7 + a] as f64;
+        }
+        c.actions[i][6] = -1.0;
+    }
+    let s = AnchorSelector::new().select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }).unwrap();
+    for (k, &i) in s.indices().iter().enumerate() {
+        c.anchors[k] = [dp[i as usize][0] as f32, dp[i as usize][1] as f32, dp[i as usize][2] as f32];
+    }
+    c
+}
+
+/// One recorded tick of the commanded stream.
+#[derive(Clone, Copy, Debug)]
+pub struct Rec {
+    pub t_ns: u64,
+    pub q: [f64; ARM_DOF],
+    pub state: State,
+}
+
+/// Drives an executor in simulated time.
+pub struct Sim<P: Plant> {
+    pub ex: Executor<P>,
+    pub now: u64,
+    pub seq: u64,
+    /// Chunks in flight: (delivery time, chunk).
+    pub inbox: Vec<(u64, ActionChunk)>,
+    pub latency_ns: u64,
+    /// Answer requests with this velocity; `None`: the policy is silent.
+    pub policy_vel: Option<[f64; 3]>,
+    pub rec: Vec<Rec>,
+    pub rejected: Vec<Fault>,
+}
+
+pub fn mock_sim(cfg: ExecutorConfig) -> Sim<KinematicPlant> {
+    Sim::new(cfg, KinematicPlant::new(0.001))
+}
+
+impl<P: Plant> Sim<P> {
+    pub fn new(cfg: ExecutorConfig, plant: P) -> Self {
+        let now = 1_000_000_000;
+        let ex = Executor::new(cfg, plant, now).unwrap();
+        Self { ex, now, seq: 1, inbox: Vec::new(), latency_ns: 30_000_000, policy_vel: Some([0.05, 0.0, 0.0]), rec: Vec::new(), rejected: Vec::new() }
+    }
+
+    /// Run `n` ticks.
+    pub fn run(&mut self, n: usize) {
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// Run until `pred` or `max` ticks; returns whether `pred` held.
+    pub fn run_until(&mut self, max: usize, mut pred: impl FnMut(&Self) -> bool) -> bool {
+        for _ in 0..max {
+            self.step();
+            if pred(self) {
+                return true;
+            }
+        }
+        false
+    }
+
+    pub fn step(&mut self) {
+        // deliver at most one chunk per tick, in arrival order
+        if let Some(i) = self.inbox.iter().position(|(t, _)| *t <= self.now) {
+            let (_, c) = self.inbox.remove(i);
+            if let Err(f) = self.ex.offer_chunk(&c, self.now) {
+                self.rejected.push(f);
+            }
+        }
+        let info = self.ex.tick(self.now);
+        if info.observation_due {
+            let obs = *self.ex.observation();
+            if obs.flags & OBS_FLAG_REQUEST_CHUNK != 0 && self.inbox.is_empty() {
+                if let Some(v) = self.policy_vel {
+                    let c = line_chunk(&obs, self.seq, v);
+                    self.seq += 1;
+                    self.inbox.push((self.now + self.latency_ns, c));
+                }
+            }
+        }
+        self.rec.push(Rec { t_ns: self.now, q: self.ex.command().q, state: info.state });
+        self.now += self.ex.period_ns();
+    }
+
+    pub fn ee(&self) -> [f64; 3] {
+        let p = self.ex.plant_state().ee.pos;
+        [p.x, p.y, p.z]
+    }
+}
+
+/// Finite-difference velocity, acceleration and jerk of the commanded stream stay within the
+/// arm's limits (with a 0.1 % numerical margin); position within its range. Returns the worst
+/// ratio to the limit of each derivative.
+pub fn check_limits(rec: &[Rec], limits: &sim_bridge::ArmLimits, dt: f64) -> [f64; 4] {
+    let mut worst = [0.0f64; 4];
+    for r in rec {
+        for j in 0..ARM_DOF {
+            assert!(r.q[j] >= limits.q_min[j] - 1e-9 && r.q[j] <= limits.q_max[j] + 1e-9, "position limit joint {j} at {}", r.t_ns);
+            let mid = 0.5 * (limits.q_max[j] + limits.q_min[j]);
+            let half = 0.5 * (limits.q_max[j] - limits.q_min[j]);
+            worst[0] = worst[0].max((r.q[j] - mid).abs() / half);
+        }
+    }
+    for w in rec.windows(4) {
+        for j in 0..ARM_DOF {
+            let v = (w[3].q[j] - w[2].q[j]) / dt;
+            let a = (w[3].q[j] - 2.0 * w[2].q[j] + w[1].q[j]) / (dt * dt);
+            let jk = (w[3].q[j] - 3.0 * w[2].q[j] + 3.0 * w[1].q[j] - w[0].q[j]) / (dt * dt * dt);
+            let rv = v.abs() / limits.qd_max[j];
+            let ra = a.abs() / limits.qdd_max[j];
+            let rj = jk.abs() / limits.qddd_max[j];
+            assert!(rv <= 1.001, "velocity limit joint {j} at {}: {v}", w[3].t_ns);
+            assert!(ra <= 1.001, "acceleration limit joint {j} at {}: {a}", w[3].t_ns);
+            assert!(rj <= 1.001, "jerk limit joint {j} at {}: {jk}", w[3].t_ns);
+            worst[1] = worst[1].max(rv);
+            worst[2] = worst[2].max(ra);
+            worst[3] = worst[3].max(rj);
+        }
+    }
+    worst
+}
