@@ -42,10 +42,14 @@ pub enum ExecError {
 const OBS_RING: usize = 128;
 const EVENTS: usize = 256;
 
+/// What the executor remembers of a published observation.
 #[derive(Debug, Clone, Copy)]
 struct ObsRecord {
     seq: u64,
     time_ns: u64,
+    /// The *commanded* EE pose at that time (FK of the joint command), not the measured one:
+    /// a chunk's deltas are integrated from it, so a splice continues the reference the arm is
+    /// tracking instead of jumping back by the tracking lag.
     pose: Pose,
 }
 
@@ -489,9 +493,10 @@ impl<P: Plant> Executor<P> {
         let dt = p.period_ns as f64 * 1e-9;
         let mut qd = [0.0; ARM_DOF];
         if i + 1 < p.t && i + 1 < p.solved {
-            let prev = if i > p.first { &p.q[i - 1] } else { &p.q_before };
+            // Central difference inside the plan; forward difference at its first waypoint,
+            // which may be only part of a step away.
             for j in 0..ARM_DOF {
-                qd[j] = (p.q[i + 1][j] - prev[j]) / (2.0 * dt);
+                qd[j] = if i > p.first { (p.q[i + 1][j] - p.q[i - 1][j]) / (2.0 * dt) } else { (p.q[i + 1][j] - p.q[i][j]) / dt };
             }
         }
         let remaining = p.due(i).saturating_sub(now_ns) as f64 * 1e-9;
@@ -678,7 +683,9 @@ impl<P: Plant> Executor<P> {
             flags |= OBS_FLAG_REQUEST_CHUNK;
         }
         o.flags = flags;
-        self.ring[(self.obs_seq % OBS_RING as u64) as usize] = ObsRecord { seq: self.obs_seq, time_ns: now_ns, pose: ps.ee };
+        let q_cmd = self.motion.state().q;
+        let pose = self.kin.ee_pose(&q_cmd);
+        self.ring[(self.obs_seq % OBS_RING as u64) as usize] = ObsRecord { seq: self.obs_seq, time_ns: now_ns, pose };
         self.obs_seq += 1;
     }
 

@@ -1,0 +1,139 @@
+//! Starvation, stale policy, corridor violation by a blocked arm, latching — each stops the arm
+//! within its limits and holds; a fresh chunk resumes from Holding; Latched waits for a reset.
+mod common;
+
+use common::*;
+use corridor_executor::{ExecutorConfig, Fault, State};
+use sim_bridge::{ArmLimits, CommandError, Kinematics, KinematicPlant, Plant, PlantState, Scene};
+
+#[test]
+fn starvation_stops_and_holds_then_resumes() {
+    let mut s = mock_sim(ExecutorConfig::default());
+    s.run(500);
+    assert_eq!(s.ex.state(), State::Nominal);
+    s.policy_vel = None; // the policy goes silent
+    assert!(s.run_until(6000, |s| s.ex.state() == State::Holding), "ran dry → holding");
+    // at rest: the command no longer changes
+    let q = s.ex.command().q;
+    s.run(200);
+    assert_eq!(s.ex.command().q, q);
+    assert_eq!(s.ex.state(), State::Holding);
+    // the policy comes back: a fresh chunk resumes
+    s.policy_vel = Some([0.0, 0.05, 0.0]);
+    assert!(s.run_until(500, |s| s.ex.state() == State::Nominal));
+    s.run(1000);
+    check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
+    assert!(s.ex.transitions()[State::Holding as usize] >= 1);
+}
+
+#[test]
+fn a_policy_that_stalls_mid_motion_is_stopped_as_stale() {
+    // a long chunk horizon but a short staleness limit: the executor must not run open-loop
+    let cfg = ExecutorConfig { stale_after_ms: 300.0, request_threshold: 0.0, ..ExecutorConfig::default() };
+    let mut s = mock_sim(cfg);
+    s.run(200);
+    assert_eq!(s.ex.state(), State::Nominal);
+    s.policy_vel = None;
+    assert!(s.run_until(1000, |s| s.ex.state() == State::Stopping));
+    assert_eq!(s.ex.fault_count(Fault::Stale), 1);
+    assert!(s.run_until(2000, |s| s.ex.state() == State::Holding));
+    check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
+}
+
+/// A plant whose arm stops following commands after `block_at` s (an obstacle): the realized
+/// end-effector motion leaves the commanded corridor.
+struct Blocked {
+    inner: KinematicPlant,
+    block_at: f64,
+    frozen: Option<[f64; 7]>,
+}
+
+impl Plant for Blocked {
+    fn timestep(&self) -> f64 {
+        self.inner.timestep()
+    }
+    fn limits(&self) -> &ArmLimits {
+        self.inner.limits()
+    }
+    fn home(&self) -> [f64; 7] {
+        self.inner.home()
+    }
+    fn read(&self, out: &mut PlantState) {
+        self.inner.read(out)
+    }
+    fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
+        let mut st = PlantState::default();
+        self.inner.read(&mut st);
+        if st.time >= self.block_at {
+            let f = *self.frozen.get_or_insert(st.q);
+            return self.inner.write_joint_targets(&f).map(|_| ());
+        }
+        self.inner.write_joint_targets(q)
+    }
+    fn write_gripper(&mut self, cmd: f64) -> Result<(), CommandError> {
+        self.inner.write_gripper(cmd)
+    }
+    fn step(&mut self) {
+        self.inner.step()
+    }
+    fn reset_to(&mut self, scene: &Scene) -> Result<(), CommandError> {
+        self.inner.reset_to(scene)
+    }
+    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
+        self.inner.make_kinematics()
+    }
+}
+
+#[test]
+fn a_blocked_arm_triggers_stopping_within_the_configured_checks() {
+    let cfg = ExecutorConfig::default();
+    let sustain = cfg.monitor.sustain_checks as u64;
+    let mut s = Sim::new(cfg, Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
+    s.policy_vel = Some([0.08, 0.0, 0.0]);
+    let blocked_ns = s.now + 1_000_000_000;
+    assert!(s.run_until(4000, |s| s.ex.state() == State::Stopping), "corridor caught the block");
+    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1);
+    // caught within the configured number of chunk-step checks (+1 partial step, +1 for the
+    // plant's lag and the first check after the block)
+    let caught_after_steps = (s.now - blocked_ns) / STEP_NS;
+    assert!(caught_after_steps <= sustain + 2, "caught after {caught_after_steps} steps");
+    assert!(s.run_until(1000, |s| s.ex.state() == State::Holding));
+}
+
+#[test]
+fn a_good_chunk_never_trips_the_corridor() {
+    let mut s = mock_sim(ExecutorConfig::default());
+    for v in [[0.05, 0.0, 0.0], [0.0, -0.06, 0.0], [0.0, 0.0, -0.04], [0.03, 0.03, 0.02]] {
+        s.policy_vel = Some(v);
+        s.run(2500);
+    }
+    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 0, "{:?}", s.ex.last_check());
+    assert!(s.ex.last_check().is_some(), "checks ran");
+    assert_ne!(s.ex.state(), State::Stopping);
+}
+
+#[test]
+fn repeated_faults_latch_until_reset() {
+    let cfg = ExecutorConfig { stale_after_ms: 200.0, request_threshold: 0.0, ..ExecutorConfig::default() };
+    let latch_after = cfg.fallback.latch_after;
+    let mut s = mock_sim(cfg);
+    for round in 0..latch_after {
+        s.policy_vel = Some([0.05, 0.0, 0.0]);
+        assert!(s.run_until(2000, |s| s.ex.state() == State::Nominal), "round {round} resumes");
+        s.policy_vel = None;
+        assert!(s.run_until(3000, |s| matches!(s.ex.state(), State::Holding | State::Latched)), "round {round} stops");
+    }
+    assert_eq!(s.ex.state(), State::Latched);
+    // chunks are refused while latched
+    s.policy_vel = Some([0.05, 0.0, 0.0]);
+    s.run(500);
+    assert_eq!(s.ex.state(), State::Latched);
+    let obs = *s.ex.observation();
+    let c = line_chunk(&obs, 10_000, [0.05, 0.0, 0.0]);
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::WhileLatched));
+    // an explicit reset re-arms it
+    s.ex.reset_latch(s.now);
+    assert_eq!(s.ex.state(), State::Holding);
+    assert!(s.run_until(500, |s| s.ex.state() == State::Nominal));
+    check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
+}
