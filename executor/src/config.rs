@@ -16,8 +16,8 @@ pub struct ExecutorConfig {
     pub limit_scale: f64,
     /// A chunk computed from an observation older than this is rejected (ms).
     pub max_obs_age_ms: f64,
-    /// No valid chunk for this long (since the last accepted chunk's observation) while
-    /// moving: the policy is stale or gone, stop (ms).
+    /// No valid chunk accepted for this long while moving: the policy is stale or gone, stop
+    /// (ms). Must exceed the policy's refresh interval plus its latency.
     pub stale_after_ms: f64,
     /// IK iterations per tick for the upcoming waypoints (the first two of a chunk are solved
     /// fully when it is accepted).

@@ -140,6 +140,7 @@ pub struct Executor<P: Plant> {
     plan: Plan,
     last_seq: Option<u64>,
     last_accept_obs_ns: u64,
+    last_accept_ns: u64,
     obs: Observation,
     obs_seq: u64,
     next_obs_ns: u64,
@@ -204,6 +205,7 @@ impl<P: Plant> Executor<P> {
             plan: Plan::new(),
             last_seq: None,
             last_accept_obs_ns: now_ns,
+            last_accept_ns: now_ns,
             obs: Observation::zeroed(),
             obs_seq: 0,
             next_obs_ns: now_ns,
@@ -324,6 +326,7 @@ impl<P: Plant> Executor<P> {
         self.latch_pending = false;
         self.episode_start = true;
         self.last_accept_obs_ns = now_ns;
+        self.last_accept_ns = now_ns;
         self.next_obs_ns = now_ns;
         self.set_state(State::Idle, now_ns);
         Ok(scene)
@@ -478,6 +481,7 @@ impl<P: Plant> Executor<P> {
         p.delta = assessment.delta;
         self.last_seq = Some(c.seq);
         self.last_accept_obs_ns = rec.time_ns;
+        self.last_accept_ns = now_ns;
         self.set_target(now_ns);
         self.set_state(State::Nominal, now_ns);
         Ok(skip)
@@ -568,7 +572,7 @@ impl<P: Plant> Executor<P> {
         let mut check = None;
 
         if self.state == State::Nominal {
-            if now_ns.saturating_sub(self.last_accept_obs_ns) as f64 > self.cfg.stale_after_ms * 1e6 {
+            if now_ns.saturating_sub(self.last_accept_ns) as f64 > self.cfg.stale_after_ms * 1e6 {
                 self.fallback(Fault::Stale, now_ns);
             } else if let Err(f) = self.solve_ahead() {
                 self.fallback(f, now_ns);

@@ -1,0 +1,80 @@
+//! Every validation class is rejected and counted, and a rejected chunk changes nothing.
+mod common;
+
+use common::*;
+use corridor::msg::layout;
+use corridor_executor::{ExecutorConfig, Fault, State};
+
+#[test]
+fn each_class_is_rejected_counted_and_changes_nothing() {
+    let mut s = mock_sim(ExecutorConfig::default());
+    s.policy_vel = None;
+    s.run(100);
+    let obs = *s.ex.observation();
+    let good = line_chunk(&obs, 5, [0.05, 0.0, 0.0]);
+    type Mutate = fn(&mut corridor::ActionChunk);
+    let cases: [(Mutate, Fault); 17] = [
+        (|c| c.t = 0, Fault::Invalid(0)),
+        (|c| c.d = 3, Fault::Invalid(1)),
+        (|c| c.k = 9, Fault::Invalid(2)),
+        (|c| c.step_period_ns = 10, Fault::Invalid(3)),
+        (|c| c.actions[4][2] = f32::NAN, Fault::Invalid(4)),
+        (|c| c.anchors[1][0] = f32::INFINITY, Fault::Invalid(5)),
+        (|c| c.actions[4][0] = 0.5, Fault::Invalid(6)),
+        (|c| c.actions[4][3] = 2.0, Fault::Invalid(7)),
+        (|c| c.actions[4][layout::GRIPPER] = 3.0, Fault::Invalid(8)),
+        (|c| c.actions[4][8] = 0.5, Fault::Invalid(9)),
+        (|c| c.anchors[0] = [0.0, 0.4, 0.0], Fault::Invalid(10)),
+        (|c| c.obs_seq += 1000, Fault::ObsFromFuture),
+        (|c| c.obs_time_ns += 1, Fault::ObsUnknown),
+        // a chunk that leaves its own anchors: the planned Δp swings 3 cm sideways
+        (|c| c.actions[20][8] = 0.03, Fault::CorridorCeiling),
+        (|c| c.actions[25][8] = -0.03, Fault::CorridorCeiling),
+        // (an unreachable start is `a_chunk_out_of_reach_is_rejected_before_anything_moves`)
+        (|c| c.seq = 5, Fault::SeqDuplicate),
+        (|c| c.seq = 4, Fault::SeqRegression),
+    ];
+    let before_q = s.ex.command().q;
+    // the sequence cases need an accepted chunk as reference: a motionless one is accepted
+    // just before them, after the stateless cases (which must not depend on it)
+    for (i, (mutate, want)) in cases.iter().enumerate() {
+        if *want == Fault::SeqDuplicate {
+            let g = line_chunk(&obs, 5, [0.0; 3]);
+            let mut g = g;
+            // a motionless chunk, so the command does not change when it is accepted
+            g.seq = 5;
+            s.ex.offer_chunk(&g, s.now).unwrap();
+        }
+        let mut c = good;
+        mutate(&mut c);
+        let state = s.ex.state();
+        assert_eq!(s.ex.offer_chunk(&c, s.now), Err(*want), "case {i}");
+        assert_eq!(s.ex.state(), state, "case {i}: state unchanged");
+        assert_eq!(s.ex.fault_count(*want) as usize, cases[..=i].iter().filter(|(_, w)| w == want).count(), "case {i}: counted");
+        assert_eq!(s.ex.command().q, before_q, "case {i}: nothing moved");
+    }
+    let mut names = std::collections::BTreeSet::new();
+    for (_, f) in &cases {
+        names.insert(Fault::name_of(f.index()));
+    }
+    assert_eq!(names.len(), 16, "distinct counters: {names:?}");
+    s.run(10);
+    assert_ne!(s.ex.state(), State::Stopping);
+}
+
+#[test]
+fn a_chunk_out_of_reach_is_rejected_before_anything_moves() {
+    let mut s = mock_sim(ExecutorConfig { chunk: corridor_executor::config::ChunkBounds { max_step_translation: 2.0, ..Default::default() }, monitor: corridor_executor::config::MonitorSettings { delta_ceiling: 10.0, ..Default::default() }, ..ExecutorConfig::default() });
+    s.policy_vel = None;
+    s.run(100);
+    let obs = *s.ex.observation();
+    // first step: 1 m up and out — beyond the Panda's reach sphere
+    let mut c = line_chunk(&obs, 1, [0.0; 3]);
+    c.actions[0][2] = 0.9;
+    c.actions[0][0] = 0.5;
+    c.actions[0][9] = 0.9;
+    let q = s.ex.command().q;
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::IkFailure));
+    assert_eq!(s.ex.command().q, q);
+    assert_eq!(s.ex.state(), State::Idle);
+}
