@@ -339,8 +339,10 @@ pub struct Observation {
     pub ee_pos: [f64; 3],
     /// EE orientation quaternion (w, x, y, z).
     pub ee_quat: [f64; 4],
-    /// Gripper opening width (m, sum of the finger positions).
+    /// Gripper command in force, in [−1, 1] (−1 open, +1 closed).
     pub gripper: f64,
+    /// Gripper opening (m, sum of the finger positions).
+    pub gripper_width: f64,
     /// Task goal position (m).
     pub goal: [f64; 3],
     /// Task object position (m); the goal again for tasks without an object.
@@ -361,7 +363,8 @@ impl Observation {
             qd: [0.0; JOINTS_MAX],
             ee_pos: [0.0; 3],
             ee_quat: [1.0, 0.0, 0.0, 0.0],
-            gripper: 0.0,
+            gripper: -1.0,
+            gripper_width: 0.0,
             goal: [0.0; 3],
             object: [0.0; 3],
         }
@@ -374,7 +377,8 @@ impl Observation {
             return Err(ObservationError::BadJointCount { n: self.n_joints });
         }
         let finite = self.q[..n].iter().chain(&self.qd[..n]).chain(&self.ee_pos).chain(&self.ee_quat).chain(&self.goal).chain(&self.object).all(|x| x.is_finite())
-            && self.gripper.is_finite();
+            && self.gripper.is_finite()
+            && self.gripper_width.is_finite();
         if !finite {
             return Err(ObservationError::NonFinite);
         }

@@ -674,7 +674,8 @@ impl<P: Plant> Executor<P> {
         o.qd[..ARM_DOF].copy_from_slice(&ps.qd);
         o.ee_pos = [ps.ee.pos.x, ps.ee.pos.y, ps.ee.pos.z];
         o.ee_quat = ps.ee.quat_wxyz();
-        o.gripper = ps.gripper_width();
+        o.gripper = ps.gripper_cmd;
+        o.gripper_width = ps.gripper_width();
         o.goal = [ps.goal.x, ps.goal.y, ps.goal.z];
         o.object = [ps.object.pos.x, ps.object.pos.y, ps.object.pos.z];
         let mut flags = 0;

@@ -1,1 +1,497 @@
-//! iceoryx2 glue (being written).
+//! # corridor-ipc — iceoryx2 glue for the corridor messages
+//!
+//! Three publish/subscribe services, all opened (or created) at start-up by one [`Services`]:
+//!
+//! | service                  | payload                         | who publishes | who subscribes |
+//! |--------------------------|---------------------------------|---------------|----------------|
+//! | `{prefix}/chunk`         | [`ActionChunk`]                 | policy        | executor       |
+//! | `{prefix}/observation`   | [`Observation`]                 | executor      | policy         |
+//! | `{prefix}/telemetry`     | [`Telemetry`]                   | executor      | tools          |
+//!
+//! The prefix defaults to [`DEFAULT_PREFIX`] (`"corridor"`); tests pass a unique one so they can
+//! run in parallel without seeing each other's samples.
+//!
+//! ## Sizing and overflow behaviour
+//! Everything is sized when the service is created ([`ServicesConfig`]): the subscriber queue
+//! depth, the history a late subscriber gets, and the number of publishers, subscribers and
+//! nodes. The services use iceoryx2's **safe overflow**: when a subscriber's queue is full, the
+//! publisher overwrites the **oldest** unread sample with the newest, so a stalled reader never
+//! blocks a writer and always finds the freshest data — what both a control loop (newest chunk)
+//! and a policy (newest observation) want. The default history is 0: a process that joins late
+//! does not get a stale chunk or observation replayed.
+//!
+//! If one process opens a service that another created, iceoryx2 treats the opener's settings
+//! as minimum requirements; both processes should use the same [`ServicesConfig`] (the
+//! defaults, in practice).
+//!
+//! ## Hot-path contract
+//! [`ServicesBuilder::open`] and the `*_publisher`/`*_subscriber` constructors allocate and may
+//! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
+//! [`Publisher::publish_with`] and [`Publisher::send_copy`] do not allocate and never block:
+//! they either return a sample, `None`, or an error value (all error types are `Copy`).
+//!
+//! ## Configuration and logging
+//! The iceoryx2 [`Config`](iceoryx2::config::Config) is built in code (defaults) and handed to
+//! the node, so iceoryx2 never searches for a config file and never prints its "no config file"
+//! warning. Its log level is set to `Warn` unless the `IOX2_LOG_LEVEL` environment variable
+//! says otherwise.
+//!
+//! ## Signals
+//! By default the node installs **no** signal handlers ([`ServicesBuilder::handle_signals`]):
+//! the process that owns the node decides how SIGINT/SIGTERM are handled (the policy and the
+//! executor use their own flag).
+#![warn(missing_docs)]
+
+use core::fmt::Debug;
+use core::ops::Deref;
+
+use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure};
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::prelude::{ipc, LogLevel, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend};
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
+
+pub use corridor::msg::{ActionChunk, Observation, Telemetry};
+
+/// The service-name prefix of a production deployment.
+pub const DEFAULT_PREFIX: &str = "corridor";
+
+/// The iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
+pub type ServiceKind = ipc::Service;
+
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for corridor::msg::ActionChunk {}
+    impl Sealed for corridor::msg::Observation {}
+    impl Sealed for corridor::msg::Telemetry {}
+}
+
+/// A corridor message that travels over one of the three services. Sealed: only
+/// [`ActionChunk`], [`Observation`] and [`Telemetry`] implement it.
+pub trait Message: sealed::Sealed + ZeroCopySend + Debug + Copy + 'static {
+    /// Last segment of the service name (`{prefix}/{SERVICE}`).
+    const SERVICE: &'static str;
+    /// An all-zero value, used to initialise a loaned sample in place before it is filled.
+    const ZEROED: Self;
+}
+
+impl Message for ActionChunk {
+    const SERVICE: &'static str = "chunk";
+    const ZEROED: Self = ActionChunk::zeroed();
+}
+
+impl Message for Observation {
+    const SERVICE: &'static str = "observation";
+    const ZEROED: Self = Observation::zeroed();
+}
+
+impl Message for Telemetry {
+    const SERVICE: &'static str = "telemetry";
+    const ZEROED: Self = Telemetry::zeroed();
+}
+
+/// Errors of this crate. The iceoryx2 causes are kept as sources (all `Copy` enums).
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The prefix or a derived service name is not a valid iceoryx2 name.
+    #[error("invalid service name `{name}`")]
+    ServiceName {
+        /// The offending name.
+        name: String,
+    },
+    /// The node name is not a valid iceoryx2 node name.
+    #[error("invalid node name `{name}`")]
+    NodeName {
+        /// The offending name.
+        name: String,
+    },
+    /// A capacity of the configuration is zero.
+    #[error("invalid IPC configuration: {what} must be at least 1")]
+    Config {
+        /// Which setting.
+        what: &'static str,
+    },
+    /// The iceoryx2 node could not be created.
+    #[error("cannot create the iceoryx2 node: {0}")]
+    Node(#[source] NodeCreationFailure),
+    /// A service could not be opened or created (e.g. an incompatible existing service of the
+    /// same name: other message layout, or smaller capacities).
+    #[error("cannot open or create service `{name}`: {source}")]
+    Service {
+        /// Service name.
+        name: String,
+        /// Cause.
+        #[source]
+        source: PublishSubscribeOpenOrCreateError,
+    },
+    /// A publisher port could not be created (e.g. `max_publishers` reached).
+    #[error("cannot create a publisher on `{service}`: {source}")]
+    Publisher {
+        /// Service suffix.
+        service: &'static str,
+        /// Cause.
+        #[source]
+        source: PublisherCreateError,
+    },
+    /// A subscriber port could not be created (e.g. `max_subscribers` reached).
+    #[error("cannot create a subscriber on `{service}`: {source}")]
+    Subscriber {
+        /// Service suffix.
+        service: &'static str,
+        /// Cause.
+        #[source]
+        source: SubscriberCreateError,
+    },
+    /// No sample could be loaned (all loaned samples are still held).
+    #[error("cannot loan a sample: {0}")]
+    Loan(#[source] LoanError),
+    /// A sample could not be delivered.
+    #[error("cannot send a sample: {0}")]
+    Send(#[source] SendError),
+    /// Receiving failed (too many samples borrowed, or a broken connection).
+    #[error("cannot receive a sample: {0}")]
+    Receive(#[source] ReceiveError),
+}
+
+/// Start-up sizing of the three services (see the crate docs for the overflow behaviour).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ServicesConfig {
+    /// Service-name prefix (`{prefix}/chunk`, …).
+    pub prefix: String,
+    /// Samples a new subscriber receives from before it connected. 0: none (default).
+    pub history: usize,
+    /// Queue depth of each subscriber (≥ 1). With safe overflow the oldest sample is dropped
+    /// when it is full. Default 4.
+    pub subscriber_buffer: usize,
+    /// Samples a subscriber may hold at once (≥ 1). Default 2.
+    pub subscriber_max_borrowed: usize,
+    /// Publishers per service (≥ 1). Default 2 (e.g. a policy and a test injector).
+    pub max_publishers: usize,
+    /// Subscribers per service (≥ 1). Default 4 (executor, recorder, tools).
+    pub max_subscribers: usize,
+    /// Nodes that may open a service (≥ 1). Default 8.
+    pub max_nodes: usize,
+}
+
+impl Default for ServicesConfig {
+    fn default() -> Self {
+        Self {
+            prefix: DEFAULT_PREFIX.to_owned(),
+            history: 0,
+            subscriber_buffer: 4,
+            subscriber_max_borrowed: 2,
+            max_publishers: 2,
+            max_subscribers: 4,
+            max_nodes: 8,
+        }
+    }
+}
+
+/// Builds [`Services`]: `Services::builder().prefix("test-42").node_name("policy").open()?`.
+#[derive(Clone, Debug, Default)]
+pub struct ServicesBuilder {
+    config: ServicesConfig,
+    node_name: Option<String>,
+    handle_signals: bool,
+}
+
+impl ServicesBuilder {
+    /// Service-name prefix (default [`DEFAULT_PREFIX`]).
+    pub fn prefix(mut self, prefix: impl Into<String>) -> Self {
+        self.config.prefix = prefix.into();
+        self
+    }
+    /// Replace the whole sizing.
+    pub fn config(mut self, config: ServicesConfig) -> Self {
+        self.config = config;
+        self
+    }
+    /// History for late subscribers (default 0).
+    pub fn history(mut self, n: usize) -> Self {
+        self.config.history = n;
+        self
+    }
+    /// Subscriber queue depth (default 4).
+    pub fn subscriber_buffer(mut self, n: usize) -> Self {
+        self.config.subscriber_buffer = n;
+        self
+    }
+    /// Publishers per service (default 2).
+    pub fn max_publishers(mut self, n: usize) -> Self {
+        self.config.max_publishers = n;
+        self
+    }
+    /// Subscribers per service (default 4).
+    pub fn max_subscribers(mut self, n: usize) -> Self {
+        self.config.max_subscribers = n;
+        self
+    }
+    /// Node name shown by iceoryx2 tools (default: iceoryx2's empty name).
+    pub fn node_name(mut self, name: impl Into<String>) -> Self {
+        self.node_name = Some(name.into());
+        self
+    }
+    /// Let iceoryx2 install its SIGINT/SIGTERM handlers (default `false`: the process owns
+    /// signal handling).
+    pub fn handle_signals(mut self, yes: bool) -> Self {
+        self.handle_signals = yes;
+        self
+    }
+
+    /// Create the node and open or create the three services.
+    pub fn open(self) -> Result<Services, IpcError> {
+        let c = &self.config;
+        for (what, v) in [
+            ("subscriber_buffer", c.subscriber_buffer),
+            ("subscriber_max_borrowed", c.subscriber_max_borrowed),
+            ("max_publishers", c.max_publishers),
+            ("max_subscribers", c.max_subscribers),
+            ("max_nodes", c.max_nodes),
+        ] {
+            if v == 0 {
+                return Err(IpcError::Config { what });
+            }
+        }
+        quiet_iceoryx2_logs();
+        // A config built in code: iceoryx2 only looks for config files (and warns when it finds
+        // none) when a node is created without one.
+        let iox_config = iceoryx2::config::Config::default();
+        let mut builder = NodeBuilder::new().config(&iox_config).signal_handling_mode(if self.handle_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        });
+        if let Some(name) = &self.node_name {
+            let n = NodeName::new(name).map_err(|_| IpcError::NodeName { name: name.clone() })?;
+            builder = builder.name(&n);
+        }
+        let node = builder.create::<ServiceKind>().map_err(IpcError::Node)?;
+        let chunk = open_service::<ActionChunk>(&node, c)?;
+        let observation = open_service::<Observation>(&node, c)?;
+        let telemetry = open_service::<Telemetry>(&node, c)?;
+        Ok(Services { node, config: self.config, chunk, observation, telemetry })
+    }
+}
+
+/// Sets iceoryx2's log level to `Warn` unless `IOX2_LOG_LEVEL` is set. Idempotent.
+pub fn quiet_iceoryx2_logs() {
+    iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Warn);
+}
+
+fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Result<PortFactory<ServiceKind, T, ()>, IpcError> {
+    let name = format!("{}/{}", c.prefix, T::SERVICE);
+    let service_name = ServiceName::new(&name).map_err(|_| IpcError::ServiceName { name: name.clone() })?;
+    node.service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .enable_safe_overflow(true)
+        .history_size(c.history)
+        .subscriber_max_buffer_size(c.subscriber_buffer)
+        .subscriber_max_borrowed_samples(c.subscriber_max_borrowed)
+        .max_publishers(c.max_publishers)
+        .max_subscribers(c.max_subscribers)
+        .max_nodes(c.max_nodes)
+        .open_or_create()
+        .map_err(|source| IpcError::Service { name, source })
+}
+
+/// The node and the three services. Create ports from it at start-up; it must outlive them
+/// (ports keep the node's resources referenced, so dropping it early is safe but pointless).
+#[derive(Debug)]
+pub struct Services {
+    node: Node<ServiceKind>,
+    config: ServicesConfig,
+    chunk: PortFactory<ServiceKind, ActionChunk, ()>,
+    observation: PortFactory<ServiceKind, Observation, ()>,
+    telemetry: PortFactory<ServiceKind, Telemetry, ()>,
+}
+
+impl Services {
+    /// A builder with the default sizing and prefix.
+    pub fn builder() -> ServicesBuilder {
+        ServicesBuilder::default()
+    }
+
+    /// The sizing in force.
+    pub fn config(&self) -> &ServicesConfig {
+        &self.config
+    }
+
+    /// The iceoryx2 node (for `wait`, listing, …).
+    pub fn node(&self) -> &Node<ServiceKind> {
+        &self.node
+    }
+
+    /// Publishers and subscribers currently attached to `channel` (all processes). Lets a
+    /// process wait until its peer is connected before it sends something it must not lose.
+    pub fn participants(&self, channel: Channel) -> Participants {
+        let (p, s) = match channel {
+            Channel::Chunk => {
+                let d = self.chunk.dynamic_config();
+                (d.number_of_publishers(), d.number_of_subscribers())
+            }
+            Channel::Observation => {
+                let d = self.observation.dynamic_config();
+                (d.number_of_publishers(), d.number_of_subscribers())
+            }
+            Channel::Telemetry => {
+                let d = self.telemetry.dynamic_config();
+                (d.number_of_publishers(), d.number_of_subscribers())
+            }
+        };
+        Participants { publishers: p, subscribers: s }
+    }
+
+    /// Full service name of message type `T` under this prefix.
+    pub fn service_name<T: Message>(&self) -> String {
+        format!("{}/{}", self.config.prefix, T::SERVICE)
+    }
+
+    /// Publisher of action chunks (the policy).
+    pub fn chunk_publisher(&self) -> Result<Publisher<ActionChunk>, IpcError> {
+        make_publisher(&self.chunk)
+    }
+    /// Subscriber of action chunks (the executor).
+    pub fn chunk_subscriber(&self) -> Result<Subscriber<ActionChunk>, IpcError> {
+        make_subscriber(&self.chunk, self.config.subscriber_buffer)
+    }
+    /// Publisher of observations (the executor).
+    pub fn observation_publisher(&self) -> Result<Publisher<Observation>, IpcError> {
+        make_publisher(&self.observation)
+    }
+    /// Subscriber of observations (the policy).
+    pub fn observation_subscriber(&self) -> Result<Subscriber<Observation>, IpcError> {
+        make_subscriber(&self.observation, self.config.subscriber_buffer)
+    }
+    /// Publisher of telemetry (the executor).
+    pub fn telemetry_publisher(&self) -> Result<Publisher<Telemetry>, IpcError> {
+        make_publisher(&self.telemetry)
+    }
+    /// Subscriber of telemetry (tools).
+    pub fn telemetry_subscriber(&self) -> Result<Subscriber<Telemetry>, IpcError> {
+        make_subscriber(&self.telemetry, self.config.subscriber_buffer)
+    }
+}
+
+/// One of the three services.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channel {
+    /// `{prefix}/chunk`.
+    Chunk,
+    /// `{prefix}/observation`.
+    Observation,
+    /// `{prefix}/telemetry`.
+    Telemetry,
+}
+
+/// Ports attached to a service.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Participants {
+    /// Publishers.
+    pub publishers: usize,
+    /// Subscribers.
+    pub subscribers: usize,
+}
+
+fn make_publisher<T: Message>(f: &PortFactory<ServiceKind, T, ()>) -> Result<Publisher<T>, IpcError> {
+    let inner = f.publisher_builder().create().map_err(|source| IpcError::Publisher { service: T::SERVICE, source })?;
+    Ok(Publisher { inner })
+}
+
+fn make_subscriber<T: Message>(f: &PortFactory<ServiceKind, T, ()>, buffer: usize) -> Result<Subscriber<T>, IpcError> {
+    let inner = f
+        .subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|source| IpcError::Subscriber { service: T::SERVICE, source })?;
+    Ok(Subscriber { inner })
+}
+
+/// Why [`Publisher::publish_with`] did not send.
+#[derive(Debug, thiserror::Error)]
+pub enum PublishError<E> {
+    /// The fill closure refused; the loaned sample was returned unsent.
+    #[error("sample not sent: {0}")]
+    Rejected(E),
+    /// Loan or send failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// A typed publisher. Not `Send` (iceoryx2 `ipc::Service` ports are single-threaded).
+#[derive(Debug)]
+pub struct Publisher<T: Message> {
+    inner: iceoryx2::port::publisher::Publisher<ServiceKind, T, ()>,
+}
+
+impl<T: Message> Publisher<T> {
+    /// Zero-copy publish: loans a sample in shared memory, zero-initialises it in place, lets
+    /// `fill` write the message directly there, and sends it only if `fill` returns `Ok`.
+    /// On `Err` the sample is released unsent (so a failed inference or validation never
+    /// reaches a subscriber). Returns the number of subscribers reached. Allocates nothing.
+    pub fn publish_with<E>(&self, fill: impl FnOnce(&mut T) -> Result<(), E>) -> Result<usize, PublishError<E>> {
+        let uninit = self.inner.loan_uninit().map_err(IpcError::Loan)?;
+        // All corridor messages are plain numbers and arrays: zero is a valid value for every
+        // field, so the in-place write gives `fill` a fully initialised message to edit.
+        let mut sample = uninit.write_payload(T::ZEROED);
+        match fill(sample.payload_mut()) {
+            Ok(()) => sample.send().map_err(|e| PublishError::Ipc(IpcError::Send(e))),
+            Err(e) => Err(PublishError::Rejected(e)),
+        }
+    }
+
+    /// Copy `value` into a loaned sample and send it. Returns the number of subscribers reached.
+    pub fn send_copy(&self, value: &T) -> Result<usize, IpcError> {
+        let uninit = self.inner.loan_uninit().map_err(IpcError::Loan)?;
+        uninit.write_payload(*value).send().map_err(IpcError::Send)
+    }
+}
+
+/// A typed, non-blocking subscriber.
+#[derive(Debug)]
+pub struct Subscriber<T: Message> {
+    inner: iceoryx2::port::subscriber::Subscriber<ServiceKind, T, ()>,
+}
+
+/// A received sample, read in place from shared memory; derefs to the message. Dropping it
+/// returns the memory to the publisher, so do not hold more than
+/// [`ServicesConfig::subscriber_max_borrowed`] at once.
+#[derive(Debug)]
+pub struct Received<T: Message> {
+    sample: iceoryx2::sample::Sample<ServiceKind, T, ()>,
+}
+
+impl<T: Message> Deref for Received<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl<T: Message> Subscriber<T> {
+    /// The oldest pending sample, or `None`. Never blocks, allocates nothing.
+    pub fn try_receive(&self) -> Result<Option<Received<T>>, IpcError> {
+        Ok(self.inner.receive().map_err(IpcError::Receive)?.map(|sample| Received { sample }))
+    }
+
+    /// Drain the queue and return the newest pending sample (older ones are released), plus
+    /// the number of older samples skipped. Never blocks, allocates nothing. Use it once per
+    /// tick when only the freshest message matters.
+    pub fn try_receive_latest(&self) -> Result<(Option<Received<T>>, usize), IpcError> {
+        let mut latest = None;
+        let mut skipped = 0usize;
+        while let Some(s) = self.try_receive()? {
+            if latest.replace(s).is_some() {
+                skipped += 1;
+            }
+        }
+        Ok((latest, skipped))
+    }
+
+    /// Whether a sample is pending.
+    pub fn has_samples(&self) -> Result<bool, IpcError> {
+        self.inner.has_samples().map_err(|e| IpcError::Receive(ReceiveError::ConnectionFailure(e)))
+    }
+}

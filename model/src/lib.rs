@@ -1,1 +1,36 @@
-//! The policy process (being written).
+//! # corridor-model — the policy process
+//!
+//! Turns observations into action chunks with K predicted anchors and publishes them over
+//! iceoryx2 ([`corridor_ipc`]):
+//!
+//! * [`bundle`]: the policy bundle format (`encoder.onnx`, `expert.onnx`, `manifest.toml`) —
+//!   the I/O contract any exporter can target (see `model/README.md`).
+//! * [`onnx`]: [`OnnxPolicy`], ONNX Runtime through `ort` (one intra-op thread by default,
+//!   sessions and buffers created once), with the flow-matching Euler sampler of DESIGN.md §3.
+//! * [`expert`]: [`ScriptedExpert`], a scripted reach/push/pick-place expert on the same protocol.
+//! * [`trigger`] and [`runner`]: when to infer (threshold on the remaining chunk, lockstep
+//!   requests, episode starts) and the loop that infers into a loaned sample, validates, stamps
+//!   and sends — a chunk that is not finite or not valid is never sent, only counted.
+//! * [`bench`]: chunk latency including the IPC send.
+//!
+//! Allocation: sessions, tensors and output buffers are made once at load; per chunk the
+//! `ort` call (input list) and ONNX Runtime allocate small amounts internally. The policy is
+//! not the real-time process — the executor is — so this is a latency, not a safety, matter.
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod bundle;
+pub mod clock;
+pub mod expert;
+pub mod noise;
+pub mod onnx;
+pub mod policy;
+pub mod runner;
+pub mod trigger;
+
+pub use bundle::{Bundle, BundleError, Manifest, StateField};
+pub use expert::{ExpertConfig, ScriptedExpert};
+pub use onnx::{OnnxOptions, OnnxPolicy};
+pub use policy::{ChunkShape, InferError, Policy};
+pub use runner::{Counters, Runner, RunnerConfig, StepOutcome};
+pub use trigger::{Reason, Trigger};

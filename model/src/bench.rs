@@ -1,0 +1,114 @@
+//! `corridor-policy bench`: latency of one chunk = encoder + N expert steps + de-normalization
+//! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread.
+
+use std::time::Instant;
+
+use corridor::msg::{ActionChunk, Observation, OBS_FLAG_REQUEST_CHUNK};
+use corridor_ipc::{IpcError, Services};
+use serde::Serialize;
+
+use crate::policy::Policy;
+use crate::runner::{Runner, RunnerConfig, StepOutcome};
+
+/// One bench result (printed as a JSON line).
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    /// Always `"inference"`.
+    pub bench: &'static str,
+    /// Policy name.
+    pub policy: String,
+    /// Measured iterations.
+    pub iters: usize,
+    /// Chunk shape.
+    pub t: usize,
+    /// Chunk width.
+    pub d: usize,
+    /// Anchors.
+    pub k: usize,
+    /// Median chunk latency (µs).
+    pub p50_us: f64,
+    /// 99th percentile (µs).
+    pub p99_us: f64,
+    /// Worst (µs).
+    pub max_us: f64,
+    /// Mean (µs).
+    pub mean_us: f64,
+    /// Chunks that were not sent (must be 0 for a meaningful figure).
+    pub dropped: u64,
+}
+
+/// Why the bench failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// IPC set-up or transfer.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A chunk was not produced or not received.
+    #[error("{0}")]
+    Chunk(String),
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// Time `iters` chunks (after `warmup` unmeasured ones) for `policy`, each sent over a private
+/// iceoryx2 service to a subscriber in this process that must receive it.
+pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<BenchReport, BenchError> {
+    let prefix = format!("corridor-bench-{}-{}", std::process::id(), crate::clock::monotonic_ns());
+    let services = Services::builder().prefix(prefix).node_name("corridor-policy-bench").open()?;
+    let chunks = services.chunk_publisher()?;
+    let rx = services.chunk_subscriber()?;
+    let shape = policy.shape();
+    let name = policy.name();
+    let mut runner = Runner::new(policy, &RunnerConfig { lockstep_only: true, ..RunnerConfig::default() });
+    let mut obs = Observation::zeroed();
+    obs.n_joints = 7;
+    obs.ee_pos = [0.45, 0.0, 0.30];
+    obs.object = [0.55, 0.05, 0.02];
+    obs.goal = [0.60, -0.10, 0.02];
+    obs.flags = OBS_FLAG_REQUEST_CHUNK;
+    let mut lat = Vec::with_capacity(iters);
+    for i in 0..(warmup + iters) {
+        obs.seq = i as u64 + 1;
+        obs.time_ns = crate::clock::monotonic_ns();
+        obs.task_id = (i % 3) as u32;
+        // Vary the state a little so no cache can make later runs trivially cheap.
+        obs.q[0] = (i as f64 * 0.01).sin();
+        let t0 = Instant::now();
+        let outcome = runner.answer(&obs, &chunks);
+        let dt = t0.elapsed().as_secs_f64() * 1e6;
+        match outcome {
+            StepOutcome::Sent { .. } => {}
+            other => return Err(BenchError::Chunk(format!("iteration {i}: no chunk ({other:?}), counters {:?}", runner.counters()))),
+        }
+        let got = rx.try_receive()?.ok_or_else(|| BenchError::Chunk(format!("iteration {i}: chunk not received")))?;
+        let c: &ActionChunk = &got;
+        if c.obs_seq != obs.seq {
+            return Err(BenchError::Chunk(format!("iteration {i}: received chunk for obs {} instead of {}", c.obs_seq, obs.seq)));
+        }
+        if i >= warmup {
+            lat.push(dt);
+        }
+    }
+    lat.sort_by(|a, b| a.total_cmp(b));
+    let mean = lat.iter().sum::<f64>() / lat.len().max(1) as f64;
+    let c = runner.counters();
+    Ok(BenchReport {
+        bench: "inference",
+        policy: name,
+        iters,
+        t: shape.t,
+        d: shape.d,
+        k: shape.k,
+        p50_us: percentile(&lat, 0.5),
+        p99_us: percentile(&lat, 0.99),
+        max_us: lat.last().copied().unwrap_or(f64::NAN),
+        mean_us: mean,
+        dropped: c.infer_bad_observation + c.infer_non_finite + c.infer_failed + c.invalid_chunks + c.ipc_errors,
+    })
+}

@@ -1,0 +1,431 @@
+//! The ONNX policy: encoder once per chunk, expert N times in the flow-matching sampler.
+//!
+//! Sampler (DESIGN.md §3, SmolVLA/LeRobot convention `z_s = (1−s)x + sξ`, s = 1 is noise):
+//!
+//! ```text
+//! context, anchors_n = encoder(normalize(state), task)
+//! z ← ξ ~ N(0, I)  (T×D, seeded ChaCha8)          s ← 1
+//! repeat N times:  z ← z − Δ · expert(context, z, s);  s ← s − Δ        (Δ = 1/N)
+//! actions = z ⊙ action_std + action_mean      anchors = anchors_n ⊙ anchor_std + anchor_mean
+//! ```
+//!
+//! Sessions, input tensors and (pre-allocated) output tensors are created once in
+//! [`OnnxPolicy::load`] and reused for every chunk.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use corridor::msg::{layout, ActionChunk, Observation};
+use ort::environment::Environment;
+use ort::memory::Allocator;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
+use ort::value::{Outlet, Tensor, TensorElementType, ValueType};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::bundle::{Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
+use crate::noise::fill_standard_normal;
+use crate::policy::{ChunkShape, InferError, Policy};
+
+/// How to run the bundle.
+#[derive(Clone, Debug)]
+pub struct OnnxOptions {
+    /// `libonnxruntime.so` to load; `None`: [`default_ort_lib`].
+    pub ort_lib: Option<PathBuf>,
+    /// Intra-op threads per session (default 1: the policy shares the machine with a
+    /// real-time executor).
+    pub intra_threads: usize,
+    /// Seed of the noise generator.
+    pub seed: u64,
+}
+
+impl Default for OnnxOptions {
+    fn default() -> Self {
+        Self { ort_lib: None, intra_threads: 1, seed: 0 }
+    }
+}
+
+/// The ONNX Runtime library: `$ORT_DYLIB_PATH` at run time, else the path `make setup` baked in
+/// at build time (`.cargo/config.toml`), else `libonnxruntime.so` from the loader's search path.
+pub fn default_ort_lib() -> PathBuf {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return PathBuf::from(p);
+    }
+    match option_env!("ORT_DYLIB_PATH") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from("libonnxruntime.so"),
+    }
+}
+
+/// ONNX Runtime allows one environment per process; every policy in the process shares it.
+static ENV: Mutex<Option<Environment>> = Mutex::new(None);
+
+fn environment(lib: &Path) -> Result<Environment, BundleError> {
+    let mut guard = ENV.lock().map_err(|_| BundleError::Runtime("environment lock poisoned".into()))?;
+    if let Some(env) = guard.as_ref() {
+        return Ok(env.clone());
+    }
+    if !lib.exists() && lib.components().count() > 1 {
+        return Err(BundleError::Runtime(format!("library {} not found (run `make setup` or pass --ort-lib)", lib.display())));
+    }
+    let env = ort::init_from(lib)
+        .map_err(|e| BundleError::Runtime(format!("cannot load {}: {e}", lib.display())))?
+        .with_name("corridor-policy")
+        .with_telemetry(false)
+        .build()
+        .map_err(|e| BundleError::Runtime(e.to_string()))?;
+    *guard = Some(env.clone());
+    Ok(env)
+}
+
+/// One expected tensor of a graph's contract. `dims[i] = None` means "any" (used for the batch
+/// dimension only where noted); graphs may declare a dimension as dynamic (−1).
+struct Expect<'a> {
+    name: &'a str,
+    ty: TensorElementType,
+    dims: Vec<i64>,
+    why: &'a str,
+}
+
+fn describe(outlets: &[Outlet]) -> String {
+    let names: Vec<&str> = outlets.iter().map(|o| o.name()).collect();
+    format!("{names:?}")
+}
+
+fn check_contract(graph: &'static str, kind: &str, outlets: &[Outlet], expected: &[Expect<'_>], allow_extra: bool) -> Result<(), BundleError> {
+    for e in expected {
+        let Some(o) = outlets.iter().find(|o| o.name() == e.name) else {
+            return Err(BundleError::Tensor {
+                graph,
+                tensor: e.name.to_string(),
+                problem: format!("no such {kind} (the graph's {kind}s are {})", describe(outlets)),
+            });
+        };
+        let err = |problem: String| BundleError::Tensor { graph, tensor: e.name.to_string(), problem };
+        let ValueType::Tensor { ty, shape, .. } = o.dtype() else {
+            return Err(err(format!("is not a tensor ({:?})", o.dtype())));
+        };
+        if *ty != e.ty {
+            return Err(err(format!("dtype is {ty}, the contract needs {}", e.ty)));
+        }
+        let dims: &[i64] = shape;
+        if dims.len() != e.dims.len() {
+            return Err(err(format!("shape {dims:?} has rank {}, the contract needs {:?} ({})", dims.len(), e.dims, e.why)));
+        }
+        for (i, (&g, &want)) in dims.iter().zip(&e.dims).enumerate() {
+            // −1: dynamic in the graph, fixed by us at run time.
+            if g != -1 && g != want {
+                return Err(err(format!("dimension {i} is {g} in shape {dims:?}, the contract needs {:?} ({})", e.dims, e.why)));
+            }
+        }
+    }
+    if !allow_extra {
+        if let Some(o) = outlets.iter().find(|o| !expected.iter().any(|e| e.name == o.name())) {
+            return Err(BundleError::Tensor {
+                graph,
+                tensor: o.name().to_string(),
+                problem: format!("unexpected {kind}; the contract's {kind}s are {:?}", expected.iter().map(|e| e.name).collect::<Vec<_>>()),
+            });
+        }
+    }
+    Ok(())
+}
+
+fn session(env: &Environment, path: &Path, threads: usize) -> Result<Session, BundleError> {
+    let graph_err = |message: String| BundleError::Graph { file: path.to_path_buf(), message };
+    let mut b = Session::builder(env)
+        .map_err(|e| graph_err(e.to_string()))?
+        .with_intra_threads(threads)
+        .map_err(|e| graph_err(e.to_string()))?
+        .with_inter_threads(1)
+        .map_err(|e| graph_err(e.to_string()))?;
+    b.commit_from_file(path).map_err(|e| graph_err(e.to_string().replace('\n', " ")))
+}
+
+fn tensor_f32(shape: &[usize]) -> Result<Tensor<f32>, BundleError> {
+    let n: usize = shape.iter().product();
+    let dims: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
+    Tensor::from_array((dims, vec![0.0f32; n])).map_err(|e| BundleError::Runtime(e.to_string()))
+}
+
+fn output_f32(shape: &[usize]) -> Result<Tensor<f32>, BundleError> {
+    Tensor::<f32>::new(&Allocator::default(), shape.to_vec()).map_err(|e| BundleError::Runtime(e.to_string()))
+}
+
+/// A loaded bundle ready to sample chunks.
+pub struct OnnxPolicy {
+    manifest: Manifest,
+    encoder: Session,
+    expert: Session,
+    encoder_run: RunOptions<HasSelectedOutputs>,
+    expert_run: RunOptions<HasSelectedOutputs>,
+    state: Tensor<f32>,
+    task: Tensor<i64>,
+    context: Tensor<f32>,
+    z: Tensor<f32>,
+    s: Tensor<f32>,
+    noise: Vec<f32>,
+    rng: ChaCha8Rng,
+    context_shape: Vec<usize>,
+}
+
+impl std::fmt::Debug for OnnxPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnnxPolicy").field("manifest", &self.manifest).field("context_shape", &self.context_shape).finish_non_exhaustive()
+    }
+}
+
+impl OnnxPolicy {
+    /// Open the bundle in `dir`, load both graphs, and check them against the manifest and
+    /// each other. Every refusal names the file, manifest field or tensor at fault.
+    pub fn load(dir: &Path, opts: &OnnxOptions) -> Result<Self, BundleError> {
+        let bundle = Bundle::open(dir)?;
+        let m = bundle.manifest.clone();
+        let lib = opts.ort_lib.clone().unwrap_or_else(default_ort_lib);
+        let env = environment(&lib)?;
+        let threads = opts.intra_threads.max(1);
+        let encoder = session(&env, &bundle.encoder, threads)?;
+        let expert = session(&env, &bundle.expert, threads)?;
+        let n = &m.tensors;
+        let s_dim = m.state_dim() as i64;
+        let (t, d, k) = (m.t as i64, m.d as i64, m.k as i64);
+
+        check_contract(
+            ENCODER_FILE,
+            "input",
+            encoder.inputs(),
+            &[
+                Expect { name: &n.state, ty: TensorElementType::Float32, dims: vec![1, s_dim], why: "[1, S], S from manifest state.fields" },
+                Expect { name: &n.task, ty: TensorElementType::Int64, dims: vec![1], why: "[1], the task id" },
+            ],
+            false,
+        )?;
+        // The context's shape comes from the encoder; it must be fully known (batch 1).
+        let ctx_out = encoder.outputs().iter().find(|o| o.name() == n.context).ok_or_else(|| BundleError::Tensor {
+            graph: ENCODER_FILE,
+            tensor: n.context.clone(),
+            problem: format!("no such output (the graph's outputs are {})", describe(encoder.outputs())),
+        })?;
+        let ctx_dims: Vec<i64> = match ctx_out.dtype() {
+            ValueType::Tensor { shape, .. } => shape.iter().enumerate().map(|(i, &x)| if i == 0 && x == -1 { 1 } else { x }).collect(),
+            other => {
+                return Err(BundleError::Tensor { graph: ENCODER_FILE, tensor: n.context.clone(), problem: format!("is not a tensor ({other:?})") })
+            }
+        };
+        if ctx_dims.is_empty() || ctx_dims[0] != 1 || ctx_dims.iter().any(|&x| x <= 0) {
+            return Err(BundleError::Tensor {
+                graph: ENCODER_FILE,
+                tensor: n.context.clone(),
+                problem: format!("shape {ctx_dims:?} must be static with batch 1, e.g. [1, C]"),
+            });
+        }
+        check_contract(
+            ENCODER_FILE,
+            "output",
+            encoder.outputs(),
+            &[
+                Expect { name: &n.context, ty: TensorElementType::Float32, dims: ctx_dims.clone(), why: "the context" },
+                Expect { name: &n.anchors, ty: TensorElementType::Float32, dims: vec![1, k, 3], why: "[1, K, 3], K from manifest chunk.k" },
+            ],
+            true,
+        )?;
+        check_contract(
+            EXPERT_FILE,
+            "input",
+            expert.inputs(),
+            &[
+                Expect { name: &n.context, ty: TensorElementType::Float32, dims: ctx_dims.clone(), why: "the encoder's context output" },
+                Expect { name: &n.z, ty: TensorElementType::Float32, dims: vec![1, t, d], why: "[1, T, D] from manifest chunk.t, chunk.d" },
+                Expect { name: &n.s, ty: TensorElementType::Float32, dims: vec![1], why: "[1], the flow time" },
+            ],
+            false,
+        )?;
+        check_contract(
+            EXPERT_FILE,
+            "output",
+            expert.outputs(),
+            &[Expect { name: &n.v, ty: TensorElementType::Float32, dims: vec![1, t, d], why: "[1, T, D] from manifest chunk.t, chunk.d" }],
+            true,
+        )?;
+
+        let context_shape: Vec<usize> = ctx_dims.iter().map(|&x| x as usize).collect();
+        let (tu, du, ku) = (m.t, m.d, m.k);
+        let rt = |e: ort::Error| BundleError::Runtime(e.to_string());
+        let encoder_run = RunOptions::new().map_err(rt)?.with_outputs(
+            OutputSelector::no_default()
+                .with(n.context.clone())
+                .with(n.anchors.clone())
+                .preallocate(n.context.clone(), output_f32(&context_shape)?)
+                .preallocate(n.anchors.clone(), output_f32(&[1, ku, 3])?),
+        );
+        let expert_run = RunOptions::new()
+            .map_err(rt)?
+            .with_outputs(OutputSelector::no_default().with(n.v.clone()).preallocate(n.v.clone(), output_f32(&[1, tu, du])?));
+        let task = Tensor::from_array((vec![1i64], vec![0i64])).map_err(rt)?;
+        Ok(Self {
+            state: tensor_f32(&[1, m.state_dim()])?,
+            task,
+            context: tensor_f32(&context_shape)?,
+            z: tensor_f32(&[1, tu, du])?,
+            s: tensor_f32(&[1])?,
+            noise: vec![0.0; tu * du],
+            rng: ChaCha8Rng::seed_from_u64(opts.seed),
+            context_shape,
+            encoder,
+            expert,
+            encoder_run,
+            expert_run,
+            manifest: m,
+        })
+    }
+
+    /// The manifest in force.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Shape of the context tensor, as the encoder declares it.
+    pub fn context_shape(&self) -> &[usize] {
+        &self.context_shape
+    }
+
+    /// The initial noise z_1 (normalized, T×D row-major) of the most recent chunk.
+    pub fn last_noise(&self) -> &[f32] {
+        &self.noise
+    }
+
+    /// Restart the noise stream from `seed`.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    fn encode(&mut self, obs: &Observation) -> Result<[[f32; 3]; corridor::K_MAX], InferError> {
+        let m = &self.manifest;
+        let rt = |e: ort::Error| InferError::Runtime(e.to_string());
+        {
+            let (_, st) = self.state.try_extract_tensor_mut::<f32>().map_err(rt)?;
+            let mut at = 0;
+            for f in &m.state_fields {
+                at = f.write(obs, m.n_joints, st, at);
+            }
+            for ((x, mean), std) in st.iter_mut().zip(&m.state.mean).zip(&m.state.std) {
+                *x = (*x - mean) / std;
+            }
+            if st.iter().any(|x| !x.is_finite()) {
+                return Err(InferError::Observation("normalized state is not finite".into()));
+            }
+            let (_, task) = self.task.try_extract_tensor_mut::<i64>().map_err(rt)?;
+            task[0] = i64::from(obs.task_id);
+        }
+        let n = &m.tensors;
+        let out = self
+            .encoder
+            .run_with_options(ort::inputs![n.state.as_str() => &self.state, n.task.as_str() => &self.task], &self.encoder_run)
+            .map_err(rt)?;
+        let ctx = out.get(n.context.as_str()).ok_or_else(|| InferError::Runtime(format!("encoder returned no `{}`", n.context)))?;
+        let (_, ctx) = ctx.try_extract_tensor::<f32>().map_err(rt)?;
+        if ctx.iter().any(|x| !x.is_finite()) {
+            return Err(InferError::NonFiniteOutput { tensor: "context" });
+        }
+        let (_, dst) = self.context.try_extract_tensor_mut::<f32>().map_err(rt)?;
+        if dst.len() != ctx.len() {
+            return Err(InferError::Runtime(format!("encoder `{}` has {} values, expected {}", n.context, ctx.len(), dst.len())));
+        }
+        dst.copy_from_slice(ctx);
+        let an = out.get(n.anchors.as_str()).ok_or_else(|| InferError::Runtime(format!("encoder returned no `{}`", n.anchors)))?;
+        let (_, an) = an.try_extract_tensor::<f32>().map_err(rt)?;
+        if an.len() != m.k * 3 {
+            return Err(InferError::Runtime(format!("encoder `{}` has {} values, expected {}", n.anchors, an.len(), m.k * 3)));
+        }
+        let mut anchors = [[0.0f32; 3]; corridor::K_MAX];
+        for (j, a) in anchors.iter_mut().enumerate().take(m.k) {
+            for c in 0..3 {
+                a[c] = an[j * 3 + c] * m.anchors.std[c] + m.anchors.mean[c];
+            }
+        }
+        if anchors.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(InferError::NonFiniteOutput { tensor: "anchors" });
+        }
+        Ok(anchors)
+    }
+
+    fn sample(&mut self) -> Result<(), InferError> {
+        let rt = |e: ort::Error| InferError::Runtime(e.to_string());
+        let n_steps = self.manifest.flow_steps;
+        let dt = 1.0f32 / n_steps as f32;
+        fill_standard_normal(&mut self.rng, &mut self.noise);
+        {
+            let (_, z) = self.z.try_extract_tensor_mut::<f32>().map_err(rt)?;
+            z.copy_from_slice(&self.noise);
+        }
+        let names = &self.manifest.tensors;
+        for i in 0..n_steps {
+            // s_i = 1 − i·Δ, computed from i (not by repeated subtraction) so it is exact at
+            // the grid points.
+            let s_i = 1.0f32 - i as f32 * dt;
+            {
+                let (_, s) = self.s.try_extract_tensor_mut::<f32>().map_err(rt)?;
+                s[0] = s_i;
+            }
+            let out = self
+                .expert
+                .run_with_options(
+                    ort::inputs![names.context.as_str() => &self.context, names.z.as_str() => &self.z, names.s.as_str() => &self.s],
+                    &self.expert_run,
+                )
+                .map_err(rt)?;
+            let v = out.get(names.v.as_str()).ok_or_else(|| InferError::Runtime(format!("expert returned no `{}`", names.v)))?;
+            let (_, v) = v.try_extract_tensor::<f32>().map_err(rt)?;
+            let (_, z) = self.z.try_extract_tensor_mut::<f32>().map_err(rt)?;
+            if v.len() != z.len() {
+                return Err(InferError::Runtime(format!("expert `{}` has {} values, expected {}", names.v, v.len(), z.len())));
+            }
+            let mut finite = true;
+            for (zz, vv) in z.iter_mut().zip(v) {
+                *zz -= dt * vv;
+                finite &= zz.is_finite();
+            }
+            if !finite {
+                return Err(InferError::NonFiniteOutput { tensor: "v" });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Policy for OnnxPolicy {
+    fn shape(&self) -> ChunkShape {
+        let m = &self.manifest;
+        ChunkShape { t: m.t, d: m.d, k: m.k, step_period_ns: m.step_period_ns }
+    }
+
+    fn name(&self) -> String {
+        format!("{} {}", self.manifest.name, self.manifest.version)
+    }
+
+    fn infer(&mut self, obs: &Observation, out: &mut ActionChunk) -> Result<(), InferError> {
+        obs.validate().map_err(|e| InferError::Observation(e.to_string()))?;
+        if (obs.n_joints as usize) < self.manifest.n_joints {
+            return Err(InferError::Observation(format!("{} joints, the bundle needs {}", obs.n_joints, self.manifest.n_joints)));
+        }
+        let anchors = self.encode(obs)?;
+        self.sample()?;
+        let m = &self.manifest;
+        let rt = |e: ort::Error| InferError::Runtime(e.to_string());
+        let (_, z) = self.z.try_extract_tensor::<f32>().map_err(rt)?;
+        out.t = m.t as u32;
+        out.d = m.d as u32;
+        out.k = m.k as u32;
+        out.step_period_ns = m.step_period_ns;
+        for (i, row) in out.actions.iter_mut().enumerate().take(m.t) {
+            for c in 0..m.d {
+                row[c] = z[i * m.d + c] * m.action.std[c] + m.action.mean[c];
+            }
+            // The gripper is a bounded actuator command: a flow sample that overshoots [-1, 1]
+            // by a little means "fully open/closed", so it is clamped (NaN was excluded above).
+            row[layout::GRIPPER] = row[layout::GRIPPER].clamp(-1.0, 1.0);
+        }
+        out.anchors[..m.k].copy_from_slice(&anchors[..m.k]);
+        Ok(())
+    }
+}

@@ -1,0 +1,213 @@
+//! The policy process loop: receive observations, decide, infer into a loaned chunk, validate,
+//! stamp, send. Counts every observation skipped and every chunk not sent.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, Observation, OBS_FLAG_EPISODE_START};
+use corridor_ipc::{IpcError, PublishError, Publisher, Subscriber};
+use serde::Serialize;
+
+use crate::clock::monotonic_ns;
+use crate::policy::{InferError, Policy};
+use crate::trigger::{Reason, Trigger};
+
+/// Runner settings.
+#[derive(Clone, Debug)]
+pub struct RunnerConfig {
+    /// Infer when at most `threshold × T` steps of the last chunk remain (0..=1).
+    pub threshold: f64,
+    /// Only infer on request / episode start / cold start.
+    pub lockstep_only: bool,
+    /// Bounds every chunk must pass before it is sent.
+    pub limits: ChunkLimits,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default() }
+    }
+}
+
+/// What happened, counted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Counters {
+    /// Observations received.
+    pub observations: u64,
+    /// Observations skipped because they failed `Observation::validate` (NaN, joint count).
+    pub bad_observations: u64,
+    /// Valid observations superseded by a newer one before a decision.
+    pub superseded_observations: u64,
+    /// Chunks sent.
+    pub chunks_sent: u64,
+    /// Chunks sent that reached no subscriber.
+    pub chunks_unheard: u64,
+    /// Inferences refused by the policy because of the observation.
+    pub infer_bad_observation: u64,
+    /// Inferences whose model output was non-finite (chunk not sent).
+    pub infer_non_finite: u64,
+    /// Inferences that failed in ONNX Runtime or anchor selection.
+    pub infer_failed: u64,
+    /// Chunks computed but refused by `ActionChunk::validate` (not sent).
+    pub invalid_chunks: u64,
+    /// Loan/send failures.
+    pub ipc_errors: u64,
+}
+
+/// Outcome of one [`Runner::step`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepOutcome {
+    /// No new valid observation.
+    Idle,
+    /// Observations consumed, no chunk due.
+    Waiting,
+    /// A chunk was sent.
+    Sent {
+        /// Its seq.
+        seq: u64,
+        /// The observation it answers.
+        obs_seq: u64,
+        /// Why it was computed.
+        reason: Reason,
+    },
+    /// A chunk was due but not sent (see the counters).
+    Dropped {
+        /// Why it was due.
+        reason: Reason,
+    },
+}
+
+enum Refusal {
+    Infer(InferError),
+    Invalid(ChunkError),
+}
+
+/// The policy loop around a [`Policy`].
+#[derive(Debug)]
+pub struct Runner<P: Policy> {
+    policy: P,
+    trigger: Trigger,
+    limits: ChunkLimits,
+    seq: u64,
+    pending_flags: u32,
+    counters: Counters,
+}
+
+impl<P: Policy> Runner<P> {
+    /// Wrap `policy`.
+    pub fn new(policy: P, cfg: &RunnerConfig) -> Self {
+        let t = policy.shape().t;
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: 0, pending_flags: 0, counters: Counters::default() }
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &P {
+        &self.policy
+    }
+
+    /// The policy, mutably.
+    pub fn policy_mut(&mut self) -> &mut P {
+        &mut self.policy
+    }
+
+    /// Consume every pending observation, then, if a chunk is due for the newest valid one,
+    /// compute it in a loaned sample and send it. Never blocks.
+    pub fn step(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>) -> Result<StepOutcome, IpcError> {
+        let mut latest: Option<Observation> = None;
+        while let Some(sample) = observations.try_receive()? {
+            self.counters.observations += 1;
+            let obs: Observation = *sample;
+            drop(sample);
+            if let Err(e) = obs.validate() {
+                self.counters.bad_observations += 1;
+                tracing::warn!(seq = obs.seq, error = %e, "observation skipped");
+                continue;
+            }
+            self.pending_flags |= obs.flags;
+            if latest.replace(obs).is_some() {
+                self.counters.superseded_observations += 1;
+            }
+        }
+        let Some(obs) = latest else {
+            return Ok(StepOutcome::Idle);
+        };
+        Ok(self.answer(&obs, chunks))
+    }
+
+    /// Decide for `obs` (with the flags accumulated so far) and send a chunk if one is due.
+    pub fn answer(&mut self, obs: &Observation, chunks: &Publisher<ActionChunk>) -> StepOutcome {
+        let flags = self.pending_flags | obs.flags;
+        let Some(reason) = self.trigger.decide(obs.seq, flags) else {
+            return StepOutcome::Waiting;
+        };
+        self.pending_flags = 0;
+        if flags & OBS_FLAG_EPISODE_START != 0 {
+            self.policy.reset();
+            self.trigger.reset();
+        }
+        let seq = self.seq + 1;
+        let (policy, limits) = (&mut self.policy, &self.limits);
+        let result = chunks.publish_with(|c: &mut ActionChunk| {
+            policy.infer(obs, c).map_err(Refusal::Infer)?;
+            c.seq = seq;
+            c.obs_seq = obs.seq;
+            c.obs_time_ns = obs.time_ns;
+            c.validate(limits).map_err(Refusal::Invalid)?;
+            // Last: the send time is as close to the send as the API allows.
+            c.send_time_ns = monotonic_ns();
+            Ok(())
+        });
+        match result {
+            Ok(reached) => {
+                self.seq = seq;
+                self.trigger.sent(obs.seq);
+                self.counters.chunks_sent += 1;
+                if reached == 0 {
+                    self.counters.chunks_unheard += 1;
+                }
+                tracing::debug!(seq, obs_seq = obs.seq, ?reason, reached, "chunk sent");
+                StepOutcome::Sent { seq, obs_seq: obs.seq, reason }
+            }
+            Err(PublishError::Rejected(Refusal::Infer(e))) => {
+                match e {
+                    InferError::Observation(_) => self.counters.infer_bad_observation += 1,
+                    InferError::NonFiniteOutput { .. } => self.counters.infer_non_finite += 1,
+                    InferError::Runtime(_) | InferError::Anchors(_) => self.counters.infer_failed += 1,
+                }
+                tracing::warn!(obs_seq = obs.seq, error = %e, "chunk not sent");
+                StepOutcome::Dropped { reason }
+            }
+            Err(PublishError::Rejected(Refusal::Invalid(e))) => {
+                self.counters.invalid_chunks += 1;
+                tracing::warn!(obs_seq = obs.seq, error = %e, "chunk failed validation, not sent");
+                StepOutcome::Dropped { reason }
+            }
+            Err(PublishError::Ipc(e)) => {
+                self.counters.ipc_errors += 1;
+                tracing::warn!(obs_seq = obs.seq, error = %e, "chunk not sent");
+                StepOutcome::Dropped { reason }
+            }
+        }
+    }
+
+    /// Run until `stop` is set: [`Runner::step`], sleeping `poll` when idle.
+    pub fn run(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>, stop: &AtomicBool, poll: Duration) -> Result<(), IpcError> {
+        let mut last_report = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            match self.step(observations, chunks)? {
+                StepOutcome::Idle | StepOutcome::Waiting => std::thread::sleep(poll),
+                StepOutcome::Sent { .. } | StepOutcome::Dropped { .. } => {}
+            }
+            if last_report.elapsed() >= Duration::from_secs(10) {
+                last_report = Instant::now();
+                tracing::info!(counters = ?self.counters, "policy running");
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,230 @@
+//! The flow-matching sampler against hand-computable graphs (the `linear` bundle of
+//! make_bundle.py: v = a·z + b·s + context), and load-time refusals.
+
+#![allow(clippy::needless_range_loop)] // index loops mirror the formulas
+
+mod common;
+
+use common::*;
+use corridor::msg::{layout, ActionChunk};
+use corridor_model::{InferError, OnnxOptions, OnnxPolicy, Policy};
+
+const N: usize = 10;
+const T: usize = 50;
+const D: usize = 10;
+const K: usize = 3;
+
+fn load(dir: &std::path::Path, seed: u64) -> OnnxPolicy {
+    match OnnxPolicy::load(dir, &OnnxOptions { seed, ..OnnxOptions::default() }) {
+        Ok(p) => p,
+        Err(e) => panic!("load {}: {e}", dir.display()),
+    }
+}
+
+/// Closed form of N Euler steps z ← z − Δ(a z + b s_i + c), s_i = 1 − iΔ, from z_0:
+/// z_N = r^N z_0 − Δ Σ_{i<N} r^{N−1−i} (b s_i + c), r = 1 − aΔ.
+fn euler_closed_form(z0: f64, a: f64, b: f64, c: f64) -> f64 {
+    let dt = 1.0 / N as f64;
+    let r = 1.0 - a * dt;
+    let mut acc = r.powi(N as i32) * z0;
+    for i in 0..N {
+        let s_i = 1.0 - i as f64 * dt;
+        acc -= dt * r.powi((N - 1 - i) as i32) * (b * s_i + c);
+    }
+    acc
+}
+
+fn check_chunk(chunk: &ActionChunk, expect: impl Fn(usize, usize) -> f64, anchors: &[[f64; 3]]) {
+    assert_eq!((chunk.t, chunk.d, chunk.k), (T as u32, D as u32, K as u32));
+    assert_eq!(chunk.step_period_ns, 50_000_000);
+    let mut worst = 0.0f64;
+    for tau in 0..T {
+        for c in 0..D {
+            let mut want = expect(tau, c) * ACTION_STD[c] + ACTION_MEAN[c];
+            if c == layout::GRIPPER {
+                want = want.clamp(-1.0, 1.0);
+            }
+            let got = chunk.actions[tau][c] as f64;
+            // f32 arithmetic through ONNX Runtime: relative 1e-5 of the column's scale.
+            let tol = 2e-5 * ACTION_STD[c].max(want.abs());
+            assert!((got - want).abs() <= tol, "actions[{tau}][{c}] = {got}, closed form {want}");
+            worst = worst.max((got - want).abs() / ACTION_STD[c]);
+        }
+        for c in D..corridor::D_MAX {
+            assert_eq!(chunk.actions[tau][c], 0.0, "column {c} beyond D stays zero");
+        }
+    }
+    for (k, a) in anchors.iter().enumerate() {
+        for c in 0..3 {
+            let got = chunk.anchors[k][c] as f64;
+            assert!((got - a[c]).abs() <= 1e-7 + 1e-5 * a[c].abs(), "anchors[{k}][{c}] = {got}, expected {}", a[c]);
+        }
+    }
+    assert!(worst.is_finite());
+}
+
+#[test]
+fn chunk_equals_closed_form_euler_with_the_sampled_noise() {
+    let (a, b) = (0.5, 0.25);
+    let dir = make_bundle("linear", &["--kind", "linear", "--a", "0.5", "--b", "0.25"]);
+    let mut policy = load(&dir, 42);
+    assert_eq!(policy.context_shape(), &[1, D]);
+    let obs = observation(7, 1);
+    let mut chunk = ActionChunk::zeroed();
+    policy.infer(&obs, &mut chunk).expect("infer");
+    let noise: Vec<f64> = policy.last_noise().iter().map(|&x| x as f64).collect();
+    assert_eq!(noise.len(), T * D);
+    // The noise really is N(0, 1)-like (so the comparison below is not against zeros).
+    let mean = noise.iter().sum::<f64>() / noise.len() as f64;
+    let var = noise.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / noise.len() as f64;
+    assert!(mean.abs() < 0.15 && (var - 1.0).abs() < 0.2, "noise mean {mean}, var {var}");
+    let (ctx, anchors) = linear_encoder(&obs, D, K);
+    check_chunk(&chunk, |tau, c| euler_closed_form(noise[tau * D + c], a, b, ctx[c]), &anchors);
+    // And the noise matters: r^N = 0.95^10 ≈ 0.6, so a chunk from another seed differs.
+    let mut other = load(&dir, 43);
+    let mut chunk2 = ActionChunk::zeroed();
+    other.infer(&obs, &mut chunk2).expect("infer");
+    assert_ne!(chunk.actions, chunk2.actions);
+}
+
+#[test]
+fn chunk_equals_closed_form_euler_independent_of_noise() {
+    // a = N makes r = 1 − aΔ = 0: the result no longer depends on z_0 and is, per element,
+    // z_N = −Δ (b s_{N−1} + c) with s_{N−1} = Δ — computable by hand, no access to the noise.
+    let (a, b) = (N as f64, 3.0);
+    let dir = make_bundle("linear-a10", &["--kind", "linear", "--a", "10", "--b", "3"]);
+    let mut policy = load(&dir, 1);
+    for (i, task) in [0u32, 1, 2].into_iter().enumerate() {
+        let mut obs = observation(100 + i as u64, task);
+        obs.ee_pos[0] += 0.05 * i as f64;
+        let mut chunk = ActionChunk::zeroed();
+        policy.infer(&obs, &mut chunk).expect("infer");
+        let (ctx, anchors) = linear_encoder(&obs, D, K);
+        let dt = 1.0 / N as f64;
+        check_chunk(&chunk, |_tau, c| -dt * (b * dt + ctx[c]), &anchors);
+        assert!((euler_closed_form(123.0, a, b, ctx[0]) + dt * (b * dt + ctx[0])).abs() < 1e-12, "r = 0 removes z_0");
+    }
+}
+
+#[test]
+fn same_seed_same_chunks() {
+    let dir = make_bundle("linear-seed", &["--kind", "linear"]);
+    let (mut p1, mut p2) = (load(&dir, 9), load(&dir, 9));
+    for seq in 1..4 {
+        let obs = observation(seq, 2);
+        let (mut c1, mut c2) = (ActionChunk::zeroed(), ActionChunk::zeroed());
+        p1.infer(&obs, &mut c1).expect("infer");
+        p2.infer(&obs, &mut c2).expect("infer");
+        assert_eq!(c1, c2, "chunk {seq}");
+    }
+}
+
+#[test]
+fn nan_model_output_is_an_error_not_a_chunk() {
+    let dir = make_bundle("nan", &["--kind", "nan"]);
+    let mut policy = load(&dir, 0);
+    let mut chunk = ActionChunk::zeroed();
+    let r = policy.infer(&observation(1, 0), &mut chunk);
+    assert!(matches!(r, Err(InferError::NonFiniteOutput { tensor: "v" })), "{r:?}");
+}
+
+#[test]
+fn nan_observation_is_refused() {
+    let dir = make_bundle("nanobs", &["--kind", "linear"]);
+    let mut policy = load(&dir, 0);
+    let mut obs = observation(1, 0);
+    obs.object[1] = f64::NAN;
+    let mut chunk = ActionChunk::zeroed();
+    assert!(matches!(policy.infer(&obs, &mut chunk), Err(InferError::Observation(_))));
+    obs.object[1] = 0.0;
+    obs.n_joints = 5;
+    assert!(matches!(policy.infer(&obs, &mut chunk), Err(InferError::Observation(_))), "bundle needs 7 joints");
+}
+
+/// Load must fail, and the message must name `needle`.
+fn refused(dir: &std::path::Path, needle: &str) -> String {
+    match OnnxPolicy::load(dir, &OnnxOptions::default()) {
+        Ok(_) => panic!("{} loaded but should have been refused (expected a message naming `{needle}`)", dir.display()),
+        Err(e) => {
+            let msg = e.to_string();
+            assert!(msg.contains(needle), "message does not name `{needle}`: {msg}");
+            assert!(!msg.contains('\n'), "one line: {msg}");
+            msg
+        }
+    }
+}
+
+#[test]
+fn shape_dtype_and_manifest_mismatches_are_refused_with_the_offending_name() {
+    // Graphs built for D = 12, manifest says D = 10: the expert's `z` disagrees.
+    let dir = make_bundle("graph-d12", &["--kind", "linear", "--graph-d", "12"]);
+    let msg = refused(&dir, "`z`");
+    assert!(msg.contains("expert.onnx") && msg.contains("12"), "{msg}");
+
+    // Wrong dtype of `z`.
+    let dir = make_bundle("z-double", &["--kind", "linear", "--z-dtype", "double"]);
+    let msg = refused(&dir, "`z`");
+    assert!(msg.contains("dtype"), "{msg}");
+
+    // The manifest's state fields (consistent with its own statistics) make S = 14, the
+    // encoder's `state` input is [1, 17].
+    let dir = make_bundle("fields", &["--kind", "linear", "--manifest-fields", "q,gripper,ee_pos,object"]);
+    let msg = refused(&dir, "`state`");
+    assert!(msg.contains("encoder.onnx") && msg.contains("17"), "{msg}");
+
+    // Manifest edits on a good bundle.
+    let good = make_bundle("good", &["--kind", "linear"]);
+    assert!(OnnxPolicy::load(&good, &OnnxOptions::default()).is_ok(), "the unedited bundle loads");
+    let cases: &[(&str, &str, &str)] = &[
+        ("t = 50", "t = 40", "`z`"),
+        ("k = 3", "k = 4", "`anchors`"),
+        (r#"v = "v""#, r#"v = "velocity""#, "`velocity`"),
+        ("[action]\nmean = [0.001, ", "[action]\nmean = [", "action.mean"),
+        ("std = [1.0, 1.5, 2.0,", "std = [0.0, 1.5, 2.0,", "state.std"),
+        (r#""object""#, r#""objekt""#, "state.fields[3]"),
+        ("steps = 10", "steps = 0", "flow.steps"),
+        ("step_period_ms = 50.0", "step_period_ms = 50.0\ncolour = 3", "colour"),
+    ];
+    for (from, to, needle) in cases {
+        let dir = scratch("edited");
+        for f in ["encoder.onnx", "expert.onnx", "manifest.toml"] {
+            std::fs::copy(good.join(f), dir.join(f)).expect("copy bundle");
+        }
+        edit_manifest(&dir, from, to);
+        refused(&dir, needle);
+    }
+}
+
+#[test]
+fn missing_and_corrupt_files_are_refused_with_the_file_name() {
+    let good = make_bundle("files", &["--kind", "linear"]);
+    let copy = |tag: &str| {
+        let dir = scratch(tag);
+        for f in ["encoder.onnx", "expert.onnx", "manifest.toml"] {
+            std::fs::copy(good.join(f), dir.join(f)).expect("copy bundle");
+        }
+        dir
+    };
+    let dir = copy("no-expert");
+    std::fs::remove_file(dir.join("expert.onnx")).expect("rm");
+    refused(&dir, "expert.onnx");
+
+    let dir = copy("no-manifest");
+    std::fs::remove_file(dir.join("manifest.toml")).expect("rm");
+    refused(&dir, "manifest.toml");
+
+    let dir = copy("corrupt-encoder");
+    std::fs::write(dir.join("encoder.onnx"), b"this is not a protobuf \x00\xff\x13").expect("write");
+    refused(&dir, "encoder.onnx");
+
+    let dir = copy("truncated-expert");
+    let bytes = std::fs::read(good.join("expert.onnx")).expect("read");
+    std::fs::write(dir.join("expert.onnx"), &bytes[..bytes.len() / 2]).expect("write");
+    refused(&dir, "expert.onnx");
+
+    let dir = copy("bad-toml");
+    std::fs::write(dir.join("manifest.toml"), "format = \"corridor-policy-bundle/v1\"\n[chunk\n").expect("write");
+    refused(&dir, "manifest.toml");
+
+    refused(&good.join("does-not-exist"), "does-not-exist");
+}
