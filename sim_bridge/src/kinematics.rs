@@ -20,7 +20,7 @@ pub type Jacobian = SMatrix<f64, 6, ARM_DOF>;
 /// Forward kinematics of the arm's end effector.
 ///
 /// Hot-path contract: both methods allocate nothing.
-pub trait Kinematics {
+pub trait Kinematics: core::fmt::Debug {
     /// EE pose at joint positions `q` (other joints of the model at their reference values).
     fn ee_pose(&mut self, q: &[f64; ARM_DOF]) -> Pose;
     /// EE pose and Jacobian at `q`.
@@ -156,7 +156,7 @@ fn dh(a: f64, d: f64, alpha: f64, theta: f64) -> Matrix4<f64> {
 }
 
 impl PandaDh {
-    fn chain(&self, q: &[f64; ARM_DOF], mut jac: Option<&mut Jacobian>) -> Pose {
+    fn chain(&self, q: &[f64; ARM_DOF], jac: Option<&mut Jacobian>) -> Pose {
         let mut m = self.base;
         let mut axes = [Vector3::zeros(); ARM_DOF];
         let mut origins = [Vector3::zeros(); ARM_DOF];
@@ -169,7 +169,7 @@ impl PandaDh {
         m *= dh(0.0, 0.107, 0.0, -core::f64::consts::FRAC_PI_4);
         m *= dh(0.0, self.tcp_offset, 0.0, 0.0);
         let p = Vector3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]);
-        if let Some(j) = jac.as_deref_mut() {
+        if let Some(j) = jac {
             for i in 0..ARM_DOF {
                 let lin = axes[i].cross(&(p - origins[i]));
                 for r in 0..3 {

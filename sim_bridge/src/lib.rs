@@ -18,6 +18,8 @@
 //! per-tick methods allocate nothing (checked by `tests/no_alloc.rs` with a counting global
 //! allocator and MuJoCo's `mju_user_malloc` hook).
 #![warn(missing_docs)]
+// Index loops over the parallel per-joint arrays read better than zipped iterators.
+#![allow(clippy::needless_range_loop)]
 
 pub mod action;
 pub mod control;

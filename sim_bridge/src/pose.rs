@@ -92,3 +92,21 @@ pub fn wrap_angle(a: f64) -> f64 {
     }
     r
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_exp_round_trip() {
+        for v in [Vector3::new(0.3, -0.2, 0.1), Vector3::new(0.0, 0.0, 3.0), Vector3::new(1e-9, 0.0, 0.0), Vector3::zeros()] {
+            let back = rot_log(&rot_exp(&v));
+            assert!((back - v).norm() < 1e-9, "{v} -> {back}");
+        }
+        let a = rot_exp(&Vector3::new(0.1, 0.2, -0.3));
+        let b = rot_exp(&Vector3::new(-0.4, 0.1, 0.2));
+        let e = rot_error(&b, &a);
+        assert!(rot_error(&(rot_exp(&e) * a), &b).norm() < 1e-12);
+        assert!((wrap_angle(3.0 * core::f64::consts::PI) - core::f64::consts::PI).abs() < 1e-12);
+    }
+}

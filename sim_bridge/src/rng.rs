@@ -42,3 +42,24 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Rng;
+
+    #[test]
+    fn deterministic_and_in_range() {
+        let mut a = Rng::new(5, 1);
+        let mut b = Rng::new(5, 1);
+        let mut c = Rng::new(5, 2);
+        let (xa, xb, xc): (Vec<u64>, Vec<u64>, Vec<u64>) =
+            ((0..8).map(|_| a.next_u64()).collect(), (0..8).map(|_| b.next_u64()).collect(), (0..8).map(|_| c.next_u64()).collect());
+        assert_eq!(xa, xb);
+        assert_ne!(xa, xc);
+        let mut r = Rng::new(1, 0);
+        let n = 20_000;
+        let mean: f64 = (0..n).map(|_| r.normal()).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.03);
+        assert!((0..1000).all(|_| (0.0..1.0).contains(&r.unit())));
+    }
+}

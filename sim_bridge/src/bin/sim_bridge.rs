@@ -1,1 +1,208 @@
-fn main() {}
+//! `sim-bridge`: record expert demonstrations, evaluate the experts, inspect the model.
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_bridge::dataset::DatasetWriter;
+use sim_bridge::episode::{episode_seed, EpisodeConfig, Frame, Runner};
+use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, SimError, Task};
+
+#[derive(Parser, Debug)]
+#[command(name = "sim-bridge", about = "Headless MuJoCo arm: expert demonstrations and task checks")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct Common {
+    /// Episodes per task.
+    #[arg(short = 'n', long, default_value_t = 100)]
+    episodes: u64,
+    /// Tasks (comma separated): reach, push, pick_place.
+    #[arg(long, value_delimiter = ',', default_value = "reach,push,pick_place")]
+    tasks: Vec<String>,
+    /// Base seed; episode seeds derive from it, the task and the episode number.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Std of the expert's translation noise per action axis [m].
+    #[arg(long, default_value_t = 0.001)]
+    noise_pos: f64,
+    /// Std of the expert's rotation noise per action axis [rad].
+    #[arg(long, default_value_t = 0.005)]
+    noise_rot: f64,
+    /// Use the kinematic mock plant instead of MuJoCo.
+    #[arg(long)]
+    mock: bool,
+    /// Load this MJCF instead of the bundled scene.
+    #[arg(long)]
+    mjcf: Option<PathBuf>,
+    /// TOML arm configuration (joint/actuator/site names) for --mjcf.
+    #[arg(long)]
+    arm_config: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run N expert episodes per task and write <out>/data.parquet + <out>/meta.json.
+    Record {
+        #[command(flatten)]
+        common: Common,
+        /// Output directory.
+        #[arg(short, long, default_value = "data/demos")]
+        out: PathBuf,
+    },
+    /// Run N expert episodes per task and print the success rate per task.
+    Eval {
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Print the bundled model's summary.
+    Info,
+}
+
+fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
+    names
+        .iter()
+        .map(|n| Task::from_name(n.trim()).ok_or_else(|| SimError::Config(format!("unknown task {n:?} (reach, push, pick_place)"))))
+        .collect()
+}
+
+type EpisodeFn = Box<dyn FnMut(Task, u64, Option<&mut Vec<Frame>>) -> Result<sim_bridge::episode::EpisodeSummary, SimError>>;
+
+fn plant_from(c: &Common) -> Result<EpisodeFn, SimError> {
+    let cfg = EpisodeConfig {
+        expert: sim_bridge::ExpertConfig { noise_pos: c.noise_pos, noise_rot: c.noise_rot, ..Default::default() },
+        ..Default::default()
+    };
+    if c.mock {
+        let mut r = Runner::new(KinematicPlant::default(), cfg);
+        return Ok(Box::new(move |t, s, f| r.run(t, s, f)));
+    }
+    let plant = match &c.mjcf {
+        Some(p) => {
+            let arm = match &c.arm_config {
+                Some(cp) => ArmConfig::from_toml_str(&std::fs::read_to_string(cp)?)?,
+                None => ArmConfig::default(),
+            };
+            MujocoPlant::from_path(p, arm)?
+        }
+        None => MujocoPlant::bundled()?,
+    };
+    let mut r = Runner::new(plant, cfg);
+    Ok(Box::new(move |t, s, f| r.run(t, s, f)))
+}
+
+struct Tally {
+    task: Task,
+    episodes: u64,
+    successes: u64,
+    frames: usize,
+}
+
+fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
+    let tasks = parse_tasks(&common.tasks)?;
+    let mut run_episode = plant_from(common)?;
+    let mut writer = match out {
+        Some(dir) => Some(DatasetWriter::create(dir)?),
+        None => None,
+    };
+    let total = common.episodes * tasks.len() as u64;
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes ({eta} left) {msg}")
+            .map_err(|e| SimError::Config(e.to_string()))?,
+    );
+    let start = Instant::now();
+    let mut tallies: Vec<Tally> = Vec::new();
+    let mut frames: Vec<Frame> = Vec::with_capacity(400);
+    let mut episode_index = 0usize;
+    for &task in &tasks {
+        let mut t = Tally { task, episodes: 0, successes: 0, frames: 0 };
+        for i in 0..common.episodes {
+            let seed = episode_seed(common.seed, task, i);
+            frames.clear();
+            let summary = run_episode(task, seed, Some(&mut frames))?;
+            t.episodes += 1;
+            t.successes += u64::from(summary.success);
+            t.frames += frames.len();
+            if let Some(w) = writer.as_mut() {
+                w.add_episode(episode_index, &summary, &frames)?;
+            }
+            episode_index += 1;
+            bar.set_message(format!("{task}: {}/{} ok", t.successes, t.episodes));
+            bar.inc(1);
+        }
+        tallies.push(t);
+    }
+    bar.finish_and_clear();
+    let wall = start.elapsed().as_secs_f64();
+    let per_task: Vec<String> = tallies
+        .iter()
+        .map(|t| format!("{} {}/{} ({:.1}%)", t.task, t.successes, t.episodes, 100.0 * t.successes as f64 / t.episodes.max(1) as f64))
+        .collect();
+    let eps: u64 = tallies.iter().map(|t| t.episodes).sum();
+    let ok: u64 = tallies.iter().map(|t| t.successes).sum();
+    let nframes: usize = tallies.iter().map(|t| t.frames).sum();
+    if let (Some(w), Some(dir)) = (writer, out) {
+        let path = w.finish()?;
+        let meta = serde_json::json!({
+            "format": "sim_bridge demonstrations v1 (LeRobot-style columns)",
+            "data": "data.parquet",
+            "fps": sim_bridge::CHUNK_STEP_HZ,
+            "plant": if common.mock { "kinematic mock" } else { "MuJoCo 3.17.0, bundled Panda-like scene" },
+            "action": "[dx, dy, dz] world-frame EE displacement [m], [rx, ry, rz] world-frame axis-angle increment [rad], gripper in [-1 open, +1 closed]; deltas relative to the measured EE pose at the frame",
+            "observation.state": "EE pos (3), EE axis-angle (3), finger positions (2)",
+            "observation.environment_state": "cube pos (3), cube quat wxyz (4), goal (3): reach target / push goal / bin centre",
+            "base_seed": common.seed,
+            "noise_pos": common.noise_pos,
+            "noise_rot": common.noise_rot,
+            "episodes": eps,
+            "frames": nframes,
+            "success_rate": ok as f64 / eps.max(1) as f64,
+            "tasks": tallies.iter().map(|t| serde_json::json!({
+                "task_index": t.task.id(), "name": t.task.name(), "task": t.task.instruction(),
+                "episodes": t.episodes, "successes": t.successes, "frames": t.frames,
+            })).collect::<Vec<_>>(),
+        });
+        let text = serde_json::to_string_pretty(&meta).map_err(|e| SimError::Dataset(e.to_string()))?;
+        std::fs::write(dir.join("meta.json"), text)?;
+        println!("wrote {}", path.display());
+    }
+    println!(
+        "episodes {eps}, success {ok}/{eps} ({:.1}%) [{}], frames {nframes}, wall {wall:.1} s",
+        100.0 * ok as f64 / eps.max(1) as f64,
+        per_task.join(", ")
+    );
+    Ok(())
+}
+
+fn info() -> Result<(), SimError> {
+    let p = MujocoPlant::bundled()?;
+    let m = p.model().ffi();
+    println!("bundled model: nq {} nv {} nu {} nbody {} ngeom {} timestep {} s", m.nq, m.nv, m.nu, m.nbody, m.ngeom, p.timestep());
+    let mut s = sim_bridge::PlantState::default();
+    p.read(&mut s);
+    println!("home q {:?}", s.q);
+    println!("home EE pos {:?}", s.ee.pos.as_slice());
+    println!("limits {:?}", p.limits());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match &cli.cmd {
+        Cmd::Record { common, out } => run(common, Some(out)),
+        Cmd::Eval { common } => run(common, None),
+        Cmd::Info => info(),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,199 @@
+//! Demonstration datasets: one parquet file with LeRobot-style columns plus a `meta.json`.
+//!
+//! Read in Python with one line: `pyarrow.parquet.read_table("<dir>/data.parquet")`
+//! (or `pandas.read_parquet`). Columns (one row per chunk step, 20 Hz):
+//!
+//! | column | type | meaning |
+//! |---|---|---|
+//! | `observation.state` | f32 × 8 | EE position (3), EE axis-angle (3), finger positions (2) — LIBERO layout |
+//! | `observation.joint_pos` | f32 × 7 | arm joint positions [rad] |
+//! | `observation.joint_vel` | f32 × 7 | arm joint velocities [rad/s] |
+//! | `observation.environment_state` | f32 × 10 | cube position (3), cube quaternion wxyz (4), goal (3) |
+//! | `observation.ee_pos` | f32 × 3 | realized EE position p_t [m] |
+//! | `observation.ee_delta_pos` | f32 × 3 | p_t − p_{t−1} (0 at t = 0) [m] |
+//! | `action` | f32 × 7 | dpos (3) [m], drot axis-angle (3) [rad], gripper [-1 open, +1 closed] |
+//! | `action.realized_delta_pos` | f32 × 3 | p_{t+1} − p_t: the displacement this action produced [m] |
+//! | `task_index` | i64 | 0 reach, 1 push, 2 pick_place |
+//! | `task` | string | language instruction |
+//! | `episode_index`, `frame_index`, `index` | i64 | episode, frame in episode, global row |
+//! | `timestamp` | f32 | frame_index / 20 [s] |
+//! | `next.done` | bool | last frame of its episode |
+//! | `episode_success` | bool | the episode's success flag, on every frame |
+//! | `seed` | u64 | the episode's seed |
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::builder::{BooleanBuilder, FixedSizeListBuilder, Float32Builder, Int64Builder, StringBuilder, UInt64Builder};
+use arrow_array::{ArrayRef, RecordBatch};
+use arrow_schema::{DataType, Field, Schema, SchemaRef};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::Compression;
+use parquet::file::properties::WriterProperties;
+
+use crate::episode::{EpisodeSummary, Frame};
+use crate::error::SimError;
+
+/// Fixed-size float column widths, in schema order.
+const VEC_COLUMNS: [(&str, i32); 8] = [
+    ("observation.state", 8),
+    ("observation.joint_pos", 7),
+    ("observation.joint_vel", 7),
+    ("observation.environment_state", 10),
+    ("observation.ee_pos", 3),
+    ("observation.ee_delta_pos", 3),
+    ("action", 7),
+    ("action.realized_delta_pos", 3),
+];
+
+fn item_field() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Float32, false))
+}
+
+/// The dataset's Arrow schema.
+pub fn schema() -> SchemaRef {
+    let mut fields: Vec<Field> = VEC_COLUMNS
+        .iter()
+        .map(|(name, n)| Field::new(*name, DataType::FixedSizeList(item_field(), *n), false))
+        .collect();
+    fields.push(Field::new("task_index", DataType::Int64, false));
+    fields.push(Field::new("task", DataType::Utf8, false));
+    fields.push(Field::new("episode_index", DataType::Int64, false));
+    fields.push(Field::new("frame_index", DataType::Int64, false));
+    fields.push(Field::new("index", DataType::Int64, false));
+    fields.push(Field::new("timestamp", DataType::Float32, false));
+    fields.push(Field::new("next.done", DataType::Boolean, false));
+    fields.push(Field::new("episode_success", DataType::Boolean, false));
+    fields.push(Field::new("seed", DataType::UInt64, false));
+    Arc::new(Schema::new(fields))
+}
+
+/// Streams episodes into `<dir>/data.parquet`.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    path: PathBuf,
+    writer: Option<ArrowWriter<File>>,
+    schema: SchemaRef,
+    vecs: Vec<FixedSizeListBuilder<Float32Builder>>,
+    task_index: Int64Builder,
+    task: StringBuilder,
+    episode_index: Int64Builder,
+    frame_index: Int64Builder,
+    index: Int64Builder,
+    timestamp: Float32Builder,
+    done: BooleanBuilder,
+    success: BooleanBuilder,
+    seed: UInt64Builder,
+    rows: usize,
+    pending: usize,
+}
+
+/// Rows buffered before a record batch is flushed.
+const BATCH_ROWS: usize = 8192;
+
+impl DatasetWriter {
+    /// Creates `dir` (if needed) and `dir/data.parquet`.
+    pub fn create(dir: &Path) -> Result<Self, SimError> {
+        std::fs::create_dir_all(dir)?;
+        let path = dir.join("data.parquet");
+        let file = File::create(&path)?;
+        let schema = schema();
+        let props = WriterProperties::builder().set_compression(Compression::SNAPPY).build();
+        let writer = ArrowWriter::try_new(file, Arc::clone(&schema), Some(props)).map_err(|e| SimError::Dataset(e.to_string()))?;
+        let vecs = VEC_COLUMNS
+            .iter()
+            .map(|(_, n)| FixedSizeListBuilder::new(Float32Builder::new(), *n).with_field(item_field()))
+            .collect();
+        Ok(Self {
+            path,
+            writer: Some(writer),
+            schema,
+            vecs,
+            task_index: Int64Builder::new(),
+            task: StringBuilder::new(),
+            episode_index: Int64Builder::new(),
+            frame_index: Int64Builder::new(),
+            index: Int64Builder::new(),
+            timestamp: Float32Builder::new(),
+            done: BooleanBuilder::new(),
+            success: BooleanBuilder::new(),
+            seed: UInt64Builder::new(),
+            rows: 0,
+            pending: 0,
+        })
+    }
+
+    /// Rows written so far.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Appends one episode's frames.
+    pub fn add_episode(&mut self, episode_index: usize, summary: &EpisodeSummary, frames: &[Frame]) -> Result<(), SimError> {
+        for (k, f) in frames.iter().enumerate() {
+            let s = &f.state;
+            let aa = s.ee.axis_angle();
+            let oq = s.object.quat_wxyz();
+            let cols: [&[f64]; 8] = [
+                &[s.ee.pos.x, s.ee.pos.y, s.ee.pos.z, aa.x, aa.y, aa.z, s.fingers[0], s.fingers[1]],
+                &s.q,
+                &s.qd,
+                &[s.object.pos.x, s.object.pos.y, s.object.pos.z, oq[0], oq[1], oq[2], oq[3], s.goal.x, s.goal.y, s.goal.z],
+                &[s.ee.pos.x, s.ee.pos.y, s.ee.pos.z],
+                &[f.ee_delta.x, f.ee_delta.y, f.ee_delta.z],
+                &f.action,
+                &[f.realized_delta.x, f.realized_delta.y, f.realized_delta.z],
+            ];
+            for (b, vals) in self.vecs.iter_mut().zip(cols) {
+                for v in vals {
+                    b.values().append_value(*v as f32);
+                }
+                b.append(true);
+            }
+            self.task_index.append_value(i64::from(summary.task.id()));
+            self.task.append_value(summary.task.instruction());
+            self.episode_index.append_value(episode_index as i64);
+            self.frame_index.append_value(f.frame_index as i64);
+            self.index.append_value(self.rows as i64);
+            self.timestamp.append_value(f.timestamp as f32);
+            self.done.append_value(k + 1 == frames.len());
+            self.success.append_value(summary.success);
+            self.seed.append_value(summary.seed);
+            self.rows += 1;
+            self.pending += 1;
+        }
+        if self.pending >= BATCH_ROWS {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), SimError> {
+        if self.pending == 0 {
+            return Ok(());
+        }
+        let mut cols: Vec<ArrayRef> = self.vecs.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef).collect();
+        cols.push(Arc::new(self.task_index.finish()));
+        cols.push(Arc::new(self.task.finish()));
+        cols.push(Arc::new(self.episode_index.finish()));
+        cols.push(Arc::new(self.frame_index.finish()));
+        cols.push(Arc::new(self.index.finish()));
+        cols.push(Arc::new(self.timestamp.finish()));
+        cols.push(Arc::new(self.done.finish()));
+        cols.push(Arc::new(self.success.finish()));
+        cols.push(Arc::new(self.seed.finish()));
+        let batch = RecordBatch::try_new(Arc::clone(&self.schema), cols).map_err(|e| SimError::Dataset(e.to_string()))?;
+        let w = self.writer.as_mut().ok_or_else(|| SimError::Dataset("writer already closed".into()))?;
+        w.write(&batch).map_err(|e| SimError::Dataset(e.to_string()))?;
+        self.pending = 0;
+        Ok(())
+    }
+
+    /// Flushes and closes the file; returns its path.
+    pub fn finish(mut self) -> Result<PathBuf, SimError> {
+        self.flush()?;
+        let w = self.writer.take().ok_or_else(|| SimError::Dataset("writer already closed".into()))?;
+        w.close().map_err(|e| SimError::Dataset(e.to_string()))?;
+        Ok(self.path)
+    }
+}

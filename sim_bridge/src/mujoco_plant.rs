@@ -1,0 +1,416 @@
+//! The MuJoCo plant: the bundled Panda-like scene or any MJCF arm given by path + [`ArmConfig`].
+use std::path::Path;
+use std::sync::Arc;
+
+use mujoco_rs::prelude::*;
+use nalgebra::Vector3;
+
+use crate::error::{CommandError, SimError};
+use crate::kinematics::{Kinematics, MjKinematics};
+use crate::limits::{ArmLimits, ARM_DOF, PANDA_HOME};
+use crate::plant::{check_gripper, check_joint_targets, check_scene, Plant, PlantState, Scene};
+use crate::pose::Pose;
+use crate::task::Task;
+
+/// The bundled MJCF (Panda-like arm, table, cube, bin, goal marker), embedded in the binary.
+pub const BUNDLED_MJCF: &str = include_str!("../assets/panda_scene.xml");
+
+/// Where a parked mocap body (bin or goal marker not used by the task) goes: off the table.
+const PARKED: [f64; 3] = [0.4, 1.5, 0.0];
+
+/// Names and parameters that tie a model to the [`Plant`] interface. Deserializable from TOML
+/// (every field optional, defaults = the bundled model).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ArmConfig {
+    /// The 7 arm joints (hinge or slide), base to tip.
+    pub joints: Vec<String>,
+    /// The 7 position actuators driving those joints, same order.
+    pub actuators: Vec<String>,
+    /// End-effector site.
+    pub ee_site: String,
+    /// Finger joints read into [`PlantState::fingers`] (0–2 names).
+    pub finger_joints: Vec<String>,
+    /// Gripper actuator (optional).
+    pub gripper_actuator: Option<String>,
+    /// Gripper actuator control for "open" (command −1).
+    pub gripper_open_ctrl: f64,
+    /// Gripper actuator control for "closed" (command +1).
+    pub gripper_closed_ctrl: f64,
+    /// Free joint of the task object (optional; push and pick_place need it).
+    pub object_joint: Option<String>,
+    /// Mocap body marking the goal (optional).
+    pub goal_body: Option<String>,
+    /// Mocap body of the bin (optional; pick_place needs it).
+    pub bin_body: Option<String>,
+    /// Home posture.
+    pub home: [f64; ARM_DOF],
+    /// Limits; position limits of limited joints are replaced by the model's `range`.
+    pub limits: ArmLimits,
+    /// Velocity feed-forward for position servos with damping (`kv`): the velocity implied by
+    /// successive joint targets, `q̇_d = Δq_cmd/dt`, is added as `ctrl = q_d + (kv/kp)·q̇_d`, so
+    /// the actuator force is `kp(q_d − q) + kv(q̇_d − q̇)` — a joint impedance controller like the
+    /// real Panda's — instead of `kp(q_d − q) − kv·q̇`, which lags a moving target by
+    /// `(kv/kp)·q̇` (0.1 s on the bundled gains).
+    pub velocity_feedforward: bool,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        let s = |v: &str| v.to_string();
+        Self {
+            joints: (1..=7).map(|i| format!("joint{i}")).collect(),
+            actuators: (1..=7).map(|i| format!("act{i}")).collect(),
+            ee_site: s("ee_site"),
+            finger_joints: vec![s("finger_joint1"), s("finger_joint2")],
+            gripper_actuator: Some(s("gripper")),
+            gripper_open_ctrl: 0.04,
+            gripper_closed_ctrl: 0.0,
+            object_joint: Some(s("cube_joint")),
+            goal_body: Some(s("goal")),
+            bin_body: Some(s("bin")),
+            home: PANDA_HOME,
+            limits: ArmLimits::panda(),
+            velocity_feedforward: true,
+        }
+    }
+}
+
+impl ArmConfig {
+    /// Parses a TOML configuration.
+    pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
+        toml::from_str(text).map_err(|e| SimError::Config(e.to_string()))
+    }
+}
+
+/// Resolved model indices.
+#[derive(Debug, Clone, Copy)]
+struct Index {
+    qpos: [usize; ARM_DOF],
+    dof: [usize; ARM_DOF],
+    act: [usize; ARM_DOF],
+    site: usize,
+    fingers: [Option<usize>; 2],
+    gripper_act: Option<usize>,
+    object_qpos: Option<usize>,
+    object_dof: Option<usize>,
+    goal_mocap: Option<usize>,
+    bin_mocap: Option<usize>,
+}
+
+/// A MuJoCo-simulated arm. Steps with `mj_step2` + `mj_step1`, so after every
+/// [`Plant::step`] the kinematic quantities [`Plant::read`] reports belong to the new state.
+#[derive(Debug)]
+pub struct MujocoPlant {
+    model: Arc<MjModel>,
+    data: MjData<Arc<MjModel>>,
+    cfg: ArmConfig,
+    idx: Index,
+    limits: ArmLimits,
+    q_cmd: [f64; ARM_DOF],
+    /// kv/kp per arm actuator when feed-forward is on, else 0.
+    ff_tau: [f64; ARM_DOF],
+    gripper_cmd: f64,
+    scene: Scene,
+}
+
+fn check_name(name: &str) -> Result<(), SimError> {
+    if name.contains('\0') {
+        return Err(SimError::Config(format!("name {name:?} contains a NUL character")));
+    }
+    Ok(())
+}
+
+fn lookup(model: &MjModel, kind: MjtObjBase, kind_name: &'static str, name: &str) -> Result<usize, SimError> {
+    check_name(name)?;
+    model.name_to_id(kind, name).ok_or_else(|| SimError::MissingElement { kind: kind_name, name: name.to_string() })
+}
+
+impl MujocoPlant {
+    /// The bundled Panda-like scene with the default [`ArmConfig`].
+    pub fn bundled() -> Result<Self, SimError> {
+        let model = MjModel::from_xml_string(BUNDLED_MJCF)
+            .map_err(|e| SimError::ModelLoad { origin: "bundled".into(), message: e.to_string() })?;
+        Self::from_model(model, ArmConfig::default())
+    }
+
+    /// The bundled scene with a custom configuration.
+    pub fn bundled_with(cfg: ArmConfig) -> Result<Self, SimError> {
+        Self::from_xml_str(BUNDLED_MJCF, cfg)
+    }
+
+    /// Loads an MJCF file. Fails with [`SimError::ModelNotFound`] when `path` does not exist,
+    /// [`SimError::ModelLoad`] when MuJoCo rejects it, [`SimError::MissingElement`] when a name in
+    /// `cfg` is not in the model.
+    pub fn from_path(path: impl AsRef<Path>, cfg: ArmConfig) -> Result<Self, SimError> {
+        let path = path.as_ref();
+        if !path.is_file() {
+            return Err(SimError::ModelNotFound(path.to_path_buf()));
+        }
+        let model = MjModel::from_xml(path)
+            .map_err(|e| SimError::ModelLoad { origin: path.display().to_string(), message: e.to_string() })?;
+        Self::from_model(model, cfg)
+    }
+
+    /// Loads an MJCF document from a string.
+    pub fn from_xml_str(xml: &str, cfg: ArmConfig) -> Result<Self, SimError> {
+        let model = MjModel::from_xml_string(xml)
+            .map_err(|e| SimError::ModelLoad { origin: "string".into(), message: e.to_string() })?;
+        Self::from_model(model, cfg)
+    }
+
+    /// Wraps a compiled model.
+    pub fn from_model(model: MjModel, cfg: ArmConfig) -> Result<Self, SimError> {
+        if cfg.joints.len() != ARM_DOF || cfg.actuators.len() != ARM_DOF {
+            return Err(SimError::Config(format!(
+                "need {ARM_DOF} joints and {ARM_DOF} actuators, got {} and {}",
+                cfg.joints.len(),
+                cfg.actuators.len()
+            )));
+        }
+        if cfg.finger_joints.len() > 2 {
+            return Err(SimError::Config("at most 2 finger joints".into()));
+        }
+        let mut limits = cfg.limits;
+        let mut idx = Index {
+            qpos: [0; ARM_DOF],
+            dof: [0; ARM_DOF],
+            act: [0; ARM_DOF],
+            site: 0,
+            fingers: [None; 2],
+            gripper_act: None,
+            object_qpos: None,
+            object_dof: None,
+            goal_mocap: None,
+            bin_mocap: None,
+        };
+        let mut ff_tau = [0.0; ARM_DOF];
+        for i in 0..ARM_DOF {
+            let j = lookup(&model, MjtObjBase::mjOBJ_JOINT, "joint", &cfg.joints[i])?;
+            let jt = model.jnt_type()[j];
+            if jt != MjtJoint::mjJNT_HINGE && jt != MjtJoint::mjJNT_SLIDE {
+                return Err(SimError::Config(format!("joint {:?} is not a hinge or slide joint", cfg.joints[i])));
+            }
+            idx.qpos[i] = model.jnt_qposadr()[j] as usize;
+            idx.dof[i] = model.jnt_dofadr()[j] as usize;
+            if model.jnt_limited()[j] {
+                let r = model.jnt_range()[j];
+                limits.q_min[i] = r[0];
+                limits.q_max[i] = r[1];
+            }
+            let a = lookup(&model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", &cfg.actuators[i])?;
+            if model.actuator_trnid()[a][0] as usize != j {
+                return Err(SimError::Config(format!(
+                    "actuator {:?} does not drive joint {:?}",
+                    cfg.actuators[i], cfg.joints[i]
+                )));
+            }
+            idx.act[i] = a;
+            let kp = model.actuator_gainprm()[a][0];
+            let kv = -model.actuator_biasprm()[a][2];
+            if cfg.velocity_feedforward && kp > 0.0 && kv > 0.0 {
+                ff_tau[i] = kv / kp;
+            }
+        }
+        idx.site = lookup(&model, MjtObjBase::mjOBJ_SITE, "site", &cfg.ee_site)?;
+        for (k, name) in cfg.finger_joints.iter().enumerate() {
+            let j = lookup(&model, MjtObjBase::mjOBJ_JOINT, "joint", name)?;
+            idx.fingers[k] = Some(model.jnt_qposadr()[j] as usize);
+        }
+        if let Some(name) = &cfg.gripper_actuator {
+            idx.gripper_act = Some(lookup(&model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", name)?);
+        }
+        if let Some(name) = &cfg.object_joint {
+            let j = lookup(&model, MjtObjBase::mjOBJ_JOINT, "joint", name)?;
+            if model.jnt_type()[j] != MjtJoint::mjJNT_FREE {
+                return Err(SimError::Config(format!("object joint {name:?} is not a free joint")));
+            }
+            idx.object_qpos = Some(model.jnt_qposadr()[j] as usize);
+            idx.object_dof = Some(model.jnt_dofadr()[j] as usize);
+        }
+        let mocap = |name: &Option<String>| -> Result<Option<usize>, SimError> {
+            let Some(name) = name else { return Ok(None) };
+            let b = lookup(&model, MjtObjBase::mjOBJ_BODY, "body", name)?;
+            let m = model.body_mocapid()[b];
+            if m < 0 {
+                return Err(SimError::Config(format!("body {name:?} is not a mocap body")));
+            }
+            Ok(Some(m as usize))
+        };
+        idx.goal_mocap = mocap(&cfg.goal_body)?;
+        idx.bin_mocap = mocap(&cfg.bin_body)?;
+        if !limits.contains(&cfg.home, 0.0) {
+            return Err(SimError::Config("home posture is outside the joint limits".into()));
+        }
+        let model = Arc::new(model);
+        let data = MjData::new(Arc::clone(&model));
+        let home = cfg.home;
+        let scene = Scene {
+            task: Task::Reach,
+            seed: 0,
+            q0: home,
+            object: Pose { pos: Vector3::new(0.5, 0.0, crate::task::CUBE_HALF), rot: nalgebra::UnitQuaternion::identity() },
+            goal: Vector3::new(0.5, 0.0, 0.3),
+        };
+        let mut plant = Self { model, data, cfg, idx, limits, q_cmd: home, ff_tau, gripper_cmd: -1.0, scene };
+        plant.reset_to(&scene)?;
+        Ok(plant)
+    }
+
+    /// The compiled model.
+    pub fn model(&self) -> &MjModel {
+        &self.model
+    }
+
+    /// The simulation data (read-only).
+    pub fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ArmConfig {
+        &self.cfg
+    }
+
+    /// The scene of the last reset.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// MuJoCo-backed kinematics (concrete type).
+    pub fn mj_kinematics(&self) -> MjKinematics {
+        MjKinematics::new(Arc::clone(&self.model), self.idx.qpos, self.idx.dof, self.idx.site)
+    }
+
+    fn gripper_ctrl(&self, cmd: f64) -> f64 {
+        let s = 0.5 * (cmd + 1.0);
+        self.cfg.gripper_open_ctrl + s * (self.cfg.gripper_closed_ctrl - self.cfg.gripper_open_ctrl)
+    }
+}
+
+impl Plant for MujocoPlant {
+    fn timestep(&self) -> f64 {
+        self.model.opt().timestep
+    }
+
+    fn limits(&self) -> &ArmLimits {
+        &self.limits
+    }
+
+    fn home(&self) -> [f64; ARM_DOF] {
+        self.cfg.home
+    }
+
+    fn read(&self, out: &mut PlantState) {
+        let d = &self.data;
+        let qpos = d.qpos();
+        let qvel = d.qvel();
+        out.time = d.time();
+        for i in 0..ARM_DOF {
+            out.q[i] = qpos[self.idx.qpos[i]];
+            out.qd[i] = qvel[self.idx.dof[i]];
+        }
+        out.q_cmd = self.q_cmd;
+        for k in 0..2 {
+            out.fingers[k] = self.idx.fingers[k].map_or(0.0, |a| qpos[a]);
+        }
+        out.gripper_cmd = self.gripper_cmd;
+        out.ee = Pose::from_pos_mat(&d.site_xpos()[self.idx.site], &d.site_xmat()[self.idx.site]);
+        out.object = match self.idx.object_qpos {
+            Some(a) => Pose::from_pos_quat(&qpos[a..a + 3], &qpos[a + 3..a + 7]),
+            None => Pose::identity(),
+        };
+        out.task = self.scene.task;
+        out.goal = self.scene.goal;
+    }
+
+    fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
+        let q = check_joint_targets(q, &self.limits)?;
+        let dt = self.model.opt().timestep;
+        let ctrl = self.data.ctrl_mut();
+        for i in 0..ARM_DOF {
+            let qd_max = self.limits.qd_max[i];
+            let qd_ff = ((q[i] - self.q_cmd[i]) / dt).clamp(-qd_max, qd_max);
+            ctrl[self.idx.act[i]] = q[i] + self.ff_tau[i] * qd_ff;
+        }
+        self.q_cmd = q;
+        Ok(())
+    }
+
+    fn write_gripper(&mut self, cmd: f64) -> Result<(), CommandError> {
+        let cmd = check_gripper(cmd)?;
+        if let Some(a) = self.idx.gripper_act {
+            let c = self.gripper_ctrl(cmd);
+            self.data.ctrl_mut()[a] = c;
+        }
+        self.gripper_cmd = cmd;
+        Ok(())
+    }
+
+    fn step(&mut self) {
+        // Invariant: mj_step1 (or mj_forward) has run for the current state, so step2 integrates
+        // with the controls written since, and step1 then computes the new state's kinematics.
+        self.data.step2();
+        self.data.step1();
+        // The feed-forward belongs to the target written for this step; without a new target
+        // the next step holds position.
+        let ctrl = self.data.ctrl_mut();
+        for i in 0..ARM_DOF {
+            ctrl[self.idx.act[i]] = self.q_cmd[i];
+        }
+    }
+
+    fn reset_to(&mut self, scene: &Scene) -> Result<(), CommandError> {
+        check_scene(scene, &self.limits)?;
+        if scene.task != Task::Reach && self.idx.object_qpos.is_none() {
+            return Err(CommandError::MissingSceneElement("object joint"));
+        }
+        if scene.task == Task::PickPlace && self.idx.bin_mocap.is_none() {
+            return Err(CommandError::MissingSceneElement("bin body"));
+        }
+        self.data.reset();
+        {
+            let qpos = self.data.qpos_mut();
+            for i in 0..ARM_DOF {
+                qpos[self.idx.qpos[i]] = scene.q0[i];
+            }
+            for a in self.idx.fingers.iter().flatten() {
+                qpos[*a] = self.cfg.gripper_open_ctrl;
+            }
+            if let Some(a) = self.idx.object_qpos {
+                let p = scene.object.pos;
+                let r = scene.object.quat_wxyz();
+                qpos[a..a + 3].copy_from_slice(&[p.x, p.y, p.z]);
+                qpos[a + 3..a + 7].copy_from_slice(&r);
+            }
+        }
+        let g = [scene.goal.x, scene.goal.y, scene.goal.z];
+        let (goal_pos, bin_pos) = match scene.task {
+            Task::PickPlace => ([g[0], g[1], 0.02], g),
+            _ => (g, PARKED),
+        };
+        if let Some(m) = self.idx.goal_mocap {
+            self.data.mocap_pos_mut()[m] = goal_pos;
+        }
+        if let Some(m) = self.idx.bin_mocap {
+            self.data.mocap_pos_mut()[m] = bin_pos;
+        }
+        self.q_cmd = scene.q0;
+        self.gripper_cmd = -1.0;
+        let open = self.gripper_ctrl(-1.0);
+        let ctrl = self.data.ctrl_mut();
+        for i in 0..ARM_DOF {
+            ctrl[self.idx.act[i]] = scene.q0[i];
+        }
+        if let Some(a) = self.idx.gripper_act {
+            ctrl[a] = open;
+        }
+        self.data.forward();
+        self.scene = *scene;
+        Ok(())
+    }
+
+    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
+        Box::new(self.mj_kinematics())
+    }
+}

@@ -1,0 +1,143 @@
+//! The hot path allocates nothing: a counting global allocator (Rust heap) plus MuJoCo's
+//! `mju_user_malloc` hook (C heap) around many control ticks on both plants.
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use nalgebra::Vector3;
+use sim_bridge::{
+    action_to_ee_target, ActionLimits, CartesianTracker, Ik, KinematicPlant, Kinematics, MujocoPlant, Plant, PlantState, Pose, Task,
+    TrackerConfig,
+};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+}
+static RUST_ALLOCS: AtomicUsize = AtomicUsize::new(0);
+static C_ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+fn note() {
+    if ARMED.with(|a| a.get()) {
+        RUST_ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+// SAFETY: forwards every call unchanged to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+unsafe extern "C" fn mj_malloc(size: usize) -> *mut libc::c_void {
+    C_ALLOCS.fetch_add(1, Ordering::Relaxed);
+    let size = size.div_ceil(64).max(1) * 64;
+    // SAFETY: 64 is a power of two and size a multiple of it, as aligned_alloc requires.
+    unsafe { libc::aligned_alloc(64, size) }
+}
+
+unsafe extern "C" fn mj_free(ptr: *mut libc::c_void) {
+    // SAFETY: ptr came from aligned_alloc (ours or MuJoCo's default allocator, which on Linux is
+    // aligned_alloc as well), both released by free.
+    unsafe { libc::free(ptr) }
+}
+
+fn arm() {
+    RUST_ALLOCS.store(0, Ordering::Relaxed);
+    C_ALLOCS.store(0, Ordering::Relaxed);
+    ARMED.with(|a| a.set(true));
+}
+
+fn disarm() -> (usize, usize) {
+    ARMED.with(|a| a.set(false));
+    (RUST_ALLOCS.load(Ordering::Relaxed), C_ALLOCS.load(Ordering::Relaxed))
+}
+
+/// 10 chunk steps × 50 ticks of: action → EE target → tracker (IK) → write → step → read, plus
+/// a full IK solve and rejected commands.
+fn hot_loop<P: Plant, K: Kinematics>(plant: &mut P, tracker: &mut CartesianTracker<K>, ik: &mut Ik, kin: &mut dyn Kinematics) {
+    let mut s = PlantState::default();
+    let lim = ActionLimits::default();
+    let mut q = [0.0; 7];
+    for k in 0..10 {
+        plant.read(&mut s);
+        let a = [0.004, if k % 2 == 0 { 0.003 } else { -0.003 }, -0.002, 0.0, 0.0, 0.02, if k > 5 { 1.0 } else { -1.0 }];
+        let t = action_to_ee_target(&s.ee, &a, &lim).expect("finite action");
+        plant.write_gripper(t.gripper).expect("valid");
+        tracker.set_target(&t.pose);
+        for _ in 0..50 {
+            let qc = *tracker.tick();
+            plant.write_joint_targets(&qc).expect("valid");
+            plant.step();
+            plant.read(&mut s);
+        }
+        let target = Pose { pos: s.ee.pos + Vector3::new(0.02, -0.01, 0.0), rot: s.ee.rot };
+        let _ = ik.solve(kin, &target, &s.q, &mut q).expect("finite");
+        let mut bad = s.q;
+        bad[2] = f64::NAN;
+        assert!(plant.write_joint_targets(&bad).is_err());
+        assert!(plant.write_joint_targets(&bad[..3]).is_err());
+    }
+}
+
+#[test]
+fn hot_path_allocates_nothing() {
+    // SAFETY: set before any MuJoCo object exists and before other threads use MuJoCo (this is the
+    // only test in this binary); the hooks are a valid malloc/free pair.
+    unsafe {
+        mujoco_rs::mujoco_c::mju_user_malloc = Some(mj_malloc);
+        mujoco_rs::mujoco_c::mju_user_free = Some(mj_free);
+    }
+
+    // The counter sees allocations when armed.
+    arm();
+    let v = std::hint::black_box(vec![1u8; 16]);
+    drop(v);
+    assert_eq!(disarm(), (1, 0), "the counting allocator does not count");
+
+    // MuJoCo plant.
+    let mut plant = MujocoPlant::bundled().expect("bundled");
+    let scene = plant.reset(Task::PickPlace, 5).expect("valid");
+    let mut tracker = CartesianTracker::new(plant.mj_kinematics(), Ik::panda(), TrackerConfig::default(), plant.timestep(), &scene.q0);
+    let mut ik = Ik::panda();
+    let mut kin = plant.mj_kinematics();
+    assert!(C_ALLOCS.load(Ordering::Relaxed) > 0, "the MuJoCo allocation hook is not active");
+    hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin); // warm-up
+    arm();
+    hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin);
+    plant.reset_to(&scene).expect("valid");
+    let (rust, c) = disarm();
+    assert_eq!((rust, c), (0, 0), "MuJoCo hot path allocated: {rust} Rust, {c} MuJoCo allocations");
+
+    // Mock plant, boxed kinematics (the executor's default tracker type).
+    let mut mock = KinematicPlant::default();
+    let scene = mock.reset(Task::Push, 5).expect("valid");
+    let mut tracker = CartesianTracker::new(mock.make_kinematics(), Ik::panda(), TrackerConfig::default(), mock.timestep(), &scene.q0);
+    let mut kin = mock.make_kinematics();
+    hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
+    arm();
+    hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
+    let (rust, c) = disarm();
+    assert_eq!((rust, c), (0, 0), "mock hot path allocated: {rust} Rust, {c} MuJoCo allocations");
+}
