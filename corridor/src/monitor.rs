@@ -28,6 +28,10 @@ pub struct MonitorConfig {
     pub drift_min: f64,
     /// Drift tolerance = `drift_min + drift_frac · ‖planned cumulative displacement‖`.
     pub drift_frac: f64,
+    /// Also check the drift every this many executed steps (0: only at anchor steps). The
+    /// anchor steps of a nearly straight chunk bunch up at its start (the DP's ties break
+    /// early), so a periodic check keeps a blocked arm from going unnoticed until the end.
+    pub drift_every: u32,
     /// Consecutive outside increment checks (one per chunk step) that make a sustained
     /// violation (≥ 1).
     pub sustain_checks: u32,
@@ -45,12 +49,13 @@ impl Default for MonitorConfig {
     fn default() -> Self {
         Self {
             delta_ceiling: 0.02,
-            delta_min: 0.004,
+            delta_min: 0.01,
             alpha: 2.0,
-            drift_min: 0.01,
+            drift_min: 0.02,
             drift_frac: 0.1,
+            drift_every: 5,
             sustain_checks: 3,
-            drift_sustain_checks: 1,
+            drift_sustain_checks: 2,
             sigma: 1.0,
             selection: SelectionMode::Rdp { epsilon: 0.001 },
         }
@@ -144,7 +149,8 @@ pub struct StepCheck {
     pub increment_distance: f64,
     /// Tolerance it was held to.
     pub tolerance: f64,
-    /// At anchor steps: ‖realized − planned‖ of the cumulative displacement since the start.
+    /// At anchor steps (and every `drift_every` steps): ‖realized − planned‖ of the cumulative
+    /// displacement since the chunk's start step.
     pub drift: Option<f64>,
     /// Tolerance the drift was held to (0 when `drift` is `None`).
     pub drift_tolerance: f64,
@@ -167,6 +173,7 @@ pub struct CorridorMonitor {
     prev_pos: V3,
     planned_cum: V3,
     next_anchor: usize,
+    executed: u32,
     consecutive: u32,
     consecutive_drift: u32,
 }
@@ -198,6 +205,7 @@ impl CorridorMonitor {
             prev_pos: [0.0; 3],
             planned_cum: [0.0; 3],
             next_anchor: 0,
+            executed: 0,
             consecutive: 0,
             consecutive_drift: 0,
         })
@@ -257,6 +265,7 @@ impl CorridorMonitor {
         self.prev_pos = start_pos;
         self.planned_cum = [0.0; 3];
         self.next_anchor = a.anchor_steps().iter().position(|&s| s as usize >= start_step).unwrap_or(a.k);
+        self.executed = 0;
         Ok(a)
     }
 
@@ -289,7 +298,13 @@ impl CorridorMonitor {
         self.consecutive = if inc_out { self.consecutive.saturating_add(1) } else { 0 };
         self.planned_cum = add(self.planned_cum, self.planned[step]);
         let (mut drift, mut drift_tolerance, mut drift_out) = (None, 0.0, false);
-        if self.next_anchor < a.k && a.anchor_steps[self.next_anchor] as usize == step {
+        let at_anchor = self.next_anchor < a.k && a.anchor_steps[self.next_anchor] as usize == step;
+        if at_anchor {
+            self.next_anchor += 1;
+        }
+        self.executed += 1;
+        let periodic = self.cfg.drift_every > 0 && self.executed % self.cfg.drift_every == 0;
+        if at_anchor || periodic {
             let realized = sub(pos, self.start_pos);
             let d = norm(sub(realized, self.planned_cum));
             let tol = self.cfg.drift_min + self.cfg.drift_frac * norm(self.planned_cum);
@@ -297,7 +312,6 @@ impl CorridorMonitor {
             self.consecutive_drift = if drift_out { self.consecutive_drift.saturating_add(1) } else { 0 };
             drift = Some(d);
             drift_tolerance = tol;
-            self.next_anchor += 1;
         }
         let verdict = if !(inc_out || drift_out) {
             Verdict::Inside

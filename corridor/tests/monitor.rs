@@ -45,7 +45,7 @@ fn flags_a_blocked_path_only_after_the_configured_checks() {
     for case in 0..cases(100) {
         let n = r.random_range(1..=5u32);
         // drift tolerance out of the way: this test is about the increment check's count
-        let cfg = MonitorConfig { sustain_checks: n, delta_ceiling: 1.0, drift_min: 1.0, ..MonitorConfig::default() };
+        let cfg = MonitorConfig { sustain_checks: n, delta_ceiling: 1.0, delta_min: 0.004, drift_min: 1.0, ..MonitorConfig::default() };
         let mut m = CorridorMonitor::new(cfg).unwrap();
         // a straight, fast chunk: 1 cm per step along +x
         let dp = vec![[0.01, 0.0, 0.0]; 20];
@@ -79,7 +79,7 @@ fn flags_a_blocked_path_only_after_the_configured_checks() {
 fn drift_at_anchor_steps_is_checked() {
     // every increment inside the increment corridor, but a slow accumulation of error that the
     // cumulative check (the run-time L_cons) catches at the anchor steps
-    let cfg = MonitorConfig { delta_min: 0.005, drift_min: 0.002, drift_frac: 0.0, sustain_checks: 1, delta_ceiling: 1.0, ..MonitorConfig::default() };
+    let cfg = MonitorConfig { delta_min: 0.005, drift_min: 0.002, drift_frac: 0.0, drift_every: 0, sustain_checks: 1, delta_ceiling: 1.0, ..MonitorConfig::default() };
     let mut m = CorridorMonitor::new(cfg).unwrap();
     let dp = vec![[0.01, 0.0, 0.0]; 30];
     let a = m.load(&dp, &[[0.01, 0.0, 0.0]; 3], 0, [0.0; 3]).unwrap();
@@ -102,7 +102,7 @@ fn drift_at_anchor_steps_is_checked() {
 
 #[test]
 fn violations_reset_on_inside_and_carry_across_chunk_loads() {
-    let cfg = MonitorConfig { sustain_checks: 3, delta_ceiling: 1.0, drift_min: 1.0, ..MonitorConfig::default() };
+    let cfg = MonitorConfig { sustain_checks: 3, delta_ceiling: 1.0, delta_min: 0.004, drift_min: 1.0, ..MonitorConfig::default() };
     let mut m = CorridorMonitor::new(cfg).unwrap();
     let dp = vec![[0.01, 0.0, 0.0]; 10];
     let anchors = [[0.01, 0.0, 0.0]; 2];
@@ -183,5 +183,7 @@ fn a_blocked_arm_is_caught_by_drift_even_when_increments_look_inside() {
     }
     let (i, c) = sustained.expect("the blocked arm is flagged");
     assert!(c.drift.is_some(), "flagged by the drift check: {c:?}");
-    assert_eq!(i, s.indices()[1] as usize, "at the first anchor step after the block");
+    // at the first drift check after the block: periodic (every `drift_every` steps) or the
+    // next anchor step, whichever comes first
+    assert!(i > 20 && i <= s.indices()[1] as usize, "caught at step {i}");
 }

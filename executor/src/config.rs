@@ -26,6 +26,12 @@ pub struct ExecutorConfig {
     pub request_threshold: f64,
     /// Check realized motion against the corridor (off only for comparisons).
     pub corridor_enabled: bool,
+    /// After a start from standstill, chunk steps not checked while the arm accelerates to
+    /// the plan's speed (a splice while moving only skips the partial step).
+    pub start_grace_steps: usize,
+    /// After a start from standstill, the plan's clock ramps from rest to real time over this
+    /// long (ms), so the first waypoints ask for no speed step (0: no ramp).
+    pub start_ramp_ms: f64,
     /// Per-step chunk bounds.
     pub chunk: ChunkBounds,
     /// Corridor monitor tolerances.
@@ -49,6 +55,8 @@ impl Default for ExecutorConfig {
             ik_iters_per_tick: 10,
             request_threshold: 0.5,
             corridor_enabled: true,
+            start_grace_steps: 2,
+            start_ramp_ms: 200.0,
             chunk: ChunkBounds::default(),
             monitor: MonitorSettings::default(),
             fallback: FallbackSettings::default(),
@@ -110,6 +118,8 @@ pub struct MonitorSettings {
     pub drift_min: f64,
     /// Drift tolerance = drift_min + drift_frac·‖planned‖.
     pub drift_frac: f64,
+    /// Also check the drift every this many chunk steps (0: anchor steps only).
+    pub drift_every: u32,
     /// Consecutive increment violations that stop the arm.
     pub sustain_checks: u32,
     /// Consecutive drift violations that stop the arm.
@@ -133,6 +143,7 @@ impl Default for MonitorSettings {
             alpha: m.alpha,
             drift_min: m.drift_min,
             drift_frac: m.drift_frac,
+            drift_every: m.drift_every,
             sustain_checks: m.sustain_checks,
             drift_sustain_checks: m.drift_sustain_checks,
             sigma: m.sigma,
@@ -150,6 +161,7 @@ impl MonitorSettings {
             alpha: self.alpha,
             drift_min: self.drift_min,
             drift_frac: self.drift_frac,
+            drift_every: self.drift_every,
             sustain_checks: self.sustain_checks,
             drift_sustain_checks: self.drift_sustain_checks,
             sigma: self.sigma,
@@ -253,6 +265,9 @@ impl ExecutorConfig {
         }
         if !(0.0..=1.0).contains(&self.request_threshold) {
             return bad("request_threshold must be in [0, 1]");
+        }
+        if !(self.start_ramp_ms.is_finite() && self.start_ramp_ms >= 0.0) {
+            return bad("start_ramp_ms must be >= 0");
         }
         if self.ik_iters_per_tick == 0 {
             return bad("ik_iters_per_tick must be >= 1");

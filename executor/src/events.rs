@@ -145,6 +145,8 @@ pub enum Event {
         fault: Fault,
         /// The chunk being executed.
         seq: u64,
+        /// The corridor check that fired, for corridor violations.
+        check: Option<corridor::StepCheck>,
     },
     /// The state machine moved.
     Transition {

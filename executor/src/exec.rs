@@ -59,8 +59,13 @@ struct Plan {
     seq: u64,
     t: usize,
     period_ns: u64,
-    /// Time step 0 starts; step i is due (its waypoint reached) at `start_ns + (i+1)·period`.
+    /// Time step 0 starts; step i is due (its waypoint reached) at `start_ns + (i+1)·period`,
+    /// except after a start from standstill, where the plan's clock ramps up (`ramp_ns`).
     start_ns: u64,
+    /// Duration of the linear speed ramp from rest (0 when the plan starts in motion).
+    ramp_ns: u64,
+    /// When the chunk was spliced in.
+    splice_ns: u64,
     first: usize,
     /// Index of the step being executed (its waypoint is the motion target).
     next: usize,
@@ -77,6 +82,8 @@ struct Plan {
     anchors: [V3; K_MAX],
     k: usize,
     monitor_loaded: bool,
+    /// First step the monitor checks (later than `first + 1` after a start from standstill).
+    monitor_from: usize,
     delta: f64,
 }
 
@@ -88,6 +95,8 @@ impl Plan {
             t: 0,
             period_ns: 1,
             start_ns: 0,
+            ramp_ns: 0,
+            splice_ns: 0,
             first: 0,
             next: 0,
             target_set: false,
@@ -102,15 +111,31 @@ impl Plan {
             anchors: [[0.0; 3]; K_MAX],
             k: 0,
             monitor_loaded: false,
+            monitor_from: 0,
             delta: 0.0,
         }
     }
     fn due(&self, i: usize) -> u64 {
-        self.start_ns + (i as u64 + 1) * self.period_ns
+        if self.ramp_ns == 0 || i < self.first {
+            return self.start_ns + (i as u64 + 1) * self.period_ns;
+        }
+        // From rest, the plan's own clock s(t) accelerates linearly to real time over the ramp
+        // (s = t²/2T_r, then t − T_r/2), so the first waypoints do not demand a speed step the
+        // arm's acceleration limits cannot give; past the ramp the plan runs T_r/2 late.
+        let head = self.first as u64 * self.period_ns;
+        let s = ((i - self.first) as u64 + 1) * self.period_ns;
+        let tr = self.ramp_ns as f64;
+        let t = if (s as f64) <= tr / 2.0 { libm_sqrt(2.0 * tr * s as f64) } else { s as f64 + tr / 2.0 };
+        self.start_ns + head + t as u64
     }
     fn end_ns(&self) -> u64 {
         self.due(self.t.saturating_sub(1))
     }
+}
+
+#[inline]
+fn libm_sqrt(x: f64) -> f64 {
+    x.sqrt()
 }
 
 /// What one tick did.
@@ -189,7 +214,10 @@ impl<P: Plant> Executor<P> {
         let monitor = CorridorMonitor::new(cfg.monitor.monitor()).map_err(|_| crate::config::ConfigError::Invalid("monitor".into()))?;
         let motion = Motion::new(period_s, &limits, cfg.limit_scale, &ps.q);
         let kin = plant.make_kinematics();
-        let ik = Ik::new(sim_bridge::IkConfig::default(), limits, plant.home());
+        // No null-space pull toward a rest posture: joint-space interpolation between two
+        // solutions that differ in the null space leaves the Cartesian line between waypoints.
+        // Warm-started minimum-norm steps keep the posture continuous instead.
+        let ik = Ik::new(sim_bridge::IkConfig { nullspace_gain: 0.0, ..sim_bridge::IkConfig::default() }, limits, plant.home());
         let mut ex = Self {
             limits: cfg.chunk.limits(),
             cfg,
@@ -459,6 +487,8 @@ impl<P: Plant> Executor<P> {
         p.t = t;
         p.period_ns = period;
         p.start_ns = start_ns;
+        p.ramp_ns = if moving { 0 } else { (self.cfg.start_ramp_ms * 1e6) as u64 };
+        p.splice_ns = now_ns;
         p.first = skip;
         p.next = skip;
         p.target_set = false;
@@ -478,6 +508,10 @@ impl<P: Plant> Executor<P> {
         p.anchors = anchors;
         p.k = k;
         p.monitor_loaded = false;
+        // The step in progress at a splice is partial, so checks start at the next one; from
+        // standstill the arm also needs a few steps to reach the plan's speed within its
+        // acceleration and jerk limits, which the plan (written for an arm in motion) ignores.
+        p.monitor_from = skip + 1 + if moving { 0 } else { self.cfg.start_grace_steps };
         p.delta = assessment.delta;
         self.last_seq = Some(c.seq);
         self.last_accept_obs_ns = rec.time_ns;
@@ -494,13 +528,14 @@ impl<P: Plant> Executor<P> {
         if i >= p.t || i >= p.solved {
             return; // IK still behind: keep the previous target this tick
         }
-        let dt = p.period_ns as f64 * 1e-9;
         let mut qd = [0.0; ARM_DOF];
         if i + 1 < p.t && i + 1 < p.solved {
-            // Central difference inside the plan; forward difference at its first waypoint,
-            // which may be only part of a step away.
+            // Central difference over the waypoints' actual due times (which the start ramp
+            // stretches); before the first waypoint comes the command at the splice.
+            let (q_prev, t_prev) = if i > p.first { (&p.q[i - 1], p.due(i - 1)) } else { (&p.q_before, p.splice_ns) };
+            let span = p.due(i + 1).saturating_sub(t_prev).max(1) as f64 * 1e-9;
             for j in 0..ARM_DOF {
-                qd[j] = if i > p.first { (p.q[i + 1][j] - p.q[i - 1][j]) / (2.0 * dt) } else { (p.q[i + 1][j] - p.q[i][j]) / dt };
+                qd[j] = (p.q[i + 1][j] - q_prev[j]) / span;
             }
         }
         let remaining = p.due(i).saturating_sub(now_ns) as f64 * 1e-9;
@@ -546,7 +581,8 @@ impl<P: Plant> Executor<P> {
     fn fallback(&mut self, f: Fault, now_ns: u64) {
         self.count(f);
         let seq = self.plan.seq;
-        self.event(Event::Fault { fault: f, seq });
+        let check = if f == Fault::CorridorViolation { self.last_check } else { None };
+        self.event(Event::Fault { fault: f, seq, check });
         // latch bookkeeping: faults within the window
         let window = (self.cfg.fallback.latch_window_s * 1e9) as u64;
         let n = self.latch_n.min(self.latch_times.len());
@@ -588,17 +624,17 @@ impl<P: Plant> Executor<P> {
                 if self.cfg.corridor_enabled {
                     let p = &self.plan;
                     if !p.monitor_loaded {
-                        // The first (partial) step after a splice is not checked: the realized
-                        // increment covers less than a full step.
+                        // Not checked yet (see `monitor_from`): load the chunk so that checks
+                        // start with the step that begins now.
                         let (t, k, next) = (p.t, p.k, p.next + 1);
-                        if next < t {
+                        if next >= p.monitor_from && next < t {
                             let (dp, anc) = (p.dp, p.anchors);
                             if self.monitor.load(&dp[..t], &anc[..k], next, ee).is_err() {
                                 self.fallback(Fault::CorridorCeiling, now_ns);
                                 break;
                             }
+                            self.plan.monitor_loaded = true;
                         }
-                        self.plan.monitor_loaded = true;
                     } else if let Ok(c) = self.monitor.observe(ee) {
                         check = Some(c);
                         self.last_check = Some(c);

@@ -8,6 +8,8 @@ pub mod config;
 pub mod events;
 pub mod exec;
 pub mod motion;
+pub mod rt;
+pub mod runner;
 pub mod stats;
 
 pub use config::ExecutorConfig;

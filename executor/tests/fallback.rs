@@ -84,20 +84,35 @@ impl Plant for Blocked {
     }
 }
 
+/// Block the arm at 1 s into a chunk at `speed` m/s; returns (steps until Stopping, the check
+/// that fired).
+fn block_at_speed(speed: f64) -> (u64, corridor::StepCheck) {
+    let mut s = Sim::new(ExecutorConfig::default(), Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
+    s.policy_vel = Some([speed, 0.0, 0.0]);
+    let blocked_ns = s.now + 1_000_000_000;
+    assert!(s.run_until(6000, |s| s.ex.state() == State::Stopping), "corridor caught the block at {speed} m/s");
+    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1);
+    let steps = (s.now - blocked_ns) / STEP_NS;
+    let check = s.ex.last_check().unwrap();
+    assert!(s.run_until(1000, |s| s.ex.state() == State::Holding));
+    check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
+    (steps, check)
+}
+
 #[test]
 fn a_blocked_arm_triggers_stopping_within_the_configured_checks() {
-    let cfg = ExecutorConfig::default();
-    let sustain = cfg.monitor.sustain_checks as u64;
-    let mut s = Sim::new(cfg, Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
-    s.policy_vel = Some([0.08, 0.0, 0.0]);
-    let blocked_ns = s.now + 1_000_000_000;
-    assert!(s.run_until(4000, |s| s.ex.state() == State::Stopping), "corridor caught the block");
-    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1);
-    // caught within the configured number of chunk-step checks (+1 partial step, +1 for the
-    // plant's lag and the first check after the block)
-    let caught_after_steps = (s.now - blocked_ns) / STEP_NS;
-    assert!(caught_after_steps <= sustain + 2, "caught after {caught_after_steps} steps");
-    assert!(s.run_until(1000, |s| s.ex.state() == State::Holding));
+    let m = ExecutorConfig::default().monitor;
+    // Fast (15 mm/step > δ_min): the increment check fires after `sustain_checks` steps (+1
+    // for the plant's lag, +1 for the step in progress when the block hits).
+    let (steps, check) = block_at_speed(0.3);
+    assert!(steps <= m.sustain_checks as u64 + 2, "fast: caught after {steps} steps ({check:?})");
+    assert!(check.increment_distance > check.tolerance, "by the increment check");
+    // Slow (4 mm/step, each step inside δ_min): the cumulative drift check fires once the
+    // missing displacement exceeds drift_min + drift_frac·planned, at the next periodic check.
+    let (steps, check) = block_at_speed(0.08);
+    let to_exceed = (m.drift_min / (0.08 * 0.05)).ceil() as u64 + 2;
+    assert!(steps <= to_exceed + m.drift_every as u64 + 2, "slow: caught after {steps} steps ({check:?})");
+    assert!(check.drift.is_some_and(|d| d > check.drift_tolerance), "by the drift check");
 }
 
 #[test]
