@@ -55,7 +55,7 @@ impl Default for MonitorConfig {
             drift_frac: 0.1,
             drift_every: 5,
             sustain_checks: 3,
-            drift_sustain_checks: 2,
+            drift_sustain_checks: 1,
             sigma: 1.0,
             selection: SelectionMode::Rdp { epsilon: 0.001 },
         }

@@ -471,10 +471,14 @@ impl<P: Plant> Executor<P> {
         let seed = self.motion.state().q;
         let mut qs = [[0.0; ARM_DOF]; 2];
         let n_first = if skip + 1 < t { 2 } else { 1 };
+        // A bounded budget: this runs inside a tick. Far-off targets are refused at once by
+        // the IK's reach check; a start that needs more iterations continues in the following
+        // ticks (its target is set when it converges).
+        let budget = 3 * self.cfg.ik_iters_per_tick;
         for j in 0..n_first {
             let s = if j == 0 { seed } else { qs[0] };
             let target = Pose { pos: wp_pos[skip + j], rot: wp_rot[skip + j] };
-            match self.ik.solve(&mut self.kin, &target, &s, &mut qs[j]) {
+            match self.ik.solve_with_budget(&mut self.kin, &target, &s, &mut qs[j], budget) {
                 Ok(rep) if rep.status == IkStatus::Converged || rep.status == IkStatus::Progressing => {}
                 _ => return Err((Fault::IkFailure, None)),
             }
@@ -538,7 +542,9 @@ impl<P: Plant> Executor<P> {
                 qd[j] = (p.q[i + 1][j] - q_prev[j]) / span;
             }
         }
-        let remaining = p.due(i).saturating_sub(now_ns) as f64 * 1e-9;
+        // At least one control period: a waypoint already due (IK was late) gets a smooth
+        // catch-up, not a time-optimal dash at the limits.
+        let remaining = (p.due(i).saturating_sub(now_ns).max(self.period_ns)) as f64 * 1e-9;
         let q = p.q[i];
         self.motion.track(&q, &qd, remaining);
         self.plan.target_set = true;
@@ -658,15 +664,25 @@ impl<P: Plant> Executor<P> {
             }
         }
 
-        match self.motion.update() {
-            Ok(_) => {}
-            Err(_) => {
-                // The generator itself failed: keep the last command (the plant holds it) and latch.
+        if self.motion.update().is_err() {
+            if self.state == State::Stopping {
+                // Even the brake failed: hold the last command (the plant keeps it) and latch.
+                // This is the one path that can stop the command abruptly; it needs Ruckig to
+                // fail on a plain velocity-to-zero problem, which the oracle test never saw.
                 self.count(Fault::Motion);
                 let q = self.motion.state().q;
                 self.motion.reset(&q);
                 self.plan.active = false;
                 self.set_state(State::Latched, now_ns);
+            } else {
+                // Tracking failed: brake from the current state, within the limits.
+                self.fallback(Fault::Motion, now_ns);
+                self.latch_pending = true;
+                if self.motion.update().is_err() {
+                    let q = self.motion.state().q;
+                    self.motion.reset(&q);
+                    self.set_state(State::Latched, now_ns);
+                }
             }
         }
         if self.state == State::Stopping && self.motion.at_rest(self.cfg.fallback.rest_velocity) {

@@ -6,9 +6,10 @@
 use rsruckig::prelude::*;
 use sim_bridge::{ArmLimits, ARM_DOF};
 
-/// Ruckig error handler that formats nothing and propagates nothing: failures come back as
-/// [`RuckigResult`] codes (mapped to [`MotionError`]), so the tick never builds an error
-/// `String`.
+/// Ruckig error handler that propagates nothing: failures come back as [`RuckigResult`]
+/// codes (mapped to [`MotionError`]) instead of `Err(String)`. Note that rsruckig formats its
+/// message before calling the handler, so an error path does allocate; the loop only hands it
+/// validated, in-limit targets, and the no-allocation test covers every path it takes.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct CodesOnly;
 
@@ -75,6 +76,8 @@ pub struct JointState {
 pub struct Motion {
     otg: Ruckig<ARM_DOF, CodesOnly>,
     input: InputParameter<ARM_DOF>,
+    min_position: DataArrayOrVec<f64, ARM_DOF>,
+    max_position: DataArrayOrVec<f64, ARM_DOF>,
     output: OutputParameter<ARM_DOF>,
     state: JointState,
     finished: bool,
@@ -103,9 +106,9 @@ impl Motion {
             minp[i] = limits.q_min[i];
             maxp[i] = limits.q_max[i];
         }
-        input.min_position = Some(minp);
-        input.max_position = Some(maxp);
-        let mut m = Self { otg: Ruckig::new(None, dt), input, output: OutputParameter::new(None), state: JointState::default(), finished: true, limit_scale };
+        input.min_position = Some(minp.clone());
+        input.max_position = Some(maxp.clone());
+        let mut m = Self { otg: Ruckig::new(None, dt), input, min_position: minp, max_position: maxp, output: OutputParameter::new(None), state: JointState::default(), finished: true, limit_scale };
         m.reset(q0);
         m
     }
@@ -120,7 +123,7 @@ impl Motion {
             self.input.target_velocity[i] = 0.0;
             self.input.target_acceleration[i] = 0.0;
         }
-        self.input.control_interface = ControlInterface::Position;
+        self.position_mode();
         self.input.minimum_duration = None;
         self.otg.reset();
         self.state = JointState { q: *q, ..JointState::default() };
@@ -131,7 +134,7 @@ impl Motion {
     /// now (Ruckig extends it when the limits need more). Target velocities are clipped to the
     /// limits.
     pub fn track(&mut self, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
-        self.input.control_interface = ControlInterface::Position;
+        self.position_mode();
         for i in 0..ARM_DOF {
             let vmax = self.input.max_velocity[i] * 0.95;
             self.input.target_position[i] = q[i];
@@ -141,9 +144,34 @@ impl Motion {
         self.input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
     }
 
-    /// Brake to rest as fast as the acceleration and jerk limits allow.
+    fn position_mode(&mut self) {
+        self.input.control_interface = ControlInterface::Position;
+        self.input.synchronization = Synchronization::Time;
+        // Copies into the existing stack arrays: no allocation.
+        if let Some(p) = self.input.min_position.as_mut() {
+            p.clone_from(&self.min_position);
+        } else {
+            self.input.min_position = Some(self.min_position.clone());
+        }
+        if let Some(p) = self.input.max_position.as_mut() {
+            p.clone_from(&self.max_position);
+        } else {
+            self.input.max_position = Some(self.max_position.clone());
+        }
+    }
+
+    /// Brake to rest as fast as the acceleration and jerk limits allow, each joint on its own
+    /// time-optimal profile. Not time-synchronized and without position limits: rsruckig
+    /// 3.0.1's synchronized velocity-interface profiles can exceed the jerk limit on the
+    /// joints that do not set the duration (found by `tests/ruckig_oracle.rs` against the
+    /// official Ruckig), and its position-limited variant still synchronizes; the unsynchronized
+    /// brake matches the official Ruckig. A brake from within the limits travels a few
+    /// hundredths of a radian.
     pub fn brake(&mut self) {
         self.input.control_interface = ControlInterface::Velocity;
+        self.input.synchronization = Synchronization::None;
+        self.input.min_position = None;
+        self.input.max_position = None;
         for i in 0..ARM_DOF {
             self.input.target_velocity[i] = 0.0;
             self.input.target_acceleration[i] = 0.0;

@@ -87,7 +87,10 @@ impl Plant for Blocked {
 /// Block the arm at 1 s into a chunk at `speed` m/s; returns (steps until Stopping, the check
 /// that fired).
 fn block_at_speed(speed: f64) -> (u64, corridor::StepCheck) {
-    let mut s = Sim::new(ExecutorConfig::default(), Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
+    // One chunk in force when the block hits (no refresh): a fresh chunk re-anchors the drift
+    // at its own observation, which would make the count below depend on the refresh timing.
+    let cfg = ExecutorConfig { request_threshold: 0.0, ..ExecutorConfig::default() };
+    let mut s = Sim::new(cfg, Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
     s.policy_vel = Some([speed, 0.0, 0.0]);
     let blocked_ns = s.now + 1_000_000_000;
     assert!(s.run_until(6000, |s| s.ex.state() == State::Stopping), "corridor caught the block at {speed} m/s");
@@ -110,8 +113,10 @@ fn a_blocked_arm_triggers_stopping_within_the_configured_checks() {
     // Slow (4 mm/step, each step inside δ_min): the cumulative drift check fires once the
     // missing displacement exceeds drift_min + drift_frac·planned, at the next periodic check.
     let (steps, check) = block_at_speed(0.08);
-    let to_exceed = (m.drift_min / (0.08 * 0.05)).ceil() as u64 + 2;
-    assert!(steps <= to_exceed + m.drift_every as u64 + 2, "slow: caught after {steps} steps ({check:?})");
+    // (the tolerance also grows by drift_frac of the planned displacement: allow 50 % more)
+    let to_exceed = (1.5 * m.drift_min / (0.08 * 0.05)).ceil() as u64 + 2;
+    let spacing = (m.drift_every * m.drift_sustain_checks) as u64;
+    assert!(steps <= to_exceed + spacing + 2, "slow: caught after {steps} steps ({check:?})");
     assert!(check.drift.is_some_and(|d| d > check.drift_tolerance), "by the drift check");
 }
 

@@ -665,7 +665,8 @@ fn run_offline(kinds: &[Kind], salt: u64) {
         let per_kind = n.div_ceil(kinds.len());
         assert!(c * 2 >= per_kind, "{:?}: only {c} of ~{per_kind} cases compared", kinds[k]);
     }
-    assert!(worst.p > 0.0 || worst.v > 0.0, "no deviation at all: are both sides the same code?");
+    // (Both sides agreeing bit for bit is possible on simple profiles; that the comparison can
+    // fail at all is `comparator_detects_perturbed_problems`.)
 }
 
 /// Position interface: general, position-limited, the executor's waypoint step with
@@ -675,16 +676,22 @@ fn offline_position_interface_matches_the_official_ruckig() {
     run_offline(&[Kind::General, Kind::PositionLimited, Kind::ExecutorStep, Kind::MinimumDuration, Kind::Degenerate], 0);
 }
 
-/// Velocity interface: the executor's brake (time-synchronized, half with position limits),
-/// random target velocities, and the brake with `Synchronization::None`.
-///
-/// Fails with rsruckig 3.0.1: in about 1 % of the time-synchronized brakes, rsruckig's
-/// synchronized velocity profile of a non-limiting DoF uses a jerk beyond `max_jerk` (up to
-/// ~40× seen) to reach the target velocity early, where the C++ core stretches it within the
-/// limits. `Synchronization::None` matches the oracle.
+/// Velocity interface as the loop uses it: `Motion::brake` stops every joint on its own
+/// time-optimal profile (`Synchronization::None`, no position limits).
 #[test]
-fn offline_velocity_interface_matches_the_official_ruckig() {
-    run_offline(&[Kind::Brake, Kind::Velocity, Kind::BrakeUnsynchronized], 0x7E10_C17E);
+fn brake_as_the_loop_does_matches_the_official_ruckig() {
+    run_offline(&[Kind::BrakeUnsynchronized], 0x7E10_C17E);
+}
+
+/// The time-synchronized velocity interface, which the loop does NOT use because of this: in
+/// about 1 % of the cases rsruckig 3.0.1's synchronized velocity profile of a non-limiting DoF
+/// uses a jerk beyond `max_jerk` (up to ~40× seen) to reach the target velocity early, where
+/// the C++ core stretches it within the limits. Kept as a reproducer of the upstream issue;
+/// run with `--ignored`.
+#[test]
+#[ignore = "documents an rsruckig 3.0.1 bug in a mode the executor avoids (see Motion::brake)"]
+fn synchronized_velocity_interface_matches_the_official_ruckig() {
+    run_offline(&[Kind::Brake, Kind::Velocity], 0x7E10_C17E);
 }
 
 /// The comparator detects a wrong answer: a slightly different problem for one side fails.
@@ -760,6 +767,14 @@ fn online_updates_match_the_official_ruckig() {
                 loop_in.minimum_duration = None;
                 rs_in.control_interface = rs::ControlInterface::Velocity;
                 off_in.control_interface = ruckig::ControlInterface::Velocity;
+                // as `Motion::brake`: each joint on its own profile, no position limits
+                loop_in.synchronization = rs::Synchronization::None;
+                loop_in.min_position = None;
+                loop_in.max_position = None;
+                rs_in.synchronization = rs::Synchronization::None;
+                rs_in.min_position = None;
+                rs_in.max_position = None;
+                off_in.synchronization = ruckig::Synchronization::None;
                 for i in 0..ARM_DOF {
                     loop_in.target_velocity[i] = 0.0;
                 }
