@@ -4,7 +4,7 @@ CARGO ?= cargo
 NATIVE_STAMP := .native/.stamp-3.17.0-1.31.1
 VENV_STAMP := .venv/.stamp-runtime
 
-.PHONY: setup setup-train test test-rust test-nostd demo bench clean help
+.PHONY: setup setup-train test test-rust test-nostd demo demo-corridor bench clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -30,7 +30,15 @@ test-nostd:
 test-rust:
 	$(CARGO) test --workspace --all-targets
 
+RELEASE_BINS := -p corridor-cli -p corridor-executor -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
+
+# The main job: corridor-policy and corridor-executor as separate processes on the MuJoCo arm.
 demo: setup
+	$(CARGO) build --release -q $(RELEASE_BINS)
+	./target/release/corridor run --task pick_place --episodes 5 --out runs/demo
+
+# The corridor core alone on a built-in example.
+demo-corridor: setup
 	$(CARGO) run --release -q -p corridor --example corridor_demo
 
 bench: setup

@@ -1,0 +1,253 @@
+//! `corridor`: the front door. `corridor run` starts `corridor-policy` and `corridor-executor`
+//! as separate processes on private iceoryx2 services, runs episodes on the headless MuJoCo
+//! arm, records what crosses the services, and writes a run report.
+mod report;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use clap::{Parser, Subcommand, ValueEnum};
+use corridor_ipc::Services;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// CorridorVLA-RT: run a VLA policy's action chunks safely on a (simulated) robot arm.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run episodes end to end: policy process + executor process on the MuJoCo arm.
+    Run(RunArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum PolicyKind {
+    /// The built-in scripted expert (no model needed).
+    Expert,
+    /// An ONNX policy bundle (`--bundle`).
+    Onnx,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
+enum ClockKind {
+    /// Lockstep simulated time: deterministic and faster than real time.
+    Sim,
+    /// Real time at 1 kHz (the executor's deployment mode).
+    Wall,
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// Task: reach, push or pick_place.
+    #[arg(long, default_value = "pick_place")]
+    task: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 5)]
+    episodes: u32,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Policy.
+    #[arg(long, value_enum, default_value = "expert")]
+    policy: PolicyKind,
+    /// Policy bundle folder (with `--policy onnx`).
+    #[arg(long)]
+    bundle: Option<PathBuf>,
+    /// Clock of the executor.
+    #[arg(long, value_enum, default_value = "sim")]
+    clock: ClockKind,
+    /// Executor configuration (TOML; `corridor-executor --print-config` shows every key).
+    #[arg(long)]
+    executor_config: Option<PathBuf>,
+    /// Run folder (default runs/<task>-<unix time>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Show the processes' logs (otherwise warnings only).
+    #[arg(long)]
+    verbose: bool,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Run(a) => run(a),
+    };
+    match r {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("corridor: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn sibling(name: &str) -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot locate myself: {e}"))?;
+    let p = exe.with_file_name(name);
+    if p.exists() {
+        Ok(p)
+    } else {
+        Err(format!("{} not found next to {} (build it: cargo build --release -p corridor-executor -p corridor-model)", name, exe.display()))
+    }
+}
+
+fn signal(child: &Child, sig: libc::c_int) {
+    // SAFETY: kill(2) on a pid we spawned; no memory is involved.
+    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+}
+
+fn stop_child(mut child: Child, name: &str) {
+    signal(&child, libc::SIGINT);
+    let until = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < until {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    eprintln!("corridor: {name} did not stop on SIGINT; killing it");
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+fn run(a: RunArgs) -> Result<ExitCode, String> {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic.
+        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+    }
+    if a.policy == PolicyKind::Onnx && a.bundle.is_none() {
+        return Err("--policy onnx needs --bundle DIR".into());
+    }
+    let policy_bin = sibling("corridor-policy")?;
+    let exec_bin = sibling("corridor-executor")?;
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", a.task)));
+    std::fs::create_dir_all(&out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    let prefix = format!("corridor-run-{}", std::process::id());
+    let log_env = if a.verbose { "info" } else { "warn" };
+
+    // The recorder opens the services first, as a third, passive participant.
+    let sv = Services::builder().prefix(prefix.clone()).node_name("corridor-run").open().map_err(|e| e.to_string())?;
+    let obs_rx = sv.observation_subscriber().map_err(|e| e.to_string())?;
+    let tel_rx = sv.telemetry_subscriber().map_err(|e| e.to_string())?;
+    let chunk_rx = sv.chunk_subscriber().map_err(|e| e.to_string())?;
+
+    let mut pcmd = Command::new(&policy_bin);
+    pcmd.arg("--prefix").arg(&prefix).env("RUST_LOG", log_env);
+    match a.policy {
+        PolicyKind::Expert => pcmd.args(["--mode", "expert"]),
+        PolicyKind::Onnx => pcmd.args(["--mode", "onnx"]).arg("--bundle").arg(a.bundle.as_deref().unwrap_or(Path::new("."))),
+    };
+    let policy = pcmd.stdout(Stdio::null()).spawn().map_err(|e| format!("cannot start {}: {e}", policy_bin.display()))?;
+
+    let summary_path = out.join("executor_summary.json");
+    let mut ecmd = Command::new(&exec_bin);
+    ecmd.args(["--task", &a.task, "--episodes", &a.episodes.to_string(), "--seed", &a.seed.to_string(), "--prefix", &prefix])
+        .arg("--clock")
+        .arg(if a.clock == ClockKind::Sim { "sim" } else { "wall" })
+        .arg("--summary-json")
+        .arg(&summary_path)
+        .env("RUST_LOG", log_env)
+        .stdout(Stdio::piped());
+    if let Some(c) = &a.executor_config {
+        ecmd.arg("--config").arg(c);
+    }
+    let mut exec = match ecmd.spawn() {
+        Ok(c) => c,
+        Err(e) => {
+            stop_child(policy, "corridor-policy");
+            return Err(format!("cannot start {}: {e}", exec_bin.display()));
+        }
+    };
+    println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {}, executor pid {}; services {prefix}/*", a.episodes, a.task, a.policy, a.clock, policy.id(), exec.id());
+
+    // Executor stdout → progress bar and episode lines (a thread: reading blocks).
+    let bar = ProgressBar::new(a.episodes as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    let stdout = exec.stdout.take().ok_or("no executor stdout")?;
+    let b2 = bar.clone();
+    let reader = std::thread::spawn(move || {
+        let mut lines = Vec::new();
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.starts_with("episode ") {
+                b2.inc(1);
+                if b2.is_hidden() {
+                    println!("{line}");
+                } else {
+                    b2.println(&line);
+                }
+            }
+            lines.push(line);
+        }
+        lines
+    });
+
+    let mut rec = report::Recording::default();
+    let mut exit = None;
+    while exit.is_none() {
+        let mut got = false;
+        while let Ok(Some(o)) = obs_rx.try_receive() {
+            rec.observation(&o);
+            got = true;
+        }
+        while let Ok(Some(c)) = chunk_rx.try_receive() {
+            rec.chunk(&c);
+            got = true;
+        }
+        while let Ok(Some(t)) = tel_rx.try_receive() {
+            rec.telemetry(&t);
+            got = true;
+        }
+        if STOP.load(Ordering::Relaxed) {
+            signal(&exec, libc::SIGINT);
+        }
+        if let Ok(Some(st)) = exec.try_wait() {
+            exit = Some(st);
+        }
+        if !got {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    bar.finish_and_clear();
+    stop_child(policy, "corridor-policy");
+    let lines = reader.join().unwrap_or_default();
+    for l in lines.iter().filter(|l| !l.starts_with("episode ")) {
+        println!("{l}");
+    }
+    let status = exit.ok_or("executor did not finish")?;
+
+    let summary: serde_json::Value = std::fs::read_to_string(&summary_path).ok().and_then(|s| serde_json::from_str(&s).ok()).unwrap_or(serde_json::Value::Null);
+    let files = report::write_plots(&out, &rec, &summary)?;
+    let run = serde_json::json!({
+        "task": a.task,
+        "policy": format!("{:?}", a.policy).to_lowercase(),
+        "bundle": a.bundle.as_ref().map(|b| b.display().to_string()),
+        "clock": format!("{:?}", a.clock).to_lowercase(),
+        "episodes": a.episodes,
+        "seed": a.seed,
+        "executor": summary,
+        "recorded": {"observations": rec.obs.len(), "chunks": rec.chunks.len(), "telemetry": rec.tel.len()},
+        "plots": files,
+    });
+    let sp = out.join("summary.json");
+    std::fs::write(&sp, serde_json::to_string_pretty(&run).map_err(|e| e.to_string())?).map_err(|e| format!("cannot write {}: {e}", sp.display()))?;
+    let pngs: Vec<&String> = files.iter().filter(|f| f.ends_with(".png")).collect();
+    println!("report: {} ({} files; plots: {})", sp.display(), files.len() + 1, if pngs.is_empty() { "none".to_string() } else { pngs.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ") });
+    if STOP.load(Ordering::Relaxed) {
+        return Ok(ExitCode::from(130));
+    }
+    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
