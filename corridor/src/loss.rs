@@ -139,8 +139,7 @@ pub fn corridor_loss(
             acc = [acc[0] + pred[i][0] - gt[i][0], acc[1] + pred[i][1] - gt[i][1], acc[2] + pred[i][2] - gt[i][2]];
             if next < anchors.len() && anchors[next] as usize == i {
                 let w = cons_weight(i, t);
-                let n = norm(acc);
-                out.l_cons += w * n * n;
+                out.l_cons += w * (acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]);
                 diffs[next] = scale(acc, 2.0 * w);
                 next += 1;
             }

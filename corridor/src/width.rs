@@ -137,12 +137,10 @@ pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Wid
     }
     let mut d2 = [f64::INFINITY; T_MAX];
     pl.dist2_many(&pts[..t], &mut d2[..t]);
-    let (mut best, mut argmax) = (-1.0f64, 0usize);
-    for (i, &x) in d2[..t].iter().enumerate() {
-        if x > best {
-            (best, argmax) = (x, i);
-        }
-    }
+    // Max first (branch-free), then the first index holding it: same arg-max, no
+    // mispredicted branch per point.
+    let best = d2[..t].iter().fold(-1.0f64, |m, &x| if x > m { x } else { m });
+    let argmax = d2[..t].iter().position(|&x| x == best).unwrap_or(0);
     let point = pts[argmax];
     if dp.is_empty() {
         return empty;
