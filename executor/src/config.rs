@@ -202,8 +202,9 @@ impl Default for ServiceSettings {
     }
 }
 
-/// Real-time settings.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+/// Real-time settings. Applied in wall-clock runs only; each one that the process may not
+/// use (no CAP_SYS_NICE / RLIMIT_MEMLOCK) is skipped with a warning.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RtSettings {
     /// SCHED_FIFO priority (1–99) for the control thread; none: normal scheduling.
@@ -212,6 +213,12 @@ pub struct RtSettings {
     pub cpu: Option<usize>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) at start.
     pub mlockall: bool,
+}
+
+impl Default for RtSettings {
+    fn default() -> Self {
+        Self { fifo_priority: Some(80), cpu: None, mlockall: true }
+    }
 }
 
 /// A configuration problem.
