@@ -1,6 +1,10 @@
-//! The scripted expert: chunk contents, anchors, and closed-loop task completion on a
-//! kinematic stand-in for the plant (EE follows the commanded Δpos exactly; a closed gripper
-//! near the object carries it; a low pusher behind it pushes it).
+//! The scripted expert: chunk contents, anchors, smoothness, orientation, and closed-loop task
+//! completion on a kinematic stand-in for the plant (EE follows the commanded Δpos exactly; a
+//! gripper closing with the TCP at the cube centre grasps it, opening drops it onto the table or
+//! the bin floor; a pusher at cube-centre height shoves the cube ahead of it).
+//!
+//! The closed-loop MuJoCo check is the executor run in lockstep (see `model/README.md`):
+//! `corridor-executor --task {reach,push,pick_place} --episodes N --clock sim`.
 
 #![allow(clippy::needless_range_loop)] // xyz index loops read like the geometry
 
@@ -9,10 +13,16 @@ mod common;
 use common::observation;
 use corridor::msg::{layout, ActionChunk, Observation};
 use corridor::{AnchorSelector, ChunkLimits, SelectionMode};
+use corridor_model::expert::{BIN_INNER_HALF, CUBE_HALF};
 use corridor_model::{ExpertConfig, Policy, ScriptedExpert};
 
 fn norm(a: [f64; 3]) -> f64 {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+fn dpos(c: &ActionChunk, i: usize) -> [f64; 3] {
+    let a = c.actions[i];
+    [a[0] as f64, a[1] as f64, a[2] as f64]
 }
 
 fn chunk_for(expert: &mut ScriptedExpert, o: &Observation) -> ActionChunk {
@@ -21,6 +31,30 @@ fn chunk_for(expert: &mut ScriptedExpert, o: &Observation) -> ActionChunk {
     assert!(c.validate(&ChunkLimits::default()).is_ok(), "{:?}", c.validate(&ChunkLimits::default()));
     c
 }
+
+/// Quaternion (w, x, y, z) helpers for the orientation test.
+fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    ]
+}
+fn qexp(v: [f64; 3]) -> [f64; 4] {
+    let a = norm(v);
+    if a < 1e-12 {
+        return [1.0, 0.0, 0.0, 0.0];
+    }
+    let (s, c) = (0.5 * a).sin_cos();
+    [c, v[0] / a * s, v[1] / a * s, v[2] / a * s]
+}
+fn angle_between(a: [f64; 4], b: [f64; 4]) -> f64 {
+    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
+    2.0 * d.acos()
+}
+/// TCP pointing down, fingers along world y.
+const DOWN: [f64; 4] = [0.0, 1.0, 0.0, 0.0];
 
 #[test]
 fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() {
@@ -32,21 +66,32 @@ fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() 
     assert_eq!((c.t, c.d, c.k), (50, 10, 3));
     let mut p = o.ee_pos;
     let mut dp = Vec::new();
+    let dir = {
+        let d = [o.goal[0] - p[0], o.goal[1] - p[1], o.goal[2] - p[2]];
+        let n = norm(d);
+        [d[0] / n, d[1] / n, d[2] / n]
+    };
     for i in 0..50 {
         let a = c.actions[i];
-        let step = [a[0] as f64, a[1] as f64, a[2] as f64];
+        let step = dpos(&c, i);
         assert!(norm(step) <= cfg.max_step + 1e-6, "step {i} too long");
         assert_eq!(&a[layout::DP], &a[layout::DPOS], "planned Δp = commanded Δpos");
+        // The observation's orientation is far from "down": the script keeps it.
         assert_eq!(&a[layout::DROT], &[0.0; 3]);
         assert_eq!(a[layout::GRIPPER], -1.0, "reach keeps the gripper open");
+        // Straight: every step along the start → goal direction.
+        let along = step[0] * dir[0] + step[1] * dir[1] + step[2] * dir[2];
+        assert!((norm(step) - along).abs() < 1e-6, "step {i} leaves the line");
         for k in 0..3 {
             p[k] += step[k];
         }
         dp.push(step);
     }
-    // 0.23 m at 0.012 m/step: reached within the chunk.
+    // 0.23 m at ≤ 0.012 m/step with 0.002 m/step² ramps: reached within the chunk, at rest.
     let err = norm([p[0] - o.goal[0], p[1] - o.goal[1], p[2] - o.goal[2]]);
-    assert!(err < 1e-4, "ends at the goal, error {err}");
+    assert!(err < 1e-5, "ends at the goal, error {err}");
+    assert_eq!(dp[49], [0.0; 3], "at rest at the end");
+    assert!(norm(dp[0]) <= cfg.accel + 1e-6, "starts from rest with one acceleration step");
     // Anchors: the Δp at the steps AnchorSelector picks, last one at T − 1.
     let sel = AnchorSelector::new().select(&dp, 3, SelectionMode::Rdp { epsilon: cfg.rdp_epsilon }).expect("select");
     assert_eq!(*sel.indices().last().expect("k > 0"), 49);
@@ -59,47 +104,102 @@ fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() 
     assert_ne!(c.anchors[0], c.anchors[2]);
 }
 
+#[test]
+fn orientation_is_servoed_to_pointing_down_without_moving_the_tcp() {
+    let cfg = ExpertConfig::default();
+    let mut ex = ScriptedExpert::new(cfg.clone());
+    let mut o = observation(1, 0);
+    o.goal = o.ee_pos; // no translation
+    // 0.3 rad off "down" about a tilted axis.
+    let q0 = qmul(qexp([0.2, -0.15, 0.16]), DOWN);
+    o.ee_quat = q0;
+    let c = chunk_for(&mut ex, &o);
+    let mut q = q0;
+    for i in 0..50 {
+        let a = c.actions[i];
+        let r = [a[3] as f64, a[4] as f64, a[5] as f64];
+        assert!(norm(r) <= cfg.rot_step + 1e-6, "rotation step {i} too large");
+        assert_eq!(dpos(&c, i), [0.0; 3], "rotating about the TCP does not move it");
+        q = qmul(qexp(r), q); // world frame, applied on the left (as the executor does)
+    }
+    assert!(angle_between(q, DOWN) < 1e-3, "ends pointing down, error {} rad", angle_between(q, DOWN));
+}
+
+/// The stand-in plant's state besides the observation.
+#[derive(Default)]
+struct World {
+    carry: Option<[f64; 3]>,
+}
+
+/// Apply one chunk step to the stand-in plant.
+fn plant_step(task: u32, o: &mut Observation, w: &mut World, a: &[f32], contact: f64) {
+    for k in 0..3 {
+        o.ee_pos[k] += a[k] as f64;
+    }
+    let g = a[layout::GRIPPER] as f64;
+    let rel = [o.object[0] - o.ee_pos[0], o.object[1] - o.ee_pos[1], o.object[2] - o.ee_pos[2]];
+    if g > 0.0 && o.gripper <= 0.0 && norm(rel) < 0.01 {
+        w.carry = Some(rel);
+    }
+    if g < 0.5 && w.carry.take().is_some() {
+        // Dropped: onto the bin floor (8 mm high) when over the bin, else onto the table.
+        let in_bin = (o.object[0] - o.goal[0]).abs() < BIN_INNER_HALF && (o.object[1] - o.goal[1]).abs() < BIN_INNER_HALF;
+        o.object[2] = CUBE_HALF + if task == 2 && in_bin { 0.008 } else { 0.0 };
+    }
+    o.gripper = g;
+    o.gripper_width = if g <= 0.0 {
+        0.08
+    } else if w.carry.is_some() {
+        2.0 * CUBE_HALF
+    } else {
+        0.0
+    };
+    if let Some(off) = w.carry {
+        o.object = [o.ee_pos[0] + off[0], o.ee_pos[1] + off[1], o.ee_pos[2] + off[2]];
+    }
+    if task == 1 {
+        // A pusher at cube-centre height within the contact distance shoves the cube ahead
+        // along the pusher → cube direction.
+        let d = [o.object[0] - o.ee_pos[0], o.object[1] - o.ee_pos[1], 0.0];
+        let dn = norm(d);
+        if (o.ee_pos[2] - o.object[2]).abs() < 0.01 && dn < contact - 1e-6 && dn > 1e-9 {
+            o.object[0] = o.ee_pos[0] + d[0] / dn * contact;
+            o.object[1] = o.ee_pos[1] + d[1] / dn * contact;
+        }
+    }
+}
+
 /// Executes the first `n` steps of each chunk on the stand-in plant until `done` or `chunks`.
+/// Checks every chunk: valid, smooth (|Δv| ≤ accel per step, also across the splice), the
+/// planned Δp equal to the commanded Δpos.
 fn closed_loop(task: u32, mut o: Observation, chunks: usize, n: usize, done: impl Fn(&Observation) -> bool) -> (Observation, Vec<f32>) {
-    let mut ex = ScriptedExpert::new(ExpertConfig::default());
-    let offset = ExpertConfig::default().push_offset;
+    let cfg = ExpertConfig::default();
+    let mut ex = ScriptedExpert::new(cfg.clone());
     let mut grips = Vec::new();
-    let mut carry: Option<[f64; 3]> = None;
+    let mut w = World::default();
+    let mut prev_step: Option<[f64; 3]> = None;
     for _ in 0..chunks {
         if done(&o) {
             break;
         }
         let c = chunk_for(&mut ex, &o);
-        for i in 0..n {
+        for i in 0..c.t as usize {
             let a = c.actions[i];
-            for k in 0..3 {
-                o.ee_pos[k] += a[k] as f64;
-            }
-            let g = a[layout::GRIPPER] as f64;
-            grips.push(a[layout::GRIPPER]);
-            let rel = [o.object[0] - o.ee_pos[0], o.object[1] - o.ee_pos[1], o.object[2] - o.ee_pos[2]];
-            if g > 0.0 && o.gripper <= 0.0 && norm(rel) < 0.01 {
-                carry = Some(rel);
-            }
-            if g < 0.5 {
-                carry = None;
-            }
-            o.gripper = g;
-            if let Some(off) = carry {
-                o.object = [o.ee_pos[0] + off[0], o.ee_pos[1] + off[1], o.ee_pos[2] + off[2]];
-            }
-            if task == 1 {
-                // Pushing: a pusher at object height within the contact offset shoves the
-                // object ahead along the pusher→object direction.
-                let d = [o.object[0] - o.ee_pos[0], o.object[1] - o.ee_pos[1], 0.0];
-                let dn = norm(d);
-                if (o.ee_pos[2] - o.object[2]).abs() < 0.01 && dn < offset - 1e-6 && dn > 1e-9 {
-                    o.object[0] = o.ee_pos[0] + d[0] / dn * offset;
-                    o.object[1] = o.ee_pos[1] + d[1] / dn * offset;
-                }
+            assert_eq!(&a[layout::DP], &a[layout::DPOS], "planned Δp = commanded Δpos");
+            let s = dpos(&c, i);
+            let before = if i == 0 { prev_step } else { Some(dpos(&c, i - 1)) };
+            if let Some(b) = before {
+                let dv = norm([s[0] - b[0], s[1] - b[1], s[2] - b[2]]);
+                assert!(dv <= cfg.accel + 1e-6, "task {task}: step {i} changes the velocity by {dv} m/step");
             }
         }
-        o.seq += n as u64;
+        for i in 0..n {
+            let a = c.actions[i];
+            grips.push(a[layout::GRIPPER]);
+            plant_step(task, &mut o, &mut w, &a, cfg.push_contact);
+            o.seq += 1;
+        }
+        prev_step = Some(dpos(&c, n - 1));
     }
     (o, grips)
 }
@@ -108,11 +208,23 @@ fn closed_loop(task: u32, mut o: Observation, chunks: usize, n: usize, done: imp
 fn pick_place_completes_closed_loop() {
     let o = observation(1, 2);
     let (end, grips) = closed_loop(2, o, 40, 25, |_| false);
-    let err = norm([end.object[0] - end.goal[0], end.object[1] - end.goal[1], end.object[2] - end.goal[2]]);
-    assert!(err < 0.01, "object placed at the goal, error {err}");
+    let d = [end.object[0] - end.goal[0], end.object[1] - end.goal[1]];
+    assert!(d[0].abs() < 0.02 && d[1].abs() < 0.02, "cube dropped at the bin centre, offset {d:?}");
+    assert!(end.object[2] < 0.06, "cube in the bin (z {})", end.object[2]);
     assert!(grips.contains(&1.0), "the gripper closed at some point");
     assert_eq!(end.gripper, -1.0, "and is open at the end");
-    assert!(end.ee_pos[2] > end.goal[2] + 0.05, "retreated upwards");
+    assert!(end.ee_pos[2] > 0.15, "retreated upwards");
+}
+
+#[test]
+fn pick_place_reopens_after_closing_on_nothing() {
+    let mut o = observation(1, 2);
+    o.gripper = 1.0;
+    o.gripper_width = 0.0;
+    let mut ex = ScriptedExpert::new(ExpertConfig::default());
+    let c = chunk_for(&mut ex, &o);
+    assert_eq!(c.actions[0][layout::GRIPPER], -1.0, "opens first");
+    assert_eq!(dpos(&c, 0), [0.0; 3], "while standing still");
 }
 
 #[test]
@@ -121,7 +233,20 @@ fn push_completes_closed_loop() {
     let (end, grips) = closed_loop(1, o, 40, 25, |_| false);
     let err = ((end.object[0] - end.goal[0]).powi(2) + (end.object[1] - end.goal[1]).powi(2)).sqrt();
     assert!(err < 0.01, "object pushed to the goal, error {err} (object {:?})", end.object);
-    assert!(grips.iter().all(|&g| g == -1.0), "pushing never closes the gripper");
+    assert!((end.object[2] - CUBE_HALF).abs() < 1e-9, "the cube stayed on the table");
+    assert!(grips.iter().all(|&g| g == 1.0), "pushing with the gripper closed");
+}
+
+#[test]
+fn push_recovers_when_the_cube_slips_sideways() {
+    // Pushing, then the cube jumps 3 cm sideways: the next chunk goes back up and around.
+    let o = observation(1, 1);
+    let (mut mid, _) = closed_loop(1, o, 3, 25, |_| false);
+    mid.object[0] += 0.03 * 0.6;
+    mid.object[1] += 0.03 * 0.8;
+    let (end, _) = closed_loop(1, mid, 40, 25, |_| false);
+    let err = ((end.object[0] - end.goal[0]).powi(2) + (end.object[1] - end.goal[1]).powi(2)).sqrt();
+    assert!(err < 0.01, "object pushed to the goal after the slip, error {err}");
 }
 
 #[test]
@@ -131,3 +256,38 @@ fn unknown_task_is_refused() {
     assert!(ex.infer(&observation(1, 7), &mut c).is_err());
 }
 
+#[test]
+fn moves_are_straight_smooth_and_arrive_without_overshoot_for_random_goals() {
+    let cfg = ExpertConfig::default();
+    let mut state: u64 = 0x2545_F491_4F6C_DD1D;
+    let mut uniform = |lo: f64, hi: f64| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
+    };
+    for case in 0..500 {
+        let mut ex = ScriptedExpert::new(cfg.clone());
+        let mut o = observation(1, 0);
+        let dist = uniform(0.0, 0.3);
+        let dir = [uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0)];
+        let n = norm(dir).max(1e-9);
+        o.goal = [o.ee_pos[0] + dist * dir[0] / n, o.ee_pos[1] + dist * dir[1] / n, o.ee_pos[2] + dist * dir[2] / n];
+        let c = chunk_for(&mut ex, &o);
+        let mut p = o.ee_pos;
+        let mut prev = [0.0; 3];
+        for i in 0..50 {
+            let s = dpos(&c, i);
+            let dv = norm([s[0] - prev[0], s[1] - prev[1], s[2] - prev[2]]);
+            assert!(dv <= cfg.accel + 1e-6, "case {case} step {i}: |Δv| {dv}");
+            let along = (s[0] * dir[0] + s[1] * dir[1] + s[2] * dir[2]) / n;
+            assert!(along >= -1e-7 && (norm(s) - along).abs() < 1e-6, "case {case} step {i}: off the line or backwards");
+            for k in 0..3 {
+                p[k] += s[k];
+            }
+            prev = s;
+        }
+        let err = norm([p[0] - o.goal[0], p[1] - o.goal[1], p[2] - o.goal[2]]);
+        assert!(err < 1e-5, "case {case}: {dist:.3} m reached within the chunk, error {err}");
+    }
+}

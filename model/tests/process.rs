@@ -62,7 +62,7 @@ fn nan_model_output_is_never_published() {
 #[test]
 fn invalid_chunk_is_counted_not_sent() {
     // A policy whose steps exceed the validation limit (5 cm/step): 20 cm steps.
-    let cfg = ExpertConfig { max_step: 0.2, fine_step: 0.2, ..ExpertConfig::default() };
+    let cfg = ExpertConfig { max_step: 0.2, fine_step: 0.2, accel: 0.2, ..ExpertConfig::default() };
     let sv = services("invalid");
     let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
     let (chunk_tx, chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
