@@ -339,6 +339,11 @@ pub struct Observation {
     pub ee_pos: [f64; 3],
     /// EE orientation quaternion (w, x, y, z).
     pub ee_quat: [f64; 4],
+    /// The *commanded* EE position (forward kinematics of the joint command) at this time: the
+    /// pose a chunk computed from this observation is integrated from (m).
+    pub ee_cmd_pos: [f64; 3],
+    /// The commanded EE orientation (w, x, y, z).
+    pub ee_cmd_quat: [f64; 4],
     /// Gripper command in force, in [−1, 1] (−1 open, +1 closed).
     pub gripper: f64,
     /// Gripper opening (m, sum of the finger positions).
@@ -363,6 +368,8 @@ impl Observation {
             qd: [0.0; JOINTS_MAX],
             ee_pos: [0.0; 3],
             ee_quat: [1.0, 0.0, 0.0, 0.0],
+            ee_cmd_pos: [0.0; 3],
+            ee_cmd_quat: [1.0, 0.0, 0.0, 0.0],
             gripper: -1.0,
             gripper_width: 0.0,
             goal: [0.0; 3],
@@ -376,7 +383,7 @@ impl Observation {
         if n == 0 || n > JOINTS_MAX {
             return Err(ObservationError::BadJointCount { n: self.n_joints });
         }
-        let finite = self.q[..n].iter().chain(&self.qd[..n]).chain(&self.ee_pos).chain(&self.ee_quat).chain(&self.goal).chain(&self.object).all(|x| x.is_finite())
+        let finite = self.q[..n].iter().chain(&self.qd[..n]).chain(&self.ee_pos).chain(&self.ee_quat).chain(&self.ee_cmd_pos).chain(&self.ee_cmd_quat).chain(&self.goal).chain(&self.object).all(|x| x.is_finite())
             && self.gripper.is_finite()
             && self.gripper_width.is_finite();
         if !finite {

@@ -730,6 +730,11 @@ impl<P: Plant> Executor<P> {
         o.gripper_width = ps.gripper_width();
         o.goal = [ps.goal.x, ps.goal.y, ps.goal.z];
         o.object = [ps.object.pos.x, ps.object.pos.y, ps.object.pos.z];
+        // FK of the command: recorded for splicing (see `ObsRecord`) and published.
+        let q_cmd = self.motion.state().q;
+        let pose = self.kin.ee_pose(&q_cmd);
+        o.ee_cmd_pos = [pose.pos.x, pose.pos.y, pose.pos.z];
+        o.ee_cmd_quat = pose.quat_wxyz();
         let mut flags = 0;
         if self.episode_start {
             flags |= OBS_FLAG_EPISODE_START;
@@ -740,8 +745,6 @@ impl<P: Plant> Executor<P> {
             flags |= OBS_FLAG_REQUEST_CHUNK;
         }
         o.flags = flags;
-        let q_cmd = self.motion.state().q;
-        let pose = self.kin.ee_pose(&q_cmd);
         self.ring[(self.obs_seq % OBS_RING as u64) as usize] = ObsRecord { seq: self.obs_seq, time_ns: now_ns, pose };
         self.obs_seq += 1;
     }
