@@ -58,6 +58,26 @@ fn bench(c: &mut Criterion) {
             black_box(lb[0] + lc[0])
         })
     });
+    // The same batch split over the machine's two cores (what the pyo3 extension does), with
+    // scoped threads spawned per call.
+    g.bench_function("corridor_fwd_bwd_B256_T50_K3_2threads", |bch| {
+        bch.iter(|| {
+            let h = b / 2;
+            let (lb1, lb2) = lb.split_at_mut(h);
+            let (lc1, lc2) = lc.split_at_mut(h);
+            let (gb1, gb2) = gb.split_at_mut(h * t * 3);
+            let (gc1, gc2) = gc.split_at_mut(h * t * 3);
+            let (p1, p2) = pred.split_at(h * t * 3);
+            let (t1, t2) = gt.split_at(h * t * 3);
+            let (i1, i2) = idx.split_at(h * k);
+            let (w1, w2) = w.split_at(h);
+            std::thread::scope(|sc| {
+                sc.spawn(|| corridor_loss_batch(p2, t2, i2, Some(w2), b - h, t, k, &cfg, CorridorLossOut { l_buf: lb2, l_cons: lc2, grad_buf: Some(gb2), grad_cons: Some(gc2) }));
+                corridor_loss_batch(p1, t1, i1, Some(w1), h, t, k, &cfg, CorridorLossOut { l_buf: lb1, l_cons: lc1, grad_buf: Some(gb1), grad_cons: Some(gc1) }).unwrap();
+            });
+            black_box(lb[0] + lc[0])
+        })
+    });
     let pa: Vec<f32> = pred[..b * k * 3].to_vec();
     let ta: Vec<f32> = gt[..b * k * 3].to_vec();
     let mut la = vec![0f32; b];
