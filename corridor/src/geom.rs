@@ -114,6 +114,7 @@ pub struct Polyline {
 impl Polyline {
     /// Prepare the polyline through `vertices`; `None` if there are none or more than
     /// `K_MAX + 1`. One vertex is a degenerate polyline: the point itself.
+    #[inline(always)]
     pub fn new(vertices: &[V3]) -> Option<Self> {
         let n = vertices.len();
         if n == 0 || n > crate::K_MAX + 1 {
@@ -151,7 +152,7 @@ impl Polyline {
 
     /// `out[i] = dist2(pts[i])` for many points, segment-major so the points pipeline.
     /// Inputs are finite (callers validate), so a plain `<` is a valid min.
-    #[inline]
+    #[inline(always)]
     pub fn dist2_many(&self, pts: &[V3], out: &mut [f64]) {
         let n = pts.len().min(out.len());
         if self.n == 1 {
@@ -171,8 +172,39 @@ impl Polyline {
         }
     }
 
+    /// [`Polyline::dist2_many`] on points stored as separate x, y, z arrays (structure of
+    /// arrays), whose inner loop is plain element-wise arithmetic the compiler vectorizes fully.
+    #[inline(always)]
+    pub fn dist2_many_soa(&self, xs: &[f64], ys: &[f64], zs: &[f64], out: &mut [f64]) {
+        let n = xs.len().min(ys.len()).min(zs.len()).min(out.len());
+        let (xs, ys, zs, out) = (&xs[..n], &ys[..n], &zs[..n], &mut out[..n]);
+        if self.n == 1 {
+            let a = self.a[0];
+            for i in 0..n {
+                let (dx, dy, dz) = (xs[i] - a[0], ys[i] - a[1], zs[i] - a[2]);
+                out[i] = dx * dx + dy * dy + dz * dz;
+            }
+            return;
+        }
+        out.fill(f64::INFINITY);
+        for s in 0..self.n - 1 {
+            let (a, ab, inv) = (self.a[s], self.ab[s], self.inv_l2[s]);
+            for i in 0..n {
+                // the same arithmetic, in the same order, as `seg_d2`
+                let (px, py, pz) = (xs[i] - a[0], ys[i] - a[1], zs[i] - a[2]);
+                let t = px * ab[0] + py * ab[1] + pz * ab[2];
+                let t = t * inv;
+                let t = if t < 0.0 { 0.0 } else if t > 1.0 { 1.0 } else { t };
+                let (cx, cy, cz) = (a[0] + ab[0] * t, a[1] + ab[1] * t, a[2] + ab[2] * t);
+                let (ex, ey, ez) = (xs[i] - cx, ys[i] - cy, zs[i] - cz);
+                let d2 = ex * ex + ey * ey + ez * ez;
+                out[i] = if d2 < out[i] { d2 } else { out[i] };
+            }
+        }
+    }
+
     /// Project `p` onto the polyline; the first segment wins a tie.
-    #[inline]
+    #[inline(always)]
     pub fn project(&self, p: V3) -> PolylineProjection {
         if self.n == 1 {
             let d = sub(p, self.a[0]);

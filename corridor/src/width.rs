@@ -1,7 +1,7 @@
 //! Corridor width δ (DESIGN.md §3): the scaled worst distance of a chunk's Δp sequence to the
 //! polyline of its anchors.
 
-use crate::geom::{add, is_finite3, Polyline, PolylineProjection, V3};
+use crate::geom::{add, Polyline, PolylineProjection, V3};
 use crate::{K_MAX, T_MAX};
 
 /// Which space the corridor lives in.
@@ -117,6 +117,7 @@ pub(crate) fn anchor_polyline(gt: &[V3], anchors: &[u16], space: CorridorSpace, 
 
 /// Width of the points of `dp` (per the space) against an explicit polyline `vertices`,
 /// unscaled by σ. Assumes validated, finite input with 1 ≤ vertices ≤ K_MAX + 1.
+#[inline(always)]
 pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Width {
     let empty = Width { delta: 0.0, argmax: 0, proj: PolylineProjection { dist: 0.0, segment: 0, t: 0.0, closest: [0.0; 3] }, point: [0.0; 3] };
     let Some(pl) = Polyline::new(vertices) else { return empty };
@@ -124,24 +125,25 @@ pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Wid
     // pipelines (a point-major scan is one long min-chain per point and runs latency-bound).
     // The arg-max point is projected once at the end.
     let t = dp.len().min(T_MAX);
-    let mut pts = [[0.0; 3]; T_MAX];
-    match space {
-        CorridorSpace::Increment => pts[..t].copy_from_slice(&dp[..t]),
-        CorridorSpace::Position => {
-            let mut acc = [0.0; 3];
-            for (p, d) in pts.iter_mut().zip(&dp[..t]) {
+    let (mut xs, mut ys, mut zs) = ([0.0; T_MAX], [0.0; T_MAX], [0.0; T_MAX]);
+    let mut acc = [0.0; 3];
+    for (i, d) in dp[..t].iter().enumerate() {
+        let p = match space {
+            CorridorSpace::Increment => *d,
+            CorridorSpace::Position => {
                 acc = add(acc, *d);
-                *p = acc;
+                acc
             }
-        }
+        };
+        (xs[i], ys[i], zs[i]) = (p[0], p[1], p[2]);
     }
     let mut d2 = [f64::INFINITY; T_MAX];
-    pl.dist2_many(&pts[..t], &mut d2[..t]);
+    pl.dist2_many_soa(&xs[..t], &ys[..t], &zs[..t], &mut d2[..t]);
     // Max first (branch-free), then the first index holding it: same arg-max, no
     // mispredicted branch per point.
     let best = d2[..t].iter().fold(-1.0f64, |m, &x| if x > m { x } else { m });
     let argmax = d2[..t].iter().position(|&x| x == best).unwrap_or(0);
-    let point = pts[argmax];
+    let point = [xs[argmax], ys[argmax], zs[argmax]];
     if dp.is_empty() {
         return empty;
     }
@@ -149,8 +151,18 @@ pub(crate) fn width_raw(dp: &[V3], vertices: &[V3], space: CorridorSpace) -> Wid
     Width { delta: proj.dist, argmax, proj, point }
 }
 
+#[inline(always)]
 pub(crate) fn all_finite(v: &[V3]) -> bool {
-    v.iter().all(|p| is_finite3(*p))
+    // Exponent bits all ones ⇔ inf or NaN. An OR over integer tests vectorizes; a short-circuit
+    // `all(is_finite)` over 3·T floats did not, and cost as much as the width scans.
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    let mut bad = 0u64;
+    for p in v {
+        for x in p {
+            bad |= ((x.to_bits() & EXP) == EXP) as u64;
+        }
+    }
+    bad == 0
 }
 
 /// δ of `dp` against the anchor polyline of `gt` at `anchors` (`δ(Ã)` when `dp` is the
