@@ -4,7 +4,10 @@ CARGO ?= cargo
 NATIVE_STAMP := .native/.stamp-3.17.0-1.31.1
 VENV_STAMP := .venv/.stamp-runtime
 
-.PHONY: setup setup-train test test-rust test-nostd demo demo-corridor bench clean help
+EXT_STAMP := .venv/.stamp-corridor-vla
+TRAIN_STAMP := .venv/.stamp-train
+
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-corridor bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -21,14 +24,30 @@ setup: $(NATIVE_STAMP) $(VENV_STAMP)
 setup-train: setup
 	bash scripts/setup.sh train
 
-test: setup test-nostd test-rust
+# The pyo3 extension (corridor_vla) built with maturin into .venv.
+$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml model/train/src/lib.rs $(wildcard corridor/src/*.rs)
+	bash model/train/build.sh
+	touch $@
+
+ext: $(EXT_STAMP)
+
+test: setup test-nostd test-rust test-py
+
+# The Python suites need PyTorch (setup-train) and the extension.
+test-py: setup-train ext
+	.venv/bin/python -m pytest -q model/train/tests
+
+bench-py: setup-train ext
+	.venv/bin/python model/train/bench.py
 
 test-nostd:
 	$(CARGO) build -p corridor --no-default-features
 	$(CARGO) build -p corridor --no-default-features --features ipc
 
+# The cross-process tests (tests/) drive the debug binaries, so build them first.
 test-rust:
-	$(CARGO) test --workspace --all-targets
+	$(CARGO) build --workspace --bins
+	$(CARGO) test --workspace
 
 RELEASE_BINS := -p corridor-cli -p corridor-executor -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 

@@ -194,7 +194,7 @@ impl Polyline {
                 let (px, py, pz) = (xs[i] - a[0], ys[i] - a[1], zs[i] - a[2]);
                 let t = px * ab[0] + py * ab[1] + pz * ab[2];
                 let t = t * inv;
-                let t = if t < 0.0 { 0.0 } else if t > 1.0 { 1.0 } else { t };
+                let t = t.clamp(0.0, 1.0);
                 let (cx, cy, cz) = (a[0] + ab[0] * t, a[1] + ab[1] * t, a[2] + ab[2] * t);
                 let (ex, ey, ez) = (xs[i] - cx, ys[i] - cy, zs[i] - cz);
                 let d2 = ex * ex + ey * ey + ez * ez;

@@ -303,7 +303,7 @@ impl CorridorMonitor {
             self.next_anchor += 1;
         }
         self.executed += 1;
-        let periodic = self.cfg.drift_every > 0 && self.executed % self.cfg.drift_every == 0;
+        let periodic = self.cfg.drift_every > 0 && self.executed.is_multiple_of(self.cfg.drift_every);
         if at_anchor || periodic {
             let realized = sub(pos, self.start_pos);
             let d = norm(sub(realized, self.planned_cum));

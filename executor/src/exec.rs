@@ -352,6 +352,7 @@ impl<P: Plant> Executor<P> {
         self.monitor.reset();
         self.plan.active = false;
         self.latch_pending = false;
+        self.last_seq = None;
         self.episode_start = true;
         self.last_accept_obs_ns = now_ns;
         self.last_accept_ns = now_ns;
@@ -586,6 +587,11 @@ impl<P: Plant> Executor<P> {
     /// Stop the arm: brake within the limits, then hold (or latch after repeated faults).
     fn fallback(&mut self, f: Fault, now_ns: u64) {
         self.count(f);
+        if f == Fault::Stale {
+            // The chunk stream died (policy killed or stalled): a restarted policy may number
+            // its chunks from the start again.
+            self.last_seq = None;
+        }
         let seq = self.plan.seq;
         let check = if f == Fault::CorridorViolation { self.last_check } else { None };
         self.event(Event::Fault { fault: f, seq, check });

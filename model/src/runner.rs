@@ -97,7 +97,9 @@ impl<P: Policy> Runner<P> {
     /// Wrap `policy`.
     pub fn new(policy: P, cfg: &RunnerConfig) -> Self {
         let t = policy.shape().t;
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: 0, pending_flags: 0, counters: Counters::default() }
+        // Sequence numbers start at the monotonic clock, so a restarted policy always numbers
+        // above anything its predecessor sent (the executor refuses regressions).
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: crate::clock::monotonic_ns(), pending_flags: 0, counters: Counters::default() }
     }
 
     /// The counters so far.

@@ -1,0 +1,778 @@
+//! `corridor_vla._corridor`: the corridor core (crate `corridor`) on numpy batches.
+//!
+//! The training loss must be the exact code the executor runs (DESIGN.md §3), so this module
+//! only marshals: it validates shapes, dtypes and parameters with errors that name the Python
+//! argument, borrows C-contiguous arrays without copying, releases the GIL and splits the batch
+//! into contiguous sub-batches, one per thread, each calling the `corridor::batch` entry points.
+//! Samples are independent, so the result does not depend on the thread count.
+//!
+//! Conventions are the core's: 0-based anchor step indices, PyTorch's SmoothL1 Huber (`beta`),
+//! `L_buf` without the paper's constant 1/K Σ_k, `w_τ = 2τ/(T(T+1))` with τ = index + 1.
+
+use std::borrow::Cow;
+
+use corridor::batch::{
+    anchor_loss_batch, corridor_loss_batch, corridor_width_batch, select_anchors_batch, AnchorIndex, BatchError,
+    CorridorLossOut, Scalar,
+};
+use corridor::{
+    AnchorError, AnchorSelector, CorridorError, CorridorSpace, LossConfig, Penalty, SelectionMode, K_MAX, T_MAX,
+};
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{
+    Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+
+/// With `threads=None`, the fewest samples worth a thread of their own, per operation (about
+/// 0.2–0.4 ms of work each). Below that a split costs more than it saves: spawning a scoped
+/// thread is ~10–20 µs on an idle machine, but in a training loop torch's OpenMP workers are
+/// still spinning after the previous op, and on a small or shared machine the new thread
+/// waits for a core (on the shared 2-core machine this was tuned on, a B = 256 loss through
+/// the PyTorch adapter took ~3× longer split in two than on one thread). An explicit
+/// `threads=n` is honoured as given (up to one sample per thread).
+const MIN_PER_THREAD_SELECT: usize = 128;
+const MIN_PER_THREAD_LOSS: usize = 256;
+const MIN_PER_THREAD_WIDTH: usize = 512;
+const MIN_PER_THREAD_ANCHOR_LOSS: usize = 4096;
+
+// ---------------------------------------------------------------------------------------------
+// Argument validation
+// ---------------------------------------------------------------------------------------------
+
+/// A float element type the core accepts.
+trait Float: Scalar + Element + Send + Sync + 'static {
+    const NAME: &'static str;
+    fn is_finite(self) -> bool;
+}
+impl Float for f32 {
+    const NAME: &'static str = "float32";
+    fn is_finite(self) -> bool {
+        f32::is_finite(self)
+    }
+}
+impl Float for f64 {
+    const NAME: &'static str = "float64";
+    fn is_finite(self) -> bool {
+        f64::is_finite(self)
+    }
+}
+
+/// An anchor-index element type the core accepts; `Into<i128>` lets error messages show the
+/// offending value whatever its signedness.
+trait Index: AnchorIndex + Element + Into<i128> + Send + Sync + 'static {}
+impl<T: AnchorIndex + Element + Into<i128> + Send + Sync + 'static> Index for T {}
+
+fn type_err(msg: String) -> PyErr {
+    PyTypeError::new_err(msg)
+}
+fn value_err(msg: String) -> PyErr {
+    PyValueError::new_err(msg)
+}
+
+/// `obj` as a numpy array, or a TypeError naming `name`.
+fn ndarray<'a, 'py>(name: &str, obj: &'a Bound<'py, PyAny>) -> PyResult<&'a Bound<'py, PyUntypedArray>> {
+    obj.cast::<PyUntypedArray>().map_err(|_| {
+        let ty = obj
+            .get_type()
+            .name()
+            .map(|n| n.to_string())
+            .unwrap_or_else(|_| "?".into());
+        type_err(format!("{name} must be a numpy.ndarray, got {ty}"))
+    })
+}
+
+fn dtype_str(a: &Bound<'_, PyUntypedArray>) -> String {
+    a.dtype().to_string()
+}
+
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum FloatKind {
+    F32,
+    F64,
+}
+
+/// The float dtype of the batch's leading array (`dp`, `pred`), which every other float
+/// argument must share.
+fn float_kind(name: &str, a: &Bound<'_, PyUntypedArray>) -> PyResult<FloatKind> {
+    let py = a.py();
+    let dt = a.dtype();
+    if dt.is_equiv_to(&numpy::dtype::<f32>(py)) {
+        Ok(FloatKind::F32)
+    } else if dt.is_equiv_to(&numpy::dtype::<f64>(py)) {
+        Ok(FloatKind::F64)
+    } else {
+        Err(type_err(format!("{name} must have dtype float32 or float64, got {dt}")))
+    }
+}
+
+/// Borrow `a` as an `S` array; `lead` names the argument whose dtype it must match.
+fn floats<'py, S: Float>(
+    name: &str,
+    lead: &str,
+    a: &Bound<'py, PyUntypedArray>,
+) -> PyResult<PyReadonlyArrayDyn<'py, S>> {
+    let typed = a.cast::<PyArrayDyn<S>>().map_err(|_| {
+        type_err(format!(
+            "{name} must have dtype {} (the dtype of {lead}), got {}",
+            S::NAME,
+            dtype_str(a)
+        ))
+    })?;
+    typed.try_readonly().map_err(|e| value_err(format!("{name}: {e}")))
+}
+
+/// The array's elements in row-major order: borrowed when C-contiguous (the common case, no
+/// copy), copied otherwise. `as_slice` alone is not enough: it also accepts Fortran order.
+fn row_major<'a, T: Element + Copy>(a: &'a PyReadonlyArrayDyn<'_, T>) -> Cow<'a, [T]> {
+    if a.is_c_contiguous() {
+        if let Ok(s) = a.as_slice() {
+            return Cow::Borrowed(s);
+        }
+    }
+    Cow::Owned(a.as_array().iter().copied().collect())
+}
+
+/// Check `shape` against a pattern where `None` is free; `what` describes it for the message.
+fn expect_shape(name: &str, shape: &[usize], want: &[Option<usize>], what: &str) -> PyResult<()> {
+    let ok = shape.len() == want.len() && shape.iter().zip(want).all(|(s, w)| w.is_none_or(|w| *s == w));
+    if ok {
+        Ok(())
+    } else {
+        Err(value_err(format!("{name} must have shape {what}, got {shape:?}")))
+    }
+}
+
+fn check_t(name: &str, t: usize) -> PyResult<()> {
+    if t == 0 || t > T_MAX {
+        return Err(value_err(format!("{name}: chunk length T = {t} is not in 1..={T_MAX}")));
+    }
+    Ok(())
+}
+
+fn check_k(name: &str, k: usize) -> PyResult<()> {
+    if k == 0 || k > K_MAX {
+        return Err(value_err(format!("{name}: anchor count K = {k} is not in 1..={K_MAX}")));
+    }
+    Ok(())
+}
+
+fn parse_space(space: &str) -> PyResult<CorridorSpace> {
+    match space {
+        "increment" => Ok(CorridorSpace::Increment),
+        "position" => Ok(CorridorSpace::Position),
+        other => Err(value_err(format!(
+            "space must be 'increment' or 'position', got {other:?}"
+        ))),
+    }
+}
+
+fn check_sigma(sigma: f64) -> PyResult<()> {
+    if !(sigma.is_finite() && sigma >= 0.0) {
+        return Err(value_err(format!("sigma must be finite and >= 0, got {sigma}")));
+    }
+    Ok(())
+}
+
+/// Threads to use for `b` samples: `threads=n` as given (at most one per sample); by default
+/// the cores this process may use, capped so that every thread gets `min_per_thread` samples.
+fn thread_count(b: usize, min_per_thread: usize, requested: Option<i64>) -> PyResult<usize> {
+    let n = match requested {
+        Some(n) if n < 1 => {
+            return Err(value_err(format!(
+                "threads must be >= 1 (or None for automatic), got {n}"
+            )))
+        }
+        Some(n) => usize::try_from(n).unwrap_or(usize::MAX),
+        None => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            cores.min(b.div_ceil(min_per_thread))
+        }
+    };
+    Ok(n.min(b).max(1))
+}
+
+/// Validate `threads` up front, so a bad value fails even for an empty batch.
+fn check_threads(requested: Option<i64>) -> PyResult<()> {
+    thread_count(1, 1, requested).map(|_| ())
+}
+
+/// Run one job per sub-batch: the first on the calling thread, the rest on scoped threads.
+/// Returns the error of the lowest failing sample (jobs are in batch order).
+fn run_jobs<J: Send, E: Send>(
+    jobs: Vec<J>,
+    work: impl Fn(J) -> Result<(), BatchError<E>> + Sync,
+) -> Result<(), BatchError<E>> {
+    let work = &work;
+    let mut it = jobs.into_iter();
+    let Some(first) = it.next() else { return Ok(()) };
+    std::thread::scope(|s| {
+        let handles: Vec<_> = it.map(|j| s.spawn(move || work(j))).collect();
+        let mut res = work(first);
+        for h in handles {
+            // The core does not panic on any input; if a thread did, re-raise it here, where
+            // pyo3 turns it into a PanicException instead of aborting.
+            let r = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+            if res.is_ok() {
+                res = r;
+            }
+        }
+        res
+    })
+}
+
+/// Offset a sub-batch's error to the sample index in the whole batch.
+fn offset<E>(start: usize) -> impl Fn(BatchError<E>) -> BatchError<E> {
+    move |e| BatchError {
+        sample: if e.sample == usize::MAX {
+            e.sample
+        } else {
+            e.sample + start
+        },
+        error: e.error,
+    }
+}
+
+fn internal(e: impl std::fmt::Display) -> PyErr {
+    PyRuntimeError::new_err(format!("corridor internal error: {e}"))
+}
+
+/// The first non-finite value of sample `i` of `v` (viewed as (B, `n`, 3)), as a message.
+fn non_finite_in<S: Float>(name: &str, v: &[S], i: usize, n: usize) -> Option<String> {
+    let s = v.get(i * n * 3..(i + 1) * n * 3)?;
+    let at = s.iter().position(|x| !x.is_finite())?;
+    Some(format!(
+        "{name}[{i}, {}, {}] is not finite ({})",
+        at / 3,
+        at % 3,
+        s[at].to_f64()
+    ))
+}
+
+/// Explain a `BadAnchorIndex` for sample `i`: negative, out of range or not increasing.
+fn explain_anchor<I: Index>(anchors: &[I], i: usize, k: usize, t: usize, j: usize) -> String {
+    let row: Vec<i128> = anchors
+        .get(i * k..(i + 1) * k)
+        .map(|r| r.iter().map(|&x| x.into()).collect())
+        .unwrap_or_default();
+    let Some(&v) = row.get(j) else {
+        return format!("anchors[{i}]: bad anchor index {j}");
+    };
+    let why = if v < 0 {
+        "is negative".to_string()
+    } else if v >= t as i128 {
+        format!("is out of range for T = {t}")
+    } else {
+        format!(
+            "is not greater than the previous anchor ({})",
+            j.checked_sub(1).and_then(|p| row.get(p)).copied().unwrap_or(-1)
+        )
+    };
+    format!("anchors[{i}, {j}] = {v} {why} (anchors are 0-based step indices, strictly increasing, < T)")
+}
+
+/// Turn a core error of the width/loss functions into a Python exception naming the argument.
+#[allow(clippy::too_many_arguments)]
+fn corridor_err<S: Float, I: Index>(
+    e: BatchError<CorridorError>,
+    first: (&str, &[S]),
+    second: (&str, &[S]),
+    anchors: &[I],
+    t: usize,
+    k: usize,
+) -> PyErr {
+    let i = e.sample;
+    match e.error {
+        CorridorError::BadAnchorIndex { anchor } => value_err(explain_anchor(anchors, i, k, t, anchor)),
+        CorridorError::NonFinite => {
+            let msg = non_finite_in(first.0, first.1, i, t)
+                .or_else(|| non_finite_in(second.0, second.1, i, t))
+                .unwrap_or_else(|| format!("sample {i}: non-finite input"));
+            value_err(msg)
+        }
+        CorridorError::BadParameter => value_err(format!("sample {i}: {}", e.error)),
+        _ => internal(e),
+    }
+}
+
+fn out1<S: Float>(py: Python<'_>, v: Vec<S>) -> Bound<'_, PyAny> {
+    Array1::from_vec(v).into_pyarray(py).into_any()
+}
+
+fn out3<S: Float>(py: Python<'_>, v: Vec<S>, dims: (usize, usize, usize)) -> PyResult<Bound<'_, PyAny>> {
+    // `from_shape_vec` + `into_pyarray` hands the Vec's buffer to numpy without a copy.
+    Ok(Array3::from_shape_vec(dims, v)
+        .map_err(internal)?
+        .into_pyarray(py)
+        .into_any())
+}
+
+// ---------------------------------------------------------------------------------------------
+// select_anchors
+// ---------------------------------------------------------------------------------------------
+
+fn select_impl<'py, S: Float>(
+    py: Python<'py>,
+    dp: &Bound<'py, PyUntypedArray>,
+    k: usize,
+    mode: SelectionMode,
+    threads: Option<i64>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let ro = floats::<S>("dp", "dp", dp)?;
+    let (b, t) = (dp.shape()[0], dp.shape()[1]);
+    let data = row_major(&ro);
+    let mut idx = vec![0i64; b * k];
+    let mut err = vec![S::from_f64(0.0); b];
+    if b > 0 {
+        let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_SELECT, threads)?);
+        let jobs: Vec<_> = data
+            .chunks(chunk * t * 3)
+            .zip(idx.chunks_mut(chunk * k))
+            .zip(err.chunks_mut(chunk))
+            .enumerate()
+            .map(|(c, ((d, i), e))| (c * chunk, d, i, e))
+            .collect();
+        let res = py.detach(|| {
+            run_jobs(jobs, |(start, d, i, e)| {
+                // One ~40 KB workspace per thread, on the heap to spare the thread's stack.
+                let mut sel = Box::new(AnchorSelector::new());
+                let nb = e.len();
+                select_anchors_batch(d, nb, t, k, mode, &mut sel, i, Some(e)).map_err(offset(start))
+            })
+        });
+        res.map_err(|e| match e.error {
+            AnchorError::NonFinite { step } => {
+                let s = &data[e.sample * t * 3 + step * 3..e.sample * t * 3 + step * 3 + 3];
+                let c = s.iter().position(|x| !x.is_finite()).unwrap_or(0);
+                value_err(format!(
+                    "dp[{}, {step}, {c}] is not finite ({})",
+                    e.sample,
+                    s[c].to_f64()
+                ))
+            }
+            AnchorError::BadEpsilon => value_err("epsilon must be finite and >= 0".into()),
+            _ => internal(e),
+        })?;
+    }
+    let idx = Array2::from_shape_vec((b, k), idx)
+        .map_err(internal)?
+        .into_pyarray(py)
+        .into_any();
+    Ok((idx, out1(py, err)))
+}
+
+/// Select K anchors per chunk: returns (indices int64 (B, K), max_error (B,)).
+#[pyfunction]
+#[pyo3(signature = (dp, k, mode = "rdp", epsilon = 1e-3, threads = None))]
+fn select_anchors<'py>(
+    py: Python<'py>,
+    dp: &Bound<'py, PyAny>,
+    k: i64,
+    mode: &str,
+    epsilon: f64,
+    threads: Option<i64>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    check_threads(threads)?;
+    let a = ndarray("dp", dp)?;
+    let kind = float_kind("dp", a)?;
+    expect_shape("dp", a.shape(), &[None, None, Some(3)], "(B, T, 3)")?;
+    let t = a.shape()[1];
+    check_t("dp", t)?;
+    let k = usize::try_from(k).map_err(|_| value_err(format!("k must be >= 1, got {k}")))?;
+    check_k("k", k)?;
+    if k > t {
+        return Err(value_err(format!(
+            "k = {k} anchors exceed the chunk length T = {t} of dp"
+        )));
+    }
+    let mode = match mode {
+        "rdp" => {
+            if !(epsilon.is_finite() && epsilon >= 0.0) {
+                return Err(value_err(format!("epsilon must be finite and >= 0, got {epsilon}")));
+            }
+            SelectionMode::Rdp { epsilon }
+        }
+        "uniform" => SelectionMode::Uniform,
+        other => return Err(value_err(format!("mode must be 'rdp' or 'uniform', got {other:?}"))),
+    };
+    match kind {
+        FloatKind::F32 => select_impl::<f32>(py, a, k, mode, threads),
+        FloatKind::F64 => select_impl::<f64>(py, a, k, mode, threads),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Shared validation of (pred, gt, anchors)
+// ---------------------------------------------------------------------------------------------
+
+/// Validated shapes of a (chunk, ground truth, anchors) triple.
+struct Triple<'a, 'py> {
+    first: &'a Bound<'py, PyUntypedArray>,
+    gt: &'a Bound<'py, PyUntypedArray>,
+    anchors: &'a Bound<'py, PyUntypedArray>,
+    kind: FloatKind,
+    b: usize,
+    t: usize,
+    k: usize,
+}
+
+fn triple<'a, 'py>(
+    first_name: &str,
+    first: &'a Bound<'py, PyAny>,
+    gt: &'a Bound<'py, PyAny>,
+    anchors: &'a Bound<'py, PyAny>,
+) -> PyResult<Triple<'a, 'py>> {
+    let f = ndarray(first_name, first)?;
+    let g = ndarray("gt", gt)?;
+    let a = ndarray("anchors", anchors)?;
+    let kind = float_kind(first_name, f)?;
+    expect_shape(first_name, f.shape(), &[None, None, Some(3)], "(B, T, 3)")?;
+    let (b, t) = (f.shape()[0], f.shape()[1]);
+    check_t(first_name, t)?;
+    if g.shape() != f.shape() {
+        return Err(value_err(format!(
+            "gt must have the shape of {first_name} {:?}, got {:?}",
+            f.shape(),
+            g.shape()
+        )));
+    }
+    expect_shape("anchors", a.shape(), &[Some(b), None], &format!("(B, K) with B = {b}"))?;
+    let k = a.shape()[1];
+    check_k("anchors", k)?;
+    if k > t {
+        return Err(value_err(format!("anchors: K = {k} exceeds the chunk length T = {t}")));
+    }
+    Ok(Triple {
+        first: f,
+        gt: g,
+        anchors: a,
+        kind,
+        b,
+        t,
+        k,
+    })
+}
+
+/// Call `$body` with the anchors borrowed as their integer type `$I`.
+macro_rules! with_index {
+    ($arr:expr, $I:ident, $body:expr) => {{
+        let py = $arr.py();
+        let dt = $arr.dtype();
+        if dt.is_equiv_to(&numpy::dtype::<i64>(py)) {
+            type $I = i64;
+            $body
+        } else if dt.is_equiv_to(&numpy::dtype::<i32>(py)) {
+            type $I = i32;
+            $body
+        } else if dt.is_equiv_to(&numpy::dtype::<u64>(py)) {
+            type $I = u64;
+            $body
+        } else if dt.is_equiv_to(&numpy::dtype::<u32>(py)) {
+            type $I = u32;
+            $body
+        } else if dt.is_equiv_to(&numpy::dtype::<u16>(py)) {
+            type $I = u16;
+            $body
+        } else {
+            Err(type_err(format!(
+                "anchors must have an integer dtype (int64, int32, uint64, uint32, uint16), got {dt}"
+            )))
+        }
+    }};
+}
+
+fn indices<'py, I: Index>(a: &Bound<'py, PyUntypedArray>) -> PyResult<PyReadonlyArrayDyn<'py, I>> {
+    let typed = a
+        .cast::<PyArrayDyn<I>>()
+        .map_err(|_| type_err(format!("anchors has an unexpected dtype {}", dtype_str(a))))?;
+    typed.try_readonly().map_err(|e| value_err(format!("anchors: {e}")))
+}
+
+// ---------------------------------------------------------------------------------------------
+// corridor_width
+// ---------------------------------------------------------------------------------------------
+
+fn width_impl<'py, S: Float, I: Index>(
+    py: Python<'py>,
+    tr: &Triple<'_, 'py>,
+    space: CorridorSpace,
+    sigma: f64,
+    threads: Option<i64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (b, t, k) = (tr.b, tr.t, tr.k);
+    let dp_ro = floats::<S>("dp", "dp", tr.first)?;
+    let gt_ro = floats::<S>("gt", "dp", tr.gt)?;
+    let an_ro = indices::<I>(tr.anchors)?;
+    let (dp, gt, an) = (row_major(&dp_ro), row_major(&gt_ro), row_major(&an_ro));
+    let mut out = vec![S::from_f64(0.0); b];
+    if b > 0 {
+        let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_WIDTH, threads)?);
+        let jobs: Vec<_> = dp
+            .chunks(chunk * t * 3)
+            .zip(gt.chunks(chunk * t * 3))
+            .zip(an.chunks(chunk * k))
+            .zip(out.chunks_mut(chunk))
+            .enumerate()
+            .map(|(c, (((d, g), a), o))| (c * chunk, d, g, a, o))
+            .collect();
+        let res = py.detach(|| {
+            run_jobs(jobs, |(start, d, g, a, o)| {
+                let nb = o.len();
+                corridor_width_batch(d, g, a, nb, t, k, space, sigma, o).map_err(offset(start))
+            })
+        });
+        res.map_err(|e| corridor_err(e, ("dp", &dp), ("gt", &gt), &an, t, k))?;
+    }
+    Ok(out1(py, out))
+}
+
+/// δ per chunk of `dp` against the anchor polyline of `gt` at `anchors` (B,).
+#[pyfunction]
+#[pyo3(signature = (dp, gt, anchors, space = "increment", sigma = 1.0, threads = None))]
+fn corridor_width<'py>(
+    py: Python<'py>,
+    dp: &Bound<'py, PyAny>,
+    gt: &Bound<'py, PyAny>,
+    anchors: &Bound<'py, PyAny>,
+    space: &str,
+    sigma: f64,
+    threads: Option<i64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    check_threads(threads)?;
+    let tr = triple("dp", dp, gt, anchors)?;
+    let space = parse_space(space)?;
+    check_sigma(sigma)?;
+    with_index!(
+        tr.anchors,
+        I,
+        match tr.kind {
+            FloatKind::F32 => width_impl::<f32, I>(py, &tr, space, sigma, threads),
+            FloatKind::F64 => width_impl::<f64, I>(py, &tr, space, sigma, threads),
+        }
+    )
+}
+
+// ---------------------------------------------------------------------------------------------
+// corridor_loss
+// ---------------------------------------------------------------------------------------------
+
+type LossOutputs<'py> = (
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+    Bound<'py, PyAny>,
+);
+
+fn loss_impl<'py, S: Float, I: Index>(
+    py: Python<'py>,
+    tr: &Triple<'_, 'py>,
+    weights: Option<&Bound<'py, PyUntypedArray>>,
+    cfg: LossConfig,
+    threads: Option<i64>,
+) -> PyResult<LossOutputs<'py>> {
+    let (b, t, k) = (tr.b, tr.t, tr.k);
+    let pred_ro = floats::<S>("pred", "pred", tr.first)?;
+    let gt_ro = floats::<S>("gt", "pred", tr.gt)?;
+    let an_ro = indices::<I>(tr.anchors)?;
+    let w_ro = weights.map(|w| floats::<S>("weights", "pred", w)).transpose()?;
+    let (pred, gt, an) = (row_major(&pred_ro), row_major(&gt_ro), row_major(&an_ro));
+    let w = w_ro.as_ref().map(row_major);
+    if let Some(w) = &w {
+        if let Some(i) = w.iter().position(|x| !x.is_finite()) {
+            return Err(value_err(format!("weights[{i}] is not finite ({})", w[i].to_f64())));
+        }
+    }
+    let n3 = b * t * 3;
+    let zero = S::from_f64(0.0);
+    let (mut l_buf, mut l_cons) = (vec![zero; b], vec![zero; b]);
+    let (mut g_buf, mut g_cons) = (vec![zero; n3], vec![zero; n3]);
+    if b > 0 {
+        let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_LOSS, threads)?);
+        let nchunks = b.div_ceil(chunk);
+        let w_chunks: Vec<Option<&[S]>> = match &w {
+            Some(w) => w.chunks(chunk).map(Some).collect(),
+            None => vec![None; nchunks],
+        };
+        let jobs: Vec<_> = pred
+            .chunks(chunk * t * 3)
+            .zip(gt.chunks(chunk * t * 3))
+            .zip(an.chunks(chunk * k))
+            .zip(w_chunks)
+            .zip(l_buf.chunks_mut(chunk).zip(l_cons.chunks_mut(chunk)))
+            .zip(g_buf.chunks_mut(chunk * t * 3).zip(g_cons.chunks_mut(chunk * t * 3)))
+            .enumerate()
+            .map(|(c, (((((p, g), a), w), (lb, lc)), (gb, gc)))| {
+                (
+                    c * chunk,
+                    p,
+                    g,
+                    a,
+                    w,
+                    CorridorLossOut {
+                        l_buf: lb,
+                        l_cons: lc,
+                        grad_buf: Some(gb),
+                        grad_cons: Some(gc),
+                    },
+                )
+            })
+            .collect();
+        let res = py.detach(|| {
+            run_jobs(jobs, |(start, p, g, a, w, out)| {
+                let nb = out.l_buf.len();
+                corridor_loss_batch(p, g, a, w, nb, t, k, &cfg, out).map_err(offset(start))
+            })
+        });
+        res.map_err(|e| corridor_err(e, ("pred", &pred), ("gt", &gt), &an, t, k))?;
+    }
+    Ok((
+        out1(py, l_buf),
+        out1(py, l_cons),
+        out3(py, g_buf, (b, t, 3))?,
+        out3(py, g_cons, (b, t, 3))?,
+    ))
+}
+
+/// Per-sample L_buf and L_cons with their gradients with respect to `pred`.
+#[pyfunction]
+#[pyo3(signature = (
+    pred, gt, anchors, weights = None, space = "increment", sigma = 1.0, buffer = true,
+    consistency = true, threads = None
+))]
+#[allow(clippy::too_many_arguments)]
+fn corridor_loss<'py>(
+    py: Python<'py>,
+    pred: &Bound<'py, PyAny>,
+    gt: &Bound<'py, PyAny>,
+    anchors: &Bound<'py, PyAny>,
+    weights: Option<&Bound<'py, PyAny>>,
+    space: &str,
+    sigma: f64,
+    buffer: bool,
+    consistency: bool,
+    threads: Option<i64>,
+) -> PyResult<LossOutputs<'py>> {
+    check_threads(threads)?;
+    let tr = triple("pred", pred, gt, anchors)?;
+    let w = weights.map(|w| ndarray("weights", w)).transpose()?;
+    if let Some(w) = w {
+        expect_shape("weights", w.shape(), &[Some(tr.b)], &format!("(B,) with B = {}", tr.b))?;
+    }
+    let cfg = LossConfig {
+        space: parse_space(space)?,
+        sigma,
+        buffer,
+        consistency,
+    };
+    check_sigma(sigma)?;
+    with_index!(
+        tr.anchors,
+        I,
+        match tr.kind {
+            FloatKind::F32 => loss_impl::<f32, I>(py, &tr, w, cfg, threads),
+            FloatKind::F64 => loss_impl::<f64, I>(py, &tr, w, cfg, threads),
+        }
+    )
+}
+
+// ---------------------------------------------------------------------------------------------
+// anchor_loss
+// ---------------------------------------------------------------------------------------------
+
+fn anchor_loss_impl<'py, S: Float>(
+    py: Python<'py>,
+    pred: &Bound<'py, PyUntypedArray>,
+    target: &Bound<'py, PyUntypedArray>,
+    penalty: Penalty,
+    threads: Option<i64>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let (b, k) = (pred.shape()[0], pred.shape()[1]);
+    let p_ro = floats::<S>("pred", "pred", pred)?;
+    let q_ro = floats::<S>("target", "pred", target)?;
+    let (p, q) = (row_major(&p_ro), row_major(&q_ro));
+    let zero = S::from_f64(0.0);
+    let (mut loss, mut grad) = (vec![zero; b], vec![zero; b * k * 3]);
+    if b > 0 {
+        let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_ANCHOR_LOSS, threads)?);
+        let jobs: Vec<_> = p
+            .chunks(chunk * k * 3)
+            .zip(q.chunks(chunk * k * 3))
+            .zip(loss.chunks_mut(chunk).zip(grad.chunks_mut(chunk * k * 3)))
+            .enumerate()
+            .map(|(c, ((p, q), (l, g)))| (c * chunk, p, q, l, g))
+            .collect();
+        let res = py.detach(|| {
+            run_jobs(jobs, |(start, p, q, l, g)| {
+                let nb = l.len();
+                anchor_loss_batch(p, q, nb, k, penalty, l, Some(g)).map_err(offset(start))
+            })
+        });
+        res.map_err(|e| match e.error {
+            CorridorError::NonFinite => {
+                let i = e.sample;
+                value_err(
+                    non_finite_in("pred", &p, i, k)
+                        .or_else(|| non_finite_in("target", &q, i, k))
+                        .unwrap_or_else(|| format!("sample {i}: non-finite input")),
+                )
+            }
+            _ => internal(e),
+        })?;
+    }
+    Ok((out1(py, loss), out3(py, grad, (b, k, 3))?))
+}
+
+/// Per-sample L_Δp of predicted anchor increments against their targets, with the gradient.
+#[pyfunction]
+#[pyo3(signature = (pred, target, penalty = "huber", beta = 0.01, threads = None))]
+fn anchor_loss<'py>(
+    py: Python<'py>,
+    pred: &Bound<'py, PyAny>,
+    target: &Bound<'py, PyAny>,
+    penalty: &str,
+    beta: f64,
+    threads: Option<i64>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    check_threads(threads)?;
+    let p = ndarray("pred", pred)?;
+    let q = ndarray("target", target)?;
+    let kind = float_kind("pred", p)?;
+    expect_shape("pred", p.shape(), &[None, None, Some(3)], "(B, K, 3)")?;
+    check_k("pred", p.shape()[1])?;
+    if q.shape() != p.shape() {
+        return Err(value_err(format!(
+            "target must have the shape of pred {:?}, got {:?}",
+            p.shape(),
+            q.shape()
+        )));
+    }
+    let penalty = match penalty {
+        "huber" => {
+            if !(beta.is_finite() && beta > 0.0) {
+                return Err(value_err(format!("beta must be finite and > 0, got {beta}")));
+            }
+            Penalty::Huber { beta }
+        }
+        "l1" => Penalty::L1,
+        other => return Err(value_err(format!("penalty must be 'huber' or 'l1', got {other:?}"))),
+    };
+    match kind {
+        FloatKind::F32 => anchor_loss_impl::<f32>(py, p, q, penalty, threads),
+        FloatKind::F64 => anchor_loss_impl::<f64>(py, p, q, penalty, threads),
+    }
+}
+
+/// The extension module `corridor_vla._corridor`.
+#[pymodule]
+fn _corridor(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(select_anchors, m)?)?;
+    m.add_function(wrap_pyfunction!(corridor_width, m)?)?;
+    m.add_function(wrap_pyfunction!(corridor_loss, m)?)?;
+    m.add_function(wrap_pyfunction!(anchor_loss, m)?)?;
+    m.add("T_MAX", T_MAX)?;
+    m.add("K_MAX", K_MAX)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,140 @@
+//! `ipc-peer`: the publishing side of the cross-process zero-copy tests (tests/ipc_zero_copy.rs).
+//!
+//! ```text
+//! ipc-peer --prefix P [--buffer B] [--window W] [--phases N1,N2,...] [--report-loans M]
+//! ```
+//! Opens the corridor services under `P` (subscriber queue depth `B`), waits for a subscriber on
+//! `{P}/chunk`, then for each phase publishes the next `Ni` chunks with
+//! [`corridor_ipc::Publisher::publish_with`]: the fill closure writes the self-checking pattern
+//! ([`corridor_tests::fill_pattern`]) directly into the loaned sample and checks that the loaned
+//! pointer lies in a shared mapping of a `/dev/shm` file of this process. With `--window W > 0`
+//! it never runs more than `W` chunks ahead of the subscriber's acknowledgement (the subscriber
+//! publishes the last sequence it consumed as `Observation::seq` on `{P}/observation`).
+//! A counting global allocator counts heap allocations during the publishing loops.
+//!
+//! Prints `LOAN seq path offset` for the first `M` chunks, then per phase `PHASE i sent n`,
+//! `NOT_IN_SHM n`, `ALLOCS n`, `DONE i`; between phases and before exiting it waits for a line
+//! (or EOF) on stdin.
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::io::BufRead;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use corridor::ActionChunk;
+use corridor_ipc::{Channel, Services, ServicesConfig};
+use corridor_tests::{fill_pattern, find_mapping, read_maps};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+static IN_FILL: AtomicU64 = AtomicU64::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("ipc-peer: error: {e}");
+        std::process::exit(2);
+    }
+}
+
+fn run() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().collect();
+    let prefix = arg(&args, "--prefix").ok_or("--prefix needed")?;
+    let buffer: usize = arg(&args, "--buffer").map(|s| s.parse().map_err(|_| "bad --buffer")).transpose()?.unwrap_or(4);
+    let window: u64 = arg(&args, "--window").map(|s| s.parse().map_err(|_| "bad --window")).transpose()?.unwrap_or(0);
+    let report: usize = arg(&args, "--report-loans").map(|s| s.parse().map_err(|_| "bad --report-loans")).transpose()?.unwrap_or(0);
+    let phases: Vec<u64> = arg(&args, "--phases").unwrap_or_else(|| "1000".into()).split(',').map(|s| s.parse().map_err(|_| "bad --phases")).collect::<Result<_, _>>()?;
+
+    let cfg = ServicesConfig { prefix, subscriber_buffer: buffer, ..ServicesConfig::default() };
+    let services = Services::builder().config(cfg).node_name("ipc-peer").open().map_err(|e| e.to_string())?;
+    let publisher = services.chunk_publisher().map_err(|e| e.to_string())?;
+    let acks = services.observation_subscriber().map_err(|e| e.to_string())?;
+    let t0 = Instant::now();
+    while services.participants(Channel::Chunk).subscribers == 0 {
+        if t0.elapsed() > Duration::from_secs(30) {
+            return Err("no subscriber on the chunk service within 30 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // The data segment holding every sample this publisher can loan is mapped when the
+    // publisher is created; read the maps once, before the loops, so the loops allocate nothing.
+    let maps = read_maps(None).map_err(|e| e.to_string())?;
+    let mut loans: Vec<(u64, usize, u64)> = Vec::with_capacity(report);
+    let stdin = std::io::stdin();
+    let mut line = String::with_capacity(64);
+
+    let mut seq = 0u64;
+    let mut acked = 0u64;
+    for (i, &n) in phases.iter().enumerate() {
+        let mut not_in_shm = 0u64;
+        let allocs_before = ALLOCS.load(Ordering::Relaxed);
+        for _ in 0..n {
+            seq += 1;
+            if window > 0 {
+                let wait = Instant::now();
+                while seq - acked > window {
+                    while let Ok(Some(a)) = acks.try_receive() {
+                        acked = acked.max(a.seq);
+                    }
+                    if wait.elapsed() > Duration::from_secs(30) {
+                        return Err(format!("no acknowledgement past {acked} within 30 s"));
+                    }
+                    std::hint::spin_loop();
+                }
+            }
+            let s = seq;
+            let r = publisher.publish_with(|c: &mut ActionChunk| {
+                let addr = c as *mut ActionChunk as usize;
+                match find_mapping(&maps, addr, core::mem::size_of::<ActionChunk>()) {
+                    Some(m) if m.is_posix_shm() => {
+                        if loans.len() < report {
+                            let idx = maps.iter().position(|x| x == m).unwrap_or(usize::MAX);
+                            loans.push((s, idx, m.file_offset(addr)));
+                        }
+                    }
+                    _ => not_in_shm += 1,
+                }
+                let a0 = ALLOCS.load(Ordering::Relaxed);
+                fill_pattern(c, s);
+                IN_FILL.fetch_add(ALLOCS.load(Ordering::Relaxed) - a0, Ordering::Relaxed);
+                Ok::<(), ()>(())
+            });
+            r.map_err(|e| format!("publish {s}: {e:?}"))?;
+        }
+        let allocs = ALLOCS.load(Ordering::Relaxed) - allocs_before;
+        for (s, idx, off) in loans.drain(..) {
+            println!("LOAN {s} {} {off}", maps.get(idx).map(|m| m.path.as_str()).unwrap_or("?"));
+        }
+        println!("PHASE {i} sent {n}");
+        println!("NOT_IN_SHM {not_in_shm}");
+        println!("ALLOCS {allocs}");
+        println!("ALLOCS_IN_FILL {}", IN_FILL.load(Ordering::Relaxed));
+        println!("DONE {i}");
+        line.clear();
+        let _ = stdin.lock().read_line(&mut line); // go on (or exit) when told / on EOF
+    }
+    Ok(())
+}
