@@ -333,54 +333,37 @@ pub mod state {
     }
 }
 
-/// Fault-counter indices of `Telemetry::faults` (executor/src/events.rs `Fault::index`).
+/// Fault-counter indices of `Telemetry::faults`, taken from the executor itself
+/// (`corridor_executor::Fault`), so the tests and the executor cannot disagree.
 pub mod fault {
-    use corridor::msg::CHUNK_ERROR_CLASSES as C;
+    use corridor_executor::Fault;
     /// Stateless class `i` (`corridor::ChunkError::class`).
     pub const fn invalid(i: usize) -> usize {
-        i
+        Fault::Invalid(i as u8).index()
     }
     /// seq_duplicate.
-    pub const SEQ_DUPLICATE: usize = C;
+    pub const SEQ_DUPLICATE: usize = Fault::SeqDuplicate.index();
     /// seq_regression.
-    pub const SEQ_REGRESSION: usize = C + 1;
+    pub const SEQ_REGRESSION: usize = Fault::SeqRegression.index();
     /// obs_too_old.
-    pub const OBS_TOO_OLD: usize = C + 2;
+    pub const OBS_TOO_OLD: usize = Fault::ObsTooOld.index();
     /// obs_from_future.
-    pub const OBS_FROM_FUTURE: usize = C + 3;
+    pub const OBS_FROM_FUTURE: usize = Fault::ObsFromFuture.index();
     /// obs_unknown.
-    pub const OBS_UNKNOWN: usize = C + 4;
+    pub const OBS_UNKNOWN: usize = Fault::ObsUnknown.index();
     /// corridor_ceiling.
-    pub const CORRIDOR_CEILING: usize = C + 5;
+    pub const CORRIDOR_CEILING: usize = Fault::CorridorCeiling.index();
     /// corridor_violation.
-    pub const CORRIDOR_VIOLATION: usize = C + 6;
+    pub const CORRIDOR_VIOLATION: usize = Fault::CorridorViolation.index();
     /// stale_chunk.
-    pub const STALE: usize = C + 7;
+    pub const STALE: usize = Fault::Stale.index();
     /// ik_failure.
-    pub const IK_FAILURE: usize = C + 8;
+    pub const IK_FAILURE: usize = Fault::IkFailure.index();
     /// chunk_while_latched.
-    pub const WHILE_LATCHED: usize = C + 11;
+    pub const WHILE_LATCHED: usize = Fault::WhileLatched.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
-        const REST: [&str; 12] = [
-            "seq_duplicate",
-            "seq_regression",
-            "obs_too_old",
-            "obs_from_future",
-            "obs_unknown",
-            "corridor_ceiling",
-            "corridor_violation",
-            "stale_chunk",
-            "ik_failure",
-            "motion_error",
-            "plant_error",
-            "chunk_while_latched",
-        ];
-        if i < C {
-            corridor::ChunkError::CLASS_NAMES[i].to_owned()
-        } else {
-            REST.get(i - C).map(|s| (*s).to_owned()).unwrap_or_else(|| format!("fault{i}"))
-        }
+        Fault::name_of(i).to_owned()
     }
 }
 
