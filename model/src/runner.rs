@@ -21,11 +21,15 @@ pub struct RunnerConfig {
     pub lockstep_only: bool,
     /// Bounds every chunk must pass before it is sent.
     pub limits: ChunkLimits,
+    /// Sequence number of the first chunk. The process uses the monotonic clock (ns), so a
+    /// restarted policy numbers above anything its predecessor sent (the executor refuses
+    /// regressions); 1 makes runs comparable in tests.
+    pub first_seq: u64,
 }
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default() }
+        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default(), first_seq: 1 }
     }
 }
 
@@ -97,9 +101,7 @@ impl<P: Policy> Runner<P> {
     /// Wrap `policy`.
     pub fn new(policy: P, cfg: &RunnerConfig) -> Self {
         let t = policy.shape().t;
-        // Sequence numbers start at the monotonic clock, so a restarted policy always numbers
-        // above anything its predecessor sent (the executor refuses regressions).
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: crate::clock::monotonic_ns(), pending_flags: 0, counters: Counters::default() }
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), pending_flags: 0, counters: Counters::default() }
     }
 
     /// The counters so far.

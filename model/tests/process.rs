@@ -113,6 +113,7 @@ impl PolicyProcess {
         let file = std::fs::File::create(&log).expect("log file");
         let child = Command::new(env!("CARGO_BIN_EXE_corridor-policy"))
             .args(args)
+            .args(["--first-seq", "1"])
             .env("RUST_LOG", "info")
             .stdout(Stdio::null())
             .stderr(file)

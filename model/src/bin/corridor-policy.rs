@@ -119,6 +119,10 @@ struct RunArgs {
     /// Sleep between polls when no observation is pending (µs).
     #[arg(long, default_value_t = 500)]
     poll_us: u64,
+    /// Sequence number of the first chunk (default: the monotonic clock in ns, so a restarted
+    /// policy always numbers above its predecessor).
+    #[arg(long)]
+    first_seq: Option<u64>,
 }
 
 #[derive(Args, Debug)]
@@ -168,7 +172,8 @@ fn run(args: RunArgs) -> Result<(), String> {
     let services = Services::builder().prefix(&args.prefix).node_name("corridor-policy").open().map_err(|e| e.to_string())?;
     let observations = services.observation_subscriber().map_err(|e| e.to_string())?;
     let chunks = services.chunk_publisher().map_err(|e| e.to_string())?;
-    let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, ..RunnerConfig::default() };
+    let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
+    let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
     let poll = Duration::from_micros(args.poll_us.max(1));
     match args.policy.mode {
         Mode::Onnx => serve(onnx_policy(&args.policy)?, &cfg, &services, &observations, &chunks, poll),

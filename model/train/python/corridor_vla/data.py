@@ -1,0 +1,220 @@
+"""sim_bridge demonstrations -> CorridorVLA training samples.
+
+``load_dataset`` reads ``data.parquet`` (LeRobot-style columns, see sim_bridge) and builds, for
+every frame t of every episode:
+
+- the **state** the run-time policy will see, assembled from the same ``corridor::Observation``
+  fields the bundle manifest lists (``STATE_FIELDS``): joint positions ``q`` (7), the gripper
+  command in force ``gripper`` (the previous frame's action gripper; -1 = open at the first
+  frame, as the plant starts), the measured EE position ``ee_pos``, the cube position
+  ``object`` and the ``goal`` (reach target / push goal / bin centre);
+- the **extended chunk** (T, D = 10): the next T actions ``[dpos 3, drot 3, gripper 1]`` plus the
+  realized ``dp = p_{t+1} - p_t`` (3); past the episode end the chunk is padded with a
+  zero-motion action that holds the last gripper command (and dp = 0);
+- the **ground-truth anchors** (K indices, 0-based, last = T - 1) chosen on the chunk's dp with
+  ``select_anchors`` (RDP epsilon + DP minimax, or uniform), computed once for the whole dataset.
+
+Normalization statistics (state, action per column, anchors) are computed here and go into the
+bundle manifest unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+# Observation fields of the run-time state vector, in manifest order, with their widths.
+STATE_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
+N_JOINTS = 7
+FIELD_WIDTHS: Dict[str, int] = {"q": N_JOINTS, "qd": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}
+
+# Extended-action layout (corridor-v1): dpos 0..3, drot 3..6, gripper 6, planned/realized dp 7..10.
+DPOS = slice(0, 3)
+DROT = slice(3, 6)
+GRIPPER = 6
+DP = slice(7, 10)
+D = 10
+TASKS = {"reach": 0, "push": 1, "pick_place": 2}
+
+
+def have_extension() -> bool:
+    try:
+        import corridor_vla._corridor  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+def select_anchors_np(dp: np.ndarray, k: int, mode: str, epsilon: float, backend: str = "auto") -> np.ndarray:
+    """(N, T, 3) -> (N, K) int64 anchor indices, by the Rust extension when available."""
+    dp = np.ascontiguousarray(dp, dtype=np.float64)
+    if backend in ("auto", "rust") and have_extension():
+        from corridor_vla import _corridor
+
+        idx, _ = _corridor.select_anchors(dp, k, mode, float(epsilon))
+        return np.asarray(idx, dtype=np.int64)
+    if backend == "rust":
+        raise ImportError("loss_backend = 'rust' but corridor_vla._corridor is not built (model/train/build.sh)")
+    from corridor_vla import reference
+
+    idx, _ = reference.select_anchors(dp, k, mode, epsilon)
+    return np.asarray(idx, dtype=np.int64)
+
+
+def _col(table, name: str) -> np.ndarray:
+    col = table.column(name).combine_chunks()
+    if hasattr(col, "flatten") and str(col.type).startswith(("list", "fixed_size_list", "large_list")):
+        n = len(col)
+        flat = col.flatten().to_numpy(zero_copy_only=False)
+        return flat.reshape(n, -1).astype(np.float64)
+    return col.to_numpy(zero_copy_only=False)
+
+
+@dataclass
+class Dataset:
+    """Arrays over all frames (N samples)."""
+
+    state: np.ndarray  # (N, S) float32, raw (not normalized)
+    task: np.ndarray  # (N,) int64
+    chunk: np.ndarray  # (N, T, D) float32, raw
+    anchors: np.ndarray  # (N, K) int64
+    episode: np.ndarray  # (N,) int64
+    t: int
+    k: int
+    step_period_ms: float
+
+    def __len__(self) -> int:
+        return len(self.task)
+
+
+def load_dataset(
+    data: str | Path,
+    t: int = 50,
+    k: int = 3,
+    anchor_mode: str = "rdp",
+    epsilon: float = 1e-3,
+    extra_a: bool = True,
+    backend: str = "auto",
+    tasks: Optional[List[str]] = None,
+    only_success: bool = True,
+) -> Dataset:
+    """Read ``data`` (a folder with data.parquet, or the parquet file) and build the samples.
+
+    ``extra_a = False`` (ablation): the chunk's dp columns carry the *commanded* dpos instead of
+    the realized displacement (no extra supervision; the scripted expert's convention)."""
+    import pyarrow.parquet as pq
+
+    p = Path(data)
+    if p.is_dir():
+        p = p / "data.parquet"
+    table = pq.read_table(p)
+    ep = _col(table, "episode_index").astype(np.int64)
+    fr = _col(table, "frame_index").astype(np.int64)
+    order = np.lexsort((fr, ep))
+    ep, fr = ep[order], fr[order]
+    task = _col(table, "task_index").astype(np.int64)[order]
+    q = _col(table, "observation.joint_pos")[order]
+    ee = _col(table, "observation.ee_pos")[order]
+    env = _col(table, "observation.environment_state")[order]
+    act = _col(table, "action")[order]
+    rdp = _col(table, "action.realized_delta_pos")[order]
+    ts = _col(table, "timestamp")[order] if "timestamp" in table.column_names else None
+    step_ms = 50.0
+    if ts is not None and len(ts) > 1:
+        d = np.diff(ts)[np.diff(ep) == 0]
+        if len(d):
+            step_ms = float(np.round(np.median(d) * 1000.0, 3))
+
+    keep = np.ones(len(ep), dtype=bool)
+    if only_success and "episode_success" in table.column_names:
+        keep &= _col(table, "episode_success")[order].astype(bool)
+    if tasks:
+        ids = [TASKS[x] for x in tasks]
+        keep &= np.isin(task, ids)
+
+    states, tasks_out, chunks, eps = [], [], [], []
+    bounds = np.flatnonzero(np.diff(ep)) + 1
+    starts = np.concatenate([[0], bounds])
+    ends = np.concatenate([bounds, [len(ep)]])
+    for s0, s1 in zip(starts, ends):
+        if not keep[s0]:
+            continue
+        n = s1 - s0
+        a = act[s0:s1]
+        g_prev = np.concatenate([[-1.0], a[:-1, GRIPPER]])
+        st = np.concatenate([q[s0:s1, :N_JOINTS], g_prev[:, None], ee[s0:s1], env[s0:s1, 0:3], env[s0:s1, 7:10]], axis=1)
+        ext = np.zeros((n + t, D), dtype=np.float64)
+        ext[:n, :7] = a
+        ext[:n, DP] = rdp[s0:s1] if extra_a else a[:, DPOS]
+        ext[n:, GRIPPER] = a[-1, GRIPPER]
+        # all T-windows starting at each frame
+        idx = np.arange(n)[:, None] + np.arange(t)[None, :]
+        chunks.append(ext[idx].astype(np.float32))
+        states.append(st.astype(np.float32))
+        tasks_out.append(task[s0:s1])
+        eps.append(ep[s0:s1])
+    chunk = np.concatenate(chunks)
+    anchors = select_anchors_np(chunk[..., DP], k, anchor_mode, epsilon, backend)
+    return Dataset(
+        state=np.concatenate(states),
+        task=np.concatenate(tasks_out),
+        chunk=chunk,
+        anchors=anchors,
+        episode=np.concatenate(eps),
+        t=t,
+        k=k,
+        step_period_ms=step_ms,
+    )
+
+
+@dataclass
+class Stats:
+    state_mean: np.ndarray
+    state_std: np.ndarray
+    action_mean: np.ndarray
+    action_std: np.ndarray
+    dp_scale: float  # isotropic metres -> corridor/anchor units (also the anchors' std)
+
+    def to_dict(self) -> dict:
+        return {
+            "state_mean": self.state_mean.tolist(),
+            "state_std": self.state_std.tolist(),
+            "action_mean": self.action_mean.tolist(),
+            "action_std": self.action_std.tolist(),
+            "dp_scale": float(self.dp_scale),
+        }
+
+    @staticmethod
+    def from_dict(d: dict) -> "Stats":
+        return Stats(
+            np.asarray(d["state_mean"], np.float32),
+            np.asarray(d["state_std"], np.float32),
+            np.asarray(d["action_mean"], np.float32),
+            np.asarray(d["action_std"], np.float32),
+            float(d["dp_scale"]),
+        )
+
+
+def compute_stats(ds: Dataset, state_std_min: float = 1e-2, action_std_min: float = 1e-3) -> Stats:
+    """Per-component mean/std. The anchors (and the corridor terms) use one isotropic scale,
+    the RMS of the dp columns, so distances keep their geometry (``dp_scale``)."""
+    sm = ds.state.mean(0)
+    ss = np.maximum(ds.state.std(0), state_std_min)
+    flat = ds.chunk.reshape(-1, ds.chunk.shape[-1])
+    am = flat.mean(0)
+    a_s = np.maximum(flat.std(0), action_std_min)
+    # The dp columns are increments around 0: keep them centred at 0 so that zero motion maps
+    # to zero, and one isotropic std for the three axes.
+    dp = flat[:, DP]
+    scale = float(max(np.sqrt((dp**2).mean()), 1e-4))
+    am[DP] = 0.0
+    a_s[DP] = scale
+    return Stats(sm.astype(np.float32), ss.astype(np.float32), am.astype(np.float32), a_s.astype(np.float32), scale)
+
+
+def field_widths(fields: List[str]) -> List[int]:
+    return [FIELD_WIDTHS[f] for f in fields]

@@ -1,0 +1,420 @@
+"""Export a trained CorridorVLA checkpoint as a policy bundle and verify it.
+
+    python -m corridor_vla.export --checkpoint OUT/checkpoint.pt --out model/bundles/default \\
+        [--policy-bin target/release/corridor-policy] [--seeds 3] [--no-verify]
+
+Writes ``encoder.onnx`` (``state`` f32 [1, S], ``task`` i64 [1] -> ``context`` f32 [1, L, d],
+``anchors`` f32 [1, K, 3]), ``expert.onnx`` (``context``, ``z`` f32 [1, T, D], ``s`` f32 [1] ->
+``v`` f32 [1, T, D]), opset 17, and ``manifest.toml`` (corridor-policy-bundle/v1, see
+model/README.md and model/src/bundle.rs) with the normalization statistics; copies the
+training config and metrics beside them when they exist.
+
+Verification (``verify_bundle``), printed as one JSON line and written to ``OUT/export_check.json``:
+
+1. ``onnx.checker`` on both graphs;
+2. **Rust parity**: ``corridor-policy --mode onnx --lockstep --seed S`` serves the bundle on a
+   private iceoryx2 prefix; this process publishes observations (``corridor::Observation/v1``)
+   built from dataset-like states and receives the ``corridor::ActionChunk/v1`` answers. The
+   PyTorch sampler is run on the *same noise* -- the Rust sampler's ChaCha8 + Box-Muller stream,
+   reproduced bit for bit in numpy (``rust_noise``) -- and the chunks (actions de-normalized,
+   gripper clamped, and anchors) must agree to ``tol`` (1e-4) max abs difference.
+   Needs the ``iceoryx2`` Python package (scripts/requirements-train.txt) and a built
+   ``corridor-policy``; without them the check is reported as skipped, not passed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+from torch import nn
+
+from .data import N_JOINTS, STATE_FIELDS, Stats
+from .train import build_model
+
+OPSET = 17
+REPO = Path(__file__).resolve().parents[4]
+T_MAX, D_MAX, K_MAX, JOINTS_MAX = 64, 16, 8, 9
+OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_EPISODE_START = 1, 2
+
+
+# ---------------------------------------------------------------------------------------------
+# ONNX export
+class _EncoderGraph(nn.Module):
+    def __init__(self, model):
+        super().__init__()
+        self.enc = model.encoder
+
+    def forward(self, state, task):
+        ctx, anchors = self.enc(state, task)
+        return ctx, anchors
+
+
+class _ExpertGraph(nn.Module):
+    def __init__(self, model):
+        super().__init__()
+        self.exp = model.expert
+
+    def forward(self, context, z, s):
+        return self.exp(context, z, s)
+
+
+def load_checkpoint(path: str | Path):
+    ck = torch.load(path, weights_only=False, map_location="cpu")
+    cfg = ck["config"]
+    cfg = {**cfg, "loss": {**cfg["loss"], "loss_backend": "torch"}}  # no loss needed here
+    model = build_model(cfg)
+    model.load_state_dict(ck["model"])
+    model.eval()
+    return model, cfg, Stats.from_dict(ck["stats"]), float(ck.get("step_period_ms", 50.0)), ck
+
+
+def _fmt(xs) -> str:
+    return "[" + ", ".join(f"{float(x):.9g}" for x in xs) + "]"
+
+
+def manifest_text(cfg, stats: Stats, step_period_ms: float) -> str:
+    e, d = cfg["export"], cfg["data"]
+    return f"""# CorridorVLA policy bundle (written by corridor_vla.export; see model/README.md)
+format = "corridor-policy-bundle/v1"
+name = "{e['name']}"
+version = "{e['version']}"
+
+[chunk]
+t = {d['t']}
+d = 10
+k = {d['k']}
+step_period_ms = {step_period_ms}
+layout = "corridor-v1"
+
+[flow]
+steps = {e['flow_steps']}
+
+[state]
+fields = {json.dumps(STATE_FIELDS)}
+n_joints = {N_JOINTS}
+mean = {_fmt(stats.state_mean)}
+std = {_fmt(stats.state_std)}
+
+[action]
+mean = {_fmt(stats.action_mean)}
+std = {_fmt(stats.action_std)}
+
+[anchors]
+mean = [0.0, 0.0, 0.0]
+std = {_fmt([stats.dp_scale] * 3)}
+"""
+
+
+def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None) -> Dict:
+    model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
+    if model.cfg.anchors != "delta":
+        raise SystemExit(
+            f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models export"
+        )
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    s_dim = sum(model.cfg.field_widths)
+    t, dd = model.cfg.t, model.cfg.d
+    state = torch.zeros(1, s_dim)
+    task = torch.zeros(1, dtype=torch.int64)
+    with torch.no_grad():
+        ctx, _ = model.encoder(state, task)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_EncoderGraph(model), (state, task), str(outp / "encoder.onnx"), input_names=["state", "task"],
+                          output_names=["context", "anchors"], opset_version=OPSET, dynamo=False, do_constant_folding=True)
+        torch.onnx.export(_ExpertGraph(model), (ctx, torch.zeros(1, t, dd), torch.ones(1)), str(outp / "expert.onnx"),
+                          input_names=["context", "z", "s"], output_names=["v"], opset_version=OPSET, dynamo=False,
+                          do_constant_folding=True)
+    (outp / "manifest.toml").write_text(manifest_text(cfg, stats, step_ms))
+    ck_dir = Path(checkpoint).parent
+    if (ck_dir / "train_config.toml").exists() and (ck_dir / "train_config.toml").resolve() != (outp / "train_config.toml").resolve():
+        shutil.copy(ck_dir / "train_config.toml", outp / "train_config.toml")
+    m = Path(metrics) if metrics else ck_dir / "metrics.jsonl"
+    if m.exists() and m.resolve() != (outp / "metrics.jsonl").resolve():
+        shutil.copy(m, outp / "metrics.jsonl")
+    size = sum(f.stat().st_size for f in outp.iterdir() if f.is_file())
+    return {"bundle": str(outp), "bytes": size, "context_shape": list(ctx.shape)}
+
+
+# ---------------------------------------------------------------------------------------------
+# The Rust sampler's noise: ChaCha8Rng::seed_from_u64 (rand_core 0.9 PCG32 seed expansion,
+# rand_chacha 0.9 block layout) -> rand 0.9 `random::<f64>()` -> Box-Muller (model/src/noise.rs).
+_M32 = 0xFFFFFFFF
+
+
+def _pcg32_seed(state: int) -> List[int]:
+    mul, inc = 6364136223846793005, 11634580027462260723
+    words = []
+    for _ in range(8):
+        state = (state * mul + inc) & 0xFFFFFFFFFFFFFFFF
+        xorshifted = (((state >> 18) ^ state) >> 27) & _M32
+        rot = state >> 59
+        words.append(((xorshifted >> rot) | (xorshifted << ((32 - rot) & 31))) & _M32)
+    return words
+
+
+def _chacha8_blocks(key: List[int], first_block: int, n_blocks: int) -> np.ndarray:
+    """n_blocks consecutive ChaCha8 blocks (counter from first_block, stream 0), uint32 (n, 16)."""
+    ctr = np.arange(first_block, first_block + n_blocks, dtype=np.uint64)
+    x = np.zeros((16, n_blocks), dtype=np.uint32)
+    x[0:4] = np.array([0x61707865, 0x3320646E, 0x79622D32, 0x6B206574], dtype=np.uint32)[:, None]
+    x[4:12] = np.array(key, dtype=np.uint32)[:, None]
+    x[12] = (ctr & np.uint64(_M32)).astype(np.uint32)
+    x[13] = (ctr >> np.uint64(32)).astype(np.uint32)
+    init = x.copy()
+
+    def rotl(v, c):
+        return (v << np.uint32(c)) | (v >> np.uint32(32 - c))
+
+    def qr(a, b, c, d):
+        x[a] += x[b]; x[d] = rotl(x[d] ^ x[a], 16)  # noqa: E702
+        x[c] += x[d]; x[b] = rotl(x[b] ^ x[c], 12)  # noqa: E702
+        x[a] += x[b]; x[d] = rotl(x[d] ^ x[a], 8)  # noqa: E702
+        x[c] += x[d]; x[b] = rotl(x[b] ^ x[c], 7)  # noqa: E702
+
+    with np.errstate(over="ignore"):
+        for _ in range(4):  # 8 rounds
+            qr(0, 4, 8, 12); qr(1, 5, 9, 13); qr(2, 6, 10, 14); qr(3, 7, 11, 15)  # noqa: E702
+            qr(0, 5, 10, 15); qr(1, 6, 11, 12); qr(2, 7, 8, 13); qr(3, 4, 9, 14)  # noqa: E702
+        x += init
+    return x.T.copy()
+
+
+def rust_noise(seed: int, n_values: int, skip_values: int = 0) -> np.ndarray:
+    """The f32 normals ``fill_standard_normal`` draws from ``ChaCha8Rng::seed_from_u64(seed)``,
+    values ``skip_values .. skip_values + n_values`` of the stream (both even)."""
+    assert n_values % 2 == 0 and skip_values % 2 == 0
+    total = skip_values + n_values  # normals; one u64 per normal
+    n_words = 2 * total
+    words = _chacha8_blocks(_pcg32_seed(seed), 0, (n_words + 15) // 16).reshape(-1)[:n_words].astype(np.uint64)
+    u64 = words[0::2] | (words[1::2] << np.uint64(32))
+    f = (u64 >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+    u1 = 1.0 - f[0::2]
+    u2 = f[1::2]
+    r = np.sqrt(-2.0 * np.log(u1))
+    th = 2.0 * np.pi * u2
+    out = np.empty(total, dtype=np.float32)
+    out[0::2] = (r * np.cos(th)).astype(np.float32)
+    out[1::2] = (r * np.sin(th)).astype(np.float32)
+    return out[skip_values:]
+
+
+# ---------------------------------------------------------------------------------------------
+# iceoryx2 messages (corridor/src/msg.rs, #[repr(C)])
+class Observation(ctypes.Structure):
+    _fields_ = [
+        ("seq", ctypes.c_uint64), ("time_ns", ctypes.c_uint64), ("episode", ctypes.c_uint32), ("task_id", ctypes.c_uint32),
+        ("n_joints", ctypes.c_uint32), ("flags", ctypes.c_uint32), ("q", ctypes.c_double * JOINTS_MAX),
+        ("qd", ctypes.c_double * JOINTS_MAX), ("ee_pos", ctypes.c_double * 3), ("ee_quat", ctypes.c_double * 4),
+        ("ee_cmd_pos", ctypes.c_double * 3), ("ee_cmd_quat", ctypes.c_double * 4), ("gripper", ctypes.c_double),
+        ("gripper_width", ctypes.c_double), ("goal", ctypes.c_double * 3), ("object", ctypes.c_double * 3),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "corridor::Observation/v1"
+
+
+class ActionChunk(ctypes.Structure):
+    _fields_ = [
+        ("seq", ctypes.c_uint64), ("obs_seq", ctypes.c_uint64), ("obs_time_ns", ctypes.c_uint64), ("send_time_ns", ctypes.c_uint64),
+        ("step_period_ns", ctypes.c_uint64), ("t", ctypes.c_uint32), ("d", ctypes.c_uint32), ("k", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32), ("actions", (ctypes.c_float * D_MAX) * T_MAX), ("anchors", (ctypes.c_float * 3) * K_MAX),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "corridor::ActionChunk/v1"
+
+
+def _observation(seq: int, state: np.ndarray, task: int, flags: int) -> Observation:
+    """An Observation whose manifest fields (q, gripper, ee_pos, object, goal) carry ``state``."""
+    o = Observation()
+    o.seq, o.time_ns, o.episode, o.task_id, o.n_joints, o.flags = seq, seq * 50_000_000, 1, task, N_JOINTS, flags
+    at = 0
+    for f in STATE_FIELDS:
+        w = {"q": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}[f]
+        vals = state[at : at + w]
+        at += w
+        if f == "gripper":
+            o.gripper = float(vals[0])
+        else:
+            arr = getattr(o, f)
+            for i, v in enumerate(vals):
+                arr[i] = float(v)
+    o.ee_quat[0] = 1.0
+    o.ee_cmd_quat[0] = 1.0
+    return o
+
+
+def rust_chunks(bundle: Path, policy_bin: Path, states: np.ndarray, tasks: np.ndarray, seed: int, timeout_s: float = 20.0):
+    """Serve ``bundle`` with the real binary and collect its chunk for each state, in order."""
+    import iceoryx2 as iox2
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+    prefix = f"corridor-export-check-{os.getpid()}-{int(time.time() * 1000) % 10**9}"
+    proc = subprocess.Popen(
+        [str(policy_bin), "--mode", "onnx", "--bundle", str(bundle), "--lockstep", "--seed", str(seed), "--prefix", prefix, "--poll-us", "200"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+    )
+    try:
+        node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+        deadline = time.time() + timeout_s
+        obs_srv = chunk_srv = None
+        last_err: Optional[Exception] = None
+        while time.time() < deadline:  # the policy creates the services
+            if proc.poll() is not None:
+                raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
+            try:
+                obs_srv = node.service_builder(iox2.ServiceName.new(f"{prefix}/observation")).publish_subscribe(Observation).open()
+                chunk_srv = node.service_builder(iox2.ServiceName.new(f"{prefix}/chunk")).publish_subscribe(ActionChunk).open()
+                break
+            except Exception as e:  # not created yet
+                last_err = e
+                obs_srv = chunk_srv = None
+                time.sleep(0.05)
+        if obs_srv is None or chunk_srv is None:
+            raise RuntimeError(f"corridor-policy did not open its services in time ({last_err!r})")
+        pub = obs_srv.publisher_builder().create()
+        sub = chunk_srv.subscriber_builder().create()
+        time.sleep(0.3)  # let the policy's subscriber see our publisher
+        out = []
+        for i, (st, tk) in enumerate(zip(states, tasks)):
+            seq = i + 1
+            flags = OBS_FLAG_REQUEST_CHUNK | (OBS_FLAG_EPISODE_START if i == 0 else 0)
+            sample = pub.loan_uninit()
+            sample = sample.write_payload(_observation(seq, st, int(tk), flags))
+            sample.send()
+            got = None
+            while time.time() < deadline and got is None:
+                s = sub.receive()
+                if s is None:
+                    if proc.poll() is not None:
+                        raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
+                    time.sleep(0.001)
+                    continue
+                c = s.payload().contents
+                if c.obs_seq != seq:
+                    continue
+                t, d, k = c.t, c.d, c.k
+                acts = np.ctypeslib.as_array(c.actions)[:t, :d].copy()
+                anc = np.ctypeslib.as_array(c.anchors)[:k].copy()
+                got = (acts, anc)
+            if got is None:
+                raise RuntimeError(f"no chunk for observation {seq} within {timeout_s} s")
+            out.append(got)
+        return out
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _probe_states(stats: Stats, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Plausible raw states: the mean plus 0.5 std of noise per component, gripper at +-1."""
+    s = stats.state_mean + 0.5 * stats.state_std * rng.standard_normal((n, len(stats.state_mean))).astype(np.float32)
+    gi = STATE_FIELDS.index("gripper")
+    g_at = sum({"q": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}[f] for f in STATE_FIELDS[:gi])
+    s[:, g_at] = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    return s.astype(np.float32)
+
+
+def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.ndarray, steps: int):
+    st = torch.from_numpy(((state.astype(np.float32) - stats.state_mean) / stats.state_std).astype(np.float32))[None]
+    z0 = torch.from_numpy(noise.reshape(1, model.cfg.t, model.cfg.d))
+    with torch.no_grad():
+        z, an = model.sample_normalized(st, torch.tensor([task], dtype=torch.int64), z0, steps)
+    acts = z[0].numpy() * stats.action_std + stats.action_mean
+    acts[:, 6] = np.clip(acts[:, 6], -1.0, 1.0)
+    anc = an[0].numpy() * stats.dp_scale
+    return acts.astype(np.float32), anc.astype(np.float32)
+
+
+def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Optional[str | Path] = None, n_probe: int = 6,
+                  seed: int = 7, tol: float = 1e-4) -> Dict:
+    import onnx
+
+    bundle = Path(bundle)
+    for g in ("encoder.onnx", "expert.onnx"):
+        onnx.checker.check_model(onnx.load(str(bundle / g)))
+    model, cfg, stats, _, _ = load_checkpoint(checkpoint)
+    steps = int(cfg["export"]["flow_steps"])
+    rng = np.random.default_rng(seed)
+    states = _probe_states(stats, n_probe, rng)
+    tasks = np.arange(n_probe) % model.cfg.n_tasks
+    rep: Dict = {"onnx_checker": "ok", "probes": n_probe, "seed": seed, "tol": tol}
+    pb = Path(policy_bin) if policy_bin else REPO / "target" / "release" / "corridor-policy"
+    try:
+        import iceoryx2  # noqa: F401
+    except ImportError:
+        rep.update(rust_parity="skipped", reason="the iceoryx2 Python package is not installed (scripts/requirements-train.txt)")
+        return rep
+    if not pb.exists():
+        rep.update(rust_parity="skipped", reason=f"{pb} not built (cargo build --release -p corridor-model --bin corridor-policy)")
+        return rep
+    rust = rust_chunks(bundle, pb, states, tasks, seed)
+    n = model.cfg.t * model.cfg.d
+    worst_a = worst_k = 0.0
+    other = float("inf")
+    for i, (st, tk) in enumerate(zip(states, tasks)):
+        noise = rust_noise(seed, n, skip_values=i * n)
+        a, k = torch_chunk(model, stats, st, int(tk), noise, steps)
+        ra, rk = rust[i]
+        worst_a = max(worst_a, float(np.abs(a - ra).max()))
+        worst_k = max(worst_k, float(np.abs(k - rk).max()))
+        # Control: the same comparison with another seed's noise must *not* agree, or the
+        # check would not be testing the noise path at all.
+        a2, _ = torch_chunk(model, stats, st, int(tk), rust_noise(seed + 1, n, skip_values=i * n), steps)
+        other = min(other, float(np.abs(a2 - ra).max()))
+    ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
+    rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,
+               control_other_seed_min_diff=other, policy_bin=str(pb))
+    return rep
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m corridor_vla.export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--out", required=True, help="bundle folder")
+    ap.add_argument("--metrics", help="metrics file to copy into the bundle (default: beside the checkpoint)")
+    ap.add_argument("--policy-bin", help="corridor-policy binary (default target/release/corridor-policy)")
+    ap.add_argument("--probes", type=int, default=6, help="observations compared in the parity check")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
+    a = ap.parse_args(argv)
+    info = export_bundle(a.checkpoint, a.out, a.metrics)
+    print(json.dumps(info), flush=True)
+    if a.no_verify:
+        return 0
+    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol)
+    rep["bundle_bytes"] = info["bytes"]
+    Path(a.out, "export_check.json").write_text(json.dumps(rep, indent=2) + "\n")
+    print(json.dumps(rep), flush=True)
+    if rep["rust_parity"] == "FAIL":
+        return 1
+    if rep["rust_parity"] == "skipped" and a.require_rust:
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

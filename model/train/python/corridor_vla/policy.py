@@ -1,0 +1,301 @@
+"""A small CorridorVLA policy in PyTorch (DESIGN.md section 3, the paper at small scale).
+
+Encoder (runs once per chunk): one token per state field (``q``, ``gripper``, ``ee_pos``,
+``object``, ``goal``: a linear embedding each), one task token (embedding of the task id), and
+K learnable **anchor tokens** appended; a bidirectional pre-LN transformer over all of them.
+Outputs the context (all output tokens, ``[B, L, d]``) and, from the anchor tokens, the anchor
+head's predicted increments ``dp~`` (K x 3, in the anchors' normalized units).
+
+Action expert (runs N times per chunk): flow matching over the extended chunk ``[a, dp]``
+(T x D). The chunk is cut into T/p patches of p steps (one token each); the context tokens
+(projected to the expert width) and a token of the flow time s are prepended, s's embedding is
+also added to every token, and a bidirectional transformer predicts the velocity v.
+
+Objective (per sample, batch mean)::
+
+    L = L_FM + lambda_dp * L_dp + lambda_corr * w(s) * (L_buf + L_cons),   w(s) = 1 - s
+
+``z_s = (1 - s) x + s xi`` (s = 1 is noise), ``L_FM = |v - (xi - x)|^2`` (mean over T x D),
+``x~ = z_s - s v``; the corridor terms act on ``g(x~)`` (the dp columns of the data estimate)
+against the ground-truth chunk and its ground-truth anchors, so their gradient reaches v.
+Units: the dp columns are normalized with one isotropic scale (``dp_scale``, metres, mean 0),
+so ``g(x~)`` in normalized units is the displacement in metres / dp_scale: the corridor and
+anchor losses see the true geometry, only rescaled.
+
+Default lambdas (documented in configs/default.toml): lambda_dp = 0.5, lambda_corr = 0.1,
+Huber beta = 0.5 (dp_scale units, ~ 2-3 mm). With dp_scale ~ 5 mm the corridor terms start at
+O(1-10) for an untrained expert and fall to O(0.01-0.1), i.e. a tenth of L_FM or less, so they
+shape the chunk's geometry without swamping the flow-matching fit.
+
+Ablations (``LossConfig`` / ``ModelConfig``): ``anchors = "delta" | "pos" | "off"`` (anchor
+targets dp at the anchor steps / cumulative positions P there / no anchor tokens, head nor
+L_dp), ``extra_a`` (the dp columns carry the realized displacement, or -- off -- the commanded
+dpos; see data.py), ``buffer`` / ``consistency`` (L_buf, L_cons), ``anchor_mode = "rdp" |
+"uniform"`` (data.py), ``corridor_space = "increment" | "position"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+from .data import DP, GRIPPER
+
+
+@dataclass
+class ModelConfig:
+    t: int = 50
+    d: int = 10
+    k: int = 3
+    field_widths: List[int] = field(default_factory=lambda: [7, 1, 3, 3, 3])
+    n_tasks: int = 3
+    enc_dim: int = 96
+    enc_layers: int = 2
+    enc_heads: int = 4
+    exp_dim: int = 96
+    exp_layers: int = 3
+    exp_heads: int = 4
+    patch: int = 5
+    ff_mult: int = 2
+    anchors: str = "delta"  # "delta" | "pos" | "off"
+
+
+@dataclass
+class LossConfig:
+    lambda_dp: float = 0.5
+    lambda_corr: float = 0.1
+    anchor_penalty: str = "huber"
+    anchor_beta: float = 0.5
+    buffer: bool = True
+    consistency: bool = True
+    corridor_space: str = "increment"
+    sigma: float = 1.0
+    time_beta: Tuple[float, float] = (1.5, 1.0)  # s ~ Beta(a, b) (SmolVLA), s in [0.001, 1]
+    loss_backend: str = "auto"  # "rust" | "torch" | "auto" (rust when the extension imports)
+    loss_threads: int = 1  # threads of the Rust loss per batch (0 = all cores); 1 avoids oversubscribing torch
+
+
+class Attention(nn.Module):
+    """Plain multi-head self-attention (exports to basic ONNX ops)."""
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        assert dim % heads == 0
+        self.h, self.dh = heads, dim // heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, c = x.shape
+        qkv = self.qkv(x).reshape(b, n, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv[0], qkv[1], qkv[2]
+        att = torch.softmax((q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(self.dh)), dim=-1)
+        y = (att @ v).transpose(1, 2).reshape(b, n, c)
+        return self.out(y)
+
+
+class Block(nn.Module):
+    def __init__(self, dim: int, heads: int, ff_mult: int) -> None:
+        super().__init__()
+        self.n1 = nn.LayerNorm(dim)
+        self.att = Attention(dim, heads)
+        self.n2 = nn.LayerNorm(dim)
+        self.ff = nn.Sequential(nn.Linear(dim, ff_mult * dim), nn.GELU(approximate="tanh"), nn.Linear(ff_mult * dim, dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x + self.att(self.n1(x))
+        return x + self.ff(self.n2(x))
+
+
+class Encoder(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        dm = cfg.enc_dim
+        self.widths = list(cfg.field_widths)
+        self.fields = nn.ModuleList([nn.Linear(w, dm) for w in self.widths])
+        self.task = nn.Embedding(cfg.n_tasks, dm)
+        self.n_anchor_tokens = 0 if cfg.anchors == "off" else cfg.k
+        n_tok = len(self.widths) + 1 + self.n_anchor_tokens
+        self.pos = nn.Parameter(torch.randn(1, n_tok, dm) * 0.02)
+        if self.n_anchor_tokens:
+            self.anchor_tokens = nn.Parameter(torch.randn(1, cfg.k, dm) * 0.02)
+            self.anchor_head = nn.Sequential(nn.LayerNorm(dm), nn.Linear(dm, 3))
+        self.blocks = nn.ModuleList([Block(dm, cfg.enc_heads, cfg.ff_mult) for _ in range(cfg.enc_layers)])
+        self.norm = nn.LayerNorm(dm)
+        self.n_tokens = n_tok
+
+    def forward(self, state: torch.Tensor, task: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        b = state.shape[0]
+        toks = []
+        at = 0
+        for w, lin in zip(self.widths, self.fields):
+            toks.append(lin(state[:, at : at + w]))
+            at += w
+        toks.append(self.task(task))
+        x = torch.stack(toks, dim=1)
+        if self.n_anchor_tokens:
+            x = torch.cat([x, self.anchor_tokens.expand(b, -1, -1)], dim=1)
+        x = x + self.pos
+        for blk in self.blocks:
+            x = blk(x)
+        if self.n_anchor_tokens:
+            anchors = self.anchor_head(x[:, -self.n_anchor_tokens :])
+        else:
+            anchors = x.new_zeros(b, self.cfg.k, 3)
+        return self.norm(x), anchors
+
+
+def time_embedding(s: torch.Tensor, dim: int) -> torch.Tensor:
+    half = dim // 2
+    freqs = torch.exp(torch.arange(half, dtype=torch.float32, device=s.device) * (-math.log(1000.0) / max(half - 1, 1)))
+    ang = 100.0 * s[:, None] * freqs[None, :]  # periods from ~0.06 to ~60 in s
+    return torch.cat([torch.sin(ang), torch.cos(ang)], dim=-1)
+
+
+class Expert(nn.Module):
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        assert cfg.t % cfg.patch == 0, "chunk length T must be a multiple of the patch size"
+        self.cfg = cfg
+        h = cfg.exp_dim
+        self.n_patch = cfg.t // cfg.patch
+        self.inp = nn.Linear(cfg.patch * cfg.d, h)
+        self.pos = nn.Parameter(torch.randn(1, self.n_patch, h) * 0.02)
+        self.ctx = nn.Linear(cfg.enc_dim, h)
+        self.s_mlp = nn.Sequential(nn.Linear(32, h), nn.SiLU(), nn.Linear(h, h))
+        self.blocks = nn.ModuleList([Block(h, cfg.exp_heads, cfg.ff_mult) for _ in range(cfg.exp_layers)])
+        self.norm = nn.LayerNorm(h)
+        self.outp = nn.Linear(h, cfg.patch * cfg.d)
+
+    def forward(self, context: torch.Tensor, z: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        b = z.shape[0]
+        c = self.cfg
+        se = self.s_mlp(time_embedding(s.reshape(-1).expand(b) if s.numel() == 1 else s.reshape(-1), 32))  # (B, h)
+        x = self.inp(z.reshape(b, self.n_patch, c.patch * c.d)) + self.pos + se[:, None, :]
+        ctx = self.ctx(context) + se[:, None, :]
+        n_ctx = ctx.shape[1] + 1
+        x = torch.cat([ctx, se[:, None, :], x], dim=1)
+        for blk in self.blocks:
+            x = blk(x)
+        y = self.outp(self.norm(x[:, n_ctx:]))
+        return y.reshape(b, c.t, c.d)
+
+
+def backend_available(name: str) -> bool:
+    if name == "torch":
+        return True
+    try:
+        import corridor_vla._corridor  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+def resolve_backend(name: str) -> str:
+    if name == "auto":
+        return "rust" if backend_available("rust") else "torch"
+    if name == "rust" and not backend_available("rust"):
+        raise ImportError("loss_backend = 'rust' but corridor_vla._corridor is not built (run model/train/build.sh)")
+    if name not in ("rust", "torch"):
+        raise ValueError(f"loss_backend must be 'rust', 'torch' or 'auto', got {name!r}")
+    return name
+
+
+class CorridorVLA(nn.Module):
+    def __init__(self, cfg: ModelConfig, loss: Optional[LossConfig] = None) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.loss_cfg = loss or LossConfig()
+        self.encoder = Encoder(cfg)
+        self.expert = Expert(cfg)
+        self.backend = resolve_backend(self.loss_cfg.loss_backend)
+        lc = self.loss_cfg
+        if self.backend == "rust":
+            from .torch_ops import AnchorLoss, CorridorLoss
+
+            th = lc.loss_threads if lc.loss_threads > 0 else None
+            self._corr = CorridorLoss(space=lc.corridor_space, sigma=lc.sigma, buffer=lc.buffer, consistency=lc.consistency, threads=th)
+            self._anch = AnchorLoss(penalty=lc.anchor_penalty, beta=lc.anchor_beta, threads=th)
+
+    # -- losses ---------------------------------------------------------------------------------
+    def _corridor_terms(self, pred: torch.Tensor, gt: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        lc = self.loss_cfg
+        if not (lc.buffer or lc.consistency):
+            return pred.new_zeros(())
+        if self.backend == "rust":
+            return self._corr(pred, gt, idx, w)
+        from . import reference
+
+        lb, lcons = reference.corridor_loss(pred, gt, idx, lc.corridor_space, lc.sigma, lc.buffer, lc.consistency)
+        return (w * (lb + lcons)).mean()
+
+    def _anchor_term(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        lc = self.loss_cfg
+        if self.backend == "rust":
+            return self._anch(pred, target)
+        from . import reference
+
+        return reference.anchor_loss(pred, target, lc.anchor_penalty, lc.anchor_beta).mean()
+
+    def loss(
+        self, state: torch.Tensor, task: torch.Tensor, x: torch.Tensor, idx: torch.Tensor, gen: Optional[torch.Generator] = None
+    ) -> Tuple[torch.Tensor, dict]:
+        """state (B, S) normalized, task (B,), x (B, T, D) normalized chunk, idx (B, K) anchors."""
+        lc = self.loss_cfg
+        b = x.shape[0]
+        a, bb = lc.time_beta
+        s = torch.distributions.Beta(torch.tensor(a), torch.tensor(bb)).sample((b,)).to(x) * 0.999 + 0.001
+        xi = torch.randn(x.shape, generator=gen, dtype=x.dtype, device=x.device)
+        st = s[:, None, None]
+        z = (1 - st) * x + st * xi
+        ctx, anchors = self.encoder(state, task)
+        v = self.expert(ctx, z, s)
+        l_fm = F.mse_loss(v, xi - x)
+        total = l_fm
+        logs = {"l_fm": float(l_fm.detach())}
+        gt_dp = x[..., DP]
+        if self.cfg.anchors != "off" and lc.lambda_dp > 0:
+            src = gt_dp if self.cfg.anchors == "delta" else gt_dp.cumsum(dim=1)
+            target = src.gather(1, idx[..., None].expand(-1, -1, 3))
+            l_dp = self._anchor_term(anchors, target)
+            total = total + lc.lambda_dp * l_dp
+            logs["l_dp"] = float(l_dp.detach())
+        if lc.lambda_corr > 0 and (lc.buffer or lc.consistency):
+            x_hat = z - st * v
+            l_corr = self._corridor_terms(x_hat[..., DP].contiguous(), gt_dp.contiguous(), idx, (1 - s).detach())
+            total = total + lc.lambda_corr * l_corr
+            logs["l_corr"] = float(l_corr.detach())
+        logs["loss"] = float(total.detach())
+        return total, logs
+
+    # -- sampling -------------------------------------------------------------------------------
+    @torch.no_grad()
+    def sample_normalized(self, state: torch.Tensor, task: torch.Tensor, noise: torch.Tensor, steps: int = 10) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Euler from s = 1 to 0 exactly as the Rust sampler: s_i = 1 - i/N, z <- z - v/N."""
+        ctx, anchors = self.encoder(state, task)
+        z = noise.clone()
+        dt = torch.tensor(1.0 / steps, dtype=torch.float32)
+        for i in range(steps):
+            s_i = torch.full((z.shape[0],), 1.0, dtype=torch.float32) - torch.tensor(float(i), dtype=torch.float32) * dt
+            z = z - dt * self.expert(ctx, z, s_i)
+        return z, anchors
+
+
+def denormalize(z: torch.Tensor, anchors_n: torch.Tensor, action_mean, action_std, anchor_mean, anchor_std):
+    am = torch.as_tensor(action_mean, dtype=torch.float32)
+    a_s = torch.as_tensor(action_std, dtype=torch.float32)
+    acts = z * a_s + am
+    acts[..., GRIPPER] = acts[..., GRIPPER].clamp(-1.0, 1.0)
+    anc = anchors_n * torch.as_tensor(anchor_std, dtype=torch.float32) + torch.as_tensor(anchor_mean, dtype=torch.float32)
+    return acts, anc
+
+
+def count_params(m: nn.Module) -> int:
+    return sum(p.numel() for p in m.parameters())

@@ -1,0 +1,287 @@
+"""Train a CorridorVLA policy on sim_bridge demonstrations.
+
+    python -m corridor_vla.train --config model/train/configs/default.toml \\
+        --data /tmp/demos --out /tmp/train-default [--steps N] [--time-budget S] [--seed S]
+
+Writes ``OUT/checkpoint.pt`` (model, configs, normalization statistics; every
+``train.ckpt_every`` steps and at the end), ``OUT/metrics.jsonl`` (one JSON object per
+``train.log_every`` steps: step, elapsed, lr, the loss terms, and a held-out validation loss
+every ``train.eval_every`` steps) and ``OUT/train_config.toml`` (the effective config).
+``--resume`` continues from ``OUT/checkpoint.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import asdict, fields
+from pathlib import Path
+from typing import Any, Dict, Optional
+
+import numpy as np
+import torch
+
+from .data import STATE_FIELDS, compute_stats, field_widths, load_dataset
+from .policy import CorridorVLA, LossConfig, ModelConfig, count_params
+
+DEFAULTS: Dict[str, Dict[str, Any]] = {
+    "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": 1e-3, "extra_a": True, "val_fraction": 0.05},
+    "train": {
+        "seed": 0,
+        "steps": 4000,
+        "time_budget_s": 0.0,  # 0 = no limit; else the LR schedule follows max(step/steps, t/budget)
+        "batch": 128,
+        "lr": 5e-4,
+        "weight_decay": 1e-4,
+        "warmup": 200,
+        "min_lr_frac": 0.05,
+        "grad_clip": 1.0,
+        "threads": 2,
+        "log_every": 50,
+        "eval_every": 500,
+        "ckpt_every": 1000,
+    },
+    "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10},
+}
+
+
+def _merge(cfg: Dict[str, Any]) -> Dict[str, Any]:
+    out: Dict[str, Any] = {}
+    for sec, d in DEFAULTS.items():
+        out[sec] = {**d, **cfg.get(sec, {})}
+    mfields = {f.name for f in fields(ModelConfig)}
+    lfields = {f.name for f in fields(LossConfig)}
+    for sec, allowed in (("model", mfields), ("loss", lfields)):
+        bad = set(cfg.get(sec, {})) - allowed
+        if bad:
+            raise SystemExit(f"config [{sec}]: unknown keys {sorted(bad)} (known: {sorted(allowed)})")
+        out[sec] = dict(cfg.get(sec, {}))
+    for sec in cfg:
+        if sec not in out:
+            raise SystemExit(f"config: unknown section [{sec}]")
+    for sec in ("data", "train", "export"):
+        bad = set(cfg.get(sec, {})) - set(DEFAULTS[sec])
+        if bad:
+            raise SystemExit(f"config [{sec}]: unknown keys {sorted(bad)} (known: {sorted(DEFAULTS[sec])})")
+    return out
+
+
+def load_config(path: str | Path | None) -> Dict[str, Any]:
+    raw: Dict[str, Any] = {}
+    if path:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    return _merge(raw)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(type(v))
+
+
+def dump_toml(cfg: Dict[str, Any]) -> str:
+    lines = []
+    for sec, d in cfg.items():
+        if not isinstance(d, dict):
+            continue
+        lines.append(f"[{sec}]")
+        for k, v in d.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def build_model(cfg: Dict[str, Any]) -> CorridorVLA:
+    d = cfg["data"]
+    m = ModelConfig(**{**cfg["model"], "t": d["t"], "k": d["k"], "field_widths": field_widths(STATE_FIELDS)})
+    lc = dict(cfg["loss"])
+    if "time_beta" in lc:
+        lc["time_beta"] = tuple(lc["time_beta"])
+    return CorridorVLA(m, LossConfig(**lc))
+
+
+class Progress:
+    """tqdm when installed, else a line every few seconds."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.t0, self.last = total, time.time(), 0.0
+        try:
+            from tqdm import tqdm  # type: ignore
+
+            self.bar = tqdm(total=total, dynamic_ncols=True)
+        except ImportError:
+            self.bar = None
+
+    def update(self, step: int, info: Dict[str, float], frac: Optional[float] = None) -> None:
+        """``frac``: progress in [0, 1] when a time budget ends the run before ``total`` steps."""
+        if self.bar is not None:
+            self.bar.n = step
+            self.bar.set_postfix({k: f"{v:.4g}" for k, v in info.items()}, refresh=True)
+            return
+        now = time.time()
+        if now - self.last >= 5.0 or step >= self.total:
+            self.last = now
+            el = now - self.t0
+            rate = step / el if el > 0 else 0.0
+            f = step / max(self.total, 1) if frac is None else frac
+            eta = el * (1 - f) / f if f > 0 else float("nan")
+            pct = 100.0 * f
+            items = " ".join(f"{k}={v:.4g}" for k, v in info.items())
+            print(f"[{pct:5.1f}%] step {step}/{self.total} {rate:.1f} it/s eta {eta:.0f}s {items}", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def prepare(cfg: Dict[str, Any], data: str):
+    d = cfg["data"]
+    ds = load_dataset(data, t=d["t"], k=d["k"], anchor_mode=d["anchor_mode"], epsilon=d["epsilon"], extra_a=d["extra_a"],
+                      backend=cfg["loss"].get("loss_backend", "auto"))
+    stats = compute_stats(ds)
+    st = torch.from_numpy((ds.state - stats.state_mean) / stats.state_std).float()
+    ch = torch.from_numpy((ds.chunk - stats.action_mean) / stats.action_std).float()
+    return ds, stats, st, torch.from_numpy(ds.task), ch, torch.from_numpy(ds.anchors)
+
+
+def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dict[str, Any]:
+    tc = cfg["train"]
+    torch.set_num_threads(int(tc["threads"]))
+    torch.manual_seed(int(tc["seed"]))
+    np.random.seed(int(tc["seed"]))
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    (outp / "train_config.toml").write_text(dump_toml(cfg))
+
+    t0 = time.time()
+    ds, stats, st, task, ch, anc = prepare(cfg, data)
+    print(f"dataset: {len(ds)} samples from {len(np.unique(ds.episode))} episodes, prepared in {time.time() - t0:.1f} s", file=sys.stderr)
+    # Held-out episodes for a validation loss.
+    rng = np.random.default_rng(int(tc["seed"]))
+    eps = np.unique(ds.episode)
+    n_val = max(1, int(round(len(eps) * cfg["data"]["val_fraction"]))) if len(eps) > 1 else 0
+    val_eps = rng.choice(eps, size=n_val, replace=False) if n_val else np.array([], dtype=np.int64)
+    is_val = np.isin(ds.episode, val_eps)
+    tr_idx = torch.from_numpy(np.flatnonzero(~is_val))
+    va_idx = torch.from_numpy(np.flatnonzero(is_val)[:1024])
+
+    model = build_model(cfg)
+    n_enc, n_exp = count_params(model.encoder), count_params(model.expert)
+    print(f"model: encoder {n_enc / 1e6:.3f} M, expert {n_exp / 1e6:.3f} M params; loss backend {model.backend}", file=sys.stderr)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
+    step0 = 0
+    ckpt = outp / "checkpoint.pt"
+    mode = "w"
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        step0 = state["step"]
+        mode = "a"
+    metrics = open(outp / "metrics.jsonl", mode)
+
+    def save(step: int) -> None:
+        tmp = outp / "checkpoint.pt.tmp"
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "config": cfg, "stats": stats.to_dict(),
+                    "step_period_ms": ds.step_period_ms}, tmp)
+        os.replace(tmp, ckpt)
+
+    @torch.no_grad()
+    def validate() -> Dict[str, float]:
+        if len(va_idx) == 0:
+            return {}
+        g = torch.Generator().manual_seed(1234)
+        state_rng = torch.get_rng_state()
+        torch.manual_seed(1234)
+        model.eval()
+        _, logs = model.loss(st[va_idx], task[va_idx], ch[va_idx], anc[va_idx], gen=g)
+        model.train()
+        torch.set_rng_state(state_rng)
+        return {f"val_{k}": v for k, v in logs.items()}
+
+    steps, budget = int(tc["steps"]), float(tc["time_budget_s"])
+    bar = Progress(steps)
+    t_train = time.time()
+    ema: Dict[str, float] = {}
+    step = step0
+    first_loss = None
+    while True:
+        el = time.time() - t_train
+        prog = max(step / steps, el / budget if budget > 0 else 0.0)
+        if prog >= 1.0:
+            break
+        lr = tc["lr"] * min(1.0, (step + 1) / max(tc["warmup"], 1))
+        lr *= tc["min_lr_frac"] + (1 - tc["min_lr_frac"]) * 0.5 * (1 + math.cos(math.pi * min(prog, 1.0)))
+        for gparam in opt.param_groups:
+            gparam["lr"] = lr
+        bi = tr_idx[torch.randint(len(tr_idx), (tc["batch"],))]
+        loss, logs = model.loss(st[bi], task[bi], ch[bi], anc[bi])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gn = torch.nn.utils.clip_grad_norm_(model.parameters(), tc["grad_clip"])
+        opt.step()
+        step += 1
+        if first_loss is None:
+            first_loss = logs["loss"]
+        for k, v in logs.items():
+            ema[k] = v if k not in ema else 0.95 * ema[k] + 0.05 * v
+        if step % tc["log_every"] == 0 or step == 1:
+            rec = {"step": step, "elapsed_s": round(time.time() - t_train, 2), "lr": lr, "grad_norm": float(gn), **logs,
+                   **{f"ema_{k}": v for k, v in ema.items()}}
+            if step % tc["eval_every"] == 0:
+                rec.update(validate())
+            metrics.write(json.dumps(rec) + "\n")
+            metrics.flush()
+        if step % tc["ckpt_every"] == 0:
+            save(step)
+        bar.update(step, {"loss": ema["loss"], "lr": lr}, max(step / steps, (time.time() - t_train) / budget if budget > 0 else 0.0))
+    bar.close()
+    final = {"step": step, "elapsed_s": round(time.time() - t_train, 2), "final": True, **{f"ema_{k}": v for k, v in ema.items()},
+             **validate(), "first_loss": first_loss, "encoder_params": n_enc, "expert_params": n_exp, "samples": len(ds),
+             "episodes": int(len(eps)), "loss_backend": model.backend}
+    metrics.write(json.dumps(final) + "\n")
+    metrics.close()
+    save(step)
+    print(f"done: {step} steps in {final['elapsed_s']:.0f} s, loss {first_loss:.4f} -> {ema.get('loss', float('nan')):.4f} (EMA)",
+          file=sys.stderr)
+    return final
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m corridor_vla.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", help="TOML config (configs/default.toml)")
+    ap.add_argument("--data", required=True, help="sim-bridge record output folder (data.parquet)")
+    ap.add_argument("--out", required=True, help="output folder (checkpoint.pt, metrics.jsonl, train_config.toml)")
+    ap.add_argument("--steps", type=int, help="override train.steps")
+    ap.add_argument("--time-budget", type=float, help="override train.time_budget_s (seconds)")
+    ap.add_argument("--seed", type=int, help="override train.seed")
+    ap.add_argument("--loss-backend", choices=["rust", "torch", "auto"], help="override loss.loss_backend")
+    ap.add_argument("--resume", action="store_true")
+    a = ap.parse_args(argv)
+    cfg = load_config(a.config)
+    if a.steps is not None:
+        cfg["train"]["steps"] = a.steps
+    if a.time_budget is not None:
+        cfg["train"]["time_budget_s"] = a.time_budget
+    if a.seed is not None:
+        cfg["train"]["seed"] = a.seed
+    if a.loss_backend is not None:
+        cfg["loss"]["loss_backend"] = a.loss_backend
+    train(cfg, a.data, a.out, resume=a.resume)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

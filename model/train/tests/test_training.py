@@ -1,0 +1,145 @@
+"""Training smoke run: a few hundred steps on a small recorded dataset, the loss decreases, then
+export the bundle and check that the Rust ort sampler (the real `corridor-policy` binary, over
+iceoryx2) and the PyTorch sampler give the same chunk for the same noise (max abs diff <= 1e-4).
+
+Needs the `sim-bridge` and `corridor-policy` binaries (release or debug build) and the
+`iceoryx2` Python package; without them the affected tests are skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from corridor_vla import export as ex  # noqa: E402
+from corridor_vla import train as tr  # noqa: E402
+from corridor_vla.data import DP, load_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def _binary(name: str) -> Path | None:
+    for prof in ("release", "debug"):
+        p = REPO / "target" / prof / name
+        if p.exists():
+            return p
+    return None
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    sb = _binary("sim-bridge")
+    if sb is None:
+        pytest.skip("sim-bridge not built (cargo build --release -p sim_bridge --bin sim-bridge)")
+    out = tmp_path_factory.mktemp("demos")
+    subprocess.run([str(sb), "record", "-n", "6", "--seed", "11", "--out", str(out)], check=True, capture_output=True, timeout=300)
+    assert (out / "data.parquet").exists()
+    return out
+
+
+SMALL = {
+    "model": {"enc_dim": 32, "enc_layers": 1, "enc_heads": 2, "exp_dim": 48, "exp_layers": 2, "exp_heads": 2, "patch": 5},
+    "train": {"steps": 300, "batch": 64, "lr": 1e-3, "warmup": 20, "log_every": 10, "eval_every": 100, "ckpt_every": 150,
+              "threads": 1},
+}
+
+
+def _cfg(**over):
+    raw = {k: dict(v) for k, v in SMALL.items()}
+    for sec, d in over.items():
+        raw.setdefault(sec, {}).update(d)
+    return tr._merge(raw)
+
+
+def test_dataset_chunks_and_anchors(demos):
+    ds = load_dataset(demos, t=50, k=3)
+    n = len(ds)
+    assert ds.chunk.shape == (n, 50, 10) and ds.state.shape == (n, 17) and ds.anchors.shape == (n, 3)
+    assert np.all(ds.anchors[:, -1] == 49) and np.all(np.diff(ds.anchors, axis=1) > 0)
+    # the chunk of frame t starts with frame t's action; the padded tail does not move
+    last = np.flatnonzero(np.diff(ds.episode) != 0)[0]  # last frame of the first episode
+    assert np.all(ds.chunk[last, 1:, :6] == 0) and np.all(ds.chunk[last, 1:, DP] == 0)
+    assert np.all(ds.chunk[last, 1:, 6] == ds.chunk[last, 0, 6])
+    assert ds.state[0, 7] == -1.0  # gripper command in force at the episode start: open
+
+
+def test_rust_noise_is_deterministic_and_normal():
+    a = ex.rust_noise(3, 20000)
+    assert np.array_equal(a[500:1000], ex.rust_noise(3, 500, skip_values=500))
+    assert abs(a.mean()) < 0.03 and abs(a.std() - 1) < 0.03
+    assert not np.array_equal(a[:500], ex.rust_noise(4, 500))
+
+
+def _loss_curve(out: Path):
+    recs = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in recs if "loss" in r and not r.get("final")], recs[-1]
+
+
+def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
+    out = tmp_path / "run"
+    final = tr.train(_cfg(), str(demos), str(out))
+    losses, last = _loss_curve(out)
+    assert last["final"] and last["step"] == 300
+    first, end = np.mean(losses[:3]), np.mean(losses[-5:])
+    assert end < 0.7 * first, f"loss did not decrease enough: {first:.3f} -> {end:.3f}"
+    assert (out / "checkpoint.pt").exists() and (out / "train_config.toml").exists()
+    assert final["loss_backend"] in ("rust", "torch")
+
+    bundle = tmp_path / "bundle"
+    info = ex.export_bundle(out / "checkpoint.pt", bundle)
+    assert {"encoder.onnx", "expert.onnx", "manifest.toml"} <= {p.name for p in bundle.iterdir()}
+    assert info["bytes"] < 5 * 1024 * 1024
+    pb = _binary("corridor-policy")
+    if pb is None:
+        pytest.skip("corridor-policy not built: parity not checked")
+    pytest.importorskip("iceoryx2")
+    rep = ex.verify_bundle(out / "checkpoint.pt", bundle, policy_bin=pb, n_probe=4)
+    assert rep["rust_parity"] == "pass", rep
+    assert rep["max_abs_diff_actions"] <= 1e-4 and rep["max_abs_diff_anchors"] <= 1e-4
+    # the comparison is sensitive to the noise: another seed's noise gives another chunk
+    assert rep["control_other_seed_min_diff"] > 1e-3, rep
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"model": {"anchors": "off"}},
+        {"model": {"anchors": "pos"}},
+        {"data": {"extra_a": False, "anchor_mode": "uniform"}},
+        {"loss": {"buffer": False}},
+        {"loss": {"consistency": False, "loss_backend": "torch"}},
+    ],
+    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch"],
+)
+def test_ablation_switches_train(demos, tmp_path, over):
+    cfg = _cfg(**over)
+    cfg["train"]["steps"] = 20
+    final = tr.train(cfg, str(demos), str(tmp_path / "run"))
+    assert np.isfinite(final["ema_loss"])
+
+
+def test_rust_and_torch_loss_backends_agree(demos):
+    from corridor_vla.policy import backend_available
+
+    if not backend_available("rust"):
+        pytest.skip("corridor_vla._corridor not built")
+    cfg = _cfg()
+    _, _, st, task, ch, anc = tr.prepare(cfg, str(demos))
+    vals = {}
+    for be in ("rust", "torch"):
+        c = _cfg(loss={"loss_backend": be})
+        torch.manual_seed(0)
+        m = tr.build_model(c)
+        torch.manual_seed(1)
+        loss, logs = m.loss(st[:32], task[:32], ch[:32], anc[:32])
+        loss.backward()
+        vals[be] = (logs, torch.cat([p.grad.reshape(-1) for p in m.parameters() if p.grad is not None]))
+    for k in ("l_fm", "l_dp", "l_corr", "loss"):
+        assert vals["rust"][0][k] == pytest.approx(vals["torch"][0][k], rel=1e-4, abs=1e-6), k
+    torch.testing.assert_close(vals["rust"][1], vals["torch"][1], rtol=1e-3, atol=1e-6)
