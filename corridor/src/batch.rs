@@ -5,7 +5,7 @@
 
 use crate::anchors::{AnchorError, AnchorSelector, SelectionMode};
 use crate::geom::V3;
-use crate::loss::{anchor_loss, corridor_loss_inline as corridor_loss, LossConfig, Penalty};
+use crate::loss::{anchor_loss, corridor_loss, LossConfig, Penalty};
 use crate::width::{corridor_width, CorridorError, CorridorSpace};
 use crate::{K_MAX, T_MAX};
 
@@ -196,50 +196,8 @@ pub struct CorridorLossOut<'a, S> {
 
 /// `L_buf` and `L_cons` for each sample, with gradients scaled by `weights[b]` (e.g. w(s), or
 /// the upstream gradient) when given, by 1 otherwise. Losses are not weighted.
-///
-/// With `std` on x86_64 the same code is also compiled for AVX2 and picked at run time when the
-/// CPU has it (the width scans are 4-wide instead of 2-wide); the results are bit-identical,
-/// since no floating-point operation is contracted or reordered.
 #[allow(clippy::too_many_arguments)]
 pub fn corridor_loss_batch<S: Scalar, I: AnchorIndex>(
-    pred: &[S],
-    gt: &[S],
-    anchors: &[I],
-    weights: Option<&[S]>,
-    b: usize,
-    t: usize,
-    k: usize,
-    cfg: &LossConfig,
-    out: CorridorLossOut<'_, S>,
-) -> Result<(), BatchError<CorridorError>> {
-    #[cfg(all(feature = "std", target_arch = "x86_64"))]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { corridor_loss_batch_avx2(pred, gt, anchors, weights, b, t, k, cfg, out) };
-    }
-    corridor_loss_batch_impl(pred, gt, anchors, weights, b, t, k, cfg, out)
-}
-
-#[cfg(all(feature = "std", target_arch = "x86_64"))]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn corridor_loss_batch_avx2<S: Scalar, I: AnchorIndex>(
-    pred: &[S],
-    gt: &[S],
-    anchors: &[I],
-    weights: Option<&[S]>,
-    b: usize,
-    t: usize,
-    k: usize,
-    cfg: &LossConfig,
-    out: CorridorLossOut<'_, S>,
-) -> Result<(), BatchError<CorridorError>> {
-    corridor_loss_batch_impl(pred, gt, anchors, weights, b, t, k, cfg, out)
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn corridor_loss_batch_impl<S: Scalar, I: AnchorIndex>(
     pred: &[S],
     gt: &[S],
     anchors: &[I],

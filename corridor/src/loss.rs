@@ -89,19 +89,6 @@ pub fn corridor_loss(
     grad_buf: Option<&mut [V3]>,
     grad_cons: Option<&mut [V3]>,
 ) -> Result<CorridorLoss, CorridorError> {
-    corridor_loss_inline(pred, gt, anchors, cfg, grad_buf, grad_cons)
-}
-
-/// [`corridor_loss`], inlined into its caller (so the batch entry point's AVX2 copy covers it).
-#[inline(always)]
-pub(crate) fn corridor_loss_inline(
-    pred: &[V3],
-    gt: &[V3],
-    anchors: &[u16],
-    cfg: &LossConfig,
-    grad_buf: Option<&mut [V3]>,
-    grad_cons: Option<&mut [V3]>,
-) -> Result<CorridorLoss, CorridorError> {
     let t = pred.len();
     if gt.len() != t {
         return Err(CorridorError::LengthMismatch);
