@@ -7,10 +7,12 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-corridor bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
+	@echo "make demo-expert the same with the scripted expert as the policy"
+	@echo "make train       reproduce the shipped model (records data, trains on the CPU, exports)"
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
@@ -33,9 +35,11 @@ ext: $(EXT_STAMP)
 
 test: setup test-nostd test-rust test-py
 
-# The Python suites need PyTorch (setup-train) and the extension.
+# The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run
+# and the Rust/PyTorch parity check) the release sim-bridge and corridor-policy binaries.
 test-py: setup-train ext
-	.venv/bin/python -m pytest -q model/train/tests
+	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge -p corridor-model --bin corridor-policy
+	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext
 	.venv/bin/python model/train/bench.py
@@ -51,10 +55,24 @@ test-rust:
 
 RELEASE_BINS := -p corridor-cli -p corridor-executor -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 
-# The main job: corridor-policy and corridor-executor as separate processes on the MuJoCo arm.
+# The main job: corridor-policy (the shipped model) and corridor-executor as separate processes
+# on the MuJoCo arm.
 demo: setup
 	$(CARGO) build --release -q $(RELEASE_BINS)
-	./target/release/corridor run --task pick_place --episodes 5 --out runs/demo
+	./target/release/corridor run --policy onnx --bundle model/bundles/default --task pick_place --episodes 5 --out runs/demo
+
+# The same with the built-in scripted expert as the policy.
+demo-expert: setup
+	$(CARGO) build --release -q $(RELEASE_BINS)
+	./target/release/corridor run --policy expert --task pick_place --episodes 5 --out runs/demo-expert
+
+# Reproduce the shipped model: record demonstrations, train (CPU), export and verify the bundle.
+train: setup-train ext
+	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge
+	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
+	./target/release/sim-bridge record -n 300 --seed 0 --out data/demos-default
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default --out runs/train-default
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --require-rust
 
 # The corridor core alone on a built-in example.
 demo-corridor: setup

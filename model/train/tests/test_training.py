@@ -9,13 +9,26 @@ Needs the `sim-bridge` and `corridor-policy` binaries (release or debug build) a
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 
 import numpy as np
+
 import pytest
 
-torch = pytest.importorskip("torch")
+def _missing(reason: str) -> None:
+    """Skip for a developer without the prerequisite; fail under `make test` (CORRIDOR_STRICT=1),
+    which builds everything first, so a missing piece there is a bug, not a skip."""
+    if os.environ.get("CORRIDOR_STRICT"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+if os.environ.get("CORRIDOR_STRICT"):
+    import torch  # noqa: E402  (a hard requirement under make test)
+else:
+    torch = pytest.importorskip("torch")
 
 from corridor_vla import export as ex  # noqa: E402
 from corridor_vla import train as tr  # noqa: E402
@@ -36,7 +49,7 @@ def _binary(name: str) -> Path | None:
 def demos(tmp_path_factory) -> Path:
     sb = _binary("sim-bridge")
     if sb is None:
-        pytest.skip("sim-bridge not built (cargo build --release -p sim_bridge --bin sim-bridge)")
+        _missing("sim-bridge not built (cargo build --release -p sim_bridge --bin sim-bridge)")
     out = tmp_path_factory.mktemp("demos")
     subprocess.run([str(sb), "record", "-n", "6", "--seed", "11", "--out", str(out)], check=True, capture_output=True, timeout=300)
     assert (out / "data.parquet").exists()
@@ -67,6 +80,9 @@ def test_dataset_chunks_and_anchors(demos):
     assert np.all(ds.chunk[last, 1:, :6] == 0) and np.all(ds.chunk[last, 1:, DP] == 0)
     assert np.all(ds.chunk[last, 1:, 6] == ds.chunk[last, 0, 6])
     assert ds.state[0, 7] == -1.0  # gripper command in force at the episode start: open
+    rl = load_dataset(demos, t=50, k=3, dpos_source="realized")
+    assert np.array_equal(rl.chunk[..., 0:3], rl.chunk[..., DP])
+    assert np.array_equal(rl.chunk[..., 3:7], ds.chunk[..., 3:7])
 
 
 def test_rust_noise_is_deterministic_and_normal():
@@ -97,8 +113,11 @@ def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
     assert info["bytes"] < 5 * 1024 * 1024
     pb = _binary("corridor-policy")
     if pb is None:
-        pytest.skip("corridor-policy not built: parity not checked")
-    pytest.importorskip("iceoryx2")
+        _missing("corridor-policy not built: parity not checked")
+    try:
+        import iceoryx2  # noqa: F401
+    except ImportError:
+        _missing("the iceoryx2 Python package is missing (make setup-train)")
     rep = ex.verify_bundle(out / "checkpoint.pt", bundle, policy_bin=pb, n_probe=4)
     assert rep["rust_parity"] == "pass", rep
     assert rep["max_abs_diff_actions"] <= 1e-4 and rep["max_abs_diff_anchors"] <= 1e-4
@@ -114,8 +133,10 @@ def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
         {"data": {"extra_a": False, "anchor_mode": "uniform"}},
         {"loss": {"buffer": False}},
         {"loss": {"consistency": False, "loss_backend": "torch"}},
+        {"data": {"dpos_source": "commanded"}},
+        {"data": {"dpos_source": "realized"}, "loss": {"corridor_space": "position"}},
     ],
-    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch"],
+    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch", "dpos-commanded", "dpos-realized-pos-space"],
 )
 def test_ablation_switches_train(demos, tmp_path, over):
     cfg = _cfg(**over)
@@ -128,7 +149,7 @@ def test_rust_and_torch_loss_backends_agree(demos):
     from corridor_vla.policy import backend_available
 
     if not backend_available("rust"):
-        pytest.skip("corridor_vla._corridor not built")
+        _missing("corridor_vla._corridor not built")
     cfg = _cfg()
     _, _, st, task, ch, anc = tr.prepare(cfg, str(demos))
     vals = {}

@@ -101,11 +101,22 @@ def load_dataset(
     backend: str = "auto",
     tasks: Optional[List[str]] = None,
     only_success: bool = True,
+    dpos_source: str = "commanded",
 ) -> Dataset:
     """Read ``data`` (a folder with data.parquet, or the parquet file) and build the samples.
 
     ``extra_a = False`` (ablation): the chunk's dp columns carry the *commanded* dpos instead of
-    the realized displacement (no extra supervision; the scripted expert's convention)."""
+    the realized displacement (no extra supervision; the scripted expert's convention).
+
+    ``dpos_source``: "commanded" -- the dpos columns are the recorded actions (sim_bridge's
+    experts command ``measured pose + dpos`` every step, so under load, e.g. while pushing, the
+    arm realizes less than it is told and the difference accumulates: 17 mm median over half a
+    chunk for push); "realized" -- hindsight relabelling ``dpos := p_{t+1} - p_t``, the motion
+    that actually happened. The executor integrates a chunk's dpos open-loop from the commanded
+    pose and checks the realized motion against the chunk's planned dp, so "realized" gives
+    chunks whose command and plan agree."""
+    if dpos_source not in ("commanded", "realized"):
+        raise ValueError(f"dpos_source must be 'commanded' or 'realized', got {dpos_source!r}")
     import pyarrow.parquet as pq
 
     p = Path(data)
@@ -149,6 +160,8 @@ def load_dataset(
         st = np.concatenate([q[s0:s1, :N_JOINTS], g_prev[:, None], ee[s0:s1], env[s0:s1, 0:3], env[s0:s1, 7:10]], axis=1)
         ext = np.zeros((n + t, D), dtype=np.float64)
         ext[:n, :7] = a
+        if dpos_source == "realized":
+            ext[:n, DPOS] = rdp[s0:s1]
         ext[:n, DP] = rdp[s0:s1] if extra_a else a[:, DPOS]
         ext[n:, GRIPPER] = a[-1, GRIPPER]
         # all T-windows starting at each frame

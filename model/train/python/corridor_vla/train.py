@@ -30,7 +30,8 @@ from .data import STATE_FIELDS, compute_stats, field_widths, load_dataset
 from .policy import CorridorVLA, LossConfig, ModelConfig, count_params
 
 DEFAULTS: Dict[str, Dict[str, Any]] = {
-    "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": 1e-3, "extra_a": True, "val_fraction": 0.05},
+    "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": 1e-3, "extra_a": True, "val_fraction": 0.05,
+             "dpos_source": "commanded"},
     "train": {
         "seed": 0,
         "steps": 4000,
@@ -149,7 +150,7 @@ class Progress:
 def prepare(cfg: Dict[str, Any], data: str):
     d = cfg["data"]
     ds = load_dataset(data, t=d["t"], k=d["k"], anchor_mode=d["anchor_mode"], epsilon=d["epsilon"], extra_a=d["extra_a"],
-                      backend=cfg["loss"].get("loss_backend", "auto"))
+                      dpos_source=d["dpos_source"], backend=cfg["loss"].get("loss_backend", "auto"))
     stats = compute_stats(ds)
     st = torch.from_numpy((ds.state - stats.state_mean) / stats.state_std).float()
     ch = torch.from_numpy((ds.chunk - stats.action_mean) / stats.action_std).float()
@@ -268,9 +269,25 @@ def main(argv=None) -> int:
     ap.add_argument("--time-budget", type=float, help="override train.time_budget_s (seconds)")
     ap.add_argument("--seed", type=int, help="override train.seed")
     ap.add_argument("--loss-backend", choices=["rust", "torch", "auto"], help="override loss.loss_backend")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override one config value (TOML syntax), e.g. --set model.anchors='\"off\"' --set loss.buffer=false")
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)
-    cfg = load_config(a.config)
+    raw: Dict[str, Any] = {}
+    if a.config:
+        with open(a.config, "rb") as f:
+            raw = tomllib.load(f)
+    for item in a.set:
+        key, _, val = item.partition("=")
+        sec, _, name = key.partition(".")
+        if not (sec and name and _):
+            raise SystemExit(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            v = tomllib.loads(f"v = {val}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = val  # a bare string
+        raw.setdefault(sec, {})[name] = v
+    cfg = _merge(raw)
     if a.steps is not None:
         cfg["train"]["steps"] = a.steps
     if a.time_budget is not None:
