@@ -147,6 +147,11 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
 
     let mut pcmd = Command::new(&policy_bin);
     pcmd.arg("--prefix").arg(&prefix).env("RUST_LOG", log_env);
+    if a.clock == ClockKind::Sim {
+        // Infer only when the executor asks: the noise stream is then consumed in the same order
+        // every run, so a lockstep run is reproducible.
+        pcmd.arg("--lockstep");
+    }
     match a.policy {
         PolicyKind::Expert => pcmd.args(["--mode", "expert"]),
         PolicyKind::Onnx => pcmd.args(["--mode", "onnx"]).arg("--bundle").arg(a.bundle.as_deref().unwrap_or(Path::new("."))),
