@@ -125,17 +125,12 @@ impl Plan {
         let head = self.first as u64 * self.period_ns;
         let s = ((i - self.first) as u64 + 1) * self.period_ns;
         let tr = self.ramp_ns as f64;
-        let t = if (s as f64) <= tr / 2.0 { libm_sqrt(2.0 * tr * s as f64) } else { s as f64 + tr / 2.0 };
+        let t = if (s as f64) <= tr / 2.0 { (2.0 * tr * s as f64).sqrt() } else { s as f64 + tr / 2.0 };
         self.start_ns + head + t as u64
     }
     fn end_ns(&self) -> u64 {
         self.due(self.t.saturating_sub(1))
     }
-}
-
-#[inline]
-fn libm_sqrt(x: f64) -> f64 {
-    x.sqrt()
 }
 
 /// What one tick did.

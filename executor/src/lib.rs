@@ -10,6 +10,7 @@ pub mod exec;
 pub mod motion;
 pub mod rt;
 pub mod runner;
+pub mod scripted;
 pub mod stats;
 
 pub use config::ExecutorConfig;

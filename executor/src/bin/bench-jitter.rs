@@ -15,7 +15,8 @@ use std::time::Duration;
 
 use clap::Parser;
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
-use corridor::{ActionChunk, AnchorSelector, Observation, SelectionMode};
+use corridor::{ActionChunk, AnchorSelector, Observation};
+use corridor_executor::scripted::velocity_chunk;
 use corridor_executor::clock::{monotonic_ns, Clock, WallClock};
 use corridor_executor::stats::Histogram;
 use corridor_executor::{Executor, ExecutorConfig, State};
@@ -94,41 +95,20 @@ impl Policy {
             return;
         }
         let th = self.omega * (obs.time_ns.saturating_sub(self.t0)) as f64 * 1e-9;
-        let vel = [self.speed * th.cos(), self.speed * th.sin(), 0.0];
-        let mut c = ActionChunk::zeroed();
-        c.seq = self.seq;
-        c.obs_seq = obs.seq;
-        c.obs_time_ns = obs.time_ns;
-        c.send_time_ns = obs.time_ns;
-        c.step_period_ns = STEP_NS;
-        c.t = T as u32;
-        c.d = 10;
-        c.k = 3;
         let dt = STEP_NS as f64 * 1e-9;
-        let mut dp = [[0.0; 3]; T];
-        for i in 0..T {
-            // the direction keeps turning along the chunk
-            let th_i = th + self.omega * dt * i as f64;
-            let v = [self.speed * th_i.cos(), self.speed * th_i.sin(), vel[2]];
-            for a in 0..3 {
-                c.actions[i][a] = (v[a] * dt) as f32;
-                c.actions[i][7 + a] = (v[a] * dt) as f32;
-                dp[i][a] = c.actions[i][7 + a] as f64;
-            }
-            c.actions[i][6] = -1.0;
-        }
-        match self.selector.select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }) {
-            Ok(s) => {
-                for (k, &i) in s.indices().iter().enumerate() {
-                    let i = i as usize;
-                    c.anchors[k] = [dp[i][0] as f32, dp[i][1] as f32, dp[i][2] as f32];
-                }
-            }
+        // the direction keeps turning along the chunk
+        let (speed, omega) = (self.speed, self.omega);
+        let vel = |i: usize| {
+            let th_i = th + omega * dt * i as f64;
+            [speed * th_i.cos(), speed * th_i.sin(), 0.0]
+        };
+        let c = match velocity_chunk(obs, self.seq, STEP_NS, T, vel, &mut self.selector) {
+            Ok(c) => c,
             Err(e) => {
                 eprintln!("bench-jitter: anchor selection failed: {e:?}");
                 return;
             }
-        }
+        };
         self.seq += 1;
         self.sent += 1;
         self.in_flight = Some((obs.time_ns + self.latency_ns, c));

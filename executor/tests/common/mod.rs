@@ -3,7 +3,7 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
-use corridor::{ActionChunk, AnchorSelector, Observation, SelectionMode};
+use corridor::{ActionChunk, AnchorSelector, Observation};
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
 use sim_bridge::{KinematicPlant, Plant, ARM_DOF};
 
@@ -12,30 +12,7 @@ pub const STEP_NS: u64 = 50_000_000;
 
 /// A chunk answering `obs`: `T` steps at `vel` (m/s) along world axes, gripper open.
 pub fn line_chunk(obs: &Observation, seq: u64, vel: [f64; 3]) -> ActionChunk {
-    let mut c = ActionChunk::zeroed();
-    c.seq = seq;
-    c.obs_seq = obs.seq;
-    c.obs_time_ns = obs.time_ns;
-    c.send_time_ns = obs.time_ns;
-    c.step_period_ns = STEP_NS;
-    c.t = T as u32;
-    c.d = 10;
-    c.k = 3;
-    let dt = STEP_NS as f64 * 1e-9;
-    let mut dp = [[0.0; 3]; T];
-    for i in 0..T {
-        for a in 0..3 {
-            c.actions[i][a] = (vel[a] * dt) as f32;
-            c.actions[i][7 + a] = (vel[a] * dt) as f32;
-            dp[i][a] = c.actions[i][7 + a] as f64;
-        }
-        c.actions[i][6] = -1.0;
-    }
-    let s = AnchorSelector::new().select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }).unwrap();
-    for (k, &i) in s.indices().iter().enumerate() {
-        c.anchors[k] = [dp[i as usize][0] as f32, dp[i as usize][1] as f32, dp[i as usize][2] as f32];
-    }
-    c
+    corridor_executor::scripted::velocity_chunk(obs, seq, STEP_NS, T, |_| vel, &mut AnchorSelector::new()).unwrap()
 }
 
 /// One recorded tick of the commanded stream.

@@ -1,0 +1,36 @@
+//! Scripted chunks for benchmarks and tests: a chunk whose commanded and planned EE motion
+//! follow given per-step velocities, with anchors selected the way the monitor selects them.
+
+use corridor::{ActionChunk, AnchorError, AnchorSelector, Observation, SelectionMode, T_MAX};
+
+/// A chunk answering `obs`: `t` steps of `step_ns`, step `i` moving at `vel(i)` (m/s, world
+/// frame), gripper open, planned Δp = commanded Δpos, K = 3 anchors (RDP ε = 1 mm).
+pub fn velocity_chunk(obs: &Observation, seq: u64, step_ns: u64, t: usize, vel: impl Fn(usize) -> [f64; 3], sel: &mut AnchorSelector) -> Result<ActionChunk, AnchorError> {
+    let t = t.min(T_MAX);
+    let mut c = ActionChunk::zeroed();
+    c.seq = seq;
+    c.obs_seq = obs.seq;
+    c.obs_time_ns = obs.time_ns;
+    c.send_time_ns = obs.time_ns;
+    c.step_period_ns = step_ns;
+    c.t = t as u32;
+    c.d = 10;
+    c.k = 3;
+    let dt = step_ns as f64 * 1e-9;
+    let mut dp = [[0.0; 3]; T_MAX];
+    for (i, d) in dp.iter_mut().enumerate().take(t) {
+        let v = vel(i);
+        for a in 0..3 {
+            c.actions[i][a] = (v[a] * dt) as f32;
+            c.actions[i][7 + a] = (v[a] * dt) as f32;
+            d[a] = c.actions[i][7 + a] as f64;
+        }
+        c.actions[i][6] = -1.0;
+    }
+    let s = sel.select(&dp[..t], 3, SelectionMode::Rdp { epsilon: 0.001 })?;
+    for (k, &i) in s.indices().iter().enumerate() {
+        let d = dp[i as usize];
+        c.anchors[k] = [d[0] as f32, d[1] as f32, d[2] as f32];
+    }
+    Ok(c)
+}
