@@ -53,7 +53,7 @@ test-rust:
 	$(CARGO) build --workspace --bins
 	$(CARGO) test --workspace
 
-RELEASE_BINS := -p corridor-cli -p corridor-executor -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
+RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 
 # The main job: corridor-policy (the shipped model) and corridor-executor as separate processes
 # on the MuJoCo arm.

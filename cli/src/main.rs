@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
+use corridor_executor::RunEvent;
 use corridor_ipc::Services;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -100,7 +101,7 @@ fn sibling(name: &str) -> Result<PathBuf, String> {
     if p.exists() {
         Ok(p)
     } else {
-        Err(format!("{} not found next to {} (build it: cargo build --release -p corridor-executor -p corridor-model)", name, exe.display()))
+        Err(format!("{} not found next to {} (build it: cargo build --release -p sim_bridge -p corridor-model --bin corridor-executor --bin corridor-policy)", name, exe.display()))
     }
 }
 
@@ -165,6 +166,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         .arg(if a.clock == ClockKind::Sim { "sim" } else { "wall" })
         .arg("--summary-json")
         .arg(&summary_path)
+        .args(["--output", "jsonl"])
         .env("RUST_LOG", log_env)
         .stdout(Stdio::piped());
     if let Some(c) = &a.executor_config {
@@ -179,29 +181,35 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     };
     println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {}, executor pid {}; services {prefix}/*", a.episodes, a.task, a.policy, a.clock, policy.id(), exec.id());
 
-    // Executor stdout → progress bar and episode lines (a thread: reading blocks).
+    // Executor stdout (JSON lines, `corridor_executor::RunEvent`) → progress bar, episode lines
+    // and the run summary (a thread: reading blocks).
     let bar = ProgressBar::new(a.episodes as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     let stdout = exec.stdout.take().ok_or("no executor stdout")?;
     let b2 = bar.clone();
     let reader = std::thread::spawn(move || {
-        let mut lines = Vec::new();
+        let mut summary = None;
         for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line.starts_with("episode ") {
-                b2.inc(1);
-                if b2.is_hidden() {
-                    println!("{line}");
-                } else {
-                    b2.println(&line);
+            match serde_json::from_str::<RunEvent>(&line) {
+                Ok(RunEvent::Episode(e)) => {
+                    b2.inc(1);
+                    if b2.is_hidden() {
+                        println!("{e}");
+                    } else {
+                        b2.println(e.to_string());
+                    }
                 }
+                Ok(RunEvent::Summary(s)) => summary = Some(*s),
+                Err(_) => b2.println(line),
             }
-            lines.push(line);
         }
-        lines
+        summary
     });
 
     let mut rec = report::Recording::default();
     let mut exit = None;
+    let mut policy_died = None;
+    let mut policy = Some(policy);
     while exit.is_none() {
         let mut got = false;
         while let Ok(Some(o)) = obs_rx.try_receive() {
@@ -219,6 +227,14 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         if STOP.load(Ordering::Relaxed) {
             signal(&exec, libc::SIGINT);
         }
+        // A policy that exits ends the run: the executor would only wait for chunks.
+        if let Some(p) = policy.as_mut() {
+            if let Ok(Some(st)) = p.try_wait() {
+                policy_died = Some(st);
+                policy = None;
+                signal(&exec, libc::SIGINT);
+            }
+        }
         if let Ok(Some(st)) = exec.try_wait() {
             exit = Some(st);
         }
@@ -227,15 +243,19 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         }
     }
     bar.finish_and_clear();
-    stop_child(policy, "corridor-policy");
-    let lines = reader.join().unwrap_or_default();
-    for l in lines.iter().filter(|l| !l.starts_with("episode ")) {
-        println!("{l}");
+    if let Some(p) = policy {
+        stop_child(p, "corridor-policy");
+    }
+    let summary = reader.join().ok().flatten();
+    if let Some(s) = &summary {
+        println!("{}", s.human());
     }
     let status = exit.ok_or("executor did not finish")?;
+    if let Some(st) = policy_died {
+        return Err(format!("corridor-policy exited ({st}) before the run ended; its error is above"));
+    }
 
-    let summary: serde_json::Value = std::fs::read_to_string(&summary_path).ok().and_then(|s| serde_json::from_str(&s).ok()).unwrap_or(serde_json::Value::Null);
-    let files = report::write_plots(&out, &rec, &summary)?;
+    let files = report::write_plots(&out, &rec, summary.as_ref())?;
     let run = serde_json::json!({
         "task": a.task,
         "policy": format!("{:?}", a.policy).to_lowercase(),

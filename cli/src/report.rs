@@ -258,7 +258,7 @@ fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> R
 }
 
 /// Write the data (CSV) and the plots into `dir`; returns the file names.
-pub fn write_plots(dir: &Path, rec: &Recording, summary: &serde_json::Value) -> Result<Vec<String>, String> {
+pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_executor::RunSummary>) -> Result<Vec<String>, String> {
     let mut files = Vec::new();
     files.push(write_csv(&dir.join("ee_path.csv"), "t_s,episode,x,y,z", rec.obs.iter().map(|o| format!("{:.4},{},{:.5},{:.5},{:.5}", o.0, o.2, o.1[0], o.1[1], o.1[2])))?);
     files.push(write_csv(
@@ -287,11 +287,12 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: &serde_json::Value) -> 
         files.extend(both(dir, &stem, (900, 500), &|r| draw_path(r, rec, ep, (0, 2), &title), &|r| draw_path(r, rec, ep, (0, 2), &title))?);
     }
     files.extend(both(dir, "state_timeline", (1000, 700), &|r| draw_states(r, rec), &|r| draw_states(r, rec))?);
-    for (key, stem, title) in [("lateness_hist_ns", "tick_lateness_hist", "tick lateness vs ideal schedule"), ("compute_hist_ns", "tick_compute_hist", "tick compute time")] {
-        let hist: Vec<(u64, u64)> = summary[key]
-            .as_array()
-            .map(|a| a.iter().filter_map(|p| Some((p.get(0)?.as_u64()?, p.get(1)?.as_u64()?))).collect())
-            .unwrap_or_default();
+    let empty = Vec::new();
+    let hists = [
+        (summary.map_or(&empty, |s| &s.lateness_hist_ns), "tick_lateness_hist", "tick lateness vs ideal schedule"),
+        (summary.map_or(&empty, |s| &s.compute_hist_ns), "tick_compute_hist", "tick compute time"),
+    ];
+    for (hist, stem, title) in hists {
         if !hist.is_empty() {
             files.extend(both(dir, stem, (800, 450), &|r| draw_hist(r, &hist, title), &|r| draw_hist(r, &hist, title))?);
         }

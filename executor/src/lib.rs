@@ -1,18 +1,31 @@
 //! # corridor-executor — the fixed-rate action-chunk executor
 //!
 //! Validate → stitch → time-parameterize (rsruckig, joint space, the arm's limits) → IK →
-//! corridor monitor → fallback, once per control period. See [`exec`] for the hot-path
-//! contract, [`events`] for the state machine and fault classes, [`runner`] for the loop.
+//! corridor monitor → fallback, once per control period, on any [`corridor_arm::Robot`].
+//! The executor knows arms, chunks and time; it links no simulator.
+//!
+//! * [`exec`]: the composition and its hot-path contract; its steps: [`accept`] (checks,
+//!   sequence, observation), [`plan`] (stitching, waypoints, IK scheduling), [`motion`]
+//!   (Ruckig), [`fallback`] (the state machine);
+//! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger;
+//! * [`app`]: the executor process around a robot (config, iceoryx2, signals, RT, summary);
+//! * [`summary`]: the typed run summary shared with `corridor run`.
+pub mod accept;
+pub mod app;
 pub mod clock;
 pub mod config;
 pub mod events;
 pub mod exec;
+pub mod fallback;
 pub mod motion;
+pub mod plan;
 pub mod rt;
 pub mod runner;
 pub mod scripted;
 pub mod stats;
+pub mod summary;
 
 pub use config::ExecutorConfig;
 pub use events::{Event, Fault, State};
 pub use exec::{ExecError, Executor, TickInfo};
+pub use summary::{EpisodeResult, RunEvent, RunSummary};

@@ -4,7 +4,7 @@
 //! switches and during fallback alike.
 
 use rsruckig::prelude::*;
-use sim_bridge::{ArmLimits, ARM_DOF};
+use corridor_arm::{ArmLimits, ARM_DOF};
 
 /// Ruckig error handler that propagates nothing: failures come back as [`RuckigResult`]
 /// codes (mapped to [`MotionError`]) instead of `Err(String)`. Note that rsruckig formats its

@@ -1,17 +1,19 @@
 //! The loop around [`Executor::tick`]: absolute deadlines on an injected [`Clock`], one poll of
 //! the chunk source per tick, observations and telemetry at the chunk-step rate, timing
-//! statistics, and a logger thread that formats events off the hot path.
+//! statistics (owned here, not by the executor), and a logger thread that formats events off
+//! the hot path. `corridor-executor`, `bench-jitter` and the examples all run this loop.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
 use corridor::{ActionChunk, Observation, Telemetry};
+use corridor_arm::Robot;
 use heapless::spsc::{Consumer, Producer, Queue};
-use sim_bridge::Plant;
 
 use crate::clock::{monotonic_ns, Clock};
 use crate::events::{Event, Fault};
 use crate::exec::Executor;
+use crate::stats::Histogram;
 
 /// Where chunks come from. `poll` hands at most one chunk to `f` and must not block or
 /// allocate.
@@ -41,6 +43,63 @@ pub struct NullSink;
 impl Sink for NullSink {
     fn observation(&mut self, _o: &Observation) {}
     fn telemetry(&mut self, _t: &Telemetry) {}
+}
+
+/// How a run goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stop {
+    /// Keep going.
+    Continue,
+    /// End the run.
+    Stop,
+}
+
+/// What drives the executor from outside: the application around the arm (episodes, success
+/// checks, an operator). Called from the control loop, so it must not block or allocate.
+pub trait Supervisor<R: Robot> {
+    /// Fill the task fields of an observation about to be published (`task_id`, `goal`,
+    /// `object`): a simulation's ground truth, a perception module's estimate. Default: none.
+    fn observe(&mut self, _robot: &R, _obs: &mut Observation) {}
+    /// After each tick: keep going or stop. May act on the executor between ticks (an
+    /// operator's latch reset).
+    fn after_tick(&mut self, ex: &mut Executor<R>, now_ns: u64) -> Stop;
+}
+
+/// A [`Supervisor`] from a closure that only decides when to stop.
+#[derive(Debug)]
+pub struct Until<F>(pub F);
+impl<R: Robot, F: FnMut(&mut Executor<R>, u64) -> Stop> Supervisor<R> for Until<F> {
+    fn after_tick(&mut self, ex: &mut Executor<R>, now_ns: u64) -> Stop {
+        (self.0)(ex, now_ns)
+    }
+}
+
+/// Timing statistics of a loop: lateness against the ideal schedule, compute per tick, and
+/// ticks whose compute ran past the period. HDR histograms sized at construction.
+#[derive(Debug)]
+pub struct LoopStats {
+    /// Wake time minus deadline (ns).
+    pub lateness: Histogram,
+    /// Work per tick: poll, offer, tick, publish (ns). In lockstep, without the wait for the
+    /// policy's answer.
+    pub compute: Histogram,
+    /// Ticks whose compute ran past the next deadline.
+    pub overruns: u64,
+}
+
+impl Default for LoopStats {
+    fn default() -> Self {
+        Self { lateness: Histogram::new(), compute: Histogram::new(), overruns: 0 }
+    }
+}
+
+impl LoopStats {
+    /// Add the loop's timing to a telemetry record.
+    pub fn fill(&self, t: &mut Telemetry) {
+        t.overruns = self.overruns;
+        t.lateness_ns = self.lateness.summary();
+        t.compute_ns = self.compute.summary();
+    }
 }
 
 const LOG_QUEUE: usize = 1024;
@@ -106,7 +165,7 @@ pub fn log_event(e: &Event) {
 
 impl EventLog {
     /// Move the executor's queued events to the logger (no allocation, no lock).
-    pub fn forward<P: Plant>(&mut self, ex: &mut Executor<P>) {
+    pub fn forward<R: Robot>(&mut self, ex: &mut Executor<R>) {
         let mut dropped = 0;
         let tx = &mut self.tx;
         ex.drain_events(|e| {
@@ -118,28 +177,51 @@ impl EventLog {
     }
 }
 
-/// How a run ends.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stop {
-    /// Keep going.
-    Continue,
-    /// End the run.
-    Stop,
+/// Everything one loop iteration touches besides the executor.
+pub struct Io<'a, R: Robot> {
+    /// Chunks in.
+    pub source: &'a mut dyn ChunkSource,
+    /// Observations and telemetry out.
+    pub sink: &'a mut dyn Sink,
+    /// The event log.
+    pub log: &'a mut EventLog,
+    /// The application around the arm.
+    pub supervisor: &'a mut dyn Supervisor<R>,
+    /// Set (e.g. by a signal handler) to end the run after the current tick.
+    pub shutdown: &'a AtomicBool,
 }
 
-/// Run the fixed-rate loop until `until` says stop (checked once per tick, after it; it may
-/// also act on the executor, e.g. an operator reset) or
-/// `shutdown` is set. Lateness is measured against the ideal schedule `t0 + k·period`;
-/// after an overrun the schedule skips the missed deadlines rather than bursting to catch up.
-pub fn run<P: Plant, C: Clock>(
-    ex: &mut Executor<P>,
-    clock: &mut C,
-    source: &mut dyn ChunkSource,
-    sink: &mut dyn Sink,
-    log: &mut EventLog,
-    shutdown: &AtomicBool,
-    until: &mut dyn FnMut(&mut Executor<P>, u64) -> Stop,
-) {
+impl<R: Robot> core::fmt::Debug for Io<'_, R> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Io").finish_non_exhaustive()
+    }
+}
+
+/// One iteration's work at `now`: poll once, tick, publish what is due. Returns whether an
+/// observation asking for a chunk went out.
+fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64) -> bool {
+    io.source.poll(&mut |c| {
+        let _ = ex.offer_chunk(c, now);
+    });
+    let info = ex.tick(now);
+    let mut asked = false;
+    if info.observation_due {
+        let (robot, obs) = ex.observation_mut();
+        io.supervisor.observe(robot, obs);
+        io.sink.observation(ex.observation());
+        asked = ex.observation().flags & OBS_FLAG_REQUEST_CHUNK != 0;
+        let mut t = *ex.telemetry(now);
+        stats.fill(&mut t);
+        io.sink.telemetry(&t);
+    }
+    asked
+}
+
+/// The fixed-rate loop: run until the supervisor says stop or `shutdown` is set. Lateness is
+/// measured against the ideal schedule `t0 + k·period`; after an overrun the schedule skips the
+/// missed deadlines rather than bursting to catch up. How the loop waits is the clock's
+/// business ([`crate::clock::WallClock`]: `clock_nanosleep(TIMER_ABSTIME)` plus a short spin).
+pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<'_, R>, stats: &mut LoopStats) {
     let period = ex.period_ns();
     let t0 = clock.now_ns();
     let mut k: u64 = 0;
@@ -148,26 +230,17 @@ pub fn run<P: Plant, C: Clock>(
         clock.sleep_until(deadline);
         let wake = clock.now_ns();
         let start = monotonic_ns();
-        ex.lateness.record(wake.saturating_sub(deadline));
-        source.poll(&mut |c| {
-            let _ = ex.offer_chunk(c, wake);
-        });
-        let info = ex.tick(wake);
-        if info.observation_due {
-            sink.observation(ex.observation());
-            let t = *ex.telemetry(wake);
-            sink.telemetry(&t);
-        }
-        let spent = monotonic_ns().saturating_sub(start);
-        ex.compute.record(spent);
-        log.forward(ex);
+        stats.lateness.record(wake.saturating_sub(deadline));
+        iterate(ex, io, stats, wake);
+        stats.compute.record(monotonic_ns().saturating_sub(start));
+        io.log.forward(ex);
         k += 1;
         let now = clock.now_ns();
         if now > t0 + k * period {
-            ex.overruns += 1;
+            stats.overruns += 1;
             k = (now - t0) / period + 1;
         }
-        if shutdown.load(Ordering::Relaxed) || until(ex, wake) == Stop::Stop {
+        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, wake) == Stop::Stop {
             break;
         }
     }
@@ -175,51 +248,37 @@ pub fn run<P: Plant, C: Clock>(
 
 /// Lockstep in simulated time: like [`run`], but when an observation asks for a chunk the
 /// clock stands still until one arrives (or `wait` of wall time passes), so evaluation is
-/// deterministic given the policy's answers and as fast as the compute allows.
-#[allow(clippy::too_many_arguments)]
-pub fn run_lockstep<P: Plant>(
-    ex: &mut Executor<P>,
-    clock: &mut crate::clock::SimClock,
-    source: &mut dyn ChunkSource,
-    sink: &mut dyn Sink,
-    log: &mut EventLog,
-    shutdown: &AtomicBool,
-    wait: std::time::Duration,
-    until: &mut dyn FnMut(&mut Executor<P>, u64) -> Stop,
-) {
+/// deterministic given the policy's answers and as fast as the compute allows. Lateness is
+/// zero by construction; compute excludes the wait for the policy.
+pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, wait: std::time::Duration) {
     let period = ex.period_ns();
     loop {
         let now = clock.now_ns();
         let start = monotonic_ns();
-        source.poll(&mut |c| {
-            let _ = ex.offer_chunk(c, now);
-        });
-        let info = ex.tick(now);
-        ex.lateness.record(0);
-        if info.observation_due {
-            sink.observation(ex.observation());
-            let t = *ex.telemetry(now);
-            sink.telemetry(&t);
-            if ex.observation().flags & OBS_FLAG_REQUEST_CHUNK != 0 {
-                // Asking: wait (wall time) for the answer before simulated time moves on, so
-                // the chunk is spliced at the time of the observation it was computed from.
-                let until_wall = std::time::Instant::now() + wait;
-                let mut got = false;
-                while !got && std::time::Instant::now() < until_wall && !shutdown.load(Ordering::Relaxed) {
-                    source.poll(&mut |c| {
-                        got = true;
-                        let _ = ex.offer_chunk(c, now);
-                    });
-                    if !got {
-                        std::thread::sleep(std::time::Duration::from_micros(100));
-                    }
+        let asked = iterate(ex, io, stats, now);
+        let mut spent = monotonic_ns().saturating_sub(start);
+        stats.lateness.record(0);
+        if asked {
+            // Wait (wall time) for the answer before simulated time moves on, so the chunk is
+            // spliced at the time of the observation it was computed from.
+            let until_wall = std::time::Instant::now() + wait;
+            let mut got = false;
+            while !got && std::time::Instant::now() < until_wall && !io.shutdown.load(Ordering::Relaxed) {
+                io.source.poll(&mut |c| {
+                    got = true;
+                    let t = monotonic_ns();
+                    let _ = ex.offer_chunk(c, now);
+                    spent += monotonic_ns().saturating_sub(t);
+                });
+                if !got {
+                    std::thread::sleep(std::time::Duration::from_micros(100));
                 }
             }
         }
-        ex.compute.record(monotonic_ns().saturating_sub(start));
-        log.forward(ex);
+        stats.compute.record(spent);
+        io.log.forward(ex);
         clock.sleep_until(now + period);
-        if shutdown.load(Ordering::Relaxed) || until(ex, now) == Stop::Stop {
+        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, now) == Stop::Stop {
             break;
         }
     }

@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use corridor_executor::{ExecutorConfig, Fault, State};
-use sim_bridge::{ArmLimits, CommandError, Kinematics, KinematicPlant, Plant, PlantState, Scene};
+use corridor_arm::{ArmLimits, ArmState, CommandError, KinematicArm, Kinematics, Robot};
 
 #[test]
 fn starvation_stops_and_holds_then_resumes() {
@@ -40,15 +40,15 @@ fn a_policy_that_stalls_mid_motion_is_stopped_as_stale() {
     check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
 }
 
-/// A plant whose arm stops following commands after `block_at` s (an obstacle): the realized
+/// An arm that stops following commands after `block_at` s (an obstacle): the realized
 /// end-effector motion leaves the commanded corridor.
 struct Blocked {
-    inner: KinematicPlant,
+    inner: KinematicArm,
     block_at: f64,
     frozen: Option<[f64; 7]>,
 }
 
-impl Plant for Blocked {
+impl Robot for Blocked {
     fn timestep(&self) -> f64 {
         self.inner.timestep()
     }
@@ -58,11 +58,11 @@ impl Plant for Blocked {
     fn home(&self) -> [f64; 7] {
         self.inner.home()
     }
-    fn read(&self, out: &mut PlantState) {
+    fn read(&self, out: &mut ArmState) {
         self.inner.read(out)
     }
     fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
-        let mut st = PlantState::default();
+        let mut st = ArmState::default();
         self.inner.read(&mut st);
         if st.time >= self.block_at {
             let f = *self.frozen.get_or_insert(st.q);
@@ -76,9 +76,6 @@ impl Plant for Blocked {
     fn step(&mut self) {
         self.inner.step()
     }
-    fn reset_to(&mut self, scene: &Scene) -> Result<(), CommandError> {
-        self.inner.reset_to(scene)
-    }
     fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
         self.inner.make_kinematics()
     }
@@ -90,7 +87,7 @@ fn block_at_speed(speed: f64) -> (u64, corridor::StepCheck) {
     // One chunk in force when the block hits (no refresh): a fresh chunk re-anchors the drift
     // at its own observation, which would make the count below depend on the refresh timing.
     let cfg = ExecutorConfig { request_threshold: 0.0, ..ExecutorConfig::default() };
-    let mut s = Sim::new(cfg, Blocked { inner: KinematicPlant::new(0.001), block_at: 1.0, frozen: None });
+    let mut s = Sim::new(cfg, Blocked { inner: KinematicArm::new(0.001), block_at: 1.0, frozen: None });
     s.policy_vel = Some([speed, 0.0, 0.0]);
     let blocked_ns = s.now + 1_000_000_000;
     assert!(s.run_until(6000, |s| s.ex.state() == State::Stopping), "corridor caught the block at {speed} m/s");

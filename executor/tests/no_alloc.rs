@@ -11,7 +11,7 @@ use common::line_chunk;
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
 use corridor::ActionChunk;
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
-use sim_bridge::KinematicPlant;
+use corridor_arm::KinematicArm;
 
 struct Counting;
 thread_local! {
@@ -45,7 +45,7 @@ fn allocs() -> u64 {
 fn ticks_allocate_nothing() {
     let cfg = ExecutorConfig { stale_after_ms: 1500.0, ..ExecutorConfig::default() };
     let mut now = 1_000_000_000u64;
-    let mut ex = Executor::new(cfg, KinematicPlant::new(0.001), now).unwrap();
+    let mut ex = Executor::new(cfg, KinematicArm::new(0.001), now).unwrap();
     let period = ex.period_ns();
     let mut pending: Option<(u64, ActionChunk)> = None;
     let mut seq = 1u64;

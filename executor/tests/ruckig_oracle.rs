@@ -35,7 +35,7 @@ use corridor_executor::motion::CodesOnly;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rsruckig::prelude as rs;
-use sim_bridge::{ArmLimits, ARM_DOF};
+use corridor_arm::{ArmLimits, ARM_DOF};
 
 const DT: f64 = 0.001;
 /// Jerk of the emulating DoF (its acceleration and velocity peak at x/4 and (x/4)²).

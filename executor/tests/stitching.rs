@@ -5,7 +5,7 @@ mod common;
 
 use common::*;
 use corridor_executor::{ExecutorConfig, Fault, State};
-use sim_bridge::Plant;
+use corridor_arm::Robot;
 
 #[test]
 fn cold_start_and_continuous_chunks_stay_within_limits() {
@@ -19,7 +19,7 @@ fn cold_start_and_continuous_chunks_stay_within_limits() {
     }
     assert!(s.ex.chunks_accepted() >= 4, "chunks were switched: {}", s.ex.chunks_accepted());
     assert!(s.rejected.is_empty(), "{:?}", s.rejected);
-    let worst = check_limits(&s.rec, s.ex.plant().limits(), 1e-3);
+    let worst = check_limits(&s.rec, s.ex.robot().limits(), 1e-3);
     eprintln!("worst ratio to limits (pos, vel, acc, jerk): {worst:?}");
     assert!(worst[1] > 0.0, "the arm moved");
     let p = s.ee();
@@ -52,7 +52,7 @@ fn late_early_duplicate_and_out_of_order_chunks() {
         let named: Vec<_> = s.ex.faults().iter().enumerate().filter(|(_, n)| **n > 0).map(|(i, n)| (Fault::name_of(i), *n)).collect();
         assert!(s.rejected.is_empty(), "latency {latency_ms}: {:?} {named:?}", s.rejected);
         assert!(s.ex.chunks_accepted() >= 3, "latency {latency_ms}");
-        check_limits(&s.rec, s.ex.plant().limits(), 1e-3);
+        check_limits(&s.rec, s.ex.robot().limits(), 1e-3);
         // no jump: one tick never moves a joint more than its velocity limit allows
         assert!(max_step(&s.rec) <= 2.61 * 1e-3, "latency {latency_ms}");
         assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 0, "latency {latency_ms}");
@@ -90,7 +90,7 @@ fn a_late_chunk_drops_the_passed_steps_but_not_more_than_the_overlap() {
     });
     assert_eq!(skipped, Some(3));
     s.run(500);
-    check_limits(&s.rec, s.ex.plant().limits(), 1e-3);
+    check_limits(&s.rec, s.ex.robot().limits(), 1e-3);
     // a chunk whose observation is older than max_obs_age is refused
     let obs2 = *s.ex.observation();
     s.run(600);

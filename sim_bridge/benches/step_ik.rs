@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use criterion::{criterion_group, Criterion};
 use nalgebra::Vector3;
-use sim_bridge::{CartesianTracker, Ik, MjKinematics, MujocoPlant, Plant, PlantState, Pose, Task, TrackerConfig};
+use sim_bridge::{CartesianTracker, Ik, MjKinematics, MujocoPlant, Plant, Robot, PlantState, Pose, Task, TrackerConfig};
 
 struct Rig {
     plant: MujocoPlant,
@@ -24,8 +24,8 @@ impl Rig {
         let scene = plant.reset(Task::Reach, 1).expect("scene");
         let tracker = CartesianTracker::new(plant.mj_kinematics(), Ik::panda(), TrackerConfig::default(), plant.timestep(), &scene.q0);
         let mut state = PlantState::default();
-        plant.read(&mut state);
-        let base = state.ee;
+        plant.read_world(&mut state);
+        let base = state.arm.ee;
         Self { plant, tracker, state, base, k: 0 }
     }
 
@@ -47,7 +47,7 @@ impl Rig {
     fn step(&mut self, q: &[f64; 7]) {
         self.plant.write_joint_targets(q).expect("valid");
         self.plant.step();
-        self.plant.read(&mut self.state);
+        self.plant.read_world(&mut self.state);
     }
 }
 
@@ -84,7 +84,7 @@ fn tails() {
 
 fn benches(c: &mut Criterion) {
     let mut rig = Rig::new();
-    let q = rig.state.q;
+    let q = rig.state.arm.q;
     c.bench_function("physics_step", |b| b.iter(|| rig.step(black_box(&q))));
     let mut rig = Rig::new();
     c.bench_function("ik_tick", |b| b.iter(|| black_box(rig.ik())));

@@ -2,7 +2,7 @@
 //! warm-started IK each tick, and a joint-velocity clamp. This is what the demonstrations are
 //! recorded with; the executor replaces the clamp with Ruckig.
 use crate::ik::{Ik, IkReport, IkStatus};
-use crate::kinematics::Kinematics;
+use corridor_arm::Kinematics;
 use crate::limits::ARM_DOF;
 use crate::pose::Pose;
 

@@ -132,14 +132,14 @@ impl DatasetWriter {
     pub fn add_episode(&mut self, episode_index: usize, summary: &EpisodeSummary, frames: &[Frame]) -> Result<(), SimError> {
         for (k, f) in frames.iter().enumerate() {
             let s = &f.state;
-            let aa = s.ee.axis_angle();
+            let aa = s.arm.ee.axis_angle();
             let oq = s.object.quat_wxyz();
             let cols: [&[f64]; 8] = [
-                &[s.ee.pos.x, s.ee.pos.y, s.ee.pos.z, aa.x, aa.y, aa.z, s.fingers[0], s.fingers[1]],
-                &s.q,
-                &s.qd,
+                &[s.arm.ee.pos.x, s.arm.ee.pos.y, s.arm.ee.pos.z, aa.x, aa.y, aa.z, s.fingers[0], s.fingers[1]],
+                &s.arm.q,
+                &s.arm.qd,
                 &[s.object.pos.x, s.object.pos.y, s.object.pos.z, oq[0], oq[1], oq[2], oq[3], s.goal.x, s.goal.y, s.goal.z],
-                &[s.ee.pos.x, s.ee.pos.y, s.ee.pos.z],
+                &[s.arm.ee.pos.x, s.arm.ee.pos.y, s.arm.ee.pos.z],
                 &[f.ee_delta.x, f.ee_delta.y, f.ee_delta.z],
                 &f.action,
                 &[f.realized_delta.x, f.realized_delta.y, f.realized_delta.z],

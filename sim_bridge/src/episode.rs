@@ -89,10 +89,10 @@ impl<P: Plant> Runner<P> {
         self.tracker.reset(&scene.q0);
         let mut expert = Expert::new(task, self.cfg.expert, seed);
         let mut state = PlantState::default();
-        self.plant.read(&mut state);
+        self.plant.read_world(&mut state);
         let hz = self.cfg.expert.hz;
         let max_steps = (task.time_limit() * hz).ceil() as usize;
-        let mut prev = state.ee.pos;
+        let mut prev = state.arm.ee.pos;
         let mut success = false;
         let mut steps = 0;
         let first = frames.as_ref().map_or(0, |f| f.len());
@@ -102,18 +102,18 @@ impl<P: Plant> Runner<P> {
                 break;
             }
             let action = expert.act(&state);
-            let target = action_to_ee_target(&state.ee, &action, &self.cfg.action_limits)?;
+            let target = action_to_ee_target(&state.arm.ee, &action, &self.cfg.action_limits)?;
             if let Some(f) = frames.as_deref_mut() {
                 f.push(Frame {
                     frame_index: steps,
                     timestamp: steps as f64 / hz,
                     state,
                     action,
-                    ee_delta: state.ee.pos - prev,
+                    ee_delta: state.arm.ee.pos - prev,
                     realized_delta: Vector3::zeros(),
                 });
             }
-            prev = state.ee.pos;
+            prev = state.arm.ee.pos;
             self.plant.write_gripper(target.gripper)?;
             self.tracker.set_target(&target.pose);
             for _ in 0..self.ticks_per_step {
@@ -121,10 +121,10 @@ impl<P: Plant> Runner<P> {
                 self.plant.write_joint_targets(&q)?;
                 self.plant.step();
             }
-            self.plant.read(&mut state);
+            self.plant.read_world(&mut state);
             if let Some(f) = frames.as_deref_mut() {
                 if let Some(last) = f.last_mut() {
-                    last.realized_delta = state.ee.pos - prev;
+                    last.realized_delta = state.arm.ee.pos - prev;
                 }
             }
             steps += 1;
@@ -133,7 +133,7 @@ impl<P: Plant> Runner<P> {
             success = true;
         }
         debug_assert!(frames.as_ref().is_none_or(|f| f.len() - first == steps));
-        Ok(EpisodeSummary { task, seed, success, steps, sim_time: state.time })
+        Ok(EpisodeSummary { task, seed, success, steps, sim_time: state.arm.time })
     }
 }
 

@@ -1,42 +1,21 @@
 //! Error types at the crate boundary.
 //!
-//! [`CommandError`] is the small `Copy` error of the hot-path calls (no allocation to build it);
-//! [`SimError`] is the `thiserror` enum of everything else (loading, configuration, datasets).
+//! [`CommandError`] (the arm crate's) is the small `Copy` error of the hot-path calls;
+//! [`SceneError`] rejects a scene; [`SimError`] is the `thiserror` enum of everything else
+//! (loading, configuration, datasets).
 use std::path::PathBuf;
 
-/// Rejection of a command or a scene. The plant's state is untouched when one is returned.
+pub use corridor_arm::CommandError;
+
+/// Rejection of a scene. The plant's state is untouched when one is returned.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-pub enum CommandError {
-    /// The command has the wrong number of elements.
-    #[error("command has {got} elements, expected {expected}")]
-    WrongLength {
-        /// Expected number of elements.
-        expected: usize,
-        /// Number given.
-        got: usize,
-    },
-    /// An element is NaN or infinite.
-    #[error("{what}[{index}] is not finite")]
-    NonFinite {
-        /// Which quantity.
-        what: &'static str,
-        /// Element index.
-        index: usize,
-    },
-    /// An element is outside its allowed range.
-    #[error("{what}[{index}] = {value} is outside [{min}, {max}]")]
-    OutOfRange {
-        /// Which quantity.
-        what: &'static str,
-        /// Element index.
-        index: usize,
-        /// Given value.
-        value: f64,
-        /// Lower bound.
-        min: f64,
-        /// Upper bound.
-        max: f64,
-    },
+pub enum SceneError {
+    /// The initial posture is not a valid joint command.
+    #[error(transparent)]
+    Command(#[from] CommandError),
+    /// A pose or position of the scene is NaN or infinite.
+    #[error("{0} is not finite")]
+    NonFinite(&'static str),
     /// The scene needs an element the loaded model does not have (e.g. a cube for push).
     #[error("the model has no {0}, which this scene needs")]
     MissingSceneElement(&'static str),
@@ -67,9 +46,12 @@ pub enum SimError {
     /// The configuration is inconsistent with itself or with the model.
     #[error("invalid arm configuration: {0}")]
     Config(String),
-    /// A command or scene was rejected.
+    /// A command was rejected.
     #[error(transparent)]
     Command(#[from] CommandError),
+    /// A scene was rejected.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
     /// File I/O.
     #[error("I/O error: {0}")]
     Io(#[from] std::io::Error),

@@ -101,13 +101,13 @@ impl Expert {
             Task::PickPlace => self.pick_place(s),
         };
         let step = speed / self.cfg.hz;
-        let mut dp = waypoint - s.ee.pos;
+        let mut dp = waypoint - s.arm.ee.pos;
         let n = dp.norm();
         if n > step {
             dp *= step / n;
         }
         let rstep = self.cfg.max_rot_speed / self.cfg.hz;
-        let mut dr = rot_error(&rot, &s.ee.rot);
+        let mut dr = rot_error(&rot, &s.arm.ee.rot);
         let n = dr.norm();
         if n > rstep {
             dr *= rstep / n;
@@ -128,7 +128,7 @@ impl Expert {
         let dist = to_goal.norm();
         let d = if dist > 1e-6 { to_goal / dist } else { Vector2::x() };
         let behind = cube - d * (PUSH_CONTACT + 0.012);
-        let ee = s.ee.pos.xy();
+        let ee = s.arm.ee.pos.xy();
         let rel = ee - cube;
         let along = rel.dot(&d);
         let lateral = (rel - d * along).norm();
@@ -140,13 +140,13 @@ impl Expert {
                 let w = at(behind, LOW_Z);
                 if (ee - behind).norm() > 0.02 {
                     self.goto(Phase::Approach);
-                } else if (w - s.ee.pos).norm() < 0.006 {
+                } else if (w - s.arm.ee.pos).norm() < 0.006 {
                     self.goto(Phase::Push);
                 }
                 (w, rot, g, self.cfg.fine_speed)
             }
             Phase::Push => {
-                if lateral > 0.015 || along > -CUBE_HALF || s.ee.pos.z > LOW_Z + 0.02 {
+                if lateral > 0.015 || along > -CUBE_HALF || s.arm.ee.pos.z > LOW_Z + 0.02 {
                     self.goto(Phase::Approach);
                 }
                 let w = at(cube - d * PUSH_CONTACT + d * dist.min(0.02), LOW_Z);
@@ -157,7 +157,7 @@ impl Expert {
                     self.goto(Phase::Approach);
                 }
                 let w = at(behind, LOW_Z + 0.08);
-                if (ee - behind).norm() < 0.008 && (s.ee.pos.z - w.z).abs() < 0.03 {
+                if (ee - behind).norm() < 0.008 && (s.arm.ee.pos.z - w.z).abs() < 0.03 {
                     self.goto(Phase::Descend);
                 }
                 (w, rot, g, self.cfg.max_speed)
@@ -170,15 +170,15 @@ impl Expert {
         let phi = yaw_of(&s.object.rot);
         let psi = phi - FRAC_PI_2 * (phi / FRAC_PI_2).round();
         let grasp_rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), psi) * down_orientation();
-        let held = (cube - s.ee.pos).norm() < 0.03 && s.gripper_width() < 2.0 * CUBE_HALF + 0.004;
+        let held = (cube - s.arm.ee.pos).norm() < 0.03 && s.gripper_width() < 2.0 * CUBE_HALF + 0.004;
         let bin = s.goal;
         let above = |p: Vector3<f64>, h: f64| Vector3::new(p.x, p.y, h);
         let (fast, fine) = (self.cfg.max_speed, self.cfg.fine_speed);
-        let rot_err = rot_error(&grasp_rot, &s.ee.rot).norm();
+        let rot_err = rot_error(&grasp_rot, &s.arm.ee.rot).norm();
         match self.phase {
             Phase::Approach => {
                 let w = above(cube, cube.z + 0.10);
-                let e = w - s.ee.pos;
+                let e = w - s.arm.ee.pos;
                 if e.xy().norm() < 0.008 && e.z.abs() < 0.02 && rot_err < 0.05 {
                     self.goto(Phase::Descend);
                 }
@@ -186,7 +186,7 @@ impl Expert {
             }
             Phase::Descend => {
                 let w = cube;
-                let e = w - s.ee.pos;
+                let e = w - s.arm.ee.pos;
                 if e.xy().norm() > 0.02 {
                     self.goto(Phase::Approach);
                 } else if e.norm() < 0.006 {
@@ -204,34 +204,34 @@ impl Expert {
                 if !held {
                     self.goto(Phase::Approach);
                 }
-                let w = above(s.ee.pos, 0.16);
-                if s.ee.pos.z > 0.13 {
+                let w = above(s.arm.ee.pos, 0.16);
+                if s.arm.ee.pos.z > 0.13 {
                     self.goto(Phase::Carry);
                 }
-                (w, s.ee.rot, GRIPPER_CLOSED, fine)
+                (w, s.arm.ee.rot, GRIPPER_CLOSED, fine)
             }
             Phase::Carry => {
                 if !held {
                     self.goto(Phase::Approach);
                 }
                 let w = above(bin, 0.16);
-                if (w - s.ee.pos).xy().norm() < 0.01 {
+                if (w - s.arm.ee.pos).xy().norm() < 0.01 {
                     self.goto(Phase::Lower);
                 }
-                (w, s.ee.rot, GRIPPER_CLOSED, fast)
+                (w, s.arm.ee.rot, GRIPPER_CLOSED, fast)
             }
             Phase::Lower => {
                 let w = above(bin, 0.085);
-                if (w - s.ee.pos).norm() < 0.01 {
+                if (w - s.arm.ee.pos).norm() < 0.01 {
                     self.goto(Phase::Release);
                 }
-                (w, s.ee.rot, GRIPPER_CLOSED, fine)
+                (w, s.arm.ee.rot, GRIPPER_CLOSED, fine)
             }
             Phase::Release => {
                 if self.phase_steps >= 6 {
                     self.goto(Phase::Retreat);
                 }
-                (s.ee.pos, s.ee.rot, GRIPPER_OPEN, fine)
+                (s.arm.ee.pos, s.arm.ee.rot, GRIPPER_OPEN, fine)
             }
             Phase::Retreat | Phase::Push => {
                 let in_bin = (cube - bin).xy().amax() < crate::task::BIN_INNER_HALF;

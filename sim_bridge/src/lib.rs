@@ -2,9 +2,12 @@
 //!
 //! * [`MujocoPlant`]: the bundled Panda-like arm ([`BUNDLED_MJCF`]) or any MJCF arm given by path
 //!   and an [`ArmConfig`]; [`KinematicPlant`]: a physics-free mock with the same interface.
-//! * Kinematics: [`Kinematics`] (EE pose + 6×7 world-frame Jacobian) implemented by
-//!   [`MjKinematics`] (MuJoCo `mj_kinematics`/`mj_comPos`/`mj_jacSite` into buffers allocated
-//!   once) and [`PandaDh`] (analytic Panda DH model); [`Ik`]: damped-least-squares IK.
+//! * [`Plant`]: a simulated [`Robot`] (the arm crate's interface, which the executor drives) in
+//!   a scene: [`Plant::read_world`] adds the ground truth (cube pose, goal, task),
+//!   [`Plant::reset_to`] starts an episode.
+//! * Kinematics: [`MjKinematics`] (MuJoCo `mj_kinematics`/`mj_comPos`/`mj_jacSite` into buffers
+//!   allocated once) behind the arm crate's [`Kinematics`]; limits, poses, the analytic
+//!   [`PandaDh`] and the IK are the arm crate's, re-exported here.
 //! * [`Task`] (reach = 0, push = 1, pick_place = 2) with seeded [`Scene`]s, time limits and
 //!   success predicates; [`Expert`]: scripted LIBERO-style 7-D actions at 20 Hz.
 //! * [`action_to_ee_target`]: 7-D action → Cartesian EE target; [`CartesianTracker`]: turns
@@ -24,30 +27,29 @@
 pub mod action;
 pub mod control;
 pub mod dataset;
+pub mod drive;
 pub mod episode;
 pub mod error;
 pub mod expert;
-pub mod ik;
 pub mod kinematics;
-pub mod limits;
 pub mod mock;
 pub mod mujoco_plant;
 pub mod plant;
-pub mod pose;
 pub mod rng;
 pub mod task;
 
+// The arm itself (limits, poses, kinematics, IK, the Robot interface) is the arm crate's.
+pub use corridor_arm::{ik, limits, pose};
+pub use corridor_arm::{ArmLimits, ArmState, CommandError, Ik, IkConfig, IkError, IkReport, IkStatus, Jacobian, Kinematics, PandaDh, Pose, Robot, ARM_DOF};
+
 pub use action::{action_to_ee_target, ActionLimits, EeTarget, GRIPPER_CLOSED, GRIPPER_OPEN};
 pub use control::{CartesianTracker, TrackerConfig};
-pub use error::{CommandError, SimError};
+pub use error::{SceneError, SimError};
 pub use expert::{Expert, ExpertConfig};
-pub use ik::{Ik, IkConfig, IkError, IkReport, IkStatus};
-pub use kinematics::{Jacobian, Kinematics, MjKinematics, PandaDh};
-pub use limits::{ArmLimits, ARM_DOF};
+pub use kinematics::MjKinematics;
 pub use mock::KinematicPlant;
 pub use mujoco_plant::{ArmConfig, MujocoPlant, BUNDLED_MJCF};
 pub use plant::{Plant, PlantState, Scene};
-pub use pose::Pose;
 pub use task::Task;
 
 /// Chunk-step (action) rate of the experts and of the recorded datasets, in Hz.

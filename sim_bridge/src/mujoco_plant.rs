@@ -5,11 +5,11 @@ use std::sync::Arc;
 use mujoco_rs::prelude::*;
 use nalgebra::Vector3;
 
-use crate::error::{CommandError, SimError};
-use crate::kinematics::{Kinematics, MjKinematics};
-use crate::limits::{ArmLimits, ARM_DOF, PANDA_HOME};
-use crate::plant::{check_gripper, check_joint_targets, check_scene, Plant, PlantState, Scene};
-use crate::pose::Pose;
+use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, Pose, Robot, ARM_DOF, PANDA_HOME};
+
+use crate::error::{SceneError, SimError};
+use crate::kinematics::MjKinematics;
+use crate::plant::{check_scene, Plant, PlantState, Scene};
 use crate::task::Task;
 
 /// The bundled MJCF (Panda-like arm, table, cube, bin, goal marker), embedded in the binary.
@@ -282,13 +282,18 @@ impl MujocoPlant {
         MjKinematics::new(Arc::clone(&self.model), self.idx.qpos, self.idx.dof, self.idx.site)
     }
 
+    /// Finger joint positions [m] (0 for a finger the model does not have).
+    fn fingers(&self, qpos: &[f64]) -> [f64; 2] {
+        [0, 1].map(|k| self.idx.fingers[k].map_or(0.0, |a| qpos[a]))
+    }
+
     fn gripper_ctrl(&self, cmd: f64) -> f64 {
         let s = 0.5 * (cmd + 1.0);
         self.cfg.gripper_open_ctrl + s * (self.cfg.gripper_closed_ctrl - self.cfg.gripper_open_ctrl)
     }
 }
 
-impl Plant for MujocoPlant {
+impl Robot for MujocoPlant {
     fn timestep(&self) -> f64 {
         self.model.opt().timestep
     }
@@ -301,7 +306,7 @@ impl Plant for MujocoPlant {
         self.cfg.home
     }
 
-    fn read(&self, out: &mut PlantState) {
+    fn read(&self, out: &mut ArmState) {
         let d = &self.data;
         let qpos = d.qpos();
         let qvel = d.qvel();
@@ -311,17 +316,9 @@ impl Plant for MujocoPlant {
             out.qd[i] = qvel[self.idx.dof[i]];
         }
         out.q_cmd = self.q_cmd;
-        for k in 0..2 {
-            out.fingers[k] = self.idx.fingers[k].map_or(0.0, |a| qpos[a]);
-        }
         out.gripper_cmd = self.gripper_cmd;
+        out.gripper_width = self.fingers(qpos).iter().sum();
         out.ee = Pose::from_pos_mat(&d.site_xpos()[self.idx.site], &d.site_xmat()[self.idx.site]);
-        out.object = match self.idx.object_qpos {
-            Some(a) => Pose::from_pos_quat(&qpos[a..a + 3], &qpos[a + 3..a + 7]),
-            None => Pose::identity(),
-        };
-        out.task = self.scene.task;
-        out.goal = self.scene.goal;
     }
 
     fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
@@ -360,13 +357,31 @@ impl Plant for MujocoPlant {
         }
     }
 
-    fn reset_to(&mut self, scene: &Scene) -> Result<(), CommandError> {
+    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
+        Box::new(self.mj_kinematics())
+    }
+}
+
+impl Plant for MujocoPlant {
+    fn read_world(&self, out: &mut PlantState) {
+        self.read(&mut out.arm);
+        let qpos = self.data.qpos();
+        out.fingers = self.fingers(qpos);
+        out.object = match self.idx.object_qpos {
+            Some(a) => Pose::from_pos_quat(&qpos[a..a + 3], &qpos[a + 3..a + 7]),
+            None => Pose::identity(),
+        };
+        out.task = self.scene.task;
+        out.goal = self.scene.goal;
+    }
+
+    fn reset_to(&mut self, scene: &Scene) -> Result<(), SceneError> {
         check_scene(scene, &self.limits)?;
         if scene.task != Task::Reach && self.idx.object_qpos.is_none() {
-            return Err(CommandError::MissingSceneElement("object joint"));
+            return Err(SceneError::MissingSceneElement("object joint"));
         }
         if scene.task == Task::PickPlace && self.idx.bin_mocap.is_none() {
-            return Err(CommandError::MissingSceneElement("bin body"));
+            return Err(SceneError::MissingSceneElement("bin body"));
         }
         self.data.reset();
         {
@@ -408,9 +423,5 @@ impl Plant for MujocoPlant {
         self.data.forward();
         self.scene = *scene;
         Ok(())
-    }
-
-    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
-        Box::new(self.mj_kinematics())
     }
 }

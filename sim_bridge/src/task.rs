@@ -124,7 +124,7 @@ impl Task {
     /// Success predicate on the simulator state.
     pub fn is_success(self, s: &PlantState) -> bool {
         match self {
-            Task::Reach => (s.ee.pos - s.goal).norm() < REACH_TOL,
+            Task::Reach => (s.arm.ee.pos - s.goal).norm() < REACH_TOL,
             Task::Push => {
                 let d = (s.object.pos.xy() - s.goal.xy()).norm();
                 d < PUSH_TOL && s.object.pos.z < CUBE_HALF + 0.015

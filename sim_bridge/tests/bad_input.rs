@@ -1,7 +1,7 @@
 #![allow(clippy::field_reassign_with_default)]
 //! Bad input gives a clear error (and, for commands, leaves the sim untouched — see
 //! conformance.rs).
-use sim_bridge::{action_to_ee_target, ActionLimits, ArmConfig, CommandError, MujocoPlant, Plant, Pose, SimError, BUNDLED_MJCF};
+use sim_bridge::{action_to_ee_target, ActionLimits, ArmConfig, CommandError, MujocoPlant, Plant, Robot, Pose, SimError, BUNDLED_MJCF};
 
 #[test]
 fn missing_mjcf_path() {
@@ -64,7 +64,7 @@ fn model_without_objects_rejects_object_tasks() {
     let cfg = ArmConfig { object_joint: None, bin_body: None, ..ArmConfig::default() };
     let mut p = MujocoPlant::bundled_with(cfg).expect("loads");
     assert!(p.reset(sim_bridge::Task::Reach, 0).is_ok());
-    assert_eq!(p.reset(sim_bridge::Task::Push, 0).map(|_| ()), Err(CommandError::MissingSceneElement("object joint")));
+    assert_eq!(p.reset(sim_bridge::Task::Push, 0).map(|_| ()), Err(sim_bridge::SceneError::MissingSceneElement("object joint")));
 }
 
 #[test]

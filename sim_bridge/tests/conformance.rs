@@ -7,7 +7,7 @@ use sim_bridge::{CommandError, Plant, PlantState, Task, ARM_DOF};
 
 fn state<P: Plant>(p: &P) -> PlantState {
     let mut s = PlantState::default();
-    p.read(&mut s);
+    p.read_world(&mut s);
     s
 }
 
@@ -15,16 +15,16 @@ pub fn reset_reads_scene<P: Plant>(mut p: P) {
     for task in Task::ALL {
         let scene = p.reset(task, 7).expect("valid scene");
         let s = state(&p);
-        assert_eq!(s.time, 0.0);
+        assert_eq!(s.arm.time, 0.0);
         assert_eq!(s.task, task);
         assert_eq!(s.goal, scene.goal);
         for i in 0..ARM_DOF {
-            assert!((s.q[i] - scene.q0[i]).abs() < 1e-12, "q[{i}]");
-            assert_eq!(s.qd[i], 0.0);
-            assert_eq!(s.q_cmd[i], scene.q0[i]);
+            assert!((s.arm.q[i] - scene.q0[i]).abs() < 1e-12, "q[{i}]");
+            assert_eq!(s.arm.qd[i], 0.0);
+            assert_eq!(s.arm.q_cmd[i], scene.q0[i]);
         }
         assert!((s.object.pos - scene.object.pos).norm() < 1e-9);
-        assert_eq!(s.gripper_cmd, -1.0);
+        assert_eq!(s.arm.gripper_cmd, -1.0);
     }
 }
 
@@ -40,15 +40,15 @@ pub fn tracks_joint_targets<P: Plant>(mut p: P) {
         p.step();
     }
     let s = state(&p);
-    assert!((s.time - n as f64 * p.timestep()).abs() < 1e-9);
+    assert!((s.arm.time - n as f64 * p.timestep()).abs() < 1e-9);
     for i in 0..ARM_DOF {
-        assert!((s.q[i] - target[i]).abs() < 5e-3, "joint {i}: {} vs {}", s.q[i], target[i]);
-        assert!(s.qd[i].abs() <= p.limits().qd_max[i] * 1.05, "joint {i} speed {}", s.qd[i]);
+        assert!((s.arm.q[i] - target[i]).abs() < 5e-3, "joint {i}: {} vs {}", s.arm.q[i], target[i]);
+        assert!(s.arm.qd[i].abs() <= p.limits().qd_max[i] * 1.05, "joint {i} speed {}", s.arm.qd[i]);
     }
     // The reported EE pose is the kinematics of the reported joints.
     let mut kin = p.make_kinematics();
-    let fk = kin.ee_pose(&s.q);
-    assert!((fk.pos - s.ee.pos).norm() < 1e-9, "EE pose stale by {}", (fk.pos - s.ee.pos).norm());
+    let fk = kin.ee_pose(&s.arm.q);
+    assert!((fk.pos - s.arm.ee.pos).norm() < 1e-9, "EE pose stale by {}", (fk.pos - s.arm.ee.pos).norm());
 }
 
 /// A moving target (0.5 rad/s ramps) is followed with a small lag.
@@ -67,7 +67,7 @@ pub fn follows_moving_targets<P: Plant>(mut p: P) {
     }
     let s = state(&p);
     for i in [0, 3, 5] {
-        assert!((s.q[i] - q[i]).abs() < 0.01, "joint {i} lags by {} rad", (s.q[i] - q[i]).abs());
+        assert!((s.arm.q[i] - q[i]).abs() < 0.01, "joint {i} lags by {} rad", (s.arm.q[i] - q[i]).abs());
     }
 }
 
@@ -101,8 +101,8 @@ pub fn bad_commands_leave_state_untouched<P: Plant>(mut p: P) {
         p.step();
     }
     let s = state(&p);
-    assert!((s.q[1] - q[1]).abs() < 5e-3);
-    assert!(s.q.iter().all(|v| v.is_finite()));
+    assert!((s.arm.q[1] - q[1]).abs() < 5e-3);
+    assert!(s.arm.q.iter().all(|v| v.is_finite()));
 }
 
 fn scripted_run<P: Plant>(p: &mut P, seed: u64) -> Vec<Vec<u64>> {
@@ -118,7 +118,7 @@ fn scripted_run<P: Plant>(p: &mut P, seed: u64) -> Vec<Vec<u64>> {
         p.write_joint_targets(&q).expect("valid");
         p.write_gripper(if k > 300 { 1.0 } else { -1.0 }).expect("valid");
         p.step();
-        p.read(&mut s);
+        p.read_world(&mut s);
         out.push(bits(&s));
     }
     out

@@ -55,7 +55,7 @@ fn frame_bits(f: &[Frame]) -> Vec<u64> {
     for fr in f {
         v.extend(fr.action.iter().map(|x| x.to_bits()));
         v.extend(fr.ee_delta.iter().chain(fr.realized_delta.iter()).map(|x| x.to_bits()));
-        v.extend(fr.state.q.iter().chain(&fr.state.qd).chain(fr.state.object.pos.iter()).map(|x| x.to_bits()));
+        v.extend(fr.state.arm.q.iter().chain(&fr.state.arm.qd).chain(fr.state.object.pos.iter()).map(|x| x.to_bits()));
     }
     v
 }

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::Vector3;
 use sim_bridge::{
-    action_to_ee_target, ActionLimits, CartesianTracker, Ik, KinematicPlant, Kinematics, MujocoPlant, Plant, PlantState, Pose, Task,
+    action_to_ee_target, ActionLimits, CartesianTracker, Ik, KinematicPlant, Kinematics, MujocoPlant, Plant, Robot, PlantState, Pose, Task,
     TrackerConfig,
 };
 
@@ -81,20 +81,20 @@ fn hot_loop<P: Plant, K: Kinematics>(plant: &mut P, tracker: &mut CartesianTrack
     let lim = ActionLimits::default();
     let mut q = [0.0; 7];
     for k in 0..10 {
-        plant.read(&mut s);
+        plant.read_world(&mut s);
         let a = [0.004, if k % 2 == 0 { 0.003 } else { -0.003 }, -0.002, 0.0, 0.0, 0.02, if k > 5 { 1.0 } else { -1.0 }];
-        let t = action_to_ee_target(&s.ee, &a, &lim).expect("finite action");
+        let t = action_to_ee_target(&s.arm.ee, &a, &lim).expect("finite action");
         plant.write_gripper(t.gripper).expect("valid");
         tracker.set_target(&t.pose);
         for _ in 0..50 {
             let qc = *tracker.tick();
             plant.write_joint_targets(&qc).expect("valid");
             plant.step();
-            plant.read(&mut s);
+            plant.read_world(&mut s);
         }
-        let target = Pose { pos: s.ee.pos + Vector3::new(0.02, -0.01, 0.0), rot: s.ee.rot };
-        let _ = ik.solve(kin, &target, &s.q, &mut q).expect("finite");
-        let mut bad = s.q;
+        let target = Pose { pos: s.arm.ee.pos + Vector3::new(0.02, -0.01, 0.0), rot: s.arm.ee.rot };
+        let _ = ik.solve(kin, &target, &s.arm.q, &mut q).expect("finite");
+        let mut bad = s.arm.q;
         bad[2] = f64::NAN;
         assert!(plant.write_joint_targets(&bad).is_err());
         assert!(plant.write_joint_targets(&bad[..3]).is_err());

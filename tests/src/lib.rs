@@ -19,7 +19,7 @@ pub fn workspace_root() -> PathBuf {
 }
 
 /// The command that builds the binaries the fault tests drive.
-pub const BUILD_HINT: &str = "cargo build -p corridor-executor -p corridor-model --bin corridor-executor --bin corridor-policy";
+pub const BUILD_HINT: &str = "cargo build -p sim_bridge -p corridor-model --bin corridor-executor --bin corridor-policy";
 
 /// Path of a workspace binary (`corridor-executor`, `corridor-policy`): `$CORRIDOR_BIN_DIR` if
 /// set, else `target/debug` (what `make test` / `cargo test --workspace` builds), else

@@ -1,11 +1,11 @@
-//! Test harness: the executor on the kinematic mock plant in simulated time, with a scripted
+//! Test harness: the executor on the kinematic mock arm in simulated time, with a scripted
 //! "policy" that answers observations with straight-line chunks after a configurable latency.
 #![allow(dead_code, clippy::unwrap_used)]
 
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
 use corridor::{ActionChunk, AnchorSelector, Observation};
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
-use sim_bridge::{KinematicPlant, Plant, ARM_DOF};
+use corridor_arm::{KinematicArm, Robot, ARM_DOF};
 
 pub const T: usize = 50;
 pub const STEP_NS: u64 = 50_000_000;
@@ -24,7 +24,7 @@ pub struct Rec {
 }
 
 /// Drives an executor in simulated time.
-pub struct Sim<P: Plant> {
+pub struct Sim<P: Robot> {
     pub ex: Executor<P>,
     pub now: u64,
     pub seq: u64,
@@ -37,11 +37,11 @@ pub struct Sim<P: Plant> {
     pub rejected: Vec<Fault>,
 }
 
-pub fn mock_sim(cfg: ExecutorConfig) -> Sim<KinematicPlant> {
-    Sim::new(cfg, KinematicPlant::new(0.001))
+pub fn mock_sim(cfg: ExecutorConfig) -> Sim<KinematicArm> {
+    Sim::new(cfg, KinematicArm::new(0.001))
 }
 
-impl<P: Plant> Sim<P> {
+impl<P: Robot> Sim<P> {
     pub fn new(cfg: ExecutorConfig, plant: P) -> Self {
         let now = 1_000_000_000;
         let ex = Executor::new(cfg, plant, now).unwrap();
@@ -90,7 +90,7 @@ impl<P: Plant> Sim<P> {
     }
 
     pub fn ee(&self) -> [f64; 3] {
-        let p = self.ex.plant_state().ee.pos;
+        let p = self.ex.arm_state().ee.pos;
         [p.x, p.y, p.z]
     }
 }
@@ -98,7 +98,7 @@ impl<P: Plant> Sim<P> {
 /// Finite-difference velocity, acceleration and jerk of the commanded stream stay within the
 /// arm's limits (with a 0.1 % numerical margin); position within its range. Returns the worst
 /// ratio to the limit of each derivative.
-pub fn check_limits(rec: &[Rec], limits: &sim_bridge::ArmLimits, dt: f64) -> [f64; 4] {
+pub fn check_limits(rec: &[Rec], limits: &corridor_arm::ArmLimits, dt: f64) -> [f64; 4] {
     let mut worst = [0.0f64; 4];
     for r in rec {
         for j in 0..ARM_DOF {

@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_bridge::dataset::DatasetWriter;
 use sim_bridge::episode::{episode_seed, EpisodeConfig, Frame, Runner};
-use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, SimError, Task};
+use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, Robot, SimError, Task};
 
 #[derive(Parser, Debug)]
 #[command(name = "sim-bridge", about = "Headless MuJoCo arm: expert demonstrations and task checks")]
@@ -184,9 +184,9 @@ fn info() -> Result<(), SimError> {
     let m = p.model().ffi();
     println!("bundled model: nq {} nv {} nu {} nbody {} ngeom {} timestep {} s", m.nq, m.nv, m.nu, m.nbody, m.ngeom, p.timestep());
     let mut s = sim_bridge::PlantState::default();
-    p.read(&mut s);
-    println!("home q {:?}", s.q);
-    println!("home EE pos {:?}", s.ee.pos.as_slice());
+    p.read_world(&mut s);
+    println!("home q {:?}", s.arm.q);
+    println!("home EE pos {:?}", s.arm.ee.pos.as_slice());
     println!("limits {:?}", p.limits());
     Ok(())
 }

@@ -168,7 +168,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     let mut overruns = 0u64;
     let mut missed = 0u64;
     let mut travel = 0.0;
-    let mut last_ee = ex.plant_state().ee.pos;
+    let mut last_ee = ex.arm_state().ee.pos;
     // start on a clean boundary a little in the future
     let t0 = monotonic_ns() + 20 * period;
     let mut policy = Policy::new(args, t0);
@@ -213,7 +213,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
             policy.observe(&obs);
         }
         ex.drain_events(|_| {});
-        let p = ex.plant_state().ee.pos;
+        let p = ex.arm_state().ee.pos;
         travel += (p - last_ee).norm();
         last_ee = p;
 

@@ -1,0 +1,332 @@
+//! The executor process around any [`Robot`]: configuration, the iceoryx2 services, signals,
+//! the logger thread, real-time settings, the clock, and the run summary. A binary for a
+//! particular arm is a few lines on top (`executor/examples/01_own_arm.rs`; the simulated arm's
+//! `corridor-executor` in sim_bridge):
+//!
+//! ```text
+//! let args = ProcessArgs::parse();            // or #[command(flatten)] into your own CLI
+//! let Some(cfg) = args.load_config()? else { return Ok(()) };   // --print-config printed
+//! let mut p = Process::start(&args, cfg, MyArm::connect()?, "my-arm")?;
+//! p.run(&mut Until(|_, _| Stop::Continue));  // until SIGINT/SIGTERM
+//! p.finish("my-task")?;
+//! ```
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use clap::ValueEnum;
+use corridor::{ActionChunk, Observation, Telemetry};
+use corridor_arm::Robot;
+use corridor_ipc::{Publisher, Services, Subscriber};
+
+use crate::clock::{monotonic_ns, Clock, SimClock, WallClock};
+use crate::config::ExecutorConfig;
+use crate::exec::Executor;
+use crate::runner::{self, ChunkSource, EventLog, Io, LoopStats, Sink, Stop, Supervisor};
+use crate::summary::{EpisodeResult, RunEvent, RunSummary};
+
+/// Which clock drives the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ClockKind {
+    /// Real time at the configured rate (absolute deadlines).
+    Wall,
+    /// Simulated time in lockstep with the policy: each chunk request waits for its answer.
+    Sim,
+}
+
+impl ClockKind {
+    /// `wall` or `sim`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Wall => "wall",
+            Self::Sim => "sim",
+        }
+    }
+}
+
+/// How results are printed on stdout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Output {
+    /// Lines for a person.
+    Human,
+    /// One JSON object per line (`summary::RunEvent`), for a supervising program.
+    Jsonl,
+}
+
+/// The options every executor process has; flatten them into a binary's own CLI.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// TOML configuration (see `--print-config` for every key and its default).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Clock: real time, or lockstep simulated time.
+    #[arg(long, value_enum, default_value = "wall")]
+    pub clock: ClockKind,
+    /// iceoryx2 service-name prefix (overrides the config).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Lockstep: wall time to wait for a requested chunk before moving on (ms).
+    #[arg(long, default_value_t = 2000)]
+    pub chunk_wait_ms: u64,
+    /// Write the run summary (JSON) here.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+    /// Results on stdout: for a person, or JSON lines.
+    #[arg(long, value_enum, default_value = "human")]
+    pub output: Output,
+}
+
+/// A process-level problem, one line for the user.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// The configuration.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// The executor refused to start.
+    #[error(transparent)]
+    Exec(#[from] crate::exec::ExecError),
+    /// The iceoryx2 services.
+    #[error("iceoryx2: {0}")]
+    Ipc(#[from] corridor_ipc::IpcError),
+    /// A file.
+    #[error("{what} {path}: {source}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// Path.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Something else (serialization, threads).
+    #[error("{0}")]
+    Other(String),
+}
+
+static SHUTDOWN: AtomicBool = AtomicBool::new(false);
+static LOG_STOP: AtomicBool = AtomicBool::new(false);
+static RESET: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    if sig == libc::SIGUSR1 {
+        RESET.store(true, Ordering::Relaxed);
+    } else {
+        SHUTDOWN.store(true, Ordering::Relaxed);
+    }
+}
+
+/// SIGINT/SIGTERM: stop after the current tick; SIGUSR1: the operator resets a latch.
+pub fn install_signals() {
+    for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGUSR1] {
+        // SAFETY: the handler only stores to atomics (async-signal-safe); the cast is the
+        // sighandler_t representation of a C function pointer.
+        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
+    }
+}
+
+/// Whether SIGINT/SIGTERM arrived.
+pub fn shutdown_requested() -> bool {
+    SHUTDOWN.load(Ordering::Relaxed)
+}
+
+/// Logs to stderr, `RUST_LOG` (default `info`); colour only on a terminal.
+pub fn init_logging() {
+    use std::io::IsTerminal;
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_target(false)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+struct IpcSource(Subscriber<ActionChunk>, u64);
+impl ChunkSource for IpcSource {
+    fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
+        match self.0.try_receive() {
+            Ok(Some(c)) => f(&c),
+            Ok(None) => {}
+            Err(_) => self.1 += 1,
+        }
+    }
+}
+
+struct IpcSink(Publisher<Observation>, Publisher<Telemetry>, u64);
+impl Sink for IpcSink {
+    fn observation(&mut self, o: &Observation) {
+        if self.0.send_copy(o).is_err() {
+            self.2 += 1;
+        }
+    }
+    fn telemetry(&mut self, t: &Telemetry) {
+        if self.1.send_copy(t).is_err() {
+            self.2 += 1;
+        }
+    }
+}
+
+/// The SIGUSR1 operator reset, around the application's supervisor.
+struct Operator<'a, R: Robot>(&'a mut dyn Supervisor<R>);
+impl<R: Robot> Supervisor<R> for Operator<'_, R> {
+    fn observe(&mut self, robot: &R, obs: &mut Observation) {
+        self.0.observe(robot, obs);
+    }
+    fn after_tick(&mut self, ex: &mut Executor<R>, now_ns: u64) -> Stop {
+        if RESET.swap(false, Ordering::Relaxed) {
+            tracing::info!("SIGUSR1: resetting the latch");
+            ex.reset_latch(now_ns);
+        }
+        self.0.after_tick(ex, now_ns)
+    }
+}
+
+impl ProcessArgs {
+    /// The effective configuration (file, then `--prefix`), checked; `None` after printing it
+    /// for `--print-config`.
+    pub fn load_config(&self) -> Result<Option<ExecutorConfig>, AppError> {
+        let mut cfg = match &self.config {
+            Some(p) => ExecutorConfig::from_file(p)?,
+            None => ExecutorConfig::default(),
+        };
+        if let Some(p) = &self.prefix {
+            cfg.services.prefix = p.clone();
+        }
+        cfg.check()?;
+        if self.print_config {
+            print!("{}", toml::to_string_pretty(&cfg).map_err(|e| AppError::Other(e.to_string()))?);
+            return Ok(None);
+        }
+        Ok(Some(cfg))
+    }
+}
+
+/// An executor process: the executor on `R`, its services, logger and clock.
+pub struct Process<R: Robot> {
+    ex: Executor<R>,
+    source: IpcSource,
+    sink: IpcSink,
+    log: EventLog,
+    log_thread: Option<std::thread::JoinHandle<()>>,
+    stats: LoopStats,
+    args: ProcessArgs,
+    sim_clock: SimClock,
+    wall_clock: WallClock,
+    episodes: Vec<EpisodeResult>,
+    _services: Services,
+}
+
+impl<R: Robot> core::fmt::Debug for Process<R> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Process").field("ex", &self.ex).finish_non_exhaustive()
+    }
+}
+
+/// Lockstep simulated time starts here (ns), so that no time stamp is zero.
+const SIM_T0_NS: u64 = 1_000_000_000;
+
+impl<R: Robot> Process<R> {
+    /// Open the services, start the logger, build the executor on `robot`, and (wall clock)
+    /// apply the real-time settings. Installs the signal handlers.
+    pub fn start(args: &ProcessArgs, cfg: ExecutorConfig, robot: R, node_name: &str) -> Result<Self, AppError> {
+        install_signals();
+        let services = Services::builder().prefix(cfg.services.prefix.clone()).node_name(node_name).open()?;
+        let source = IpcSource(services.chunk_subscriber()?, 0);
+        let sink = IpcSink(services.observation_publisher()?, services.telemetry_publisher()?, 0);
+        let (log, log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| AppError::Other(format!("cannot start the logger thread: {e}")))?;
+        let rt = cfg.rt;
+        let wall = args.clock == ClockKind::Wall;
+        let now0 = if wall { monotonic_ns() } else { SIM_T0_NS };
+        let ex = Executor::new(cfg, robot, now0)?;
+        if wall {
+            let applied = crate::rt::apply(&rt);
+            tracing::info!(?applied, "real-time settings");
+        }
+        tracing::info!(prefix = %services.config().prefix, clock = args.clock.name(), "executor up; waiting for chunks");
+        Ok(Self {
+            ex,
+            source,
+            sink,
+            log,
+            log_thread: Some(log_thread),
+            stats: LoopStats::default(),
+            args: args.clone(),
+            sim_clock: SimClock::new(SIM_T0_NS),
+            wall_clock: WallClock::default(),
+            episodes: Vec::new(),
+            _services: services,
+        })
+    }
+
+    /// The executor (between runs: reset a simulation, read counters).
+    pub fn executor(&mut self) -> &mut Executor<R> {
+        &mut self.ex
+    }
+
+    /// Now on the loop's clock (ns).
+    pub fn now(&self) -> u64 {
+        match self.args.clock {
+            ClockKind::Wall => self.wall_clock.now_ns(),
+            ClockKind::Sim => self.sim_clock.now_ns(),
+        }
+    }
+
+    /// The loop's statistics so far.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// Run the loop until `sup` says stop or a shutdown signal arrives.
+    pub fn run(&mut self, sup: &mut dyn Supervisor<R>) {
+        let mut op = Operator(sup);
+        let mut io = Io { source: &mut self.source, sink: &mut self.sink, log: &mut self.log, supervisor: &mut op, shutdown: &SHUTDOWN };
+        match self.args.clock {
+            ClockKind::Wall => runner::run(&mut self.ex, &mut self.wall_clock, &mut io, &mut self.stats),
+            ClockKind::Sim => runner::run_lockstep(&mut self.ex, &mut self.sim_clock, &mut io, &mut self.stats, Duration::from_millis(self.args.chunk_wait_ms)),
+        }
+    }
+
+    /// Record and print an episode's outcome.
+    pub fn report_episode(&mut self, r: EpisodeResult) -> Result<(), AppError> {
+        match self.args.output {
+            Output::Human => println!("{r}"),
+            Output::Jsonl => println!("{}", serde_json::to_string(&RunEvent::Episode(r.clone())).map_err(|e| AppError::Other(e.to_string()))?),
+        }
+        self.episodes.push(r);
+        Ok(())
+    }
+
+    /// Stop the logger, print the summary, write `--summary-json`; the summary and the exit
+    /// code (0, or 130 after SIGINT/SIGTERM).
+    pub fn finish(mut self, task: &str) -> Result<(RunSummary, std::process::ExitCode), AppError> {
+        LOG_STOP.store(true, Ordering::Relaxed);
+        if let Some(h) = self.log_thread.take() {
+            let _ = h.join();
+        }
+        let episodes = std::mem::take(&mut self.episodes);
+        let s = RunSummary::new(
+            task,
+            self.args.clock.name(),
+            episodes,
+            self.ex.chunks_accepted(),
+            self.ex.faults(),
+            self.ex.transitions(),
+            &self.stats,
+            self.source.1 + self.sink.2,
+            self.log.dropped + self.ex.events_dropped(),
+        );
+        match self.args.output {
+            Output::Human => println!("{}", s.human()),
+            Output::Jsonl => println!("{}", serde_json::to_string(&RunEvent::Summary(Box::new(s.clone()))).map_err(|e| AppError::Other(e.to_string()))?),
+        }
+        if let Some(path) = &self.args.summary_json {
+            let text = serde_json::to_string_pretty(&s).map_err(|e| AppError::Other(e.to_string()))?;
+            std::fs::write(path, text).map_err(|source| AppError::Io { what: "cannot write", path: path.display().to_string(), source })?;
+        }
+        let code = if shutdown_requested() { std::process::ExitCode::from(130) } else { std::process::ExitCode::SUCCESS };
+        Ok((s, code))
+    }
+}

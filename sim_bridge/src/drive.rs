@@ -1,0 +1,75 @@
+//! Episodes on the simulated arm, driving the executor through its public API: the scene is
+//! reset between episodes, the observation's task fields come from the simulator's ground
+//! truth, and the task's success predicate and time limit end each episode. This is what the
+//! executor core does not know about.
+
+use corridor::Observation;
+use corridor_executor::runner::{Stop, Supervisor};
+use corridor_executor::{EpisodeResult, Executor};
+
+use crate::plant::{Plant, PlantState};
+use crate::task::Task;
+
+/// Ends an episode on success or at the task's time limit; fills the observation's task
+/// fields from the plant's world.
+#[derive(Debug, Clone)]
+pub struct EpisodeSupervisor {
+    task: Task,
+    start_ns: u64,
+    limit_ns: u64,
+    /// The success predicate held.
+    pub success: bool,
+    world: PlantState,
+}
+
+impl EpisodeSupervisor {
+    /// An episode of `task` starting at `start_ns` on the executor's clock.
+    pub fn new(task: Task, start_ns: u64) -> Self {
+        Self { task, start_ns, limit_ns: (task.time_limit() * 1e9) as u64, success: false, world: PlantState::default() }
+    }
+}
+
+impl<P: Plant> Supervisor<P> for EpisodeSupervisor {
+    fn observe(&mut self, plant: &P, obs: &mut Observation) {
+        plant.read_world(&mut self.world);
+        let w = &self.world;
+        obs.task_id = u32::from(w.task.id());
+        obs.goal = [w.goal.x, w.goal.y, w.goal.z];
+        obs.object = [w.object.pos.x, w.object.pos.y, w.object.pos.z];
+    }
+
+    fn after_tick(&mut self, ex: &mut Executor<P>, now_ns: u64) -> Stop {
+        ex.robot().read_world(&mut self.world);
+        if self.task.is_success(&self.world) {
+            self.success = true;
+            return Stop::Stop;
+        }
+        if now_ns.saturating_sub(self.start_ns) >= self.limit_ns {
+            return Stop::Stop;
+        }
+        Stop::Continue
+    }
+}
+
+/// Start episode `episode` of `task` from `seed`: reset the scene, then the executor. A new
+/// scene is a new world, so the harness acts as the operator and clears a latch first
+/// (`Executor::reset_latch`); on a real arm only the operator does.
+pub fn begin_episode<P: Plant>(ex: &mut Executor<P>, task: Task, seed: u64, now_ns: u64) -> Result<EpisodeSupervisor, crate::error::SceneError> {
+    ex.robot_mut().reset(task, seed)?;
+    ex.reset_latch(now_ns);
+    ex.restart(now_ns);
+    Ok(EpisodeSupervisor::new(task, now_ns))
+}
+
+/// The outcome of a finished episode.
+pub fn episode_result<P: Plant>(ex: &Executor<P>, sup: &EpisodeSupervisor, episode: u32, seed: u64, end_ns: u64, chunks: u64) -> EpisodeResult {
+    EpisodeResult {
+        episode,
+        task: sup.task.name().to_string(),
+        seed,
+        success: sup.success,
+        duration_s: end_ns.saturating_sub(sup.start_ns) as f64 * 1e-9,
+        chunks,
+        state: ex.state().name().to_string(),
+    }
+}
