@@ -56,6 +56,9 @@ use iceoryx2::service::port_factory::PortFactory as _;
 
 pub use corridor::msg::{ActionChunk, Observation, Telemetry};
 
+pub mod stats;
+pub mod time;
+
 /// The service-name prefix of a production deployment.
 pub const DEFAULT_PREFIX: &str = "corridor";
 
