@@ -50,13 +50,8 @@ impl Default for WallClock {
     }
 }
 
-/// CLOCK_MONOTONIC now (ns).
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// CLOCK_MONOTONIC now (ns): the messages' time base, shared with the policy process.
+pub use corridor_ipc::time::monotonic_ns;
 
 impl Clock for WallClock {
     fn now_ns(&self) -> u64 {

@@ -1,13 +1,4 @@
-//! The policy host's monotonic clock (what `ActionChunk::send_time_ns` is stamped with).
+//! The policy host's monotonic clock (what `ActionChunk::send_time_ns` is stamped with): the
+//! messages' one time base, shared with the executor.
 
-/// `CLOCK_MONOTONIC` in nanoseconds.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always supported on Linux,
-    // so the call only writes `ts` and returns 0.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64)
-}
+pub use corridor_ipc::time::monotonic_ns;

@@ -20,17 +20,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use corridor::ActionChunk;
+use corridor_ipc::time::monotonic_ns;
 use corridor_ipc::{Publisher, Services, Subscriber};
 
 const SIZE: usize = core::mem::size_of::<ActionChunk>();
 const STOP: u64 = u64::MAX;
-
-fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
@@ -142,14 +136,14 @@ fn echo(args: &[String]) -> Result<(), String> {
             std::hint::spin_loop();
             continue;
         };
-        let t1 = now_ns();
+        let t1 = monotonic_ns();
         let (seq, sent) = (s.seq, s.send_time_ns);
         drop(s);
         io.tx
             .publish_with(|c: &mut ActionChunk| {
                 c.seq = seq;
                 c.obs_time_ns = t1.saturating_sub(sent);
-                c.send_time_ns = now_ns();
+                c.send_time_ns = monotonic_ns();
                 Ok::<(), ()>(())
             })
             .map_err(|e| format!("{e:?}"))?;
@@ -165,7 +159,7 @@ fn echo(args: &[String]) -> Result<(), String> {
         stream.set_nonblocking(poll).map_err(|e| e.to_string())?;
         loop {
             read_full(&mut stream, &mut buf, poll)?;
-            let t1 = now_ns();
+            let t1 = monotonic_ns();
             let (seq, _, sent) = from_bytes(&buf);
             out[0..8].copy_from_slice(&seq.to_ne_bytes());
             out[16..24].copy_from_slice(&t1.saturating_sub(sent).to_ne_bytes());
@@ -228,7 +222,7 @@ fn bench(args: &[String]) -> Result<(), String> {
     let mut iox_lat = Lat::default();
     for i in 0..(warmup + iters + 1) {
         let seq = if i == warmup + iters { STOP } else { i as u64 };
-        let t0 = now_ns();
+        let t0 = monotonic_ns();
         io.tx
             .publish_with(|c: &mut ActionChunk| {
                 *c = tpl; // the whole chunk, written in place into shared memory
@@ -243,7 +237,7 @@ fn bench(args: &[String]) -> Result<(), String> {
             }
             std::hint::spin_loop();
         };
-        let t2 = now_ns();
+        let t2 = monotonic_ns();
         if reply.seq != seq {
             return Err(format!("iceoryx2 reply {} for ping {seq}", reply.seq));
         }
@@ -262,13 +256,13 @@ fn bench(args: &[String]) -> Result<(), String> {
         stream.set_nonblocking(poll).map_err(|e| e.to_string())?;
         for i in 0..(warmup + iters + 1) {
             let seq = if i == warmup + iters { STOP } else { i as u64 };
-            let t0 = now_ns();
+            let t0 = monotonic_ns();
             out.copy_from_slice(as_bytes(&tpl)); // build the bytes, like the chunk above
             out[0..8].copy_from_slice(&seq.to_ne_bytes());
             out[24..32].copy_from_slice(&t0.to_ne_bytes());
             write_full(&mut stream, &out)?;
             read_full(&mut stream, &mut buf, poll)?;
-            let t2 = now_ns();
+            let t2 = monotonic_ns();
             let (rseq, lat, _) = from_bytes(&buf);
             if rseq != seq {
                 return Err(format!("socket reply {rseq} for ping {seq}"));
