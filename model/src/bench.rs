@@ -1,12 +1,12 @@
 //! `corridor-policy bench`: latency of one chunk = encoder + N expert steps + de-normalization
 //! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread.
 
-use std::time::Instant;
-
 use corridor::msg::{ActionChunk, Observation, OBS_FLAG_REQUEST_CHUNK};
+use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::{IpcError, Services};
 use serde::Serialize;
 
+use crate::clock::monotonic_ns;
 use crate::policy::Policy;
 use crate::runner::{Runner, RunnerConfig, StepOutcome};
 
@@ -48,18 +48,10 @@ pub enum BenchError {
     Chunk(String),
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 /// Time `iters` chunks (after `warmup` unmeasured ones) for `policy`, each sent over a private
 /// iceoryx2 service to a subscriber in this process that must receive it.
 pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<BenchReport, BenchError> {
-    let prefix = format!("corridor-bench-{}-{}", std::process::id(), crate::clock::monotonic_ns());
+    let prefix = format!("corridor-bench-{}-{}", std::process::id(), monotonic_ns());
     let services = Services::builder().prefix(prefix).node_name("corridor-policy-bench").open()?;
     let chunks = services.chunk_publisher()?;
     let rx = services.chunk_subscriber()?;
@@ -72,16 +64,16 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
     obs.object = [0.55, 0.05, 0.02];
     obs.goal = [0.60, -0.10, 0.02];
     obs.flags = OBS_FLAG_REQUEST_CHUNK;
-    let mut lat = Vec::with_capacity(iters);
+    let mut lat = LatencyHistogram::new();
     for i in 0..(warmup + iters) {
         obs.seq = i as u64 + 1;
-        obs.time_ns = crate::clock::monotonic_ns();
+        obs.time_ns = monotonic_ns();
         obs.task_id = (i % 3) as u32;
         // Vary the state a little so no cache can make later runs trivially cheap.
         obs.q[0] = (i as f64 * 0.01).sin();
-        let t0 = Instant::now();
+        let t0 = monotonic_ns();
         let outcome = runner.answer(&obs, &chunks);
-        let dt = t0.elapsed().as_secs_f64() * 1e6;
+        let dt = monotonic_ns().saturating_sub(t0);
         match outcome {
             StepOutcome::Sent { .. } => {}
             other => return Err(BenchError::Chunk(format!("iteration {i}: no chunk ({other:?}), counters {:?}", runner.counters()))),
@@ -92,11 +84,11 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
             return Err(BenchError::Chunk(format!("iteration {i}: received chunk for obs {} instead of {}", c.obs_seq, obs.seq)));
         }
         if i >= warmup {
-            lat.push(dt);
+            lat.record(dt);
         }
     }
-    lat.sort_by(|a, b| a.total_cmp(b));
-    let mean = lat.iter().sum::<f64>() / lat.len().max(1) as f64;
+    // NaN, not 0, when nothing was measured (iters = 0): no figure rather than a fast one.
+    let us = |ns: u64| if lat.count() == 0 { f64::NAN } else { ns as f64 / 1e3 };
     let c = runner.counters();
     Ok(BenchReport {
         bench: "inference",
@@ -105,10 +97,10 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
         t: shape.t,
         d: shape.d,
         k: shape.k,
-        p50_us: percentile(&lat, 0.5),
-        p99_us: percentile(&lat, 0.99),
-        max_us: lat.last().copied().unwrap_or(f64::NAN),
-        mean_us: mean,
+        p50_us: us(lat.quantile(0.5)),
+        p99_us: us(lat.quantile(0.99)),
+        max_us: us(lat.max()),
+        mean_us: lat.mean() / 1e3,
         dropped: c.infer_bad_observation + c.infer_non_finite + c.infer_failed + c.invalid_chunks + c.ipc_errors,
     })
 }

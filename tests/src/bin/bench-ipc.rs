@@ -20,6 +20,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use corridor::ActionChunk;
+use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::time::monotonic_ns;
 use corridor_ipc::{Publisher, Services, Subscriber};
 
@@ -172,18 +173,12 @@ fn echo(args: &[String]) -> Result<(), String> {
     Ok(())
 }
 
+/// One transport's figures; the histograms are allocated up front, so recording inside the
+/// ping-pong loop never allocates (a growing `Vec` would, mid-measurement).
 #[derive(Default)]
 struct Lat {
-    one_way: Vec<u64>,
-    rtt: Vec<u64>,
-}
-
-fn pct(v: &mut [u64], p: f64) -> u64 {
-    v.sort_unstable();
-    if v.is_empty() {
-        return 0;
-    }
-    v[((v.len() - 1) as f64 * p).round() as usize]
+    one_way: LatencyHistogram,
+    rtt: LatencyHistogram,
 }
 
 fn bench(args: &[String]) -> Result<(), String> {
@@ -242,8 +237,8 @@ fn bench(args: &[String]) -> Result<(), String> {
             return Err(format!("iceoryx2 reply {} for ping {seq}", reply.seq));
         }
         if i >= warmup && seq != STOP {
-            iox_lat.one_way.push(reply.obs_time_ns);
-            iox_lat.rtt.push(t2 - t0);
+            iox_lat.one_way.record(reply.obs_time_ns);
+            iox_lat.rtt.record(t2 - t0);
         }
     }
 
@@ -268,19 +263,19 @@ fn bench(args: &[String]) -> Result<(), String> {
                 return Err(format!("socket reply {rseq} for ping {seq}"));
             }
             if i >= warmup && seq != STOP {
-                uds[k].one_way.push(lat);
-                uds[k].rtt.push(t2 - t0);
+                uds[k].one_way.record(lat);
+                uds[k].rtt.record(t2 - t0);
             }
         }
     }
     let _ = child.wait();
     let _ = std::fs::remove_file(&sock);
 
-    let [mut up, mut ub] = uds;
-    let stats = |l: &mut Lat| -> [u64; 4] { [pct(&mut l.one_way, 0.5), pct(&mut l.one_way, 0.99), pct(&mut l.rtt, 0.5), pct(&mut l.rtt, 0.99)] };
-    let i = stats(&mut iox_lat);
-    let p = stats(&mut up);
-    let b = stats(&mut ub);
+    let [up, ub] = uds;
+    let stats = |l: &Lat| -> [u64; 4] { [l.one_way.quantile(0.5), l.one_way.quantile(0.99), l.rtt.quantile(0.5), l.rtt.quantile(0.99)] };
+    let i = stats(&iox_lat);
+    let p = stats(&up);
+    let b = stats(&ub);
     println!("chunk hand-off, {SIZE} bytes, {iters} samples per transport, two processes{}", if pinned { " (pinned to CPU 0/1)" } else { "" });
     println!("{:<24} {:>10} {:>10} {:>12} {:>12}", "transport", "p50 [µs]", "p99 [µs]", "rtt p50", "rtt p99");
     for (name, s) in [("iceoryx2 (polled)", i), ("unix socket (polled)", p), ("unix socket (blocking)", b)] {
