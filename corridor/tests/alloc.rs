@@ -1,42 +1,16 @@
 //! The monitor, the losses, the batch entry points and anchor selection allocate nothing: a
-//! counting global allocator sees zero allocations on this thread while they run.
+//! counting global allocator (corridor-testkit) sees zero allocations on this thread while
+//! they run.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use common::{perturb, rng, trajectory};
 use corridor::batch::{anchor_loss_batch, corridor_loss_batch, select_anchors_batch, CorridorLossOut};
+use corridor_testkit::{is_counting, AllocScope, CountingAlloc};
 use corridor::{anchor_loss, corridor_loss, AnchorSelector, CorridorMonitor, LossConfig, MonitorConfig, Penalty, SelectionMode};
 
-struct Counting;
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-// SAFETY: delegates to the system allocator; only bumps a thread-local counter beside it.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
 #[global_allocator]
-static A: Counting = Counting;
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
+static A: CountingAlloc = CountingAlloc::new();
 
 #[test]
 fn hot_paths_allocate_zero_bytes() {
@@ -61,7 +35,7 @@ fn hot_paths_allocate_zero_bytes() {
     let mut g3 = vec![[0.0; 3]; k];
     let cfg = LossConfig::default();
 
-    let before = allocs();
+    let scope = AllocScope::start();
     let mut sink = 0.0;
     for round in 0..200 {
         let gt = &gts[round % b];
@@ -87,12 +61,11 @@ fn hot_paths_allocate_zero_bytes() {
             anchor_loss_batch(&flat_pred[..b * k * 3], &tgt, b, k, Penalty::L1, &mut la, Some(&mut ga)).unwrap();
         }
     }
-    let after = allocs();
+    let n = scope.thread();
     assert!(sink.is_finite());
-    assert_eq!(after - before, 0, "allocations on the hot paths");
+    assert_eq!(n.events(), 0, "allocations on the hot paths: {n:?}");
     // and the counter is live: an allocation on this thread is seen
-    let v: Vec<u8> = Vec::with_capacity(16);
-    assert!(allocs() > after && v.capacity() == 16);
+    assert!(is_counting());
 }
 
 /// A fixed-size copy of a chunk, so building the rejected chunk allocates nothing either.

@@ -1,45 +1,18 @@
-//! A control tick allocates nothing: a counting global allocator sees zero allocations inside
+//! A control tick allocates nothing: a counting global allocator (corridor-testkit) sees zero allocations inside
 //! `offer_chunk`, `tick`, `observation` and `telemetry` over more than 100,000 ticks that include
 //! chunk switches, rejected chunks, starvation and a full fallback cycle (Nominal → Stopping →
 //! Holding → Nominal).
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use common::line_chunk;
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
 use corridor::ActionChunk;
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
+use corridor_testkit::{count, is_counting, CountingAlloc};
 use sim_bridge::KinematicPlant;
 
-struct Counting;
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-// SAFETY: delegates to the system allocator; only bumps a thread-local counter beside it.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
 #[global_allocator]
-static A: Counting = Counting;
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
+static A: CountingAlloc = CountingAlloc::new();
 
 #[test]
 fn ticks_allocate_nothing() {
@@ -62,20 +35,21 @@ fn ticks_allocate_nothing() {
         let silent = (40..45).contains(&sec) || ((61..75).contains(&sec));
         if let Some((t, c)) = pending {
             if t <= now {
-                let a0 = allocs();
-                let r = ex.offer_chunk(&c, now);
-                in_hot += allocs() - a0;
+                let (r, n) = count(|| ex.offer_chunk(&c, now));
+                in_hot += n.events();
                 if r.is_err() {
                     rejected += 1;
                 }
                 pending = None;
             }
         }
-        let a0 = allocs();
-        let info = ex.tick(now);
-        let obs = *ex.observation();
-        let _ = ex.telemetry(now);
-        in_hot += allocs() - a0;
+        let ((info, obs), n) = count(|| {
+            let info = ex.tick(now);
+            let obs = *ex.observation();
+            let _ = ex.telemetry(now);
+            (info, obs)
+        });
+        in_hot += n.events();
         ex.drain_events(|_| {});
         stopping_seen |= info.state == State::Stopping;
         if info.observation_due && pending.is_none() && obs.flags & OBS_FLAG_REQUEST_CHUNK != 0 && !silent {
@@ -89,11 +63,11 @@ fn ticks_allocate_nothing() {
         // during 60–61 s the policy also answers without being asked: a late duplicate
         if sec == 60 && k % 1000 == 500 {
             let c = line_chunk(&obs, seq.saturating_sub(1), [0.0; 3]);
-            let a0 = allocs();
-            if ex.offer_chunk(&c, now).is_err() {
+            let (r, n) = count(|| ex.offer_chunk(&c, now));
+            if r.is_err() {
                 rejected += 1;
             }
-            in_hot += allocs() - a0;
+            in_hot += n.events();
         }
         now += period;
     }
@@ -103,6 +77,5 @@ fn ticks_allocate_nothing() {
     assert!(stopping_seen && ex.transitions()[State::Holding as usize] >= 2);
     assert_eq!(in_hot, 0, "allocations on the control path over {ticks} ticks");
     // the counter is live
-    let v: Vec<u8> = Vec::with_capacity(8);
-    assert!(allocs() > 0 && v.capacity() == 8);
+    assert!(is_counting());
 }

@@ -1,8 +1,8 @@
-//! The hot path allocates nothing: a counting global allocator (Rust heap) plus MuJoCo's
-//! `mju_user_malloc` hook (C heap) around many control ticks on both plants.
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+//! The hot path allocates nothing: a counting global allocator (Rust heap, corridor-testkit)
+//! plus MuJoCo's `mju_user_malloc` hook (C heap) around many control ticks on both plants.
 use std::sync::atomic::{AtomicUsize, Ordering};
+
+use corridor_testkit::{AllocScope, CountingAlloc};
 
 use nalgebra::Vector3;
 use sim_bridge::{
@@ -10,45 +10,11 @@ use sim_bridge::{
     TrackerConfig,
 };
 
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-static RUST_ALLOCS: AtomicUsize = AtomicUsize::new(0);
-static C_ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-fn note() {
-    if ARMED.with(|a| a.get()) {
-        RUST_ALLOCS.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-// SAFETY: forwards every call unchanged to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc::new();
+
+/// MuJoCo's allocations (C heap), counted by the `mju_user_malloc` hook.
+static C_ALLOCS: AtomicUsize = AtomicUsize::new(0);
 
 unsafe extern "C" fn mj_malloc(size: usize) -> *mut libc::c_void {
     C_ALLOCS.fetch_add(1, Ordering::Relaxed);
@@ -63,15 +29,20 @@ unsafe extern "C" fn mj_free(ptr: *mut libc::c_void) {
     unsafe { libc::free(ptr) }
 }
 
-fn arm() {
-    RUST_ALLOCS.store(0, Ordering::Relaxed);
-    C_ALLOCS.store(0, Ordering::Relaxed);
-    ARMED.with(|a| a.set(true));
+/// A measuring window over both heaps: Rust allocations on this thread, MuJoCo allocations
+/// (MuJoCo runs on this thread only).
+struct Armed {
+    rust: AllocScope,
+    c0: usize,
 }
 
-fn disarm() -> (usize, usize) {
-    ARMED.with(|a| a.set(false));
-    (RUST_ALLOCS.load(Ordering::Relaxed), C_ALLOCS.load(Ordering::Relaxed))
+fn arm() -> Armed {
+    Armed { rust: AllocScope::start(), c0: C_ALLOCS.load(Ordering::Relaxed) }
+}
+
+/// (Rust, MuJoCo) allocations since `arm`.
+fn disarm(a: Armed) -> (u64, usize) {
+    (a.rust.thread().events(), C_ALLOCS.load(Ordering::Relaxed) - a.c0)
 }
 
 /// 10 chunk steps × 50 ticks of: action → EE target → tracker (IK) → write → step → read, plus
@@ -111,10 +82,10 @@ fn hot_path_allocates_nothing() {
     }
 
     // The counter sees allocations when armed.
-    arm();
+    let a = arm();
     let v = std::hint::black_box(vec![1u8; 16]);
     drop(v);
-    assert_eq!(disarm(), (1, 0), "the counting allocator does not count");
+    assert_eq!(disarm(a), (1, 0), "the counting allocator does not count");
 
     // MuJoCo plant.
     let mut plant = MujocoPlant::bundled().expect("bundled");
@@ -124,10 +95,10 @@ fn hot_path_allocates_nothing() {
     let mut kin = plant.mj_kinematics();
     assert!(C_ALLOCS.load(Ordering::Relaxed) > 0, "the MuJoCo allocation hook is not active");
     hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin); // warm-up
-    arm();
+    let a = arm();
     hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin);
     plant.reset_to(&scene).expect("valid");
-    let (rust, c) = disarm();
+    let (rust, c) = disarm(a);
     assert_eq!((rust, c), (0, 0), "MuJoCo hot path allocated: {rust} Rust, {c} MuJoCo allocations");
 
     // Mock plant, boxed kinematics (the executor's default tracker type).
@@ -136,8 +107,8 @@ fn hot_path_allocates_nothing() {
     let mut tracker = CartesianTracker::new(mock.make_kinematics(), Ik::panda(), TrackerConfig::default(), mock.timestep(), &scene.q0);
     let mut kin = mock.make_kinematics();
     hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
-    arm();
+    let a = arm();
     hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
-    let (rust, c) = disarm();
+    let (rust, c) = disarm(a);
     assert_eq!((rust, c), (0, 0), "mock hot path allocated: {rust} Rust, {c} MuJoCo allocations");
 }

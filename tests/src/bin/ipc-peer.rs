@@ -10,44 +10,22 @@
 //! pointer lies in a shared mapping of a `/dev/shm` file of this process. With `--window W > 0`
 //! it never runs more than `W` chunks ahead of the subscriber's acknowledgement (the subscriber
 //! publishes the last sequence it consumed as `Observation::seq` on `{P}/observation`).
-//! A counting global allocator counts heap allocations during the publishing loops.
+//! A counting global allocator (corridor-testkit) counts heap allocations, on any thread,
+//! during the publishing loops.
 //!
 //! Prints `LOAN seq path offset` for the first `M` chunks, then per phase `PHASE i sent n`,
 //! `NOT_IN_SHM n`, `ALLOCS n`, `DONE i`; between phases and before exiting it waits for a line
 //! (or EOF) on stdin.
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::io::BufRead;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use corridor::ActionChunk;
 use corridor_ipc::{Channel, Services, ServicesConfig};
+use corridor_testkit::{AllocScope, CountingAlloc};
 use corridor_tests::{fill_pattern, find_mapping, read_maps};
 
-struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static IN_FILL: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc::new();
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
@@ -88,9 +66,11 @@ fn run() -> Result<(), String> {
 
     let mut seq = 0u64;
     let mut acked = 0u64;
+    // Allocations inside the fill closures, over all phases so far.
+    let mut in_fill = 0u64;
     for (i, &n) in phases.iter().enumerate() {
         let mut not_in_shm = 0u64;
-        let allocs_before = ALLOCS.load(Ordering::Relaxed);
+        let phase = AllocScope::start();
         for _ in 0..n {
             seq += 1;
             if window > 0 {
@@ -117,21 +97,21 @@ fn run() -> Result<(), String> {
                     }
                     _ => not_in_shm += 1,
                 }
-                let a0 = ALLOCS.load(Ordering::Relaxed);
+                let fill = AllocScope::start();
                 fill_pattern(c, s);
-                IN_FILL.fetch_add(ALLOCS.load(Ordering::Relaxed) - a0, Ordering::Relaxed);
+                in_fill += fill.global().events();
                 Ok::<(), ()>(())
             });
             r.map_err(|e| format!("publish {s}: {e:?}"))?;
         }
-        let allocs = ALLOCS.load(Ordering::Relaxed) - allocs_before;
+        let allocs = phase.global().events();
         for (s, idx, off) in loans.drain(..) {
             println!("LOAN {s} {} {off}", maps.get(idx).map(|m| m.path.as_str()).unwrap_or("?"));
         }
         println!("PHASE {i} sent {n}");
         println!("NOT_IN_SHM {not_in_shm}");
         println!("ALLOCS {allocs}");
-        println!("ALLOCS_IN_FILL {}", IN_FILL.load(Ordering::Relaxed));
+        println!("ALLOCS_IN_FILL {in_fill}");
         println!("DONE {i}");
         line.clear();
         let _ = stdin.lock().read_line(&mut line); // go on (or exit) when told / on EOF
