@@ -1,32 +1,39 @@
-//! `bench-jitter`: the full executor pipeline (validation, stitching, rsruckig, IK, corridor
-//! monitor, MuJoCo step) on the bundled arm at the configured rate, with a scripted in-process
-//! policy, measured two ways in the same run:
+//! `bench-jitter`: the loop `corridor-executor` runs (`corridor_executor::runner::run`, with the
+//! whole pipeline: validation, stitching, rsruckig, IK, corridor monitor, MuJoCo step) on the
+//! bundled arm with a scripted in-process policy, measured three ways in the same run, on the
+//! same work, at the same priority and with the same RT setup (`corridor_executor::rt::apply`):
 //!
-//! * **executor**: absolute deadlines `t0 + k·period` through `WallClock` (clock_nanosleep
-//!   TIMER_ABSTIME + a short spin);
-//! * **naive**: the same work, then `std::thread::sleep(period − elapsed)` (the common robot
-//!   script pattern).
+//! * **executor**: `WallClock` as `corridor-executor` uses it: `clock_nanosleep(TIMER_ABSTIME)`
+//!   to shortly before each absolute deadline `t0 + k·period`, then a short spin;
+//! * **abs_sleep** (the ros2_control-style loop): `clock_nanosleep(TIMER_ABSTIME)` to the
+//!   deadline itself, no spin — the baseline of the headline ratio;
+//! * **drift**: `sleep(period − elapsed)` after each tick (the common robot-script pattern): its
+//!   schedule slips by each sleep's overshoot, so the loop falls behind `t0 + k·period` and the
+//!   runner skips deadlines (counted as overruns).
 //!
-//! Lateness of both is measured against the ideal schedule `t0 + k·period` (wake time −
-//! deadline); compute is the time of poll + offer + tick. The last stdout line is one JSON
-//! object. A benchmark, not a test: no thresholds.
+//! Lateness (wake − deadline) and compute are recorded by the runner's own HDR histograms.
+//! The last stdout line is one JSON object. A benchmark, not a test: no thresholds.
 
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use clap::Parser;
+use clap::{Parser, ValueEnum};
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
-use corridor::{ActionChunk, AnchorSelector, Observation};
-use corridor_executor::scripted::velocity_chunk;
+use corridor::{ActionChunk, AnchorSelector, Observation, Telemetry};
 use corridor_executor::clock::{monotonic_ns, Clock, WallClock};
-use corridor_executor::stats::Histogram;
-use corridor_executor::{Executor, ExecutorConfig, State};
+use corridor_executor::config::RtSettings;
+use corridor_executor::runner::{self, ChunkSource, Io, LoopStats, Sink, Stop, Until};
+use corridor_executor::scripted::velocity_chunk;
+use corridor_executor::{Executor, ExecutorConfig};
 use sim_bridge::MujocoPlant;
 
-/// Executor vs naive-loop timing on the MuJoCo arm.
+/// The executor's fixed-rate loop against two baseline loops on the MuJoCo arm.
 #[derive(Debug, Parser)]
-#[command(name = "bench-jitter", version, about)]
+#[command(name = "bench-jitter", version, about, long_about)]
 struct Args {
-    /// Duration of each of the two loops (s).
+    /// Duration of each loop (s).
     #[arg(long, default_value_t = 10.0)]
     seconds: f64,
     /// Control rate (Hz).
@@ -44,7 +51,7 @@ struct Args {
     /// Period of the policy's slow turn in the horizontal plane (s).
     #[arg(long, default_value_t = 10.0)]
     turn_period_s: f64,
-    /// SCHED_FIFO priority (when permitted).
+    /// SCHED_FIFO priority (when permitted); 0: normal scheduling.
     #[arg(long, default_value_t = 80)]
     fifo_priority: i32,
     /// Pin to this CPU (default: the last allowed CPU).
@@ -53,16 +60,36 @@ struct Args {
     /// Skip SCHED_FIFO, mlockall and affinity.
     #[arg(long)]
     no_rt: bool,
-    /// Run only one loop: `executor` or `naive` (default both).
-    #[arg(long)]
-    only: Option<String>,
+    /// Loops to run, in this order (default all three).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    only: Vec<Mode>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Mode {
+    /// The executor's loop (absolute deadline + spin).
+    Executor,
+    /// ros2_control style: absolute-deadline sleep, no spin.
+    AbsSleep,
+    /// sleep(period − elapsed).
+    Drift,
+}
+
+impl Mode {
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Executor => "executor",
+            Mode::AbsSleep => "abs_sleep",
+            Mode::Drift => "drift",
+        }
+    }
 }
 
 /// Steps per chunk (1 s at 50 ms): with the default request threshold a new chunk every ~0.5 s.
 const T: usize = 20;
 const STEP_NS: u64 = 50_000_000;
 
-/// The scripted policy: answers an observation with a `T`-step straight line at `vel`.
+/// The scripted policy: answers a request with a `T`-step line whose direction slowly turns.
 struct Policy {
     seq: u64,
     selector: AnchorSelector,
@@ -76,218 +103,128 @@ struct Policy {
 }
 
 impl Policy {
-    fn new(args: &Args, t0: u64) -> Self {
-        Self {
-            seq: 1,
-            selector: AnchorSelector::new(),
-            speed: args.speed,
-            omega: 2.0 * std::f64::consts::PI / args.turn_period_s,
-            in_flight: None,
-            latency_ns: (args.latency_ms * 1e6) as u64,
-            t0,
-            sent: 0,
-        }
-    }
-
-    /// Called with every published observation (off the timed part of the tick).
     fn observe(&mut self, obs: &Observation) {
         if obs.flags & OBS_FLAG_REQUEST_CHUNK == 0 || self.in_flight.is_some() {
             return;
         }
         let th = self.omega * (obs.time_ns.saturating_sub(self.t0)) as f64 * 1e-9;
         let dt = STEP_NS as f64 * 1e-9;
-        // the direction keeps turning along the chunk
         let (speed, omega) = (self.speed, self.omega);
         let vel = |i: usize| {
             let th_i = th + omega * dt * i as f64;
             [speed * th_i.cos(), speed * th_i.sin(), 0.0]
         };
-        let c = match velocity_chunk(obs, self.seq, STEP_NS, T, vel, &mut self.selector) {
-            Ok(c) => c,
-            Err(e) => {
-                eprintln!("bench-jitter: anchor selection failed: {e:?}");
-                return;
-            }
-        };
-        self.seq += 1;
-        self.sent += 1;
-        self.in_flight = Some((obs.time_ns + self.latency_ns, c));
-    }
-
-    /// The chunk due by `now`, if any.
-    fn poll(&mut self, now: u64) -> Option<ActionChunk> {
-        match self.in_flight {
-            Some((t, c)) if t <= now => {
-                self.in_flight = None;
-                Some(c)
-            }
-            _ => None,
+        // A line always has its anchors; a failure would be a bug in the selector.
+        if let Ok(c) = velocity_chunk(obs, self.seq, STEP_NS, T, vel, &mut self.selector) {
+            self.seq += 1;
+            self.sent += 1;
+            self.in_flight = Some((obs.time_ns + self.latency_ns, c));
         }
     }
 }
 
+/// The in-process policy as the loop's source and sink (one thread: a RefCell, no lock).
+struct InProcess(Rc<RefCell<Policy>>);
+impl ChunkSource for InProcess {
+    fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
+        let now = monotonic_ns();
+        let due = {
+            let mut p = self.0.borrow_mut();
+            match p.in_flight {
+                Some((t, c)) if t <= now => {
+                    p.in_flight = None;
+                    Some(c)
+                }
+                _ => None,
+            }
+        };
+        if let Some(c) = due {
+            f(&c);
+        }
+    }
+}
+impl Sink for InProcess {
+    fn observation(&mut self, o: &Observation) {
+        self.0.borrow_mut().observe(o);
+    }
+    fn telemetry(&mut self, _t: &Telemetry) {}
+}
+
+/// `sleep(period − elapsed)` after each tick, whatever the deadline says: the drifting loop.
+struct DriftingSleep {
+    period_ns: u64,
+    last_wake: Option<u64>,
+}
+impl Clock for DriftingSleep {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+    fn sleep_until(&mut self, _deadline_ns: u64) {
+        let now = monotonic_ns();
+        if let Some(w) = self.last_wake {
+            let elapsed = now.saturating_sub(w);
+            if elapsed < self.period_ns {
+                std::thread::sleep(Duration::from_nanos(self.period_ns - elapsed));
+            }
+        }
+        self.last_wake = Some(monotonic_ns());
+    }
+}
+
 /// One loop's measurements.
-#[derive(Debug)]
 struct Run {
-    name: &'static str,
-    lateness: Histogram,
-    compute: Histogram,
-    /// Iterations whose compute ran past the period.
-    overruns: u64,
-    /// Iterations that woke a full period or more after their ideal deadline.
-    missed: u64,
-    /// Naive loop: |actual period − nominal| (how regular the loop is, ignoring drift).
-    interval_error: Histogram,
+    mode: Mode,
+    stats: LoopStats,
     ticks: u64,
+    expected_ticks: u64,
     chunks_sent: u64,
     chunks_accepted: u64,
     rejected: u64,
-    transitions: [u64; 8],
-    final_state: State,
-    ee_travel_m: f64,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Mode {
-    Executor,
-    Naive,
+    final_state: &'static str,
 }
 
 fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     let cfg = ExecutorConfig { rate_hz: args.rate_hz, ..ExecutorConfig::default() };
     let plant = MujocoPlant::bundled().map_err(|e| format!("MuJoCo arm: {e}"))?;
-    let now0 = monotonic_ns();
-    let mut ex = Executor::new(cfg, plant, now0).map_err(|e| format!("executor: {e}"))?;
+    let mut ex = Executor::new(cfg, plant, monotonic_ns()).map_err(|e| format!("executor: {e}"))?;
     let period = ex.period_ns();
-    let n = (args.seconds * args.rate_hz).round() as u64;
-    let mut clock = WallClock { spin_ns: args.spin_us * 1000 };
-    let mut rejected = 0u64;
-    let mut lateness = Histogram::new();
-    let mut compute = Histogram::new();
-    let mut interval_error = Histogram::new();
-    let mut overruns = 0u64;
-    let mut missed = 0u64;
-    let mut travel = 0.0;
-    let mut last_ee = ex.arm_state().ee.pos;
-    // start on a clean boundary a little in the future
-    let t0 = monotonic_ns() + 20 * period;
-    let mut policy = Policy::new(args, t0);
-    let mut prev_wake = 0u64;
-    if mode == Mode::Naive {
-        clock.sleep_until(t0);
+    let t0 = monotonic_ns();
+    let policy = Rc::new(RefCell::new(Policy {
+        seq: 1,
+        selector: AnchorSelector::new(),
+        speed: args.speed,
+        omega: 2.0 * std::f64::consts::PI / args.turn_period_s,
+        in_flight: None,
+        latency_ns: (args.latency_ms * 1e6) as u64,
+        t0,
+        sent: 0,
+    }));
+    let mut source = InProcess(Rc::clone(&policy));
+    let mut sink = InProcess(Rc::clone(&policy));
+    static LOG_STOP: AtomicBool = AtomicBool::new(false);
+    let (mut log, _log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| format!("logger: {e}"))?;
+    let shutdown = AtomicBool::new(false);
+    let end = t0 + (args.seconds * 1e9) as u64;
+    let mut until = Until(move |_: &mut Executor<MujocoPlant>, now: u64| if now >= end { Stop::Stop } else { Stop::Continue });
+    let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
+    let mut stats = LoopStats::default();
+    match mode {
+        Mode::Executor => runner::run(&mut ex, &mut WallClock { spin_ns: args.spin_us * 1000 }, &mut io, &mut stats),
+        Mode::AbsSleep => runner::run(&mut ex, &mut WallClock { spin_ns: 0 }, &mut io, &mut stats),
+        Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
     }
-    for k in 0..n {
-        let deadline = t0 + k * period;
-        if mode == Mode::Executor {
-            clock.sleep_until(deadline);
-        }
-        let wake = monotonic_ns();
-        let late = wake.saturating_sub(deadline);
-        lateness.record(late);
-        if late >= period {
-            missed += 1;
-        }
-        if mode == Mode::Naive && k > 0 {
-            interval_error.record((wake - prev_wake).abs_diff(period));
-        }
-        prev_wake = wake;
-
-        // timed: poll + offer + tick
-        let start = monotonic_ns();
-        if let Some(c) = policy.poll(wake) {
-            if ex.offer_chunk(&c, wake).is_err() {
-                rejected += 1;
-            }
-        }
-        let info = ex.tick(wake);
-        let done = monotonic_ns();
-        let c = done - start;
-        compute.record(c);
-        if c > period {
-            overruns += 1;
-        }
-
-        // untimed but in-loop: the in-process policy answers, the event queue is drained
-        if info.observation_due {
-            let obs = *ex.observation();
-            policy.observe(&obs);
-        }
-        ex.drain_events(|_| {});
-        let p = ex.arm_state().ee.pos;
-        travel += (p - last_ee).norm();
-        last_ee = p;
-
-        if mode == Mode::Naive {
-            let elapsed = monotonic_ns() - wake;
-            if elapsed < period {
-                std::thread::sleep(Duration::from_nanos(period - elapsed));
-            }
-        }
-    }
+    let rejected = ex.faults().iter().sum::<u64>();
+    let p = policy.borrow();
     Ok(Run {
-        name: if mode == Mode::Executor { "executor" } else { "naive" },
-        lateness,
-        compute,
-        overruns,
-        missed,
-        interval_error,
-        ticks: n,
-        chunks_sent: policy.sent,
+        mode,
+        ticks: stats.lateness.count(),
+        expected_ticks: (args.seconds * args.rate_hz).round() as u64,
+        stats,
+        chunks_sent: p.sent,
         chunks_accepted: ex.chunks_accepted(),
         rejected,
-        transitions: *ex.transitions(),
-        final_state: ex.state(),
-        ee_travel_m: travel,
+        final_state: ex.state().name(),
     })
-}
-
-/// SCHED_FIFO, mlockall and CPU affinity, each when permitted (a warning when not).
-fn setup_rt(args: &Args) -> serde_json::Value {
-    let mut fifo = false;
-    let mut locked = false;
-    let mut pinned: Option<usize> = None;
-    if args.no_rt {
-        eprintln!("bench-jitter: --no-rt: normal scheduling, no mlockall, no affinity");
-    } else {
-        // affinity
-        // SAFETY: `set` is a properly sized, zero-initialized cpu_set_t; pid 0 is this thread.
-        unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
-                let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect();
-                let cpu = args.cpu.or(allowed.last().copied());
-                if let Some(cpu) = cpu {
-                    let mut one: libc::cpu_set_t = std::mem::zeroed();
-                    libc::CPU_SET(cpu, &mut one);
-                    if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) == 0 {
-                        pinned = Some(cpu);
-                    } else {
-                        eprintln!("bench-jitter: warning: cannot pin to CPU {cpu}: {}", std::io::Error::last_os_error());
-                    }
-                }
-            }
-        }
-        // mlockall
-        // SAFETY: plain syscall without pointers.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
-            locked = true;
-        } else {
-            eprintln!("bench-jitter: warning: mlockall failed: {} (RLIMIT_MEMLOCK / CAP_IPC_LOCK)", std::io::Error::last_os_error());
-        }
-        // SCHED_FIFO
-        let param = libc::sched_param { sched_priority: args.fifo_priority };
-        // SAFETY: `param` is a valid sched_param; pid 0 is this thread.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-            fifo = true;
-        } else {
-            eprintln!(
-                "bench-jitter: warning: SCHED_FIFO {} not permitted: {} (needs CAP_SYS_NICE or an rtprio limit); normal scheduling",
-                args.fifo_priority,
-                std::io::Error::last_os_error()
-            );
-        }
-    }
-    serde_json::json!({ "sched_fifo": fifo, "mlockall": locked, "cpu": pinned })
 }
 
 fn us(ns: u64) -> f64 {
@@ -295,23 +232,27 @@ fn us(ns: u64) -> f64 {
 }
 
 fn summary(r: &Run) -> serde_json::Value {
-    let [l50, l99, l999, lmax] = r.lateness.summary();
-    let [c50, c99, _, cmax] = r.compute.summary();
+    let [l50, l99, l999, lmax] = r.stats.lateness.summary();
+    let [c50, c99, c999, cmax] = r.stats.compute.summary();
     serde_json::json!({
         "lateness_us": { "p50": us(l50), "p99": us(l99), "p99_9": us(l999), "max": us(lmax) },
-        "compute_us": { "p50": us(c50), "p99": us(c99), "max": us(cmax) },
-        "overruns": r.overruns,
-        "missed_periods": r.missed,
+        "compute_us": { "p50": us(c50), "p99": us(c99), "p99_9": us(c999), "max": us(cmax) },
+        "overruns": r.stats.overruns,
         "ticks": r.ticks,
+        "expected_ticks": r.expected_ticks,
+        "chunks_sent": r.chunks_sent,
+        "chunks_accepted": r.chunks_accepted,
+        "rejected_or_faults": r.rejected,
+        "final_state": r.final_state,
     })
 }
 
 fn print_run(r: &Run) {
-    let [l50, l99, l999, lmax] = r.lateness.summary();
-    let [c50, c99, c999, cmax] = r.compute.summary();
+    let [l50, l99, l999, lmax] = r.stats.lateness.summary();
+    let [c50, c99, c999, cmax] = r.stats.compute.summary();
     println!(
-        "{:<8} lateness µs p50 {:>9.2}  p99 {:>9.2}  p99.9 {:>9.2}  max {:>9.2} | compute µs p50 {:>6.2}  p99 {:>6.2}  p99.9 {:>6.2}  max {:>7.2} | overruns {} missed {}",
-        r.name,
+        "{:<9} lateness µs p50 {:>8.2} p99 {:>8.2} p99.9 {:>8.2} max {:>9.2} | compute µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} max {:>8.2} | ticks {}/{} overruns {} | chunks {}/{} faults {} final {}",
+        r.mode.name(),
         us(l50),
         us(l99),
         us(l999),
@@ -320,45 +261,51 @@ fn print_run(r: &Run) {
         us(c99),
         us(c999),
         us(cmax),
-        r.overruns,
-        r.missed
+        r.ticks,
+        r.expected_ticks,
+        r.stats.overruns,
+        r.chunks_accepted,
+        r.chunks_sent,
+        r.rejected,
+        r.final_state
     );
-    if r.interval_error.count() > 0 {
-        let [i50, i99, i999, imax] = r.interval_error.summary();
-        println!(
-            "{:<8} |period − nominal| µs p50 {:.2}  p99 {:.2}  p99.9 {:.2}  max {:.2} (drift accumulates into lateness)",
-            r.name,
-            us(i50),
-            us(i99),
-            us(i999),
-            us(imax)
-        );
+}
+
+/// The last allowed CPU (the executor's default pin when none is given).
+fn last_allowed_cpu() -> Option<usize> {
+    // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; pid 0 is this thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).last()
     }
-    println!(
-        "{:<8} {} ticks, chunks sent {} accepted {} rejected {}, transitions into [Idle, Nominal, Stopping, Holding, Latched, ..] {:?}, final {:?}, EE travel {:.3} m",
-        r.name, r.ticks, r.chunks_sent, r.chunks_accepted, r.rejected, r.transitions, r.final_state, r.ee_travel_m
-    );
 }
 
 fn main() {
     let args = Args::parse();
+    corridor_executor::app::init_logging();
     if !(args.seconds > 0.0 && args.rate_hz > 0.0 && args.turn_period_s > 0.0) {
         eprintln!("bench-jitter: --seconds, --rate-hz and --turn-period-s must be positive");
         std::process::exit(2);
     }
-    let modes: Vec<Mode> = match args.only.as_deref() {
-        None => vec![Mode::Executor, Mode::Naive],
-        Some("executor") => vec![Mode::Executor],
-        Some("naive") => vec![Mode::Naive],
-        Some(o) => {
-            eprintln!("bench-jitter: --only must be `executor` or `naive`, not `{o}`");
-            std::process::exit(2);
-        }
+    let modes = if args.only.is_empty() { vec![Mode::Executor, Mode::AbsSleep, Mode::Drift] } else { args.only.clone() };
+    let rt = if args.no_rt {
+        RtSettings { fifo_priority: None, cpu: None, mlockall: false }
+    } else {
+        RtSettings { fifo_priority: (args.fifo_priority > 0).then_some(args.fifo_priority), cpu: args.cpu.or_else(last_allowed_cpu), mlockall: true }
     };
-    let rt = setup_rt(&args);
+    let applied = corridor_executor::rt::apply(&rt);
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
-        "bench-jitter: {} s per loop at {} Hz on the bundled MuJoCo arm, policy latency {} ms, rt {}",
-        args.seconds, args.rate_hz, args.latency_ms, rt
+        "bench-jitter: {} s per loop at {} Hz on the bundled MuJoCo arm, policy latency {} ms, rt {:?} (applied {:?}), load {}",
+        args.seconds,
+        args.rate_hz,
+        args.latency_ms,
+        rt,
+        applied,
+        load.split_whitespace().take(3).collect::<Vec<_>>().join(" ")
     );
     let mut runs = Vec::new();
     for m in modes {
@@ -373,23 +320,23 @@ fn main() {
             }
         }
     }
-    let find = |name: &str| runs.iter().find(|r| r.name == name);
     let mut out = serde_json::json!({
         "bench": "jitter",
         "seconds": args.seconds,
         "rate_hz": args.rate_hz,
-        "rt": rt,
+        "rt": { "sched_fifo": applied.fifo, "mlockall": applied.mlockall, "affinity": applied.affinity, "cpu": rt.cpu },
+        "loadavg": load.trim(),
     });
-    if let Some(r) = find("executor") {
-        out["executor"] = summary(r);
+    for r in &runs {
+        out[r.mode.name()] = summary(r);
     }
-    if let Some(r) = find("naive") {
-        out["naive"] = summary(r);
-    }
-    if let (Some(e), Some(n)) = (find("executor"), find("naive")) {
-        let (ep, np) = (e.lateness.quantile(0.99), n.lateness.quantile(0.99));
-        out["ratio_naive_p99_over_executor_p99"] =
-            if ep > 0 { serde_json::json!((np as f64 / ep as f64 * 100.0).round() / 100.0) } else { serde_json::Value::Null };
-    }
+    let p99 = |m: Mode| runs.iter().find(|r| r.mode == m).map(|r| r.stats.lateness.quantile(0.99));
+    let ratio = |num: Option<u64>, den: Option<u64>| match (num, den) {
+        (Some(n), Some(d)) if d > 0 => serde_json::json!((n as f64 / d as f64 * 100.0).round() / 100.0),
+        _ => serde_json::Value::Null,
+    };
+    // Headline: how much later the ros2_control-style loop wakes than the executor's, at p99.
+    out["ratio_abs_sleep_p99_over_executor_p99"] = ratio(p99(Mode::AbsSleep), p99(Mode::Executor));
+    out["ratio_drift_p99_over_executor_p99"] = ratio(p99(Mode::Drift), p99(Mode::Executor));
     println!("{out}");
 }
