@@ -50,7 +50,7 @@ test-nostd:
 
 # The cross-process tests (tests/) drive the debug binaries, so build them first.
 test-rust:
-	$(CARGO) build --workspace --bins
+	$(CARGO) build --workspace --bins --examples
 	$(CARGO) test --workspace
 
 RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
