@@ -21,6 +21,29 @@ pub enum SelectionMode {
     Uniform,
 }
 
+impl SelectionMode {
+    /// The spellings of the modes (config files, the Python API), indexed by [`Self::name`]'s order.
+    pub const NAMES: [&'static str; 2] = ["rdp", "uniform"];
+
+    /// `"rdp"` or `"uniform"`.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Self::Rdp { .. } => Self::NAMES[0],
+            Self::Uniform => Self::NAMES[1],
+        }
+    }
+
+    /// The mode spelled `name`; `epsilon` is used by `"rdp"` only. The value is not checked
+    /// here (selection reports [`AnchorError::BadEpsilon`]).
+    pub fn from_name(name: &str, epsilon: f64) -> Option<Self> {
+        match name {
+            n if n == Self::NAMES[0] => Some(Self::Rdp { epsilon }),
+            n if n == Self::NAMES[1] => Some(Self::Uniform),
+            _ => None,
+        }
+    }
+}
+
 /// Why a selection could not be made. Every input gets either a selection or one of these.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AnchorError {

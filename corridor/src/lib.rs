@@ -33,6 +33,7 @@ pub mod geom;
 pub mod loss;
 pub mod monitor;
 pub mod msg;
+pub mod spec;
 pub mod width;
 
 /// Largest chunk length T.
@@ -48,5 +49,6 @@ pub use anchors::{polyline_error, AnchorError, AnchorSelection, AnchorSelector, 
 pub use geom::{point_polyline, point_segment, Polyline, PolylineProjection, SegmentProjection, V3};
 pub use loss::{anchor_loss, cons_weight, corridor_loss, noise_weight, CorridorLoss, LossConfig, Penalty};
 pub use monitor::{ChunkAssessment, CorridorMonitor, MonitorConfig, MonitorError, StepCheck, Verdict};
-pub use msg::{ActionChunk, ChunkError, ChunkLimits, Observation, ObservationError, Telemetry};
+pub use msg::{ActionChunk, ChunkError, ChunkLimits, ExecutorState, FaultClass, Observation, ObservationError, StateField, Telemetry};
+pub use spec::{CorridorSpec, CorridorSpecError};
 pub use width::{corridor_width, width_to_polyline, CorridorError, CorridorSpace, Width};

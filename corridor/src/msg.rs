@@ -1,6 +1,13 @@
-//! The messages of DESIGN.md §5: `#[repr(C)]`, self-contained, fixed capacity, so they can live
-//! in iceoryx2 shared memory as they are (with the `ipc` feature they derive `ZeroCopySend`).
+//! The wire contract between the processes, in one place: the messages of DESIGN.md §5
+//! (`#[repr(C)]`, self-contained, fixed capacity, so they live in iceoryx2 shared memory as they
+//! are; with the `ipc` feature they derive `ZeroCopySend`), their [layout tables](MessageInfo),
+//! the extended-action columns ([`layout`]), the task ids ([`task`]), the executor states and
+//! fault classes that telemetry counts ([`ExecutorState`], [`FAULT_NAMES`]) and the observation
+//! fields a policy state is built from ([`StateField`]).
 //! Validation maps every check to its own error variant, so the executor can count each class.
+//!
+//! A change of a message's layout must change its type name's version (`…/v2` → `…/v3`), so
+//! that iceoryx2 refuses to connect an old process to a new one; the tests pin each layout hash.
 
 #[cfg(feature = "ipc")]
 use iceoryx2_bb_derive_macros::ZeroCopySend;
@@ -9,6 +16,15 @@ use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 use crate::geom::{norm, V3};
 use crate::{D_MAX, JOINTS_MAX, K_MAX, T_MAX};
+
+mod codes;
+mod info;
+mod state;
+pub mod task;
+
+pub use codes::{fault_name, ExecutorState, FaultClass, FAULT_CLASSES, FAULT_NAMES};
+pub use info::{ElemKind, FieldInfo, MessageInfo, MESSAGES};
+pub use state::{state_dim, write_state, StateError, StateField};
 
 /// Column layout of an extended action `[a, Δp]` (D = 10 by default): Δ EE position 3,
 /// Δ EE rotation (axis-angle) 3, gripper 1 (LIBERO convention), then the realized Δp 3.
@@ -30,11 +46,14 @@ pub mod layout {
 
 /// An action chunk with its predicted anchors, as the policy publishes it.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v1"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v2"))]
 #[repr(C)]
 pub struct ActionChunk {
     /// Chunk sequence number, strictly increasing per policy run.
     pub seq: u64,
+    /// The policy's session id (0: none), so that a restarted policy's sequence numbers are not
+    /// compared with its predecessor's.
+    pub session: u64,
     /// Sequence number of the observation the chunk was computed from.
     pub obs_seq: u64,
     /// Time stamp of that observation (ns, the executor's clock).
@@ -58,10 +77,14 @@ pub struct ActionChunk {
 }
 
 impl ActionChunk {
+    /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
+    pub const TYPE_NAME: &'static str = "corridor::ActionChunk/v2";
+
     /// An all-zero chunk (T = D = K = 0, so it does not validate until filled in).
     pub const fn zeroed() -> Self {
         Self {
             seq: 0,
+            session: 0,
             obs_seq: 0,
             obs_time_ns: 0,
             send_time_ns: 0,
@@ -316,7 +339,7 @@ pub const OBS_FLAG_EPISODE_START: u32 = 2;
 
 /// What the executor publishes at the chunk-step rate.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Observation/v1"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Observation/v2"))]
 #[repr(C)]
 pub struct Observation {
     /// Observation sequence number.
@@ -325,7 +348,7 @@ pub struct Observation {
     pub time_ns: u64,
     /// Episode counter.
     pub episode: u32,
-    /// Task id (0 reach, 1 push, 2 pick_place for the bundled tasks).
+    /// Task id ([`task`]: 0 reach, 1 push, 2 pick_place).
     pub task_id: u32,
     /// Number of valid entries in `q`/`qd`.
     pub n_joints: u32,
@@ -355,6 +378,9 @@ pub struct Observation {
 }
 
 impl Observation {
+    /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
+    pub const TYPE_NAME: &'static str = "corridor::Observation/v2";
+
     /// All zeros.
     pub const fn zeroed() -> Self {
         Self {
@@ -417,14 +443,16 @@ impl core::fmt::Display for ObservationError {
 #[cfg(feature = "std")]
 impl std::error::Error for ObservationError {}
 
-/// Number of fault counters in [`Telemetry::faults`].
-pub const FAULT_COUNTERS: usize = 24;
-/// Number of executor states tracked in [`Telemetry::transitions_into`].
+/// Number of fault counters in [`Telemetry::faults`]: room beyond the [`FAULT_CLASSES`] in use,
+/// so that adding a class does not change the layout.
+pub const FAULT_COUNTERS: usize = 32;
+/// Number of executor states tracked in [`Telemetry::transitions_into`] (≥
+/// [`ExecutorState::COUNT`], with room to spare for the same reason).
 pub const EXECUTOR_STATES: usize = 8;
 
 /// What the executor publishes about itself.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Telemetry/v1"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Telemetry/v2"))]
 #[repr(C)]
 pub struct Telemetry {
     /// Telemetry sequence number.
@@ -445,7 +473,7 @@ pub struct Telemetry {
     pub chunk_age_ns: u64,
     /// Chunks accepted.
     pub chunks_accepted: u64,
-    /// Executor state (the executor's own enum as u32).
+    /// Executor state ([`ExecutorState`] as u32).
     pub state: u32,
     /// Consecutive outside corridor checks.
     pub consecutive_outside: u32,
@@ -457,14 +485,17 @@ pub struct Telemetry {
     pub increment_distance: f32,
     /// Last cumulative drift at an anchor step (m).
     pub drift: f32,
-    /// Fault counters (rejection classes, corridor violations, staleness, IK failures, …);
-    /// the executor documents the index map.
+    /// Fault counters, indexed as [`FAULT_NAMES`] (chunk-check classes, then [`FaultClass`]);
+    /// the entries past [`FAULT_CLASSES`] are 0.
     pub faults: [u64; FAULT_COUNTERS],
-    /// Transitions into each executor state.
+    /// Transitions into each executor state, indexed by [`ExecutorState`] value.
     pub transitions_into: [u64; EXECUTOR_STATES],
 }
 
 impl Telemetry {
+    /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
+    pub const TYPE_NAME: &'static str = "corridor::Telemetry/v2";
+
     /// All zeros.
     pub const fn zeroed() -> Self {
         Self {

@@ -15,6 +15,23 @@ pub enum CorridorSpace {
     Position,
 }
 
+impl CorridorSpace {
+    /// The spellings of the spaces (config files, the Python API), in declaration order.
+    pub const NAMES: [&'static str; 2] = ["increment", "position"];
+    /// Every space, in the order of [`Self::NAMES`].
+    pub const ALL: [Self; 2] = [Self::Increment, Self::Position];
+
+    /// `"increment"` or `"position"`.
+    pub const fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    /// The space spelled `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::NAMES.iter().position(|n| *n == name).map(|i| Self::ALL[i])
+    }
+}
+
 /// Errors of the width and loss functions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CorridorError {
