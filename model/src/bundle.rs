@@ -6,8 +6,8 @@
 
 use std::path::{Path, PathBuf};
 
-use corridor::msg::{layout, Observation};
-use corridor::{D_MAX, JOINTS_MAX, K_MAX, T_MAX};
+use corridor::msg::{layout, state_dim, StateField};
+use corridor::{CorridorSpec, D_MAX, JOINTS_MAX, K_MAX, T_MAX};
 use serde::Deserialize;
 
 /// The `format` string this version reads.
@@ -75,70 +75,6 @@ fn manifest_err(field: impl Into<String>, problem: impl Into<String>) -> BundleE
     BundleError::Manifest { field: field.into(), problem: problem.into() }
 }
 
-/// One source of numbers in the state vector, in manifest order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum StateField {
-    /// Joint positions, `n_joints` values.
-    Q,
-    /// Joint velocities, `n_joints` values.
-    Qd,
-    /// EE position, 3.
-    EePos,
-    /// EE quaternion (w, x, y, z), 4.
-    EeQuat,
-    /// Gripper opening, 1.
-    Gripper,
-    /// Task object position, 3.
-    Object,
-    /// Task goal position, 3.
-    Goal,
-}
-
-impl StateField {
-    /// Manifest spellings.
-    pub const NAMES: [(&'static str, StateField); 7] = [
-        ("q", StateField::Q),
-        ("qd", StateField::Qd),
-        ("ee_pos", StateField::EePos),
-        ("ee_quat", StateField::EeQuat),
-        ("gripper", StateField::Gripper),
-        ("object", StateField::Object),
-        ("goal", StateField::Goal),
-    ];
-
-    fn parse(s: &str) -> Option<Self> {
-        Self::NAMES.iter().find(|(n, _)| *n == s).map(|(_, f)| *f)
-    }
-
-    /// Number of values this field contributes.
-    pub fn width(self, n_joints: usize) -> usize {
-        match self {
-            StateField::Q | StateField::Qd => n_joints,
-            StateField::EePos | StateField::Object | StateField::Goal => 3,
-            StateField::EeQuat => 4,
-            StateField::Gripper => 1,
-        }
-    }
-
-    /// Append this field of `obs` (as f32) to `out` starting at `at`; returns the new offset.
-    /// The caller sized `out` from [`Manifest::state_dim`].
-    pub fn write(self, obs: &Observation, n_joints: usize, out: &mut [f32], at: usize) -> usize {
-        let src: &[f64] = match self {
-            StateField::Q => &obs.q[..n_joints],
-            StateField::Qd => &obs.qd[..n_joints],
-            StateField::EePos => &obs.ee_pos,
-            StateField::EeQuat => &obs.ee_quat,
-            StateField::Gripper => core::slice::from_ref(&obs.gripper),
-            StateField::Object => &obs.object,
-            StateField::Goal => &obs.goal,
-        };
-        for (o, s) in out[at..at + src.len()].iter_mut().zip(src) {
-            *o = *s as f32;
-        }
-        at + src.len()
-    }
-}
-
 /// Tensor names inside the graphs (manifest `[tensors]`, every key optional).
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -187,6 +123,8 @@ struct RawManifest {
     anchors: RawStats,
     #[serde(default)]
     tensors: TensorNames,
+    // Optional here only so that its absence gets an error of its own (below), not serde's.
+    corridor: Option<CorridorSpec>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -280,6 +218,9 @@ pub struct Manifest {
     pub anchors: Stats,
     /// Graph tensor names.
     pub tensors: TensorNames,
+    /// The corridor the policy was trained with (`[corridor]`): what the executor checks its
+    /// chunks against.
+    pub corridor: CorridorSpec,
 }
 
 fn stats(field: &str, mean: Vec<f64>, std: Vec<f64>, len: usize) -> Result<Stats, BundleError> {
@@ -337,19 +278,28 @@ impl Manifest {
         }
         let mut state_fields = Vec::with_capacity(raw.state.fields.len());
         for (i, f) in raw.state.fields.iter().enumerate() {
-            let Some(sf) = StateField::parse(f) else {
-                let names: Vec<&str> = StateField::NAMES.iter().map(|(n, _)| *n).collect();
-                return Err(manifest_err(format!("state.fields[{i}]"), format!("`{f}` is not one of {names:?}")));
+            let Some(sf) = StateField::from_name(f) else {
+                return Err(manifest_err(format!("state.fields[{i}]"), format!("`{f}` is not one of {:?}", StateField::NAMES)));
             };
             if state_fields.contains(&sf) {
                 return Err(manifest_err(format!("state.fields[{i}]"), format!("`{f}` listed twice")));
             }
             state_fields.push(sf);
         }
-        let s_dim: usize = state_fields.iter().map(|f| f.width(n_joints)).sum();
+        let s_dim = state_dim(&state_fields, n_joints);
         let state = stats("state", raw.state.mean, raw.state.std, s_dim)?;
         let action = stats("action", raw.action.mean, raw.action.std, c.d)?;
         let anchors = stats("anchors", raw.anchors.mean, raw.anchors.std, 3)?;
+        // The values were checked when the table was read (`CorridorSpec`'s Deserialize).
+        let Some(corridor) = raw.corridor else {
+            return Err(manifest_err(
+                "corridor",
+                format!("section missing: a bundle names the corridor it was trained with ({})", CorridorSpec::KEYS.join(", ")),
+            ));
+        };
+        if corridor.k != c.k {
+            return Err(manifest_err("corridor.k", format!("K = {} disagrees with chunk.k = {}", corridor.k, c.k)));
+        }
         Ok(Self {
             name: raw.name,
             version: raw.version,
@@ -364,6 +314,7 @@ impl Manifest {
             action,
             anchors,
             tensors: raw.tensors,
+            corridor,
         })
     }
 
@@ -376,7 +327,7 @@ impl Manifest {
 
     /// Length S of the state vector.
     pub fn state_dim(&self) -> usize {
-        self.state_fields.iter().map(|f| f.width(self.n_joints)).sum()
+        state_dim(&self.state_fields, self.n_joints)
     }
 }
 
@@ -409,5 +360,68 @@ impl Bundle {
             std::fs::File::open(p).map_err(|source| BundleError::Io { path: p.clone(), source })?;
         }
         Ok(Self { dir: dir.to_path_buf(), manifest, encoder, expert })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    const CORRIDOR: &str = "[corridor]\nselection = \"rdp\"\nrdp_epsilon = 0.001\nspace = \"increment\"\nsigma = 1.0\nk = 3\n";
+
+    /// A valid manifest (T = 50, K = 3, state `q, gripper`: S = 8) followed by `corridor`.
+    fn manifest(corridor: &str) -> String {
+        let ones = |n: usize| format!("[{}]", vec!["1.0"; n].join(", "));
+        let zeros = |n: usize| format!("[{}]", vec!["0.0"; n].join(", "));
+        format!(
+            "format = \"{BUNDLE_FORMAT}\"\nname = \"t\"\nversion = \"0\"\n\
+             [chunk]\nt = 50\nd = 10\nk = 3\nstep_period_ms = 50.0\n\
+             [state]\nfields = [\"q\", \"gripper\"]\nn_joints = 7\nmean = {}\nstd = {}\n\
+             [action]\nmean = {}\nstd = {}\n\
+             [anchors]\nmean = {}\nstd = {}\n{corridor}",
+            zeros(8),
+            ones(8),
+            zeros(10),
+            ones(10),
+            zeros(3),
+            ones(3)
+        )
+    }
+
+    fn parse(corridor: &str) -> Result<Manifest, String> {
+        Manifest::parse(&manifest(corridor), Path::new("bundle/manifest.toml")).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_corridor_section_is_read() {
+        let m = parse(CORRIDOR).unwrap();
+        assert_eq!(m.corridor, CorridorSpec::from_keys("rdp", Some(0.001), "increment", 1.0, 3).unwrap());
+        assert_eq!(m.state_dim(), 8);
+        assert_eq!(m.state_fields, [StateField::Q, StateField::Gripper]);
+        let u = parse("[corridor]\nselection = \"uniform\"\nspace = \"position\"\nsigma = 0.5\nk = 3\n").unwrap();
+        assert_eq!(u.corridor.rdp_epsilon(), None);
+    }
+
+    #[test]
+    fn a_missing_or_bad_corridor_section_is_refused_naming_the_key() {
+        let e = parse("").unwrap_err();
+        assert!(e.starts_with("manifest field `corridor`: section missing") && e.contains("selection, rdp_epsilon, space, sigma, k"), "{e}");
+        let bad = |from: &str, to: &str| parse(&CORRIDOR.replacen(from, to, 1)).unwrap_err();
+        let cases = [
+            (bad("\"rdp\"", "\"rpd\""), "`selection` = \"rpd\" is not one of"),
+            (bad("\"increment\"", "\"joint\""), "`space` = \"joint\" is not one of"),
+            (bad("rdp_epsilon = 0.001\n", ""), "`rdp_epsilon` (metres) is required"),
+            (bad("0.001", "-1.0"), "`rdp_epsilon` = -1 must be finite and >= 0"),
+            (bad("sigma = 1.0", "sigma = -2.0"), "`sigma` = -2 must be finite and >= 0"),
+            (bad("sigma = 1.0\n", ""), "missing field `sigma`"),
+            (bad("k = 3", "k = 9"), "`k` = 9 is not in 1..=8"),
+            (bad("k = 3", "k = 3\nalpha = 2.0"), "unknown field `alpha`"),
+            (bad("k = 3", "k = 2"), "manifest field `corridor.k`: K = 2 disagrees with chunk.k = 3"),
+        ];
+        for (e, want) in cases {
+            assert!(e.contains(want), "got {e:?}, want it to contain {want:?}");
+            assert!(e.contains("manifest.toml") || e.contains("corridor"), "{e}");
+        }
     }
 }

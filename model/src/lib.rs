@@ -28,7 +28,7 @@ pub mod policy;
 pub mod runner;
 pub mod trigger;
 
-pub use bundle::{Bundle, BundleError, Manifest, StateField};
+pub use bundle::{Bundle, BundleError, Manifest};
 pub use expert::{ExpertConfig, ScriptedExpert};
 pub use onnx::{OnnxOptions, OnnxPolicy};
 pub use policy::{ChunkShape, InferError, Policy};

@@ -304,10 +304,7 @@ impl OnnxPolicy {
         let rt = |e: ort::Error| InferError::Runtime(e.to_string());
         {
             let (_, st) = self.state.try_extract_tensor_mut::<f32>().map_err(rt)?;
-            let mut at = 0;
-            for f in &m.state_fields {
-                at = f.write(obs, m.n_joints, st, at);
-            }
+            corridor::msg::write_state(&m.state_fields, obs, m.n_joints, st).map_err(|e| InferError::Observation(e.to_string()))?;
             for ((x, mean), std) in st.iter_mut().zip(&m.state.mean).zip(&m.state.std) {
                 *x = (*x - mean) / std;
             }

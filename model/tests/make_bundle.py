@@ -1,6 +1,9 @@
 #!/usr/bin/env python3
 """Write a small CorridorVLA policy bundle (encoder.onnx, expert.onnx, manifest.toml) for tests
-and benchmarks. Needs only numpy and onnx (the project's .venv).
+and benchmarks. Needs only numpy and onnx (the project's .venv), not the corridor_vla extension:
+the Rust tests run it before `make test` builds the extension, so the few contract facts it needs
+(the state-field widths) are written here and checked against the Rust lists by
+model/train/tests/test_wire.py.
 
 Kinds:
   linear  hand-computable graphs (the sampler test replicates them in closed form):
@@ -227,6 +230,13 @@ std = {fmt_list(action_std[:d])}
 [anchors]
 mean = [0.001, -0.001, 0.0005]
 std = [0.004, 0.004, 0.004]
+
+[corridor]
+selection = "rdp"
+rdp_epsilon = 0.001
+space = "increment"
+sigma = 1.0
+k = {k}
 
 [tensors]
 state = "state"

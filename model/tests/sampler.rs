@@ -177,7 +177,7 @@ fn shape_dtype_and_manifest_mismatches_are_refused_with_the_offending_name() {
     assert!(OnnxPolicy::load(&good, &OnnxOptions::default()).is_ok(), "the unedited bundle loads");
     let cases: &[(&str, &str, &str)] = &[
         ("t = 50", "t = 40", "`z`"),
-        ("k = 3", "k = 4", "`anchors`"),
+        ("k = 3", "k = 4", "corridor.k"), // chunk.k only: the manifest disagrees with itself
         (r#"v = "v""#, r#"v = "velocity""#, "`velocity`"),
         ("[action]\nmean = [0.001, ", "[action]\nmean = [", "action.mean"),
         ("std = [1.0, 1.5, 2.0,", "std = [0.0, 1.5, 2.0,", "state.std"),
@@ -185,14 +185,24 @@ fn shape_dtype_and_manifest_mismatches_are_refused_with_the_offending_name() {
         ("steps = 10", "steps = 0", "flow.steps"),
         ("step_period_ms = 50.0", "step_period_ms = 50.0\ncolour = 3", "colour"),
     ];
-    for (from, to, needle) in cases {
+    let copy_good = || {
         let dir = scratch("edited");
         for f in ["encoder.onnx", "expert.onnx", "manifest.toml"] {
             std::fs::copy(good.join(f), dir.join(f)).expect("copy bundle");
         }
+        dir
+    };
+    for (from, to, needle) in cases {
+        let dir = copy_good();
         edit_manifest(&dir, from, to);
         refused(&dir, needle);
     }
+    // K = 4 in chunk.k and corridor.k (a consistent manifest), but the encoder's `anchors` is
+    // [1, 3, 3].
+    let dir = copy_good();
+    edit_manifest(&dir, "k = 3", "k = 4");
+    edit_manifest(&dir, "k = 3", "k = 4");
+    refused(&dir, "`anchors`");
 }
 
 #[test]
