@@ -44,6 +44,8 @@ fn type_names_match_the_derive() {
     assert_eq!(derived, [ActionChunk::TYPE_NAME, Observation::TYPE_NAME, Telemetry::TYPE_NAME]);
     let tables: Vec<&str> = MESSAGES.iter().map(|m| m.type_name).collect();
     assert_eq!(tables, derived);
+    let names: Vec<&str> = MESSAGES.iter().map(|m| m.name).collect();
+    assert_eq!(names, ["ActionChunk", "Observation", "Telemetry"]);
 }
 
 fn check_table(info: &MessageInfo, size: usize, align: usize) {

@@ -127,6 +127,8 @@ impl FieldInfo {
 /// The layout of a message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct MessageInfo {
+    /// The Rust type's name (`ActionChunk`).
+    pub name: &'static str,
     /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v2`).
     pub type_name: &'static str,
     /// `size_of`.
@@ -162,7 +164,7 @@ impl MessageInfo {
     /// FNV-1a 64 over the table, so that two sides can compare layouts with one number. The
     /// bytes hashed, in order (strings UTF-8 followed by one 0 byte, integers u64 little-endian):
     /// type name, size, align, field count, then per field: name, offset, kind name
-    /// ([`ElemKind::name`]), rank, each dimension.
+    /// ([`ElemKind::name`]), rank, each dimension. (`name` is left out: the type name has it.)
     pub const fn layout_hash(&self) -> u64 {
         let mut h = fnv_str(FNV_OFFSET, self.type_name);
         h = fnv_u64(h, self.size as u64);
@@ -217,6 +219,7 @@ macro_rules! message_info {
             let $ty { $($f: _),* } = m;
         }
         MessageInfo {
+            name: stringify!($ty),
             type_name: $ty::TYPE_NAME,
             size: size_of::<$ty>(),
             align: align_of::<$ty>(),
