@@ -8,6 +8,10 @@
 //!
 //! Conventions are the core's: 0-based anchor step indices, PyTorch's SmoothL1 Huber (`beta`),
 //! `L_buf` without the paper's constant 1/K Σ_k, `w_τ = 2τ/(T(T+1))` with τ = index + 1.
+//!
+//! It also exports the wire contract of `corridor::msg` (capacities, action columns, message
+//! layout tables, executor states, fault classes, task ids, state fields) and the bundle's
+//! `[corridor]` section, so the Python side never keeps copies of them (`corridor_vla.wire`).
 
 use std::borrow::Cow;
 
@@ -15,16 +19,22 @@ use corridor::batch::{
     anchor_loss_batch, corridor_loss_batch, corridor_width_batch, select_anchors_batch, AnchorIndex, BatchError,
     CorridorLossOut, Scalar,
 };
+use corridor::msg::{
+    layout, task, ActionChunk, ExecutorState, MessageInfo, Observation, StateField, Telemetry, CHUNK_ERROR_CLASSES,
+    EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, MESSAGES, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK,
+};
 use corridor::{
-    AnchorError, AnchorSelector, CorridorError, CorridorSpace, LossConfig, Penalty, SelectionMode, K_MAX, T_MAX,
+    AnchorError, AnchorSelector, CorridorError, CorridorSpace, CorridorSpec, LossConfig, Penalty, SelectionMode, D_MAX,
+    JOINTS_MAX, K_MAX, T_MAX,
 };
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{
     Element, IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyKeyError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyList, PyTuple};
 
 /// With `threads=None`, the fewest samples worth a thread of their own, per operation (about
 /// 0.2–0.4 ms of work each). Below that a split costs more than it saves: spawning a scoped
@@ -159,14 +169,16 @@ fn check_k(name: &str, k: usize) -> PyResult<()> {
     Ok(())
 }
 
+/// `'a' or 'b'`: the choices of a string argument, for messages.
+fn choices(names: &[&str]) -> String {
+    let quoted: Vec<String> = names.iter().map(|n| format!("'{n}'")).collect();
+    quoted.join(" or ")
+}
+
 fn parse_space(space: &str) -> PyResult<CorridorSpace> {
-    match space {
-        "increment" => Ok(CorridorSpace::Increment),
-        "position" => Ok(CorridorSpace::Position),
-        other => Err(value_err(format!(
-            "space must be 'increment' or 'position', got {other:?}"
-        ))),
-    }
+    CorridorSpace::from_name(space).ok_or_else(|| {
+        value_err(format!("space must be {}, got {space:?}", choices(&CorridorSpace::NAMES)))
+    })
 }
 
 fn check_sigma(sigma: f64) -> PyResult<()> {
@@ -387,15 +399,17 @@ fn select_anchors<'py>(
             "k = {k} anchors exceed the chunk length T = {t} of dp"
         )));
     }
-    let mode = match mode {
-        "rdp" => {
-            if !(epsilon.is_finite() && epsilon >= 0.0) {
-                return Err(value_err(format!("epsilon must be finite and >= 0, got {epsilon}")));
-            }
-            SelectionMode::Rdp { epsilon }
+    let mode = match SelectionMode::from_name(mode, epsilon) {
+        Some(SelectionMode::Rdp { epsilon }) if !(epsilon.is_finite() && epsilon >= 0.0) => {
+            return Err(value_err(format!("epsilon must be finite and >= 0, got {epsilon}")));
         }
-        "uniform" => SelectionMode::Uniform,
-        other => return Err(value_err(format!("mode must be 'rdp' or 'uniform', got {other:?}"))),
+        Some(m) => m,
+        None => {
+            return Err(value_err(format!(
+                "mode must be {}, got {mode:?}",
+                choices(&SelectionMode::NAMES)
+            )))
+        }
     };
     match kind {
         FloatKind::F32 => select_impl::<f32>(py, a, k, mode, threads),
@@ -764,6 +778,175 @@ fn anchor_loss<'py>(
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// The wire contract (corridor::msg) and the bundle's [corridor] section
+// ---------------------------------------------------------------------------------------------
+
+/// A layout table as a dict: name, type_name, size, align, layout_hash and fields, a list of
+/// dicts with name, offset, kind ("u32" | "u64" | "f32" | "f64") and shape (a tuple).
+fn message_dict<'py>(py: Python<'py>, info: &MessageInfo) -> PyResult<Bound<'py, PyDict>> {
+    let fields = PyList::empty(py);
+    for f in info.fields {
+        let d = PyDict::new(py);
+        d.set_item("name", f.name)?;
+        d.set_item("offset", f.offset)?;
+        d.set_item("kind", f.kind.name())?;
+        d.set_item("shape", PyTuple::new(py, f.shape())?)?;
+        fields.append(d)?;
+    }
+    let d = PyDict::new(py);
+    d.set_item("name", info.name)?;
+    d.set_item("type_name", info.type_name)?;
+    d.set_item("size", info.size)?;
+    d.set_item("align", info.align)?;
+    d.set_item("layout_hash", info.layout_hash())?;
+    d.set_item("fields", fields)?;
+    Ok(d)
+}
+
+/// A field value for the examples; every example number is an integer below 2^24, which all
+/// four element types hold exactly.
+trait ExampleValue {
+    fn from_example(v: u32) -> Self;
+}
+impl ExampleValue for u32 {
+    fn from_example(v: u32) -> Self {
+        v
+    }
+}
+impl ExampleValue for u64 {
+    fn from_example(v: u32) -> Self {
+        u64::from(v)
+    }
+}
+impl ExampleValue for f32 {
+    fn from_example(v: u32) -> Self {
+        v as f32
+    }
+}
+impl ExampleValue for f64 {
+    fn from_example(v: u32) -> Self {
+        f64::from(v)
+    }
+}
+
+/// Element `j` (row-major) of the field at position `i` of its table holds `(i + 1) · 4096 + j`.
+/// (Every field is in its table, a compile-time property of the tables; a name that were not
+/// would get 0, which the mirror tests would report.)
+fn example_value(info: &MessageInfo, field: &str, j: usize) -> u32 {
+    info.fields.iter().position(|f| f.name == field).map_or(0, |i| ((i + 1) * 4096 + j) as u32)
+}
+
+/// Fill the named fields of `$m` (a `$ty`) through the Rust field access, not through the
+/// table's offsets, which are what the Python mirror is tested against: scalars, 1-D arrays,
+/// 2-D arrays. A field left out stays 0 and fails those tests.
+macro_rules! fill_example {
+    ($m:ident: $ty:ident, [$($s:ident),*], [$($a:ident),*], [$($a2:ident),*]) => {{
+        let info = &$ty::INFO;
+        $( $m.$s = ExampleValue::from_example(example_value(info, stringify!($s), 0)); )*
+        $( for (j, x) in $m.$a.iter_mut().enumerate() { *x = ExampleValue::from_example(example_value(info, stringify!($a), j)); } )*
+        $( for (j, x) in $m.$a2.as_flattened_mut().iter_mut().enumerate() { *x = ExampleValue::from_example(example_value(info, stringify!($a2), j)); } )*
+    }};
+}
+
+/// The bytes of an example message (`"ActionChunk"`, `"Observation"` or `"Telemetry"`) in which
+/// element j of the i-th field (table order) is `(i + 1) * 4096 + j`, for testing mirrors.
+#[pyfunction]
+fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyBytes>> {
+    let bytes = match name {
+        "ActionChunk" => {
+            let mut c = ActionChunk::zeroed();
+            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, send_time_ns, step_period_ns, t, d, k, flags], [], [actions, anchors]);
+            c.as_bytes().to_vec()
+        }
+        "Observation" => {
+            let mut o = Observation::zeroed();
+            fill_example!(
+                o: Observation,
+                [seq, time_ns, episode, task_id, n_joints, flags, gripper, gripper_width],
+                [q, qd, ee_pos, ee_quat, ee_cmd_pos, ee_cmd_quat, goal, object],
+                []
+            );
+            o.as_bytes().to_vec()
+        }
+        "Telemetry" => {
+            let mut t = Telemetry::zeroed();
+            fill_example!(
+                t: Telemetry,
+                [seq, time_ns, ticks, overruns, chunk_seq, chunk_age_ns, chunks_accepted, state, consecutive_outside, delta_chunk, tolerance, increment_distance, drift],
+                [lateness_ns, compute_ns, faults, transitions_into],
+                []
+            );
+            t.as_bytes().to_vec()
+        }
+        other => {
+            let names: Vec<&str> = MESSAGES.iter().map(|m| m.name).collect();
+            return Err(PyKeyError::new_err(format!("no message {other:?}; the messages are {names:?}")));
+        }
+    };
+    Ok(PyBytes::new(py, &bytes))
+}
+
+/// Widths of the state fields for `n_joints` joints, by name.
+#[pyfunction]
+fn state_field_widths(py: Python<'_>, n_joints: usize) -> PyResult<Bound<'_, PyDict>> {
+    if n_joints == 0 || n_joints > JOINTS_MAX {
+        return Err(value_err(format!("n_joints = {n_joints} is not in 1..={JOINTS_MAX}")));
+    }
+    let d = PyDict::new(py);
+    for f in StateField::ALL {
+        d.set_item(f.name(), f.width(n_joints))?;
+    }
+    Ok(d)
+}
+
+/// The body of a bundle manifest's `[corridor]` table, checked and written by the Rust type the
+/// policy process and the executor read it into.
+#[pyfunction]
+#[pyo3(signature = (selection, rdp_epsilon, space, sigma, k))]
+fn corridor_section(selection: &str, rdp_epsilon: Option<f64>, space: &str, sigma: f64, k: usize) -> PyResult<String> {
+    let spec = CorridorSpec::from_keys(selection, rdp_epsilon, space, sigma, k)
+        .map_err(|e| value_err(format!("[corridor] {e}")))?;
+    let mut out = String::new();
+    spec.write_toml(&mut out).map_err(internal)?;
+    Ok(out)
+}
+
+fn add_contract(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("D_MAX", D_MAX)?;
+    m.add("JOINTS_MAX", JOINTS_MAX)?;
+    let cols = PyDict::new(py);
+    cols.set_item("DPOS", (layout::DPOS.start, layout::DPOS.end))?;
+    cols.set_item("DROT", (layout::DROT.start, layout::DROT.end))?;
+    cols.set_item("GRIPPER", layout::GRIPPER)?;
+    cols.set_item("GRIPPER_RANGE", (*layout::GRIPPER_RANGE.start(), *layout::GRIPPER_RANGE.end()))?;
+    cols.set_item("DP", (layout::DP.start, layout::DP.end))?;
+    cols.set_item("D_MIN", layout::D_MIN)?;
+    m.add("LAYOUT", cols)?;
+    m.add("OBS_FLAG_REQUEST_CHUNK", OBS_FLAG_REQUEST_CHUNK)?;
+    m.add("OBS_FLAG_EPISODE_START", OBS_FLAG_EPISODE_START)?;
+    m.add("EXECUTOR_STATE_NAMES", ExecutorState::NAMES.to_vec())?;
+    m.add("EXECUTOR_STATES", EXECUTOR_STATES)?;
+    m.add("FAULT_NAMES", FAULT_NAMES.to_vec())?;
+    m.add("CHUNK_ERROR_CLASSES", CHUNK_ERROR_CLASSES)?;
+    m.add("FAULT_COUNTERS", FAULT_COUNTERS)?;
+    m.add("TASK_NAMES", task::NAMES.to_vec())?;
+    m.add("STATE_FIELD_NAMES", StateField::NAMES.to_vec())?;
+    m.add("SELECTION_NAMES", SelectionMode::NAMES.to_vec())?;
+    m.add("SPACE_NAMES", CorridorSpace::NAMES.to_vec())?;
+    m.add("CORRIDOR_KEYS", CorridorSpec::KEYS.to_vec())?;
+    let msgs = PyDict::new(py);
+    for info in MESSAGES {
+        msgs.set_item(info.name, message_dict(py, info)?)?;
+    }
+    m.add("MESSAGES", msgs)?;
+    m.add_function(wrap_pyfunction!(example_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(state_field_widths, m)?)?;
+    m.add_function(wrap_pyfunction!(corridor_section, m)?)?;
+    Ok(())
+}
+
 /// The extension module `corridor_vla._corridor`.
 #[pymodule]
 fn _corridor(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -773,6 +956,7 @@ fn _corridor(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(anchor_loss, m)?)?;
     m.add("T_MAX", T_MAX)?;
     m.add("K_MAX", K_MAX)?;
+    add_contract(m)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -8,6 +8,7 @@ torch = pytest.importorskip("torch")
 import corridor_vla as cv  # noqa: E402
 from corridor_vla import reference as ref  # noqa: E402
 from corridor_vla import torch_ops as ops  # noqa: E402
+from corridor_vla.wire import D_MIN, DP  # noqa: E402
 
 from conftest import perturb, random_chunks  # noqa: E402
 
@@ -99,14 +100,14 @@ def test_grad_flows_through_slices_of_a_larger_chunk(rng):
     # The typical use: the Δp fields of an extended chunk (B, T, D), a non-contiguous slice.
     gt = random_chunks(rng, 8, 50)
     idx, _ = cv.select_anchors(gt, 3)
-    ext = torch.zeros(8, 50, 10, dtype=torch.float64)
-    ext[..., 7:10] = torch.tensor(perturb(rng, gt))
+    ext = torch.zeros(8, 50, D_MIN, dtype=torch.float64)
+    ext[..., DP] = torch.tensor(perturb(rng, gt))
     ext.requires_grad_()
-    cv.CorridorLoss()(ext[..., 7:10], torch.tensor(gt), idx).backward()
-    p = ext.detach()[..., 7:10].clone().requires_grad_()
+    cv.CorridorLoss()(ext[..., DP], torch.tensor(gt), idx).backward()
+    p = ext.detach()[..., DP].clone().requires_grad_()
     cv.CorridorLoss()(p, torch.tensor(gt), idx).backward()
-    assert not ext.grad[..., :7].any()
-    torch.testing.assert_close(ext.grad[..., 7:10], p.grad)
+    assert not ext.grad[..., : DP.start].any()
+    torch.testing.assert_close(ext.grad[..., DP], p.grad)
 
 
 def test_select_anchors_and_targets_on_tensors(rng):

@@ -32,7 +32,8 @@ else:
 
 from corridor_vla import export as ex  # noqa: E402
 from corridor_vla import train as tr  # noqa: E402
-from corridor_vla.data import DP, load_dataset  # noqa: E402
+from corridor_vla.data import load_dataset  # noqa: E402
+from corridor_vla.wire import DP, DPOS, DROT, GRIPPER  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -77,12 +78,12 @@ def test_dataset_chunks_and_anchors(demos):
     assert np.all(ds.anchors[:, -1] == 49) and np.all(np.diff(ds.anchors, axis=1) > 0)
     # the chunk of frame t starts with frame t's action; the padded tail does not move
     last = np.flatnonzero(np.diff(ds.episode) != 0)[0]  # last frame of the first episode
-    assert np.all(ds.chunk[last, 1:, :6] == 0) and np.all(ds.chunk[last, 1:, DP] == 0)
-    assert np.all(ds.chunk[last, 1:, 6] == ds.chunk[last, 0, 6])
+    assert np.all(ds.chunk[last, 1:, : DROT.stop] == 0) and np.all(ds.chunk[last, 1:, DP] == 0)
+    assert np.all(ds.chunk[last, 1:, GRIPPER] == ds.chunk[last, 0, GRIPPER])
     assert ds.state[0, 7] == -1.0  # gripper command in force at the episode start: open
     rl = load_dataset(demos, t=50, k=3, dpos_source="realized")
-    assert np.array_equal(rl.chunk[..., 0:3], rl.chunk[..., DP])
-    assert np.array_equal(rl.chunk[..., 3:7], ds.chunk[..., 3:7])
+    assert np.array_equal(rl.chunk[..., DPOS], rl.chunk[..., DP])
+    assert np.array_equal(rl.chunk[..., DROT.start : GRIPPER + 1], ds.chunk[..., DROT.start : GRIPPER + 1])
 
 
 def test_rust_noise_is_deterministic_and_normal():

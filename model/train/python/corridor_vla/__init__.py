@@ -14,6 +14,9 @@ release the GIL while the batch is spread over threads. Conventions (DESIGN.md s
 one ``T - 1``; Huber uses PyTorch's SmoothL1 convention with ``beta``; ``L_buf`` omits the
 paper's constant ``1/K sum_k``; ``w_tau = 2 tau / (T (T + 1))`` with ``tau = index + 1``.
 
+The wire contract of the Rust crate (message layouts as ctypes mirrors, task ids, executor
+states, fault names, action columns) is in :mod:`corridor_vla.wire`.
+
 PyTorch adapters (autograd Functions and ``nn.Module`` losses) live in
 :mod:`corridor_vla.torch_ops`; a plain PyTorch/numpy implementation of the same formulas, for
 tests and as readable documentation, in :mod:`corridor_vla.reference`. Neither is imported here,

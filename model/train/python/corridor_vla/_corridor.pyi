@@ -1,6 +1,6 @@
 """Type stubs for the compiled extension ``corridor_vla._corridor`` (model/train/src/lib.rs)."""
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -16,6 +16,45 @@ T_MAX: int
 K_MAX: int
 """Largest anchor count K the core accepts."""
 __version__: str
+
+# The wire contract of corridor::msg (read through corridor_vla.wire).
+D_MAX: int
+"""Largest extended-action width D."""
+JOINTS_MAX: int
+"""Largest joint count in an observation."""
+LAYOUT: dict[str, Any]
+"""Extended-action columns: DPOS, DROT, DP as (start, stop); GRIPPER, D_MIN ints; GRIPPER_RANGE (lo, hi)."""
+OBS_FLAG_REQUEST_CHUNK: int
+OBS_FLAG_EPISODE_START: int
+EXECUTOR_STATE_NAMES: list[str]
+"""Executor state names, indexed by ``Telemetry.state``."""
+EXECUTOR_STATES: int
+"""Length of ``Telemetry.transitions_into``."""
+FAULT_NAMES: list[str]
+"""Fault class names, indexed by ``Telemetry.faults`` position (chunk-check classes first)."""
+CHUNK_ERROR_CLASSES: int
+FAULT_COUNTERS: int
+"""Length of ``Telemetry.faults``."""
+TASK_NAMES: list[str]
+"""Task names, indexed by ``Observation.task_id``."""
+STATE_FIELD_NAMES: list[str]
+"""Manifest state fields (each the name of the Observation field it reads)."""
+SELECTION_NAMES: list[str]
+SPACE_NAMES: list[str]
+CORRIDOR_KEYS: list[str]
+"""Keys of a bundle manifest's ``[corridor]`` table."""
+MESSAGES: dict[str, dict[str, Any]]
+"""Layout table of each message by Rust name: name, type_name, size, align, layout_hash, and
+fields (dicts of name, offset, kind "u32" | "u64" | "f32" | "f64", shape tuple), in order."""
+
+def example_bytes(name: str) -> bytes:
+    """Bytes of an example message filled by Rust: element j of the i-th field is (i + 1) * 4096 + j."""
+
+def state_field_widths(n_joints: int) -> dict[str, int]:
+    """Values each state field contributes for ``n_joints`` joints."""
+
+def corridor_section(selection: str, rdp_epsilon: float | None, space: str, sigma: float, k: int) -> str:
+    """The body of a manifest's ``[corridor]`` table, checked (ValueError) and written by Rust."""
 
 def select_anchors(
     dp: _FloatArray,

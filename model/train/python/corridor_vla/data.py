@@ -26,18 +26,16 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-# Observation fields of the run-time state vector, in manifest order, with their widths.
-STATE_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
-N_JOINTS = 7
-FIELD_WIDTHS: Dict[str, int] = {"q": N_JOINTS, "qd": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}
+from .wire import DP, DPOS, GRIPPER, TASKS, D_MIN, state_field_widths
 
-# Extended-action layout (corridor-v1): dpos 0..3, drot 3..6, gripper 6, planned/realized dp 7..10.
-DPOS = slice(0, 3)
-DROT = slice(3, 6)
-GRIPPER = 6
-DP = slice(7, 10)
-D = 10
-TASKS = {"reach": 0, "push": 1, "pick_place": 2}
+# Observation fields of the run-time state vector this model is trained on, in manifest order
+# (the names and widths of the fields are the Rust contract's, corridor_vla.wire).
+STATE_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
+N_JOINTS = 7  # the Panda arm
+FIELD_WIDTHS: Dict[str, int] = state_field_widths(N_JOINTS)
+
+# Extended chunk width: the action columns dpos, drot, gripper and the planned/realized dp.
+D = D_MIN
 
 
 def have_extension() -> bool:
@@ -159,7 +157,7 @@ def load_dataset(
         g_prev = np.concatenate([[-1.0], a[:-1, GRIPPER]])
         st = np.concatenate([q[s0:s1, :N_JOINTS], g_prev[:, None], ee[s0:s1], env[s0:s1, 0:3], env[s0:s1, 7:10]], axis=1)
         ext = np.zeros((n + t, D), dtype=np.float64)
-        ext[:n, :7] = a
+        ext[:n, : GRIPPER + 1] = a
         if dpos_source == "realized":
             ext[:n, DPOS] = rdp[s0:s1]
         ext[:n, DP] = rdp[s0:s1] if extra_a else a[:, DPOS]

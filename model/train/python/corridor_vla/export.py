@@ -6,15 +6,18 @@
 Writes ``encoder.onnx`` (``state`` f32 [1, S], ``task`` i64 [1] -> ``context`` f32 [1, L, d],
 ``anchors`` f32 [1, K, 3]), ``expert.onnx`` (``context``, ``z`` f32 [1, T, D], ``s`` f32 [1] ->
 ``v`` f32 [1, T, D]), opset 17, and ``manifest.toml`` (corridor-policy-bundle/v1, see
-model/README.md and model/src/bundle.rs) with the normalization statistics; copies the
-training config and metrics beside them when they exist.
+model/README.md and model/src/bundle.rs) with the normalization statistics and the corridor the
+model was trained with (``[corridor]``: the anchor selection and epsilon of ``[data]``, the
+corridor space and sigma of ``[loss]``, K); copies the training config and metrics beside them
+when they exist.
 
 Verification (``verify_bundle``), printed as one JSON line and written to ``OUT/export_check.json``:
 
 1. ``onnx.checker`` on both graphs;
 2. **Rust parity**: ``corridor-policy --mode onnx --lockstep --seed S`` serves the bundle on a
-   private iceoryx2 prefix; this process publishes observations (``corridor::Observation/v1``)
-   built from dataset-like states and receives the ``corridor::ActionChunk/v1`` answers. The
+   private iceoryx2 prefix; this process publishes observations (``wire.Observation``, the
+   ctypes mirror of the Rust type) built from dataset-like states and receives the
+   ``wire.ActionChunk`` answers. The
    PyTorch sampler is run on the *same noise* -- the Rust sampler's ChaCha8 + Box-Muller stream,
    reproduced bit for bit in numpy (``rust_noise``) -- and the chunks (actions de-normalized,
    gripper clamped, and anchors) must agree to ``tol`` (1e-4) max abs difference.
@@ -25,7 +28,6 @@ Verification (``verify_bundle``), printed as one JSON line and written to ``OUT/
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
 import shutil
@@ -40,13 +42,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from .data import N_JOINTS, STATE_FIELDS, Stats
+from . import wire
+from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats
+from .policy import LossConfig
 from .train import build_model
+from .wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, ActionChunk, Observation
 
 OPSET = 17
 REPO = Path(__file__).resolve().parents[4]
-T_MAX, D_MAX, K_MAX, JOINTS_MAX = 64, 16, 8, 9
-OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_EPISODE_START = 1, 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -84,6 +87,15 @@ def _fmt(xs) -> str:
     return "[" + ", ".join(f"{float(x):.9g}" for x in xs) + "]"
 
 
+def corridor_section(cfg) -> str:
+    """The manifest's ``[corridor]`` table from the training config: the ground-truth anchors'
+    selection (``data.anchor_mode``, ``data.epsilon`` in metres), the loss's corridor space and
+    sigma (``loss.corridor_space``, ``loss.sigma``, defaults from ``LossConfig``) and K (``data.k``)."""
+    d, lc = cfg["data"], LossConfig(**cfg["loss"])
+    eps = float(d["epsilon"]) if d["anchor_mode"] == "rdp" else None  # uniform selection has no epsilon
+    return wire.corridor_section(d["anchor_mode"], eps, lc.corridor_space, lc.sigma, d["k"])
+
+
 def manifest_text(cfg, stats: Stats, step_period_ms: float) -> str:
     e, d = cfg["export"], cfg["data"]
     return f"""# CorridorVLA policy bundle (written by corridor_vla.export; see model/README.md)
@@ -114,7 +126,8 @@ std = {_fmt(stats.action_std)}
 [anchors]
 mean = [0.0, 0.0, 0.0]
 std = {_fmt([stats.dp_scale] * 3)}
-"""
+
+{corridor_section(cfg)}"""
 
 
 def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None) -> Dict:
@@ -214,49 +227,19 @@ def rust_noise(seed: int, n_values: int, skip_values: int = 0) -> np.ndarray:
     return out[skip_values:]
 
 
-# ---------------------------------------------------------------------------------------------
-# iceoryx2 messages (corridor/src/msg.rs, #[repr(C)])
-class Observation(ctypes.Structure):
-    _fields_ = [
-        ("seq", ctypes.c_uint64), ("time_ns", ctypes.c_uint64), ("episode", ctypes.c_uint32), ("task_id", ctypes.c_uint32),
-        ("n_joints", ctypes.c_uint32), ("flags", ctypes.c_uint32), ("q", ctypes.c_double * JOINTS_MAX),
-        ("qd", ctypes.c_double * JOINTS_MAX), ("ee_pos", ctypes.c_double * 3), ("ee_quat", ctypes.c_double * 4),
-        ("ee_cmd_pos", ctypes.c_double * 3), ("ee_cmd_quat", ctypes.c_double * 4), ("gripper", ctypes.c_double),
-        ("gripper_width", ctypes.c_double), ("goal", ctypes.c_double * 3), ("object", ctypes.c_double * 3),
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "corridor::Observation/v1"
-
-
-class ActionChunk(ctypes.Structure):
-    _fields_ = [
-        ("seq", ctypes.c_uint64), ("obs_seq", ctypes.c_uint64), ("obs_time_ns", ctypes.c_uint64), ("send_time_ns", ctypes.c_uint64),
-        ("step_period_ns", ctypes.c_uint64), ("t", ctypes.c_uint32), ("d", ctypes.c_uint32), ("k", ctypes.c_uint32),
-        ("flags", ctypes.c_uint32), ("actions", (ctypes.c_float * D_MAX) * T_MAX), ("anchors", (ctypes.c_float * 3) * K_MAX),
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "corridor::ActionChunk/v1"
-
-
 def _observation(seq: int, state: np.ndarray, task: int, flags: int) -> Observation:
     """An Observation whose manifest fields (q, gripper, ee_pos, object, goal) carry ``state``."""
     o = Observation()
     o.seq, o.time_ns, o.episode, o.task_id, o.n_joints, o.flags = seq, seq * 50_000_000, 1, task, N_JOINTS, flags
     at = 0
-    for f in STATE_FIELDS:
-        w = {"q": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}[f]
+    for f in STATE_FIELDS:  # a state field is named after the Observation field it reads
+        w = FIELD_WIDTHS[f]
         vals = state[at : at + w]
         at += w
-        if f == "gripper":
-            o.gripper = float(vals[0])
+        if isinstance(getattr(o, f), float):  # a scalar field (gripper)
+            setattr(o, f, float(vals[0]))
         else:
-            arr = getattr(o, f)
-            for i, v in enumerate(vals):
-                arr[i] = float(v)
+            getattr(o, f)[: len(vals)] = [float(v) for v in vals]
     o.ee_quat[0] = 1.0
     o.ee_cmd_quat[0] = 1.0
     return o
@@ -331,7 +314,7 @@ def _probe_states(stats: Stats, n: int, rng: np.random.Generator) -> np.ndarray:
     """Plausible raw states: the mean plus 0.5 std of noise per component, gripper at +-1."""
     s = stats.state_mean + 0.5 * stats.state_std * rng.standard_normal((n, len(stats.state_mean))).astype(np.float32)
     gi = STATE_FIELDS.index("gripper")
-    g_at = sum({"q": N_JOINTS, "gripper": 1, "ee_pos": 3, "object": 3, "goal": 3}[f] for f in STATE_FIELDS[:gi])
+    g_at = sum(FIELD_WIDTHS[f] for f in STATE_FIELDS[:gi])
     s[:, g_at] = np.where(rng.random(n) < 0.5, -1.0, 1.0)
     return s.astype(np.float32)
 
@@ -342,7 +325,7 @@ def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.nda
     with torch.no_grad():
         z, an = model.sample_normalized(st, torch.tensor([task], dtype=torch.int64), z0, steps)
     acts = z[0].numpy() * stats.action_std + stats.action_mean
-    acts[:, 6] = np.clip(acts[:, 6], -1.0, 1.0)
+    acts[:, wire.GRIPPER] = np.clip(acts[:, wire.GRIPPER], *wire.GRIPPER_RANGE)
     anc = an[0].numpy() * stats.dp_scale
     return acts.astype(np.float32), anc.astype(np.float32)
 

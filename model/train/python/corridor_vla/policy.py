@@ -44,7 +44,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from .data import DP, GRIPPER
+from .wire import DP, GRIPPER, GRIPPER_RANGE
 
 
 @dataclass
@@ -292,7 +292,7 @@ def denormalize(z: torch.Tensor, anchors_n: torch.Tensor, action_mean, action_st
     am = torch.as_tensor(action_mean, dtype=torch.float32)
     a_s = torch.as_tensor(action_std, dtype=torch.float32)
     acts = z * a_s + am
-    acts[..., GRIPPER] = acts[..., GRIPPER].clamp(-1.0, 1.0)
+    acts[..., GRIPPER] = acts[..., GRIPPER].clamp(*GRIPPER_RANGE)
     anc = anchors_n * torch.as_tensor(anchor_std, dtype=torch.float32) + torch.as_tensor(anchor_mean, dtype=torch.float32)
     return acts, anc
 
