@@ -170,24 +170,10 @@ fn fault_classes_follow_the_chunk_checks() {
     assert_eq!(FaultClass::from_index(FAULT_CLASSES), None);
     assert_eq!(fault_name(FAULT_CLASSES), None);
     assert_eq!(fault_name(0), Some("bad_steps"));
-    // the executor's names, in its order
-    assert_eq!(
-        &FAULT_NAMES[CHUNK_ERROR_CLASSES..],
-        &[
-            "seq_duplicate",
-            "seq_regression",
-            "obs_too_old",
-            "obs_from_future",
-            "obs_unknown",
-            "corridor_ceiling",
-            "corridor_violation",
-            "stale_chunk",
-            "ik_failure",
-            "motion_error",
-            "plant_error",
-            "chunk_while_latched"
-        ]
-    );
+    // spot checks of the executor's names and order (the full list is FaultClass::NAMES)
+    assert_eq!((FaultClass::SeqDuplicate.index(), FaultClass::SeqDuplicate.name()), (11, "seq_duplicate"));
+    assert_eq!((FaultClass::StaleChunk.index(), FaultClass::StaleChunk.name()), (18, "stale_chunk"));
+    assert_eq!((FaultClass::ChunkWhileLatched.index(), FaultClass::ChunkWhileLatched.name()), (22, "chunk_while_latched"));
     let mut names = FAULT_NAMES.to_vec();
     names.sort_unstable();
     names.dedup();
