@@ -172,6 +172,10 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     if let Some(c) = &a.executor_config {
         ecmd.arg("--config").arg(c);
     }
+    if let Some(b) = &a.bundle {
+        // The executor enforces the corridor the bundle was trained with.
+        ecmd.arg("--bundle").arg(b);
+    }
     let mut exec = match ecmd.spawn() {
         Ok(c) => c,
         Err(e) => {

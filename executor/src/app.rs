@@ -78,6 +78,11 @@ pub struct ProcessArgs {
     /// Results on stdout: for a person, or JSON lines.
     #[arg(long, value_enum, default_value = "human")]
     pub output: Output,
+    /// The policy bundle being served: the corridor monitor enforces the corridor it was
+    /// trained with (its manifest's `[corridor]` section: anchor selection, ε, σ); a corridor
+    /// the monitor cannot honour is refused at start.
+    #[arg(long)]
+    pub bundle: Option<PathBuf>,
 }
 
 /// A process-level problem, one line for the user.
@@ -89,6 +94,9 @@ pub enum AppError {
     /// The executor refused to start.
     #[error(transparent)]
     Exec(#[from] crate::exec::ExecError),
+    /// The policy bundle's corridor.
+    #[error(transparent)]
+    Bundle(#[from] crate::config::BundleCorridorError),
     /// The iceoryx2 services.
     #[error("iceoryx2: {0}")]
     Ipc(#[from] corridor_ipc::IpcError),
@@ -194,6 +202,11 @@ impl ProcessArgs {
         };
         if let Some(p) = &self.prefix {
             cfg.services.prefix = p.clone();
+        }
+        if let Some(dir) = &self.bundle {
+            let spec = ExecutorConfig::bundle_corridor(dir)?;
+            cfg.apply_corridor(&spec, dir)?;
+            tracing::info!(bundle = %dir.display(), selection = spec.selection.name(), sigma = spec.sigma, k = spec.k, "corridor from the policy bundle");
         }
         cfg.check()?;
         if self.print_config {

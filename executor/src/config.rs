@@ -1,7 +1,7 @@
 //! The executor's TOML configuration. Every field has a safe default; unknown keys are errors,
 //! so a typo does not silently fall back to a default.
 
-use corridor::{ChunkLimits, MonitorConfig, SelectionMode};
+use corridor::{ChunkLimits, CorridorSpace, CorridorSpec, MonitorConfig, SelectionMode};
 use serde::{Deserialize, Serialize};
 
 /// Top-level configuration.
@@ -126,7 +126,11 @@ pub struct MonitorSettings {
     pub drift_sustain_checks: u32,
     /// Corridor scale σ.
     pub sigma: f64,
-    /// RDP tolerance for the anchor steps of a chunk (m).
+    /// How the anchor steps of a chunk are selected for the drift check: `rdp` (RDP with
+    /// `rdp_epsilon`, then the minimax DP) or `uniform` (τ_k = round(k·T/K), the ablation).
+    /// A policy bundle's `[corridor]` section sets it (`--bundle`).
+    pub selection: Selection,
+    /// RDP tolerance for the anchor steps of a chunk (m; used with `selection = "rdp"`).
     pub rdp_epsilon: f64,
 }
 
@@ -147,6 +151,7 @@ impl Default for MonitorSettings {
             sustain_checks: m.sustain_checks,
             drift_sustain_checks: m.drift_sustain_checks,
             sigma: m.sigma,
+            selection: if matches!(m.selection, SelectionMode::Uniform) { Selection::Uniform } else { Selection::Rdp },
             rdp_epsilon: eps,
         }
     }
@@ -165,9 +170,22 @@ impl MonitorSettings {
             sustain_checks: self.sustain_checks,
             drift_sustain_checks: self.drift_sustain_checks,
             sigma: self.sigma,
-            selection: SelectionMode::Rdp { epsilon: self.rdp_epsilon },
+            selection: match self.selection {
+                Selection::Rdp => SelectionMode::Rdp { epsilon: self.rdp_epsilon },
+                Selection::Uniform => SelectionMode::Uniform,
+            },
         }
     }
+}
+
+/// Anchor selection of the run-time monitor (as `corridor::SelectionMode`, without ε).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// RDP with `rdp_epsilon`, then the minimax DP (the paper's).
+    Rdp,
+    /// τ_k = round(k·T/K) (the uniform-anchor ablation).
+    Uniform,
 }
 
 /// Fallback state machine settings.
@@ -289,6 +307,62 @@ impl ExecutorConfig {
             if !(1..=99).contains(&p) {
                 return bad("rt.fifo_priority must be in 1..=99");
             }
+        }
+        Ok(())
+    }
+}
+
+/// A policy bundle's corridor the executor cannot enforce.
+#[derive(Debug, thiserror::Error)]
+pub enum BundleCorridorError {
+    /// No manifest, or not readable.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// Path.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The manifest is not TOML, or has no valid `[corridor]` section.
+    #[error("{path}: {message}")]
+    Manifest {
+        /// Path.
+        path: String,
+        /// What is wrong (names the key).
+        message: String,
+    },
+    /// The bundle's corridor lives in position space; the run-time monitor checks increments.
+    #[error("{path}: [corridor] space = \"position\" cannot be enforced: the executor's monitor checks increments against the anchor polyline (space = \"increment\"); retrain/export with the increment-space corridor")]
+    PositionSpace {
+        /// Path.
+        path: String,
+    },
+}
+
+impl ExecutorConfig {
+    /// Read the `[corridor]` section of the policy bundle in `dir` (its `manifest.toml`).
+    pub fn bundle_corridor(dir: &std::path::Path) -> Result<CorridorSpec, BundleCorridorError> {
+        let path = dir.join("manifest.toml");
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| BundleCorridorError::Read { path: p.clone(), source })?;
+        let table: toml::Table = toml::from_str(&text).map_err(|e| BundleCorridorError::Manifest { path: p.clone(), message: e.to_string() })?;
+        let section = table.get("corridor").ok_or_else(|| BundleCorridorError::Manifest { path: p.clone(), message: "no [corridor] section (selection, rdp_epsilon, space, sigma, k): the bundle does not say which corridor it was trained with".into() })?;
+        section.clone().try_into::<CorridorSpec>().map_err(|e| BundleCorridorError::Manifest { path: p, message: format!("[corridor]: {e}") })
+    }
+
+    /// Enforce `spec` (a policy bundle's corridor): its anchor selection and σ replace the
+    /// monitor's. A position-space corridor is refused.
+    pub fn apply_corridor(&mut self, spec: &CorridorSpec, origin: &std::path::Path) -> Result<(), BundleCorridorError> {
+        if spec.space != CorridorSpace::Increment {
+            return Err(BundleCorridorError::PositionSpace { path: origin.join("manifest.toml").display().to_string() });
+        }
+        self.monitor.sigma = spec.sigma;
+        match spec.selection {
+            SelectionMode::Rdp { epsilon } => {
+                self.monitor.selection = Selection::Rdp;
+                self.monitor.rdp_epsilon = epsilon;
+            }
+            SelectionMode::Uniform => self.monitor.selection = Selection::Uniform,
         }
         Ok(())
     }

@@ -1,44 +1,20 @@
 //! What the tick reports, as small `Copy` values: fault classes (the index map of
 //! `Telemetry::faults`), executor states, and events queued for a logger off the hot path.
+//! The numbers and names are the wire contract's (`corridor::msg`): this module only adds the
+//! executor's view of them.
 
-use corridor::msg::CHUNK_ERROR_CLASSES;
+use corridor::msg::{fault_name, FaultClass};
 
-/// Executor states (the `Telemetry::state` values).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u32)]
-pub enum State {
-    /// Started, no chunk executed yet: holding the initial posture.
-    Idle = 0,
-    /// Executing a chunk.
-    Nominal = 1,
-    /// Braking to rest within the limits after a fault.
-    Stopping = 2,
-    /// At rest after a stop or at the end of the plan; a fresh valid chunk resumes.
-    Holding = 3,
-    /// Too many faults: holding, ignoring chunks until an explicit reset.
-    Latched = 4,
-}
+/// Executor states (the `Telemetry::state` values): the wire contract's list.
+pub use corridor::msg::ExecutorState as State;
+/// Number of fault counters used (`Telemetry::faults[..FAULT_CLASSES]`).
+pub use corridor::msg::FAULT_CLASSES;
 
-impl State {
-    /// Lower-case name.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::Idle => "idle",
-            Self::Nominal => "nominal",
-            Self::Stopping => "stopping",
-            Self::Holding => "holding",
-            Self::Latched => "latched",
-        }
-    }
-    /// All states, indexed by their value.
-    pub const ALL: [State; 5] = [State::Idle, State::Nominal, State::Stopping, State::Holding, State::Latched];
-}
-
-/// Fault and rejection classes. The first [`CHUNK_ERROR_CLASSES`] are the stateless chunk
-/// checks (`corridor::ChunkError::class`); the rest follow.
+/// Why a chunk was refused or the arm stopped: a stateless chunk check (its class index), or
+/// one of the executor's own classes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fault {
-    /// A stateless chunk check failed (class index).
+    /// A stateless chunk check failed (`corridor::ChunkError::class`).
     Invalid(u8),
     /// Same sequence number as the last accepted chunk.
     SeqDuplicate,
@@ -60,56 +36,46 @@ pub enum Fault {
     IkFailure,
     /// The motion generator failed.
     Motion,
-    /// The plant rejected a command.
+    /// The robot rejected a command.
     Plant,
-    /// Chunk arrived while latched (ignored).
+    /// Chunk arrived while stopping or latched (ignored).
     WhileLatched,
 }
 
-/// Number of fault counters used (≤ `corridor::msg::FAULT_COUNTERS`).
-pub const FAULT_CLASSES: usize = CHUNK_ERROR_CLASSES + 12;
-
 impl Fault {
+    /// The wire contract's class (`None` for a stateless chunk check).
+    pub const fn class(self) -> Option<FaultClass> {
+        Some(match self {
+            Self::Invalid(_) => return None,
+            Self::SeqDuplicate => FaultClass::SeqDuplicate,
+            Self::SeqRegression => FaultClass::SeqRegression,
+            Self::ObsTooOld => FaultClass::ObsTooOld,
+            Self::ObsFromFuture => FaultClass::ObsFromFuture,
+            Self::ObsUnknown => FaultClass::ObsUnknown,
+            Self::CorridorCeiling => FaultClass::CorridorCeiling,
+            Self::CorridorViolation => FaultClass::CorridorViolation,
+            Self::Stale => FaultClass::StaleChunk,
+            Self::IkFailure => FaultClass::IkFailure,
+            Self::Motion => FaultClass::MotionError,
+            Self::Plant => FaultClass::PlantError,
+            Self::WhileLatched => FaultClass::ChunkWhileLatched,
+        })
+    }
+
     /// Index into the fault counters.
     pub const fn index(self) -> usize {
         match self {
             Self::Invalid(c) => c as usize,
-            Self::SeqDuplicate => CHUNK_ERROR_CLASSES,
-            Self::SeqRegression => CHUNK_ERROR_CLASSES + 1,
-            Self::ObsTooOld => CHUNK_ERROR_CLASSES + 2,
-            Self::ObsFromFuture => CHUNK_ERROR_CLASSES + 3,
-            Self::ObsUnknown => CHUNK_ERROR_CLASSES + 4,
-            Self::CorridorCeiling => CHUNK_ERROR_CLASSES + 5,
-            Self::CorridorViolation => CHUNK_ERROR_CLASSES + 6,
-            Self::Stale => CHUNK_ERROR_CLASSES + 7,
-            Self::IkFailure => CHUNK_ERROR_CLASSES + 8,
-            Self::Motion => CHUNK_ERROR_CLASSES + 9,
-            Self::Plant => CHUNK_ERROR_CLASSES + 10,
-            Self::WhileLatched => CHUNK_ERROR_CLASSES + 11,
+            other => match other.class() {
+                Some(c) => c.index(),
+                None => 0, // unreachable: only `Invalid` has no class
+            },
         }
     }
 
     /// snake_case name of a counter index.
     pub fn name_of(index: usize) -> &'static str {
-        const REST: [&str; 12] = [
-            "seq_duplicate",
-            "seq_regression",
-            "obs_too_old",
-            "obs_from_future",
-            "obs_unknown",
-            "corridor_ceiling",
-            "corridor_violation",
-            "stale_chunk",
-            "ik_failure",
-            "motion_error",
-            "plant_error",
-            "chunk_while_latched",
-        ];
-        if index < CHUNK_ERROR_CLASSES {
-            corridor::ChunkError::CLASS_NAMES[index]
-        } else {
-            REST.get(index - CHUNK_ERROR_CLASSES).copied().unwrap_or("unknown")
-        }
+        fault_name(index).unwrap_or("unknown")
     }
 
     /// Whether this fault stops the arm (the others only reject a chunk).
@@ -157,4 +123,40 @@ pub enum Event {
         /// Time (ns).
         time_ns: u64,
     },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_fault_has_its_own_counter_named_by_the_contract() {
+        let all = [
+            Fault::SeqDuplicate,
+            Fault::SeqRegression,
+            Fault::ObsTooOld,
+            Fault::ObsFromFuture,
+            Fault::ObsUnknown,
+            Fault::CorridorCeiling,
+            Fault::CorridorViolation,
+            Fault::Stale,
+            Fault::IkFailure,
+            Fault::Motion,
+            Fault::Plant,
+            Fault::WhileLatched,
+        ];
+        let mut seen = [false; FAULT_CLASSES];
+        for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {
+            let i = Fault::Invalid(c as u8).index();
+            assert_eq!(Fault::name_of(i), corridor::ChunkError::CLASS_NAMES[c]);
+            seen[i] = true;
+        }
+        for f in all {
+            let i = f.index();
+            assert!(!seen[i], "{f:?} shares counter {i}");
+            seen[i] = true;
+            assert_eq!(Fault::name_of(i), f.class().map(|c| c.name()).unwrap_or(""));
+        }
+        assert!(seen.iter().all(|s| *s), "every counter in use belongs to a class");
+    }
 }

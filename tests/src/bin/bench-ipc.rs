@@ -56,21 +56,21 @@ fn template() -> ActionChunk {
 }
 
 fn as_bytes(c: &ActionChunk) -> &[u8] {
-    // SAFETY: ActionChunk is #[repr(C)] plain numbers without padding (size checked below),
-    // so all SIZE bytes are initialised.
-    unsafe { std::slice::from_raw_parts(c as *const ActionChunk as *const u8, SIZE) }
+    c.as_bytes()
 }
 
+/// Byte offsets of the fields the socket path writes and reads, from the wire contract.
+const SEQ: usize = core::mem::offset_of!(ActionChunk, seq);
+const OBS_TIME: usize = core::mem::offset_of!(ActionChunk, obs_time_ns);
+const SEND_TIME: usize = core::mem::offset_of!(ActionChunk, send_time_ns);
+
 fn from_bytes(b: &[u8]) -> (u64, u64, u64) {
-    // seq (offset 0), obs_time_ns (16), send_time_ns (24) — repr(C) field offsets.
     let r = |o: usize| u64::from_ne_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
-    (r(0), r(16), r(24))
+    (r(SEQ), r(OBS_TIME), r(SEND_TIME))
 }
 
 fn main() {
     assert_eq!(SIZE % 8, 0);
-    assert_eq!(core::mem::offset_of!(ActionChunk, obs_time_ns), 16);
-    assert_eq!(core::mem::offset_of!(ActionChunk, send_time_ns), 24);
     let args: Vec<String> = std::env::args().collect();
     let r = if arg(&args, "--role").as_deref() == Some("echo") { echo(&args) } else { bench(&args) };
     if let Err(e) = r {
@@ -162,8 +162,8 @@ fn echo(args: &[String]) -> Result<(), String> {
             read_full(&mut stream, &mut buf, poll)?;
             let t1 = monotonic_ns();
             let (seq, _, sent) = from_bytes(&buf);
-            out[0..8].copy_from_slice(&seq.to_ne_bytes());
-            out[16..24].copy_from_slice(&t1.saturating_sub(sent).to_ne_bytes());
+            out[SEQ..SEQ + 8].copy_from_slice(&seq.to_ne_bytes());
+            out[OBS_TIME..OBS_TIME + 8].copy_from_slice(&t1.saturating_sub(sent).to_ne_bytes());
             write_full(&mut stream, &out)?;
             if seq == STOP {
                 break;
@@ -253,8 +253,8 @@ fn bench(args: &[String]) -> Result<(), String> {
             let seq = if i == warmup + iters { STOP } else { i as u64 };
             let t0 = monotonic_ns();
             out.copy_from_slice(as_bytes(&tpl)); // build the bytes, like the chunk above
-            out[0..8].copy_from_slice(&seq.to_ne_bytes());
-            out[24..32].copy_from_slice(&t0.to_ne_bytes());
+            out[SEQ..SEQ + 8].copy_from_slice(&seq.to_ne_bytes());
+            out[SEND_TIME..SEND_TIME + 8].copy_from_slice(&t0.to_ne_bytes());
             write_full(&mut stream, &out)?;
             read_full(&mut stream, &mut buf, poll)?;
             let t2 = monotonic_ns();

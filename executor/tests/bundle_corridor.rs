@@ -1,0 +1,68 @@
+//! The policy bundle carries its corridor and the executor enforces it: `--bundle DIR` makes
+//! the monitor use the anchor selection, ε and σ of the bundle's `[corridor]` section, and a
+//! bundle whose corridor the monitor cannot honour (position space), or that does not say
+//! which corridor it was trained with, is refused at start with an error naming the problem.
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::*;
+use corridor::SelectionMode;
+use corridor_executor::app::{AppError, ClockKind, Output, ProcessArgs};
+use corridor_executor::config::BundleCorridorError;
+use corridor_executor::{ExecutorConfig, State};
+
+fn args(bundle: &Path) -> ProcessArgs {
+    ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()) }
+}
+
+fn bundle_with(tag: &str, corridor: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("corridor-bundle-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    std::fs::write(dir.join("manifest.toml"), format!("format = \"corridor-policy-bundle/v1\"\nname = \"t\"\n\n[chunk]\nt = 50\nd = 10\nk = 3\n\n{corridor}")).expect("manifest");
+    dir
+}
+
+#[test]
+fn the_shipped_bundle_sets_the_monitor_to_its_training_corridor() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/bundles/default");
+    let spec = ExecutorConfig::bundle_corridor(&dir).expect("the shipped bundle has a [corridor] section");
+    let cfg = args(&dir).load_config().expect("honoured").expect("not --print-config");
+    assert_eq!(cfg.monitor.monitor().selection, spec.selection);
+    assert_eq!(cfg.monitor.sigma, spec.sigma);
+}
+
+#[test]
+fn uniform_selection_is_selectable_at_run_time_and_runs() {
+    let dir = bundle_with("uniform", "[corridor]\nselection = \"uniform\"\nspace = \"increment\"\nsigma = 1.5\nk = 3\n");
+    let cfg = args(&dir).load_config().expect("honoured").expect("not --print-config");
+    assert_eq!(cfg.monitor.monitor().selection, SelectionMode::Uniform);
+    assert_eq!(cfg.monitor.sigma, 1.5);
+    // The monitor runs with it: straight chunks stay Nominal with corridor checks firing.
+    let mut s = mock_sim(cfg);
+    s.run(3000);
+    assert_eq!(s.ex.state(), State::Nominal);
+    assert!(s.ex.last_check().is_some(), "the corridor was checked");
+    assert!(s.ex.faults().iter().all(|n| *n == 0), "{:?}", s.ex.faults());
+}
+
+#[test]
+fn a_position_space_corridor_is_refused_at_start() {
+    let dir = bundle_with("position", "[corridor]\nselection = \"rdp\"\nrdp_epsilon = 0.001\nspace = \"position\"\nsigma = 1.0\nk = 3\n");
+    match args(&dir).load_config() {
+        Err(AppError::Bundle(e @ BundleCorridorError::PositionSpace { .. })) => assert!(e.to_string().contains("space = \"position\""), "{e}"),
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_bundle_without_or_with_a_bad_corridor_section_is_refused_naming_the_key() {
+    let none = bundle_with("none", "");
+    let e = args(&none).load_config().expect_err("refused");
+    assert!(e.to_string().contains("no [corridor] section"), "{e}");
+    let bad = bundle_with("bad", "[corridor]\nselection = \"rdp\"\nrdp_epsilon = 0.001\nspace = \"increment\"\nsigma = -1.0\nk = 3\n");
+    let e = args(&bad).load_config().expect_err("refused");
+    assert!(e.to_string().contains("sigma"), "{e}");
+    let missing = std::env::temp_dir().join("corridor-bundle-that-does-not-exist");
+    assert!(matches!(args(&missing).load_config(), Err(AppError::Bundle(BundleCorridorError::Read { .. }))));
+}
