@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Project-local, idempotent install of everything the build and tests need (DESIGN.md §6).
+# Project-local, idempotent install of everything the build and tests need (the README's setup notes).
 #
 #   scripts/setup.sh runtime   MuJoCo 3.17.0 and ONNX Runtime 1.31.1 native libraries, extracted
 #                              from their PyPI wheels into .native/, and a small .venv (numpy,

@@ -1,4 +1,4 @@
-//! Ground-truth anchor selection (DESIGN.md §3): Ramer–Douglas–Peucker prunes the candidates,
+//! Ground-truth anchor selection (docs/method.md): Ramer–Douglas–Peucker prunes the candidates,
 //! a dynamic-programming minimax picks exactly K of them.
 //!
 //! Indices here are **0-based step indices** `i = τ − 1` into the chunk's T steps, so the last

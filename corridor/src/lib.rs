@@ -2,7 +2,7 @@
 //!
 //! One crate computes the training loss (through the pyo3 extension in `model/train/`) and
 //! checks the robot at run time (the executor), so the constraint a policy was trained under is
-//! the envelope the executor enforces. DESIGN.md §3 pins the formulas:
+//! the envelope the executor enforces. docs/method.md pins the formulas:
 //!
 //! ```text
 //! anchors   τ_1 < … < τ_K = T: RDP(ε) candidates on P_τ = Σ_{j≤τ} Δp_j, then DP minimax

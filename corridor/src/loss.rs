@@ -1,4 +1,4 @@
-//! The training losses of DESIGN.md §3 with analytic gradients with respect to the predicted
+//! The training losses of docs/method.md with analytic gradients with respect to the predicted
 //! Δp sequence (and the predicted anchors for `L_Δp`). Max and min are subgradients at the
 //! arg-max / arg-min, the first index winning ties.
 //!

@@ -1,4 +1,4 @@
-//! The run-time corridor monitor (DESIGN.md §3, "what the executor checks").
+//! The run-time corridor monitor (docs/method.md, "what the executor checks").
 //!
 //! Per chunk: the chunk's own width δ_chunk (its planned Δp against the polyline through the
 //! anchor increments the policy predicted) is checked against a ceiling; the anchor steps are

@@ -1,4 +1,4 @@
-//! Corridor width δ (DESIGN.md §3): the scaled worst distance of a chunk's Δp sequence to the
+//! Corridor width δ (docs/method.md): the scaled worst distance of a chunk's Δp sequence to the
 //! polyline of its anchors.
 
 use crate::geom::{add, Polyline, PolylineProjection, V3};

@@ -6,7 +6,7 @@
 //! * [`bundle`]: the policy bundle format (`encoder.onnx`, `expert.onnx`, `manifest.toml`) —
 //!   the I/O contract any exporter can target (see `model/README.md`).
 //! * [`onnx`]: [`OnnxPolicy`], ONNX Runtime through `ort` (one intra-op thread by default,
-//!   sessions and buffers created once), with the flow-matching Euler sampler of DESIGN.md §3.
+//!   sessions and buffers created once), with the flow-matching Euler sampler of docs/method.md.
 //! * [`expert`]: [`ScriptedExpert`], a scripted reach/push/pick-place expert on the same protocol.
 //! * [`trigger`] and [`runner`]: when to infer (threshold on the remaining chunk, lockstep
 //!   requests, episode starts) and the loop that infers into a loaned sample, validates, stamps

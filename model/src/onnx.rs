@@ -1,6 +1,6 @@
 //! The ONNX policy: encoder once per chunk, expert N times in the flow-matching sampler.
 //!
-//! Sampler (DESIGN.md §3, SmolVLA/LeRobot convention `z_s = (1−s)x + sξ`, s = 1 is noise):
+//! Sampler (docs/method.md, SmolVLA/LeRobot convention `z_s = (1−s)x + sξ`, s = 1 is noise):
 //!
 //! ```text
 //! context, anchors_n = encoder(normalize(state), task)

@@ -1,6 +1,6 @@
 //! `corridor_vla._corridor`: the corridor core (crate `corridor`) on numpy batches.
 //!
-//! The training loss must be the exact code the executor runs (DESIGN.md §3), so this module
+//! The training loss must be the exact code the executor runs (docs/method.md), so this module
 //! only marshals: it validates shapes, dtypes and parameters with errors that name the Python
 //! argument, borrows C-contiguous arrays without copying, releases the GIL and splits the batch
 //! into contiguous sub-batches, one per thread, each calling the `corridor::batch` entry points.

@@ -9,7 +9,7 @@ robot with), through the compiled extension ``corridor_vla._corridor``:
 - :func:`anchor_loss` -- per-sample ``L_dp`` (Huber / L1) with its gradient.
 
 They take and return numpy arrays (float32 or float64; C-contiguous input is read in place) and
-release the GIL while the batch is spread over threads. Conventions (DESIGN.md section 3 and
+release the GIL while the batch is spread over threads. Conventions (docs/method.md and
 ``corridor/src/loss.rs``): anchor indices are 0-based step indices, strictly increasing, the last
 one ``T - 1``; Huber uses PyTorch's SmoothL1 convention with ``beta``; ``L_buf`` omits the
 paper's constant ``1/K sum_k``; ``w_tau = 2 tau / (T (T + 1))`` with ``tau = index + 1``.

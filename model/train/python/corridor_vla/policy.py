@@ -1,4 +1,4 @@
-"""A small CorridorVLA policy in PyTorch (DESIGN.md section 3, the paper at small scale).
+"""A small CorridorVLA policy in PyTorch (docs/method.md, the paper at small scale).
 
 Encoder (runs once per chunk): one token per state field (``q``, ``gripper``, ``ee_pos``,
 ``object``, ``goal``: a linear embedding each), one task token (embedding of the task id), and

@@ -1,4 +1,4 @@
-"""Plain numpy / PyTorch implementations of the corridor formulas (DESIGN.md section 3).
+"""Plain numpy / PyTorch implementations of the corridor formulas (docs/method.md).
 
 These are the reference the tests hold the Rust extension to, and readable documentation of
 what it computes. They are written for clarity, not speed (the benchmark uses them as the
