@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use criterion::{criterion_group, Criterion};
 use nalgebra::Vector3;
+use corridor_executor::stats::Histogram;
 use sim_bridge::{CartesianTracker, Ik, MjKinematics, MujocoPlant, Plant, Robot, PlantState, Pose, Task, TrackerConfig};
 
 struct Rig {
@@ -51,10 +52,10 @@ impl Rig {
     }
 }
 
-fn percentiles(name: &str, mut ns: Vec<u64>) {
-    ns.sort_unstable();
-    let p = |f: f64| ns[((ns.len() as f64 - 1.0) * f).round() as usize] as f64 / 1000.0;
-    println!("{name:<14} median {:>6.2} us   p99 {:>6.2} us   max {:>7.2} us   (n = {})", p(0.5), p(0.99), p(1.0), ns.len());
+/// The project's one latency estimator (HDR histogram), as the executor reports its ticks.
+fn percentiles(name: &str, h: &Histogram) {
+    let p = |f: f64| h.quantile(f) as f64 / 1000.0;
+    println!("{name:<14} median {:>6.2} us   p99 {:>6.2} us   max {:>7.2} us   (n = {})", p(0.5), p(0.99), h.max() as f64 / 1000.0, h.count());
 }
 
 fn tails() {
@@ -64,21 +65,21 @@ fn tails() {
         let q = rig.ik();
         rig.step(&q);
     }
-    let (mut t_step, mut t_ik, mut t_both) = (Vec::with_capacity(N), Vec::with_capacity(N), Vec::with_capacity(N));
+    let (mut t_step, mut t_ik, mut t_both) = (Histogram::new(), Histogram::new(), Histogram::new());
     for _ in 0..N {
         let t0 = Instant::now();
         let q = rig.ik();
         let t1 = Instant::now();
         rig.step(&q);
         let t2 = Instant::now();
-        t_ik.push((t1 - t0).as_nanos() as u64);
-        t_step.push((t2 - t1).as_nanos() as u64);
-        t_both.push((t2 - t0).as_nanos() as u64);
+        t_ik.record((t1 - t0).as_nanos() as u64);
+        t_step.record((t2 - t1).as_nanos() as u64);
+        t_both.record((t2 - t0).as_nanos() as u64);
     }
     println!("per-tick timings, bundled arm, 1 kHz, tracker IK budget 3 iterations:");
-    percentiles("physics step", t_step);
-    percentiles("IK tick", t_ik);
-    percentiles("step + IK", t_both);
+    percentiles("physics step", &t_step);
+    percentiles("IK tick", &t_ik);
+    percentiles("step + IK", &t_both);
     black_box(rig.state);
 }
 
