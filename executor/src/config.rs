@@ -239,7 +239,7 @@ impl Default for RtSettings {
     }
 }
 
-/// A configuration problem.
+/// A configuration problem, as one line for the user.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// Unreadable file.
@@ -250,17 +250,46 @@ pub enum ConfigError {
         /// Cause.
         source: std::io::Error,
     },
-    /// Bad TOML or unknown/mistyped key.
-    #[error("config {path}: {source}")]
+    /// Bad TOML or an unknown/mistyped key.
+    #[error("config {path}:{line}: {message} (in `{text}`)")]
     Parse {
         /// Path.
         path: String,
-        /// Cause.
-        source: toml::de::Error,
+        /// 1-based line of the problem (0: unknown).
+        line: usize,
+        /// What TOML or serde said, on one line.
+        message: String,
+        /// That line of the file (it names the key).
+        text: String,
     },
-    /// A value out of range.
-    #[error("config: {0}")]
-    Invalid(String),
+    /// A value outside its key's domain.
+    #[error("config: {key} = {value}: {domain}")]
+    Invalid {
+        /// The key, dotted (`monitor.alpha`).
+        key: &'static str,
+        /// The value as given.
+        value: String,
+        /// Its domain.
+        domain: &'static str,
+    },
+}
+
+/// Largest accepted chunk step (ms): longer steps would make an arm wait seconds per waypoint,
+/// and bounding it keeps every due time far from overflow.
+pub const MAX_STEP_PERIOD_MS: f64 = 10_000.0;
+
+/// `value` of `key` must satisfy `ok`, described by `domain`.
+fn need<T: core::fmt::Display + Copy>(key: &'static str, value: T, ok: bool, domain: &'static str) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid { key, value: value.to_string(), domain })
+    }
+}
+
+/// Finite and within `[lo, hi]`.
+fn within(v: f64, lo: f64, hi: f64) -> bool {
+    v.is_finite() && v >= lo && v <= hi
 }
 
 impl ExecutorConfig {
@@ -268,45 +297,65 @@ impl ExecutorConfig {
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: p.clone(), source })?;
-        let cfg: Self = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: p, source })?;
+        Self::from_toml_str(&text, &p)
+    }
+
+    /// Parse TOML text (`origin` names it in errors) and check every key's domain.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(0, |s| text.get(..s.start).unwrap_or(text).matches('\n').count() + 1);
+            let at = text.lines().nth(line.saturating_sub(1)).unwrap_or("").trim().to_string();
+            ConfigError::Parse { path: origin.to_string(), line, message: e.message().replace('\n', " ").trim().to_string(), text: at }
+        })?;
         cfg.check()?;
         Ok(cfg)
     }
 
-    /// Range checks.
+    /// The domain of every key (see `--print-config` for the keys and their defaults). A value
+    /// outside it is an error naming the key; every value inside it runs.
     pub fn check(&self) -> Result<(), ConfigError> {
-        let bad = |m: &str| Err(ConfigError::Invalid(m.into()));
-        if !(self.rate_hz.is_finite() && self.rate_hz >= 10.0 && self.rate_hz <= 20_000.0) {
-            return bad("rate_hz must be in 10..=20000");
-        }
-        if !(self.obs_period_ms.is_finite() && self.obs_period_ms >= 1000.0 / self.rate_hz) {
-            return bad("obs_period_ms must be at least one control period");
-        }
-        if !(self.limit_scale > 0.0 && self.limit_scale <= 1.0) {
-            return bad("limit_scale must be in (0, 1]");
-        }
-        if !(self.max_obs_age_ms > 0.0 && self.stale_after_ms > 0.0) {
-            return bad("max_obs_age_ms and stale_after_ms must be > 0");
-        }
-        if !(0.0..=1.0).contains(&self.request_threshold) {
-            return bad("request_threshold must be in [0, 1]");
-        }
-        if !(self.start_ramp_ms.is_finite() && self.start_ramp_ms >= 0.0) {
-            return bad("start_ramp_ms must be >= 0");
-        }
-        if self.ik_iters_per_tick == 0 {
-            return bad("ik_iters_per_tick must be >= 1");
-        }
-        if self.fallback.latch_after == 0 || !(self.fallback.latch_window_s > 0.0) || !(self.fallback.rest_velocity > 0.0) {
-            return bad("fallback: latch_after >= 1, latch_window_s > 0, rest_velocity > 0");
-        }
-        if corridor::CorridorMonitor::new(self.monitor.monitor()).is_err() {
-            return bad("monitor: tolerances must be finite and >= 0, sustain counts >= 1");
-        }
+        need("rate_hz", self.rate_hz, within(self.rate_hz, 10.0, 20_000.0), "must be in [10, 20000] Hz")?;
+        let period_ms = 1000.0 / self.rate_hz;
+        need("obs_period_ms", self.obs_period_ms, within(self.obs_period_ms, period_ms, 10_000.0), "must be in [one control period, 10000] ms")?;
+        need("limit_scale", self.limit_scale, self.limit_scale.is_finite() && self.limit_scale > 0.0 && self.limit_scale <= 1.0, "must be in (0, 1]")?;
+        need("max_obs_age_ms", self.max_obs_age_ms, within(self.max_obs_age_ms, period_ms, 60_000.0), "must be in [one control period, 60000] ms")?;
+        need("stale_after_ms", self.stale_after_ms, within(self.stale_after_ms, period_ms, 600_000.0), "must be in [one control period, 600000] ms")?;
+        need("ik_iters_per_tick", self.ik_iters_per_tick, (1..=1000).contains(&self.ik_iters_per_tick), "must be in 1..=1000")?;
+        need("request_threshold", self.request_threshold, within(self.request_threshold, 0.0, 1.0), "must be in [0, 1]")?;
+        need("start_grace_steps", self.start_grace_steps, self.start_grace_steps <= corridor::T_MAX, "must be in 0..=64 (T_MAX)")?;
+        need("start_ramp_ms", self.start_ramp_ms, within(self.start_ramp_ms, 0.0, 10_000.0), "must be in [0, 10000] ms")?;
+        let c = &self.chunk;
+        need("chunk.max_step_translation", c.max_step_translation, within(c.max_step_translation, 1e-6, 1.0), "must be in [1e-6, 1] m per step")?;
+        need("chunk.max_step_rotation", c.max_step_rotation, within(c.max_step_rotation, 1e-6, core::f64::consts::PI), "must be in [1e-6, π] rad per step")?;
+        need("chunk.min_step_period_ms", c.min_step_period_ms, within(c.min_step_period_ms, period_ms, MAX_STEP_PERIOD_MS), "must be in [one control period, 10000] ms")?;
+        need("chunk.max_step_period_ms", c.max_step_period_ms, within(c.max_step_period_ms, c.min_step_period_ms, MAX_STEP_PERIOD_MS), "must be in [chunk.min_step_period_ms, 10000] ms")?;
+        let m = &self.monitor;
+        need("monitor.delta_ceiling", m.delta_ceiling, within(m.delta_ceiling, 1e-6, 1.0), "must be in [1e-6, 1] m")?;
+        need("monitor.delta_min", m.delta_min, within(m.delta_min, 0.0, 1.0), "must be in [0, 1] m")?;
+        need("monitor.alpha", m.alpha, within(m.alpha, 0.0, 1000.0), "must be in [0, 1000]")?;
+        need("monitor.drift_min", m.drift_min, within(m.drift_min, 0.0, 1.0), "must be in [0, 1] m")?;
+        need("monitor.drift_frac", m.drift_frac, within(m.drift_frac, 0.0, 10.0), "must be in [0, 10]")?;
+        need("monitor.drift_every", m.drift_every, m.drift_every as usize <= corridor::T_MAX, "must be in 0..=64 (0: anchor steps only)")?;
+        need("monitor.sustain_checks", m.sustain_checks, (1..=1000).contains(&m.sustain_checks), "must be in 1..=1000")?;
+        need("monitor.drift_sustain_checks", m.drift_sustain_checks, (1..=1000).contains(&m.drift_sustain_checks), "must be in 1..=1000")?;
+        need("monitor.sigma", m.sigma, within(m.sigma, 1e-6, 100.0), "must be in [1e-6, 100]")?;
+        need("monitor.rdp_epsilon", m.rdp_epsilon, within(m.rdp_epsilon, 0.0, 1.0), "must be in [0, 1] m")?;
+        let f = &self.fallback;
+        need("fallback.latch_after", f.latch_after, (1..=100_000).contains(&f.latch_after), "must be in 1..=100000")?;
+        need("fallback.latch_window_s", f.latch_window_s, within(f.latch_window_s, 1e-3, 86_400.0), "must be in [0.001, 86400] s")?;
+        need("fallback.rest_velocity", f.rest_velocity, within(f.rest_velocity, 1e-6, 1.0), "must be in [1e-6, 1] rad/s")?;
+        let prefix = &self.services.prefix;
+        let prefix_ok = !prefix.is_empty() && prefix.len() <= 64 && prefix.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_./".contains(ch));
+        need("services.prefix", prefix.as_str(), prefix_ok, "must be 1–64 characters of A–Z a–z 0–9 - _ . /")?;
         if let Some(p) = self.rt.fifo_priority {
-            if !(1..=99).contains(&p) {
-                return bad("rt.fifo_priority must be in 1..=99");
-            }
+            need("rt.fifo_priority", p, (1..=99).contains(&p), "must be in 1..=99")?;
+        }
+        if let Some(cpu) = self.rt.cpu {
+            need("rt.cpu", cpu, cpu < libc::CPU_SETSIZE as usize, "must be a CPU index below 1024")?;
+        }
+        // The core's own checks (all covered above; kept as the last word).
+        if corridor::CorridorMonitor::new(self.monitor.monitor()).is_err() {
+            return Err(ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" });
         }
         Ok(())
     }

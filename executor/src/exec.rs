@@ -112,7 +112,7 @@ impl<R: Robot> Executor<R> {
         let mut arm = ArmState::default();
         robot.read(&mut arm);
         let limits = *robot.limits();
-        let monitor = CorridorMonitor::new(cfg.monitor.monitor()).map_err(|_| crate::config::ConfigError::Invalid("monitor".into()))?;
+        let monitor = CorridorMonitor::new(cfg.monitor.monitor()).map_err(|_| crate::config::ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" })?;
         let motion = Motion::new(period_s, &limits, cfg.limit_scale, &arm.q);
         let kin = robot.make_kinematics();
         // No null-space pull toward a rest posture: joint-space interpolation between two

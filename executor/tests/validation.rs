@@ -64,15 +64,15 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
 
 #[test]
 fn a_chunk_out_of_reach_is_rejected_before_anything_moves() {
-    let mut s = mock_sim(ExecutorConfig { chunk: corridor_executor::config::ChunkBounds { max_step_translation: 2.0, ..Default::default() }, monitor: corridor_executor::config::MonitorSettings { delta_ceiling: 10.0, ..Default::default() }, ..ExecutorConfig::default() });
+    let mut s = mock_sim(ExecutorConfig { chunk: corridor_executor::config::ChunkBounds { max_step_translation: 1.0, ..Default::default() }, monitor: corridor_executor::config::MonitorSettings { delta_ceiling: 1.0, ..Default::default() }, ..ExecutorConfig::default() });
     s.policy_vel = None;
     s.run(100);
     let obs = *s.ex.observation();
-    // first step: 1 m up and out — beyond the Panda's reach sphere
+    // first step: 0.85 m up and 0.5 m out — beyond the Panda's reach sphere
     let mut c = line_chunk(&obs, 1, [0.0; 3]);
-    c.actions[0][2] = 0.9;
+    c.actions[0][2] = 0.85;
     c.actions[0][0] = 0.5;
-    c.actions[0][9] = 0.9;
+    c.actions[0][9] = 0.85;
     let q = s.ex.command().q;
     assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::IkFailure));
     assert_eq!(s.ex.command().q, q);

@@ -43,9 +43,12 @@ pub fn mock_sim(cfg: ExecutorConfig) -> Sim<KinematicArm> {
 
 impl<P: Robot> Sim<P> {
     pub fn new(cfg: ExecutorConfig, plant: P) -> Self {
-        let now = 1_000_000_000;
-        let ex = Executor::new(cfg, plant, now).unwrap();
-        Self { ex, now, seq: 1, inbox: Vec::new(), latency_ns: 30_000_000, policy_vel: Some([0.05, 0.0, 0.0]), rec: Vec::new(), rejected: Vec::new() }
+        Self::from_executor(Executor::new(cfg, plant, 1_000_000_000).unwrap())
+    }
+
+    /// Around an executor whose clock starts at 1 s.
+    pub fn from_executor(ex: Executor<P>) -> Self {
+        Self { ex, now: 1_000_000_000, seq: 1, inbox: Vec::new(), latency_ns: 30_000_000, policy_vel: Some([0.05, 0.0, 0.0]), rec: Vec::new(), rejected: Vec::new() }
     }
 
     /// Run `n` ticks.
