@@ -73,6 +73,10 @@ struct RunArgs {
     /// Show the processes' logs (otherwise warnings only).
     #[arg(long)]
     verbose: bool,
+    /// End the run with an error when the policy has sent no chunk this long after the start
+    /// (s): it is not running on these services, or hangs.
+    #[arg(long, default_value_t = 30.0)]
+    connect_timeout_s: f64,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -131,6 +135,11 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     }
     if a.policy == PolicyKind::Onnx && a.bundle.is_none() {
         return Err("--policy onnx needs --bundle DIR".into());
+    }
+    if let Some(b) = &a.bundle {
+        if !b.join("manifest.toml").is_file() {
+            return Err(format!("--bundle {}: no manifest.toml there (a policy bundle is a folder with manifest.toml, encoder.onnx, expert.onnx)", b.display()));
+        }
     }
     let policy_bin = sibling("corridor-policy")?;
     let exec_bin = sibling("corridor-executor")?;
@@ -213,6 +222,8 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let mut rec = report::Recording::default();
     let mut exit = None;
     let mut policy_died = None;
+    let mut never_connected = false;
+    let started = Instant::now();
     let mut policy = Some(policy);
     while exit.is_none() {
         let mut got = false;
@@ -239,6 +250,10 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
                 signal(&exec, libc::SIGINT);
             }
         }
+        if !never_connected && rec.chunks.is_empty() && started.elapsed().as_secs_f64() > a.connect_timeout_s {
+            never_connected = true;
+            signal(&exec, libc::SIGINT);
+        }
         if let Ok(Some(st)) = exec.try_wait() {
             exit = Some(st);
         }
@@ -257,6 +272,9 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let status = exit.ok_or("executor did not finish")?;
     if let Some(st) = policy_died {
         return Err(format!("corridor-policy exited ({st}) before the run ended; its error is above"));
+    }
+    if never_connected {
+        return Err(format!("corridor-policy sent no chunk within {} s (--connect-timeout-s); its log is above (--verbose for more)", a.connect_timeout_s));
     }
 
     let files = report::write_plots(&out, &rec, summary.as_ref())?;

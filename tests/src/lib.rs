@@ -91,6 +91,11 @@ impl Proc {
         self.child.as_mut().and_then(|c| c.stdout.take())
     }
 
+    /// Its stderr, when spawned with `Stdio::piped()`.
+    pub fn take_stderr(&mut self) -> Option<std::process::ChildStderr> {
+        self.child.as_mut().and_then(|c| c.stderr.take())
+    }
+
     /// The child's stdin (if piped), taken once.
     pub fn take_stdin(&mut self) -> Option<std::process::ChildStdin> {
         self.child.as_mut().and_then(|c| c.stdin.take())
