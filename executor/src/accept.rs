@@ -92,6 +92,31 @@ impl Acceptance {
     }
 }
 
+/// The commanded Δpos of `c` agrees with its declared planned Δp `dp`: per step within
+/// `step_tol`, and accumulated within `drift_min + drift_frac·‖planned so far‖` at every step —
+/// the tolerances the run-time monitor holds the realized motion to. A chunk that lies about
+/// its plan (commands one motion, declares another) would otherwise run until the realized
+/// motion left the corridor; this refuses it before the arm moves.
+pub fn plan_agrees(c: &ActionChunk, dp: &[corridor::V3], step_tol: f64, drift_min: f64, drift_frac: f64) -> bool {
+    let mut lie = [0.0f64; 3];
+    let mut planned = [0.0f64; 3];
+    for (i, d) in dp.iter().enumerate() {
+        let a = c.dpos(i);
+        let step = [a[0] - d[0], a[1] - d[1], a[2] - d[2]];
+        if corridor::geom::norm(step) > step_tol {
+            return false;
+        }
+        for j in 0..3 {
+            lie[j] += step[j];
+            planned[j] += d[j];
+        }
+        if corridor::geom::norm(lie) > drift_min + drift_frac * corridor::geom::norm(planned) {
+            return false;
+        }
+    }
+    true
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

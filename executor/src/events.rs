@@ -38,8 +38,12 @@ pub enum Fault {
     Motion,
     /// The robot rejected a command.
     Plant,
-    /// Chunk arrived while stopping or latched (ignored).
+    /// Chunk arrived while latched (ignored).
     WhileLatched,
+    /// Chunk arrived while braking to a stop (ignored).
+    WhileStopping,
+    /// The commanded motion disagrees with the chunk's declared plan.
+    PlanMismatch,
 }
 
 impl Fault {
@@ -59,6 +63,8 @@ impl Fault {
             Self::Motion => FaultClass::MotionError,
             Self::Plant => FaultClass::PlantError,
             Self::WhileLatched => FaultClass::ChunkWhileLatched,
+            Self::WhileStopping => FaultClass::ChunkWhileStopping,
+            Self::PlanMismatch => FaultClass::PlanMismatch,
         })
     }
 
@@ -144,6 +150,8 @@ mod tests {
             Fault::Motion,
             Fault::Plant,
             Fault::WhileLatched,
+            Fault::WhileStopping,
+            Fault::PlanMismatch,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

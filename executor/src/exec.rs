@@ -297,14 +297,20 @@ impl<R: Robot> Executor<R> {
     }
 
     fn try_accept(&mut self, c: &ActionChunk, now_ns: u64) -> Result<usize, Rejection> {
-        if !self.fsm.accepts_chunks() {
-            return Err((Fault::WhileLatched, None));
+        match self.fsm.state() {
+            State::Latched => return Err((Fault::WhileLatched, None)),
+            State::Stopping => return Err((Fault::WhileStopping, None)),
+            _ => {}
         }
         let rec = self.accept.check(c, now_ns)?;
         // The chunk's own corridor (its planned Δp against its anchors): the monitor's ceiling.
         let d = &mut self.draft;
         d.integrate(c, &rec.pose);
         let assessment = self.monitor.assess(&d.dp[..d.t], &d.anchors[..d.k]).map_err(|_| (Fault::CorridorCeiling, None::<ChunkError>))?;
+        let m = &self.cfg.monitor;
+        if self.cfg.corridor_enabled && !crate::accept::plan_agrees(c, &d.dp[..d.t], assessment.tolerance, m.drift_min, m.drift_frac) {
+            return Err((Fault::PlanMismatch, None));
+        }
         let moving = self.fsm.state() == State::Nominal && self.plan.active;
         let (skip, start_ns) = self.plan.splice_point(moving, rec.time_ns, now_ns, c.step_period_ns);
         if skip >= d.t {

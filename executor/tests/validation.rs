@@ -13,7 +13,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     let obs = *s.ex.observation();
     let good = line_chunk(&obs, 5, [0.05, 0.0, 0.0]);
     type Mutate = fn(&mut corridor::ActionChunk);
-    let cases: [(Mutate, Fault); 17] = [
+    let cases: [(Mutate, Fault); 18] = [
         (|c| c.t = 0, Fault::Invalid(0)),
         (|c| c.d = 3, Fault::Invalid(1)),
         (|c| c.k = 9, Fault::Invalid(2)),
@@ -30,6 +30,15 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
         // a chunk that leaves its own anchors: the planned Δp swings 3 cm sideways
         (|c| c.actions[20][8] = 0.03, Fault::CorridorCeiling),
         (|c| c.actions[25][8] = -0.03, Fault::CorridorCeiling),
+        // a chunk that lies about its plan: commands 4 cm/step, declares 2.5 mm/step
+        (
+            |c| {
+                for row in c.actions.iter_mut().take(c.t as usize) {
+                    row[0] = 0.04;
+                }
+            },
+            Fault::PlanMismatch,
+        ),
         // (an unreachable start is `a_chunk_out_of_reach_is_rejected_before_anything_moves`)
         (|c| c.seq = 5, Fault::SeqDuplicate),
         (|c| c.seq = 4, Fault::SeqRegression),
@@ -57,7 +66,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     for (_, f) in &cases {
         names.insert(Fault::name_of(f.index()));
     }
-    assert_eq!(names.len(), 16, "distinct counters: {names:?}");
+    assert_eq!(names.len(), 17, "distinct counters: {names:?}");
     s.run(10);
     assert_ne!(s.ex.state(), State::Stopping);
 }
@@ -72,9 +81,59 @@ fn a_chunk_out_of_reach_is_rejected_before_anything_moves() {
     let mut c = line_chunk(&obs, 1, [0.0; 3]);
     c.actions[0][2] = 0.85;
     c.actions[0][0] = 0.5;
+    c.actions[0][7] = 0.5;
     c.actions[0][9] = 0.85;
     let q = s.ex.command().q;
     assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::IkFailure));
     assert_eq!(s.ex.command().q, q);
     assert_eq!(s.ex.state(), State::Idle);
+}
+
+/// A chunk that lies about its plan — commands one motion, declares another (planned Δp and
+/// anchors) — moves the end effector at most 20 mm beyond its declared plan before the arm is
+/// stopped or the lie is refused (it moved 277 mm before acceptance compared the two). Seeded
+/// random lies: constant, growing, late-starting, sideways; small and large.
+#[test]
+fn a_lying_chunk_moves_the_arm_at_most_20_mm_off_its_declared_plan() {
+    use rand::{Rng, SeedableRng};
+    let cases = std::env::var("CORRIDOR_TEST_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(24usize);
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(std::env::var("CORRIDOR_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(3));
+    let (mut refused, mut ran) = (0, 0);
+    let mut worst: f64 = 0.0;
+    for case in 0..cases {
+        let mut s = mock_sim(ExecutorConfig::default());
+        s.policy_vel = None;
+        s.run(100);
+        let obs = *s.ex.observation();
+        let start = s.ee();
+        // The declared plan: standing still (planned Δp = 0, anchors 0), as the 277 mm liar.
+        let mut c = line_chunk(&obs, 1, [0.0; 3]);
+        let speed = 10f64.powf(r.random_range(-4.0..-1.35)); // 0.1–45 mm per step
+        let from = r.random_range(0..48usize);
+        let dir = r.random_range(0.0..std::f64::consts::TAU);
+        for (i, row) in c.actions.iter_mut().enumerate().take(c.t as usize) {
+            if i >= from {
+                row[0] = (speed * dir.cos()) as f32;
+                row[1] = (speed * dir.sin()) as f32;
+            }
+        }
+        match s.ex.offer_chunk(&c, s.now) {
+            Err(f) => {
+                assert_eq!(f, Fault::PlanMismatch, "case {case}");
+                refused += 1;
+            }
+            Ok(()) => ran += 1,
+        }
+        // Run the chunk's whole length (2.5 s) plus the stop; the plan says: stay put.
+        let mut far: f64 = 0.0;
+        for _ in 0..3000 {
+            s.step();
+            let e = s.ee();
+            far = far.max(((e[0] - start[0]).powi(2) + (e[1] - start[1]).powi(2) + (e[2] - start[2]).powi(2)).sqrt());
+        }
+        assert!(far <= 0.020, "case {case}: {:.1} mm/step from step {from}: the end effector went {:.1} mm off its declared plan", speed * 1e3, far * 1e3);
+        worst = worst.max(far);
+    }
+    assert!(refused > 0 && ran > 0, "both outcomes occur: refused {refused}, ran {ran}");
+    eprintln!("lying chunks: {refused} refused, {ran} within tolerance ran; worst excursion {:.1} mm", worst * 1e3);
 }

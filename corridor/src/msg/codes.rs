@@ -77,11 +77,16 @@ pub enum FaultClass {
     PlantError,
     /// A chunk arrived while latched (ignored).
     ChunkWhileLatched,
+    /// A chunk arrived while the arm was braking to a stop (ignored).
+    ChunkWhileStopping,
+    /// The chunk's commanded motion disagrees with the plan it declares (its planned Δp):
+    /// a step, or the accumulated difference, beyond the corridor's own tolerance.
+    PlanMismatch,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 12;
+    pub const COUNT: usize = 14;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -96,6 +101,8 @@ impl FaultClass {
         Self::MotionError,
         Self::PlantError,
         Self::ChunkWhileLatched,
+        Self::ChunkWhileStopping,
+        Self::PlanMismatch,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -111,6 +118,8 @@ impl FaultClass {
         "motion_error",
         "plant_error",
         "chunk_while_latched",
+        "chunk_while_stopping",
+        "plan_mismatch",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).
