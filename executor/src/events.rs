@@ -44,6 +44,9 @@ pub enum Fault {
     WhileStopping,
     /// The commanded motion disagrees with the chunk's declared plan.
     PlanMismatch,
+    /// Consecutive joint waypoints jump by more than the joints can move in one step: the
+    /// chunk is refused at acceptance, or its plan ends before that waypoint.
+    IkDiscontinuity,
 }
 
 impl Fault {
@@ -65,6 +68,7 @@ impl Fault {
             Self::WhileLatched => FaultClass::ChunkWhileLatched,
             Self::WhileStopping => FaultClass::ChunkWhileStopping,
             Self::PlanMismatch => FaultClass::PlanMismatch,
+            Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
         })
     }
 
@@ -152,6 +156,7 @@ mod tests {
             Fault::WhileLatched,
             Fault::WhileStopping,
             Fault::PlanMismatch,
+            Fault::IkDiscontinuity,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

@@ -323,10 +323,14 @@ impl<R: Robot> Executor<R> {
         // bounded budget, since this runs inside a tick: an unreachable start rejects the chunk
         // before anything changes.
         let seed = self.motion.state().q;
-        d.solve_first(&mut self.ik, &mut self.kin, &seed, 3 * self.cfg.ik_iters_per_tick).map_err(|f| (f, None))?;
+        // No joint may have to move faster than its velocity limit between waypoints.
+        let step_s = c.step_period_ns as f64 * 1e-9;
+        let qd_max = self.robot.limits().qd_max;
+        let max_step: [f64; ARM_DOF] = core::array::from_fn(|j| qd_max[j] * step_s);
+        d.solve_first(&mut self.ik, &mut self.kin, &seed, 3 * self.cfg.ik_iters_per_tick, &max_step).map_err(|f| (f, None))?;
         // Accepted: commit.
         let ramp_ns = (self.cfg.start_ramp_ms * 1e6) as u64;
-        self.plan.load(c, &self.draft, now_ns, &seed, ramp_ns, self.cfg.start_grace_steps, assessment.delta);
+        self.plan.load(c, &self.draft, now_ns, &seed, ramp_ns, self.cfg.start_grace_steps, assessment.delta, &max_step);
         self.accept.commit(c.seq);
         self.last_accept_obs_ns = rec.time_ns;
         self.last_accept_ns = now_ns;
@@ -440,8 +444,16 @@ impl<R: Robot> Executor<R> {
         if self.fsm.state() == State::Nominal {
             if now_ns.saturating_sub(self.last_accept_ns) as f64 > self.cfg.stale_after_ms * 1e6 {
                 self.fallback(Fault::Stale, now_ns);
-            } else if let Err(f) = self.plan.solve_ahead(&mut self.ik, &mut self.kin, self.cfg.ik_iters_per_tick) {
-                self.fallback(f, now_ns);
+            } else {
+                match self.plan.solve_ahead(&mut self.ik, &mut self.kin, self.cfg.ik_iters_per_tick) {
+                    Ok(()) => {}
+                    Err(Fault::IkDiscontinuity) => {
+                        // The chunk's tail is refused; what comes before it still runs.
+                        self.count(Fault::IkDiscontinuity);
+                        self.event(Event::Rejected { seq: self.plan.seq, fault: Fault::IkDiscontinuity, detail: None });
+                    }
+                    Err(f) => self.fallback(f, now_ns),
+                }
             }
         }
         let mut check = None;

@@ -132,13 +132,21 @@ impl Motion {
 
     /// Track `q` with velocity `qd` at arrival, arriving no earlier than `min_duration` s from
     /// now (Ruckig extends it when the limits need more). Target velocities are clipped to the
-    /// limits.
+    /// velocity limits and to what the arm can still brake from before the joint limit it
+    /// moves toward.
     pub fn track(&mut self, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
         self.position_mode();
         for i in 0..ARM_DOF {
             let vmax = self.input.max_velocity[i] * 0.95;
             self.input.target_position[i] = q[i];
-            self.input.target_velocity[i] = qd[i].clamp(-vmax, vmax);
+            // Within the braking room left before the joint limit it moves toward: a target
+            // velocity the arm cannot brake from before the limit makes a position-limited
+            // Ruckig problem infeasible (a motion error, which latched the executor near the
+            // limits). Half the acceleration limit, since the jerk limit lengthens the brake.
+            let room = if qd[i] > 0.0 { self.max_position[i] - q[i] } else { q[i] - self.min_position[i] };
+            let v_room = (self.input.max_acceleration[i] * room.max(0.0)).sqrt();
+            let v = vmax.min(v_room);
+            self.input.target_velocity[i] = qd[i].clamp(-v, v);
             self.input.target_acceleration[i] = 0.0;
         }
         self.input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
@@ -206,5 +214,38 @@ impl Motion {
     /// All joint speeds below `eps` rad/s and accelerations below `eps` rad/s².
     pub fn at_rest(&self, eps: f64) -> bool {
         self.state.qd.iter().all(|v| v.abs() < eps) && self.state.qdd.iter().all(|a| a.abs() < eps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fast_waypoint_next_to_a_joint_limit_is_tracked_without_a_motion_error() {
+        let limits = ArmLimits::panda();
+        let mut q0 = limits.mid();
+        q0[0] = limits.q_max[0] - 0.1;
+        let mut m = Motion::new(0.001, &limits, 0.9, &q0);
+        let mut q = q0;
+        q[0] = limits.q_max[0] - 0.005;
+        let qd = [2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        // Unclipped, this target cannot be met: braking from 2 rad/s needs v²/2a ≈ 0.15 rad,
+        // 5 mrad are left.
+        assert!(qd[0] * qd[0] / (2.0 * limits.qdd_max[0]) > 10.0 * (limits.q_max[0] - q[0]));
+        // As the executor tracks a chunk: a waypoint each step (50 ms), the last one at rest.
+        m.track(&q, &qd, 0.05);
+        for tick in 0..50 {
+            let s = m.update().unwrap_or_else(|e| panic!("tick {tick}: {e:?}"));
+            assert!(s.q[0] <= limits.q_max[0] + 1e-9, "tick {tick}: beyond the limit");
+        }
+        let mut last = q;
+        last[0] = limits.q_max[0] - 0.002;
+        m.track(&last, &[0.0; ARM_DOF], 0.05);
+        for tick in 50..1000 {
+            let s = m.update().unwrap_or_else(|e| panic!("tick {tick}: {e:?}"));
+            assert!(s.q[0] <= limits.q_max[0] + 1e-9, "tick {tick}: beyond the limit");
+        }
+        assert!((m.state().q[0] - last[0]).abs() < 1e-6, "reached the last waypoint");
     }
 }

@@ -8,6 +8,14 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::events::Fault;
 
+/// Whether the joint waypoint `b` follows `a` within one chunk step: no joint moves more than
+/// `max_step[j]` (its velocity limit times the step period). A larger jump is an IK branch
+/// flip or a motion the joints cannot follow; either would reach the motion generator as a
+/// dash at the limits (or a Ruckig error near a joint limit).
+pub fn continuous(a: &[f64; ARM_DOF], b: &[f64; ARM_DOF], max_step: &[f64; ARM_DOF]) -> bool {
+    (0..ARM_DOF).all(|j| (b[j] - a[j]).abs() <= max_step[j])
+}
+
 /// A chunk about to replace the plan: waypoints integrated and the first joint targets solved,
 /// but nothing committed. Built in place in the executor's scratch space.
 #[derive(Debug, Clone)]
@@ -75,15 +83,23 @@ impl Draft {
     /// IK for the first one or two waypoints from `skip`, warm-started at `seed`, within
     /// `budget` iterations each. A start that needs more iterations is kept as progressing (its
     /// target is set when it converges); an unreachable one refuses the chunk.
-    pub fn solve_first<K: Kinematics + ?Sized>(&mut self, ik: &mut Ik, kin: &mut K, seed: &[f64; ARM_DOF], budget: usize) -> Result<(), Fault> {
+    /// `max_step`: the largest joint change per chunk step ([`continuous`]).
+    pub fn solve_first<K: Kinematics + ?Sized>(&mut self, ik: &mut Ik, kin: &mut K, seed: &[f64; ARM_DOF], budget: usize, max_step: &[f64; ARM_DOF]) -> Result<(), Fault> {
         self.n_first = if self.skip + 1 < self.t { 2 } else { 1 };
+        // Only converged solutions are waypoints to compare (a partial one is on its way).
+        let mut base_converged = true; // the seed: the command in force
         for j in 0..self.n_first {
             let s = if j == 0 { *seed } else { self.q_first[0] };
             let target = Pose { pos: self.pos[self.skip + j], rot: self.rot[self.skip + j] };
-            match ik.solve_with_budget(kin, &target, &s, &mut self.q_first[j], budget) {
-                Ok(rep) if rep.status == IkStatus::Converged || rep.status == IkStatus::Progressing => {}
+            let converged = match ik.solve_with_budget(kin, &target, &s, &mut self.q_first[j], budget) {
+                Ok(rep) if rep.status == IkStatus::Converged => true,
+                Ok(rep) if rep.status == IkStatus::Progressing => false,
                 _ => return Err(Fault::IkFailure),
+            };
+            if converged && base_converged && !continuous(&s, &self.q_first[j], max_step) {
+                return Err(Fault::IkDiscontinuity);
             }
+            base_converged = converged;
         }
         Ok(())
     }
@@ -138,6 +154,8 @@ pub struct Plan {
     pub monitor_from: usize,
     /// δ_chunk (m).
     pub delta: f64,
+    /// Largest joint change between consecutive waypoints ([`continuous`]).
+    max_step: [f64; ARM_DOF],
 }
 
 /// A motion target for the step in progress.
@@ -180,6 +198,7 @@ impl Plan {
             monitor_loaded: false,
             monitor_from: 0,
             delta: 0.0,
+            max_step: [0.0; ARM_DOF],
         }
     }
 
@@ -221,7 +240,8 @@ impl Plan {
     /// Replace the plan with `d` (accepted chunk `c`). `q_before`: the command at the splice;
     /// `ramp_ns`: the speed ramp from standstill; `grace`: steps not checked after it.
     #[allow(clippy::too_many_arguments)]
-    pub fn load(&mut self, c: &ActionChunk, d: &Draft, now_ns: u64, q_before: &[f64; ARM_DOF], ramp_ns: u64, grace: usize, delta: f64) {
+    pub fn load(&mut self, c: &ActionChunk, d: &Draft, now_ns: u64, q_before: &[f64; ARM_DOF], ramp_ns: u64, grace: usize, delta: f64, max_step: &[f64; ARM_DOF]) {
+        self.max_step = *max_step;
         let (t, skip) = (d.t, d.skip);
         self.active = true;
         self.seq = c.seq;
@@ -284,6 +304,8 @@ impl Plan {
     }
 
     /// Solve the next unsolved waypoint within `iters` IK iterations (called once per tick).
+    /// `Err(IkDiscontinuity)` truncates the plan before that waypoint (keep executing);
+    /// `Err(IkFailure)` means stop.
     pub fn solve_ahead<K: Kinematics + ?Sized>(&mut self, ik: &mut Ik, kin: &mut K, iters: usize) -> Result<(), Fault> {
         if self.solved >= self.t {
             return Ok(());
@@ -295,6 +317,14 @@ impl Plan {
         match ik.solve_with_budget(kin, &target, &seed, &mut out, iters) {
             Ok(rep) => match rep.status {
                 IkStatus::Converged => {
+                    let prev = if i > self.first { self.q[i - 1] } else { self.q_before };
+                    if !continuous(&prev, &out, &self.max_step) {
+                        // The plan ends at the last waypoint the joints can follow: it has no
+                        // successor, so the arm comes to rest there (or the next chunk takes
+                        // over) instead of dashing at its limits.
+                        self.t = i;
+                        return Err(Fault::IkDiscontinuity);
+                    }
                     self.q[i] = out;
                     self.ik_q = out;
                     self.solved += 1;

@@ -83,15 +83,17 @@ impl Robot for Blocked {
 
 /// Block the arm at 1 s into a chunk at `speed` m/s; returns (steps until Stopping, the check
 /// that fired).
-fn block_at_speed(speed: f64) -> (u64, corridor::StepCheck) {
+fn block_at_speed(vel: [f64; 3]) -> (u64, corridor::StepCheck) {
+    let speed = (vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]).sqrt();
     // One chunk in force when the block hits (no refresh): a fresh chunk re-anchors the drift
     // at its own observation, which would make the count below depend on the refresh timing.
     let cfg = ExecutorConfig { request_threshold: 0.0, ..ExecutorConfig::default() };
     let mut s = Sim::new(cfg, Blocked { inner: KinematicArm::new(0.001), block_at: 1.0, frozen: None });
-    s.policy_vel = Some([speed, 0.0, 0.0]);
+    s.policy_vel = Some(vel);
     let blocked_ns = s.now + 1_000_000_000;
     assert!(s.run_until(6000, |s| s.ex.state() == State::Stopping), "corridor caught the block at {speed} m/s");
-    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1);
+    let nonzero: Vec<_> = s.ex.faults().iter().enumerate().filter(|(_, n)| **n > 0).map(|(i, n)| (Fault::name_of(i), *n)).collect();
+    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1, "{nonzero:?}");
     let steps = (s.now - blocked_ns) / STEP_NS;
     let check = s.ex.last_check().unwrap();
     assert!(s.run_until(1000, |s| s.ex.state() == State::Holding));
@@ -104,12 +106,14 @@ fn a_blocked_arm_triggers_stopping_within_the_configured_checks() {
     let m = ExecutorConfig::default().monitor;
     // Fast (15 mm/step > δ_min): the increment check fires after `sustain_checks` steps (+1
     // for the plant's lag, +1 for the step in progress when the block hits).
-    let (steps, check) = block_at_speed(0.3);
+    // (sideways: the 2.5 s chunk stays inside the arm's comfortable reach, so no waypoint of
+    // it is beyond what the joints can follow)
+    let (steps, check) = block_at_speed([0.0, 0.3, 0.0]);
     assert!(steps <= m.sustain_checks as u64 + 2, "fast: caught after {steps} steps ({check:?})");
     assert!(check.increment_distance > check.tolerance, "by the increment check");
     // Slow (4 mm/step, each step inside δ_min): the cumulative drift check fires once the
     // missing displacement exceeds drift_min + drift_frac·planned, at the next periodic check.
-    let (steps, check) = block_at_speed(0.08);
+    let (steps, check) = block_at_speed([0.08, 0.0, 0.0]);
     // (the tolerance also grows by drift_frac of the planned displacement: allow 50 % more)
     let to_exceed = (1.5 * m.drift_min / (0.08 * 0.05)).ceil() as u64 + 2;
     let spacing = (m.drift_every * m.drift_sustain_checks) as u64;

@@ -137,3 +137,33 @@ fn a_lying_chunk_moves_the_arm_at_most_20_mm_off_its_declared_plan() {
     assert!(refused > 0 && ran > 0, "both outcomes occur: refused {refused}, ran {ran}");
     eprintln!("lying chunks: {refused} refused, {ran} within tolerance ran; worst excursion {:.1} mm", worst * 1e3);
 }
+
+/// Joint waypoints the joints cannot follow (here: a 0.4 rad-per-step yaw, 8 rad/s at the
+/// wrist against its 2.6 rad/s limit; a branch flip looks the same) are an IK discontinuity:
+/// refused at acceptance, or, when a later waypoint shows it, the plan ends at the last
+/// waypoint the joints can follow and the arm comes to rest there — never a motion error that
+/// latches the executor.
+#[test]
+fn waypoints_the_joints_cannot_follow_are_refused_not_latched() {
+    let mut s = mock_sim(ExecutorConfig::default());
+    s.policy_vel = None;
+    s.run(100);
+    let obs = *s.ex.observation();
+    let mut c = line_chunk(&obs, 1, [0.0; 3]);
+    for row in c.actions.iter_mut().take(c.t as usize) {
+        row[5] = 0.4; // yaw, rad per step
+    }
+    let q = s.ex.command().q;
+    match s.ex.offer_chunk(&c, s.now) {
+        Err(f) => {
+            assert_eq!(f, Fault::IkDiscontinuity);
+            assert_eq!(s.ex.command().q, q, "nothing moved");
+        }
+        Ok(()) => {
+            assert!(s.run_until(2000, |s| s.ex.fault_count(Fault::IkDiscontinuity) == 1), "found when the next waypoint is solved");
+            assert!(s.run_until(4000, |s| s.ex.state() == State::Holding), "comes to rest");
+        }
+    }
+    assert_eq!(s.ex.fault_count(Fault::Motion), 0);
+    assert_ne!(s.ex.state(), State::Latched);
+}

@@ -82,11 +82,14 @@ pub enum FaultClass {
     /// The chunk's commanded motion disagrees with the plan it declares (its planned Δp):
     /// a step, or the accumulated difference, beyond the corridor's own tolerance.
     PlanMismatch,
+    /// Consecutive joint waypoints of a chunk differ by more than the arm can move in one
+    /// chunk step (an IK branch flip, or a motion too fast for the joints).
+    IkDiscontinuity,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 14;
+    pub const COUNT: usize = 15;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -103,6 +106,7 @@ impl FaultClass {
         Self::ChunkWhileLatched,
         Self::ChunkWhileStopping,
         Self::PlanMismatch,
+        Self::IkDiscontinuity,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -120,6 +124,7 @@ impl FaultClass {
         "chunk_while_latched",
         "chunk_while_stopping",
         "plan_mismatch",
+        "ik_discontinuity",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).
