@@ -152,13 +152,19 @@ pub fn init_logging() {
         .init();
 }
 
-struct IpcSource(Subscriber<ActionChunk>, u64);
+struct IpcSource(Subscriber<ActionChunk>, u64, usize);
 impl ChunkSource for IpcSource {
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
-        match self.0.try_receive() {
-            Ok(Some(c)) => f(&c),
-            Ok(None) => {}
-            Err(_) => self.1 += 1,
+        // Drain the queue (bounded by its depth, `self.2`), each chunk read in place.
+        for _ in 0..self.2 {
+            match self.0.try_receive() {
+                Ok(Some(c)) => f(&c),
+                Ok(None) => return,
+                Err(_) => {
+                    self.1 += 1;
+                    return;
+                }
+            }
         }
     }
 }
@@ -247,7 +253,7 @@ impl<R: Robot> Process<R> {
     pub fn start(args: &ProcessArgs, cfg: ExecutorConfig, robot: R, node_name: &str) -> Result<Self, AppError> {
         install_signals();
         let services = Services::builder().prefix(cfg.services.prefix.clone()).node_name(node_name).open()?;
-        let source = IpcSource(services.chunk_subscriber()?, 0);
+        let source = IpcSource(services.chunk_subscriber()?, 0, services.config().subscriber_buffer.max(1));
         let sink = IpcSink(services.observation_publisher()?, services.telemetry_publisher()?, 0);
         let (log, log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| AppError::Other(format!("cannot start the logger thread: {e}")))?;
         let rt = cfg.rt;

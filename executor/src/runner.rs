@@ -15,10 +15,12 @@ use crate::events::{Event, Fault};
 use crate::exec::Executor;
 use crate::stats::Histogram;
 
-/// Where chunks come from. `poll` hands at most one chunk to `f` and must not block or
-/// allocate.
+/// Where chunks come from. `poll` must not block or allocate.
 pub trait ChunkSource {
-    /// Offer the next available chunk, if any, to `f`.
+    /// Offer every chunk that arrived since the last poll to `f`, oldest first (at most the
+    /// queue's capacity: bounded work). Each is offered to the executor in turn, so a flood of
+    /// invalid chunks is rejected and counted while a valid one among them is still taken: no
+    /// flood of one class can starve the policy by pushing it out one chunk per tick.
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk));
 }
 
