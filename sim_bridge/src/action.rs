@@ -15,10 +15,8 @@ use nalgebra::Vector3;
 use crate::error::CommandError;
 use crate::pose::{rot_exp, Pose};
 
-/// Gripper command value for "open".
-pub const GRIPPER_OPEN: f64 = -1.0;
-/// Gripper command value for "closed".
-pub const GRIPPER_CLOSED: f64 = 1.0;
+/// Gripper command values for "open" (−1) and "closed" (+1): the task library's.
+pub use corridor_tasks::{GRIPPER_CLOSED, GRIPPER_OPEN};
 
 /// Per-chunk-step magnitude limits of an action.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,7 +29,7 @@ pub struct ActionLimits {
 
 impl Default for ActionLimits {
     fn default() -> Self {
-        // 0.05 m and 0.5 rad per 50 ms step: 1 m/s and 10 rad/s, beyond anything the experts do.
+        // 0.05 m and 0.5 rad per 50 ms step: 1 m/s and 10 rad/s, beyond anything the expert does.
         Self { max_dpos: 0.05, max_drot: 0.5 }
     }
 }

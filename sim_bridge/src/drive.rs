@@ -6,9 +6,9 @@
 use corridor::Observation;
 use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::{EpisodeResult, Executor};
+use corridor_tasks::Task;
 
 use crate::plant::{Plant, PlantState};
-use crate::task::Task;
 
 /// Ends an episode on success or at the task's time limit; fills the observation's task
 /// fields from the plant's world.
@@ -40,7 +40,7 @@ impl<P: Plant> Supervisor<P> for EpisodeSupervisor {
 
     fn after_tick(&mut self, ex: &mut Executor<P>, now_ns: u64) -> Stop {
         ex.robot().read_world(&mut self.world);
-        if self.task.is_success(&self.world) {
+        if self.task.is_success(&self.world.view()) {
             self.success = true;
             return Stop::Stop;
         }

@@ -1,14 +1,16 @@
-//! Running expert episodes on any [`Plant`] and collecting LeRobot-style frames.
+//! Running expert episodes on any [`Plant`] and collecting LeRobot-style frames: the task
+//! library's per-step expert ([`StepExpert`]) acts on the plant's ground truth every 50 ms
+//! step, the [`CartesianTracker`] carries each action out over the step's physics ticks.
+use corridor_tasks::{StepConfig, StepExpert, Task};
 use nalgebra::Vector3;
 
 use crate::action::{action_to_ee_target, ActionLimits};
 use crate::control::{CartesianTracker, TrackerConfig};
 use crate::error::SimError;
-use crate::expert::{Expert, ExpertConfig};
 use crate::ik::{Ik, IkConfig};
 use crate::limits::ARM_DOF;
 use crate::plant::{Plant, PlantState};
-use crate::task::Task;
+use crate::CHUNK_STEP_HZ;
 
 /// One recorded chunk step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,8 +47,8 @@ pub struct EpisodeSummary {
 /// Episode parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EpisodeConfig {
-    /// Expert parameters.
-    pub expert: ExpertConfig,
+    /// Expert parameters (noise included).
+    pub expert: StepConfig,
     /// Action clipping.
     pub action_limits: ActionLimits,
     /// IK parameters.
@@ -66,7 +68,7 @@ impl<P: Plant> Runner<P> {
     /// Runner for `plant`.
     pub fn new(plant: P, cfg: EpisodeConfig) -> Self {
         let dt = plant.timestep();
-        let ticks_per_step = ((1.0 / (cfg.expert.hz * dt)).round() as usize).max(1);
+        let ticks_per_step = ((1.0 / (CHUNK_STEP_HZ * dt)).round() as usize).max(1);
         let ik = Ik::new(cfg.ik, *plant.limits(), plant.home());
         let tcfg = TrackerConfig { ticks_per_step, ..TrackerConfig::default() };
         let tracker = CartesianTracker::new(plant.make_kinematics(), ik, tcfg, dt, &plant.home());
@@ -87,21 +89,21 @@ impl<P: Plant> Runner<P> {
     pub fn run(&mut self, task: Task, seed: u64, mut frames: Option<&mut Vec<Frame>>) -> Result<EpisodeSummary, SimError> {
         let scene = self.plant.reset(task, seed)?;
         self.tracker.reset(&scene.q0);
-        let mut expert = Expert::new(task, self.cfg.expert, seed);
+        let mut expert = StepExpert::new(task, self.cfg.expert, seed);
         let mut state = PlantState::default();
         self.plant.read_world(&mut state);
-        let hz = self.cfg.expert.hz;
+        let hz = CHUNK_STEP_HZ;
         let max_steps = (task.time_limit() * hz).ceil() as usize;
         let mut prev = state.arm.ee.pos;
         let mut success = false;
         let mut steps = 0;
         let first = frames.as_ref().map_or(0, |f| f.len());
         while steps < max_steps {
-            if task.is_success(&state) {
+            if task.is_success(&state.view()) {
                 success = true;
                 break;
             }
-            let action = expert.act(&state);
+            let action = expert.act(&state.view());
             let target = action_to_ee_target(&state.arm.ee, &action, &self.cfg.action_limits)?;
             if let Some(f) = frames.as_deref_mut() {
                 f.push(Frame {
@@ -129,7 +131,7 @@ impl<P: Plant> Runner<P> {
             }
             steps += 1;
         }
-        if !success && task.is_success(&state) {
+        if !success && task.is_success(&state.view()) {
             success = true;
         }
         debug_assert!(frames.as_ref().is_none_or(|f| f.len() - first == steps));

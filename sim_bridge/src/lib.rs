@@ -8,11 +8,14 @@
 //! * Kinematics: [`MjKinematics`] (MuJoCo `mj_kinematics`/`mj_comPos`/`mj_jacSite` into buffers
 //!   allocated once) behind the arm crate's [`Kinematics`]; limits, poses, the analytic
 //!   [`PandaDh`] and the IK are the arm crate's, re-exported here.
-//! * [`Task`] (reach = 0, push = 1, pick_place = 2) with seeded [`Scene`]s, time limits and
-//!   success predicates; [`Expert`]: scripted LIBERO-style 7-D actions at 20 Hz.
+//! * The tasks are the task library's ([`corridor_tasks`], re-exported: [`Task`], [`Scene`],
+//!   [`geometry`], [`rng`]); [`PlantState::view`] gives its success predicates and its
+//!   scripted expert ([`StepExpert`], LIBERO-style 7-D actions at 20 Hz) the simulator's
+//!   ground truth.
 //! * [`action_to_ee_target`]: 7-D action → Cartesian EE target; [`CartesianTracker`]: turns
 //!   that target into a per-tick joint-target stream through the IK.
-//! * [`episode`]: runs expert episodes; [`dataset`]: writes them as parquet.
+//! * [`episode`]: runs expert episodes; [`dataset`]: writes them as parquet; [`drive`]: the
+//!   same episodes driven through the executor.
 //!
 //! ## Hot-path contract
 //! Constructors (`new`, `bundled`, `from_path`, `make_kinematics`, `Ik::new`, …) may allocate.
@@ -30,13 +33,10 @@ pub mod dataset;
 pub mod drive;
 pub mod episode;
 pub mod error;
-pub mod expert;
 pub mod kinematics;
 pub mod mock;
 pub mod mujoco_plant;
 pub mod plant;
-pub mod rng;
-pub mod task;
 
 // The arm itself (limits, poses, kinematics, IK, the Robot interface) is the arm crate's.
 pub use corridor_arm::{ik, limits, pose};
@@ -45,12 +45,14 @@ pub use corridor_arm::{ArmLimits, ArmState, CommandError, Ik, IkConfig, IkError,
 pub use action::{action_to_ee_target, ActionLimits, EeTarget, GRIPPER_CLOSED, GRIPPER_OPEN};
 pub use control::{CartesianTracker, TrackerConfig};
 pub use error::{SceneError, SimError};
-pub use expert::{Expert, ExpertConfig};
 pub use kinematics::MjKinematics;
 pub use mock::KinematicPlant;
 pub use mujoco_plant::{ArmConfig, MujocoPlant, BUNDLED_MJCF};
-pub use plant::{Plant, PlantState, Scene};
-pub use task::Task;
+pub use plant::{Plant, PlantState};
 
-/// Chunk-step (action) rate of the experts and of the recorded datasets, in Hz.
-pub const CHUNK_STEP_HZ: f64 = 20.0;
+// The tasks (ids, scenes, geometry, success predicates, the scripted expert) are the task
+// library's.
+pub use corridor_tasks::{geometry, rng, Scene, StepConfig, StepExpert, Task, WorldView};
+
+/// Chunk-step (action) rate of the expert and of the recorded datasets, in Hz: the script's.
+pub const CHUNK_STEP_HZ: f64 = corridor_tasks::STEP_HZ;

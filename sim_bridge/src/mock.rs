@@ -5,12 +5,11 @@
 use corridor_arm::{ArmLimits, ArmState, CommandError, KinematicArm, Kinematics, Pose, Robot, ARM_DOF, PANDA_HOME};
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::error::SceneError;
-use crate::plant::{check_scene, Plant, PlantState, Scene};
-use crate::task::{Task, BIN_INNER_HALF, CUBE_HALF};
+use corridor_tasks::geometry::{BIN_FLOOR_Z, BIN_INNER_HALF, CUBE_HALF, PUSHER_RADIUS};
+use corridor_tasks::{Scene, Task};
 
-/// Radius of the closed fingers seen as a pusher [m].
-const PUSHER_RADIUS: f64 = 0.012;
+use crate::error::SceneError;
+use crate::plant::{check_scene, Plant, PlantState};
 
 /// The mock plant.
 #[derive(Debug, Clone)]
@@ -52,7 +51,7 @@ impl KinematicPlant {
                     let in_bin = self.scene.task == Task::PickPlace
                         && (p.x - self.scene.goal.x).abs() < BIN_INNER_HALF
                         && (p.y - self.scene.goal.y).abs() < BIN_INNER_HALF;
-                    self.object.pos.z = if in_bin { 0.008 + CUBE_HALF } else { CUBE_HALF };
+                    self.object.pos.z = if in_bin { BIN_FLOOR_Z + CUBE_HALF } else { CUBE_HALF };
                     let yaw = corridor_arm::pose::yaw_of(&self.object.rot);
                     self.object.rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
                 } else {

@@ -6,11 +6,11 @@ use mujoco_rs::prelude::*;
 use nalgebra::Vector3;
 
 use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, Pose, Robot, ARM_DOF, PANDA_HOME};
+use corridor_tasks::{Scene, Task};
 
 use crate::error::{SceneError, SimError};
 use crate::kinematics::MjKinematics;
-use crate::plant::{check_scene, Plant, PlantState, Scene};
-use crate::task::Task;
+use crate::plant::{check_scene, Plant, PlantState};
 
 /// The bundled MJCF (Panda-like arm, table, cube, bin, goal marker), embedded in the binary.
 pub const BUNDLED_MJCF: &str = include_str!("../assets/panda_scene.xml");
@@ -249,7 +249,7 @@ impl MujocoPlant {
             task: Task::Reach,
             seed: 0,
             q0: home,
-            object: Pose { pos: Vector3::new(0.5, 0.0, crate::task::CUBE_HALF), rot: nalgebra::UnitQuaternion::identity() },
+            object: Pose { pos: Vector3::new(0.5, 0.0, corridor_tasks::geometry::CUBE_HALF), rot: nalgebra::UnitQuaternion::identity() },
             goal: Vector3::new(0.5, 0.0, 0.3),
         };
         let mut plant = Self { model, data, cfg, idx, limits, q_cmd: home, ff_tau, gripper_cmd: -1.0, scene };

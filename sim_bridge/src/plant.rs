@@ -1,11 +1,11 @@
 //! [`Plant`]: a simulated [`Robot`] with a world around it — scenes, a task object, a goal.
 //! The executor drives the [`Robot`] part only; episodes (resets, scenes, success checks,
 //! ground-truth object poses) are the simulation's, and live here.
-use corridor_arm::{check_joint_targets, ArmLimits, ArmState, Pose, Robot, ARM_DOF};
+use corridor_arm::{check_joint_targets, ArmLimits, ArmState, Pose, Robot};
+use corridor_tasks::{Scene, Task, WorldView};
 use nalgebra::Vector3;
 
 use crate::error::SceneError;
-use crate::task::Task;
 
 /// Snapshot of the simulated world: the arm's state plus the ground truth only a simulator
 /// has (a plain `Copy` struct: reading allocates nothing).
@@ -34,21 +34,16 @@ impl PlantState {
     pub fn gripper_width(&self) -> f64 {
         self.arm.gripper_width
     }
-}
 
-/// Initial conditions of an episode (produced by [`Task::sample_scene`] from a seed).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Scene {
-    /// Task.
-    pub task: Task,
-    /// Seed the scene was drawn from.
-    pub seed: u64,
-    /// Initial arm joint positions [rad].
-    pub q0: [f64; ARM_DOF],
-    /// Initial cube pose.
-    pub object: Pose,
-    /// Reach target / push goal / bin centre [m] (depending on the task).
-    pub goal: Vector3<f64>,
+    /// What the task library's success predicates and scripted expert read of this state.
+    pub fn view(&self) -> WorldView {
+        WorldView { ee: self.arm.ee, gripper_cmd: self.arm.gripper_cmd, gripper_width: self.arm.gripper_width, object: self.object, goal: self.goal }
+    }
+
+    /// Whether the current task's success predicate holds.
+    pub fn is_success(&self) -> bool {
+        self.task.is_success(&self.view())
+    }
 }
 
 /// A simulated arm in a scene.

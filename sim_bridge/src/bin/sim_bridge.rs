@@ -74,7 +74,7 @@ type EpisodeFn = Box<dyn FnMut(Task, u64, Option<&mut Vec<Frame>>) -> Result<sim
 
 fn plant_from(c: &Common) -> Result<EpisodeFn, SimError> {
     let cfg = EpisodeConfig {
-        expert: sim_bridge::ExpertConfig { noise_pos: c.noise_pos, noise_rot: c.noise_rot, ..Default::default() },
+        expert: sim_bridge::StepConfig { noise_pos: c.noise_pos, noise_rot: c.noise_rot, ..Default::default() },
         ..Default::default()
     };
     if c.mock {
