@@ -7,7 +7,8 @@
 //!   the I/O contract any exporter can target (see `model/README.md`).
 //! * [`onnx`]: [`OnnxPolicy`], ONNX Runtime through `ort` (one intra-op thread by default,
 //!   sessions and buffers created once), with the flow-matching Euler sampler of DESIGN.md §3.
-//! * [`expert`]: [`ScriptedExpert`], a scripted reach/push/pick-place expert on the same protocol.
+//! * [`expert`]: [`ScriptedExpert`], the task library's scripted reach/push/pick-place expert
+//!   (`corridor_tasks::ChunkExpert`) on the same protocol.
 //! * [`trigger`] and [`runner`]: when to infer (threshold on the remaining chunk, lockstep
 //!   requests, episode starts) and the loop that infers into a loaned sample, validates, stamps
 //!   and sends — a chunk that is not finite or not valid is never sent, only counted.
@@ -29,7 +30,7 @@ pub mod runner;
 pub mod trigger;
 
 pub use bundle::{Bundle, BundleError, Manifest, StateField};
-pub use expert::{ExpertConfig, ScriptedExpert};
+pub use expert::ScriptedExpert;
 pub use onnx::{OnnxOptions, OnnxPolicy};
 pub use policy::{ChunkShape, InferError, Policy};
 pub use runner::{Counters, Runner, RunnerConfig, StepOutcome};

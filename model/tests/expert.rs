@@ -1,5 +1,6 @@
-//! The scripted expert: chunk contents, anchors, smoothness, orientation, and closed-loop task
-//! completion on a kinematic stand-in for the plant (EE follows the commanded Δpos exactly; a
+//! The scripted expert as `corridor-policy --mode expert` serves it (the task library's chunk
+//! adapter behind the `Policy` interface): chunk contents, anchors, smoothness, orientation,
+//! and closed-loop task completion on a kinematic stand-in for the plant (EE follows the commanded Δpos exactly; a
 //! gripper closing with the TCP at the cube centre grasps it, opening drops it onto the table or
 //! the bin floor; a pusher at cube-centre height shoves the cube ahead of it).
 //!
@@ -13,8 +14,11 @@ mod common;
 use common::observation;
 use corridor::msg::{layout, ActionChunk, Observation};
 use corridor::{AnchorSelector, ChunkLimits, SelectionMode};
-use corridor_model::expert::{BIN_INNER_HALF, CUBE_HALF};
-use corridor_model::{ExpertConfig, Policy, ScriptedExpert};
+use corridor_arm::pose::rot_exp;
+use corridor_model::{Policy, ScriptedExpert};
+use corridor_tasks::geometry::{tcp_down, BIN_FLOOR_Z, BIN_INNER_HALF, CUBE_HALF};
+use corridor_tasks::ChunkConfig;
+use nalgebra::{UnitQuaternion, Vector3};
 
 fn norm(a: [f64; 3]) -> f64 {
     (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
@@ -32,34 +36,15 @@ fn chunk_for(expert: &mut ScriptedExpert, o: &Observation) -> ActionChunk {
     c
 }
 
-/// Quaternion (w, x, y, z) helpers for the orientation test.
-fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    [
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    ]
+fn wxyz(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let c = q.quaternion();
+    [c.w, c.i, c.j, c.k]
 }
-fn qexp(v: [f64; 3]) -> [f64; 4] {
-    let a = norm(v);
-    if a < 1e-12 {
-        return [1.0, 0.0, 0.0, 0.0];
-    }
-    let (s, c) = (0.5 * a).sin_cos();
-    [c, v[0] / a * s, v[1] / a * s, v[2] / a * s]
-}
-fn angle_between(a: [f64; 4], b: [f64; 4]) -> f64 {
-    let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]).abs().min(1.0);
-    2.0 * d.acos()
-}
-/// TCP pointing down, fingers along world y.
-const DOWN: [f64; 4] = [0.0, 1.0, 0.0, 0.0];
 
 #[test]
 fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() {
-    let cfg = ExpertConfig::default();
-    let mut ex = ScriptedExpert::new(cfg.clone());
+    let cfg = ChunkConfig::default();
+    let mut ex = ScriptedExpert::new(cfg);
     let mut o = observation(1, 0);
     o.goal = [o.ee_pos[0] + 0.2, o.ee_pos[1] - 0.1, o.ee_pos[2] + 0.05];
     let c = chunk_for(&mut ex, &o);
@@ -74,7 +59,7 @@ fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() 
     for i in 0..50 {
         let a = c.actions[i];
         let step = dpos(&c, i);
-        assert!(norm(step) <= cfg.max_step + 1e-6, "step {i} too long");
+        assert!(norm(step) <= cfg.script.max_step + 1e-6, "step {i} too long");
         assert_eq!(&a[layout::DP], &a[layout::DPOS], "planned Δp = commanded Δpos");
         // The observation's orientation is far from "down": the script keeps it.
         assert_eq!(&a[layout::DROT], &[0.0; 3]);
@@ -91,7 +76,7 @@ fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() 
     let err = norm([p[0] - o.goal[0], p[1] - o.goal[1], p[2] - o.goal[2]]);
     assert!(err < 1e-5, "ends at the goal, error {err}");
     assert_eq!(dp[49], [0.0; 3], "at rest at the end");
-    assert!(norm(dp[0]) <= cfg.accel + 1e-6, "starts from rest with one acceleration step");
+    assert!(norm(dp[0]) <= cfg.script.accel + 1e-6, "starts from rest with one acceleration step");
     // Anchors: the Δp at the steps AnchorSelector picks, last one at T − 1.
     let sel = AnchorSelector::new().select(&dp, 3, SelectionMode::Rdp { epsilon: cfg.rdp_epsilon }).expect("select");
     assert_eq!(*sel.indices().last().expect("k > 0"), 49);
@@ -106,23 +91,31 @@ fn reach_chunk_moves_straight_to_the_goal_and_anchors_are_selected_increments() 
 
 #[test]
 fn orientation_is_servoed_to_pointing_down_without_moving_the_tcp() {
-    let cfg = ExpertConfig::default();
-    let mut ex = ScriptedExpert::new(cfg.clone());
+    let cfg = ChunkConfig::default();
+    let mut ex = ScriptedExpert::new(cfg);
     let mut o = observation(1, 0);
     o.goal = o.ee_pos; // no translation
     // 0.3 rad off "down" about a tilted axis.
-    let q0 = qmul(qexp([0.2, -0.15, 0.16]), DOWN);
-    o.ee_quat = q0;
+    let q0 = rot_exp(&Vector3::new(0.2, -0.15, 0.16)) * tcp_down();
+    o.ee_quat = wxyz(&q0);
     let c = chunk_for(&mut ex, &o);
     let mut q = q0;
     for i in 0..50 {
         let a = c.actions[i];
-        let r = [a[3] as f64, a[4] as f64, a[5] as f64];
-        assert!(norm(r) <= cfg.rot_step + 1e-6, "rotation step {i} too large");
+        let r = Vector3::new(a[3] as f64, a[4] as f64, a[5] as f64);
+        assert!(r.norm() <= cfg.script.rot_step + 1e-6, "rotation step {i} too large");
         assert_eq!(dpos(&c, i), [0.0; 3], "rotating about the TCP does not move it");
-        q = qmul(qexp(r), q); // world frame, applied on the left (as the executor does)
+        q = rot_exp(&r) * q; // world frame, applied on the left (as the executor does)
     }
-    assert!(angle_between(q, DOWN) < 1e-3, "ends pointing down, error {} rad", angle_between(q, DOWN));
+    let err = q.angle_to(&tcp_down());
+    assert!(err < 1e-3, "ends pointing down, error {err} rad");
+    // The observation's quaternion need not be normalized, and a zero one is not NaN.
+    let mut o2 = o;
+    o2.ee_quat = wxyz(&q0).map(|v| 2.0 * v);
+    let c2 = chunk_for(&mut ex, &o2);
+    assert!((0..50).all(|i| c2.actions[i][3..6] == c.actions[i][3..6]), "scaled quaternion, same servo");
+    o2.ee_quat = [0.0; 4];
+    let _ = chunk_for(&mut ex, &o2);
 }
 
 /// The stand-in plant's state besides the observation.
@@ -144,7 +137,7 @@ fn plant_step(task: u32, o: &mut Observation, w: &mut World, a: &[f32], contact:
     if g < 0.5 && w.carry.take().is_some() {
         // Dropped: onto the bin floor (8 mm high) when over the bin, else onto the table.
         let in_bin = (o.object[0] - o.goal[0]).abs() < BIN_INNER_HALF && (o.object[1] - o.goal[1]).abs() < BIN_INNER_HALF;
-        o.object[2] = CUBE_HALF + if task == 2 && in_bin { 0.008 } else { 0.0 };
+        o.object[2] = CUBE_HALF + if task == 2 && in_bin { BIN_FLOOR_Z } else { 0.0 };
     }
     o.gripper = g;
     o.gripper_width = if g <= 0.0 {
@@ -173,8 +166,8 @@ fn plant_step(task: u32, o: &mut Observation, w: &mut World, a: &[f32], contact:
 /// Checks every chunk: valid, smooth (|Δv| ≤ accel per step, also across the splice), the
 /// planned Δp equal to the commanded Δpos.
 fn closed_loop(task: u32, mut o: Observation, chunks: usize, n: usize, done: impl Fn(&Observation) -> bool) -> (Observation, Vec<f32>) {
-    let cfg = ExpertConfig::default();
-    let mut ex = ScriptedExpert::new(cfg.clone());
+    let cfg = ChunkConfig::default();
+    let mut ex = ScriptedExpert::new(cfg);
     let mut grips = Vec::new();
     let mut w = World::default();
     let mut prev_step: Option<[f64; 3]> = None;
@@ -190,13 +183,13 @@ fn closed_loop(task: u32, mut o: Observation, chunks: usize, n: usize, done: imp
             let before = if i == 0 { prev_step } else { Some(dpos(&c, i - 1)) };
             if let Some(b) = before {
                 let dv = norm([s[0] - b[0], s[1] - b[1], s[2] - b[2]]);
-                assert!(dv <= cfg.accel + 1e-6, "task {task}: step {i} changes the velocity by {dv} m/step");
+                assert!(dv <= cfg.script.accel + 1e-6, "task {task}: step {i} changes the velocity by {dv} m/step");
             }
         }
         for i in 0..n {
             let a = c.actions[i];
             grips.push(a[layout::GRIPPER]);
-            plant_step(task, &mut o, &mut w, &a, cfg.push_contact);
+            plant_step(task, &mut o, &mut w, &a, cfg.script.push_contact);
             o.seq += 1;
         }
         prev_step = Some(dpos(&c, n - 1));
@@ -221,7 +214,7 @@ fn pick_place_reopens_after_closing_on_nothing() {
     let mut o = observation(1, 2);
     o.gripper = 1.0;
     o.gripper_width = 0.0;
-    let mut ex = ScriptedExpert::new(ExpertConfig::default());
+    let mut ex = ScriptedExpert::new(ChunkConfig::default());
     let c = chunk_for(&mut ex, &o);
     assert_eq!(c.actions[0][layout::GRIPPER], -1.0, "opens first");
     assert_eq!(dpos(&c, 0), [0.0; 3], "while standing still");
@@ -251,14 +244,18 @@ fn push_recovers_when_the_cube_slips_sideways() {
 
 #[test]
 fn unknown_task_is_refused() {
-    let mut ex = ScriptedExpert::new(ExpertConfig::default());
+    let mut ex = ScriptedExpert::new(ChunkConfig::default());
     let mut c = ActionChunk::zeroed();
-    assert!(ex.infer(&observation(1, 7), &mut c).is_err());
+    let e = ex.infer(&observation(1, 7), &mut c).expect_err("task 7 refused");
+    assert!(matches!(e, corridor_model::InferError::Observation(ref m) if m.contains("task_id 7")), "{e}");
+    let mut bad = observation(1, 0);
+    bad.ee_pos[1] = f64::NAN;
+    assert!(matches!(ex.infer(&bad, &mut c), Err(corridor_model::InferError::Observation(_))));
 }
 
 #[test]
 fn moves_are_straight_smooth_and_arrive_without_overshoot_for_random_goals() {
-    let cfg = ExpertConfig::default();
+    let cfg = ChunkConfig::default();
     let mut state: u64 = 0x2545_F491_4F6C_DD1D;
     let mut uniform = |lo: f64, hi: f64| {
         state ^= state << 13;
@@ -267,7 +264,7 @@ fn moves_are_straight_smooth_and_arrive_without_overshoot_for_random_goals() {
         lo + (hi - lo) * ((state >> 11) as f64 / (1u64 << 53) as f64)
     };
     for case in 0..500 {
-        let mut ex = ScriptedExpert::new(cfg.clone());
+        let mut ex = ScriptedExpert::new(cfg);
         let mut o = observation(1, 0);
         let dist = uniform(0.0, 0.3);
         let dir = [uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0)];
@@ -279,7 +276,7 @@ fn moves_are_straight_smooth_and_arrive_without_overshoot_for_random_goals() {
         for i in 0..50 {
             let s = dpos(&c, i);
             let dv = norm([s[0] - prev[0], s[1] - prev[1], s[2] - prev[2]]);
-            assert!(dv <= cfg.accel + 1e-6, "case {case} step {i}: |Δv| {dv}");
+            assert!(dv <= cfg.script.accel + 1e-6, "case {case} step {i}: |Δv| {dv}");
             let along = (s[0] * dir[0] + s[1] * dir[1] + s[2] * dir[2]) / n;
             assert!(along >= -1e-7 && (norm(s) - along).abs() < 1e-6, "case {case} step {i}: off the line or backwards");
             for k in 0..3 {

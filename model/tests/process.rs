@@ -11,7 +11,8 @@ use common::*;
 use corridor::msg::{ActionChunk, Observation, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK};
 use corridor_ipc::{Channel, Services, Subscriber};
 use corridor_model::clock::monotonic_ns;
-use corridor_model::{ExpertConfig, OnnxOptions, OnnxPolicy, Policy, Reason, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_model::{OnnxOptions, OnnxPolicy, Policy, Reason, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_tasks::{ChunkConfig, ScriptConfig};
 
 fn services(tag: &str) -> Services {
     Services::builder().prefix(unique_prefix(tag)).open().expect("open services")
@@ -22,7 +23,7 @@ fn nan_observation_is_skipped_and_counted_then_a_good_one_is_answered() {
     let sv = services("nanobs");
     let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
     let (chunk_tx, chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
-    let mut runner = Runner::new(ScriptedExpert::new(ExpertConfig::default()), &RunnerConfig::default());
+    let mut runner = Runner::new(ScriptedExpert::new(ChunkConfig::default()), &RunnerConfig::default());
     let mut bad = observation(1, 0);
     bad.ee_pos[2] = f64::NAN;
     obs_tx.send_copy(&bad).expect("send");
@@ -62,7 +63,7 @@ fn nan_model_output_is_never_published() {
 #[test]
 fn invalid_chunk_is_counted_not_sent() {
     // A policy whose steps exceed the validation limit (5 cm/step): 20 cm steps.
-    let cfg = ExpertConfig { max_step: 0.2, fine_step: 0.2, accel: 0.2, ..ExpertConfig::default() };
+    let cfg = ChunkConfig { script: ScriptConfig { max_step: 0.2, fine_step: 0.2, accel: 0.2, ..ScriptConfig::default() }, ..ChunkConfig::default() };
     let sv = services("invalid");
     let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
     let (chunk_tx, chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
@@ -80,7 +81,7 @@ fn threshold_and_episode_start_triggers_in_process() {
     let sv = services("trigger");
     let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
     let chunk_tx = sv.chunk_publisher().expect("pub");
-    let mut runner = Runner::new(ScriptedExpert::new(ExpertConfig::default()), &RunnerConfig { threshold: 0.5, ..RunnerConfig::default() });
+    let mut runner = Runner::new(ScriptedExpert::new(ChunkConfig::default()), &RunnerConfig { threshold: 0.5, ..RunnerConfig::default() });
     let mut sent_for = Vec::new();
     for seq in 1..=80u64 {
         let mut o = observation(seq, 2);
@@ -236,7 +237,7 @@ fn lockstep_matches_replica<P: Policy>(args: &[&str], prefix: &str, mut replica:
 #[test]
 fn expert_process_chunks_equal_in_process_ones_and_sigterm_stops_it() {
     let prefix = unique_prefix("proc-expert");
-    let log = lockstep_matches_replica(&["--mode", "expert", "--lockstep", "--prefix", &prefix], &prefix, ScriptedExpert::new(ExpertConfig::default()));
+    let log = lockstep_matches_replica(&["--mode", "expert", "--lockstep", "--prefix", &prefix], &prefix, ScriptedExpert::new(ChunkConfig::default()));
     assert!(log.contains("policy stopped"), "clean shutdown logged:\n{log}");
     assert!(log.contains("\"chunks_sent\":12"), "counters at exit:\n{log}");
 }

@@ -8,7 +8,8 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use corridor_ipc::Services;
 use corridor_model::bench::run_bench;
-use corridor_model::{ExpertConfig, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert};
+use corridor_model::{OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert};
+use corridor_tasks::ChunkConfig;
 
 /// Set by the SIGINT/SIGTERM handler; polled by the loop.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -164,7 +165,7 @@ fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, String> {
 }
 
 fn expert_policy(p: &PolicyArgs) -> ScriptedExpert {
-    ScriptedExpert::new(ExpertConfig { t: p.expert_t, k: p.expert_k, ..ExpertConfig::default() })
+    ScriptedExpert::new(ChunkConfig { t: p.expert_t, k: p.expert_k, ..ChunkConfig::default() })
 }
 
 fn run(args: RunArgs) -> Result<(), String> {
