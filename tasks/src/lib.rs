@@ -29,7 +29,7 @@ pub mod view;
 
 pub use chunk::{ChunkConfig, ChunkExpert, ExpertError};
 pub use geometry::{GRIPPER_CLOSED, GRIPPER_OPEN};
-pub use script::{Phase, ScriptConfig, ScriptStep};
+pub use script::{Phase, ScriptConfig};
 pub use step::{StepConfig, StepExpert};
 pub use task::{Scene, Task};
 pub use view::WorldView;

@@ -293,7 +293,7 @@ fn plan_pick_place(w: &WorldView, c: &ScriptConfig, sc: &mut Script) -> Phase {
 
 /// One step of a rollout.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ScriptStep {
+pub(crate) struct ScriptStep {
     /// TCP displacement (world frame) [m].
     pub dpos: V,
     /// Rotation increment (world-frame axis-angle, applied on the left) [rad].
