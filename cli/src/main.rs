@@ -176,6 +176,8 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         .arg("--summary-json")
         .arg(&summary_path)
         .args(["--output", "jsonl"])
+        // An evaluation: each episode starts from a clean executor (the harness is the operator).
+        .arg("--reset-latch-each-episode")
         .env("RUST_LOG", log_env)
         .stdout(Stdio::piped());
     if let Some(c) = &a.executor_config {

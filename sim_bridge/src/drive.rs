@@ -51,12 +51,25 @@ impl<P: Plant> Supervisor<P> for EpisodeSupervisor {
     }
 }
 
-/// Start episode `episode` of `task` from `seed`: reset the scene, then the executor. A new
-/// scene is a new world, so the harness acts as the operator and clears a latch first
-/// (`Executor::reset_latch`); on a real arm only the operator does.
-pub fn begin_episode<P: Plant>(ex: &mut Executor<P>, task: Task, seed: u64, now_ns: u64) -> Result<EpisodeSupervisor, crate::error::SceneError> {
+/// Whether a new episode clears a latch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LatchAtEpisode {
+    /// Latched stays latched across episodes until the operator resets it (SIGUSR1): what an
+    /// arm does. The episodes after a latch then fail.
+    Keep,
+    /// The harness acts as the operator at each new scene (evaluation: each episode starts
+    /// from a clean executor, so one episode's faults do not decide the next one's result).
+    OperatorReset,
+}
+
+/// Start an episode of `task` from `seed`: reset the scene, then the executor
+/// (`Executor::restart`, which keeps a latch); `latch` says whether the harness resets a latch
+/// as the operator would.
+pub fn begin_episode<P: Plant>(ex: &mut Executor<P>, task: Task, seed: u64, now_ns: u64, latch: LatchAtEpisode) -> Result<EpisodeSupervisor, crate::error::SceneError> {
     ex.robot_mut().reset(task, seed)?;
-    ex.reset_latch(now_ns);
+    if latch == LatchAtEpisode::OperatorReset {
+        ex.reset_latch(now_ns);
+    }
     ex.restart(now_ns);
     Ok(EpisodeSupervisor::new(task, now_ns))
 }

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use clap::{Parser, ValueEnum};
 use corridor_executor::app::{self, AppError, Process, ProcessArgs};
 use corridor_executor::ExecutorConfig;
-use sim_bridge::drive::{begin_episode, episode_result};
+use sim_bridge::drive::{begin_episode, episode_result, LatchAtEpisode};
 use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, Task};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -53,6 +53,10 @@ struct Cli {
     /// Seed of the first episode's scene (episode i uses seed + i).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Reset a latch at each new episode, acting as the operator (for evaluation, so episodes
+    /// are independent). Without it a latch outlives episodes until SIGUSR1, as on an arm.
+    #[arg(long)]
+    reset_latch_each_episode: bool,
 }
 
 fn main() -> ExitCode {
@@ -97,7 +101,8 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
         let seed = cli.seed + u64::from(ep);
         let now = p.now();
         let accepted_before = p.executor().chunks_accepted();
-        let mut sup = begin_episode(p.executor(), task, seed, now).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
+        let latch = if cli.reset_latch_each_episode { LatchAtEpisode::OperatorReset } else { LatchAtEpisode::Keep };
+        let mut sup = begin_episode(p.executor(), task, seed, now, latch).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
         p.run(&mut sup);
         let end = p.now();
         let chunks = p.executor().chunks_accepted() - accepted_before;
