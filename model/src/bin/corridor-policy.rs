@@ -95,12 +95,12 @@ struct PolicyArgs {
     /// Seed of the sampler's noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Chunk length T of the scripted expert.
-    #[arg(long, default_value_t = 50)]
-    expert_t: usize,
-    /// Anchors K of the scripted expert.
-    #[arg(long, default_value_t = 3)]
-    expert_k: usize,
+    /// Chunk length T of the scripted expert (1..=64).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=corridor::T_MAX as i64))]
+    expert_t: u32,
+    /// Anchors K of the scripted expert (1..=8, at most T).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=corridor::K_MAX as i64))]
+    expert_k: u32,
 }
 
 #[derive(Args, Debug)]
@@ -112,7 +112,7 @@ struct RunArgs {
     prefix: String,
     /// Infer when at most this fraction of the last chunk's T steps remains (0..=1), like
     /// LeRobot's chunk_size_threshold.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = fraction)]
     threshold: f64,
     /// Only infer on OBS_FLAG_REQUEST_CHUNK / OBS_FLAG_EPISODE_START (and before the first chunk).
     #[arg(long)]
@@ -138,10 +138,22 @@ struct BenchArgs {
     warmup: usize,
 }
 
+/// A number in [0, 1] (clap value parser).
+fn fraction(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if (0.0..=1.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is not in [0, 1]"))
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    use std::io::IsTerminal;
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")))
         .init();
     let result = match cli.command {
@@ -165,7 +177,13 @@ fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, String> {
 }
 
 fn expert_policy(p: &PolicyArgs) -> ScriptedExpert {
-    ScriptedExpert::new(ChunkConfig { t: p.expert_t, k: p.expert_k, ..ChunkConfig::default() })
+    // In range by the value parsers (K ≤ T is the one cross-check left; the expert clamps it
+    // and says so).
+    let (t, k) = (p.expert_t as usize, p.expert_k as usize);
+    if k > t {
+        tracing::warn!(k, t, "--expert-k exceeds --expert-t: using K = T");
+    }
+    ScriptedExpert::new(ChunkConfig { t, k: k.min(t), ..ChunkConfig::default() })
 }
 
 fn run(args: RunArgs) -> Result<(), String> {
