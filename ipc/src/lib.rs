@@ -24,6 +24,18 @@
 //! as minimum requirements; both processes should use the same [`ServicesConfig`] (the
 //! defaults, in practice).
 //!
+//! ## One commanding publisher per arm
+//! `{prefix}/chunk` admits a single publisher ([`CHUNK_PUBLISHERS`]), whatever
+//! [`ServicesConfig::max_publishers`] says (that applies to the observation and telemetry
+//! services): a second process that tries to command the arm gets
+//! [`IpcError::ChunkPublisherTaken`] from [`Services::chunk_publisher`], while subscribers (the
+//! executor, a recorder, telemetry readers) connect as before. A chunk service found with
+//! another limit (created by a program with other settings) is refused
+//! ([`IpcError::ChunkServiceShared`]), since iceoryx2 would accept it. A policy that was
+//! SIGKILLed leaves its publisher registered until its dead node is cleaned up;
+//! [`Services::chunk_publisher`] does that and retries for a bounded time
+//! ([`ServicesBuilder::chunk_takeover_timeout`]), so its successor takes over.
+//!
 //! ## Hot-path contract
 //! [`ServicesBuilder::open`] and the `*_publisher`/`*_subscriber` constructors allocate and may
 //! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
@@ -44,20 +56,31 @@
 
 use core::fmt::Debug;
 use core::ops::Deref;
+use std::time::{Duration, Instant};
 
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure};
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::{ipc, LogLevel, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend};
+use iceoryx2::prelude::{ipc, CallbackProgression, LogLevel, NodeName, ServiceName, SignalHandlingMode, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 
 pub use corridor::msg::{ActionChunk, Observation, Telemetry};
 
+pub mod security;
 pub mod stats;
 pub mod time;
+
+pub use security::{cleanup_dead_nodes, iceoryx2_config, DeadNodeCleanup};
+
+/// Publishers the chunk service admits: one commanding process per arm.
+pub const CHUNK_PUBLISHERS: usize = 1;
+
+/// How long [`Services::chunk_publisher`] keeps trying to take the chunk-publisher slot by
+/// default (cleaning up dead nodes in between) before it reports the slot taken.
+pub const CHUNK_TAKEOVER_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// The service-name prefix of a production deployment.
 pub const DEFAULT_PREFIX: &str = "corridor";
@@ -77,22 +100,27 @@ mod sealed {
 pub trait Message: sealed::Sealed + ZeroCopySend + Debug + Copy + 'static {
     /// Last segment of the service name (`{prefix}/{SERVICE}`).
     const SERVICE: &'static str;
+    /// Whether the service admits one publisher only ([`CHUNK_PUBLISHERS`]).
+    const EXCLUSIVE: bool;
     /// An all-zero value, used to initialise a loaned sample in place before it is filled.
     const ZEROED: Self;
 }
 
 impl Message for ActionChunk {
     const SERVICE: &'static str = "chunk";
+    const EXCLUSIVE: bool = true;
     const ZEROED: Self = ActionChunk::zeroed();
 }
 
 impl Message for Observation {
     const SERVICE: &'static str = "observation";
+    const EXCLUSIVE: bool = false;
     const ZEROED: Self = Observation::zeroed();
 }
 
 impl Message for Telemetry {
     const SERVICE: &'static str = "telemetry";
+    const EXCLUSIVE: bool = false;
     const ZEROED: Self = Telemetry::zeroed();
 }
 
@@ -129,6 +157,25 @@ pub enum IpcError {
         /// Cause.
         #[source]
         source: PublishSubscribeOpenOrCreateError,
+    },
+    /// Another process holds the chunk service's single publisher slot (and kept it for the
+    /// whole take-over timeout: it is alive, or its dead node could not be removed).
+    #[error("another policy is already publishing chunks on {service} (held by {holders}); one commanding process per arm: stop it first")]
+    ChunkPublisherTaken {
+        /// Full service name.
+        service: String,
+        /// Who holds it (`pid N`, as iceoryx2 reports the publisher's node).
+        holders: String,
+    },
+    /// The chunk service exists with a publisher limit other than [`CHUNK_PUBLISHERS`]
+    /// (created by a program with other settings); using it would let a second process
+    /// command the arm.
+    #[error("service `{name}` admits {max_publishers} publishers, not {CHUNK_PUBLISHERS}: it was created by a program with other settings; stop it (or use another prefix)")]
+    ChunkServiceShared {
+        /// Service name.
+        name: String,
+        /// Its publisher limit.
+        max_publishers: usize,
     },
     /// A publisher port could not be created (e.g. `max_publishers` reached).
     #[error("cannot create a publisher on `{service}`: {source}")]
@@ -171,7 +218,8 @@ pub struct ServicesConfig {
     pub subscriber_buffer: usize,
     /// Samples a subscriber may hold at once (≥ 1). Default 2.
     pub subscriber_max_borrowed: usize,
-    /// Publishers per service (≥ 1). Default 2 (e.g. a policy and a test injector).
+    /// Publishers per observation and telemetry service (≥ 1). Default 2. The chunk service
+    /// always admits [`CHUNK_PUBLISHERS`] (one commanding process per arm).
     pub max_publishers: usize,
     /// Subscribers per service (≥ 1). Default 4 (executor, recorder, tools).
     pub max_subscribers: usize,
@@ -194,11 +242,18 @@ impl Default for ServicesConfig {
 }
 
 /// Builds [`Services`]: `Services::builder().prefix("test-42").node_name("policy").open()?`.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct ServicesBuilder {
     config: ServicesConfig,
     node_name: Option<String>,
     handle_signals: bool,
+    takeover: Duration,
+}
+
+impl Default for ServicesBuilder {
+    fn default() -> Self {
+        Self { config: ServicesConfig::default(), node_name: None, handle_signals: false, takeover: CHUNK_TAKEOVER_TIMEOUT }
+    }
 }
 
 impl ServicesBuilder {
@@ -222,7 +277,7 @@ impl ServicesBuilder {
         self.config.subscriber_buffer = n;
         self
     }
-    /// Publishers per service (default 2).
+    /// Publishers per observation/telemetry service (default 2; the chunk service: always 1).
     pub fn max_publishers(mut self, n: usize) -> Self {
         self.config.max_publishers = n;
         self
@@ -235,6 +290,12 @@ impl ServicesBuilder {
     /// Node name shown by iceoryx2 tools (default: iceoryx2's empty name).
     pub fn node_name(mut self, name: impl Into<String>) -> Self {
         self.node_name = Some(name.into());
+        self
+    }
+    /// How long [`Services::chunk_publisher`] tries to take the chunk-publisher slot (default
+    /// [`CHUNK_TAKEOVER_TIMEOUT`]).
+    pub fn chunk_takeover_timeout(mut self, d: Duration) -> Self {
+        self.takeover = d;
         self
     }
     /// Let iceoryx2 install its SIGINT/SIGTERM handlers (default `false`: the process owns
@@ -261,7 +322,7 @@ impl ServicesBuilder {
         quiet_iceoryx2_logs();
         // A config built in code: iceoryx2 only looks for config files (and warns when it finds
         // none) when a node is created without one.
-        let iox_config = iceoryx2::config::Config::default();
+        let iox_config = iceoryx2_config();
         let mut builder = NodeBuilder::new().config(&iox_config).signal_handling_mode(if self.handle_signals {
             SignalHandlingMode::HandleTerminationRequests
         } else {
@@ -275,7 +336,7 @@ impl ServicesBuilder {
         let chunk = open_service::<ActionChunk>(&node, c)?;
         let observation = open_service::<Observation>(&node, c)?;
         let telemetry = open_service::<Telemetry>(&node, c)?;
-        Ok(Services { node, config: self.config, chunk, observation, telemetry })
+        Ok(Services { node, config: self.config, takeover: self.takeover, chunk, observation, telemetry })
     }
 }
 
@@ -287,17 +348,26 @@ pub fn quiet_iceoryx2_logs() {
 fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Result<PortFactory<ServiceKind, T, ()>, IpcError> {
     let name = format!("{}/{}", c.prefix, T::SERVICE);
     let service_name = ServiceName::new(&name).map_err(|_| IpcError::ServiceName { name: name.clone() })?;
-    node.service_builder(&service_name)
+    let publishers = if T::EXCLUSIVE { CHUNK_PUBLISHERS } else { c.max_publishers };
+    let factory = node
+        .service_builder(&service_name)
         .publish_subscribe::<T>()
         .enable_safe_overflow(true)
         .history_size(c.history)
         .subscriber_max_buffer_size(c.subscriber_buffer)
         .subscriber_max_borrowed_samples(c.subscriber_max_borrowed)
-        .max_publishers(c.max_publishers)
+        .max_publishers(publishers)
         .max_subscribers(c.max_subscribers)
         .max_nodes(c.max_nodes)
         .open_or_create()
-        .map_err(|source| IpcError::Service { name, source })
+        .map_err(|source| IpcError::Service { name: name.clone(), source })?;
+    // On open, iceoryx2 takes `max_publishers` as a minimum: an existing chunk service that
+    // admits more would be accepted, so check the limit it was created with.
+    let max_publishers = factory.static_config().max_publishers();
+    if T::EXCLUSIVE && max_publishers != CHUNK_PUBLISHERS {
+        return Err(IpcError::ChunkServiceShared { name, max_publishers });
+    }
+    Ok(factory)
 }
 
 /// The node and the three services. Create ports from it at start-up; it must outlive them
@@ -306,6 +376,7 @@ fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Res
 pub struct Services {
     node: Node<ServiceKind>,
     config: ServicesConfig,
+    takeover: Duration,
     chunk: PortFactory<ServiceKind, ActionChunk, ()>,
     observation: PortFactory<ServiceKind, Observation, ()>,
     telemetry: PortFactory<ServiceKind, Telemetry, ()>,
@@ -352,9 +423,46 @@ impl Services {
         format!("{}/{}", self.config.prefix, T::SERVICE)
     }
 
-    /// Publisher of action chunks (the policy).
+    /// Publisher of action chunks (the policy): the service's single publisher slot. If it is
+    /// held, dead nodes are cleaned up (a SIGKILLed predecessor's port stays registered until
+    /// then) and the creation retried until the take-over timeout; then
+    /// [`IpcError::ChunkPublisherTaken`], naming the holder.
     pub fn chunk_publisher(&self) -> Result<Publisher<ActionChunk>, IpcError> {
-        make_publisher(&self.chunk)
+        let deadline = Instant::now() + self.takeover;
+        loop {
+            match self.chunk.publisher_builder().create() {
+                Ok(inner) => return Ok(Publisher { inner }),
+                Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {}
+                Err(source) => return Err(IpcError::Publisher { service: ActionChunk::SERVICE, source }),
+            }
+            if Instant::now() >= deadline {
+                return Err(IpcError::ChunkPublisherTaken { service: self.service_name::<ActionChunk>(), holders: self.chunk_publisher_holders() });
+            }
+            // Only the nodes attached to this service; waits (bounded) for a removal that
+            // another process is doing at the same time instead of skipping it.
+            let r = self.chunk.blocking_cleanup_dead_nodes(Duration::from_millis(100));
+            if r.cleanups == 0 {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+
+    /// `pid N[, pid M]` of the nodes holding chunk publishers, as iceoryx2 records them.
+    fn chunk_publisher_holders(&self) -> String {
+        let mut pids = Vec::new();
+        self.chunk.dynamic_config().list_publishers(|p| {
+            match p.node_id.pid::<ServiceKind>() {
+                Ok(pid) => pids.push(format!("pid {pid}")),
+                Err(_) => pids.push("a process of unknown pid".to_owned()),
+            }
+            CallbackProgression::Continue
+        });
+        if pids.is_empty() {
+            // Released between the attempt and this look: the next start will get it.
+            "a process that just released it".to_owned()
+        } else {
+            pids.join(", ")
+        }
     }
     /// Subscriber of action chunks (the executor).
     pub fn chunk_subscriber(&self) -> Result<Subscriber<ActionChunk>, IpcError> {

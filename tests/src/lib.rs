@@ -473,25 +473,10 @@ pub fn test_dir(prefix: &str) -> PathBuf {
     d
 }
 
-/// Let iceoryx2 remove the resources of dead nodes (processes that died without cleaning up),
-/// as every new node does at creation: creates and drops a node. Returns (nodes seen dead,
-/// cleaned, failed) as reported by iceoryx2.
+/// Let iceoryx2 remove the resources of dead nodes (processes that died without cleaning up):
+/// [`corridor_ipc::cleanup_dead_nodes`], waiting at most 100 ms per node another process is
+/// removing. Returns (nodes seen dead, cleaned, failed) as reported by iceoryx2.
 pub fn cleanup_dead_nodes() -> (usize, u64, u64) {
-    use iceoryx2::prelude::*;
-    corridor_ipc::quiet_iceoryx2_logs();
-    let cfg = iceoryx2::config::Config::default();
-    let mut dead = 0;
-    let _ = Node::<ipc::Service>::list(&cfg, |n| {
-        if let NodeState::Dead(_) = n {
-            dead += 1;
-        }
-        CallbackProgression::Continue
-    });
-    let (mut cleaned, mut failed) = (0, 0);
-    if let Ok(node) = NodeBuilder::new().config(&cfg).signal_handling_mode(SignalHandlingMode::Disabled).create::<ipc::Service>() {
-        let r = node.try_cleanup_dead_nodes();
-        cleaned = r.cleanups;
-        failed = r.failed_cleanups;
-    }
-    (dead, cleaned, failed)
+    let r = corridor_ipc::cleanup_dead_nodes(Duration::from_millis(100));
+    (r.dead, r.cleaned, r.failed)
 }
