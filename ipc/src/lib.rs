@@ -36,6 +36,12 @@
 //! [`Services::chunk_publisher`] does that and retries for a bounded time
 //! ([`ServicesBuilder::chunk_takeover_timeout`]), so its successor takes over.
 //!
+//! ## Permissions
+//! All files are owner-only (iceoryx2's defaults; see [`security`] for what iceoryx2 0.10 does
+//! and does not offer, with references). [`ServicesBuilder::open`] refuses iceoryx2
+//! directories another user controls, narrows the ones it owns to `0700`, and checks that its
+//! own files have no group/other bits. Every corridor process must run as the same user.
+//!
 //! ## Hot-path contract
 //! [`ServicesBuilder::open`] and the `*_publisher`/`*_subscriber` constructors allocate and may
 //! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
@@ -56,6 +62,7 @@
 
 use core::fmt::Debug;
 use core::ops::Deref;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::{Node, NodeBuilder, NodeCreationFailure};
@@ -176,6 +183,23 @@ pub enum IpcError {
         name: String,
         /// Its publisher limit.
         max_publishers: usize,
+    },
+    /// An iceoryx2 directory is controlled by another user (see [`security`]).
+    #[error("refusing the iceoryx2 directory {}: {why}", path.display())]
+    InsecureDirectory {
+        /// The directory.
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// A file of this process's node or services gives group or others access (a build with
+    /// iceoryx2's `dev_permissions` feature).
+    #[error("iceoryx2 file {} has mode {mode:o}, readable or writable by other users (was iceoryx2 built with its `dev_permissions` feature?)", path.display())]
+    Permissions {
+        /// The file.
+        path: PathBuf,
+        /// Its permission bits.
+        mode: u32,
     },
     /// A publisher port could not be created (e.g. `max_publishers` reached).
     #[error("cannot create a publisher on `{service}`: {source}")]
@@ -323,6 +347,10 @@ impl ServicesBuilder {
         // A config built in code: iceoryx2 only looks for config files (and warns when it finds
         // none) when a node is created without one.
         let iox_config = iceoryx2_config();
+        // Before anything is written: no files into a directory another user controls.
+        for d in security::directories(&iox_config, None) {
+            security::secure_dir(&d)?;
+        }
         let mut builder = NodeBuilder::new().config(&iox_config).signal_handling_mode(if self.handle_signals {
             SignalHandlingMode::HandleTerminationRequests
         } else {
@@ -336,6 +364,16 @@ impl ServicesBuilder {
         let chunk = open_service::<ActionChunk>(&node, c)?;
         let observation = open_service::<Observation>(&node, c)?;
         let telemetry = open_service::<Telemetry>(&node, c)?;
+        // iceoryx2 created what was missing (0750 directories): narrow ours, and check that
+        // its files of this node and these services are owner-only.
+        let node_id = node.id().value();
+        for d in security::directories(&iox_config, Some(node_id)) {
+            security::secure_dir(&d)?;
+        }
+        let hashes = [chunk.service_hash().as_str(), observation.service_hash().as_str(), telemetry.service_hash().as_str()];
+        if let Some(e) = security::exposed_files(&iox_config, node_id, &hashes).into_iter().next() {
+            return Err(IpcError::Permissions { path: e.path, mode: e.mode });
+        }
         Ok(Services { node, config: self.config, takeover: self.takeover, chunk, observation, telemetry })
     }
 }
