@@ -1,6 +1,17 @@
 //! Acceptance, the first step of taking a chunk: the stateless checks, the sequence, and the
 //! observation it was computed from. Nothing here moves the arm or touches the plan; a chunk
 //! that passes is resolved to the commanded pose it must be integrated from.
+//!
+//! ## Sequence numbers are scoped to the policy's session
+//! Every policy run stamps its chunks with a random session id (`ActionChunk::session`). Within
+//! a session, a chunk must carry a larger `seq` than the last one accepted from it (else
+//! `seq_duplicate` / `seq_regression`). A chunk from a session not seen before starts a fresh
+//! sequence: a restarted policy is taken at once, and no chunk — not even one with
+//! `seq = u64::MAX` — can lock a later session out. The last [`SESSIONS`] sessions keep their
+//! high-water mark, so a superseded session's late or replayed chunks are still refused as
+//! regressions. Session 0 ("none", a policy that does not stamp one) is a session like any
+//! other: its restart needs [`Acceptance::forget_sequence`] (a new episode, or the stale-chunk
+//! fallback), as before sessions existed.
 
 use corridor::{ActionChunk, ChunkError, ChunkLimits};
 use corridor_arm::Pose;
@@ -26,12 +37,28 @@ pub struct ObsRecord {
 /// Why a chunk was refused: its counter class and, for the stateless checks, the detail.
 pub type Rejection = (Fault, Option<ChunkError>);
 
-/// The acceptance state: bounds, the last accepted sequence number, the observation history.
+/// Sessions whose last accepted sequence number is remembered (most recent first). A policy
+/// restart is one new session; 4 covers a few restarts in quick succession.
+pub const SESSIONS: usize = 4;
+
+/// The last chunk accepted from one session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SessionSeq {
+    /// `ActionChunk::session`.
+    pub session: u64,
+    /// Its last accepted `seq`.
+    pub seq: u64,
+}
+
+/// The acceptance state: bounds, the last accepted sequence number per session, the
+/// observation history.
 #[derive(Debug, Clone)]
 pub struct Acceptance {
     limits: ChunkLimits,
     max_obs_age_ns: u64,
-    last_seq: Option<u64>,
+    /// `sessions[0]` is the session of the last accepted chunk; `None` entries are unused and
+    /// always after the used ones.
+    sessions: [Option<SessionSeq>; SESSIONS],
     published: u64,
     history: [ObsRecord; OBS_HISTORY],
 }
@@ -39,7 +66,7 @@ pub struct Acceptance {
 impl Acceptance {
     /// No observation published yet; any first sequence number accepted.
     pub fn new(limits: ChunkLimits, max_obs_age_ns: u64) -> Self {
-        Self { limits, max_obs_age_ns, last_seq: None, published: 0, history: [ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity() }; OBS_HISTORY] }
+        Self { limits, max_obs_age_ns, sessions: [None; SESSIONS], published: 0, history: [ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity() }; OBS_HISTORY] }
     }
 
     /// Record a published observation; returns its sequence number.
@@ -55,22 +82,39 @@ impl Acceptance {
         self.published
     }
 
-    /// Forget the chunk sequence: the next chunk may start anywhere (a new episode, or a policy
-    /// that went stale and may restart its numbering).
+    /// Forget the chunk sequence of every session: the next chunk may start anywhere (a new
+    /// episode, or a policy that went stale and may restart its numbering).
     pub fn forget_sequence(&mut self) {
-        self.last_seq = None;
+        self.sessions = [None; SESSIONS];
     }
 
-    /// A chunk was executed: later ones must carry a larger sequence number.
-    pub fn commit(&mut self, seq: u64) {
-        self.last_seq = Some(seq);
+    /// A chunk was executed: later ones of its session must carry a larger sequence number.
+    /// Its session becomes the current one; the least recent of [`SESSIONS`] is forgotten.
+    pub fn commit(&mut self, c: &ActionChunk) {
+        let entry = SessionSeq { session: c.session, seq: c.seq };
+        // The slot to drop: this session's own, else the last (unused or least recent).
+        let at = self.sessions.iter().position(|s| s.is_some_and(|s| s.session == c.session)).unwrap_or(SESSIONS - 1);
+        self.sessions.copy_within(0..at, 1);
+        self.sessions[0] = Some(entry);
+    }
+
+    /// The session of the last accepted chunk and its sequence number (`None` after
+    /// [`Acceptance::forget_sequence`] or before the first).
+    pub fn current_session(&self) -> Option<SessionSeq> {
+        self.sessions[0]
+    }
+
+    /// The last accepted sequence number of `session`, if it is remembered.
+    pub fn last_seq_of(&self, session: u64) -> Option<u64> {
+        self.sessions.iter().flatten().find(|s| s.session == session).map(|s| s.seq)
     }
 
     /// Stateless bounds, sequence and observation checks at `now_ns`; on success, the
     /// observation record the chunk was computed from.
     pub fn check(&self, c: &ActionChunk, now_ns: u64) -> Result<ObsRecord, Rejection> {
         c.validate(&self.limits).map_err(|e| (Fault::Invalid(e.class() as u8), Some(e)))?;
-        if let Some(last) = self.last_seq {
+        // Only against its own session: another session's numbers say nothing about this one.
+        if let Some(last) = self.last_seq_of(c.session) {
             if c.seq == last {
                 return Err((Fault::SeqDuplicate, None));
             }
@@ -138,8 +182,9 @@ mod tests {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
         let s0 = a.publish(1_000, Pose::identity());
         let rec = ObsRecord { seq: s0, time_ns: 1_000, pose: Pose::identity() };
-        assert!(a.check(&chunk(5, &rec), 2_000).is_ok());
-        a.commit(5);
+        let c5 = chunk(5, &rec);
+        assert!(a.check(&c5, 2_000).is_ok());
+        a.commit(&c5);
         assert_eq!(a.check(&chunk(5, &rec), 2_000).map(|_| ()), Err((Fault::SeqDuplicate, None)));
         assert_eq!(a.check(&chunk(4, &rec), 2_000).map(|_| ()), Err((Fault::SeqRegression, None)));
         a.forget_sequence();
@@ -150,6 +195,86 @@ mod tests {
         let wrong_time = ObsRecord { time_ns: 999, ..rec };
         assert_eq!(a.check(&chunk(6, &wrong_time), 2_000).map(|_| ()), Err((Fault::ObsUnknown, None)));
         assert_eq!(a.check(&chunk(6, &rec), 1_000 + 600_000_000).map(|_| ()), Err((Fault::ObsTooOld, None)));
+    }
+
+    fn in_session(session: u64, seq: u64, obs: &ObsRecord) -> ActionChunk {
+        ActionChunk { session, ..chunk(seq, obs) }
+    }
+
+    /// Check, and commit if accepted (what the executor does when the rest passes too).
+    fn offer(a: &mut Acceptance, c: &ActionChunk) -> Result<(), Fault> {
+        a.check(c, 2_000).map_err(|(f, _)| f)?;
+        a.commit(c);
+        Ok(())
+    }
+
+    #[test]
+    fn a_new_session_starts_a_fresh_sequence_so_no_chunk_locks_a_later_one_out() {
+        let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        let (legit, rogue, successor) = (0x1111, 0x2222, 0x3333);
+        assert_eq!(offer(&mut a, &in_session(legit, 10, &rec)), Ok(()));
+        // A chunk from another session with the largest sequence number there is…
+        assert_eq!(offer(&mut a, &in_session(rogue, u64::MAX, &rec)), Ok(()));
+        assert_eq!(a.current_session(), Some(SessionSeq { session: rogue, seq: u64::MAX }));
+        // …does not lock the legitimate session out: it continues its own numbering,
+        assert_eq!(offer(&mut a, &in_session(legit, 11, &rec)), Ok(()));
+        // nor a later session (a restarted policy, numbering from 1).
+        assert_eq!(offer(&mut a, &in_session(successor, 1, &rec)), Ok(()));
+        assert_eq!(a.current_session(), Some(SessionSeq { session: successor, seq: 1 }));
+        // The rogue's own session is what its chunk locked.
+        assert_eq!(offer(&mut a, &in_session(rogue, 5, &rec)), Err(Fault::SeqRegression));
+    }
+
+    #[test]
+    fn within_a_session_duplicates_and_regressions_are_refused_as_before() {
+        let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        for session in [0u64, 7] {
+            assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Ok(()));
+            assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Err(Fault::SeqDuplicate));
+            assert_eq!(offer(&mut a, &in_session(session, 99, &rec)), Err(Fault::SeqRegression));
+            assert_eq!(offer(&mut a, &in_session(session, 101, &rec)), Ok(()));
+        }
+        // A refused chunk changes nothing: session 7 is current, at 101.
+        assert_eq!(a.current_session(), Some(SessionSeq { session: 7, seq: 101 }));
+    }
+
+    #[test]
+    fn a_superseded_session_keeps_its_mark_until_forgotten() {
+        let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Ok(()));
+        assert_eq!(offer(&mut a, &in_session(2, 1, &rec)), Ok(()));
+        // A late (or replayed) chunk of the session that was taken over is still a regression.
+        assert_eq!(offer(&mut a, &in_session(1, 49, &rec)), Err(Fault::SeqRegression));
+        assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Err(Fault::SeqDuplicate));
+        // SESSIONS newer sessions push it out; then it is unknown, hence fresh.
+        for s in 10..10 + SESSIONS as u64 {
+            assert_eq!(offer(&mut a, &in_session(s, 1, &rec)), Ok(()));
+        }
+        assert_eq!(a.last_seq_of(1), None);
+        assert_eq!(a.last_seq_of(10), Some(1));
+        assert_eq!(offer(&mut a, &in_session(1, 3, &rec)), Ok(()));
+        // forget_sequence (new episode, stale policy): every session starts afresh.
+        a.forget_sequence();
+        assert_eq!(a.current_session(), None);
+        for s in [1, 10, 11] {
+            assert_eq!(a.last_seq_of(s), None);
+            assert_eq!(offer(&mut a, &in_session(s, 1, &rec)), Ok(()));
+        }
+    }
+
+    #[test]
+    fn commit_keeps_the_most_recent_sessions_in_order() {
+        let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        for (s, q) in [(1, 1), (2, 1), (3, 1), (2, 2), (4, 1), (5, 1)] {
+            a.commit(&in_session(s, q, &rec));
+        }
+        let got: Vec<(u64, u64)> = a.sessions.iter().flatten().map(|s| (s.session, s.seq)).collect();
+        // 1 was the least recent when 5 arrived; 2 moved to the front when it committed again.
+        assert_eq!(got, vec![(5, 1), (4, 1), (2, 2), (3, 1)]);
     }
 
     #[test]

@@ -327,7 +327,7 @@ impl<R: Robot> Executor<R> {
         // Accepted: commit.
         let ramp_ns = (self.cfg.start_ramp_ms * 1e6) as u64;
         self.plan.load(c, &self.draft, now_ns, &seed, ramp_ns, self.cfg.start_grace_steps, assessment.delta);
-        self.accept.commit(c.seq);
+        self.accept.commit(c);
         self.last_accept_obs_ns = rec.time_ns;
         self.last_accept_ns = now_ns;
         self.set_target(now_ns);
