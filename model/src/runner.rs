@@ -1,6 +1,7 @@
 //! The policy process loop: receive observations, decide, infer into a loaned chunk, validate,
 //! stamp, send. Counts every observation skipped and every chunk not sent.
 
+use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -25,11 +26,16 @@ pub struct RunnerConfig {
     /// restarted policy numbers above anything its predecessor sent (the executor refuses
     /// regressions); 1 makes runs comparable in tests.
     pub first_seq: u64,
+    /// The session id stamped on every chunk (`ActionChunk::session`). `None` (default): a
+    /// random one drawn from the OS when the runner is made, so each policy run has its own —
+    /// the executor scopes sequence numbers to it, so a restarted policy is taken at once and
+    /// no earlier chunk can lock it out.
+    pub session: Option<NonZeroU64>,
 }
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default(), first_seq: 1 }
+        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default(), first_seq: 1, session: None }
     }
 }
 
@@ -93,6 +99,7 @@ pub struct Runner<P: Policy> {
     trigger: Trigger,
     limits: ChunkLimits,
     seq: u64,
+    session: u64,
     pending_flags: u32,
     counters: Counters,
 }
@@ -101,7 +108,15 @@ impl<P: Policy> Runner<P> {
     /// Wrap `policy`.
     pub fn new(policy: P, cfg: &RunnerConfig) -> Self {
         let t = policy.shape().t;
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), pending_flags: 0, counters: Counters::default() }
+        // rand's thread RNG is seeded from the OS: two runs (two processes) draw independent
+        // ids; a collision has probability ~2⁻⁶⁴.
+        let session = cfg.session.unwrap_or_else(rand::random::<NonZeroU64>).get();
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default() }
+    }
+
+    /// The session id stamped on every chunk (never 0).
+    pub fn session(&self) -> u64 {
+        self.session
     }
 
     /// The counters so far.
@@ -155,10 +170,11 @@ impl<P: Policy> Runner<P> {
             self.trigger.reset();
         }
         let seq = self.seq + 1;
-        let (policy, limits) = (&mut self.policy, &self.limits);
+        let (policy, limits, session) = (&mut self.policy, &self.limits, self.session);
         let result = chunks.publish_with(|c: &mut ActionChunk| {
             policy.infer(obs, c).map_err(Refusal::Infer)?;
             c.seq = seq;
+            c.session = session;
             c.obs_seq = obs.seq;
             c.obs_time_ns = obs.time_ns;
             c.validate(limits).map_err(Refusal::Invalid)?;
@@ -202,6 +218,7 @@ impl<P: Policy> Runner<P> {
     /// Run until `stop` is set: [`Runner::step`], sleeping `poll` when idle.
     pub fn run(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>, stop: &AtomicBool, poll: Duration) -> Result<(), IpcError> {
         let mut last_report = Instant::now();
+        tracing::info!(session = format_args!("{:016x}", self.session), first_seq = self.seq + 1, "policy session");
         while !stop.load(Ordering::Relaxed) {
             match self.step(observations, chunks)? {
                 StepOutcome::Idle | StepOutcome::Waiting => std::thread::sleep(poll),
@@ -213,5 +230,20 @@ impl<P: Policy> Runner<P> {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ExpertConfig, ScriptedExpert};
+
+    #[test]
+    fn each_runner_draws_its_own_nonzero_session_unless_given_one() {
+        let make = |session| Runner::new(ScriptedExpert::new(ExpertConfig::default()), &RunnerConfig { session, ..RunnerConfig::default() });
+        let (a, b) = (make(None), make(None));
+        assert!(a.session() != 0 && b.session() != 0, "{:x} {:x}", a.session(), b.session());
+        assert_ne!(a.session(), b.session(), "two runs, two sessions");
+        assert_eq!(make(NonZeroU64::new(42)).session(), 42, "a given id is kept (reproducible tests)");
     }
 }

@@ -198,6 +198,7 @@ fn lockstep_matches_replica<P: Policy>(args: &[&str], prefix: &str, mut replica:
     let chunk_rx = sv.chunk_subscriber().expect("sub");
     let mut proc = PolicyProcess::spawn(args);
     wait_for_policy(&sv, &mut proc);
+    let mut session = None;
     for seq in 1..=12u64 {
         let mut o: Observation = observation(seq, (seq % 3) as u32);
         o.ee_pos[0] += 0.01 * seq as f64;
@@ -214,6 +215,10 @@ fn lockstep_matches_replica<P: Policy>(args: &[&str], prefix: &str, mut replica:
         want.obs_time_ns = o.time_ns;
         assert!(got.send_time_ns >= before && got.send_time_ns <= after, "send time {} outside [{before}, {after}]", got.send_time_ns);
         want.send_time_ns = got.send_time_ns;
+        // The process draws its own random session id: non-zero, the same on every chunk.
+        assert_ne!(got.session, 0, "chunk {seq} carries a session id");
+        assert_eq!(got.session, *session.get_or_insert(got.session), "one session per policy run");
+        want.session = got.session;
         assert_eq!((got.seq, got.obs_seq, got.obs_time_ns), (want.seq, want.obs_seq, want.obs_time_ns), "stamps of chunk {seq}");
         assert_eq!((got.t, got.d, got.k, got.step_period_ns, got.flags), (want.t, want.d, want.k, want.step_period_ns, want.flags));
         for tau in 0..corridor::T_MAX {
