@@ -236,11 +236,12 @@ impl<P: Policy> Runner<P> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{ExpertConfig, ScriptedExpert};
+    use crate::ScriptedExpert;
+    use corridor_tasks::ChunkConfig;
 
     #[test]
     fn each_runner_draws_its_own_nonzero_session_unless_given_one() {
-        let make = |session| Runner::new(ScriptedExpert::new(ExpertConfig::default()), &RunnerConfig { session, ..RunnerConfig::default() });
+        let make = |session| Runner::new(ScriptedExpert::new(ChunkConfig::default()), &RunnerConfig { session, ..RunnerConfig::default() });
         let (a, b) = (make(None), make(None));
         assert!(a.session() != 0 && b.session() != 0, "{:x} {:x}", a.session(), b.session());
         assert_ne!(a.session(), b.session(), "two runs, two sessions");
