@@ -143,6 +143,9 @@ impl ActionChunk {
     /// corridor ceiling need state and live in the executor and the monitor.
     pub fn validate(&self, lim: &ChunkLimits) -> Result<(), ChunkError> {
         let (t, d, k) = (self.t as usize, self.d as usize, self.k as usize);
+        if self.flags != 0 {
+            return Err(ChunkError::ReservedFlags { flags: self.flags });
+        }
         if t == 0 || t > T_MAX {
             return Err(ChunkError::BadSteps { t: self.t });
         }
@@ -272,10 +275,15 @@ pub enum ChunkError {
         /// Anchor.
         k: u16,
     },
+    /// The reserved `flags` field is not zero (a sender built for another contract version).
+    ReservedFlags {
+        /// As sent.
+        flags: u32,
+    },
 }
 
 /// Number of [`ChunkError`] classes.
-pub const CHUNK_ERROR_CLASSES: usize = 11;
+pub const CHUNK_ERROR_CLASSES: usize = 12;
 
 impl ChunkError {
     /// A dense class index in `0..CHUNK_ERROR_CLASSES`, for counters.
@@ -292,6 +300,7 @@ impl ChunkError {
             Self::GripperOutOfRange { .. } => 8,
             Self::DisplacementTooLarge { .. } => 9,
             Self::AnchorTooLarge { .. } => 10,
+            Self::ReservedFlags { .. } => 11,
         }
     }
 
@@ -308,6 +317,7 @@ impl ChunkError {
         "gripper_out_of_range",
         "displacement_too_large",
         "anchor_too_large",
+        "reserved_flags",
     ];
 }
 
@@ -325,6 +335,7 @@ impl core::fmt::Display for ChunkError {
             Self::GripperOutOfRange { step } => write!(f, "gripper command outside [-1, 1] at step {step}"),
             Self::DisplacementTooLarge { step } => write!(f, "planned displacement too large at step {step}"),
             Self::AnchorTooLarge { k } => write!(f, "anchor {k} too large"),
+            Self::ReservedFlags { flags } => write!(f, "reserved flags = {flags:#x}, must be 0"),
         }
     }
 }

@@ -171,9 +171,9 @@ fn fault_classes_follow_the_chunk_checks() {
     assert_eq!(fault_name(FAULT_CLASSES), None);
     assert_eq!(fault_name(0), Some("bad_steps"));
     // spot checks of the executor's names and order (the full list is FaultClass::NAMES)
-    assert_eq!((FaultClass::SeqDuplicate.index(), FaultClass::SeqDuplicate.name()), (11, "seq_duplicate"));
-    assert_eq!((FaultClass::StaleChunk.index(), FaultClass::StaleChunk.name()), (18, "stale_chunk"));
-    assert_eq!((FaultClass::ChunkWhileLatched.index(), FaultClass::ChunkWhileLatched.name()), (22, "chunk_while_latched"));
+    assert_eq!((FaultClass::SeqDuplicate.index(), FaultClass::SeqDuplicate.name()), (12, "seq_duplicate"));
+    assert_eq!((FaultClass::StaleChunk.index(), FaultClass::StaleChunk.name()), (19, "stale_chunk"));
+    assert_eq!((FaultClass::ChunkWhileLatched.index(), FaultClass::ChunkWhileLatched.name()), (23, "chunk_while_latched"));
     let mut names = FAULT_NAMES.to_vec();
     names.sort_unstable();
     names.dedup();

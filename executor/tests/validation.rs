@@ -13,7 +13,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     let obs = *s.ex.observation();
     let good = line_chunk(&obs, 5, [0.05, 0.0, 0.0]);
     type Mutate = fn(&mut corridor::ActionChunk);
-    let cases: [(Mutate, Fault); 18] = [
+    let cases: [(Mutate, Fault); 19] = [
         (|c| c.t = 0, Fault::Invalid(0)),
         (|c| c.d = 3, Fault::Invalid(1)),
         (|c| c.k = 9, Fault::Invalid(2)),
@@ -25,6 +25,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
         (|c| c.actions[4][layout::GRIPPER] = 3.0, Fault::Invalid(8)),
         (|c| c.actions[4][8] = 0.5, Fault::Invalid(9)),
         (|c| c.anchors[0] = [0.0, 0.4, 0.0], Fault::Invalid(10)),
+        (|c| c.flags = 1, Fault::Invalid(11)),
         (|c| c.obs_seq += 1000, Fault::ObsFromFuture),
         (|c| c.obs_time_ns += 1, Fault::ObsUnknown),
         // a chunk that leaves its own anchors: the planned Δp swings 3 cm sideways
@@ -66,7 +67,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     for (_, f) in &cases {
         names.insert(Fault::name_of(f.index()));
     }
-    assert_eq!(names.len(), 17, "distinct counters: {names:?}");
+    assert_eq!(names.len(), 18, "distinct counters: {names:?}");
     s.run(10);
     assert_ne!(s.ex.state(), State::Stopping);
 }

@@ -342,6 +342,7 @@ fn handcrafted() -> Vec<Mutation> {
         ("gripper -1.01", inv(|| E::GripperOutOfRange { step: 0 }), Box::new(|c| c.actions[0][layout::GRIPPER] = -1.01)),
         ("planned dp 6 cm/step", inv(|| E::DisplacementTooLarge { step: 0 }), Box::new(|c| c.actions[5][layout::DP.start + 1] = 0.06)),
         ("anchor 6 cm", inv(|| E::AnchorTooLarge { k: 0 }), Box::new(|c| c.anchors[2][2] = -0.06)),
+        ("reserved flags set", inv(|| E::ReservedFlags { flags: 0 }), Box::new(|c| c.flags = 4)),
         ("observation from the future", OBS_FROM_FUTURE, Box::new(|c| c.obs_seq += 1000)),
         ("observation seq u64::MAX", OBS_FROM_FUTURE, Box::new(|c| c.obs_seq = u64::MAX)),
         ("unknown observation (time mismatch)", OBS_UNKNOWN, Box::new(|c| c.obs_time_ns += 1)),
