@@ -166,3 +166,34 @@ fn a_flood_of_invalid_chunks_does_not_starve_the_policy() {
     let old = flood(4, false);
     assert!(old.accepted < o.accepted && old.nominal_fraction < 0.9, "the old way starves: {} accepted, Nominal {:.3}", old.accepted, old.nominal_fraction);
 }
+
+/// In lockstep the loop waits (wall time) for the policy's answer to a request; that wait is
+/// not the executor's compute and is not recorded as such (a policy that never answers made
+/// the compute maximum the full wait).
+#[test]
+fn lockstep_compute_excludes_the_wait_for_the_policy() {
+    let t0 = 1_000_000_000;
+    let mut ex = Executor::new(ExecutorConfig::default(), KinematicArm::new(0.001), t0).expect("executor");
+    let (mut log, _h) = runner::spawn_logger(Box::leak(Box::new(AtomicBool::new(false)))).expect("logger");
+    let (mut source, mut sink) = (runner::NoChunks, runner::NullSink);
+    let mut asked = 0;
+    let mut until = Until(|ex: &mut Executor<KinematicArm>, _now: u64| {
+        asked += u64::from(ex.observation().flags & OBS_FLAG_REQUEST_CHUNK != 0 && ex.ticks() % 50 == 1);
+        if ex.ticks() >= 160 {
+            Stop::Stop
+        } else {
+            Stop::Continue
+        }
+    });
+    let shutdown = AtomicBool::new(false);
+    let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
+    let mut stats = LoopStats::default();
+    let wait = std::time::Duration::from_millis(200);
+    let started = std::time::Instant::now();
+    runner::run_lockstep(&mut ex, &mut SimClock::new(t0), &mut io, &mut stats, wait);
+    drop(io);
+    let waited = started.elapsed();
+    assert!(asked >= 3 && waited >= 3 * wait, "the loop did wait for answers: {asked} requests, {waited:?}");
+    // Against the wait measured in the same run: the compute of one tick is a tiny part of it.
+    assert!((stats.compute.max() as u128) < wait.as_nanos() / 2, "compute max {} ns includes a wait of {wait:?}", stats.compute.max());
+}

@@ -52,3 +52,25 @@ fn a_policy_that_never_answers_ends_the_run() {
     assert!(took < Duration::from_secs(30), "{took:?}");
     assert!(err.contains("sent no chunk"), "{err}");
 }
+
+/// Logs that do not go to a terminal carry no ANSI colour codes (they went into log files).
+#[test]
+fn logs_off_a_terminal_have_no_colour_codes() {
+    let prefix = unique_prefix("ansi");
+    let mut ex = Proc::spawn(
+        "corridor-executor",
+        Command::new(workspace_bin("corridor-executor")).args(["--plant", "mock", "--clock", "wall", "--episodes", "1", "--task", "reach", "--prefix", &prefix]).env("RUST_LOG", "info").stdout(Stdio::null()).stderr(Stdio::piped()),
+    );
+    let err = ex.take_stderr().expect("stderr");
+    let reader = std::thread::spawn(move || std::io::read_to_string(err).unwrap_or_default());
+    std::thread::sleep(Duration::from_millis(800));
+    ex.signal(libc::SIGINT);
+    let _ = ex.wait_timeout(Duration::from_secs(20));
+    let text = reader.join().unwrap_or_default();
+    assert!(text.contains("executor up"), "the executor logged: {text}");
+    assert!(!text.contains('\u{1b}'), "no escape codes: {text:?}");
+    let out = Command::new(workspace_bin("corridor-policy")).args(["--mode", "expert", "--expert-t", "99"]).env("RUST_LOG", "info").output().expect("policy runs");
+    assert!(!out.status.success(), "an out-of-range expert setting is an error, not a silent clamp");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--expert-t") && !err.contains('\u{1b}'), "{err:?}");
+}
