@@ -1,9 +1,10 @@
-//! FK/Jacobian/IK checks.
+//! The MJCF arm against the arm crate: MuJoCo's chain equals the analytic `PandaDh`, its
+//! site Jacobian matches finite differences, and the IK converges on it. (The analytic model's
+//! own Jacobian and the IK's unreachable/limit behaviour are tested in `arm/tests/`.)
 use nalgebra::{UnitQuaternion, Vector3};
-use sim_bridge::ik::UnreachableReason;
 use sim_bridge::pose::rot_error;
 use sim_bridge::rng::Rng;
-use sim_bridge::{ArmLimits, Ik, IkError, IkStatus, Jacobian, Kinematics, MujocoPlant, PandaDh, Pose, ARM_DOF};
+use sim_bridge::{ArmLimits, Ik, IkStatus, Jacobian, Kinematics, MujocoPlant, PandaDh, Pose, ARM_DOF};
 
 fn random_q(rng: &mut Rng) -> [f64; ARM_DOF] {
     let l = ArmLimits::panda();
@@ -56,11 +57,6 @@ fn mj_jac_site_matches_finite_differences() {
     check_jacobian_fd(&mut plant.mj_kinematics(), "mujoco");
 }
 
-#[test]
-fn dh_jacobian_matches_finite_differences() {
-    check_jacobian_fd(&mut PandaDh::default(), "dh");
-}
-
 fn down(yaw: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f64::consts::PI)
 }
@@ -101,44 +97,3 @@ fn ik_converges_within_1mm_on_reachable_targets() {
     assert_eq!(n, 120);
 }
 
-#[test]
-fn ik_reports_unreachable_targets() {
-    let mut kin = PandaDh::default();
-    let mut ik = Ik::panda();
-    let home = sim_bridge::limits::PANDA_HOME;
-    let mut q = [0.0; ARM_DOF];
-    // Far outside the reach sphere: reported before iterating, the seed is returned.
-    let far = Pose { pos: Vector3::new(1.5, 0.0, 0.3), rot: down(0.0) };
-    let r = ik.solve(&mut kin, &far, &home, &mut q).expect("finite");
-    assert_eq!(r.status, IkStatus::Unreachable(UnreachableReason::OutOfReach));
-    assert_eq!(r.iterations, 0);
-    assert_eq!(q, home);
-    // Inside the sphere but impossible (TCP pointing down 1.3 m up): stall detected well before
-    // the iteration budget, best effort within the limits.
-    let high = Pose { pos: Vector3::new(0.0, 0.0, 1.3), rot: down(0.0) };
-    let r = ik.solve(&mut kin, &high, &home, &mut q).expect("finite");
-    assert_eq!(r.status, IkStatus::Unreachable(UnreachableReason::Stalled), "{r:?}");
-    assert!(r.iterations < ik.config.max_iters, "{r:?}");
-    assert!(r.pos_err > 0.1);
-    assert!(ArmLimits::panda().contains(&q, 0.0));
-    // Bad input.
-    let nan = Pose { pos: Vector3::new(f64::NAN, 0.0, 0.3), rot: down(0.0) };
-    assert_eq!(ik.solve(&mut kin, &nan, &home, &mut q), Err(IkError::NonFiniteTarget));
-    let mut seed = home;
-    seed[2] = f64::NAN;
-    assert_eq!(ik.solve(&mut kin, &far, &seed, &mut q), Err(IkError::NonFiniteSeed(2)));
-}
-
-#[test]
-fn ik_respects_joint_limits_near_them() {
-    // A target that needs joint 4 beyond its upper limit (arm stretched): the solution must stay
-    // within the limits and report that the target is not reached.
-    let mut kin = PandaDh::default();
-    let mut ik = Ik::panda();
-    let mut q = [0.0; ARM_DOF];
-    let home = sim_bridge::limits::PANDA_HOME;
-    let t = Pose { pos: Vector3::new(0.0, 0.0, 0.333 + 0.316 + 0.384 + 0.2), rot: UnitQuaternion::identity() };
-    let r = ik.solve(&mut kin, &t, &home, &mut q).expect("finite");
-    assert!(ArmLimits::panda().contains(&q, 0.0));
-    assert!(!r.converged(), "{r:?}");
-}
