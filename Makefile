@@ -38,7 +38,7 @@ test: setup test-nostd test-rust test-py
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run
 # and the Rust/PyTorch parity check) the release sim-bridge and corridor-policy binaries.
 test-py: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge -p corridor-model --bin corridor-policy
+	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge -p corridor-model --bin corridor-policy
 	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext
@@ -50,8 +50,8 @@ test-nostd:
 
 # The cross-process tests (tests/) drive the debug binaries, so build them first.
 test-rust:
-	$(CARGO) build --workspace --bins --examples
-	$(CARGO) test --workspace
+	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
+	$(CARGO) test --workspace --features sim_bridge/dataset
 
 RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 
@@ -68,7 +68,7 @@ demo-expert: setup
 
 # Reproduce the shipped model: record demonstrations, train (CPU), export and verify the bundle.
 train: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge
+	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
 	./target/release/sim-bridge record -n 300 --seed 0 --out data/demos-default
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default --out runs/train-default

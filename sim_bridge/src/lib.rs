@@ -14,7 +14,7 @@
 //!   ground truth.
 //! * [`action_to_ee_target`]: 7-D action → Cartesian EE target; [`CartesianTracker`]: turns
 //!   that target into a per-tick joint-target stream through the IK.
-//! * [`episode`]: runs expert episodes; [`dataset`]: writes them as parquet; [`drive`]: the
+//! * [`episode`]: runs expert episodes; `dataset` (feature `dataset`): writes them as parquet; [`drive`]: the
 //!   same episodes driven through the executor.
 //!
 //! ## Hot-path contract
@@ -29,6 +29,7 @@
 
 pub mod action;
 pub mod control;
+#[cfg(feature = "dataset")]
 pub mod dataset;
 pub mod drive;
 pub mod episode;

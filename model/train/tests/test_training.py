@@ -50,7 +50,7 @@ def _binary(name: str) -> Path | None:
 def demos(tmp_path_factory) -> Path:
     sb = _binary("sim-bridge")
     if sb is None:
-        _missing("sim-bridge not built (cargo build --release -p sim_bridge --bin sim-bridge)")
+        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
     out = tmp_path_factory.mktemp("demos")
     subprocess.run([str(sb), "record", "-n", "6", "--seed", "11", "--out", str(out)], check=True, capture_output=True, timeout=300)
     assert (out / "data.parquet").exists()
