@@ -267,6 +267,12 @@ impl AnchorSelector {
 
     /// Iterative RDP on `pts[0..=t]` (segment distance), marking kept points in `keep`.
     fn rdp(&mut self, t: usize, epsilon: f64) {
+        if epsilon == 0.0 {
+            // Every point is a candidate, including those exactly on a chord (distance 0, which
+            // the `> ε` test below would drop): ε = 0 is the global optimum.
+            self.keep[..=t].fill(true);
+            return;
+        }
         self.keep[..=t].fill(false);
         self.keep[0] = true;
         self.keep[t] = true;

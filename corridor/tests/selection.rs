@@ -69,6 +69,40 @@ fn dp_with_zero_epsilon_equals_brute_force_over_all_subsets() {
     }
 }
 
+/// ε = 0 is the global optimum also when points lie exactly on a chord (piecewise-constant
+/// velocity: straight runs), which RDP's `distance > ε` test used to drop as candidates.
+#[test]
+fn zero_epsilon_is_the_global_optimum_on_piecewise_constant_velocity_chunks() {
+    let mut sel = AnchorSelector::new();
+    // The reproducer: K = 2 used to give [3, 4] (1-based) with error 1.491; the optimum is
+    // [2, 4] with 0.943.
+    let dp: Vec<V3> = vec![[0.0, 2.0, -1.0], [-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 2.0, -2.0]];
+    let s = sel.select(&dp, 2, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
+    let (opt, _) = brute_force(&dp, &[0, 1, 2, 3], 2);
+    assert_eq!(s.indices(), &[1, 3]);
+    assert!((s.max_error - opt).abs() <= 1e-12 && (opt - 0.9428).abs() < 1e-3, "{} vs {opt}", s.max_error);
+    let mut r = rng(7);
+    for case in 0..cases(300) {
+        // 1–4 runs of constant velocity (integer-valued steps, so run points are exactly on a
+        // line), T ≤ 14.
+        let t = r.random_range(2..=14);
+        let runs = r.random_range(1..=4usize);
+        let mut dp = Vec::with_capacity(t);
+        let mut v = [0.0; 3];
+        for i in 0..t {
+            if i % t.div_ceil(runs) == 0 {
+                v = [r.random_range(-2..=2) as f64, r.random_range(-2..=2) as f64, r.random_range(-2..=2) as f64];
+            }
+            dp.push(v);
+        }
+        let k = r.random_range(1..=t.min(5));
+        let s = sel.select(&dp, k, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
+        let all: Vec<u16> = (0..t as u16).collect();
+        let (opt, _) = brute_force(&dp, &all, k);
+        assert!((s.max_error - opt).abs() <= 1e-12 * (1.0 + opt), "case {case}: t={t} k={k}: {} vs optimum {opt}", s.max_error);
+    }
+}
+
 #[test]
 fn dp_is_exactly_optimal_over_rdp_candidates() {
     let mut r = rng(2);
