@@ -47,6 +47,7 @@ fn each_check_maps_to_its_own_error() {
         (Box::new(|c| c.actions[8][layout::GRIPPER] = -1.5), ChunkError::GripperOutOfRange { step: 8 }),
         (Box::new(|c| c.actions[9][layout::DP.start + 2] = -0.3), ChunkError::DisplacementTooLarge { step: 9 }),
         (Box::new(|c| c.anchors[1] = [0.0, 0.0, 0.4]), ChunkError::AnchorTooLarge { k: 1 }),
+        (Box::new(|c| c.flags = 0x10), ChunkError::ReservedFlags { flags: 0x10 }),
     ];
     let mut seen = [false; CHUNK_ERROR_CLASSES];
     for (mutate, want) in cases {
