@@ -79,3 +79,92 @@ fn ticks_allocate_nothing() {
     // the counter is live
     assert!(is_counting());
 }
+
+/// The whole loop allocates nothing either, not only `tick`: `runner::run` polling its source,
+/// offering every chunk, ticking, filling the observation through the supervisor, publishing
+/// observation and telemetry (with the loop's HDR statistics) and forwarding events to the
+/// logger's queue, over 20,000 ticks with chunk switches (the logger thread formats on its
+/// own thread, which this thread-local count excludes by design).
+#[test]
+fn the_whole_runner_loop_allocates_nothing() {
+    use std::sync::atomic::AtomicBool;
+
+    use corridor::{Observation, Telemetry};
+    use corridor_executor::clock::SimClock;
+    use corridor_executor::runner::{self, ChunkSource, Io, LoopStats, Sink, Stop, Supervisor};
+
+    /// A policy in the loop's own thread: answers requests after 30 ms, from fixed storage.
+    struct Loopback {
+        pending: Option<(u64, ActionChunk)>,
+        seq: u64,
+        now: u64,
+    }
+    struct Src<'a>(&'a std::cell::RefCell<Loopback>);
+    impl ChunkSource for Src<'_> {
+        fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
+            let mut p = self.0.borrow_mut();
+            p.now += 1_000_000;
+            if let Some((t, c)) = p.pending {
+                if t <= p.now {
+                    p.pending = None;
+                    drop(p);
+                    f(&c);
+                }
+            }
+        }
+    }
+    impl Sink for Src<'_> {
+        fn observation(&mut self, o: &Observation) {
+            let mut p = self.0.borrow_mut();
+            if o.flags & OBS_FLAG_REQUEST_CHUNK != 0 && p.pending.is_none() {
+                let v = if (p.seq / 3) % 2 == 0 { [0.04, 0.0, 0.0] } else { [0.0, 0.04, 0.0] };
+                let c = line_chunk(o, p.seq, v);
+                p.seq += 1;
+                p.pending = Some((o.time_ns + 30_000_000, c));
+            }
+        }
+        fn telemetry(&mut self, _t: &Telemetry) {}
+    }
+    struct Sup {
+        ticks: u64,
+        counted_from: u64,
+        counting: Option<corridor_testkit::AllocScope>,
+        allocs: u64,
+    }
+    impl Supervisor<KinematicArm> for Sup {
+        fn observe(&mut self, _r: &KinematicArm, o: &mut Observation) {
+            o.task_id = 0;
+            o.goal = [0.5, 0.0, 0.3];
+        }
+        fn after_tick(&mut self, _ex: &mut Executor<KinematicArm>, _now: u64) -> Stop {
+            self.ticks += 1;
+            if self.ticks == self.counted_from {
+                // Warm-up done (first chunks, logger queue, histograms touched): count from here.
+                self.counting = Some(corridor_testkit::AllocScope::start());
+            }
+            if self.ticks >= 22_000 {
+                if let Some(s) = self.counting.take() {
+                    self.allocs = s.thread().events();
+                }
+                return Stop::Stop;
+            }
+            Stop::Continue
+        }
+    }
+
+    assert!(is_counting());
+    let t0 = 1_000_000_000;
+    let policy = std::cell::RefCell::new(Loopback { pending: None, seq: 1, now: t0 - 1_000_000 });
+    let mut ex = Executor::new(ExecutorConfig::default(), KinematicArm::new(0.001), t0).expect("executor");
+    let (mut log, _h) = runner::spawn_logger(Box::leak(Box::new(AtomicBool::new(false)))).expect("logger");
+    let (mut source, mut sink) = (Src(&policy), Src(&policy));
+    let mut sup = Sup { ticks: 0, counted_from: 2_000, counting: None, allocs: u64::MAX };
+    let shutdown = AtomicBool::new(false);
+    let mut stats = LoopStats::default();
+    {
+        let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut sup, shutdown: &shutdown };
+        runner::run(&mut ex, &mut SimClock::new(t0), &mut io, &mut stats);
+    }
+    assert!(ex.chunks_accepted() >= 10, "chunk switches happened: {}", ex.chunks_accepted());
+    assert_eq!(sup.allocs, 0, "allocations in 20,000 loop iterations");
+}
