@@ -96,7 +96,12 @@ impl Draft {
                 Ok(rep) if rep.status == IkStatus::Progressing => false,
                 _ => return Err(Fault::IkFailure),
             };
-            if converged && base_converged && !continuous(&s, &self.q_first[j], max_step) {
+            // The first waypoint is compared with the command in force now, which has moved on
+            // since the observation the chunk was integrated from: allow the steps in between
+            // (the ones dropped as past, plus the one in progress).
+            let steps = if j == 0 { (self.skip + 2) as f64 } else { 1.0 };
+            let bound: [f64; ARM_DOF] = core::array::from_fn(|i| max_step[i] * steps);
+            if converged && base_converged && !continuous(&s, &self.q_first[j], &bound) {
                 return Err(Fault::IkDiscontinuity);
             }
             base_converged = converged;
