@@ -294,7 +294,7 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
     ];
     for (hist, stem, title) in hists {
         if !hist.is_empty() {
-            files.extend(both(dir, stem, (800, 450), &|r| draw_hist(r, &hist, title), &|r| draw_hist(r, &hist, title))?);
+            files.extend(both(dir, stem, (800, 450), &|r| draw_hist(r, hist, title), &|r| draw_hist(r, hist, title))?);
         }
     }
     Ok(files)
