@@ -38,7 +38,7 @@ test: setup test-nostd test-rust test-py
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run
 # and the Rust/PyTorch parity check) the release sim-bridge and corridor-policy binaries.
 test-py: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge -p corridor-model --bin corridor-policy
+	$(CARGO) build --release -q -p sim_bridge --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy
 	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext

@@ -15,7 +15,8 @@ one ``T - 1``; Huber uses PyTorch's SmoothL1 convention with ``beta``; ``L_buf``
 paper's constant ``1/K sum_k``; ``w_tau = 2 tau / (T (T + 1))`` with ``tau = index + 1``.
 
 The wire contract of the Rust crate (message layouts as ctypes mirrors, task ids, executor
-states, fault names, action columns) is in :mod:`corridor_vla.wire`.
+states, fault names, action columns) is in :mod:`corridor_vla.wire`; serving your own Python policy
+to the executor over iceoryx2 (write ``act(obs)``, call ``serve``) is :mod:`corridor_vla.sdk`.
 
 PyTorch adapters (autograd Functions and ``nn.Module`` losses) live in
 :mod:`corridor_vla.torch_ops`; a plain PyTorch/numpy implementation of the same formulas, for

@@ -1,0 +1,774 @@
+"""Bring your own policy: serve a Python policy to ``corridor-executor`` over iceoryx2.
+
+You write one method, :meth:`Policy.act`: an observation in (numpy views of the executor's
+``Observation``), a chunk of T actions out (T x 7: delta EE position 3 [m/step], delta EE
+rotation 3 [axis-angle, rad/step], gripper in [-1, 1]; one step is 50 ms). :func:`serve` does
+the rest: it subscribes ``{prefix}/observation``, decides when a chunk is due (``lockstep``: when
+the executor asks, ``async``: like the Rust runner's threshold trigger), checks what ``act``
+returned (a :class:`ValueError` naming the field otherwise), writes the chunk *in place* into a
+loaned shared-memory sample of ``{prefix}/chunk`` and sends it, stamped with a random session
+id, a strictly increasing ``seq``, the observation it answers and the send time.
+
+Optionally ``act`` also returns the *planned* realized delta p (T x 3) and K anchors (K x 3).
+Without a plan the SDK declares the commanded delta position as the plan; without anchors it
+derives them from the plan by the corridor's own selection (``corridor_vla.select_anchors``,
+RDP epsilon = 1 mm + DP minimax, K = 3), so the executor's corridor check means "follow your
+own plan" -- the log and the summary say so.
+
+Example (reach: move toward the goal, at most 5 mm per step)::
+
+    import numpy as np
+    from corridor_vla.sdk import Policy, serve
+
+    class Reach(Policy):
+        def act(self, obs):
+            p = obs.ee_cmd_pos.copy()         # chunks are integrated from the commanded pose
+            rows = []
+            for _ in range(20):               # T = 20 steps of 50 ms
+                d = obs.goal - p
+                n = np.linalg.norm(d)
+                step = d if n < 0.005 else d * (0.005 / n)
+                p += step
+                rows.append([*step, 0, 0, 0, -1.0])   # no rotation, gripper open
+            return np.array(rows)             # (T, 7); plan and anchors derived by the SDK
+
+    if __name__ == "__main__":
+        summary = serve(Reach(), prefix="corridor", mode="lockstep")
+        print(summary.to_dict())
+
+Run it against ``corridor-executor --clock sim --task reach --prefix corridor`` (lockstep), or
+try the built-in one: ``python -m corridor_vla.sdk --example line --prefix corridor``.
+
+Needs the official iceoryx2 Python bindings (``iceoryx2==0.10.0``, scripts/requirements-train.txt).
+The executor owns the services: :func:`serve` opens them (waiting up to ``connect_timeout_s`` for
+the executor to create them) and never creates them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import logging
+import re
+import secrets
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _corridor, select_anchors, wire
+from .wire import (
+    DP,
+    DPOS,
+    DROT,
+    GRIPPER,
+    GRIPPER_RANGE,
+    K_MAX,
+    OBS_FLAG_EPISODE_START,
+    OBS_FLAG_REQUEST_CHUNK,
+    T_MAX,
+    ActionChunk,
+    Observation,
+)
+
+log = logging.getLogger("corridor_vla.sdk")
+
+#: Columns a policy returns per step: delta pos 3, delta rot 3, gripper 1.
+ACTION_COLS: int = GRIPPER + 1
+#: Width D of the chunks the SDK sends: the actions plus the planned delta p (``wire.D_MIN``).
+D_SENT: int = wire.D_MIN
+#: Duration of one chunk step (ns): 50 ms, a 20 Hz policy.
+STEP_PERIOD_NS: int = 50_000_000
+#: The anchor selection the SDK derives anchors with: the executor monitor's default
+#: (``[monitor] selection = "rdp"``, ``rdp_epsilon = 0.001``) and K = 3.
+DEFAULT_K: int = 3
+DEFAULT_EPSILON: float = 1e-3
+
+_COL_NAMES = ["dpos x", "dpos y", "dpos z", "drot x", "drot y", "drot z", "gripper"]
+
+
+class SdkError(RuntimeError):
+    """The SDK could not serve (services, contract, executor)."""
+
+
+class ContractError(SdkError):
+    """The Python mirrors or the services disagree with the Rust wire contract."""
+
+
+class ExecutorNotFoundError(SdkError, TimeoutError):
+    """No executor answered within the connect timeout (no services, or no observation)."""
+
+
+class ChunkPublisherTakenError(SdkError):
+    """``{prefix}/chunk`` already has its one publisher (another policy commands the arm)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Limits a chunk must respect (the executor's `[chunk]` defaults, `corridor-executor
+# --print-config`; corridor::msg::ChunkLimits::default). Checked here so that a policy bug is a
+# ValueError in the policy process rather than a counted rejection in the executor.
+@dataclass(frozen=True)
+class ChunkLimits:
+    max_step_translation: float = 0.05  # m per step: commanded delta pos, planned delta p, anchors
+    max_step_rotation: float = 0.5  # rad per step
+
+
+# ---------------------------------------------------------------------------------------------
+# What the policy sees
+class ObservationView:
+    """One observation as numpy arrays (read-only views of a private copy of the sample).
+
+    ``q``, ``qd`` (n_joints,), ``ee_pos`` (3,), ``ee_quat`` (4, w x y z), ``ee_cmd_pos`` (3,,
+    the commanded EE position a chunk is integrated from), ``ee_cmd_quat`` (4,), ``gripper``
+    (command in force, -1 open .. +1 closed), ``gripper_width`` (m), ``task_id`` (int) and
+    ``task`` (its name), ``goal`` (3,), ``object`` (3,), ``flags``, ``seq``, ``time_ns``,
+    ``episode``; :attr:`raw` is the ctypes ``wire.Observation``.
+    """
+
+    __slots__ = ("raw", "q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object")
+
+    def __init__(self, raw: Observation):
+        self.raw = raw
+        n = min(int(raw.n_joints), wire.JOINTS_MAX)
+
+        def view(name: str, n_used: Optional[int] = None) -> np.ndarray:
+            a = np.ctypeslib.as_array(getattr(raw, name))
+            if n_used is not None:
+                a = a[:n_used]
+            a.flags.writeable = False
+            return a
+
+        self.q = view("q", n)
+        self.qd = view("qd", n)
+        self.ee_pos = view("ee_pos")
+        self.ee_quat = view("ee_quat")
+        self.ee_cmd_pos = view("ee_cmd_pos")
+        self.ee_cmd_quat = view("ee_cmd_quat")
+        self.goal = view("goal")
+        self.object = view("object")
+
+    seq = property(lambda self: int(self.raw.seq))
+    time_ns = property(lambda self: int(self.raw.time_ns))
+    episode = property(lambda self: int(self.raw.episode))
+    task_id = property(lambda self: int(self.raw.task_id))
+    n_joints = property(lambda self: int(self.raw.n_joints))
+    flags = property(lambda self: int(self.raw.flags))
+    gripper = property(lambda self: float(self.raw.gripper))
+    gripper_width = property(lambda self: float(self.raw.gripper_width))
+
+    @property
+    def task(self) -> str:
+        t = self.task_id
+        return wire.TASK_NAMES[t] if t < len(wire.TASK_NAMES) else f"task{t}"
+
+    @property
+    def episode_start(self) -> bool:
+        return bool(self.flags & OBS_FLAG_EPISODE_START)
+
+    @property
+    def requested(self) -> bool:
+        return bool(self.flags & OBS_FLAG_REQUEST_CHUNK)
+
+    def __repr__(self) -> str:
+        return f"ObservationView(seq={self.seq}, task={self.task}, ee_pos={self.ee_pos.round(4).tolist()}, flags={self.flags})"
+
+
+def observation_problem(o: Observation) -> Optional[str]:
+    """Why an observation is unusable (``corridor::msg::Observation::validate``), or None."""
+    n = int(o.n_joints)
+    if n == 0 or n > wire.JOINTS_MAX:
+        return f"n_joints = {n} not in 1..={wire.JOINTS_MAX}"
+    for name in ("q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object"):
+        a = np.ctypeslib.as_array(getattr(o, name))
+        if name in ("q", "qd"):
+            a = a[:n]
+        if not np.all(np.isfinite(a)):
+            return f"non-finite {name}"
+    for name in ("gripper", "gripper_width"):
+        if not np.isfinite(getattr(o, name)):
+            return f"non-finite {name}"
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# What the policy returns
+@dataclass
+class Chunk:
+    """A policy's answer: ``actions`` (T, 7); optional ``planned_dp`` (T, 3) and ``anchors`` (K, 3)."""
+
+    actions: Any
+    planned_dp: Any = None
+    anchors: Any = None
+
+
+class Policy:
+    """Subclass and write :meth:`act`; :meth:`reset` is called at each episode start."""
+
+    #: Anchors the SDK derives when :meth:`act` returns none.
+    k: int = DEFAULT_K
+
+    def act(self, obs: ObservationView) -> Union[np.ndarray, Chunk, Tuple[Any, ...]]:
+        """Actions (T, 7) -- or a :class:`Chunk`, or ``(actions, planned_dp[, anchors])``."""
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """A new episode starts (the observation carries ``OBS_FLAG_EPISODE_START``)."""
+
+
+class FunctionPolicy(Policy):
+    """A plain function ``obs -> actions | Chunk | tuple`` as a :class:`Policy`."""
+
+    def __init__(self, fn: Callable[[ObservationView], Any], k: int = DEFAULT_K):
+        self.fn, self.k = fn, k
+
+    def act(self, obs: ObservationView):
+        return self.fn(obs)
+
+
+@dataclass
+class PreparedChunk:
+    """A checked chunk, float32 as it goes on the wire."""
+
+    actions: np.ndarray  # (T, 7)
+    planned_dp: np.ndarray  # (T, 3)
+    anchors: np.ndarray  # (K, 3)
+    planned_derived: bool  # planned_dp is the commanded delta pos
+    anchors_derived: bool  # anchors chosen by select_anchors on planned_dp
+    anchor_indices: Optional[np.ndarray] = None  # the steps they were taken from (derived only)
+
+    @property
+    def t(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def k(self) -> int:
+        return int(self.anchors.shape[0])
+
+
+def _as_f32(name: str, x: Any) -> np.ndarray:
+    try:
+        a = np.asarray(x)
+    except Exception as e:  # ragged lists, objects
+        raise ValueError(f"{name}: not an array ({e})") from None
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{name} must be a numeric array, got dtype {a.dtype}")
+    with np.errstate(over="ignore"):
+        return a.astype(np.float32)  # what the executor reads (a float64 beyond f32 becomes inf: caught below)
+
+
+def _check_finite(name: str, a: np.ndarray, col_names: Optional[Sequence[str]] = None) -> None:
+    bad = np.argwhere(~np.isfinite(a))
+    if bad.size:
+        i = tuple(int(v) for v in bad[0])
+        what = f" ({col_names[i[1]]})" if col_names is not None and len(i) == 2 else ""
+        raise ValueError(f"{name}[{', '.join(map(str, i))}]{what} is not finite ({a[i]}); every value must be finite")
+
+
+def _check_norms(name: str, rows: np.ndarray, limit: float, unit: str, sub: str, label: str, key: str) -> None:
+    norms = np.linalg.norm(rows.astype(np.float64), axis=1)
+    over = np.flatnonzero(norms > limit)
+    if over.size:
+        i = int(over[0])
+        raise ValueError(f"{name}[{i}{sub}]{label} has norm {norms[i]:.6g} {unit}, more than {limit:g} {unit} per step "
+                         f"(the executor's {key}); {over.size} step(s) over")
+
+
+def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSILON, limits: ChunkLimits = ChunkLimits()) -> PreparedChunk:
+    """Check a policy's answer and fill in what it left out; ValueError naming the field otherwise.
+
+    ``result``: actions (T, 7), a :class:`Chunk`, or a tuple ``(actions, planned_dp[, anchors])``.
+    Without ``planned_dp`` the commanded delta pos (columns 0..3) is the plan; without ``anchors``
+    the K = min(k, T) anchors are the plan's steps that ``select_anchors(planned_dp, k, "rdp",
+    epsilon)`` picks (of the float32 values sent, as the executor's monitor sees them).
+    """
+    if isinstance(result, Chunk):
+        actions, planned, anchors = result.actions, result.planned_dp, result.anchors
+    elif isinstance(result, tuple):
+        if not 1 <= len(result) <= 3:
+            raise ValueError(f"act() returned a tuple of {len(result)} items; expected (actions[, planned_dp[, anchors]])")
+        actions, planned, anchors = (tuple(result) + (None, None))[:3]
+    else:
+        actions, planned, anchors = result, None, None
+    if actions is None:
+        raise ValueError("actions is None; act() must return actions of shape (T, 7)")
+    a = _as_f32("actions", actions)
+    if a.ndim != 2 or a.shape[1] != ACTION_COLS:
+        raise ValueError(f"actions must have shape (T, {ACTION_COLS}) [dpos 3, drot 3, gripper], got {a.shape}")
+    t = a.shape[0]
+    if t == 0:
+        raise ValueError("actions has T = 0 steps; at least 1")
+    if t > T_MAX:
+        raise ValueError(f"actions has T = {t} steps, too many: at most T_MAX = {T_MAX}")
+    _check_finite("actions", a, _COL_NAMES)
+    g = a[:, GRIPPER].astype(np.float64)
+    lo, hi = GRIPPER_RANGE
+    out = np.flatnonzero((g < lo) | (g > hi))
+    if out.size:
+        i = int(out[0])
+        raise ValueError(f"actions[{i}, {GRIPPER}] (gripper) = {g[i]:g} is outside [{lo:g}, {hi:g}] (-1 open, +1 closed)")
+    _check_norms("actions", a[:, DPOS], limits.max_step_translation, "m", f", {DPOS.start}:{DPOS.stop}", " (dpos)", "chunk.max_step_translation")
+    _check_norms("actions", a[:, DROT], limits.max_step_rotation, "rad", f", {DROT.start}:{DROT.stop}", " (drot)", "chunk.max_step_rotation")
+
+    if planned is None:
+        p = np.ascontiguousarray(a[:, DPOS])
+        planned_derived = True
+    else:
+        p = _as_f32("planned_dp", planned)
+        if p.shape != (t, 3):
+            raise ValueError(f"planned_dp must have shape (T, 3) = ({t}, 3) like actions, got {p.shape}")
+        _check_finite("planned_dp", p)
+        _check_norms("planned_dp", p, limits.max_step_translation, "m", "", "", "chunk.max_step_translation")
+        planned_derived = False
+
+    idx = None
+    if anchors is None:
+        kk = int(k)
+        if kk < 1 or kk > K_MAX:
+            raise ValueError(f"k = {kk} anchors not in 1..={K_MAX}")
+        kk = min(kk, t)
+        sel, _ = select_anchors(np.ascontiguousarray(p, dtype=np.float64)[None], kk, "rdp", float(epsilon))
+        idx = sel[0]
+        an = np.ascontiguousarray(p[idx])
+        anchors_derived = True
+    else:
+        an = _as_f32("anchors", anchors)
+        if an.ndim != 2 or an.shape[1] != 3:
+            raise ValueError(f"anchors must have shape (K, 3), got {an.shape}")
+        kk = an.shape[0]
+        if kk < 1 or kk > min(K_MAX, t):
+            raise ValueError(f"anchors has K = {kk}; K must be in 1..=min(K_MAX = {K_MAX}, T = {t})")
+        _check_finite("anchors", an)
+        _check_norms("anchors", an, limits.max_step_translation, "m", "", "", "chunk.max_step_translation")
+        anchors_derived = False
+    return PreparedChunk(np.ascontiguousarray(a), np.ascontiguousarray(p), an, planned_derived, anchors_derived, idx)
+
+
+def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, obs_seq: int, obs_time_ns: int,
+                step_period_ns: int = STEP_PERIOD_NS) -> None:
+    """Write ``pc`` into the chunk ``c`` where it lies (the loaned shared memory): numpy views
+    over its ``actions``/``anchors`` arrays, no intermediate chunk. ``send_time_ns`` is stamped
+    last (CLOCK_MONOTONIC, ``time.monotonic_ns()``)."""
+    ctypes.memset(ctypes.addressof(c), 0, ctypes.sizeof(c))  # loaned memory holds an old sample
+    t, k = pc.t, pc.k
+    c.seq, c.session, c.obs_seq, c.obs_time_ns = seq, session, obs_seq, obs_time_ns
+    c.step_period_ns = step_period_ns
+    c.t, c.d, c.k, c.flags = t, D_SENT, k, 0
+    acts = np.ctypeslib.as_array(c.actions)  # (T_MAX, D_MAX) float32 view of the payload
+    acts[:t, :ACTION_COLS] = pc.actions
+    acts[:t, DP] = pc.planned_dp
+    np.ctypeslib.as_array(c.anchors)[:k] = pc.anchors
+    c.send_time_ns = time.monotonic_ns()
+
+
+# ---------------------------------------------------------------------------------------------
+# When to compute a chunk (model/src/trigger.rs)
+class Trigger:
+    """The Rust policy's trigger. ``lockstep``: only when the executor asks (``REQUEST_CHUNK``)
+    or an episode starts. ``async``: also with nothing sent yet, after the observation sequence
+    went backwards (executor restarted), and when at most ``threshold x T`` steps of the last
+    chunk remain (one observation per chunk step, so ``obs.seq - chunk.obs_seq`` steps are used)."""
+
+    def __init__(self, mode: str, threshold: float = 0.5):
+        if mode not in ("lockstep", "async"):
+            raise ValueError(f"mode must be 'lockstep' or 'async', got {mode!r}")
+        if not (isinstance(threshold, (int, float)) and np.isfinite(threshold) and 0.0 <= threshold <= 1.0):
+            raise ValueError(f"threshold = {threshold!r} not in [0, 1]")
+        self.mode, self.threshold = mode, float(threshold)
+        self.last_obs_seq: Optional[int] = None
+        self.t = 0
+
+    def decide(self, obs_seq: int, flags: int) -> Optional[str]:
+        if flags & OBS_FLAG_EPISODE_START:
+            return "episode_start"
+        if flags & OBS_FLAG_REQUEST_CHUNK:
+            return "requested"
+        if self.mode == "lockstep":
+            return None
+        if self.last_obs_seq is None:
+            return "no_chunk"
+        if obs_seq < self.last_obs_seq:
+            return "sequence_reset"
+        remaining = max(self.t - (obs_seq - self.last_obs_seq), 0)
+        return "threshold" if remaining <= self.threshold * self.t else None
+
+    def sent(self, obs_seq: int, t: int) -> None:
+        self.last_obs_seq, self.t = obs_seq, t
+
+    def reset(self) -> None:
+        self.last_obs_seq = None
+
+
+# ---------------------------------------------------------------------------------------------
+# Services
+def check_contract() -> None:
+    """The mirrors' type names and sizes are the Rust exports' (ContractError otherwise)."""
+    for name, cls in (("ActionChunk", ActionChunk), ("Observation", Observation)):
+        info = _corridor.MESSAGES[name]
+        if cls.type_name() != info["type_name"] or ctypes.sizeof(cls) != info["size"]:
+            raise ContractError(f"{name}: the mirror is {cls.type_name()} ({ctypes.sizeof(cls)} bytes), the Rust extension "
+                                f"exports {info['type_name']} ({info['size']} bytes): rebuild the extension (make ext)")
+
+
+def _err_name(e: BaseException) -> str:
+    return str(e.args[0]) if e.args else type(e).__name__
+
+
+_TYPE_DETAIL = re.compile(r'type_name: StaticString<\d+> \{ len: \d+, data: "([^"]*)" \}, size: (\d+)')
+
+
+def _check_service_type(srv: Any, cls: Any, name: str) -> None:
+    """The service's payload type name and size are the mirror's. iceoryx2 0.10's Python
+    TypeDetail has no getters, so they are read from its Debug text; iceoryx2 itself already
+    refused an open with other type details (IncompatibleTypes)."""
+    text = str(srv.static_config.message_type_details.payload)
+    m = _TYPE_DETAIL.search(text)
+    if m is None:
+        return
+    tn, size = m.group(1), int(m.group(2))
+    if tn != cls.type_name() or size != ctypes.sizeof(cls):
+        raise ContractError(f"{name} carries {tn} ({size} bytes); this SDK speaks {cls.type_name()} ({ctypes.sizeof(cls)} bytes)")
+
+
+class Connection:
+    """The node, the observation subscriber and the (single) chunk publisher on ``prefix``."""
+
+    def __init__(self, prefix: str, connect_timeout_s: float = 10.0, takeover_timeout_s: float = 1.0):
+        try:
+            import iceoryx2 as iox2
+        except ImportError as e:
+            raise SdkError("the iceoryx2 Python package is not installed (pip install iceoryx2==0.10.0; "
+                           "scripts/requirements-train.txt)") from e
+        check_contract()
+        self.iox2 = iox2
+        self.prefix = prefix
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+        # A config in code (iceoryx2's defaults, like corridor-ipc): no config-file search, no
+        # warning; no signal handlers (Ctrl-C stays Python's KeyboardInterrupt).
+        self.node = (iox2.NodeBuilder.new().config(iox2.config.default())
+                     .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
+        self.obs_name, self.chunk_name = f"{prefix}/observation", f"{prefix}/chunk"
+        deadline = time.monotonic() + connect_timeout_s
+        self.obs_srv = self._open(self.obs_name, Observation, deadline, connect_timeout_s)
+        self.chunk_srv = self._open(self.chunk_name, ActionChunk, deadline, connect_timeout_s)
+        maxp = self.chunk_srv.static_config.max_publishers
+        if maxp != 1:
+            raise ChunkPublisherTakenError(f"{self.chunk_name} admits {maxp} publishers, not 1: it was created by a program with "
+                                           "other settings; stop it (or use another prefix)")
+        self.publisher = self._chunk_publisher(takeover_timeout_s)
+        self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
+
+    def _open(self, name: str, cls: Any, deadline: float, timeout_s: float):
+        iox2 = self.iox2
+        while True:
+            try:
+                srv = self.node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(cls).open()
+            except iox2.PublishSubscribeOpenError as e:
+                what = _err_name(e)
+                if what == "IncompatibleTypes":
+                    raise ContractError(f"{name} exists with another message type than {cls.type_name()} "
+                                        f"({ctypes.sizeof(cls)} bytes): executor and SDK are built from different contracts") from None
+                if what not in ("DoesNotExist", "InsufficientPermissions", "ServiceInCorruptedState", "IsMarkedForDestruction",
+                                "HangsInCreation"):
+                    raise SdkError(f"cannot open {name}: {what}") from None
+                if time.monotonic() >= deadline:
+                    raise ExecutorNotFoundError(f"no executor: {name} not found within {timeout_s:g} s ({what}); start "
+                                                f"corridor-executor with --prefix {self.prefix}") from None
+                time.sleep(0.05)
+                continue
+            _check_service_type(srv, cls, name)
+            return srv
+
+    def _chunk_publisher(self, takeover_timeout_s: float):
+        iox2 = self.iox2
+        deadline = time.monotonic() + takeover_timeout_s
+        while True:
+            try:
+                return self.chunk_srv.publisher_builder().create()
+            except iox2.PublisherCreateError as e:
+                if _err_name(e) != "ExceedsMaxSupportedPublishers":
+                    raise SdkError(f"cannot publish on {self.chunk_name}: {_err_name(e)}") from None
+            if time.monotonic() >= deadline:
+                raise ChunkPublisherTakenError(
+                    f"another policy is already publishing chunks on {self.chunk_name}; one commanding process per arm "
+                    "(the executor admits a single chunk publisher): stop it first") from None
+            # A SIGKILLed predecessor keeps its port until its dead node is cleaned up.
+            self.chunk_srv.try_cleanup_dead_nodes()
+            time.sleep(0.01)
+
+    def executor_present(self) -> bool:
+        return self.obs_srv.dynamic_config.number_of_publishers > 0
+
+    def close(self) -> None:
+        for a in ("subscriber", "publisher"):
+            p = getattr(self, a, None)
+            if p is not None:
+                p.delete()
+                setattr(self, a, None)
+
+
+# ---------------------------------------------------------------------------------------------
+# The serve loop
+@dataclass
+class ServeSummary:
+    prefix: str
+    mode: str
+    session: str  # hex
+    observations: int = 0
+    bad_observations: int = 0
+    superseded_observations: int = 0
+    chunks_sent: int = 0
+    chunks_unheard: int = 0
+    first_seq: Optional[int] = None
+    last_seq: Optional[int] = None
+    episodes_started: int = 0
+    planned_from_dpos: int = 0
+    anchors_derived: int = 0
+    anchors_from_policy: int = 0
+    anchors: str = ""
+    stop_reason: str = ""
+    duration_s: float = 0.0
+    act_ms_p50: Optional[float] = None
+    act_ms_max: Optional[float] = None
+    reasons: Dict[str, int] = field(default_factory=dict)
+
+    def to_dict(self) -> Dict[str, Any]:
+        return asdict(self)
+
+
+def _anchor_note(s: ServeSummary, k: int, eps: float) -> str:
+    derived = (f"derived by the corridor's own selection (RDP epsilon = {eps * 1e3:g} mm + DP, K = {k}) from the planned "
+               f"delta p{' (the commanded delta pos, no plan given)' if s.planned_from_dpos else ''}: the executor's corridor "
+               "means 'follow your own plan'")
+    if s.anchors_derived and not s.anchors_from_policy:
+        return derived
+    if s.anchors_from_policy and not s.anchors_derived:
+        return "given by the policy"
+    if s.anchors_derived:
+        return f"{s.anchors_from_policy} chunks with the policy's own anchors, {s.anchors_derived} {derived}"
+    return "no chunk sent"
+
+
+def _new_session() -> int:
+    while True:
+        s = secrets.randbits(64)
+        if s:
+            return s
+
+
+def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str = "corridor", mode: str = "lockstep",
+          threshold: float = 0.5, *, k: Optional[int] = None, epsilon: float = DEFAULT_EPSILON,
+          limits: ChunkLimits = ChunkLimits(), connect_timeout_s: float = 10.0, idle_timeout_s: float = 10.0,
+          duration_s: Optional[float] = None, max_chunks: Optional[int] = None, session: Optional[int] = None,
+          first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002) -> ServeSummary:
+    """Serve ``policy`` to the executor on ``prefix`` until it goes away; returns the summary.
+
+    ``mode``: ``"lockstep"`` answers only the executor's requests (``OBS_FLAG_REQUEST_CHUNK``) and
+    episode starts -- use it with ``corridor-executor --clock sim``; ``"async"`` also computes a
+    chunk whenever at most ``threshold x T`` steps of the last one remain (``--clock wall``).
+
+    Ends when the executor's observation publisher is gone, no observation came for
+    ``idle_timeout_s``, ``duration_s`` passed, ``max_chunks`` were sent, or on Ctrl-C/SIGTERM
+    (``stop_reason``). Raises :class:`ExecutorNotFoundError` when no observation arrives within
+    ``connect_timeout_s`` (services missing, or nobody publishing), :class:`ChunkPublisherTakenError`
+    when another process holds ``{prefix}/chunk``, :class:`ContractError` on a type mismatch, and
+    the ValueError of :func:`prepare_chunk` (naming the field) when ``act`` returns a bad chunk.
+    """
+    pol: Policy = policy if isinstance(policy, Policy) else FunctionPolicy(policy)
+    kk = int(k if k is not None else getattr(pol, "k", DEFAULT_K))
+    if not 1 <= kk <= K_MAX:
+        raise ValueError(f"k = {kk} anchors not in 1..={K_MAX}")
+    trig = Trigger(mode, threshold)
+    sess = int(session) if session is not None else _new_session()
+    if not 0 < sess < 1 << 64:
+        raise ValueError(f"session = {session!r} must be a non-zero u64")
+    t0 = time.monotonic()
+    conn = Connection(prefix, connect_timeout_s)
+    summ = ServeSummary(prefix=prefix, mode=mode, session=f"{sess:016x}")
+    log.info("policy session %016x on %s (%s); waiting for observations", sess, prefix, mode)
+    seq = int(first_seq) - 1
+    acts_ms = []
+    pending = 0
+    last_obs_t: Optional[float] = None
+    last_presence_check = 0.0
+    prev_sigterm = None
+    try:
+        prev_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # not the main thread
+        prev_sigterm = None
+    buf = Observation()
+    try:
+        while True:
+            now = time.monotonic()
+            latest: Optional[Observation] = None
+            while True:
+                s = conn.subscriber.receive()
+                if s is None:
+                    break
+                summ.observations += 1
+                o = Observation()
+                ctypes.memmove(ctypes.addressof(o), s.payload_ptr, ctypes.sizeof(o))
+                s.delete()  # give the sample back at once (the service lends only 2)
+                bad = observation_problem(o)
+                if bad:
+                    summ.bad_observations += 1
+                    log.warning("observation %d skipped: %s", o.seq, bad)
+                    continue
+                pending |= int(o.flags)
+                if latest is not None:
+                    summ.superseded_observations += 1
+                latest = o
+            if latest is None:
+                if last_obs_t is None:
+                    if now - t0 > connect_timeout_s:
+                        raise ExecutorNotFoundError(f"no observation on {conn.obs_name} within {connect_timeout_s:g} s: is "
+                                                    f"corridor-executor running with --prefix {prefix}?")
+                else:
+                    if now - last_obs_t > idle_timeout_s:
+                        summ.stop_reason = f"no observation for {idle_timeout_s:g} s"
+                        break
+                    if now - last_presence_check > 0.2:
+                        last_presence_check = now
+                        if not conn.executor_present():
+                            summ.stop_reason = "the executor left (no observation publisher)"
+                            break
+                if duration_s is not None and now - t0 > duration_s:
+                    summ.stop_reason = f"duration {duration_s:g} s"
+                    break
+                time.sleep(poll_s)
+                continue
+            last_obs_t = now
+            flags = pending | int(latest.flags)
+            reason = trig.decide(int(latest.seq), flags)
+            if reason is None:
+                continue
+            pending = 0
+            if flags & OBS_FLAG_EPISODE_START:
+                summ.episodes_started += 1
+                pol.reset()
+                trig.reset()
+            ctypes.memmove(ctypes.addressof(buf), ctypes.addressof(latest), ctypes.sizeof(buf))
+            view = ObservationView(buf)
+            a0 = time.perf_counter()
+            result = pol.act(view)
+            acts_ms.append((time.perf_counter() - a0) * 1e3)
+            pc = prepare_chunk(result, kk, epsilon, limits)
+            sample = conn.publisher.loan_uninit()
+            c = ctypes.cast(sample.payload_ptr, ctypes.POINTER(ActionChunk)).contents
+            write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq), obs_time_ns=int(latest.time_ns),
+                        step_period_ns=step_period_ns)
+            reached = sample.assume_init().send()
+            seq += 1
+            trig.sent(int(latest.seq), pc.t)
+            if summ.first_seq is None:
+                summ.first_seq = seq
+                log.info("first chunk: T = %d, K = %d; anchors %s", pc.t, pc.k,
+                         "from the policy" if not pc.anchors_derived else
+                         f"derived by select_anchors (RDP epsilon = {epsilon * 1e3:g} mm + DP) on the planned delta p"
+                         f"{' = the commanded delta pos' if pc.planned_derived else ''}: the corridor means 'follow your own plan'")
+            summ.last_seq = seq
+            summ.chunks_sent += 1
+            summ.reasons[reason] = summ.reasons.get(reason, 0) + 1
+            if not reached:
+                summ.chunks_unheard += 1
+            summ.planned_from_dpos += pc.planned_derived
+            summ.anchors_derived += pc.anchors_derived
+            summ.anchors_from_policy += not pc.anchors_derived
+            log.debug("chunk %d for observation %d (%s), reached %s", seq, latest.seq, reason, reached)
+            if max_chunks is not None and summ.chunks_sent >= max_chunks:
+                summ.stop_reason = f"{max_chunks} chunks sent"
+                break
+    except KeyboardInterrupt:
+        summ.stop_reason = "interrupted"
+    finally:
+        if prev_sigterm is not None:
+            signal.signal(signal.SIGTERM, prev_sigterm)
+        conn.close()
+        summ.duration_s = round(time.monotonic() - t0, 3)
+        if acts_ms:
+            summ.act_ms_p50 = round(float(np.median(acts_ms)), 4)
+            summ.act_ms_max = round(float(np.max(acts_ms)), 4)
+        summ.anchors = _anchor_note(summ, kk, epsilon)
+    log.info("served %d chunks (%d observations) in %.1f s; anchors %s; stop: %s", summ.chunks_sent, summ.observations,
+             summ.duration_s, summ.anchors, summ.stop_reason)
+    return summ
+
+
+def _raise_interrupt(signum, frame):  # SIGTERM ends serve() like Ctrl-C
+    raise KeyboardInterrupt
+
+
+# ---------------------------------------------------------------------------------------------
+# Built-in examples
+class LinePolicy(Policy):
+    """Move the end effector in a straight line toward ``obs.goal`` (reach), at most
+    ``speed`` m/s, accelerating over the first ``ramp_steps`` when the arm is at rest; no
+    rotation; gripper open. The plan and the anchors are left to the SDK."""
+
+    def __init__(self, t: int = 20, speed: float = 0.15, gain: float = 0.3, ramp_steps: int = 4):
+        self.t, self.speed, self.gain, self.ramp = t, speed, gain, ramp_steps
+
+    def act(self, obs: ObservationView):
+        vmax = self.speed * STEP_PERIOD_NS * 1e-9  # m per step
+        resting = bool(np.all(np.abs(obs.qd) < 1e-3))
+        p = np.array(obs.ee_cmd_pos, dtype=np.float64)
+        out = np.zeros((self.t, ACTION_COLS))
+        out[:, GRIPPER] = -1.0
+        for i in range(self.t):
+            d = (np.asarray(obs.goal) - p) * self.gain
+            lim = vmax * min(1.0, (i + 1) / self.ramp) if resting else vmax
+            n = float(np.linalg.norm(d))
+            if n > lim:
+                d *= lim / n
+            out[i, DPOS] = d
+            p = p + d
+        return out
+
+
+class HoldPolicy(Policy):
+    """Stand still (T = 10 zero steps, gripper open)."""
+
+    def act(self, obs: ObservationView):
+        a = np.zeros((10, ACTION_COLS))
+        a[:, GRIPPER] = -1.0
+        return a
+
+
+EXAMPLES: Dict[str, Callable[[], Policy]] = {"line": LinePolicy, "hold": HoldPolicy}
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m corridor_vla.sdk", description="Serve a built-in example policy to corridor-executor.",
+                                 epilog="e.g. corridor-executor --clock sim --task reach --episodes 3 --prefix demo & "
+                                        "python -m corridor_vla.sdk --example line --prefix demo")
+    ap.add_argument("--example", choices=sorted(EXAMPLES), default="line", help="line: straight toward obs.goal (reach); hold: stand still")
+    ap.add_argument("--prefix", default="corridor", help="iceoryx2 service prefix (the executor's --prefix)")
+    ap.add_argument("--mode", choices=["lockstep", "async"], default="lockstep", help="lockstep for --clock sim, async for --clock wall")
+    ap.add_argument("--threshold", type=float, default=0.5, help="async: new chunk when at most threshold x T steps remain")
+    ap.add_argument("--connect-timeout-s", type=float, default=10.0)
+    ap.add_argument("--idle-timeout-s", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    ap.add_argument("--summary-json", help="write the serve summary here")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        s = serve(EXAMPLES[a.example](), prefix=a.prefix, mode=a.mode, threshold=a.threshold, connect_timeout_s=a.connect_timeout_s,
+                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds)
+    except (SdkError, ValueError) as e:
+        print(f"corridor_vla.sdk: error: {e}", file=sys.stderr)
+        return 3 if isinstance(e, ExecutorNotFoundError) else 2
+    d = s.to_dict()
+    print(json.dumps(d), flush=True)
+    if a.summary_json:
+        with open(a.summary_json, "w") as f:
+            json.dump(d, f, indent=2)
+    return 130 if s.stop_reason == "interrupted" else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
