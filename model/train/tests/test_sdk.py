@@ -319,10 +319,49 @@ def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
             assert holder.poll() is None, holder.communicate()[1][-2000:]
             assert time.monotonic() < deadline, seen
             seen += holder.stderr.readline()
-        with pytest.raises(sdk.ChunkPublisherTakenError, match=rf"another policy is already publishing chunks on {prefix}/chunk"):
+        with pytest.raises(sdk.ChunkPublisherTakenError, match=rf"another policy is already publishing chunks on {prefix}/chunk.*attached: .*pid {holder.pid} \(python"):
             sdk.serve(sdk.HoldPolicy(), prefix=prefix, mode="async", connect_timeout_s=10)
         assert holder.poll() is None  # the first one is unaffected
     finally:
         if holder is not None:
             _stop(holder)
         _stop(proc)
+
+
+# ---------------------------------------------------------------------------------------------
+# Contract checks and the CLI
+def test_a_mirror_that_disagrees_with_the_exports_is_refused_at_start(monkeypatch):
+    info = dict(sdk._corridor.MESSAGES["ActionChunk"], type_name="corridor::ActionChunk/v1")
+
+    class Fake:
+        MESSAGES = {**sdk._corridor.MESSAGES, "ActionChunk": info}
+
+    monkeypatch.setattr(sdk, "_corridor", Fake)
+    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v2 \(4256 bytes\), the Rust "
+                                                r"extension exports corridor::ActionChunk/v1"):
+        sdk.serve(sdk.HoldPolicy(), prefix=_prefix("contract"), connect_timeout_s=0.2)
+
+
+def test_a_service_of_another_type_is_a_contract_error(tmp_path, monkeypatch):
+    _iceoryx2()
+    prefix = _prefix("type")
+    proc, _ = _start_executor(prefix, tmp_path, "--plant", "mock", "--task", "reach", "--episodes", "1", "--clock", "wall")
+    try:
+        fields = [(n, t) for n, t in wire.Observation._fields_] + [("extra", ctypes.c_uint64)]
+        Longer = type("Observation", (ctypes.Structure,), {"_fields_": fields, "type_name": staticmethod(lambda: wire.Observation.type_name())})
+        monkeypatch.setattr(sdk, "Observation", Longer)
+        monkeypatch.setattr(sdk, "check_contract", lambda: None)  # past the start check: the service's own
+        with pytest.raises(sdk.ContractError, match=rf"{prefix}/observation exists with another message type than "
+                                                    rf"corridor::Observation/v2 \({ctypes.sizeof(Longer)} bytes\)"):
+            sdk.serve(sdk.HoldPolicy(), prefix=prefix, connect_timeout_s=20)
+    finally:
+        _stop(proc)
+
+
+def test_cli_without_executor_exits_3_with_one_line():
+    _iceoryx2()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
+    r = subprocess.run([sys.executable, "-m", "corridor_vla.sdk", "--example", "line", "--prefix", _prefix("cli"), "--connect-timeout-s",
+                        "0.3"], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 3, r.stderr
+    assert "corridor_vla.sdk: error: no executor:" in r.stderr and "Traceback" not in r.stderr, r.stderr

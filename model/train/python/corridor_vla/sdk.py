@@ -494,10 +494,31 @@ class Connection:
             if time.monotonic() >= deadline:
                 raise ChunkPublisherTakenError(
                     f"another policy is already publishing chunks on {self.chunk_name}; one commanding process per arm "
-                    "(the executor admits a single chunk publisher): stop it first") from None
+                    f"(the executor admits a single chunk publisher): stop it first (attached: {self._attached()})") from None
             # A SIGKILLed predecessor keeps its port until its dead node is cleaned up.
             self.chunk_srv.try_cleanup_dead_nodes()
             time.sleep(0.01)
+
+    def _attached(self) -> str:
+        """``pid N (executable), ...`` of the other processes attached to the chunk service (the
+        Python bindings do not say which one holds the publisher; the executor is one of them)."""
+        out = []
+        try:
+            st = self.iox2.ServiceType.Ipc
+            me = self.node.id.value
+            for state in self.chunk_srv.nodes:
+                try:
+                    view = state[0]
+                    if view.id.value == me:
+                        continue
+                    d = view.details
+                    m = re.search(r'data: "([^"]*)"', str(d.executable)) if d is not None else None
+                    out.append(f"pid {view.id.pid(st)}" + (f" ({m.group(1)})" if m else ""))
+                except Exception:  # a dead or inaccessible node
+                    continue
+        except Exception:
+            pass
+        return ", ".join(out) or "unknown"
 
     def executor_present(self) -> bool:
         return self.obs_srv.dynamic_config.number_of_publishers > 0
