@@ -248,7 +248,8 @@ class ScriptedReach(sdk.Policy):
     at most 7.5 mm (0.15 m/s), ramped up over 4 steps from rest; no plan, no anchors (the SDK
     derives both). Counts episode starts."""
 
-    def __init__(self):
+    def __init__(self, own_plan: bool = False):
+        self.own_plan = own_plan  # return Chunk(actions, planned_dp, anchors) instead
         self.resets = 0
         self.calls = 0
 
@@ -270,16 +271,19 @@ class ScriptedReach(sdk.Policy):
                 d *= lim / n
             out[i, 0:3] = d
             p += d
+        if self.own_plan:  # the plan is the command; anchors at the first, middle and last step
+            return sdk.Chunk(out, planned_dp=out[:, 0:3], anchors=out[[0, 9, 19], 0:3])
         return out
 
 
-def test_a_python_policy_drives_the_real_executor_in_lockstep(tmp_path):
+@pytest.mark.parametrize("own_plan", [False, True], ids=["derived-plan-and-anchors", "policy-plan-and-anchors"])
+def test_a_python_policy_drives_the_real_executor_in_lockstep(tmp_path, own_plan):
     _iceoryx2()
     prefix = _prefix("reach")
     proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "3", "--clock",
                                          "sim", "--reset-latch-each-episode")
     try:
-        pol = ScriptedReach()
+        pol = ScriptedReach(own_plan)
         s = sdk.serve(pol, prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240)
         rc = proc.wait(timeout=60)
         out, err = proc.communicate(timeout=10)
@@ -295,10 +299,14 @@ def test_a_python_policy_drives_the_real_executor_in_lockstep(tmp_path):
     assert s.stop_reason.startswith("the executor left"), s.stop_reason
     assert s.chunks_unheard == 0 and s.bad_observations == 0
     assert s.first_seq == 1 and s.last_seq == s.chunks_sent and int(s.session, 16) != 0
-    assert s.anchors_derived == s.chunks_sent == s.planned_from_dpos and "follow your own plan" in s.anchors
+    if own_plan:
+        assert s.anchors_from_policy == s.chunks_sent and s.anchors_derived == s.planned_from_dpos == 0
+        assert s.anchors == "given by the policy"
+    else:
+        assert s.anchors_derived == s.chunks_sent == s.planned_from_dpos and "follow your own plan" in s.anchors
     assert pol.calls == s.chunks_sent and pol.resets >= 2  # episode 0's start may precede our subscriber
     rate = rep["success_rate"]
-    print(f"\nSDK scripted reach: success {rate:.2f} over {len(rep['episodes'])} episodes, {rep['chunks_accepted']} chunks accepted, "
+    print(f"\nSDK scripted reach ({'own' if own_plan else 'derived'} plan/anchors): success {rate:.2f} over {len(rep['episodes'])} episodes, {rep['chunks_accepted']} chunks accepted, "
           f"act p50 {s.act_ms_p50} ms")
     assert rate == 1.0, rep["episodes"]
 
