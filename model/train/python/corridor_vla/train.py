@@ -176,7 +176,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
     val_eps = rng.choice(eps, size=n_val, replace=False) if n_val else np.array([], dtype=np.int64)
     is_val = np.isin(ds.episode, val_eps)
     tr_idx = torch.from_numpy(np.flatnonzero(~is_val))
-    va_idx = torch.from_numpy(np.flatnonzero(is_val)[:1024])
+    va_idx = torch.from_numpy(np.flatnonzero(is_val))
 
     model = build_model(cfg)
     n_enc, n_exp = count_params(model.encoder), count_params(model.expert)
@@ -207,10 +207,15 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         state_rng = torch.get_rng_state()
         torch.manual_seed(1234)
         model.eval()
-        _, logs = model.loss(st[va_idx], task[va_idx], ch[va_idx], anc[va_idx], gen=g)
+        # The whole held-out split, in batches of 1024 (memory), averaged by sample count.
+        sums: Dict[str, float] = {}
+        for b in torch.split(va_idx, 1024):
+            _, logs = model.loss(st[b], task[b], ch[b], anc[b], gen=g)
+            for k, v in logs.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * len(b)
         model.train()
         torch.set_rng_state(state_rng)
-        return {f"val_{k}": v for k, v in logs.items()}
+        return {f"val_{k}": v / len(va_idx) for k, v in sums.items()}
 
     steps, budget = int(tc["steps"]), float(tc["time_budget_s"])
     bar = Progress(steps)
