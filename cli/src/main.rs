@@ -280,6 +280,13 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     }
 
     let files = report::write_plots(&out, &rec, summary.as_ref())?;
+    let smooth = report::smoothness(&rec);
+    if let Some(sm) = &smooth {
+        println!(
+            "plans: {} chunks, mean squared jerk {:.3e} m²/s⁶; {} splices, velocity jump mean {:.4} m/s, p95 {:.4} m/s",
+            sm.chunks, sm.mean_squared_jerk, sm.splices, sm.splice_jump_mean_mps, sm.splice_jump_p95_mps
+        );
+    }
     let run = serde_json::json!({
         "task": a.task,
         "policy": format!("{:?}", a.policy).to_lowercase(),
@@ -289,6 +296,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         "seed": a.seed,
         "executor": summary,
         "recorded": {"observations": rec.obs.len(), "chunks": rec.chunks.len(), "telemetry": rec.tel.len()},
+        "plan_smoothness": smooth,
         "plots": files,
     });
     let sp = out.join("summary.json");

@@ -17,6 +17,61 @@ pub struct ChunkRec {
     pub planned: Vec<[f64; 3]>,
     /// Positions of the anchor steps (the monitor's selection on the planned Δp).
     pub anchor_pts: Vec<[f64; 3]>,
+    /// The commanded Δpos rows (m per step).
+    pub dpos: Vec<[f64; 3]>,
+    /// Sequence of the observation it was computed from.
+    pub obs_seq: u64,
+    /// Step period (s).
+    pub step_s: f64,
+}
+
+/// How smooth the policy's plans are: the commanded EE path of each chunk (its Δpos rows
+/// integrated) and the velocity jump where a chunk takes over from the previous one.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Smoothness {
+    /// Chunks measured.
+    pub chunks: usize,
+    /// Mean over chunks and steps of ‖third difference of the planned positions / dt³‖²
+    /// (m²/s⁶).
+    pub mean_squared_jerk: f64,
+    /// Splices measured (a chunk following one of the same episode that covered its start).
+    pub splices: usize,
+    /// Mean velocity jump at a splice: ‖first row of the new chunk − the row of the old chunk
+    /// for that step‖ / dt (m/s).
+    pub splice_jump_mean_mps: f64,
+    /// Its 95th percentile (m/s).
+    pub splice_jump_p95_mps: f64,
+}
+
+/// The plan smoothness of a recording (`None` without chunks).
+pub fn smoothness(rec: &Recording) -> Option<Smoothness> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for c in &rec.chunks {
+        let dt3 = c.step_s.powi(3);
+        for w in c.dpos.windows(3) {
+            let j: f64 = (0..3).map(|a| ((w[2][a] - 2.0 * w[1][a] + w[0][a]) / dt3).powi(2)).sum();
+            sum += j;
+            n += 1;
+        }
+    }
+    if rec.chunks.is_empty() {
+        return None;
+    }
+    let mut jumps: Vec<f64> = Vec::new();
+    for pair in rec.chunks.windows(2) {
+        let (old, new) = (&pair[0], &pair[1]);
+        if old.episode != new.episode || new.obs_seq <= old.obs_seq {
+            continue;
+        }
+        let used = (new.obs_seq - old.obs_seq) as usize;
+        let (Some(a), Some(b)) = (old.dpos.get(used), new.dpos.first()) else { continue };
+        let d: f64 = (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>().sqrt();
+        jumps.push(d / new.step_s);
+    }
+    jumps.sort_by(f64::total_cmp);
+    let mean = if jumps.is_empty() { 0.0 } else { jumps.iter().sum::<f64>() / jumps.len() as f64 };
+    let p95 = jumps.get(((jumps.len() as f64 - 1.0) * 0.95).round().max(0.0) as usize).copied().unwrap_or(0.0);
+    Some(Smoothness { chunks: rec.chunks.len(), mean_squared_jerk: if n > 0 { sum / n as f64 } else { 0.0 }, splices: jumps.len(), splice_jump_mean_mps: mean, splice_jump_p95_mps: p95 })
 }
 
 /// Everything recorded during a run.
@@ -64,7 +119,8 @@ impl Recording {
             Ok(s) => s.indices().iter().map(|&i| planned[i as usize + 1]).collect(),
             Err(_) => Vec::new(),
         };
-        self.chunks.push(ChunkRec { seq: c.seq, episode, planned, anchor_pts });
+        let dpos = (0..t).map(|i| c.dpos(i)).collect();
+        self.chunks.push(ChunkRec { seq: c.seq, episode, planned, anchor_pts, dpos, obs_seq: c.obs_seq, step_s: c.step_period_ns as f64 * 1e-9 });
     }
 }
 

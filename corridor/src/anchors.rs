@@ -5,8 +5,13 @@
 //! anchor is always `T − 1` (the paper's `τ_K = T`). Internally the DP works on the cumulative
 //! points `P_0 = 0, P_1, …, P_T`, where step `i` ends at point `i + 1`.
 
-use crate::geom::{add, inv_len2, is_finite3, seg_d2, sub, V3};
+use crate::geom::{add, inv_len2, is_finite3, norm, seg_d2, sub, V3};
 use crate::{K_MAX, T_MAX};
+
+
+/// Relative tolerance under which two selections' errors count as equal (the tie rule picks
+/// among them): far above round-off in the errors, far below any difference that matters.
+pub const TIE_RTOL: f64 = 1e-9;
 
 /// How anchors are chosen.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -335,15 +340,20 @@ impl AnchorSelector {
             }
         }
         let opt = self.f[k][m];
-        // Backtrack under the global bound: the earliest feasible predecessor at every level,
-        // i.e. among optimal selections the one with the smallest τ_{K−1}, then τ_{K−2}, ….
+        // Ties under a relative tolerance (docs/method.md, "Anchor selection"): selections whose
+        // error is within `TIE_RTOL · (opt + extent)` of the optimum count as optimal, so that
+        // two selections equal in exact arithmetic are not told apart by round-off.
+        let extent = (1..=self.nodes[m] as usize).map(|n| norm(self.pts[n])).fold(0.0, f64::max);
+        let bound = opt + TIE_RTOL * (opt + extent);
+        // Backtrack under that bound: the earliest feasible predecessor at every level, i.e.
+        // among optimal selections the one with the smallest τ_{K−1}, then τ_{K−2}, ….
         let mut indices = [0u16; K_MAX];
         let mut cur = m;
         for j in (2..=k).rev() {
             indices[j - 1] = self.nodes[cur] - 1;
             let mut pick = j - 1;
             for a in j - 1..cur {
-                if self.f[j - 1][a] <= opt && self.cost[a][cur] <= opt {
+                if self.f[j - 1][a] <= bound && self.cost[a][cur] <= bound {
                     pick = a;
                     break;
                 }
@@ -351,7 +361,9 @@ impl AnchorSelector {
             cur = pick;
         }
         indices[0] = self.nodes[cur] - 1;
-        AnchorSelection { k, indices, max_error: opt, candidates: m }
+        // The chosen selection's own error (within the bound of the optimum).
+        let max_error = self.error_of(&indices[..k]);
+        AnchorSelection { k, indices, max_error, candidates: m }
     }
 }
 

@@ -4,16 +4,18 @@
 mod common;
 
 use common::{cases, points, rng, trajectory};
-use corridor::anchors::rdp_keep;
+use corridor::anchors::{rdp_keep, TIE_RTOL};
 use corridor::{point_segment, polyline_error, AnchorError, AnchorSelector, SelectionMode, V3};
 use rand::Rng;
 
 /// All (k−1)-subsets of `pool` (sorted), each completed with `last`, as strictly increasing
-/// index lists; returns the optimum and the selection the documented tie rule picks (smallest
-/// τ_{K−1}, then τ_{K−2}, …).
+/// index lists; returns the optimum and the selection the documented tie rule picks: among the
+/// selections within `TIE_RTOL · (opt + extent)` of the optimum, the smallest τ_{K−1}, then
+/// τ_{K−2}, ….
 fn brute_force(dp: &[V3], pool: &[u16], k: usize) -> (f64, Vec<u16>) {
     let last = (dp.len() - 1) as u16;
     let pool: Vec<u16> = pool.iter().copied().filter(|&i| i != last).collect();
+    let mut all: Vec<(f64, Vec<u16>)> = Vec::new();
     let mut best: Option<(f64, Vec<u16>)> = None;
     let mut idx: Vec<usize> = (0..k - 1).collect();
     loop {
@@ -21,6 +23,7 @@ fn brute_force(dp: &[V3], pool: &[u16], k: usize) -> (f64, Vec<u16>) {
             let mut sel: Vec<u16> = idx.iter().map(|&i| pool[i]).collect();
             sel.push(last);
             let e = polyline_error(dp, &sel).unwrap();
+            all.push((e, sel.clone()));
             let better = match &best {
                 None => true,
                 Some((be, bs)) => e < *be || (e == *be && sel.iter().rev().lt(bs.iter().rev())),
@@ -34,7 +37,7 @@ fn brute_force(dp: &[V3], pool: &[u16], k: usize) -> (f64, Vec<u16>) {
         let mut i = k - 1;
         loop {
             if i == 0 {
-                return best.unwrap();
+                return tie_rule(dp, best.unwrap().0, &all);
             }
             i -= 1;
             if idx[i] < n - (k - 1 - i) {
@@ -46,9 +49,21 @@ fn brute_force(dp: &[V3], pool: &[u16], k: usize) -> (f64, Vec<u16>) {
             }
         }
         if k == 1 {
-            return best.unwrap();
+            return tie_rule(dp, best.unwrap().0, &all);
         }
     }
+}
+
+fn tie_rule(dp: &[V3], opt: f64, all: &[(f64, Vec<u16>)]) -> (f64, Vec<u16>) {
+    let mut p = [0.0f64; 3];
+    let mut extent = 0.0f64;
+    for d in dp {
+        p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]];
+        extent = extent.max((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt());
+    }
+    let bound = opt + TIE_RTOL * (opt + extent);
+    let pick = all.iter().filter(|(e, _)| *e <= bound).min_by(|a, b| a.1.iter().rev().cmp(b.1.iter().rev())).unwrap();
+    (opt, pick.1.clone())
 }
 
 #[test]
@@ -62,7 +77,7 @@ fn dp_with_zero_epsilon_equals_brute_force_over_all_subsets() {
         let s = sel.select(&dp, k, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
         let all: Vec<u16> = (0..t as u16).collect();
         let (opt, pick) = brute_force(&dp, &all, k);
-        assert_eq!(s.max_error, opt, "case {case}: t={t} k={k}");
+        assert!((s.max_error - opt).abs() <= 1e-12 * (1.0 + opt), "case {case}: t={t} k={k}: {} vs {opt}", s.max_error);
         assert_eq!(s.indices(), &pick[..], "case {case}: tie rule");
         assert_eq!(polyline_error(&dp, s.indices()).unwrap(), s.max_error);
         assert_eq!(*s.indices().last().unwrap() as usize, t - 1);
@@ -125,12 +140,13 @@ fn dp_is_exactly_optimal_over_rdp_candidates() {
         assert!(s.indices().iter().all(|i| pool.contains(i)), "case {case}");
         if pool.len() <= 16 {
             let (opt, pick) = brute_force(&dp, &pool, k);
-            assert_eq!(s.max_error, opt, "case {case}: t={t} k={k} eps={eps}");
+            assert!((s.max_error - opt).abs() <= 1e-12 * (1.0 + opt), "case {case}: t={t} k={k} eps={eps}");
             assert_eq!(s.indices(), &pick[..], "case {case}");
         }
-        // never better than the global optimum, which ε = 0 finds
+        // never better than the global optimum, which ε = 0 finds (up to the tie tolerance:
+        // ε = 0 may pick an earlier selection whose error is equal but for round-off)
         let g = sel.select(&dp, k, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
-        assert!(g.max_error <= s.max_error, "case {case}");
+        assert!(g.max_error <= s.max_error + 1e-9 * (s.max_error + 1.0), "case {case}");
     }
 }
 

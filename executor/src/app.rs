@@ -213,6 +213,13 @@ impl ProcessArgs {
             let spec = ExecutorConfig::bundle_corridor(dir)?;
             cfg.apply_corridor(&spec, dir)?;
             tracing::info!(bundle = %dir.display(), selection = spec.selection.name(), sigma = spec.sigma, k = spec.k, "corridor from the policy bundle");
+            match ExecutorConfig::bundle_monitor(dir)? {
+                Some(m) => {
+                    cfg.apply_monitor(&m);
+                    tracing::info!(delta_min_mm = m.delta_min * 1e3, drift_min_mm = m.drift_min * 1e3, source = m.source.as_deref().unwrap_or("-"), "corridor tolerances calibrated by the policy bundle");
+                }
+                None => tracing::info!("the policy bundle has no calibrated [monitor] tolerances: the configuration's are used"),
+            }
         }
         cfg.check()?;
         if self.print_config {

@@ -388,7 +388,48 @@ pub enum BundleCorridorError {
     },
 }
 
+/// The run-time corridor's tolerances as a policy bundle calibrated them on its training
+/// demonstrations (the manifest's optional `[monitor]` table, written by the exporter from
+/// `sim-bridge record`'s `corridor_calibration.json`; docs/method.md, "Calibrating the
+/// run-time corridor"). They replace the configuration's `monitor.delta_min` and
+/// `monitor.drift_min` under `--bundle`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MonitorCalibration {
+    /// Increment-tolerance floor (m).
+    pub delta_min: f64,
+    /// Drift-tolerance floor (m).
+    pub drift_min: f64,
+    /// How they were obtained (free text, logged).
+    #[serde(default)]
+    pub source: Option<String>,
+}
+
 impl ExecutorConfig {
+    /// Read the optional `[monitor]` section of the policy bundle in `dir`: `None` when the
+    /// bundle has none (the configuration's tolerances stay), an error when it is malformed or
+    /// a value is outside its domain.
+    pub fn bundle_monitor(dir: &std::path::Path) -> Result<Option<MonitorCalibration>, BundleCorridorError> {
+        let path = dir.join("manifest.toml");
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| BundleCorridorError::Read { path: p.clone(), source })?;
+        let table: toml::Table = toml::from_str(&text).map_err(|e| BundleCorridorError::Manifest { path: p.clone(), message: e.to_string() })?;
+        let Some(section) = table.get("monitor") else { return Ok(None) };
+        let m: MonitorCalibration = section.clone().try_into().map_err(|e| BundleCorridorError::Manifest { path: p.clone(), message: format!("[monitor]: {e}") })?;
+        for (key, v) in [("delta_min", m.delta_min), ("drift_min", m.drift_min)] {
+            if !(v.is_finite() && v > 0.0 && v < 1.0) {
+                return Err(BundleCorridorError::Manifest { path: p, message: format!("[monitor] {key} = {v}: must be in (0, 1) m") });
+            }
+        }
+        Ok(Some(m))
+    }
+
+    /// Use a bundle's calibrated tolerance floors.
+    pub fn apply_monitor(&mut self, m: &MonitorCalibration) {
+        self.monitor.delta_min = m.delta_min;
+        self.monitor.drift_min = m.drift_min;
+    }
+
     /// Read the `[corridor]` section of the policy bundle in `dir` (its `manifest.toml`).
     pub fn bundle_corridor(dir: &std::path::Path) -> Result<CorridorSpec, BundleCorridorError> {
         let path = dir.join("manifest.toml");

@@ -200,6 +200,12 @@ impl<R: Robot> Executor<R> {
     pub fn current_chunk(&self) -> Option<u64> {
         self.plan.active.then_some(self.plan.seq)
     }
+    /// The chunk step being executed: the chunk's sequence number and the index of its row
+    /// whose waypoint the arm is moving to (`None` without an active plan). What a recorder
+    /// labels a frame with: the action the executor is carrying out at that moment.
+    pub fn plan_step(&self) -> Option<(u64, usize)> {
+        (self.plan.active && self.plan.next < self.plan.t).then_some((self.plan.seq, self.plan.next))
+    }
     /// The last corridor check.
     pub fn last_check(&self) -> Option<StepCheck> {
         self.last_check

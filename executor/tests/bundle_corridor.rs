@@ -66,3 +66,36 @@ fn a_bundle_without_or_with_a_bad_corridor_section_is_refused_naming_the_key() {
     let missing = std::env::temp_dir().join("corridor-bundle-that-does-not-exist");
     assert!(matches!(args(&missing).load_config(), Err(AppError::Bundle(BundleCorridorError::Read { .. }))));
 }
+
+const CORRIDOR: &str = "[corridor]\nselection = \"rdp\"\nrdp_epsilon = 0.001\nspace = \"increment\"\nsigma = 1.0\nk = 3\n";
+
+#[test]
+fn calibrated_tolerances_in_the_bundle_replace_the_configured_floors() {
+    let dir = bundle_with("monitor", &format!("{CORRIDOR}\n[monitor]\ndelta_min = 0.0137\ndrift_min = 0.0121\nsource = \"test\"\n"));
+    let defaults = ExecutorConfig::default();
+    assert_ne!(defaults.monitor.delta_min, 0.0137, "the test must change something");
+    let cfg = args(&dir).load_config().expect("honoured").expect("not --print-config");
+    assert_eq!(cfg.monitor.delta_min, 0.0137);
+    assert_eq!(cfg.monitor.drift_min, 0.0121);
+    // Without the table the configuration's floors stay.
+    let plain = bundle_with("no-monitor", CORRIDOR);
+    let cfg = args(&plain).load_config().expect("honoured").expect("not --print-config");
+    assert_eq!(cfg.monitor.delta_min, defaults.monitor.delta_min);
+    assert_eq!(cfg.monitor.drift_min, defaults.monitor.drift_min);
+}
+
+#[test]
+fn a_bad_monitor_section_is_refused_naming_the_key() {
+    for (tag, body, key) in [
+        ("neg", "[monitor]\ndelta_min = -0.01\ndrift_min = 0.01\n", "delta_min"),
+        ("nan", "[monitor]\ndelta_min = 0.01\ndrift_min = nan\n", "drift_min"),
+        ("unknown", "[monitor]\ndelta_min = 0.01\ndrift_min = 0.01\nalpha = 3.0\n", "alpha"),
+        ("missing", "[monitor]\ndelta_min = 0.01\n", "drift_min"),
+    ] {
+        let dir = bundle_with(&format!("monitor-{tag}"), &format!("{CORRIDOR}\n{body}"));
+        match args(&dir).load_config() {
+            Err(AppError::Bundle(e)) => assert!(e.to_string().contains(key), "{tag}: {e}"),
+            other => panic!("{tag}: expected a refusal, got {other:?}"),
+        }
+    }
+}

@@ -166,7 +166,31 @@ pub struct OnnxPolicy {
     s: Tensor<f32>,
     noise: Vec<f32>,
     rng: ChaCha8Rng,
+    /// `OnnxOptions::seed`: with the first observation of an episode it seeds that episode's
+    /// noise stream ([`episode_noise_seed`]).
+    base_seed: u64,
+    /// `reset` was called (an episode started) and the episode's stream is not seeded yet.
+    episode_pending: bool,
     context_shape: Vec<usize>,
+}
+
+/// The noise seed of an episode: the policy's base seed mixed with what identifies the scene
+/// at the episode's first chunk (task, cube and goal positions as observed). An episode's
+/// samples then depend on its scene and on the policy's own answers, not on how many chunks
+/// earlier episodes of the run drew (docs/method.md, "Evaluation").
+pub fn episode_noise_seed(base: u64, obs: &Observation) -> u64 {
+    // splitmix64 over the words, so that nearby positions give unrelated streams.
+    fn mix(mut z: u64) -> u64 {
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    let mut h = mix(base ^ 0x9E37_79B9_7F4A_7C15);
+    let words = [u64::from(obs.task_id), obs.object[0].to_bits(), obs.object[1].to_bits(), obs.object[2].to_bits(), obs.goal[0].to_bits(), obs.goal[1].to_bits(), obs.goal[2].to_bits()];
+    for w in words {
+        h = mix(h ^ w);
+    }
+    h
 }
 
 impl std::fmt::Debug for OnnxPolicy {
@@ -270,6 +294,8 @@ impl OnnxPolicy {
             s: tensor_f32(&[1])?,
             noise: vec![0.0; tu * du],
             rng: ChaCha8Rng::seed_from_u64(opts.seed),
+            base_seed: opts.seed,
+            episode_pending: false,
             context_shape,
             encoder,
             expert,
@@ -400,10 +426,18 @@ impl Policy for OnnxPolicy {
         format!("{} {}", self.manifest.name, self.manifest.version)
     }
 
+    fn reset(&mut self) {
+        self.episode_pending = true;
+    }
+
     fn infer(&mut self, obs: &Observation, out: &mut ActionChunk) -> Result<(), InferError> {
         obs.validate().map_err(|e| InferError::Observation(e.to_string()))?;
         if (obs.n_joints as usize) < self.manifest.n_joints {
             return Err(InferError::Observation(format!("{} joints, the bundle needs {}", obs.n_joints, self.manifest.n_joints)));
+        }
+        if self.episode_pending {
+            self.reseed(episode_noise_seed(self.base_seed, obs));
+            self.episode_pending = false;
         }
         let anchors = self.encode(obs)?;
         self.sample()?;

@@ -119,6 +119,43 @@ fn same_seed_same_chunks() {
     }
 }
 
+/// Evaluation hygiene: an episode's noise is seeded from the policy's seed and the scene it
+/// starts in, so its chunks do not depend on how many chunks the episodes before it drew.
+#[test]
+fn an_episodes_noise_does_not_depend_on_its_position_in_the_run() {
+    let dir = make_bundle("linear-episode", &["--kind", "linear"]);
+    let scene = |x: f64| {
+        let mut o = observation(1, 1);
+        o.object = [0.5 + x, 0.05, 0.02];
+        o
+    };
+    let (a, b) = (scene(0.0), scene(0.03));
+    let first = |p: &mut OnnxPolicy, o| {
+        p.reset();
+        let mut c = ActionChunk::zeroed();
+        p.infer(o, &mut c).expect("infer");
+        c
+    };
+    // Run 1: episode A (three chunks), then episode B. Run 2: episode B first.
+    let mut run1 = load(&dir, 5);
+    first(&mut run1, &a);
+    for _ in 0..2 {
+        let mut c = ActionChunk::zeroed();
+        run1.infer(&a, &mut c).expect("infer");
+    }
+    let b_after_a = first(&mut run1, &b);
+    let mut run2 = load(&dir, 5);
+    let b_first = first(&mut run2, &b);
+    assert_eq!(b_after_a, b_first, "episode B's chunks are the same wherever it runs");
+    // Non-vacuity: without the per-episode seed the stream would have moved on, and other
+    // scenes (or another base seed) draw other noise.
+    let mut c = ActionChunk::zeroed();
+    run2.infer(&b, &mut c).expect("infer");
+    assert_ne!(c, b_first, "the second chunk of an episode draws new noise");
+    assert_ne!(first(&mut load(&dir, 5), &a), b_first, "another scene, another stream");
+    assert_ne!(first(&mut load(&dir, 6), &b), b_first, "another seed, another stream");
+}
+
 #[test]
 fn nan_model_output_is_an_error_not_a_chunk() {
     let dir = make_bundle("nan", &["--kind", "nan"]);

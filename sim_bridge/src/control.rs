@@ -93,6 +93,11 @@ impl<K: Kinematics> CartesianTracker<K> {
         &self.q_cmd
     }
 
+    /// The commanded EE pose (forward kinematics of the joint command).
+    pub fn command_pose(&mut self) -> Pose {
+        self.kin.ee_pose(&self.q_cmd)
+    }
+
     /// The last tick's IK report.
     pub fn last_ik(&self) -> &IkReport {
         &self.last

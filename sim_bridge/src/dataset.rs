@@ -13,6 +13,10 @@
 //! | `observation.ee_delta_pos` | f32 × 3 | p_t − p_{t−1} (0 at t = 0) [m] |
 //! | `action` | f32 × 7 | dpos (3) [m], drot axis-angle (3) [rad], gripper [-1 open, +1 closed] |
 //! | `action.realized_delta_pos` | f32 × 3 | p_{t+1} − p_t: the displacement this action produced [m] |
+//! | `action.planned_delta_pos` | f32 × 3 | the displacement the action planned (the executed chunk row's Δp) [m] |
+//! | `observation.ee_cmd_pos` | f32 × 3 | commanded EE position (FK of the joint command) [m] |
+//! | `observation.gripper_cmd` | f32 × 1 | gripper command in force at the frame [-1 open, +1 closed] |
+//! | `action.chunk_seq`, `action.chunk_row` | i64 | the chunk and row the executor was executing (−1: none, or recorded per step) |
 //! | `task_index` | i64 | 0 reach, 1 push, 2 pick_place |
 //! | `task` | string | language instruction |
 //! | `episode_index`, `frame_index`, `index` | i64 | episode, frame in episode, global row |
@@ -35,7 +39,7 @@ use crate::episode::{EpisodeSummary, Frame};
 use crate::error::SimError;
 
 /// Fixed-size float column widths, in schema order.
-const VEC_COLUMNS: [(&str, i32); 8] = [
+const VEC_COLUMNS: [(&str, i32); 11] = [
     ("observation.state", 8),
     ("observation.joint_pos", 7),
     ("observation.joint_vel", 7),
@@ -44,6 +48,9 @@ const VEC_COLUMNS: [(&str, i32); 8] = [
     ("observation.ee_delta_pos", 3),
     ("action", 7),
     ("action.realized_delta_pos", 3),
+    ("action.planned_delta_pos", 3),
+    ("observation.ee_cmd_pos", 3),
+    ("observation.gripper_cmd", 1),
 ];
 
 fn item_field() -> Arc<Field> {
@@ -56,6 +63,8 @@ pub fn schema() -> SchemaRef {
         .iter()
         .map(|(name, n)| Field::new(*name, DataType::FixedSizeList(item_field(), *n), false))
         .collect();
+    fields.push(Field::new("action.chunk_seq", DataType::Int64, false));
+    fields.push(Field::new("action.chunk_row", DataType::Int64, false));
     fields.push(Field::new("task_index", DataType::Int64, false));
     fields.push(Field::new("task", DataType::Utf8, false));
     fields.push(Field::new("episode_index", DataType::Int64, false));
@@ -75,6 +84,8 @@ pub struct DatasetWriter {
     writer: Option<ArrowWriter<File>>,
     schema: SchemaRef,
     vecs: Vec<FixedSizeListBuilder<Float32Builder>>,
+    chunk_seq: Int64Builder,
+    chunk_row: Int64Builder,
     task_index: Int64Builder,
     task: StringBuilder,
     episode_index: Int64Builder,
@@ -109,6 +120,8 @@ impl DatasetWriter {
             writer: Some(writer),
             schema,
             vecs,
+            chunk_seq: Int64Builder::new(),
+            chunk_row: Int64Builder::new(),
             task_index: Int64Builder::new(),
             task: StringBuilder::new(),
             episode_index: Int64Builder::new(),
@@ -134,7 +147,7 @@ impl DatasetWriter {
             let s = &f.state;
             let aa = s.arm.ee.axis_angle();
             let oq = s.object.quat_wxyz();
-            let cols: [&[f64]; 8] = [
+            let cols: [&[f64]; 11] = [
                 &[s.arm.ee.pos.x, s.arm.ee.pos.y, s.arm.ee.pos.z, aa.x, aa.y, aa.z, s.fingers[0], s.fingers[1]],
                 &s.arm.q,
                 &s.arm.qd,
@@ -143,6 +156,9 @@ impl DatasetWriter {
                 &[f.ee_delta.x, f.ee_delta.y, f.ee_delta.z],
                 &f.action,
                 &[f.realized_delta.x, f.realized_delta.y, f.realized_delta.z],
+                &[f.planned_delta.x, f.planned_delta.y, f.planned_delta.z],
+                &[f.ee_cmd.x, f.ee_cmd.y, f.ee_cmd.z],
+                &[s.arm.gripper_cmd],
             ];
             for (b, vals) in self.vecs.iter_mut().zip(cols) {
                 for v in vals {
@@ -150,6 +166,9 @@ impl DatasetWriter {
                 }
                 b.append(true);
             }
+            let (cs, cr) = f.chunk_row.map_or((-1, -1), |(q, r)| (q as i64, r as i64));
+            self.chunk_seq.append_value(cs);
+            self.chunk_row.append_value(cr);
             self.task_index.append_value(i64::from(summary.task.id()));
             self.task.append_value(summary.task.instruction());
             self.episode_index.append_value(episode_index as i64);
@@ -173,6 +192,8 @@ impl DatasetWriter {
             return Ok(());
         }
         let mut cols: Vec<ArrayRef> = self.vecs.iter_mut().map(|b| Arc::new(b.finish()) as ArrayRef).collect();
+        cols.push(Arc::new(self.chunk_seq.finish()));
+        cols.push(Arc::new(self.chunk_row.finish()));
         cols.push(Arc::new(self.task_index.finish()));
         cols.push(Arc::new(self.task.finish()));
         cols.push(Arc::new(self.episode_index.finish()));

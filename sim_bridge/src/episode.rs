@@ -27,6 +27,16 @@ pub struct Frame {
     pub ee_delta: Vector3<f64>,
     /// EE position change this action produced (next frame's position − this one's) [m].
     pub realized_delta: Vector3<f64>,
+    /// The EE displacement the action planned for this step [m]: the executed chunk row's
+    /// planned Δp (recorded through the executor), or the action's clipped Δpos (per step).
+    pub planned_delta: Vector3<f64>,
+    /// The commanded EE position at the frame (forward kinematics of the joint command) [m].
+    pub ee_cmd: Vector3<f64>,
+    /// Recorded through the executor: the chunk (sequence number) and row being executed. A
+    /// row can span several frames (the executor's speed ramp from standstill stretches the
+    /// first rows), never fewer than one; the chunk's rows in execution order, each once, are
+    /// what a policy must send (see `corridor_vla.data`).
+    pub chunk_row: Option<(u64, usize)>,
 }
 
 /// Outcome of one episode.
@@ -113,6 +123,9 @@ impl<P: Plant> Runner<P> {
                     action,
                     ee_delta: state.arm.ee.pos - prev,
                     realized_delta: Vector3::zeros(),
+                    planned_delta: target.pose.pos - state.arm.ee.pos,
+                    ee_cmd: self.tracker.command_pose().pos,
+                    chunk_row: None,
                 });
             }
             prev = state.arm.ee.pos;

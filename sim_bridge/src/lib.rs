@@ -38,6 +38,7 @@ pub mod kinematics;
 pub mod mock;
 pub mod mujoco_plant;
 pub mod plant;
+pub mod record;
 
 // The arm itself (limits, poses, kinematics, IK, the Robot interface) is the arm crate's.
 pub use corridor_arm::{ik, limits, pose};
@@ -50,6 +51,7 @@ pub use kinematics::MjKinematics;
 pub use mock::KinematicPlant;
 pub use mujoco_plant::{ArmConfig, MujocoPlant, BUNDLED_MJCF};
 pub use plant::{Plant, PlantState};
+pub use record::{CheckSample, ExecutorRecorder, RecordConfig, RecordedEpisode};
 
 // The tasks (ids, scenes, geometry, success predicates, the scripted expert) are the task
 // library's.

@@ -86,6 +86,47 @@ def test_dataset_chunks_and_anchors(demos):
     assert np.array_equal(rl.chunk[..., DROT.start : GRIPPER + 1], ds.chunk[..., DROT.start : GRIPPER + 1])
 
 
+def test_windows_are_the_rows_the_executor_executed(demos):
+    """Recorded through the executor, a window is the next T executed *rows*: the start ramp
+    stretches a chunk's first row over several frames, which are one row of the window (its
+    realized dp summed over them), not repeated rows."""
+    import pyarrow.parquet as pq
+
+    tab = pq.read_table(demos / "data.parquet")
+    ep = tab.column("episode_index").to_numpy()
+    rows = np.stack([tab.column("action.chunk_seq").to_numpy(), tab.column("action.chunk_row").to_numpy()], 1)[ep == ep[0]]
+    stretched = int(((rows[1:] == rows[:-1]).all(1)).sum())
+    assert stretched > 0, "the first chunk's first row spans several frames (the ramp)"
+    ds = load_dataset(demos, t=50, k=3)
+    e0 = ds.episode == ds.episode[0]
+    c = ds.chunk[e0]
+    # frames 0 and 1 execute the same row: the same window
+    assert (rows[0] == rows[1]).all() and np.array_equal(c[0, :, DPOS], c[1, :, DPOS])
+    # no window starts with a repeated row: consecutive rows of the first window differ
+    assert not np.any(np.all(c[0, 1:5, DPOS] == c[0, :4, DPOS], axis=1))
+    # the realized dp of the stretched first row is the sum over its frames
+    rdp = np.stack(tab.column("action.realized_delta_pos").to_numpy(zero_copy_only=False))[ep == ep[0]]
+    n0 = int(np.argmax(~(rows == rows[0]).all(1)))
+    assert np.allclose(c[0, 0, DP], rdp[:n0].sum(0), atol=1e-6)
+    # commanded and realized are different columns (extra-A is not degenerate)
+    assert not np.allclose(ds.chunk[..., DPOS], ds.chunk[..., DP], atol=1e-4)
+
+
+def test_segment_mean_anchor_targets():
+    import torch
+
+    from corridor_vla.torch_ops import anchor_targets
+
+    dp = torch.arange(2 * 6 * 3, dtype=torch.float64).reshape(2, 6, 3)
+    idx = torch.tensor([[1, 3, 5], [0, 4, 5]])
+    got = anchor_targets(dp, idx, target="segment_mean")
+    want = torch.stack([torch.stack([dp[b, lo : hi + 1].mean(0) for lo, hi in zip([0] + [int(i) + 1 for i in idx[b, :-1]], idx[b].tolist())]) for b in range(2)])
+    assert torch.allclose(got, want)
+    assert torch.equal(anchor_targets(dp, idx), dp.gather(1, idx[..., None].expand(-1, -1, 3)))
+    with pytest.raises(ValueError):
+        anchor_targets(dp, idx, target="median")
+
+
 def test_rust_noise_is_deterministic_and_normal():
     a = ex.rust_noise(3, 20000)
     assert np.array_equal(a[500:1000], ex.rust_noise(3, 500, skip_values=500))
@@ -135,9 +176,11 @@ def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
         {"loss": {"buffer": False}},
         {"loss": {"consistency": False, "loss_backend": "torch"}},
         {"data": {"dpos_source": "commanded"}},
+        {"loss": {"anchor_target": "step"}},
+        {"loss": {"anchor_target": "segment_mean"}},
         {"data": {"dpos_source": "realized"}, "loss": {"corridor_space": "position"}},
     ],
-    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch", "dpos-commanded", "dpos-realized-pos-space"],
+    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch", "dpos-commanded", "anchor-step", "anchor-segment-mean", "dpos-realized-pos-space"],
 )
 def test_ablation_switches_train(demos, tmp_path, over):
     cfg = _cfg(**over)

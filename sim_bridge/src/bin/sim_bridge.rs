@@ -3,11 +3,24 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_bridge::dataset::DatasetWriter;
 use sim_bridge::episode::{episode_seed, EpisodeConfig, Frame, Runner};
-use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, Robot, SimError, Task};
+use sim_bridge::record::{calibrate, CheckSample};
+use sim_bridge::{ArmConfig, ExecutorRecorder, KinematicPlant, MujocoPlant, Plant, RecordConfig, RecordedEpisode, Robot, SimError, Task};
+
+/// How the expert's actions reach the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Via {
+    /// The per-chunk expert as the policy of the real executor (lockstep): acceptance, Δpos
+    /// integrated from the commanded pose, IK, jerk-limited Ruckig, the corridor monitor. The
+    /// recorded actions are the executed chunk rows; what a trained policy must send.
+    Executor,
+    /// The per-step expert through a velocity-clamped Cartesian tracker, each action relative
+    /// to the measured pose (LIBERO-style; not what the executor does with a chunk).
+    Step,
+}
 
 #[derive(Parser, Debug)]
 #[command(name = "sim-bridge", about = "Headless MuJoCo arm: expert demonstrations and task checks")]
@@ -33,6 +46,20 @@ struct Common {
     /// Std of the expert's rotation noise per action axis [rad].
     #[arg(long, default_value_t = 0.005)]
     noise_rot: f64,
+    /// Std of a per-chunk constant velocity bias on the chunk's Δpos [m/step] (`--via
+    /// executor` only): smooth excursions the expert recovers from at the next splice.
+    #[arg(long, default_value_t = 0.0)]
+    noise_drift: f64,
+    /// Executor configuration (TOML, as `corridor-executor --config`) for `--via executor`.
+    #[arg(long)]
+    executor_config: Option<PathBuf>,
+    /// Factor on the q0.99 of the per-episode worst corridor checks of the expert that sets the calibrated
+    /// tolerance floors written to `<out>/corridor_calibration.json`.
+    #[arg(long, default_value_t = 1.25)]
+    calibration_margin: f64,
+    /// How the expert drives the arm (see `--help`).
+    #[arg(long, value_enum, default_value = "executor")]
+    via: Via,
     /// Use the kinematic mock plant instead of MuJoCo.
     #[arg(long)]
     mock: bool,
@@ -63,6 +90,10 @@ enum Cmd {
     Info,
 }
 
+/// Quantile of the expert's corridor checks the calibrated floors are set from
+/// (docs/method.md, "Calibrating the run-time corridor").
+const CALIBRATION_QUANTILE: f64 = 0.99;
+
 fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
     names
         .iter()
@@ -70,16 +101,40 @@ fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
         .collect()
 }
 
-type EpisodeFn = Box<dyn FnMut(Task, u64, Option<&mut Vec<Frame>>) -> Result<sim_bridge::episode::EpisodeSummary, SimError>>;
+type EpisodeFn = Box<dyn FnMut(Task, u64, Option<&mut Vec<Frame>>) -> Result<(RecordedEpisode, Vec<CheckSample>), SimError>>;
+
+fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, SimError> {
+    match c.via {
+        Via::Step => {
+            let cfg = EpisodeConfig {
+                expert: sim_bridge::StepConfig { noise_pos: c.noise_pos, noise_rot: c.noise_rot, ..Default::default() },
+                ..Default::default()
+            };
+            let mut r = Runner::new(plant, cfg);
+            Ok(Box::new(move |t, s, f| {
+                let summary = r.run(t, s, f)?;
+                Ok((RecordedEpisode { summary, chunks: 0, rejected: 0, corridor_violations: 0, stops: 0 }, Vec::new()))
+            }))
+        }
+        Via::Executor => {
+            let executor = match &c.executor_config {
+                Some(p) => corridor_executor::ExecutorConfig::from_file(p).map_err(|e| SimError::Config(e.to_string()))?,
+                None => corridor_executor::ExecutorConfig::default(),
+            };
+            let cfg = RecordConfig { executor, noise_pos: c.noise_pos, noise_rot: c.noise_rot, noise_drift: c.noise_drift, ..Default::default() };
+            let mut r = ExecutorRecorder::new(plant, cfg)?;
+            Ok(Box::new(move |t, s, f| {
+                let rec = r.run(t, s, f)?;
+                Ok((rec, r.take_checks()))
+            }))
+        }
+    }
+}
 
 fn plant_from(c: &Common) -> Result<EpisodeFn, SimError> {
-    let cfg = EpisodeConfig {
-        expert: sim_bridge::StepConfig { noise_pos: c.noise_pos, noise_rot: c.noise_rot, ..Default::default() },
-        ..Default::default()
-    };
     if c.mock {
-        let mut r = Runner::new(KinematicPlant::default(), cfg);
-        return Ok(Box::new(move |t, s, f| r.run(t, s, f)));
+        // The mock steps at 1 ms so that it divides the executor's control period.
+        return episodes_on(c, KinematicPlant::new(0.001));
     }
     let plant = match &c.mjcf {
         Some(p) => {
@@ -91,8 +146,7 @@ fn plant_from(c: &Common) -> Result<EpisodeFn, SimError> {
         }
         None => MujocoPlant::bundled()?,
     };
-    let mut r = Runner::new(plant, cfg);
-    Ok(Box::new(move |t, s, f| r.run(t, s, f)))
+    episodes_on(c, plant)
 }
 
 struct Tally {
@@ -100,6 +154,9 @@ struct Tally {
     episodes: u64,
     successes: u64,
     frames: usize,
+    rejected: u64,
+    corridor_violations: u64,
+    stops: u64,
 }
 
 fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
@@ -119,12 +176,20 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     let mut tallies: Vec<Tally> = Vec::new();
     let mut frames: Vec<Frame> = Vec::with_capacity(400);
     let mut episode_index = 0usize;
+    let mut checks: Vec<Vec<CheckSample>> = Vec::new();
     for &task in &tasks {
-        let mut t = Tally { task, episodes: 0, successes: 0, frames: 0 };
+        let mut t = Tally { task, episodes: 0, successes: 0, frames: 0, rejected: 0, corridor_violations: 0, stops: 0 };
         for i in 0..common.episodes {
             let seed = episode_seed(common.seed, task, i);
             frames.clear();
-            let summary = run_episode(task, seed, Some(&mut frames))?;
+            let (rec, c) = run_episode(task, seed, Some(&mut frames))?;
+            if rec.summary.success {
+                checks.push(c);
+            }
+            let summary = rec.summary;
+            t.rejected += rec.rejected;
+            t.corridor_violations += rec.corridor_violations;
+            t.stops += rec.stops;
             t.episodes += 1;
             t.successes += u64::from(summary.success);
             t.frames += frames.len();
@@ -141,11 +206,39 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     let wall = start.elapsed().as_secs_f64();
     let per_task: Vec<String> = tallies
         .iter()
-        .map(|t| format!("{} {}/{} ({:.1}%)", t.task, t.successes, t.episodes, 100.0 * t.successes as f64 / t.episodes.max(1) as f64))
+        .map(|t| {
+            let mut s = format!("{} {}/{} ({:.1}%)", t.task, t.successes, t.episodes, 100.0 * t.successes as f64 / t.episodes.max(1) as f64);
+            if common.via == Via::Executor {
+                s += &format!(" stops {} (corridor {}), rejected chunks {}", t.stops, t.corridor_violations, t.rejected);
+            }
+            s
+        })
         .collect();
     let eps: u64 = tallies.iter().map(|t| t.episodes).sum();
     let ok: u64 = tallies.iter().map(|t| t.successes).sum();
     let nframes: usize = tallies.iter().map(|t| t.frames).sum();
+    let m = match &common.executor_config {
+        Some(p) => corridor_executor::ExecutorConfig::from_file(p).map_err(|e| SimError::Config(e.to_string()))?.monitor,
+        None => corridor_executor::ExecutorConfig::default().monitor,
+    };
+    let (drift_frac, sustain) = (m.drift_frac, m.sustain_checks as usize);
+    let cal = calibrate(&checks, CALIBRATION_QUANTILE, common.calibration_margin, drift_frac, sustain);
+    if let Some(c) = &cal {
+        println!(
+            "corridor checks of {} successful episodes: {} ({} drift); per-episode max, q{}: increment (held {} checks) {:.2} mm (max {:.2}), drift excess {:.2} mm (max {:.2}) -> delta_min {:.1} mm, drift_min {:.1} mm (x{})",
+            c.episodes, c.checks, c.drift_checks, c.quantile, c.sustain, c.increment_quantile_m * 1e3, c.increment_max_m * 1e3, c.drift_excess_quantile_m * 1e3, c.drift_excess_max_m * 1e3, c.delta_min * 1e3, c.drift_min * 1e3, c.margin
+        );
+    }
+    for q in [0.5, 0.9] {
+        if let Some(c) = calibrate(&checks, q, 1.0, drift_frac, sustain) {
+            println!("  q{q}: increment {:.2} mm, drift excess {:.2} mm", c.increment_quantile_m * 1e3, c.drift_excess_quantile_m * 1e3);
+        }
+    }
+    if let (Some(c), Some(dir)) = (&cal, out) {
+        let text = serde_json::to_string_pretty(c).map_err(|e| SimError::Dataset(e.to_string()))?;
+        std::fs::create_dir_all(dir)?;
+        std::fs::write(dir.join("corridor_calibration.json"), text)?;
+    }
     if let (Some(w), Some(dir)) = (writer, out) {
         let path = w.finish()?;
         let meta = serde_json::json!({
@@ -153,7 +246,11 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
             "data": "data.parquet",
             "fps": sim_bridge::CHUNK_STEP_HZ,
             "plant": if common.mock { "kinematic mock" } else { "MuJoCo 3.17.0, bundled Panda-like scene" },
-            "action": "[dx, dy, dz] world-frame EE displacement [m], [rx, ry, rz] world-frame axis-angle increment [rad], gripper in [-1 open, +1 closed]; deltas relative to the measured EE pose at the frame",
+            "recorded_via": match common.via { Via::Executor => "executor", Via::Step => "step" },
+            "action": match common.via {
+                Via::Executor => "the executed chunk row: [dx, dy, dz] world-frame waypoint increment [m] (integrated by the executor from the commanded pose), [rx, ry, rz] world-frame axis-angle increment [rad], gripper in [-1 open, +1 closed]",
+                Via::Step => "[dx, dy, dz] world-frame EE displacement [m], [rx, ry, rz] world-frame axis-angle increment [rad], gripper in [-1 open, +1 closed]; deltas relative to the measured EE pose at the frame",
+            },
             "observation.state": "EE pos (3), EE axis-angle (3), finger positions (2)",
             "observation.environment_state": "cube pos (3), cube quat wxyz (4), goal (3): reach target / push goal / bin centre",
             "base_seed": common.seed,
@@ -165,6 +262,7 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
             "tasks": tallies.iter().map(|t| serde_json::json!({
                 "task_index": t.task.id(), "name": t.task.name(), "task": t.task.instruction(),
                 "episodes": t.episodes, "successes": t.successes, "frames": t.frames,
+                "stops": t.stops, "corridor_violations": t.corridor_violations, "rejected_chunks": t.rejected,
             })).collect::<Vec<_>>(),
         });
         let text = serde_json::to_string_pretty(&meta).map_err(|e| SimError::Dataset(e.to_string()))?;

@@ -103,6 +103,12 @@ def load_dataset(
 ) -> Dataset:
     """Read ``data`` (a folder with data.parquet, or the parquet file) and build the samples.
 
+    Datasets recorded through the executor (``sim-bridge record``, the default) carry, per
+    frame, the chunk row the executor was executing (``action``) and what the arm then did
+    (``action.realized_delta_pos``): with ``dpos_source = "commanded"`` (default) and
+    ``extra_a = True`` the chunk's Δpos columns are the command and its dp columns the
+    realized motion, two different things (docs/method.md, "Demonstrations").
+
     ``extra_a = False`` (ablation): the chunk's dp columns carry the *commanded* dpos instead of
     the realized displacement (no extra supervision; the scripted expert's convention).
 
@@ -131,6 +137,13 @@ def load_dataset(
     env = _col(table, "observation.environment_state")[order]
     act = _col(table, "action")[order]
     rdp = _col(table, "action.realized_delta_pos")[order]
+    # Recorded through the executor (sim-bridge record --via executor): the gripper command in
+    # force at the frame is a column; older per-step datasets derive it from the previous action.
+    gcmd = _col(table, "observation.gripper_cmd")[order] if "observation.gripper_cmd" in table.column_names else None
+    # ... and which chunk row the executor was executing at each frame (-1: none).
+    crow = None
+    if "action.chunk_seq" in table.column_names:
+        crow = np.stack([_col(table, "action.chunk_seq"), _col(table, "action.chunk_row")], axis=1).astype(np.int64)[order]
     ts = _col(table, "timestamp")[order] if "timestamp" in table.column_names else None
     step_ms = 50.0
     if ts is not None and len(ts) > 1:
@@ -154,7 +167,7 @@ def load_dataset(
             continue
         n = s1 - s0
         a = act[s0:s1]
-        g_prev = np.concatenate([[-1.0], a[:-1, GRIPPER]])
+        g_prev = gcmd[s0:s1, 0] if gcmd is not None else np.concatenate([[-1.0], a[:-1, GRIPPER]])
         st = np.concatenate([q[s0:s1, :N_JOINTS], g_prev[:, None], ee[s0:s1], env[s0:s1, 0:3], env[s0:s1, 7:10]], axis=1)
         ext = np.zeros((n + t, D), dtype=np.float64)
         ext[:n, : GRIPPER + 1] = a
@@ -162,9 +175,27 @@ def load_dataset(
             ext[:n, DPOS] = rdp[s0:s1]
         ext[:n, DP] = rdp[s0:s1] if extra_a else a[:, DPOS]
         ext[n:, GRIPPER] = a[-1, GRIPPER]
-        # all T-windows starting at each frame
-        idx = np.arange(n)[:, None] + np.arange(t)[None, :]
-        chunks.append(ext[idx].astype(np.float32))
+        # The T-window of each frame. Per-step recordings: the next T frames. Recorded through
+        # the executor: the next T *rows* the executor executed -- consecutive frames on the
+        # same chunk row (its speed ramp from standstill stretches the first rows of a chunk
+        # over several frames) are one row of what the policy must send; the realized dp of
+        # such a row is the sum over its frames.
+        start = row_windows(crow[s0:s1]) if crow is not None else None
+        if start is not None:
+            first, at = start
+            rows = np.zeros((len(first) + t, D), dtype=np.float64)
+            rows[: len(first)] = ext[first]
+            realized = np.zeros((len(first), 3))
+            np.add.at(realized, at, rdp[s0:s1])
+            if dpos_source == "realized":
+                rows[: len(first), DPOS] = realized
+            rows[: len(first), DP] = realized if extra_a else rows[: len(first), DPOS]
+            rows[len(first):, GRIPPER] = a[-1, GRIPPER]
+            idx = at[:, None] + np.arange(t)[None, :]
+            chunks.append(rows[idx].astype(np.float32))
+        else:
+            idx = np.arange(n)[:, None] + np.arange(t)[None, :]
+            chunks.append(ext[idx].astype(np.float32))
         states.append(st.astype(np.float32))
         tasks_out.append(task[s0:s1])
         eps.append(ep[s0:s1])
@@ -180,6 +211,19 @@ def load_dataset(
         k=k,
         step_period_ms=step_ms,
     )
+
+
+def row_windows(crow: np.ndarray):
+    """(n, 2) [chunk seq, row] per frame -> (first frame of each executed row, row index of
+    each frame), or None when the frames carry no chunk rows (-1). A frame without a chunk (a
+    hold) is a row of its own."""
+    if crow is None or len(crow) == 0 or (crow[:, 0] < 0).all():
+        return None
+    new = np.ones(len(crow), dtype=bool)
+    same = (crow[1:] == crow[:-1]).all(axis=1) & (crow[1:, 0] >= 0)
+    new[1:] = ~same
+    at = np.cumsum(new) - 1
+    return np.flatnonzero(new), at
 
 
 @dataclass

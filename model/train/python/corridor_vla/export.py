@@ -130,7 +130,22 @@ std = {_fmt([stats.dp_scale] * 3)}
 {corridor_section(cfg)}"""
 
 
-def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None) -> Dict:
+def monitor_section(calibration: Dict) -> str:
+    """The manifest's optional ``[monitor]`` table: the run-time corridor's tolerance floors
+    calibrated on the training demonstrations (``sim-bridge record`` writes
+    ``corridor_calibration.json`` beside the data; docs/method.md, "Calibrating the run-time
+    corridor"). The executor uses them under ``--bundle``."""
+    for key in ("delta_min", "drift_min"):
+        v = calibration.get(key)
+        if not isinstance(v, (int, float)) or not (0.0 < float(v) < 1.0):
+            raise ValueError(f"corridor calibration: {key} = {v!r}, expected metres in (0, 1)")
+    src = (f"q{calibration['quantile']} x {calibration['margin']} of {calibration['checks']} corridor checks "
+           f"(increment: min of {calibration.get('sustain', 1)} in a row) of successful expert episodes recorded through the executor")
+    return (f"\n[monitor]\ndelta_min = {float(calibration['delta_min']):.6g}\ndrift_min = {float(calibration['drift_min']):.6g}\n"
+            f"source = {json.dumps(src)}\n")
+
+
+def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None) -> Dict:
     model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
     if model.cfg.anchors != "delta":
         raise SystemExit(
@@ -153,7 +168,13 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
         torch.onnx.export(_ExpertGraph(model), (ctx, torch.zeros(1, t, dd), torch.ones(1)), str(outp / "expert.onnx"),
                           input_names=["context", "z", "s"], output_names=["v"], opset_version=OPSET, dynamo=False,
                           do_constant_folding=True)
-    (outp / "manifest.toml").write_text(manifest_text(cfg, stats, step_ms))
+    text = manifest_text(cfg, stats, step_ms)
+    if calibration is not None:
+        cal = json.loads(Path(calibration).read_text())
+        text += monitor_section(cal)
+        if Path(calibration).resolve() != (outp / "corridor_calibration.json").resolve():
+            shutil.copy(calibration, outp / "corridor_calibration.json")
+    (outp / "manifest.toml").write_text(text)
     ck_dir = Path(checkpoint).parent
     if (ck_dir / "train_config.toml").exists() and (ck_dir / "train_config.toml").resolve() != (outp / "train_config.toml").resolve():
         shutil.copy(ck_dir / "train_config.toml", outp / "train_config.toml")
@@ -377,6 +398,7 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--out", required=True, help="bundle folder")
     ap.add_argument("--metrics", help="metrics file to copy into the bundle (default: beside the checkpoint)")
+    ap.add_argument("--calibration", help="corridor_calibration.json from sim-bridge record: the bundle's calibrated [monitor] tolerances")
     ap.add_argument("--policy-bin", help="corridor-policy binary (default target/release/corridor-policy)")
     ap.add_argument("--probes", type=int, default=6, help="observations compared in the parity check")
     ap.add_argument("--seed", type=int, default=7)
@@ -384,7 +406,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
     a = ap.parse_args(argv)
-    info = export_bundle(a.checkpoint, a.out, a.metrics)
+    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration)
     print(json.dumps(info), flush=True)
     if a.no_verify:
         return 0

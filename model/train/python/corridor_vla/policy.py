@@ -69,6 +69,11 @@ class ModelConfig:
 class LossConfig:
     lambda_dp: float = 0.5
     lambda_corr: float = 0.1
+    # What the anchor head is trained to predict at anchor k (docs/method.md, "Anchor targets"):
+    # "step" -- the paper's label, the single-step increment dp at tau_k; "segment_mean" -- the
+    # mean increment over the segment (tau_{k-1}, tau_k], which does not jump when tau_k moves by
+    # a step between neighbouring frames.
+    anchor_target: str = "step"
     anchor_penalty: str = "huber"
     anchor_beta: float = 0.5
     buffer: bool = True
@@ -262,8 +267,10 @@ class CorridorVLA(nn.Module):
         logs = {"l_fm": float(l_fm.detach())}
         gt_dp = x[..., DP]
         if self.cfg.anchors != "off" and lc.lambda_dp > 0:
-            src = gt_dp if self.cfg.anchors == "delta" else gt_dp.cumsum(dim=1)
-            target = src.gather(1, idx[..., None].expand(-1, -1, 3))
+            from .torch_ops import anchor_targets
+
+            space = "increment" if self.cfg.anchors == "delta" else "position"
+            target = anchor_targets(gt_dp, idx, space, lc.anchor_target)
             l_dp = self._anchor_term(anchors, target)
             total = total + lc.lambda_dp * l_dp
             logs["l_dp"] = float(l_dp.detach())

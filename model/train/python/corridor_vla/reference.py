@@ -95,6 +95,10 @@ def rdp_keep(pts: np.ndarray, epsilon: float) -> np.ndarray:
     return keep
 
 
+# corridor::anchors::TIE_RTOL: errors within this relative tolerance count as equal.
+TIE_RTOL = 1e-9
+
+
 def _minimax(pts: np.ndarray, nodes: np.ndarray, k: int) -> Tuple[np.ndarray, float]:
     """DP over candidate ``nodes`` (point indices, nodes[0] = 0, nodes[-1] = T) picking k >= 1."""
     m = len(nodes) - 1
@@ -108,18 +112,22 @@ def _minimax(pts: np.ndarray, nodes: np.ndarray, k: int) -> Tuple[np.ndarray, fl
         for b in range(j, m + 1):
             f[j, b] = min(max(f[j - 1, a], cost[a, b]) for a in range(j - 1, b))
     opt = f[k, m]
+    # Ties under the core's relative tolerance (corridor::anchors::TIE_RTOL).
+    extent = max((float(np.linalg.norm(pts[n])) for n in range(1, int(nodes[m]) + 1)), default=0.0)
+    bound = opt + TIE_RTOL * (opt + extent)
     idx = np.zeros(k, dtype=np.int64)
     cur = m
     for j in range(k, 1, -1):
         idx[j - 1] = nodes[cur] - 1
         pick = j - 1
         for a in range(j - 1, cur):
-            if f[j - 1, a] <= opt and cost[a, cur] <= opt:
+            if f[j - 1, a] <= bound and cost[a, cur] <= bound:
                 pick = a
                 break
         cur = pick
     idx[0] = nodes[cur] - 1
-    return idx, float(opt)
+    err = max(span_cost(pts, int(lo), int(hi)) for lo, hi in zip(np.concatenate([[0], idx[:-1] + 1]), idx + 1))
+    return idx, float(err)
 
 
 def select_anchors_one(dp: np.ndarray, k: int, mode: str = "rdp", epsilon: float = 1e-3) -> Tuple[np.ndarray, float]:
@@ -151,16 +159,15 @@ def select_anchors(dp: np.ndarray, k: int, mode: str = "rdp", epsilon: float = 1
 
 def brute_force_anchors(dp: np.ndarray, k: int) -> Tuple[np.ndarray, float]:
     """The global minimax optimum by enumeration (small T only), with the core's tie rule:
-    among optimal selections the smallest ``tau_{K-1}``, then ``tau_{K-2}``, ..."""
+    among the selections within ``TIE_RTOL * (opt + extent)`` of the optimum the smallest
+    ``tau_{K-1}``, then ``tau_{K-2}``, ..."""
     t = len(dp)
-    best = None
-    for head in itertools.combinations(range(t - 1), k - 1):
-        sel = head + (t - 1,)
-        key = (polyline_error(dp, sel), tuple(reversed(sel)))
-        if best is None or key < best:
-            best = key
-    assert best is not None
-    return np.array(list(reversed(best[1])), dtype=np.int64), best[0]
+    alls = [(polyline_error(dp, head + (t - 1,)), head + (t - 1,)) for head in itertools.combinations(range(t - 1), k - 1)]
+    opt = min(e for e, _ in alls)
+    extent = float(np.linalg.norm(np.cumsum(dp, axis=0), axis=1).max())
+    bound = opt + TIE_RTOL * (opt + extent)
+    sel = min((s for e, s in alls if e <= bound), key=lambda s: tuple(reversed(s)))
+    return np.array(sel, dtype=np.int64), opt
 
 
 # ------------------------------------------------------------------------------------------

@@ -342,10 +342,23 @@ def corridor_width(
     return _back(w, dp)
 
 
-def anchor_targets(dp: torch.Tensor, anchors: torch.Tensor, space: Space = "increment") -> torch.Tensor:
+def anchor_targets(dp: torch.Tensor, anchors: torch.Tensor, space: Space = "increment", target: str = "step") -> torch.Tensor:
     """The anchor targets (B, K, 3) of ``dp`` (B, T, 3) at ``anchors`` (B, K): the increments
-    ``dp[tau_k]`` (the paper's choice) or, for the position ablation, the cumulative positions
-    ``P[tau_k]``. Plain torch indexing, so it is differentiable and stays on the device."""
+    ``dp[tau_k]`` (``target = "step"``, the paper's choice), the mean increment over the segment
+    ``(tau_{k-1}, tau_k]`` (``"segment_mean"``, tau_{-1} = -1; docs/method.md, "Anchor
+    targets"), or, for the position ablation, the cumulative positions ``P[tau_k]``. Plain torch
+    indexing, so it is differentiable and stays on the device."""
     _check_space(space)
-    src = dp if space == "increment" else dp.cumsum(dim=1)
-    return src.gather(1, anchors.to(device=dp.device, dtype=torch.int64)[..., None].expand(-1, -1, 3))
+    if target not in ("step", "segment_mean"):
+        raise ValueError(f"anchor target must be 'step' or 'segment_mean', got {target!r}")
+    idx = anchors.to(device=dp.device, dtype=torch.int64)
+    g = idx[..., None].expand(-1, -1, 3)
+    if space != "increment":
+        return dp.cumsum(dim=1).gather(1, g)
+    if target == "step":
+        return dp.gather(1, g)
+    c = dp.cumsum(dim=1).gather(1, g)
+    prev_c = torch.cat([torch.zeros_like(c[:, :1]), c[:, :-1]], dim=1)
+    prev_i = torch.cat([torch.full_like(idx[:, :1], -1), idx[:, :-1]], dim=1)
+    n = (idx - prev_i).clamp(min=1).to(dp.dtype)[..., None]
+    return (c - prev_c) / n
