@@ -27,19 +27,27 @@ pub struct EpisodeResult {
     pub chunks: u64,
     /// Executor state at the end of the episode.
     pub state: String,
+    /// Times the arm was stopped during the episode (corridor, staleness, IK, motion, plant).
+    #[serde(default)]
+    pub stops: u64,
+    /// Of those, corridor violations.
+    #[serde(default)]
+    pub corridor_stops: u64,
 }
 
 impl core::fmt::Display for EpisodeResult {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(
             f,
-            "episode {} ({}, seed {}): {} in {:.2} s, {} chunks, state {}",
+            "episode {} ({}, seed {}): {} in {:.2} s, {} chunks, {} stops ({} corridor), state {}",
             self.episode,
             self.task,
             self.seed,
             if self.success { "SUCCESS" } else { "fail" },
             self.duration_s,
             self.chunks,
+            self.stops,
+            self.corridor_stops,
             self.state
         )
     }

@@ -125,6 +125,11 @@ struct RawManifest {
     tensors: TensorNames,
     // Optional here only so that its absence gets an error of its own (below), not serde's.
     corridor: Option<CorridorSpec>,
+    // The run-time corridor's calibrated tolerances: the executor's to read and check
+    // (`corridor_executor::config::MonitorCalibration`); the policy only lets it through.
+    #[serde(default)]
+    #[allow(dead_code)]
+    monitor: Option<toml::Table>,
 }
 
 #[derive(Debug, Deserialize)]

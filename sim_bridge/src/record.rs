@@ -309,7 +309,7 @@ impl<P: Plant> ExecutorRecorder<P> {
         }
         let faults = self.ex.faults();
         let diff = |f: Fault| faults[f.index()] - faults_before[f.index()];
-        let stops: u64 = [Fault::CorridorViolation, Fault::Stale, Fault::IkFailure, Fault::Motion, Fault::Plant].iter().map(|&f| diff(f)).sum();
+        let stops: u64 = crate::drive::STOPPING_FAULTS.iter().map(|&f| diff(f)).sum();
         // Every other counted fault is a chunk refused (or a plan's tail cut short).
         let all: u64 = faults.iter().zip(faults_before.iter()).map(|(a, b)| a - b).sum();
         let rejected = all - stops;

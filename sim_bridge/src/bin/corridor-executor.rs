@@ -101,12 +101,13 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
         let seed = cli.seed + u64::from(ep);
         let now = p.now();
         let accepted_before = p.executor().chunks_accepted();
+        let faults_before = *p.executor().faults();
         let latch = if cli.reset_latch_each_episode { LatchAtEpisode::OperatorReset } else { LatchAtEpisode::Keep };
         let mut sup = begin_episode(p.executor(), task, seed, now, latch).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
         p.run(&mut sup);
         let end = p.now();
         let chunks = p.executor().chunks_accepted() - accepted_before;
-        let r = episode_result(p.executor(), &sup, ep, seed, end, chunks);
+        let r = episode_result(p.executor(), &sup, ep, seed, end, chunks, &faults_before);
         p.report_episode(r)?;
     }
     let (_, code) = p.finish(task.name())?;

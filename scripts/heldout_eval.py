@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Held-out evaluation through `corridor run` (lockstep, two processes): success per task with a
+Wilson 95 % interval, arm stops (all / corridor) per episode, false stops (a stop in an episode
+that still succeeded), and the plans' smoothness, written to <out>/results.json.
+
+    python3 scripts/heldout_eval.py --policy onnx --bundle model/bundles/default --episodes 100
+    python3 scripts/heldout_eval.py --policy expert --episodes 100
+
+Stdlib only; needs the release binaries (`cargo build --release -p corridor-cli -p sim_bridge
+-p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TASKS = ["reach", "push", "pick_place"]
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", choices=["onnx", "expert"], default="onnx")
+    ap.add_argument("--bundle", default="model/bundles/default")
+    ap.add_argument("--tasks", default=",".join(TASKS))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=1000, help="first held-out scene seed (training uses base seed 0)")
+    ap.add_argument("--out", default="runs/heldout")
+    ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="further `corridor run` arguments")
+    a = ap.parse_args()
+    exe = ROOT / "target/release/corridor"
+    if not exe.exists():
+        print(f"error: {exe} not built (see --help)", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = {"policy": a.policy, "bundle": a.bundle if a.policy == "onnx" else None, "seed": a.seed, "episodes": a.episodes,
+               "load_before": os.getloadavg()[0], "tasks": {}}
+    for task in a.tasks.split(","):
+        d = out / task
+        cmd = [str(exe), "run", "--policy", a.policy, "--task", task, "--episodes", str(a.episodes), "--seed", str(a.seed), "--out", str(d)]
+        if a.policy == "onnx":
+            cmd += ["--bundle", a.bundle]
+        cmd += a.extra
+        t0 = time.time()
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        wall = time.time() - t0
+        sp = d / "summary.json"
+        if not sp.exists():
+            print(f"error: {task}: corridor run wrote no summary (exit {p.returncode}):\n{p.stderr[-2000:]}", file=sys.stderr)
+            return 1
+        s = json.loads(sp.read_text())
+        eps = (s.get("executor") or {}).get("episodes", [])
+        n = len(eps)
+        ok = sum(e["success"] for e in eps)
+        stops = sum(e.get("stops", 0) for e in eps)
+        cstops = sum(e.get("corridor_stops", 0) for e in eps)
+        ep_stopped = sum(1 for e in eps if e.get("stops", 0) > 0)
+        false_stops = sum(1 for e in eps if e["success"] and e.get("stops", 0) > 0)
+        lo, hi = wilson(ok, n)
+        r = {"episodes": n, "successes": ok, "rate": ok / max(n, 1), "wilson95": [lo, hi], "stops": stops, "corridor_stops": cstops,
+             "episodes_stopped": ep_stopped, "successful_with_stop": false_stops,
+             "false_stop_rate": false_stops / max(ok, 1), "failed_seeds": [e["seed"] for e in eps if not e["success"]],
+             "plan_smoothness": s.get("plan_smoothness"), "wall_s": wall}
+        results["tasks"][task] = r
+        sm = r["plan_smoothness"] or {}
+        print(f"{task:<11} {ok:>3}/{n:<3} ({100 * ok / max(n, 1):5.1f} %, Wilson95 {lo:.2f}-{hi:.2f})  stops {stops} (corridor {cstops}) in {ep_stopped} episodes, "
+              f"{false_stops} successful episodes stopped; jerk {sm.get('mean_squared_jerk', float('nan')):.3g} m2/s6, "
+              f"splice jump mean {sm.get('splice_jump_mean_mps', float('nan')):.4f} m/s  [{wall:.0f} s]", flush=True)
+    results["load_after"] = os.getloadavg()[0]
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {out / 'results.json'} (load {results['load_before']:.1f} -> {results['load_after']:.1f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
