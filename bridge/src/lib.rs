@@ -1,1 +1,88 @@
-pub fn x(){}
+//! # corridor-bridge — the corridor services over Zenoh, for a policy on another machine
+//!
+//! The executor and the policy talk over three iceoryx2 services on one host
+//! ([`corridor_ipc`]). This crate relays them between a local iceoryx2 bus and Zenoh key
+//! expressions, so the policy can run on a GPU host while the executor stays next to the arm:
+//!
+//! ```text
+//!  robot host                                                 GPU host
+//!  corridor-executor ── iceoryx2 ── corridor bridge robot ══ Zenoh ══ corridor bridge policy ── iceoryx2 ── policy
+//!    {prefix}/observation  ──────▶ {key}/observation ══════════════▶ {prefix}/observation ──▶
+//!    {prefix}/telemetry    ──────▶ {key}/telemetry   ══════════════▶ {prefix}/telemetry   ──▶
+//!    {prefix}/chunk        ◀────── {key}/chunk       ◀══════════════ {prefix}/chunk       ◀──
+//! ```
+//!
+//! * [`wire`]: the bytes on a Zenoh key, a fixed header (magic, version, type name, size,
+//!   layout hash) and the raw `#[repr(C)]` message; a receiver refuses a header that is not
+//!   its own type, size and layout.
+//! * [`relay`]: the loop ([`relay::run`]) with its counters; the robot side is the arm's one
+//!   chunk publisher.
+//! * [`zconfig`]: the Zenoh session from `--connect`/`--listen`/`--zenoh-config`.
+//! * [`cli`]: `corridor bridge robot|policy|bench` (wired into the `corridor` CLI).
+//! * [`bench`]: hand-off and round-trip latency over two bridges on loopback.
+//!
+//! **Safety.** The executor stays on the robot host and keeps every check it has: a chunk whose
+//! observation is older than `max_obs_age_ms` is refused, and no valid chunk for
+//! `stale_after_ms` stops the arm (Stopping → Holding). The bridge adds no buffering that could
+//! replay old chunks: it forwards the newest and drops what a newer message superseded.
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod cli;
+pub mod relay;
+pub mod wire;
+pub mod zconfig;
+
+pub use relay::{run, BridgeConfig, BridgeSummary, ChannelSummary, Direction, Role};
+pub use wire::{decode, encode, Header, Reason, WireError, WireMessage, HEADER_LEN};
+pub use zconfig::ZenohArgs;
+/// The Zenoh crate this bridge is built on (for tools and tests that speak to a bridge).
+pub use zenoh;
+
+/// Errors of a bridge run, each one line for the user.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// The local iceoryx2 services (including: another policy holds the chunk publisher).
+    #[error("iceoryx2: {0}")]
+    Ipc(#[from] corridor_ipc::IpcError),
+    /// The Zenoh session or a declaration failed.
+    #[error("zenoh: {what}: {msg}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's message.
+        msg: String,
+    },
+    /// The Zenoh configuration (file, endpoints) is invalid.
+    #[error("zenoh configuration: {what}: {msg}")]
+    ZenohConfig {
+        /// Which part.
+        what: String,
+        /// Zenoh's message.
+        msg: String,
+    },
+    /// Neither an endpoint nor a configuration file: the bridge would reach nobody.
+    #[error("no Zenoh endpoint: give --connect ENDPOINT (e.g. tcp/192.168.1.20:7447) or --listen ENDPOINT (e.g. tcp/0.0.0.0:7447), or --zenoh-config FILE")]
+    NoEndpoint,
+    /// A Zenoh key expression built from the key prefix is invalid.
+    #[error("invalid Zenoh key `{key}` (from --key-prefix): {msg}")]
+    KeyExpr {
+        /// The key.
+        key: String,
+        /// Why.
+        msg: String,
+    },
+    /// A file could not be written.
+    #[error("{what} {path}: {msg}")]
+    Io {
+        /// What was being done.
+        what: &'static str,
+        /// The file.
+        path: String,
+        /// Cause.
+        msg: String,
+    },
+    /// The benchmark could not run.
+    #[error("bench: {0}")]
+    Bench(String),
+}

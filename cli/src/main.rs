@@ -1,6 +1,7 @@
 //! `corridor`: the front door. `corridor run` starts `corridor-policy` and `corridor-executor`
 //! as separate processes on private iceoryx2 services, runs episodes on the headless MuJoCo
-//! arm, records what crosses the services, and writes a run report.
+//! arm, records what crosses the services, and writes a run report. `corridor bridge` relays
+//! the services over Zenoh, for a policy on another machine (the `corridor-bridge` crate).
 mod report;
 
 use std::io::{BufRead, BufReader};
@@ -26,6 +27,9 @@ struct Cli {
 enum Cmd {
     /// Run episodes end to end: policy process + executor process on the MuJoCo arm.
     Run(RunArgs),
+    /// Relay the services over Zenoh, for a policy on another machine (robot side, policy
+    /// side, or the latency bench).
+    Bridge(corridor_bridge::cli::BridgeArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -89,6 +93,11 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Run(a) => run(a),
+        Cmd::Bridge(a) => {
+            // The bench starts bridges as `<this program> bridge robot|policy …`.
+            let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("corridor"));
+            return corridor_bridge::cli::main(a, exe);
+        }
     };
     match r {
         Ok(code) => code,

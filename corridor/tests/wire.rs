@@ -127,6 +127,27 @@ fn fields_are_where_the_table_says() {
     assert_eq!(u32::from_le_bytes(b[off..off + 4].try_into().unwrap()), 4);
 }
 
+/// Bytes copied into a message through `as_bytes_mut` give back the message they came from,
+/// bit for bit (NaN payloads too): what a receiver of messages as bytes relies on.
+#[test]
+fn bytes_copied_in_through_as_bytes_mut_make_the_same_message() {
+    let mut c = ActionChunk::zeroed();
+    c.seq = 7;
+    c.session = u64::MAX;
+    c.actions[63][15] = f32::from_bits(0x7fc0_1234); // a NaN with a payload
+    c.anchors[0][0] = -0.5;
+    let mut d = ActionChunk::zeroed();
+    d.as_bytes_mut().copy_from_slice(c.as_bytes());
+    assert_eq!(d.as_bytes(), c.as_bytes());
+    assert_eq!(d.actions[63][15].to_bits(), 0x7fc0_1234);
+    let mut o = Observation::zeroed();
+    o.as_bytes_mut().fill(0xff);
+    assert_eq!(o.seq, u64::MAX);
+    assert!(o.q[0].is_nan());
+    let mut t = Telemetry::zeroed();
+    assert_eq!(t.as_bytes_mut().len(), size_of::<Telemetry>());
+}
+
 #[test]
 fn the_layout_hash_sees_every_part_of_the_table() {
     let base = ActionChunk::INFO;

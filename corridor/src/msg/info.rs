@@ -316,6 +316,12 @@ macro_rules! plain {
             pub fn as_bytes(&self) -> &[u8] {
                 bytes_of(self)
             }
+            /// The message's bytes, writable: any bytes make a valid message (every field is a
+            /// plain integer or float), so a receiver can copy a message it got as bytes (from
+            /// a network, say) straight into place, e.g. into a loaned shared-memory sample.
+            pub fn as_bytes_mut(&mut self) -> &mut [u8] {
+                bytes_of_mut(self)
+            }
         }
     )*};
 }
@@ -325,4 +331,12 @@ fn bytes_of<T: Plain>(v: &T) -> &[u8] {
     // SAFETY: `T: Plain` has no padding, so all `size_of::<T>()` bytes behind `v` are
     // initialized; u8 needs no alignment and the slice borrows `v` for its lifetime.
     unsafe { core::slice::from_raw_parts((v as *const T).cast::<u8>(), size_of::<T>()) }
+}
+
+fn bytes_of_mut<T: Plain>(v: &mut T) -> &mut [u8] {
+    // SAFETY: `T: Plain` has no padding, so all `size_of::<T>()` bytes behind `v` are
+    // initialized, and every bit pattern is a valid `T` (its fields are u32/u64/f32/f64
+    // scalars and arrays), so any bytes written through the slice leave a valid value; u8
+    // needs no alignment and the slice borrows `v` exclusively for its lifetime.
+    unsafe { core::slice::from_raw_parts_mut((v as *mut T).cast::<u8>(), size_of::<T>()) }
 }

@@ -1,0 +1,253 @@
+//! `corridor bridge bench`: latency over the bridge on loopback.
+//!
+//! Starts `corridor bridge robot` (iceoryx2 prefix A, listening on a free 127.0.0.1 port) and
+//! `corridor bridge policy` (prefix B, connecting to it) as two processes, then plays both ends
+//! from this process, one message in flight:
+//!
+//! * **chunk hand-off**: as the policy, publish an `ActionChunk` (T = 50, D = 10, K = 3; all
+//!   4,256 bytes travel) on B stamped with `CLOCK_MONOTONIC`; as the executor, receive it on
+//!   A: latency = receive time − stamp (one way: B → policy bridge → Zenoh → robot bridge → A).
+//! * **observation → chunk round trip**: as the executor, publish an `Observation` on A; as the
+//!   policy, answer it at once on B with a chunk naming it (`obs_seq`, `obs_time_ns`); receive
+//!   that on A: round trip = receive time − the observation's time (both directions, both
+//!   bridges, no inference).
+//!
+//! Receivers here poll (yielding the CPU between tries); the bridges run as configured
+//! (`--poll-us`). Quantiles come from [`corridor_ipc::stats::LatencyHistogram`].
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use corridor::{ActionChunk, Observation};
+use corridor_ipc::stats::LatencyHistogram;
+use corridor_ipc::time::monotonic_ns;
+use corridor_ipc::{Services, Subscriber};
+
+use crate::BridgeError;
+
+/// Options of `corridor bridge bench`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Measured samples per figure.
+    #[arg(long, default_value_t = 2000)]
+    pub iters: u32,
+    /// Unmeasured samples first.
+    #[arg(long, default_value_t = 200)]
+    pub warmup: u32,
+    /// Pause between samples (µs), so the bridges are asleep in their poll when a message
+    /// comes, as between a robot's chunks.
+    #[arg(long, default_value_t = 1000)]
+    pub gap_us: u64,
+    /// The bridges' --poll-us.
+    #[arg(long, default_value_t = 100)]
+    pub poll_us: u64,
+    /// Show the bridges' logs.
+    #[arg(long)]
+    pub verbose: bool,
+}
+
+/// A child that is stopped (SIGTERM, then SIGKILL) when dropped.
+struct Kid(Child, &'static str);
+
+impl Drop for Kid {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on our own child's pid; no memory is involved.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, libc::SIGTERM) };
+        let until = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < until {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        tracing::warn!("bridge {} did not stop on SIGTERM; killing it", self.1);
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> Result<u16, BridgeError> {
+    // Bound and released at once: another process could take it meanwhile, which only makes
+    // the robot bridge fail to listen, with a clear error.
+    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BridgeError::Bench(format!("no free port: {e}")))?;
+    l.local_addr().map(|a| a.port()).map_err(|e| BridgeError::Bench(format!("no free port: {e}")))
+}
+
+fn chunk_template() -> ActionChunk {
+    let mut c = ActionChunk::zeroed();
+    c.t = 50;
+    c.d = 10;
+    c.k = 3;
+    c.session = 0x00be_0c4b;
+    c.step_period_ns = 50_000_000;
+    for (i, row) in c.actions.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (i * 16 + j) as f32 * 1e-4;
+        }
+    }
+    c
+}
+
+/// Poll until `f` returns `Some`, yielding in between; `None` after `timeout` or on `stop`.
+fn poll<T>(timeout: Duration, stop: &AtomicBool, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= end || stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        std::thread::yield_now();
+    }
+}
+
+/// The newest pending message satisfying `pred`, if any.
+fn take<T: corridor_ipc::Message>(sub: &Subscriber<T>, pred: impl Fn(&T) -> bool) -> Option<T> {
+    let mut found = None;
+    while let Ok(Some(m)) = sub.try_receive() {
+        if pred(&m) {
+            found = Some(*m);
+        }
+    }
+    found
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg").map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_else(|_| "?".into())
+}
+
+/// Run the benchmark; `exe` is the `corridor` program (`exe bridge robot …`).
+pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeError> {
+    if a.iters == 0 {
+        return Err(BridgeError::Bench("--iters must be at least 1".into()));
+    }
+    let tag = format!("cvbb_{}", std::process::id());
+    let (pa, pb, key) = (format!("{tag}_robot"), format!("{tag}_policy"), format!("corridor-bench/{tag}"));
+    let port = free_port()?;
+    let spawn = |role: &'static str, prefix: &str, endpoint: [&str; 2]| -> Result<Kid, BridgeError> {
+        let mut cmd = Command::new(exe);
+        cmd.args(["bridge", role, "--prefix", prefix, "--key-prefix", &key, "--report-s", "0"])
+            .args(endpoint)
+            .arg("--poll-us")
+            .arg(a.poll_us.to_string())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
+        if !a.verbose {
+            cmd.stderr(Stdio::null());
+        }
+        cmd.spawn().map(|c| Kid(c, role)).map_err(|e| BridgeError::Bench(format!("cannot start {} bridge {role}: {e}", exe.display())))
+    };
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // The executor's side (A) and the policy's side (B), opened before the bridges so that
+    // the bench is the executor and the policy of its own services.
+    let sa = Services::builder().prefix(pa.clone()).node_name("bench-executor").open()?;
+    let sb = Services::builder().prefix(pb.clone()).node_name("bench-policy").open()?;
+    let obs_pub = sa.observation_publisher()?;
+    let chunk_sub = sa.chunk_subscriber()?;
+    let obs_sub = sb.observation_subscriber()?;
+    let chunk_pub = sb.chunk_publisher()?;
+    let _robot = spawn("robot", &pa, ["--listen", &endpoint])?;
+    let _policy = spawn("policy", &pb, ["--connect", &endpoint])?;
+
+    // Wait for the path: observations A → B until one arrives.
+    let mut obs = Observation::zeroed();
+    let mut oseq = 0u64;
+    let connected = poll(Duration::from_secs(20), stop, || {
+        oseq += 1;
+        obs.seq = oseq;
+        obs.time_ns = monotonic_ns();
+        let _ = obs_pub.send_copy(&obs);
+        std::thread::sleep(Duration::from_millis(20));
+        take(&obs_sub, |_| true)
+    });
+    if connected.is_none() {
+        return Err(BridgeError::Bench("the two bridges did not connect within 20 s (run with --verbose to see their logs)".into()));
+    }
+    // ... and chunks B → A (the robot bridge's chunk subscription may come a moment later).
+    let mut chunk = chunk_template();
+    let mut cseq = 0u64;
+    let ready = poll(Duration::from_secs(20), stop, || {
+        cseq += 1;
+        chunk.seq = cseq;
+        let _ = chunk_pub.send_copy(&chunk);
+        std::thread::sleep(Duration::from_millis(20));
+        take(&chunk_sub, |_| true)
+    });
+    if ready.is_none() {
+        return Err(BridgeError::Bench("chunks did not cross the bridges within 20 s".into()));
+    }
+    let load_before = load_average();
+    let gap = Duration::from_micros(a.gap_us);
+    let timeout = Duration::from_secs(2);
+
+    let mut handoff = LatencyHistogram::new();
+    let mut lost = 0u64;
+    for i in 0..(a.warmup + a.iters) {
+        std::thread::sleep(gap);
+        cseq += 1;
+        chunk.seq = cseq;
+        chunk.send_time_ns = monotonic_ns();
+        chunk_pub.send_copy(&chunk)?;
+        let want = cseq;
+        match poll(timeout, stop, || take(&chunk_sub, |c| c.seq == want).map(|c| monotonic_ns().saturating_sub(c.send_time_ns))) {
+            Some(ns) if i >= a.warmup => handoff.record(ns),
+            Some(_) => {}
+            None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
+            None => lost += 1,
+        }
+    }
+
+    let mut rtt = LatencyHistogram::new();
+    for i in 0..(a.warmup + a.iters) {
+        std::thread::sleep(gap);
+        oseq += 1;
+        obs.seq = oseq;
+        obs.time_ns = monotonic_ns();
+        obs_pub.send_copy(&obs)?;
+        let want = oseq;
+        let Some(o) = poll(timeout, stop, || take(&obs_sub, |o| o.seq == want)) else {
+            if stop.load(Ordering::Relaxed) {
+                return Err(BridgeError::Bench("interrupted".into()));
+            }
+            lost += 1;
+            continue;
+        };
+        cseq += 1;
+        chunk.seq = cseq;
+        chunk.obs_seq = o.seq;
+        chunk.obs_time_ns = o.time_ns;
+        chunk.send_time_ns = monotonic_ns();
+        chunk_pub.send_copy(&chunk)?;
+        match poll(timeout, stop, || take(&chunk_sub, |c| c.obs_seq == want).map(|c| monotonic_ns().saturating_sub(c.obs_time_ns))) {
+            Some(ns) if i >= a.warmup => rtt.record(ns),
+            Some(_) => {}
+            None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
+            None => lost += 1,
+        }
+    }
+    let load_after = load_average();
+
+    let us = |ns: u64| ns as f64 / 1e3;
+    println!("corridor bridge bench: two bridges on loopback (Zenoh peer, tcp/127.0.0.1), bridge poll {} µs, gap {} µs, ActionChunk {} B (T=50, D=10, K=3)", a.poll_us, a.gap_us, size_of::<ActionChunk>());
+    println!("{:<34} {:>8} {:>9} {:>9} {:>9} {:>9}", "", "samples", "p50 µs", "p99 µs", "p99.9 µs", "max µs");
+    for (name, h) in [("chunk hand-off (policy → executor)", &handoff), ("observation → chunk round trip", &rtt)] {
+        println!("{:<34} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", name, h.count(), us(h.quantile(0.5)), us(h.quantile(0.99)), us(h.quantile(0.999)), us(h.max()));
+    }
+    println!("lost: {lost}; load average before {load_before}, after {load_after}");
+    let j = serde_json::json!({
+        "bench": "corridor-bridge",
+        "poll_us": a.poll_us,
+        "gap_us": a.gap_us,
+        "iters": a.iters,
+        "lost": lost,
+        "handoff_us": {"p50": us(handoff.quantile(0.5)), "p99": us(handoff.quantile(0.99)), "max": us(handoff.max()), "n": handoff.count()},
+        "round_trip_us": {"p50": us(rtt.quantile(0.5)), "p99": us(rtt.quantile(0.99)), "max": us(rtt.max()), "n": rtt.count()},
+        "load_before": load_before,
+        "load_after": load_after,
+    });
+    println!("{j}");
+    Ok(())
+}

@@ -1,0 +1,536 @@
+//! The relay loop: one thread owns the iceoryx2 ports (they are not `Send`) and moves messages
+//! between them and Zenoh.
+//!
+//! * **local → Zenoh**: each poll (`poll` apart, default 100 µs) takes what the local
+//!   subscriber holds and puts it on the Zenoh key. Chunks and telemetry: only the newest (older
+//!   pending ones are counted as dropped). Observations: every pending one, in order, because
+//!   their flags (`OBS_FLAG_EPISODE_START`, `OBS_FLAG_REQUEST_CHUNK`) matter one by one and a
+//!   policy drains and merges them itself; the local queue (4 deep, oldest overwritten) bounds
+//!   them.
+//! * **Zenoh → local**: Zenoh's receive thread drops each sample into a small inbox (chunks 1,
+//!   telemetry 1, observations 4: the local services' own depth) that overwrites its oldest
+//!   entry when full (counted as dropped) and wakes the loop, which checks the header
+//!   ([`crate::wire::decode`]) and copies the payload straight into a loaned iceoryx2 sample.
+//!
+//! Nothing is queued for later: a message is either forwarded at once or dropped for a newer
+//! one. Zenoh publishes with `CongestionControl::Drop` (a stalled link drops instead of
+//! blocking the loop). What a stalled TCP connection delivers late is bounded by the inboxes and
+//! judged by the executor, which refuses a chunk whose observation is older than its
+//! `max_obs_age_ms` and stops the arm when no valid chunk comes for `stale_after_ms`.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use corridor::{ActionChunk, Observation, Telemetry};
+use corridor_ipc::{Publisher, Services, Subscriber};
+use serde::Serialize;
+use zenoh::bytes::ZBytes;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SampleKind;
+use zenoh::{Session, Wait};
+
+use crate::wire::{self, Reason, WireMessage};
+use crate::BridgeError;
+
+/// Which host the bridge runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// Next to the executor: local observation and telemetry out, chunks in.
+    Robot,
+    /// Next to the policy: local chunks out, observation and telemetry in.
+    Policy,
+}
+
+impl Role {
+    /// `robot` or `policy`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Robot => "robot",
+            Role::Policy => "policy",
+        }
+    }
+}
+
+/// Everything a bridge run needs.
+#[derive(Debug)]
+pub struct BridgeConfig {
+    /// Robot or policy side.
+    pub role: Role,
+    /// iceoryx2 service prefix (`{prefix}/chunk`, …).
+    pub prefix: String,
+    /// Zenoh key prefix (`{key_prefix}/chunk`, …); both sides must use the same.
+    pub key_prefix: String,
+    /// The Zenoh session configuration.
+    pub zenoh: zenoh::Config,
+    /// How often the local subscribers are polled.
+    pub poll: Duration,
+    /// How often a summary line is logged (zero: only at exit).
+    pub report_every: Duration,
+    /// Where the final summary goes as JSON (also written on a clean exit after an error).
+    pub summary_json: Option<PathBuf>,
+}
+
+/// Direction of a relayed channel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Direction {
+    /// iceoryx2 → Zenoh.
+    #[serde(rename = "local_to_zenoh")]
+    Out,
+    /// Zenoh → iceoryx2.
+    #[serde(rename = "zenoh_to_local")]
+    In,
+}
+
+/// The counters of one relayed channel.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChannelSummary {
+    /// `chunk`, `observation` or `telemetry`.
+    pub channel: &'static str,
+    /// Which way.
+    pub direction: Direction,
+    /// Messages forwarded.
+    pub forwarded: u64,
+    /// Messages dropped because a newer one superseded them before they could be forwarded.
+    pub dropped: u64,
+    /// Messages refused (Zenoh → local only), by reason ([`Reason::name`]); zero counts left out.
+    pub refused: std::collections::BTreeMap<&'static str, u64>,
+    /// Forwarding failures (a loan, send or put that errored).
+    pub failed: u64,
+}
+
+impl ChannelSummary {
+    /// Total refusals.
+    pub fn refused_total(&self) -> u64 {
+        self.refused.values().sum()
+    }
+}
+
+/// What a bridge run did.
+#[derive(Clone, Debug, Serialize)]
+pub struct BridgeSummary {
+    /// Robot or policy.
+    pub role: Role,
+    /// iceoryx2 prefix.
+    pub prefix: String,
+    /// Zenoh key prefix.
+    pub key_prefix: String,
+    /// Seconds run.
+    pub uptime_s: f64,
+    /// Zenoh peers connected at the end.
+    pub peers: usize,
+    /// Per channel.
+    pub channels: Vec<ChannelSummary>,
+}
+
+impl BridgeSummary {
+    /// The channel `name` in `direction`.
+    pub fn channel(&self, name: &str, direction: Direction) -> Option<&ChannelSummary> {
+        self.channels.iter().find(|c| c.channel == name && c.direction == direction)
+    }
+
+    /// One line for the log.
+    pub fn line(&self) -> String {
+        let mut s = format!("bridge {} ({} ↔ {}), {:.0} s, {} peer(s):", self.role.name(), self.prefix, self.key_prefix, self.uptime_s, self.peers);
+        for c in &self.channels {
+            let arrow = match c.direction {
+                Direction::Out => "→ zenoh",
+                Direction::In => "← zenoh",
+            };
+            s.push_str(&format!(" {} {arrow}: {} forwarded, {} dropped, {} refused", c.channel, c.forwarded, c.dropped, c.refused_total()));
+            if c.failed > 0 {
+                s.push_str(&format!(", {} failed", c.failed));
+            }
+            s.push(';');
+        }
+        s.pop();
+        s
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Counters shared with Zenoh's receive threads
+
+#[derive(Debug, Default)]
+struct Counters {
+    forwarded: AtomicU64,
+    dropped: AtomicU64,
+    failed: AtomicU64,
+    refused: [AtomicU64; Reason::ALL.len()],
+    /// A refusal reason already logged (each is logged once, then only counted).
+    logged: [AtomicBool; Reason::ALL.len()],
+    failure_logged: AtomicBool,
+}
+
+impl Counters {
+    fn summary(&self, channel: &'static str, direction: Direction) -> ChannelSummary {
+        let refused = Reason::ALL
+            .iter()
+            .filter_map(|r| {
+                let n = self.refused[r.index()].load(Ordering::Relaxed);
+                (n > 0).then_some((r.name(), n))
+            })
+            .collect();
+        ChannelSummary {
+            channel,
+            direction,
+            forwarded: self.forwarded.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+            refused,
+            failed: self.failed.load(Ordering::Relaxed),
+        }
+    }
+
+    fn refuse(&self, channel: &str, e: &wire::WireError) {
+        let r = e.reason();
+        self.refused[r.index()].fetch_add(1, Ordering::Relaxed);
+        if !self.logged[r.index()].swap(true, Ordering::Relaxed) {
+            tracing::warn!("refused a {channel} from Zenoh: {e} (not forwarded; further refusals for this reason are only counted)");
+        }
+    }
+
+    fn fail(&self, what: &str, e: &dyn std::fmt::Display) {
+        self.failed.fetch_add(1, Ordering::Relaxed);
+        if !self.failure_logged.swap(true, Ordering::Relaxed) {
+            tracing::warn!("{what}: {e} (further failures are only counted)");
+        }
+    }
+}
+
+/// Wakes the loop when Zenoh delivered something.
+#[derive(Debug, Default)]
+struct Wake {
+    pending: Mutex<bool>,
+    cv: Condvar,
+}
+
+impl Wake {
+    fn lock(&self) -> MutexGuard<'_, bool> {
+        // A poisoned flag is still a flag: the panicking thread only ever set it.
+        self.pending.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    fn notify(&self) {
+        *self.lock() = true;
+        self.cv.notify_one();
+    }
+    /// Wait until notified or `timeout` passed; clears the flag.
+    fn wait(&self, timeout: Duration) {
+        let mut g = self.lock();
+        if !*g {
+            g = match self.cv.wait_timeout(g, timeout) {
+                Ok((g, _)) => g,
+                Err(p) => p.into_inner().0,
+            };
+        }
+        *g = false;
+    }
+}
+
+/// Zenoh samples waiting for the loop: at most `capacity`, the oldest dropped when full.
+#[derive(Debug)]
+struct Inbox {
+    queue: Mutex<VecDeque<ZBytes>>,
+    capacity: usize,
+    counters: Arc<Counters>,
+    wake: Arc<Wake>,
+}
+
+impl Inbox {
+    fn lock(&self) -> MutexGuard<'_, VecDeque<ZBytes>> {
+        self.queue.lock().unwrap_or_else(|p| p.into_inner())
+    }
+    fn push(&self, payload: ZBytes) {
+        {
+            let mut q = self.lock();
+            if q.len() >= self.capacity {
+                q.pop_front();
+                self.counters.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            q.push_back(payload);
+        }
+        self.wake.notify();
+    }
+    fn pop(&self) -> Option<ZBytes> {
+        self.lock().pop_front()
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The two kinds of relayed channel
+
+/// Which local samples go out per poll.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Take {
+    /// Only the newest; the older pending ones are dropped.
+    Newest,
+    /// Every pending one, in order.
+    All,
+}
+
+/// local → Zenoh.
+struct Outbound<T: WireMessage> {
+    sub: Subscriber<T>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    take: Take,
+    counters: Arc<Counters>,
+}
+
+impl<T: WireMessage> std::fmt::Debug for Outbound<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Outbound").field("service", &T::SERVICE).field("take", &self.take).finish_non_exhaustive()
+    }
+}
+
+impl<T: WireMessage> Outbound<T> {
+    fn new(session: &Session, sub: Subscriber<T>, key: String, take: Take, priority: Priority, express: bool) -> Result<Self, BridgeError> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Drop)
+            .priority(priority)
+            .express(express)
+            .wait()
+            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a publisher on `{key}`"), msg: e.to_string() })?;
+        Ok(Self { sub, publisher, take, counters: Arc::default() })
+    }
+
+    fn put(&self, msg: &T) {
+        let mut buf = Vec::new();
+        wire::encode(msg, &mut buf);
+        match self.publisher.put(buf).wait() {
+            Ok(()) => {
+                self.counters.forwarded.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => self.counters.fail(&format!("cannot put a {} on Zenoh", T::SERVICE), &e),
+        }
+    }
+
+    /// Forward what is pending; returns how many went out.
+    fn pump(&self) -> usize {
+        match self.take {
+            Take::Newest => match self.sub.try_receive_latest() {
+                Ok((Some(m), skipped)) => {
+                    self.counters.dropped.fetch_add(skipped as u64, Ordering::Relaxed);
+                    self.put(&m);
+                    1
+                }
+                Ok((None, _)) => 0,
+                Err(e) => {
+                    self.counters.fail(&format!("cannot receive a local {}", T::SERVICE), &e);
+                    0
+                }
+            },
+            Take::All => {
+                let mut n = 0;
+                // Bounded by the local queue's depth: the publisher overwrites, it never grows.
+                loop {
+                    match self.sub.try_receive() {
+                        Ok(Some(m)) => {
+                            self.put(&m);
+                            n += 1;
+                        }
+                        Ok(None) => return n,
+                        Err(e) => {
+                            self.counters.fail(&format!("cannot receive a local {}", T::SERVICE), &e);
+                            return n;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Zenoh → local.
+struct Inbound<T: WireMessage> {
+    inbox: Arc<Inbox>,
+    publisher: Publisher<T>,
+    // Kept for its lifetime: dropping it undeclares the Zenoh subscriber.
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl<T: WireMessage> std::fmt::Debug for Inbound<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Inbound").field("service", &T::SERVICE).field("capacity", &self.inbox.capacity).finish_non_exhaustive()
+    }
+}
+
+impl<T: WireMessage> Inbound<T> {
+    fn new(session: &Session, publisher: Publisher<T>, key: String, capacity: usize, wake: Arc<Wake>) -> Result<Self, BridgeError> {
+        let inbox = Arc::new(Inbox { queue: Mutex::new(VecDeque::with_capacity(capacity)), capacity, counters: Arc::default(), wake });
+        let ib = inbox.clone();
+        let sub = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                // A delete on the key carries no message.
+                if sample.kind() == SampleKind::Put {
+                    ib.push(sample.payload().clone());
+                }
+            })
+            .wait()
+            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a subscriber on `{key}`"), msg: e.to_string() })?;
+        Ok(Self { inbox, publisher, _sub: sub })
+    }
+
+    fn counters(&self) -> &Counters {
+        &self.inbox.counters
+    }
+
+    /// Forward what arrived; returns how many went out.
+    fn pump(&self) -> usize {
+        let mut n = 0;
+        // At most `capacity` entries are there, plus what arrives meanwhile (bounded by the
+        // link's rate); each is handled at once.
+        while let Some(payload) = self.inbox.pop() {
+            let bytes = payload.to_bytes();
+            let c = self.counters();
+            match wire::decode::<T>(&bytes) {
+                Err(e) => c.refuse(T::SERVICE, &e),
+                Ok(p) => match self.publisher.publish_with(|m| {
+                    m.bytes_mut().copy_from_slice(p);
+                    Ok::<(), std::convert::Infallible>(())
+                }) {
+                    Ok(_) => {
+                        c.forwarded.fetch_add(1, Ordering::Relaxed);
+                        n += 1;
+                    }
+                    Err(e) => c.fail(&format!("cannot publish a {} locally", T::SERVICE), &e),
+                },
+            }
+        }
+        n
+    }
+}
+
+/// The ports of one side.
+enum Ports {
+    Robot { obs: Outbound<Observation>, tel: Outbound<Telemetry>, chunk: Inbound<ActionChunk> },
+    Policy { chunk: Outbound<ActionChunk>, obs: Inbound<Observation>, tel: Inbound<Telemetry> },
+}
+
+impl Ports {
+    fn pump(&self) -> usize {
+        match self {
+            // Inbound first: a chunk waiting is what the arm needs soonest.
+            Ports::Robot { obs, tel, chunk } => chunk.pump() + obs.pump() + tel.pump(),
+            Ports::Policy { chunk, obs, tel } => obs.pump() + chunk.pump() + tel.pump(),
+        }
+    }
+
+    fn summaries(&self) -> Vec<ChannelSummary> {
+        match self {
+            Ports::Robot { obs, tel, chunk } => vec![
+                obs.counters.summary("observation", Direction::Out),
+                tel.counters.summary("telemetry", Direction::Out),
+                chunk.counters().summary("chunk", Direction::In),
+            ],
+            Ports::Policy { chunk, obs, tel } => vec![
+                chunk.counters.summary("chunk", Direction::Out),
+                obs.counters().summary("observation", Direction::In),
+                tel.counters().summary("telemetry", Direction::In),
+            ],
+        }
+    }
+}
+
+/// Local depth of the observation inbox: the local services' subscriber queue depth.
+const OBSERVATION_INBOX: usize = 4;
+
+/// Open the iceoryx2 services and the Zenoh session, then relay until `stop` is set. Returns
+/// the counters (also logged every `report_every` and at the end).
+pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, BridgeError> {
+    let node = format!("corridor-bridge-{}", cfg.role.name());
+    let services = Services::builder().prefix(cfg.prefix.clone()).node_name(node).open()?;
+    let key = |channel: &str| format!("{}/{channel}", cfg.key_prefix);
+    for k in [key("chunk"), key("observation"), key("telemetry")] {
+        zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| BridgeError::KeyExpr { key: k.clone(), msg: e.to_string() })?;
+    }
+    // The chunk publisher first, on the robot: it is the arm's one commanding publisher, and a
+    // policy already holding it is the error to report before anything touches the network.
+    let robot_chunk_pub = match cfg.role {
+        Role::Robot => Some(services.chunk_publisher()?),
+        Role::Policy => None,
+    };
+    let session = zenoh::open(cfg.zenoh).wait().map_err(|e| BridgeError::Zenoh { what: "cannot open the Zenoh session".into(), msg: e.to_string() })?;
+    let wake = Arc::new(Wake::default());
+    // Control data (chunks, observations) at real-time priority, sent at once (express: not
+    // batched); telemetry below it, batched, so it never delays a chunk on the same link.
+    let ports = match (cfg.role, robot_chunk_pub) {
+        (Role::Robot, Some(chunk_pub)) => Ports::Robot {
+            obs: Outbound::new(&session, services.observation_subscriber()?, key("observation"), Take::All, Priority::RealTime, true)?,
+            tel: Outbound::new(&session, services.telemetry_subscriber()?, key("telemetry"), Take::Newest, Priority::DataLow, false)?,
+            chunk: Inbound::new(&session, chunk_pub, key("chunk"), 1, wake.clone())?,
+        },
+        _ => Ports::Policy {
+            chunk: Outbound::new(&session, services.chunk_subscriber()?, key("chunk"), Take::Newest, Priority::RealTime, true)?,
+            obs: Inbound::new(&session, services.observation_publisher()?, key("observation"), OBSERVATION_INBOX, wake.clone())?,
+            tel: Inbound::new(&session, services.telemetry_publisher()?, key("telemetry"), 1, wake.clone())?,
+        },
+    };
+    precise_sleeps();
+    let peers = || session.info().peers_zid().wait().count();
+    tracing::info!(
+        role = cfg.role.name(),
+        "relaying iceoryx2 {}/{{chunk,observation,telemetry}} ↔ Zenoh {}/{{chunk,observation,telemetry}} (Zenoh id {}); polling every {} µs",
+        cfg.prefix,
+        cfg.key_prefix,
+        session.zid(),
+        cfg.poll.as_micros()
+    );
+    let started = Instant::now();
+    let summary = |peers: usize| BridgeSummary {
+        role: cfg.role,
+        prefix: cfg.prefix.clone(),
+        key_prefix: cfg.key_prefix.clone(),
+        uptime_s: started.elapsed().as_secs_f64(),
+        peers,
+        channels: ports.summaries(),
+    };
+    let mut next_report = started + cfg.report_every;
+    let mut last_peers = 0usize;
+    let mut next_peer_check = started;
+    while !stop.load(Ordering::Relaxed) {
+        let moved = ports.pump();
+        let now = Instant::now();
+        if now >= next_peer_check {
+            next_peer_check = now + Duration::from_millis(500);
+            let p = peers();
+            if p != last_peers {
+                if p > last_peers {
+                    tracing::info!("Zenoh peer connected ({p} now)");
+                } else {
+                    tracing::warn!("Zenoh peer lost ({p} now): nothing is relayed until it is back; the executor stops the arm if chunks stay away");
+                }
+                last_peers = p;
+            }
+        }
+        if !cfg.report_every.is_zero() && now >= next_report {
+            next_report = now + cfg.report_every;
+            tracing::info!("{}", summary(last_peers).line());
+        }
+        if moved == 0 {
+            wake.wait(cfg.poll);
+        }
+    }
+    let s = summary(peers());
+    tracing::info!("stopping: {}", s.line());
+    drop(ports);
+    if let Err(e) = session.close().wait() {
+        tracing::warn!("closing the Zenoh session: {e}");
+    }
+    if let Some(p) = &cfg.summary_json {
+        let text = serde_json::to_string_pretty(&s).map_err(|e| BridgeError::Io { what: "cannot serialize the summary", path: p.display().to_string(), msg: e.to_string() })?;
+        std::fs::write(p, text).map_err(|e| BridgeError::Io { what: "cannot write", path: p.display().to_string(), msg: e.to_string() })?;
+    }
+    Ok(s)
+}
+
+/// Timer slack of 1 µs for this thread, so a 100 µs poll sleeps ~100 µs, not the default
+/// slack's extra 50 µs.
+fn precise_sleeps() {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) takes an integer argument and touches no memory of ours;
+    // it only changes this thread's timer slack. A failure leaves the default slack (harmless).
+    let _ = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1000 as libc::c_ulong) };
+}
