@@ -1,0 +1,370 @@
+//! The bridge against the real processes, the only path between executor and policy being
+//! Zenoh: `corridor-executor` and `corridor bridge robot` on one iceoryx2 prefix, `corridor
+//! bridge policy` and `corridor-policy --mode expert` on another. Episodes run on the MuJoCo arm
+//! in lockstep simulated time; the cut link and the wrong header on the kinematic mock in real
+//! time (where staleness is measured in wall time, as on an arm).
+//! Zenoh runs in peer mode on 127.0.0.1 with a fresh port per test and no multicast scouting,
+//! so tests running at the same time never see each other.
+//!
+//! Binaries: `target/debug` (or `$CORRIDOR_BIN_DIR`, or `target/release`): build them with
+//! `cargo build -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin
+//! corridor-executor --bin corridor-policy`. A missing binary fails the test.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use corridor::{ActionChunk, AnchorSelector, Observation};
+use corridor_bridge::zenoh::{self, Wait};
+use corridor_bridge::{BridgeSummary, Direction, Header, ZenohArgs};
+use corridor_tests::{fault, nonzero_faults, spawn_executor, spawn_policy, state, test_dir, unique_prefix, wait_for, workspace_bin, Proc, Watch};
+
+const BOUND: Duration = Duration::from_secs(30);
+/// As tests/faults.rs: a stale policy noticed after 300 ms, no latching (each stall is its own
+/// stop-hold-resume).
+const FAST_CONFIG: &str = "stale_after_ms = 300.0\n[fallback]\nlatch_after = 100000\n";
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("a free port");
+    l.local_addr().expect("address").port()
+}
+
+/// `corridor bridge ROLE` on `prefix` ↔ Zenoh `key`, listening on or connecting to `port`.
+/// Logs to `dir/TAG.err`, summary to `dir/TAG.json`.
+fn spawn_bridge(role: &str, prefix: &str, key: &str, endpoint: (&str, u16), dir: &Path, tag: &str) -> (Proc, PathBuf) {
+    let summary = dir.join(format!("{tag}.json"));
+    let _ = std::fs::remove_file(&summary);
+    let err = std::fs::File::create(dir.join(format!("{tag}.err"))).expect("log file");
+    let mut cmd = Command::new(workspace_bin("corridor"));
+    cmd.args(["bridge", role, "--prefix", prefix, "--key-prefix", key, "--report-s", "1"])
+        .arg(endpoint.0)
+        .arg(format!("tcp/127.0.0.1:{}", endpoint.1))
+        .arg("--summary-json")
+        .arg(&summary)
+        .env("RUST_LOG", "warn,corridor_bridge=info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(err));
+    (Proc::spawn(tag, &mut cmd), summary)
+}
+
+/// SIGTERM a bridge, expect a clean exit, read its summary.
+fn stop_bridge(p: &mut Proc, summary: &Path) -> BridgeSummary {
+    let st = p.terminate(BOUND).unwrap_or_else(|e| panic!("{}: {e}", p.name));
+    assert!(st.success(), "{} exit {st:?}", p.name);
+    let text = std::fs::read_to_string(summary).unwrap_or_else(|e| panic!("{}: {e}", summary.display()));
+    read_summary(&text)
+}
+
+fn read_summary(text: &str) -> BridgeSummary {
+    // The summary is Serialize only (it is an output); read the numbers back by hand.
+    let v: serde_json::Value = serde_json::from_str(text).expect("summary JSON");
+    let channels = v["channels"]
+        .as_array()
+        .expect("channels")
+        .iter()
+        .map(|c| {
+            let name: &'static str = match c["channel"].as_str() {
+                Some("chunk") => "chunk",
+                Some("observation") => "observation",
+                _ => "telemetry",
+            };
+            corridor_bridge::ChannelSummary {
+                channel: name,
+                direction: if c["direction"] == "local_to_zenoh" { Direction::Out } else { Direction::In },
+                forwarded: c["forwarded"].as_u64().unwrap_or(0),
+                dropped: c["dropped"].as_u64().unwrap_or(0),
+                refused: c["refused"]
+                    .as_object()
+                    .map(|m| m.iter().map(|(k, n)| (corridor_bridge::Reason::ALL.iter().find(|r| r.name() == k).map(|r| r.name()).unwrap_or("?"), n.as_u64().unwrap_or(0))).collect())
+                    .unwrap_or_default(),
+                failed: c["failed"].as_u64().unwrap_or(0),
+            }
+        })
+        .collect();
+    BridgeSummary {
+        role: if v["role"] == "robot" { corridor_bridge::Role::Robot } else { corridor_bridge::Role::Policy },
+        prefix: v["prefix"].as_str().unwrap_or_default().into(),
+        key_prefix: v["key_prefix"].as_str().unwrap_or_default().into(),
+        uptime_s: v["uptime_s"].as_f64().unwrap_or(0.0),
+        peers: v["peers"].as_u64().unwrap_or(0) as usize,
+        channels,
+    }
+}
+
+fn write_config(dir: &Path) -> PathBuf {
+    let p = dir.join("executor.toml");
+    std::fs::write(&p, FAST_CONFIG).expect("write config");
+    p
+}
+
+/// Robot host: executor + robot bridge on `robot`; policy host: policy bridge + expert on
+/// `policy`. The policy bridge listens (the GPU host), the robot bridge connects out.
+struct Rig {
+    dir: PathBuf,
+    key: String,
+    port: u16,
+    robot: String,
+    policy_bridge: (Proc, PathBuf),
+    robot_bridge: (Proc, PathBuf),
+    policy: Proc,
+}
+
+impl Rig {
+    /// `lockstep`: the policy answers the executor's requests only (for `--clock sim`).
+    fn start(tag: &str, lockstep: bool) -> Self {
+        let robot = unique_prefix(&format!("{tag}_r"));
+        let policy = unique_prefix(&format!("{tag}_p"));
+        let dir = test_dir(&robot);
+        let key = format!("cvt/{robot}");
+        let port = free_port();
+        let policy_bridge = spawn_bridge("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy");
+        let robot_bridge = spawn_bridge("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot");
+        let policy_proc = if lockstep {
+            let log = |n: &str| Stdio::from(std::fs::File::create(dir.join(n)).expect("log file"));
+            Proc::spawn(
+                "policy",
+                Command::new(workspace_bin("corridor-policy")).args(["--mode", "expert", "--lockstep", "--prefix", &policy]).stdin(Stdio::null()).stdout(log("policy.out")).stderr(log("policy.err")),
+            )
+        } else {
+            spawn_policy(&policy, &dir, "policy")
+        };
+        Self { dir, key, port, robot, policy_bridge, robot_bridge, policy: policy_proc }
+    }
+}
+
+#[test]
+fn episodes_complete_with_the_policy_on_another_iceoryx2_bus_over_zenoh() {
+    let t0 = Instant::now();
+    let mut rig = Rig::start("zb_e2e", true);
+    let summary = rig.dir.join("executor_summary.json");
+    let mut ex = Proc::spawn(
+        "executor",
+        Command::new(workspace_bin("corridor-executor"))
+            // The MuJoCo arm in lockstep simulated time: each chunk request waits for its
+            // answer over the bridge, so the outcome does not depend on the machine's load.
+            .args(["--task", "pick_place", "--episodes", "3", "--clock", "sim", "--reset-latch-each-episode", "--prefix", &rig.robot])
+            .arg("--summary-json")
+            .arg(&summary)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(std::fs::File::create(rig.dir.join("executor.out")).expect("log")))
+            .stderr(Stdio::from(std::fs::File::create(rig.dir.join("executor.err")).expect("log"))),
+    );
+    let st = ex.wait_timeout(Duration::from_secs(90)).unwrap_or_else(|e| panic!("executor: {e}; logs in {}", rig.dir.display()));
+    assert!(st.success(), "executor exit {st:?}; logs in {}", rig.dir.display());
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).expect("executor summary")).expect("JSON");
+    let episodes = s["episodes"].as_array().expect("episodes");
+    let ok = episodes.iter().filter(|e| e["success"] == true).count();
+    let accepted = s["chunks_accepted"].as_u64().unwrap_or(0);
+    eprintln!("executor: {ok}/{} successes, {accepted} chunks accepted, faults {}", episodes.len(), s["faults"]);
+    assert_eq!((ok, episodes.len()), (3, 3), "every pick-and-place episode succeeds over the bridge; summary {s}");
+
+    let st = rig.policy.terminate(BOUND).expect("policy stops");
+    assert!(st.success(), "policy exit {st:?}");
+    let robot = stop_bridge(&mut rig.robot_bridge.0, &rig.robot_bridge.1);
+    let policy = stop_bridge(&mut rig.policy_bridge.0, &rig.policy_bridge.1);
+    eprintln!("{}\n{}", robot.line(), policy.line());
+    let chunks_in = robot.channel("chunk", Direction::In).expect("chunk channel");
+    assert!(chunks_in.forwarded >= accepted && accepted > 0, "the executor's chunks came through the robot bridge: {chunks_in:?}, accepted {accepted}");
+    assert_eq!(chunks_in.refused_total(), 0);
+    let obs_in = policy.channel("observation", Direction::In).expect("observation channel");
+    assert!(obs_in.forwarded > 0 && obs_in.refused_total() == 0, "{obs_in:?}");
+    assert!(policy.channel("telemetry", Direction::In).expect("telemetry").forwarded > 0);
+    eprintln!("end to end over Zenoh in {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+#[test]
+fn a_cut_link_stops_the_arm_and_a_restarted_bridge_resumes_it() {
+    let t0 = Instant::now();
+    let mut rig = Rig::start("zb_cut", false);
+    let cfg = write_config(&rig.dir);
+    let mut watch = Watch::new(&rig.robot, "bridge-cut-watch");
+    let mut ex = spawn_executor(&rig.robot, &cfg, &rig.dir, "executor", None);
+    let logs = rig.dir.display().to_string();
+
+    // Waits for a stall to stop the arm, retrying when an episode boundary came in between
+    // (the arm was already idle: not mid-motion).
+    let mut stalls = 0;
+    for attempt in 0..6 {
+        let base = watch.last.map(|t| t.chunks_accepted).unwrap_or(0);
+        let t = watch
+            .until(BOUND, "nominal with chunks over the bridge", |t| t.state == state::NOMINAL && t.chunks_accepted >= base + 3)
+            .unwrap_or_else(|e| panic!("attempt {attempt}: {e}; logs in {logs}"));
+        let (stale0, stop0, idle0) = (t.faults[fault::STALE], t.transitions_into[state::STOPPING as usize], t.transitions_into[state::IDLE as usize]);
+        // First cut: the policy host's bridge freezes (SIGSTOP: its TCP connection stays
+        // open, nothing crosses). Second cut: the robot's bridge dies (SIGKILL) and restarts.
+        let freeze = stalls == 0;
+        if freeze {
+            rig.policy_bridge.0.signal(libc::SIGSTOP);
+        } else {
+            rig.robot_bridge.0.signal(libc::SIGKILL);
+            rig.robot_bridge.0.wait_timeout(BOUND).expect("killed bridge reaped");
+        }
+        let r = watch.until(BOUND, "stale_chunk → stopping → holding", |t| {
+            t.transitions_into[state::IDLE as usize] > idle0 || (t.faults[fault::STALE] > stale0 && t.state == state::HOLDING)
+        });
+        let t = r.unwrap_or_else(|e| panic!("the executor did not stop the arm after the link was cut: {e}; logs in {logs}"));
+        let restore = |rig: &mut Rig| {
+            if freeze {
+                rig.policy_bridge.0.signal(libc::SIGCONT);
+            } else {
+                rig.robot_bridge = spawn_bridge("robot", &rig.robot, &rig.key, ("--connect", rig.port), &rig.dir, &format!("bridge-robot-{attempt}"));
+            }
+        };
+        if t.transitions_into[state::IDLE as usize] > idle0 {
+            eprintln!("attempt {attempt}: the episode ended around the cut; again");
+            restore(&mut rig);
+            continue;
+        }
+        assert_eq!(t.faults[fault::STALE], stale0 + 1, "one stale_chunk fault per cut");
+        assert_eq!(t.transitions_into[state::STOPPING as usize], stop0 + 1, "went through stopping");
+        // The arm is at rest while held (the link still cut).
+        let n = watch.observations.len();
+        wait_for(BOUND, "observations while holding", || {
+            watch.pump();
+            (watch.observations.len() >= n + 2).then_some(())
+        })
+        .expect("observations");
+        let last = watch.observations[watch.observations.len() - 1];
+        assert!(last.qd[..7].iter().all(|v| v.abs() < 1e-2), "arm not at rest while holding: qd {:?}", &last.qd[..7]);
+        assert_eq!(watch.last.map(|t| t.state), Some(state::HOLDING), "still holding while the link is cut");
+        restore(&mut rig);
+        // Resumes: fresh chunks are accepted again, Nominal.
+        let base = t.chunks_accepted;
+        let t = watch
+            .until(BOUND, "nominal again after the link is back", |t| t.state == state::NOMINAL && t.chunks_accepted >= base + 3)
+            .unwrap_or_else(|e| panic!("the executor did not resume after the link came back ({}): {e}; logs in {logs}", if freeze { "SIGCONT" } else { "restarted bridge" }));
+        eprintln!("cut {} ({}) → stopped, held, resumed; faults {:?}", stalls + 1, if freeze { "policy bridge frozen" } else { "robot bridge killed and restarted" }, nonzero_faults(&t));
+        assert_ne!(t.state, state::LATCHED);
+        stalls += 1;
+        if stalls == 2 {
+            break;
+        }
+    }
+    assert_eq!(stalls, 2, "both cuts landed mid-motion");
+    let st = ex.terminate(BOUND).expect("executor stops on SIGTERM");
+    assert!(st.code() == Some(130) || st.success(), "executor exit {st:?}");
+    let _ = rig.policy.terminate(BOUND);
+    let robot = stop_bridge(&mut rig.robot_bridge.0, &rig.robot_bridge.1);
+    let policy = stop_bridge(&mut rig.policy_bridge.0, &rig.policy_bridge.1);
+    eprintln!("{}\n{}\ntwo cuts in {:.1} s", robot.line(), policy.line(), t0.elapsed().as_secs_f64());
+}
+
+/// A Zenoh peer in this process, connected to the robot bridge listening on `port`.
+fn test_peer(port: u16) -> zenoh::Session {
+    let cfg = ZenohArgs::loopback(None, Some(port)).to_config().expect("config");
+    zenoh::open(cfg).wait().expect("zenoh session")
+}
+
+#[test]
+fn a_wrong_layout_hash_is_refused_and_nothing_reaches_the_executor() {
+    let robot = unique_prefix("zb_hash");
+    let dir = test_dir(&robot);
+    let key = format!("cvt/{robot}");
+    let port = free_port();
+    let cfg = write_config(&dir);
+    let mut watch = Watch::new(&robot, "bridge-hash-watch");
+    let mut ex = spawn_executor(&robot, &cfg, &dir, "executor", None);
+    let (mut bridge, summary) = spawn_bridge("robot", &robot, &key, ("--listen", port), &dir, "bridge-robot");
+    watch.until(BOUND, "executor telemetry", |_| true).expect("executor up");
+
+    let peer = test_peer(port);
+    let obs_sub = peer.declare_subscriber(format!("{key}/observation")).wait().expect("subscriber");
+    let chunks = peer.declare_publisher(format!("{key}/chunk")).wait().expect("publisher");
+    // The newest observation that crossed the bridge.
+    let latest_obs = || -> Option<Observation> {
+        let mut o = None;
+        while let Ok(Some(s)) = obs_sub.try_recv() {
+            if let Ok(p) = corridor_bridge::decode::<Observation>(&s.payload().to_bytes()) {
+                let mut m = Observation::zeroed();
+                m.as_bytes_mut().copy_from_slice(p);
+                o = Some(m);
+            }
+        }
+        o
+    };
+    let mut sel = AnchorSelector::new();
+    let mut seq = 0u64;
+    // A chunk that the executor would accept: it answers a real, fresh observation.
+    let mut valid_chunk = |o: &Observation| -> ActionChunk {
+        seq += 1;
+        let mut c = corridor_executor::scripted::velocity_chunk(o, seq, 50_000_000, 20, |_| [0.0, 0.0, 0.01], &mut sel).expect("chunk");
+        c.session = 0x5eed;
+        c
+    };
+    let send = |c: &ActionChunk, hash: u64| {
+        let mut h = Header::of::<ActionChunk>();
+        h.layout_hash = hash;
+        let mut b = h.to_bytes().to_vec();
+        b.extend_from_slice(c.as_bytes());
+        chunks.put(b).wait().expect("put");
+    };
+    let wrong = ActionChunk::LAYOUT_HASH ^ 0x10;
+    let first = wait_for(BOUND, "an observation over Zenoh", latest_obs).expect("observations cross the bridge");
+    assert!(first.seq > 0);
+    let accepted = |w: &mut Watch| {
+        w.pump();
+        w.last.map(|t| t.chunks_accepted).unwrap_or(0)
+    };
+    assert_eq!(accepted(&mut watch), 0);
+
+    // 1. Wrong layout hash, every 50 ms for 1.5 s, each answering the newest observation.
+    let mut bad = 0;
+    let until = Instant::now() + Duration::from_millis(1500);
+    while Instant::now() < until {
+        if let Some(o) = latest_obs() {
+            send(&valid_chunk(&o), wrong);
+            bad += 1;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(bad >= 10, "sent {bad} chunks");
+    watch.until(BOUND, "telemetry after the bad chunks", |_| true).expect("telemetry");
+    let t = watch.last.expect("telemetry");
+    assert_eq!(t.chunks_accepted, 0, "a chunk with a wrong layout hash reached the executor");
+    assert!(nonzero_faults(&t).is_empty(), "nothing reached the executor, not even to be rejected: {:?}", nonzero_faults(&t));
+    assert_eq!(t.state, state::IDLE);
+
+    // 2. The same chunks with the right hash: accepted (the path works, so 1. was the hash).
+    let t = watch
+        .until(BOUND, "a correct chunk accepted", |t| {
+            if let Some(o) = latest_obs() {
+                send(&valid_chunk(&o), ActionChunk::LAYOUT_HASH);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+            t.chunks_accepted >= 1
+        })
+        .expect("the correct header is forwarded and accepted");
+    let good_accepted = t.chunks_accepted;
+
+    // 3. Wrong hash again, now that the path is proven: still nothing more accepted.
+    std::thread::sleep(Duration::from_millis(200));
+    let before = accepted(&mut watch);
+    let mut bad_after = 0;
+    for _ in 0..20 {
+        if let Some(o) = latest_obs() {
+            send(&valid_chunk(&o), wrong);
+            bad_after += 1;
+        }
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(accepted(&mut watch), before, "a chunk with a wrong layout hash was accepted after the path was proven");
+    drop(chunks);
+    drop(obs_sub);
+    let _ = peer.close().wait();
+
+    let st = ex.terminate(BOUND).expect("executor stops");
+    assert!(st.code() == Some(130) || st.success(), "executor exit {st:?}");
+    let s = stop_bridge(&mut bridge, &summary);
+    eprintln!("{}; {bad} + {bad_after} bad chunks sent, {good_accepted} good accepted", s.line());
+    let c = s.channel("chunk", Direction::In).expect("chunk channel");
+    // Each bad chunk was refused, or (sent 30 ms apart, so hardly ever) superseded in the
+    // one-deep inbox by the next chunk before the loop took it.
+    let refused = c.refused.get("layout_hash").copied().unwrap_or(0);
+    let sent = (bad + bad_after) as u64;
+    assert!(refused <= sent && refused + c.dropped >= sent, "every wrong header refused and counted: {c:?}, {sent} sent");
+    assert_eq!(c.refused_total(), c.refused.get("layout_hash").copied().unwrap_or(0));
+    assert!(c.forwarded >= 1);
+    let log = std::fs::read_to_string(dir.join("bridge-robot.err")).unwrap_or_default();
+    assert_eq!(log.matches("layout hash").count(), 1, "the refusal is logged once, then counted:\n{log}");
+}
