@@ -86,3 +86,34 @@ pub enum BridgeError {
     #[error("bench: {0}")]
     Bench(String),
 }
+
+/// Zenoh's error text without the source locations it appends (`… at /path/file.rs:183.`):
+/// a user reads the message, not Zenoh's file names.
+pub fn zenoh_msg(e: &zenoh::Error) -> String {
+    let mut s = e.to_string();
+    // Each error of a chain ends its own text with " at FILE:LINE."; remove every one.
+    let mut from = 0;
+    while let Some(i) = s[from..].find(" at ").map(|i| i + from) {
+        let rest = &s[i + 4..];
+        let end = rest.find(".rs:").and_then(|j| {
+            let digits = rest[j + 4..].bytes().take_while(u8::is_ascii_digit).count();
+            (digits > 0 && rest[j + 4 + digits..].starts_with('.') && !rest[..j].contains(' ')).then_some(j + 4 + digits + 1)
+        });
+        match end {
+            Some(n) => s.replace_range(i..i + 4 + n, ""),
+            None => from = i + 4,
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn zenoh_messages_lose_their_source_locations() {
+        let e: zenoh::Error = "Unicast not supported for x protocol at /root/.cargo/registry/src/z/zenoh-link-1.10.2/src/lib.rs:183. - Caused by nope at src/a.rs:7.".into();
+        assert_eq!(super::zenoh_msg(&e), "Unicast not supported for x protocol - Caused by nope");
+        let e: zenoh::Error = "look at this: nothing to strip".into();
+        assert_eq!(super::zenoh_msg(&e), "look at this: nothing to strip");
+    }
+}

@@ -292,7 +292,7 @@ impl<T: WireMessage> Outbound<T> {
             .priority(priority)
             .express(express)
             .wait()
-            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a publisher on `{key}`"), msg: e.to_string() })?;
+            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a publisher on `{key}`"), msg: crate::zenoh_msg(&e) })?;
         Ok(Self { sub, publisher, take, counters: Arc::default() })
     }
 
@@ -370,7 +370,7 @@ impl<T: WireMessage> Inbound<T> {
                 }
             })
             .wait()
-            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a subscriber on `{key}`"), msg: e.to_string() })?;
+            .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a subscriber on `{key}`"), msg: crate::zenoh_msg(&e) })?;
         Ok(Self { inbox, publisher, _sub: sub })
     }
 
@@ -445,7 +445,11 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
     let services = Services::builder().prefix(cfg.prefix.clone()).node_name(node).open()?;
     let key = |channel: &str| format!("{}/{channel}", cfg.key_prefix);
     for k in [key("chunk"), key("observation"), key("telemetry")] {
-        zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| BridgeError::KeyExpr { key: k.clone(), msg: e.to_string() })?;
+        let ke = zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| BridgeError::KeyExpr { key: k.clone(), msg: crate::zenoh_msg(&e) })?;
+        // A wildcard would subscribe to other arms' keys and cannot be put on.
+        if ke.is_wild() {
+            return Err(BridgeError::KeyExpr { key: k, msg: "wildcards (`*`, `**`, `$*`) are not allowed: one concrete key per arm".into() });
+        }
     }
     // The chunk publisher first, on the robot: it is the arm's one commanding publisher, and a
     // policy already holding it is the error to report before anything touches the network.
@@ -453,7 +457,7 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
         Role::Robot => Some(services.chunk_publisher()?),
         Role::Policy => None,
     };
-    let session = zenoh::open(cfg.zenoh).wait().map_err(|e| BridgeError::Zenoh { what: "cannot open the Zenoh session".into(), msg: e.to_string() })?;
+    let session = zenoh::open(cfg.zenoh).wait().map_err(|e| BridgeError::Zenoh { what: "cannot open the Zenoh session".into(), msg: crate::zenoh_msg(&e) })?;
     let wake = Arc::new(Wake::default());
     // Control data (chunks, observations) at real-time priority, sent at once (express: not
     // batched); telemetry below it, batched, so it never delays a chunk on the same link.

@@ -4,6 +4,9 @@ use std::path::PathBuf;
 
 use crate::BridgeError;
 
+/// The link protocols this build has (the `zenoh` features in Cargo.toml).
+pub const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
+
 /// Zenoh session mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
@@ -51,7 +54,7 @@ impl ZenohArgs {
 
     /// The Zenoh configuration these arguments describe.
     pub fn to_config(&self) -> Result<zenoh::Config, BridgeError> {
-        let bad = |what: String, e: zenoh::Error| BridgeError::ZenohConfig { what, msg: e.to_string() };
+        let bad = |what: String, e: zenoh::Error| BridgeError::ZenohConfig { what, msg: crate::zenoh_msg(&e) };
         if self.zenoh_config.is_none() && self.connect.is_empty() && self.listen.is_empty() {
             return Err(BridgeError::NoEndpoint);
         }
@@ -68,7 +71,11 @@ impl ZenohArgs {
             c.insert_json5("mode", &json(&m)).map_err(|e| bad(format!("mode {m}"), e))?;
         }
         for e in self.connect.iter().chain(&self.listen) {
-            e.parse::<zenoh::config::EndPoint>().map_err(|err| bad(format!("endpoint `{e}`"), err))?;
+            let ep = e.parse::<zenoh::config::EndPoint>().map_err(|err| bad(format!("endpoint `{e}`"), err))?;
+            let proto = ep.protocol().as_str().to_owned();
+            if !PROTOCOLS.contains(&proto.as_str()) {
+                return Err(BridgeError::ZenohConfig { what: format!("endpoint `{e}`"), msg: format!("protocol `{proto}` is not built into this bridge (it has {})", PROTOCOLS.join(", ")) });
+            }
         }
         if !self.connect.is_empty() {
             c.insert_json5("connect/endpoints", &json(&self.connect)).map_err(|e| bad("--connect".into(), e))?;
