@@ -35,10 +35,11 @@ pub struct ZenohArgs {
     /// and mode.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
-    /// Let Zenoh find peers by UDP multicast scouting. Off by default: a bridge talks to the
-    /// endpoints it is given, not to whatever answers on the LAN.
+    /// Let Zenoh discover peers (UDP multicast scouting, and gossip: peers telling each other
+    /// about further peers). Off by default, whatever --zenoh-config says: a bridge talks to the
+    /// endpoints it is given, not to whatever answers on the LAN or is announced by a peer.
     #[arg(long)]
-    pub multicast_scouting: bool,
+    pub scouting: bool,
 }
 
 impl ZenohArgs {
@@ -85,8 +86,9 @@ impl ZenohArgs {
             // a bridge that only connects out needs no open port.
             c.insert_json5("listen/endpoints", &json(&self.listen)).map_err(|e| bad("--listen".into(), e))?;
         }
-        c.insert_json5("scouting/multicast/enabled", if self.multicast_scouting { "true" } else { "false" })
-            .map_err(|e| bad("scouting".into(), e))?;
+        let on = if self.scouting { "true" } else { "false" };
+        c.insert_json5("scouting/multicast/enabled", on).map_err(|e| bad("scouting".into(), e))?;
+        c.insert_json5("scouting/gossip/enabled", on).map_err(|e| bad("scouting".into(), e))?;
         Ok(c)
     }
 }
@@ -107,6 +109,7 @@ mod tests {
         assert_eq!(c.get_json("connect/endpoints").expect("connect"), "[\"tcp/10.0.0.2:7447\"]");
         assert_eq!(c.get_json("listen/endpoints").expect("listen"), "[]");
         assert_eq!(c.get_json("scouting/multicast/enabled").expect("scouting"), "false");
+        assert_eq!(c.get_json("scouting/gossip/enabled").expect("gossip"), "false");
         let c = ZenohArgs::loopback(Some(7000), None).to_config().expect("valid");
         assert_eq!(c.get_json("listen/endpoints").expect("listen"), "[\"tcp/127.0.0.1:7000\"]");
     }
