@@ -43,6 +43,9 @@ pub struct BenchArgs {
     /// The bridges' --poll-us.
     #[arg(long, default_value_t = 100)]
     pub poll_us: u64,
+    /// A Zenoh configuration file for both bridges (their endpoints are set by the bench).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
     /// Show the bridges' logs.
     #[arg(long)]
     pub verbose: bool,
@@ -135,6 +138,9 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
             .arg(a.poll_us.to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null());
+        if let Some(z) = &a.zenoh_config {
+            cmd.arg("--zenoh-config").arg(z);
+        }
         if !a.verbose {
             cmd.stderr(Stdio::null());
         }
