@@ -118,6 +118,18 @@ fn take<T: corridor_ipc::Message>(sub: &Subscriber<T>, pred: impl Fn(&T) -> bool
     found
 }
 
+/// Record one sample's outcome: its latency (when `measured`, i.e. past the warm-up), or a lost
+/// message; an error when the wait ended because of SIGINT/SIGTERM.
+fn tally(got: Option<u64>, measured: bool, h: &mut LatencyHistogram, lost: &mut u64, stop: &AtomicBool) -> Result<(), BridgeError> {
+    match got {
+        Some(ns) if measured => h.record(ns),
+        Some(_) => {}
+        None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
+        None => *lost += 1,
+    }
+    Ok(())
+}
+
 fn load_average() -> String {
     std::fs::read_to_string("/proc/loadavg").map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_else(|_| "?".into())
 }
@@ -198,12 +210,8 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         chunk.send_time_ns = monotonic_ns();
         chunk_pub.send_copy(&chunk)?;
         let want = cseq;
-        match poll(timeout, stop, || take(&chunk_sub, |c| c.seq == want).map(|c| monotonic_ns().saturating_sub(c.send_time_ns))) {
-            Some(ns) if i >= a.warmup => handoff.record(ns),
-            Some(_) => {}
-            None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
-            None => lost += 1,
-        }
+        let got = poll(timeout, stop, || take(&chunk_sub, |c| c.seq == want).map(|c| monotonic_ns().saturating_sub(c.send_time_ns)));
+        tally(got, i >= a.warmup, &mut handoff, &mut lost, stop)?;
     }
 
     let mut rtt = LatencyHistogram::new();
@@ -215,10 +223,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         obs_pub.send_copy(&obs)?;
         let want = oseq;
         let Some(o) = poll(timeout, stop, || take(&obs_sub, |o| o.seq == want)) else {
-            if stop.load(Ordering::Relaxed) {
-                return Err(BridgeError::Bench("interrupted".into()));
-            }
-            lost += 1;
+            tally(None, false, &mut rtt, &mut lost, stop)?;
             continue;
         };
         cseq += 1;
@@ -227,12 +232,8 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         chunk.obs_time_ns = o.time_ns;
         chunk.send_time_ns = monotonic_ns();
         chunk_pub.send_copy(&chunk)?;
-        match poll(timeout, stop, || take(&chunk_sub, |c| c.obs_seq == want).map(|c| monotonic_ns().saturating_sub(c.obs_time_ns))) {
-            Some(ns) if i >= a.warmup => rtt.record(ns),
-            Some(_) => {}
-            None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
-            None => lost += 1,
-        }
+        let got = poll(timeout, stop, || take(&chunk_sub, |c| c.obs_seq == want).map(|c| monotonic_ns().saturating_sub(c.obs_time_ns)));
+        tally(got, i >= a.warmup, &mut rtt, &mut lost, stop)?;
     }
     let load_after = load_average();
 
