@@ -61,6 +61,7 @@ from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import _corridor, select_anchors, wire
+from .zenoh_link import ZenohConnection, ZenohLink
 from .wire import (
     DP,
     DPOS,
@@ -520,6 +521,25 @@ class Connection:
             pass
         return ", ".join(out) or "unknown"
 
+    def receive(self) -> Optional[Observation]:
+        """The oldest pending observation (a copy; the sample goes back at once), or None."""
+        s = self.subscriber.receive()
+        if s is None:
+            return None
+        o = Observation()
+        ctypes.memmove(ctypes.addressof(o), s.payload_ptr, ctypes.sizeof(o))
+        s.delete()  # give the sample back at once (the service lends only 2)
+        return o
+
+    def send(self, fill: Callable[[ActionChunk], None]) -> bool:
+        """Loan a chunk, let ``fill`` write it in place, send it; whether anyone heard it."""
+        sample = self.publisher.loan_uninit()
+        fill(ctypes.cast(sample.payload_ptr, ctypes.POINTER(ActionChunk)).contents)
+        return bool(sample.assume_init().send())
+
+    def refused(self) -> Dict[str, int]:
+        return {}  # iceoryx2 matches the type itself
+
     def executor_present(self) -> bool:
         return self.obs_srv.dynamic_config.number_of_publishers > 0
 
@@ -538,6 +558,7 @@ class ServeSummary:
     prefix: str
     mode: str
     session: str  # hex
+    transport: str = "iceoryx2"
     observations: int = 0
     bad_observations: int = 0
     superseded_observations: int = 0
@@ -555,6 +576,7 @@ class ServeSummary:
     act_ms_p50: Optional[float] = None
     act_ms_max: Optional[float] = None
     reasons: Dict[str, int] = field(default_factory=dict)
+    refused: Dict[str, int] = field(default_factory=dict)  # Zenoh samples refused, by reason
 
     def to_dict(self) -> Dict[str, Any]:
         return asdict(self)
@@ -584,7 +606,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
           threshold: float = 0.5, *, k: Optional[int] = None, epsilon: float = DEFAULT_EPSILON,
           limits: ChunkLimits = ChunkLimits(), connect_timeout_s: float = 10.0, idle_timeout_s: float = 10.0,
           duration_s: Optional[float] = None, max_chunks: Optional[int] = None, session: Optional[int] = None,
-          first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002) -> ServeSummary:
+          first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002,
+          zenoh: Optional[ZenohLink] = None) -> ServeSummary:
     """Serve ``policy`` to the executor on ``prefix`` until it goes away; returns the summary.
 
     ``mode``: ``"lockstep"`` answers only the executor's requests (``OBS_FLAG_REQUEST_CHUNK``) and
@@ -597,6 +620,10 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     ``connect_timeout_s`` (services missing, or nobody publishing), :class:`ChunkPublisherTakenError`
     when another process holds ``{prefix}/chunk``, :class:`ContractError` on a type mismatch, and
     the ValueError of :func:`prepare_chunk` (naming the field) when ``act`` returns a bad chunk.
+
+    ``zenoh``: talk to ``corridor bridge robot`` over Zenoh instead of iceoryx2 (a policy on
+    another machine, :mod:`corridor_vla.zenoh_link`); ``prefix`` is then only a label. The
+    executor's absence over a network is a silence, so ``idle_timeout_s`` ends the run.
     """
     pol: Policy = policy if isinstance(policy, Policy) else FunctionPolicy(policy)
     kk = int(k if k is not None else getattr(pol, "k", DEFAULT_K))
@@ -607,8 +634,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     if not 0 < sess < 1 << 64:
         raise ValueError(f"session = {session!r} must be a non-zero u64")
     t0 = time.monotonic()
-    conn = Connection(prefix, connect_timeout_s)
-    summ = ServeSummary(prefix=prefix, mode=mode, session=f"{sess:016x}")
+    conn = ZenohConnection(zenoh) if zenoh is not None else Connection(prefix, connect_timeout_s)
+    summ = ServeSummary(prefix=prefix, mode=mode, session=f"{sess:016x}", transport="zenoh" if zenoh is not None else "iceoryx2")
     log.info("policy session %016x on %s (%s); waiting for observations", sess, prefix, mode)
     seq = int(first_seq) - 1
     acts_ms = []
@@ -626,13 +653,10 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
             now = time.monotonic()
             latest: Optional[Observation] = None
             while True:
-                s = conn.subscriber.receive()
-                if s is None:
+                o = conn.receive()
+                if o is None:
                     break
                 summ.observations += 1
-                o = Observation()
-                ctypes.memmove(ctypes.addressof(o), s.payload_ptr, ctypes.sizeof(o))
-                s.delete()  # give the sample back at once (the service lends only 2)
                 bad = observation_problem(o)
                 if bad:
                     summ.bad_observations += 1
@@ -645,8 +669,10 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
             if latest is None:
                 if last_obs_t is None:
                     if now - t0 > connect_timeout_s:
-                        raise ExecutorNotFoundError(f"no observation on {conn.obs_name} within {connect_timeout_s:g} s: is "
-                                                    f"corridor-executor running with --prefix {prefix}?")
+                        hint = (f"is `corridor bridge robot --key-prefix {zenoh.key_prefix}` reachable "
+                                f"({', '.join([*zenoh.connect, *zenoh.listen]) or zenoh.config_file}), next to a running executor?"
+                                if zenoh is not None else f"is corridor-executor running with --prefix {prefix}?")
+                        raise ExecutorNotFoundError(f"no observation on {conn.obs_name} within {connect_timeout_s:g} s: {hint}")
                 else:
                     if now - last_obs_t > idle_timeout_s:
                         summ.stop_reason = f"no observation for {idle_timeout_s:g} s"
@@ -677,11 +703,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
             result = pol.act(view)
             acts_ms.append((time.perf_counter() - a0) * 1e3)
             pc = prepare_chunk(result, kk, epsilon, limits)
-            sample = conn.publisher.loan_uninit()
-            c = ctypes.cast(sample.payload_ptr, ctypes.POINTER(ActionChunk)).contents
-            write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq), obs_time_ns=int(latest.time_ns),
-                        step_period_ns=step_period_ns)
-            reached = sample.assume_init().send()
+            reached = conn.send(lambda c: write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq),
+                                                      obs_time_ns=int(latest.time_ns), step_period_ns=step_period_ns))
             seq += 1
             trig.sent(int(latest.seq), pc.t)
             if summ.first_seq is None:
@@ -707,6 +730,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     finally:
         if prev_sigterm is not None:
             signal.signal(signal.SIGTERM, prev_sigterm)
+        summ.refused = conn.refused()
         conn.close()
         summ.duration_s = round(time.monotonic() - t0, 3)
         if acts_ms:
@@ -773,14 +797,22 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--idle-timeout-s", type=float, default=10.0)
     ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
     ap.add_argument("--summary-json", help="write the serve summary here")
+    z = ap.add_argument_group("Zenoh (a policy on another machine: talk to `corridor bridge robot` directly, no iceoryx2 here)")
+    z.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/ROBOT_HOST:7447 (repeatable)")
+    z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447 (repeatable)")
+    z.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration (TLS, access control); endpoints above override its own")
+    z.add_argument("--key-prefix", default="corridor", help="the robot bridge's --key-prefix")
     ap.add_argument("-v", "--verbose", action="store_true")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    link = None
+    if a.zenoh_connect or a.zenoh_listen or a.zenoh_config:
+        link = ZenohLink(connect=a.zenoh_connect, listen=a.zenoh_listen, config_file=a.zenoh_config, key_prefix=a.key_prefix)
     try:
         s = serve(EXAMPLES[a.example](), prefix=a.prefix, mode=a.mode, threshold=a.threshold, connect_timeout_s=a.connect_timeout_s,
-                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds)
-    except (SdkError, ValueError) as e:
+                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds, zenoh=link)
+    except (SdkError, ValueError, ImportError) as e:
         print(f"corridor_vla.sdk: error: {e}", file=sys.stderr)
         return 3 if isinstance(e, ExecutorNotFoundError) else 2
     d = s.to_dict()
