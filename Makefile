@@ -35,10 +35,11 @@ ext: $(EXT_STAMP)
 
 test: setup test-nostd test-rust test-py
 
-# The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run
-# and the Rust/PyTorch parity check) the release sim-bridge and corridor-policy binaries.
+# The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
+# the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
+# and corridor (its `bridge robot`) binaries.
 test-py: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy
+	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor
 	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext
