@@ -43,6 +43,11 @@ pub struct BenchArgs {
     /// The bridges' --poll-us.
     #[arg(long, default_value_t = 100)]
     pub poll_us: u64,
+    /// Measure raw Zenoh instead, for scale: the round trip of the same bytes between two Zenoh
+    /// sessions of this process over loopback TCP (an echo callback answers), no iceoryx2, no
+    /// bridge.
+    #[arg(long)]
+    pub raw_zenoh: bool,
     /// A Zenoh configuration file for both bridges (their endpoints are set by the bench).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<std::path::PathBuf>,
@@ -138,6 +143,9 @@ fn load_average() -> String {
 pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeError> {
     if a.iters == 0 {
         return Err(BridgeError::Bench("--iters must be at least 1".into()));
+    }
+    if a.raw_zenoh {
+        return raw_zenoh(a, stop);
     }
     let tag = format!("cvbb_{}", std::process::id());
     let (pa, pb, key) = (format!("{tag}_robot"), format!("{tag}_policy"), format!("corridor-bench/{tag}"));
@@ -256,5 +264,52 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         "load_after": load_after,
     });
     println!("{j}");
+    Ok(())
+}
+
+/// `--raw-zenoh`: two sessions, one listening and echoing every sample from its callback, one
+/// connecting, sending the encoded chunk and polling for the echo.
+fn raw_zenoh(a: &BenchArgs, stop: &AtomicBool) -> Result<(), BridgeError> {
+    use zenoh::qos::CongestionControl;
+    use zenoh::Wait;
+    let z = |what: &str, e: zenoh::Error| BridgeError::Bench(format!("{what}: {}", crate::zenoh_msg(&e)));
+    let port = free_port()?;
+    let key = format!("corridor-bench/raw{}", std::process::id());
+    let echo = zenoh::open(crate::ZenohArgs::loopback(Some(port), None).to_config()?).wait().map_err(|e| z("echo session", e))?;
+    let back = echo.declare_publisher(format!("{key}/back")).congestion_control(CongestionControl::Drop).express(true).wait().map_err(|e| z("publisher", e))?;
+    let _echo_sub = echo
+        .declare_subscriber(format!("{key}/out"))
+        .callback(move |s| {
+            let _ = back.put(s.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(|e| z("subscriber", e))?;
+    let ping = zenoh::open(crate::ZenohArgs::loopback(None, Some(port)).to_config()?).wait().map_err(|e| z("ping session", e))?;
+    let rx = ping.declare_subscriber(format!("{key}/back")).wait().map_err(|e| z("subscriber", e))?;
+    let tx = ping.declare_publisher(format!("{key}/out")).congestion_control(CongestionControl::Drop).express(true).wait().map_err(|e| z("publisher", e))?;
+    let mut bytes = Vec::new();
+    crate::wire::encode(&chunk_template(), &mut bytes);
+    let ready = poll(Duration::from_secs(20), stop, || {
+        let _ = tx.put(bytes.clone()).wait();
+        std::thread::sleep(Duration::from_millis(20));
+        rx.try_recv().ok().flatten()
+    });
+    if ready.is_none() {
+        return Err(BridgeError::Bench("the two Zenoh sessions did not connect within 20 s".into()));
+    }
+    while let Ok(Some(_)) = rx.try_recv() {}
+    let load_before = load_average();
+    let mut rtt = LatencyHistogram::new();
+    let mut lost = 0u64;
+    for i in 0..(a.warmup + a.iters) {
+        std::thread::sleep(Duration::from_micros(a.gap_us));
+        let t0 = monotonic_ns();
+        tx.put(bytes.clone()).wait().map_err(|e| z("put", e))?;
+        let got = poll(Duration::from_secs(2), stop, || rx.try_recv().ok().flatten().map(|_| monotonic_ns().saturating_sub(t0)));
+        tally(got, i >= a.warmup, &mut rtt, &mut lost, stop)?;
+    }
+    let us = |ns: u64| ns as f64 / 1e3;
+    println!("raw Zenoh round trip, two sessions of one process over tcp/127.0.0.1, {} B, gap {} µs: {} samples, p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; lost {lost}; load average before {load_before}, after {}",
+        bytes.len(), a.gap_us, rtt.count(), us(rtt.quantile(0.5)), us(rtt.quantile(0.99)), us(rtt.max()), load_average());
     Ok(())
 }

@@ -7,6 +7,9 @@ use crate::BridgeError;
 /// The link protocols this build has (the `zenoh` features in Cargo.toml).
 pub const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
 
+/// Gossip autoconnect for every mode: connect to nobody announced.
+const NO_AUTOCONNECT: &str = r#"{ "router": [], "peer": [], "client": [] }"#;
+
 /// Zenoh session mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
@@ -35,9 +38,10 @@ pub struct ZenohArgs {
     /// and mode.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
-    /// Let Zenoh discover peers (UDP multicast scouting, and gossip: peers telling each other
-    /// about further peers). Off by default, whatever --zenoh-config says: a bridge talks to the
-    /// endpoints it is given, not to whatever answers on the LAN or is announced by a peer.
+    /// Let Zenoh discover peers and connect to them: UDP multicast scouting, and connecting to
+    /// the peers that gossip (peers telling each other about further peers) announces. Off by
+    /// default, whatever --zenoh-config says: a bridge talks to the endpoints it is given, not
+    /// to whatever answers on the LAN or is announced by a peer.
     #[arg(long)]
     pub scouting: bool,
 }
@@ -86,9 +90,12 @@ impl ZenohArgs {
             // a bridge that only connects out needs no open port.
             c.insert_json5("listen/endpoints", &json(&self.listen)).map_err(|e| bad("--listen".into(), e))?;
         }
-        let on = if self.scouting { "true" } else { "false" };
-        c.insert_json5("scouting/multicast/enabled", on).map_err(|e| bad("scouting".into(), e))?;
-        c.insert_json5("scouting/gossip/enabled", on).map_err(|e| bad("scouting".into(), e))?;
+        if !self.scouting {
+            c.insert_json5("scouting/multicast/enabled", "false").map_err(|e| bad("scouting".into(), e))?;
+            // Gossip itself stays on (Zenoh's peer routing uses it, and warns when it is off);
+            // only the automatic connections to the peers it announces are switched off.
+            c.insert_json5("scouting/gossip/autoconnect", NO_AUTOCONNECT).map_err(|e| bad("scouting".into(), e))?;
+        }
         Ok(c)
     }
 }
@@ -109,7 +116,8 @@ mod tests {
         assert_eq!(c.get_json("connect/endpoints").expect("connect"), "[\"tcp/10.0.0.2:7447\"]");
         assert_eq!(c.get_json("listen/endpoints").expect("listen"), "[]");
         assert_eq!(c.get_json("scouting/multicast/enabled").expect("scouting"), "false");
-        assert_eq!(c.get_json("scouting/gossip/enabled").expect("gossip"), "false");
+        let auto = c.get_json("scouting/gossip/autoconnect").expect("gossip");
+        assert!(auto.contains("\"peer\":[]") || auto.contains("\"peer\":\"\""), "{auto}");
         let c = ZenohArgs::loopback(Some(7000), None).to_config().expect("valid");
         assert_eq!(c.get_json("listen/endpoints").expect("listen"), "[\"tcp/127.0.0.1:7000\"]");
     }

@@ -65,7 +65,7 @@ fn tls_peer(dir: &Path, port: u16, cert: Option<&str>) -> zenoh::Session {
     let client = cert.map(|n| format!("enable_mtls: true, connect_certificate: '{d}/{n}.pem', connect_private_key: '{d}/{n}-key.pem',", d = dir.display())).unwrap_or_default();
     let text = format!(
         "{{ mode: 'peer', connect: {{ endpoints: ['tls/localhost:{port}'] }}, listen: {{ endpoints: [] }},
-           scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }},
+           scouting: {{ multicast: {{ enabled: false }}, gossip: {{ autoconnect: {{ router: [], peer: [], client: [] }} }} }},
            transport: {{ link: {{ tls: {{ root_ca_certificate: '{d}/ca.pem', {client} }} }} }} }}",
         d = dir.display()
     );

@@ -99,7 +99,8 @@ class ZenohLink:
     """Where the policy's Zenoh session goes. ``connect``/``listen``: Zenoh endpoints
     (``tcp/host:7447``, ``tls/host:7447``); ``config_file``: a Zenoh JSON5 configuration (TLS,
     access control; the endpoints above override its own); ``key_prefix``: the robot bridge's
-    ``--key-prefix``. Peer mode; scouting (multicast and gossip) off unless ``scouting``."""
+    ``--key-prefix``. Peer mode; as the Rust bridge, no multicast scouting and no automatic
+    connection to peers announced by gossip, unless ``scouting``."""
 
     connect: Sequence[str] = ()
     listen: Sequence[str] = ()
@@ -121,9 +122,9 @@ class ZenohLink:
             c.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen or not self.config_file:
             c.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        on = json.dumps(bool(self.scouting))
-        c.insert_json5("scouting/multicast/enabled", on)
-        c.insert_json5("scouting/gossip/enabled", on)
+        if not self.scouting:
+            c.insert_json5("scouting/multicast/enabled", "false")
+            c.insert_json5("scouting/gossip/autoconnect", '{"router": [], "peer": [], "client": []}')
         return c
 
 
