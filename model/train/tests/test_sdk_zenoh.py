@@ -27,15 +27,7 @@ import pytest
 
 from corridor_vla import sdk, wire, zenoh_link as zl
 from corridor_vla.wire import ActionChunk, Observation, Telemetry
-
-REPO = Path(__file__).resolve().parents[3]
-STRICT = bool(os.environ.get("CORRIDOR_STRICT"))
-
-
-def _missing(reason: str) -> None:
-    if STRICT:
-        pytest.fail(reason)
-    pytest.skip(reason)
+from test_sdk import REPO, _missing, _stop
 
 
 def _bin(name: str) -> Path:
@@ -133,16 +125,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def test_a_python_policy_on_zenoh_drives_the_executor_through_the_robot_bridge(tmp_path):
