@@ -19,8 +19,9 @@ Verification (``verify_bundle``), printed as one JSON line and written to ``OUT/
    ctypes mirror of the Rust type) built from dataset-like states and receives the
    ``wire.ActionChunk`` answers. The
    PyTorch sampler is run on the *same noise* -- the Rust sampler's ChaCha8 + Box-Muller stream,
-   reproduced bit for bit in numpy (``rust_noise``) -- and the chunks (actions de-normalized,
-   gripper clamped, and anchors) must agree to ``tol`` (1e-4) max abs difference.
+   reproduced bit for bit in numpy (``corridor_vla.noise``), reseeded per episode as the Rust
+   sampler is (the probes form two episodes) -- and the chunks (actions de-normalized, gripper
+   clamped, and anchors) must agree to ``tol`` (1e-4) max abs difference.
    Needs the ``iceoryx2`` Python package (scripts/requirements-train.txt) and a built
    ``corridor-policy``; without them the check is reported as skipped, not passed.
 """
@@ -44,9 +45,10 @@ from torch import nn
 
 from . import wire
 from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats
+from .noise import SamplerNoise, rust_noise  # noqa: F401  (rust_noise: re-exported, the tests' and users' name)
 from .policy import LossConfig
 from .train import build_model
-from .wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, ActionChunk, Observation
+from .wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, Observation
 
 OPSET = 17
 REPO = Path(__file__).resolve().parents[4]
@@ -185,69 +187,6 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
     return {"bundle": str(outp), "bytes": size, "context_shape": list(ctx.shape)}
 
 
-# ---------------------------------------------------------------------------------------------
-# The Rust sampler's noise: ChaCha8Rng::seed_from_u64 (rand_core 0.9 PCG32 seed expansion,
-# rand_chacha 0.9 block layout) -> rand 0.9 `random::<f64>()` -> Box-Muller (model/src/noise.rs).
-_M32 = 0xFFFFFFFF
-
-
-def _pcg32_seed(state: int) -> List[int]:
-    mul, inc = 6364136223846793005, 11634580027462260723
-    words = []
-    for _ in range(8):
-        state = (state * mul + inc) & 0xFFFFFFFFFFFFFFFF
-        xorshifted = (((state >> 18) ^ state) >> 27) & _M32
-        rot = state >> 59
-        words.append(((xorshifted >> rot) | (xorshifted << ((32 - rot) & 31))) & _M32)
-    return words
-
-
-def _chacha8_blocks(key: List[int], first_block: int, n_blocks: int) -> np.ndarray:
-    """n_blocks consecutive ChaCha8 blocks (counter from first_block, stream 0), uint32 (n, 16)."""
-    ctr = np.arange(first_block, first_block + n_blocks, dtype=np.uint64)
-    x = np.zeros((16, n_blocks), dtype=np.uint32)
-    x[0:4] = np.array([0x61707865, 0x3320646E, 0x79622D32, 0x6B206574], dtype=np.uint32)[:, None]
-    x[4:12] = np.array(key, dtype=np.uint32)[:, None]
-    x[12] = (ctr & np.uint64(_M32)).astype(np.uint32)
-    x[13] = (ctr >> np.uint64(32)).astype(np.uint32)
-    init = x.copy()
-
-    def rotl(v, c):
-        return (v << np.uint32(c)) | (v >> np.uint32(32 - c))
-
-    def qr(a, b, c, d):
-        x[a] += x[b]; x[d] = rotl(x[d] ^ x[a], 16)  # noqa: E702
-        x[c] += x[d]; x[b] = rotl(x[b] ^ x[c], 12)  # noqa: E702
-        x[a] += x[b]; x[d] = rotl(x[d] ^ x[a], 8)  # noqa: E702
-        x[c] += x[d]; x[b] = rotl(x[b] ^ x[c], 7)  # noqa: E702
-
-    with np.errstate(over="ignore"):
-        for _ in range(4):  # 8 rounds
-            qr(0, 4, 8, 12); qr(1, 5, 9, 13); qr(2, 6, 10, 14); qr(3, 7, 11, 15)  # noqa: E702
-            qr(0, 5, 10, 15); qr(1, 6, 11, 12); qr(2, 7, 8, 13); qr(3, 4, 9, 14)  # noqa: E702
-        x += init
-    return x.T.copy()
-
-
-def rust_noise(seed: int, n_values: int, skip_values: int = 0) -> np.ndarray:
-    """The f32 normals ``fill_standard_normal`` draws from ``ChaCha8Rng::seed_from_u64(seed)``,
-    values ``skip_values .. skip_values + n_values`` of the stream (both even)."""
-    assert n_values % 2 == 0 and skip_values % 2 == 0
-    total = skip_values + n_values  # normals; one u64 per normal
-    n_words = 2 * total
-    words = _chacha8_blocks(_pcg32_seed(seed), 0, (n_words + 15) // 16).reshape(-1)[:n_words].astype(np.uint64)
-    u64 = words[0::2] | (words[1::2] << np.uint64(32))
-    f = (u64 >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
-    u1 = 1.0 - f[0::2]
-    u2 = f[1::2]
-    r = np.sqrt(-2.0 * np.log(u1))
-    th = 2.0 * np.pi * u2
-    out = np.empty(total, dtype=np.float32)
-    out[0::2] = (r * np.cos(th)).astype(np.float32)
-    out[1::2] = (r * np.sin(th)).astype(np.float32)
-    return out[skip_values:]
-
-
 def _observation(seq: int, state: np.ndarray, task: int, flags: int) -> Observation:
     """An Observation whose manifest fields (q, gripper, ee_pos, object, goal) carry ``state``."""
     o = Observation()
@@ -266,64 +205,37 @@ def _observation(seq: int, state: np.ndarray, task: int, flags: int) -> Observat
     return o
 
 
-def rust_chunks(bundle: Path, policy_bin: Path, states: np.ndarray, tasks: np.ndarray, seed: int, timeout_s: float = 20.0):
-    """Serve ``bundle`` with the real binary and collect its chunk for each state, in order."""
-    import iceoryx2 as iox2
+def probe_observations(states: np.ndarray, tasks: np.ndarray, episode_starts=(0,)) -> List[Observation]:
+    """One chunk request per state (seq 1, 2, ...); the indices in ``episode_starts`` also carry
+    ``OBS_FLAG_EPISODE_START``, so the sampler reseeds its noise there (``noise.episode_noise_seed``)."""
+    starts = set(episode_starts)
+    return [_observation(i + 1, st, int(tk), OBS_FLAG_REQUEST_CHUNK | (OBS_FLAG_EPISODE_START if i in starts else 0))
+            for i, (st, tk) in enumerate(zip(states, tasks))]
 
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
-    prefix = f"corridor-export-check-{os.getpid()}-{int(time.time() * 1000) % 10**9}"
+
+def rust_chunks(bundle: Path, policy_bin: Path, observations: List[Observation], seed: int, timeout_s: float = 20.0):
+    """Serve ``bundle`` with the real binary (lockstep) and collect its chunk for each
+    observation, in order (``loopback.ExecutorEnd.answers``)."""
+    from .loopback import ExecutorEnd
+
+    prefix = f"corridor-export-check-{os.getpid()}-{time.monotonic_ns() % 10**9}"
     proc = subprocess.Popen(
         [str(policy_bin), "--mode", "onnx", "--bundle", str(bundle), "--lockstep", "--seed", str(seed), "--prefix", prefix, "--poll-us", "200"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )
+
+    def alive() -> None:
+        if proc.poll() is not None:
+            raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
+
+    end = None
     try:
-        node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
-        deadline = time.time() + timeout_s
-        obs_srv = chunk_srv = None
-        last_err: Optional[Exception] = None
-        while time.time() < deadline:  # the policy creates the services
-            if proc.poll() is not None:
-                raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
-            try:
-                obs_srv = node.service_builder(iox2.ServiceName.new(f"{prefix}/observation")).publish_subscribe(Observation).open()
-                chunk_srv = node.service_builder(iox2.ServiceName.new(f"{prefix}/chunk")).publish_subscribe(ActionChunk).open()
-                break
-            except Exception as e:  # not created yet
-                last_err = e
-                obs_srv = chunk_srv = None
-                time.sleep(0.05)
-        if obs_srv is None or chunk_srv is None:
-            raise RuntimeError(f"corridor-policy did not open its services in time ({last_err!r})")
-        pub = obs_srv.publisher_builder().create()
-        sub = chunk_srv.subscriber_builder().create()
-        time.sleep(0.3)  # let the policy's subscriber see our publisher
-        out = []
-        for i, (st, tk) in enumerate(zip(states, tasks)):
-            seq = i + 1
-            flags = OBS_FLAG_REQUEST_CHUNK | (OBS_FLAG_EPISODE_START if i == 0 else 0)
-            sample = pub.loan_uninit()
-            sample = sample.write_payload(_observation(seq, st, int(tk), flags))
-            sample.send()
-            got = None
-            while time.time() < deadline and got is None:
-                s = sub.receive()
-                if s is None:
-                    if proc.poll() is not None:
-                        raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
-                    time.sleep(0.001)
-                    continue
-                c = s.payload().contents
-                if c.obs_seq != seq:
-                    continue
-                t, d, k = c.t, c.d, c.k
-                acts = np.ctypeslib.as_array(c.actions)[:t, :d].copy()
-                anc = np.ctypeslib.as_array(c.anchors)[:k].copy()
-                got = (acts, anc)
-            if got is None:
-                raise RuntimeError(f"no chunk for observation {seq} within {timeout_s} s")
-            out.append(got)
-        return out
+        end = ExecutorEnd(prefix, create=False, timeout_s=timeout_s, alive=alive)  # the policy creates the services
+        end.wait_policy(timeout_s, alive)
+        return end.answers(observations, timeout_s, alive)
     finally:
+        if end is not None:
+            end.close()
         proc.terminate()
         try:
             proc.wait(timeout=5)
@@ -363,7 +275,7 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
     rng = np.random.default_rng(seed)
     states = _probe_states(stats, n_probe, rng)
     tasks = np.arange(n_probe) % model.cfg.n_tasks
-    rep: Dict = {"onnx_checker": "ok", "probes": n_probe, "seed": seed, "tol": tol}
+    rep: Dict = {"onnx_checker": "ok", "probes": n_probe, "episodes": 2, "seed": seed, "tol": tol}
     pb = Path(policy_bin) if policy_bin else REPO / "target" / "release" / "corridor-policy"
     try:
         import iceoryx2  # noqa: F401
@@ -373,19 +285,25 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
     if not pb.exists():
         rep.update(rust_parity="skipped", reason=f"{pb} not built (cargo build --release -p corridor-model --bin corridor-policy)")
         return rep
-    rust = rust_chunks(bundle, pb, states, tasks, seed)
+    # Two episodes: the second start reseeds the noise from its own first observation, as the
+    # Rust sampler does (noise.SamplerNoise), so the per-episode seeding is checked too.
+    obs = probe_observations(states, tasks, episode_starts=(0, n_probe // 2))
+    rust = rust_chunks(bundle, pb, obs, seed)
     n = model.cfg.t * model.cfg.d
     worst_a = worst_k = 0.0
     other = float("inf")
-    for i, (st, tk) in enumerate(zip(states, tasks)):
-        noise = rust_noise(seed, n, skip_values=i * n)
-        a, k = torch_chunk(model, stats, st, int(tk), noise, steps)
+    noise, noise_other = SamplerNoise(seed), SamplerNoise(seed + 1)
+    for i, (st, tk, o) in enumerate(zip(states, tasks, obs)):
+        if o.flags & OBS_FLAG_EPISODE_START:
+            noise.reset()
+            noise_other.reset()
+        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n), steps)
         ra, rk = rust[i]
         worst_a = max(worst_a, float(np.abs(a - ra).max()))
         worst_k = max(worst_k, float(np.abs(k - rk).max()))
         # Control: the same comparison with another seed's noise must *not* agree, or the
         # check would not be testing the noise path at all.
-        a2, _ = torch_chunk(model, stats, st, int(tk), rust_noise(seed + 1, n, skip_values=i * n), steps)
+        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n), steps)
         other = min(other, float(np.abs(a2 - ra).max()))
     ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
     rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,

@@ -1,0 +1,131 @@
+"""The executor's end of the services, played from Python: publish observations, read chunks.
+
+For checks and benchmarks that drive a policy process (``corridor-policy``, an SDK policy)
+without the real executor: the export parity check, ``tests/test_serve.py`` and
+``model/train/bench_transport.py``. :class:`ExecutorEnd` opens ``{prefix}/observation`` (as
+its publisher) and ``{prefix}/chunk`` (as a subscriber) with the sizing of
+``corridor_ipc::ServicesConfig::default()`` (ipc/src/lib.rs), creating them when ``create`` is
+set -- the SDK only opens services, as an executor creates them.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from typing import Callable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .wire import ActionChunk, Observation
+
+
+class LoopbackError(RuntimeError):
+    """The services could not be opened, or the policy did not answer in time."""
+
+
+def _iox2():
+    try:
+        import iceoryx2
+    except ImportError as e:
+        raise LoopbackError("the iceoryx2 Python package is not installed (pip install iceoryx2==0.10.0; "
+                            "scripts/requirements-train.txt)") from e
+    return iceoryx2
+
+
+class ExecutorEnd:
+    """``{prefix}/observation`` publisher and ``{prefix}/chunk`` subscriber.
+
+    ``create=True``: open or create both with corridor-ipc's settings (safe overflow, no
+    history, queues of 4, 2 borrowed samples, 2 observation publishers and exactly 1 chunk
+    publisher, 4 subscribers, 8 nodes). ``create=False``: wait up to ``timeout_s`` for a policy
+    process that creates them itself (``corridor-policy``), calling ``alive()`` meanwhile (it
+    raises when that process died).
+    """
+
+    def __init__(self, prefix: str, create: bool = True, timeout_s: float = 20.0, alive: Optional[Callable[[], None]] = None):
+        iox2 = _iox2()
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+        self.prefix = prefix
+        # A config in code: no config-file search (and no warning about none), like corridor-ipc.
+        self.node = (iox2.NodeBuilder.new().config(iox2.config.default())
+                     .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.obs_srv = self._service(iox2, "observation", Observation, 2, create)
+                self.chunk_srv = self._service(iox2, "chunk", ActionChunk, 1, create)
+                break
+            except iox2.PublishSubscribeOpenError as e:  # not created yet by the policy process
+                if alive is not None:
+                    alive()
+                if time.monotonic() > deadline:
+                    raise LoopbackError(f"{prefix}/observation and {prefix}/chunk did not appear within {timeout_s:g} s ({e!r})") from None
+                time.sleep(0.02)
+        self.obs_pub = self.obs_srv.publisher_builder().create()
+        self.chunk_sub = self.chunk_srv.subscriber_builder().buffer_size(4).create()
+
+    def _service(self, iox2, what: str, cls, max_publishers: int, create: bool):
+        b = (self.node.service_builder(iox2.ServiceName.new(f"{self.prefix}/{what}")).publish_subscribe(cls)
+             .enable_safe_overflow(True).history_size(0).subscriber_max_buffer_size(4).subscriber_max_borrowed_samples(2)
+             .max_publishers(max_publishers).max_subscribers(4).max_nodes(8))
+        return b.open_or_create() if create else b.open()
+
+    def policy_attached(self) -> bool:
+        """A policy subscribes to the observations and holds the chunk publisher."""
+        return self.obs_srv.dynamic_config.number_of_subscribers > 0 and self.chunk_srv.dynamic_config.number_of_publishers > 0
+
+    def wait_policy(self, timeout_s: float = 20.0, alive: Optional[Callable[[], None]] = None) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not self.policy_attached():
+            if alive is not None:
+                alive()
+            if time.monotonic() > deadline:
+                raise LoopbackError(f"no policy attached to {self.prefix}/observation and {self.prefix}/chunk within {timeout_s:g} s")
+            time.sleep(0.01)
+
+    def publish(self, o: Observation) -> None:
+        self.obs_pub.loan_uninit().write_payload(o).send()
+
+    def receive(self) -> Optional[ActionChunk]:
+        """The oldest pending chunk (a copy; the sample goes back at once), or None."""
+        s = self.chunk_sub.receive()
+        if s is None:
+            return None
+        c = ActionChunk()
+        ctypes.memmove(ctypes.addressof(c), s.payload_ptr, ctypes.sizeof(c))
+        s.delete()
+        return c
+
+    def chunk_for(self, obs_seq: int, timeout_s: float = 20.0, alive: Optional[Callable[[], None]] = None,
+                  idle: Callable[[], None] = lambda: time.sleep(0.0005)) -> ActionChunk:
+        """The chunk answering observation ``obs_seq`` (older ones are dropped)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            c = self.receive()
+            if c is not None:
+                if c.obs_seq == obs_seq:
+                    return c
+                continue
+            if alive is not None:
+                alive()
+            if time.monotonic() > deadline:
+                raise LoopbackError(f"no chunk for observation {obs_seq} on {self.prefix}/chunk within {timeout_s:g} s")
+            idle()
+
+    def answers(self, observations: Sequence[Observation], timeout_s: float = 20.0,
+                alive: Optional[Callable[[], None]] = None) -> List[Tuple[np.ndarray, np.ndarray]]:
+        """Publish each observation and collect the chunk answering it, one at a time (a
+        lockstep policy answers requests): (actions (T, D), anchors (K, 3)) float32, in order."""
+        out = []
+        for o in observations:
+            self.publish(o)
+            c = self.chunk_for(int(o.seq), timeout_s, alive)
+            out.append((np.ctypeslib.as_array(c.actions)[: c.t, : c.d].copy(), np.ctypeslib.as_array(c.anchors)[: c.k].copy()))
+        return out
+
+    def close(self) -> None:
+        for a in ("chunk_sub", "obs_pub"):
+            p = getattr(self, a, None)
+            if p is not None:
+                p.delete()
+                setattr(self, a, None)
