@@ -564,6 +564,7 @@ class ServeSummary:
     superseded_observations: int = 0
     chunks_sent: int = 0
     chunks_unheard: int = 0
+    invalid_chunks: int = 0  # answers refused by prepare_chunk and not sent (skip_invalid only)
     first_seq: Optional[int] = None
     last_seq: Optional[int] = None
     episodes_started: int = 0
@@ -607,7 +608,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
           limits: ChunkLimits = ChunkLimits(), connect_timeout_s: float = 10.0, idle_timeout_s: float = 10.0,
           duration_s: Optional[float] = None, max_chunks: Optional[int] = None, session: Optional[int] = None,
           first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002,
-          zenoh: Optional[ZenohLink] = None) -> ServeSummary:
+          zenoh: Optional[ZenohLink] = None, skip_invalid: bool = False) -> ServeSummary:
     """Serve ``policy`` to the executor on ``prefix`` until it goes away; returns the summary.
 
     ``mode``: ``"lockstep"`` answers only the executor's requests (``OBS_FLAG_REQUEST_CHUNK``) and
@@ -624,6 +625,11 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     ``zenoh``: talk to ``corridor bridge robot`` over Zenoh instead of iceoryx2 (a policy on
     another machine, :mod:`corridor_vla.zenoh_link`); ``prefix`` is then only a label. The
     executor's absence over a network is a silence, so ``idle_timeout_s`` ends the run.
+
+    ``skip_invalid``: an answer that :func:`prepare_chunk` refuses is logged, counted
+    (``invalid_chunks``) and not sent, and serving goes on -- what ``corridor-policy`` does with
+    a sampled chunk that fails ``ActionChunk::validate``. For a learned policy, whose rare
+    out-of-bounds sample is not a bug; a scripted policy is better off with the error.
     """
     pol: Policy = policy if isinstance(policy, Policy) else FunctionPolicy(policy)
     kk = int(k if k is not None else getattr(pol, "k", DEFAULT_K))
@@ -702,7 +708,14 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
             a0 = time.perf_counter()
             result = pol.act(view)
             acts_ms.append((time.perf_counter() - a0) * 1e3)
-            pc = prepare_chunk(result, kk, epsilon, limits)
+            try:
+                pc = prepare_chunk(result, kk, epsilon, limits)
+            except ValueError as e:
+                if not skip_invalid:
+                    raise
+                summ.invalid_chunks += 1
+                log.warning("chunk for observation %d not sent: %s", latest.seq, e)
+                continue
             reached = conn.send(lambda c: write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq),
                                                       obs_time_ns=int(latest.time_ns), step_period_ns=step_period_ns))
             seq += 1
@@ -785,16 +798,14 @@ class HoldPolicy(Policy):
 EXAMPLES: Dict[str, Callable[[], Policy]] = {"line": LinePolicy, "hold": HoldPolicy}
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m corridor_vla.sdk", description="Serve a built-in example policy to corridor-executor.",
-                                 epilog="e.g. corridor-executor --clock sim --task reach --episodes 3 --prefix demo & "
-                                        "python -m corridor_vla.sdk --example line --prefix demo")
-    ap.add_argument("--example", choices=sorted(EXAMPLES), default="line", help="line: straight toward obs.goal (reach); hold: stand still")
+def add_serve_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options of :func:`serve` on a command line (``python -m corridor_vla.sdk`` and
+    ``python -m corridor_vla.serve``); :func:`serve_cli` reads them back."""
     ap.add_argument("--prefix", default="corridor", help="iceoryx2 service prefix (the executor's --prefix)")
     ap.add_argument("--mode", choices=["lockstep", "async"], default="lockstep", help="lockstep for --clock sim, async for --clock wall")
     ap.add_argument("--threshold", type=float, default=0.5, help="async: new chunk when at most threshold x T steps remain")
-    ap.add_argument("--connect-timeout-s", type=float, default=10.0)
-    ap.add_argument("--idle-timeout-s", type=float, default=10.0)
+    ap.add_argument("--connect-timeout-s", type=float, default=10.0, help="give up when no observation came this long after the start")
+    ap.add_argument("--idle-timeout-s", type=float, default=10.0, help="stop when no observation came this long")
     ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
     ap.add_argument("--summary-json", help="write the serve summary here")
     z = ap.add_argument_group("Zenoh (a policy on another machine: talk to `corridor bridge robot` directly, no iceoryx2 here)")
@@ -803,17 +814,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     z.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration (TLS, access control); endpoints above override its own")
     z.add_argument("--key-prefix", default="corridor", help="the robot bridge's --key-prefix")
     ap.add_argument("-v", "--verbose", action="store_true")
-    a = ap.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO, stream=sys.stderr,
+
+
+def setup_logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def serve_cli(policy: Policy, a: argparse.Namespace, prog: str, **kw: Any) -> int:
+    """Serve ``policy`` with the options of :func:`add_serve_arguments` (``kw``: more
+    :func:`serve` arguments) and print the summary as one JSON line. Exit code: 0; 3 no
+    executor; 2 another error (one line on stderr); 130 interrupted."""
     link = None
     if a.zenoh_connect or a.zenoh_listen or a.zenoh_config:
         link = ZenohLink(connect=a.zenoh_connect, listen=a.zenoh_listen, config_file=a.zenoh_config, key_prefix=a.key_prefix)
     try:
-        s = serve(EXAMPLES[a.example](), prefix=a.prefix, mode=a.mode, threshold=a.threshold, connect_timeout_s=a.connect_timeout_s,
-                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds, zenoh=link)
+        s = serve(policy, prefix=a.prefix, mode=a.mode, threshold=a.threshold, connect_timeout_s=a.connect_timeout_s,
+                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds, zenoh=link, **kw)
     except (SdkError, ValueError, ImportError) as e:
-        print(f"corridor_vla.sdk: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 3 if isinstance(e, ExecutorNotFoundError) else 2
     d = s.to_dict()
     print(json.dumps(d), flush=True)
@@ -821,6 +840,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         with open(a.summary_json, "w") as f:
             json.dump(d, f, indent=2)
     return 130 if s.stop_reason == "interrupted" else 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m corridor_vla.sdk", description="Serve a built-in example policy to corridor-executor.",
+                                 epilog="e.g. corridor-executor --clock sim --task reach --episodes 3 --prefix demo & "
+                                        "python -m corridor_vla.sdk --example line --prefix demo")
+    ap.add_argument("--example", choices=sorted(EXAMPLES), default="line", help="line: straight toward obs.goal (reach); hold: stand still")
+    add_serve_arguments(ap)
+    a = ap.parse_args(argv)
+    setup_logging(a.verbose)
+    return serve_cli(EXAMPLES[a.example](), a, "corridor_vla.sdk")
 
 
 if __name__ == "__main__":

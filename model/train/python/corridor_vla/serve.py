@@ -1,0 +1,231 @@
+"""Serve a trained CorridorVLA checkpoint from PyTorch to ``corridor-executor`` (no ONNX export).
+
+    python -m corridor_vla.serve --checkpoint runs/train/checkpoint.pt [--seed S] [--prefix P] \\
+        [--mode lockstep|async] [--threads N] [--manifest-out DIR]
+
+The project's own policy through the Python SDK (``corridor_vla.sdk``): each chunk is the flow
+sampler of ``CorridorVLA.sample_normalized`` on the checkpoint's weights, and it is the chunk
+``corridor-policy --mode onnx --bundle B --seed S`` sends for the bundle ``corridor_vla.export``
+makes of the same checkpoint, given the same observations (to float rounding; the tests hold
+it to 1e-4):
+
+* the state is the manifest's fields (``q``, ``gripper``, ``ee_pos``, ``object``, ``goal``) of
+  the observation as f32, normalized with the checkpoint's statistics in f32;
+* the noise z_1 is the Rust sampler's ChaCha8 + Box-Muller stream (``corridor_vla.noise``):
+  seeded from ``--seed``, and reseeded at each episode start from the seed and that first
+  observation's task, object and goal (``episode_noise_seed``), as ``corridor-policy`` does;
+* N Euler steps (the checkpoint's ``export.flow_steps``) from s = 1 to 0; actions are
+  de-normalized, the gripper clamped to [-1, 1]; the planned delta p is the chunk's dp columns;
+  the K anchors come from the anchor head (x dp_scale);
+* a chunk that fails the executor's bounds is counted and not sent (``invalid_chunks`` in the
+  summary), as ``corridor-policy`` counts it.
+
+``--manifest-out DIR`` writes ``DIR/manifest.toml`` (the bundle manifest without the graphs), so
+that ``corridor-executor --bundle DIR`` enforces the corridor this checkpoint was trained with,
+as it does for ``corridor run --bundle``.
+
+Exit codes: 0 served until the executor left; 2 a bad checkpoint, option or chunk (one line on
+stderr); 3 no executor within ``--connect-timeout-s``; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pickle
+import sys
+import time
+import zipfile
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from . import sdk, wire
+from .noise import SamplerNoise
+from .wire import DP, GRIPPER, K_MAX, T_MAX
+
+log = logging.getLogger("corridor_vla.serve")
+
+
+class CheckpointError(ValueError):
+    """The checkpoint cannot be served (missing, unreadable, or of a shape the wire cannot carry)."""
+
+
+def _one_line(e: BaseException) -> str:
+    # torch's state-dict errors span lines ("Error(s) in loading state_dict ...:\n\tsize
+    # mismatch for ..."): keep the first two, joined, so the message stays one line.
+    lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+    return " ".join(lines[:2]) if lines else type(e).__name__
+
+
+class TorchPolicy(sdk.Policy):
+    """A CorridorVLA checkpoint as an SDK policy, sampling as the Rust ONNX sampler does.
+
+    ``seed``: the base seed of the noise (``corridor-policy --seed``); ``threads``: torch
+    intra-op threads (None: leave torch's setting). Raises :class:`CheckpointError`.
+    """
+
+    def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None):
+        path = Path(checkpoint)
+        if not path.exists():
+            raise CheckpointError(f"checkpoint {path} not found (python -m corridor_vla.train writes OUT/checkpoint.pt)")
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint {path} is not a file (pass OUT/checkpoint.pt, not the folder)")
+        import torch  # after the cheap checks: importing torch takes seconds
+
+        from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS
+        from .export import load_checkpoint
+
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        self.torch = torch
+        try:
+            model, cfg, stats, step_ms, _ = load_checkpoint(path)
+        except KeyError as e:
+            raise CheckpointError(f"{path} is not a CorridorVLA checkpoint: no {e} entry") from None
+        except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, TypeError, ValueError, AttributeError) as e:
+            # torch.load of a non-checkpoint (UnpicklingError, RuntimeError "failed finding
+            # central directory"), weights of another shape than the config (RuntimeError
+            # "size mismatch"), a config the model code does not know (TypeError).
+            raise CheckpointError(f"{path} cannot be loaded as a CorridorVLA checkpoint: {_one_line(e)}") from None
+        mc = model.cfg
+        t, d, k = mc.t, mc.d, mc.k
+        s_dim = sum(FIELD_WIDTHS[f] for f in STATE_FIELDS)
+        problems = []
+        if mc.anchors != "delta":
+            problems.append(f"model.anchors = {mc.anchors!r}: a chunk carries anchor increments, only 'delta' models are served")
+        if not 1 <= t <= T_MAX:
+            problems.append(f"T = {t} steps, the chunk carries 1..={T_MAX}")
+        if d != wire.D_MIN:
+            problems.append(f"D = {d} columns, the served chunk is [dpos 3, drot 3, gripper, planned dp 3] = {wire.D_MIN}")
+        if not 1 <= k <= min(K_MAX, t):
+            problems.append(f"K = {k} anchors, the chunk carries 1..=min(K_MAX = {K_MAX}, T = {t})")
+        for name, arr, want in (("state_mean", stats.state_mean, s_dim), ("state_std", stats.state_std, s_dim),
+                                ("action_mean", stats.action_mean, d), ("action_std", stats.action_std, d)):
+            if arr.shape != (want,):
+                problems.append(f"stats.{name} has shape {tuple(arr.shape)}, the model needs ({want},)")
+        if not (np.all(np.isfinite(stats.state_std)) and np.all(stats.state_std > 0) and np.all(np.isfinite(stats.action_std))
+                and np.isfinite(stats.dp_scale) and stats.dp_scale > 0):
+            problems.append("the normalization statistics are not finite and positive")
+        if problems:
+            raise CheckpointError(f"{path}: " + "; ".join(problems))
+        self.model, self.cfg, self.path = model, cfg, path
+        self.t, self.d, self.k = t, d, k
+        self.n_tasks = mc.n_tasks
+        self.flow_steps = int(cfg["export"]["flow_steps"])
+        self.step_period_ns = int(round(step_ms * 1e6))
+        self.state_fields, self.n_joints = list(STATE_FIELDS), N_JOINTS
+        # What the Rust sampler reads from the manifest: the f32 statistics (written there with
+        # 9 significant digits, which round-trip f32) and the anchors' std, dp_scale as f32.
+        self.state_mean, self.state_std = stats.state_mean.astype(np.float32), stats.state_std.astype(np.float32)
+        self.action_mean, self.action_std = stats.action_mean.astype(np.float32), stats.action_std.astype(np.float32)
+        self.anchor_std = np.float32(stats.dp_scale)
+        self.stats = stats
+        self.noise = SamplerNoise(seed)
+        self.seed = self.noise.base
+
+    def reset(self) -> None:
+        self.noise.reset()
+
+    def state(self, obs: sdk.ObservationView) -> np.ndarray:
+        """The raw state vector (f32), as ``corridor::msg::write_state`` builds it: each
+        manifest field of the observation cast to f32, joints by the model's count."""
+        raw = obs.raw
+        parts = []
+        for f in self.state_fields:
+            v = getattr(raw, f)
+            a = np.array([v], dtype=np.float64) if isinstance(v, float) else np.ctypeslib.as_array(v)
+            parts.append(a[: self.n_joints] if f in ("q", "qd") else a)
+        return np.concatenate(parts).astype(np.float32)
+
+    def act(self, obs: sdk.ObservationView) -> sdk.Chunk:
+        if obs.n_joints < self.n_joints:
+            raise ValueError(f"the observation has {obs.n_joints} joints, the checkpoint's state needs {self.n_joints}")
+        if not 0 <= obs.task_id < self.n_tasks:
+            raise ValueError(f"task id {obs.task_id} is unknown to the checkpoint ({self.n_tasks} tasks: {', '.join(wire.TASK_NAMES[: self.n_tasks])})")
+        st = (self.state(obs) - self.state_mean) / self.state_std
+        if not np.all(np.isfinite(st)):
+            # Checked before the noise is drawn, as the Rust sampler refuses it before sampling.
+            raise ValueError("the normalized state is not finite")
+        z0 = self.noise.draw(obs, self.t * self.d).reshape(1, self.t, self.d)
+        torch = self.torch
+        with torch.no_grad():
+            z, an = self.model.sample_normalized(torch.from_numpy(st)[None], torch.tensor([obs.task_id], dtype=torch.int64),
+                                                 torch.from_numpy(z0), self.flow_steps)
+        acts = z[0].numpy() * self.action_std + self.action_mean
+        # A flow sample that overshoots [-1, 1] a little means fully open/closed (as in Rust).
+        acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
+        anchors = an[0].numpy() * self.anchor_std
+        return sdk.Chunk(acts[:, : GRIPPER + 1], planned_dp=acts[:, DP], anchors=anchors)
+
+    def manifest(self) -> str:
+        """The bundle manifest of this checkpoint (what ``corridor_vla.export`` writes)."""
+        from .export import manifest_text
+
+        return manifest_text(self.cfg, self.stats, self.step_period_ns / 1e6)
+
+
+def _u64(text: str) -> int:
+    try:
+        v = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v < 1 << 64:
+        raise argparse.ArgumentTypeError(f"{v} is not a u64 (0..=2^64-1)")
+    return v
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m corridor_vla.serve", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Serve a CorridorVLA PyTorch checkpoint to corridor-executor through the Python SDK (iceoryx2, or Zenoh), "
+                    "sampling exactly as corridor-policy does for the checkpoint's exported bundle: same normalization, same "
+                    "noise (ChaCha8 from --seed, reseeded per episode from its first observation), same gripper clamp, "
+                    "anchors from the anchor head. No ONNX export needed.",
+        epilog="example (lockstep simulated time):\n"
+               "  corridor-executor --clock sim --task reach --episodes 3 --prefix demo &\n"
+               "  python -m corridor_vla.serve --checkpoint runs/train/checkpoint.pt --prefix demo --seed 0\n"
+               "the same chunks from Rust: python -m corridor_vla.export --checkpoint ... --out B, then\n"
+               "  corridor-policy --mode onnx --bundle B --seed 0 --lockstep --prefix demo\n"
+               "exit codes: 0 served until the executor left; 2 bad checkpoint/option/chunk; 3 no executor; 130 interrupted")
+    ap.add_argument("--checkpoint", required=True, help="OUT/checkpoint.pt written by python -m corridor_vla.train")
+    ap.add_argument("--seed", type=_u64, default=0, help="base seed of the sampler's noise, as corridor-policy --seed (default 0)")
+    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
+    ap.add_argument("--manifest-out", metavar="DIR", help="also write DIR/manifest.toml, for corridor-executor --bundle DIR "
+                                                           "(enforce the corridor this checkpoint was trained with)")
+    sdk.add_serve_arguments(ap)
+    a = ap.parse_args(argv)
+    sdk.setup_logging(a.verbose)
+    prog = "corridor_vla.serve"
+    if a.threads < 1:
+        print(f"{prog}: error: --threads {a.threads}: at least 1", file=sys.stderr)
+        return 2
+    t0 = time.monotonic()
+    try:
+        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads)
+    except CheckpointError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        print(f"{prog}: error: PyTorch is needed to serve a checkpoint ({e}; bash scripts/setup.sh train)", file=sys.stderr)
+        return 2
+    if a.manifest_out:
+        out = Path(a.manifest_out)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "manifest.toml").write_text(pol.manifest())
+        except OSError as e:
+            print(f"{prog}: error: cannot write {out / 'manifest.toml'}: {e}", file=sys.stderr)
+            return 2
+        log.info("wrote %s (for corridor-executor --bundle %s)", out / "manifest.toml", out)
+    log.info("checkpoint %s: T = %d, D = %d, K = %d, %d flow steps, step %.0f ms, %d parameters; noise seed %d; loaded in %.1f s",
+             pol.path, pol.t, pol.d, pol.k, pol.flow_steps, pol.step_period_ns / 1e6, sum(p.numel() for p in pol.model.parameters()),
+             pol.seed, time.monotonic() - t0)
+    # skip_invalid: a sampled chunk over the executor's bounds is counted and not sent, as
+    # corridor-policy does, instead of ending the run.
+    return sdk.serve_cli(pol, a, prog, step_period_ns=pol.step_period_ns, skip_invalid=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
