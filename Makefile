@@ -71,7 +71,7 @@ demo-expert: setup
 train: setup-train ext
 	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
-	./target/release/sim-bridge record -n 300 --seed 0 --noise-drift 0.0003 --out data/demos-default
+	./target/release/sim-bridge record -n 300 --seed 0 --noise-pos 0 --noise-rot 0 --noise-drift 0.0003 --out data/demos-default
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default --out runs/train-default
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/demos-default/corridor_calibration.json --require-rust
 
