@@ -84,3 +84,14 @@ bench: setup
 
 clean:
 	$(CARGO) clean
+
+# LeRobot interop (model/train/lerobot/README.md): .venv-lerobot with lerobot 0.6.1 (Python >= 3.12).
+# Neither target is part of setup or test: the main job does not need lerobot.
+.PHONY: lerobot-setup test-lerobot
+lerobot-setup:
+	bash scripts/setup_lerobot.sh
+
+# The converter, the gRPC bench and the end-to-end test (a tiny LeRobot policy through the SDK).
+test-lerobot: lerobot-setup
+	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor
+	cd model/train/lerobot && ../../../.venv-lerobot/bin/python -m pytest -q -rs tests
