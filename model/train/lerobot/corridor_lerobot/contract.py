@@ -77,8 +77,8 @@ def live_contract(python: Path = MAIN_PYTHON, timeout_s: float = 60.0) -> Option
     return json.loads(r.stdout)
 
 
-def load_snapshot(path: Path = SNAPSHOT) -> Dict[str, Any]:
-    return json.loads(Path(path).read_text())
+def load_snapshot(path: Optional[Path] = None) -> Dict[str, Any]:
+    return json.loads(Path(path or SNAPSHOT).read_text())
 
 
 def _diff(a: Dict[str, Any], b: Dict[str, Any]) -> str:
