@@ -51,6 +51,10 @@ pub struct BenchArgs {
     /// A Zenoh configuration file for both bridges (their endpoints are set by the bench).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<std::path::PathBuf>,
+    /// Also write the result as JSON to this file (the object of the last output line:
+    /// p50/p90/p99/max per figure in µs, samples, lost, load averages).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<std::path::PathBuf>,
     /// Show the bridges' logs.
     #[arg(long)]
     pub verbose: bool,
@@ -252,19 +256,31 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         println!("{:<34} {:>8} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", name, h.count(), us(h.quantile(0.5)), us(h.quantile(0.99)), us(h.quantile(0.999)), us(h.max()));
     }
     println!("lost: {lost}; load average before {load_before}, after {load_after}");
+    let q = |h: &LatencyHistogram| {
+        serde_json::json!({"p50": us(h.quantile(0.5)), "p90": us(h.quantile(0.9)), "p99": us(h.quantile(0.99)), "max": us(h.max()), "n": h.count()})
+    };
     let j = serde_json::json!({
         "bench": "corridor-bridge",
         "poll_us": a.poll_us,
         "gap_us": a.gap_us,
         "iters": a.iters,
+        "warmup": a.warmup,
+        "chunk_bytes": size_of::<ActionChunk>(),
         "lost": lost,
-        "handoff_us": {"p50": us(handoff.quantile(0.5)), "p99": us(handoff.quantile(0.99)), "max": us(handoff.max()), "n": handoff.count()},
-        "round_trip_us": {"p50": us(rtt.quantile(0.5)), "p99": us(rtt.quantile(0.99)), "max": us(rtt.max()), "n": rtt.count()},
+        "handoff_us": q(&handoff),
+        "round_trip_us": q(&rtt),
         "load_before": load_before,
         "load_after": load_after,
     });
     println!("{j}");
-    Ok(())
+    write_json(a, &j)
+}
+
+/// `--json FILE`: the result object, pretty-printed.
+fn write_json(a: &BenchArgs, j: &serde_json::Value) -> Result<(), BridgeError> {
+    let Some(path) = &a.json else { return Ok(()) };
+    let text = serde_json::to_string_pretty(j).map_err(|e| BridgeError::Bench(format!("JSON: {e}")))?;
+    std::fs::write(path, text + "\n").map_err(|e| BridgeError::Bench(format!("cannot write {}: {e}", path.display())))
 }
 
 /// `--raw-zenoh`: two sessions, one listening and echoing every sample from its callback, one
@@ -309,7 +325,19 @@ fn raw_zenoh(a: &BenchArgs, stop: &AtomicBool) -> Result<(), BridgeError> {
         tally(got, i >= a.warmup, &mut rtt, &mut lost, stop)?;
     }
     let us = |ns: u64| ns as f64 / 1e3;
-    println!("raw Zenoh round trip, two sessions of one process over tcp/127.0.0.1, {} B, gap {} µs: {} samples, p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; lost {lost}; load average before {load_before}, after {}",
-        bytes.len(), a.gap_us, rtt.count(), us(rtt.quantile(0.5)), us(rtt.quantile(0.99)), us(rtt.max()), load_average());
-    Ok(())
+    let load_after = load_average();
+    println!("raw Zenoh round trip, two sessions of one process over tcp/127.0.0.1, {} B, gap {} µs: {} samples, p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; lost {lost}; load average before {load_before}, after {load_after}",
+        bytes.len(), a.gap_us, rtt.count(), us(rtt.quantile(0.5)), us(rtt.quantile(0.99)), us(rtt.max()));
+    let j = serde_json::json!({
+        "bench": "raw-zenoh",
+        "gap_us": a.gap_us,
+        "iters": a.iters,
+        "warmup": a.warmup,
+        "bytes": bytes.len(),
+        "lost": lost,
+        "round_trip_us": {"p50": us(rtt.quantile(0.5)), "p90": us(rtt.quantile(0.9)), "p99": us(rtt.quantile(0.99)), "max": us(rtt.max()), "n": rtt.count()},
+        "load_before": load_before,
+        "load_after": load_after,
+    });
+    write_json(a, &j)
 }

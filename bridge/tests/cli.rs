@@ -89,3 +89,21 @@ fn sigint_and_sigterm_end_a_bridge_cleanly_with_its_summary() {
         assert_eq!(j["channels"].as_array().map(Vec::len), Some(3));
     }
 }
+
+#[test]
+fn the_bench_writes_its_figures_as_json() {
+    let dir = test_dir(&unique_prefix("zb_bench"));
+    let out = dir.join("bench.json");
+    let (code, err) = run(&["bench", "--iters", "30", "--warmup", "5", "--gap-us", "200", "--json", out.to_str().expect("utf-8 path")]);
+    assert_eq!(code, Some(0), "{err}");
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).expect("--json written")).expect("JSON");
+    assert_eq!(j["bench"], "corridor-bridge");
+    assert_eq!(j["iters"], 30);
+    for fig in ["handoff_us", "round_trip_us"] {
+        let f = &j[fig];
+        let (n, lost) = (f["n"].as_u64().unwrap_or(0), j["lost"].as_u64().unwrap_or(0));
+        assert!(n > 0 && n <= 30 && n + lost >= 30, "{fig}: {j}");
+        let (p50, p90, p99) = (f["p50"].as_f64().expect("p50"), f["p90"].as_f64().expect("p90"), f["p99"].as_f64().expect("p99"));
+        assert!(0.0 < p50 && p50 <= p90 && p90 <= p99 && p99 <= f["max"].as_f64().expect("max"), "{fig}: {f}");
+    }
+}
