@@ -50,6 +50,7 @@ import argparse
 import ctypes
 import json
 import logging
+import math
 import re
 import secrets
 import signal
@@ -183,14 +184,14 @@ def observation_problem(o: Observation) -> Optional[str]:
     n = int(o.n_joints)
     if n == 0 or n > wire.JOINTS_MAX:
         return f"n_joints = {n} not in 1..={wire.JOINTS_MAX}"
+    # math.isfinite over the ctypes arrays' values: a few µs, where numpy per field is ~10x that
+    # (this runs for every observation).
     for name in ("q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object"):
-        a = np.ctypeslib.as_array(getattr(o, name))
-        if name in ("q", "qd"):
-            a = a[:n]
-        if not np.all(np.isfinite(a)):
+        v = getattr(o, name)
+        if not all(map(math.isfinite, v[:n] if name in ("q", "qd") else v[:])):
             return f"non-finite {name}"
     for name in ("gripper", "gripper_width"):
-        if not np.isfinite(getattr(o, name)):
+        if not math.isfinite(getattr(o, name)):
             return f"non-finite {name}"
     return None
 
@@ -262,7 +263,10 @@ def _as_f32(name: str, x: Any) -> np.ndarray:
 
 
 def _check_finite(name: str, a: np.ndarray, col_names: Optional[Sequence[str]] = None) -> None:
-    bad = np.argwhere(~np.isfinite(a))
+    finite = np.isfinite(a)
+    if finite.all():  # the common case, one reduction
+        return
+    bad = np.argwhere(~finite)
     if bad.size:
         i = tuple(int(v) for v in bad[0])
         what = f" ({col_names[i[1]]})" if col_names is not None and len(i) == 2 else ""
@@ -270,7 +274,10 @@ def _check_finite(name: str, a: np.ndarray, col_names: Optional[Sequence[str]] =
 
 
 def _check_norms(name: str, rows: np.ndarray, limit: float, unit: str, sub: str, label: str, key: str) -> None:
-    norms = np.linalg.norm(rows.astype(np.float64), axis=1)
+    r = rows.astype(np.float64)
+    norms = np.sqrt(np.add.reduce(r * r, axis=1))  # np.linalg.norm(r, axis=1), without its dispatch
+    if norms.max() <= limit:  # the common case (rows are finite here: checked before)
+        return
     over = np.flatnonzero(norms > limit)
     if over.size:
         i = int(over[0])
