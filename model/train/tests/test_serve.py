@@ -258,6 +258,9 @@ def test_clear_errors_exit_2_one_line_and_no_executor_exit_3(checkpoint, tmp_pat
 
 
 def test_the_readme_example_drives_the_executor(tmp_path):
+    text = EXAMPLE.read_text()
+    assert len(text.splitlines()) <= 20
+    assert f"```python\n{text.rstrip()}\n```" in (REPO / "README.md").read_text(), "README.md quotes byop_example.py as it is"
     _iceoryx2()
     prefix = _prefix("byop")
     proc, summary = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock", "sim",
