@@ -12,8 +12,9 @@
   exit 0 and their summaries agree (success is not required of a checkpoint trained for seconds).
 * Clear errors: a missing checkpoint, a directory, a file that is no checkpoint, a checkpoint of
   something else: exit 2 with one line; no executor: exit 3.
-* The README's "bring your own policy" example (model/train/examples/byop_example.py) drives the
-  executor through reach episodes.
+* The README's "bring your own policy" example (model/train/examples/byop_example.py) is quoted
+  there as it is and drives the executor through reach episodes; the README's transport bench
+  (scripts/transport_bench.py) measures its SDK and websocket rows (briefly).
 
 The checkpoint is trained here (3 recorded demonstrations, a tiny model, 400 steps, ~8 s). Needs
 PyTorch, the iceoryx2 package and the binaries (sim-bridge, corridor-policy, corridor-executor);
@@ -35,7 +36,7 @@ from typing import List, Tuple
 import numpy as np
 import pytest
 
-from test_sdk import REPO, STRICT, _iceoryx2, _prefix, _start_executor, _stop
+from test_sdk import REPO, STRICT, _iceoryx2, _missing, _prefix, _start_executor, _stop
 from test_sdk_zenoh import _bin
 
 if STRICT:
@@ -279,3 +280,26 @@ def test_the_readme_example_drives_the_executor(tmp_path):
     assert len(rep["episodes"]) == 2 and rep["faults"] == {}, rep
     assert rep["chunks_accepted"] == printed["chunks_sent"] > 0, (rep, printed)
     assert rep["success_rate"] == 1.0, rep["episodes"]
+
+
+def test_the_transport_bench_measures_the_sdk_and_websocket_rows(tmp_path):
+    """scripts/transport_bench.py (the README's side-by-side table), its two Python-only rows, briefly."""
+    _iceoryx2()
+    for mod in ("websockets", "msgpack"):
+        try:
+            __import__(mod)
+        except ImportError:
+            _missing(f"{mod} is not installed (scripts/requirements-train.txt)")
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "transport_bench.py"), "--iters", "30", "--warmup", "5", "--gap-us", "200",
+                        "--only", "sdk,ws", "--json", str(out)], capture_output=True, text=True, timeout=180, env=_env())
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads(out.read_text())
+    for key in ("sdk", "ws"):
+        row = rep["rows"][key]
+        assert "not_measured" not in row, row
+        assert row["handoff_lost"] == row["roundtrip_lost"] == 0, row
+        for fig in ("handoff_us", "roundtrip_us"):
+            q = row[fig]
+            assert q["n"] == 30 and 0 < q["p50"] <= q["p90"] <= q["p99"] <= q["max"], (key, fig, q)
+    assert rep["rows"]["sdk"]["label"] in r.stdout and "1.0×" in r.stdout, r.stdout
