@@ -71,7 +71,8 @@ def test_a_lerobot_policy_drives_one_episode_through_the_sdk(checkpoint, tmp_pat
     exe = binary("corridor-executor")
     res = evaluate(checkpoint, "reach", 1, 1000, out_dir=tmp_path, executor=exe, timeout_s=300)
     assert res["episodes"] == 1, res
-    assert res["chunks_sent"] > 0 and res["chunks_accepted"] == res["chunks_sent"], res
+    # an untrained policy's chunks may be refused (corridor, IK) but some must get through
+    assert res["chunks_sent"] > 0 and 1 <= res["chunks_accepted"] <= res["chunks_sent"], res
     assert res["stop_reason"].startswith("the executor left"), res
     assert res["successes"] in (0, 1) and res["wilson95"][0] <= res["success_rate"] <= res["wilson95"][1]
     rep = json.loads(Path(res["executor_summary"]).read_text())
