@@ -100,7 +100,7 @@ def evaluate(checkpoint: Path, task: str, episodes: int, seed: int, prefix: Opti
         "episodes": n, "successes": k, "success_rate": round(k / n, 4) if n else None,
         "wilson95": [round(lo, 4), round(hi, 4)], "chunk_steps": pol.t,
         "chunks_sent": s.chunks_sent, "chunks_accepted": rep.get("chunks_accepted"), "faults": rep.get("faults"),
-        "rows_limited": pol.rows_limited, "stop_reason": s.stop_reason,
+        "rows": pol.rows, "rows_limited": pol.rows_limited, "gripper_clamped": pol.gripper_clamped, "stop_reason": s.stop_reason,
         "act_ms_p50": s.act_ms_p50, "wall_s": round(wall, 1), "load": round(os.getloadavg()[0], 2),
         "executor_summary": str(summary),
     }

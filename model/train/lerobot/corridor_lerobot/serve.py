@@ -12,7 +12,7 @@ normalization and batching), ``policy.predict_action_chunk``, and its post-proce
 ``--steps`` rows (default: the policy's ``n_action_steps``) are the T x 7 chunk
 ``[dpos 3, drot 3, gripper]``; the SDK derives the planned delta p and the anchors (the corridor
 then means "follow your own plan"). A row beyond the executor's per-step bounds is scaled back
-to them and the gripper clamped to [-1, 1]; the summary counts both (``rows_limited``).
+to them (counted: ``rows_limited``) and the gripper clamped to [-1, 1] (``gripper_clamped``).
 
 The SDK is ``corridor_vla.sdk`` from ``model/train/python``, imported without its compiled
 extension (:mod:`corridor_lerobot.contract`).
@@ -88,7 +88,9 @@ def make(path: Path, steps: Optional[int] = None, device: str = "cpu"):
         def __init__(self):
             self.policy, self.pre, self.post, self.cfg, self.t = policy, pre, post, cfg, t
             self.chunks = 0
-            self.rows_limited = 0
+            self.rows = 0
+            self.rows_limited = 0  # dpos or drot scaled back to the executor's per-step bound
+            self.gripper_clamped = 0  # gripper outside [-1, 1] (by a hair, mostly) clamped
             self.infer_ms = []
 
         def reset(self):
@@ -114,7 +116,9 @@ def make(path: Path, steps: Optional[int] = None, device: str = "cpu"):
             rover = r > limits.max_step_rotation * 0.999
             a[rover, 3:6] *= (limits.max_step_rotation * 0.999 / r[rover])[:, None]
             g = np.clip(a[:, 6], -1.0, 1.0)
-            self.rows_limited += int(np.count_nonzero(over | rover | (g != a[:, 6])))
+            self.rows_limited += int(np.count_nonzero(over | rover))
+            self.gripper_clamped += int(np.count_nonzero(g != a[:, 6]))
+            self.rows += len(a)
             a[:, 6] = g
             self.chunks += 1
             self.infer_ms.append((time.perf_counter() - t0) * 1e3)
@@ -142,7 +146,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     log.info("LeRobot %s policy from %s: chunks of T = %d", pol.cfg.type, a.checkpoint, pol.t)
     rc = S.serve_cli(pol, a, "corridor_lerobot.serve")
-    print(json.dumps({"lerobot_policy": pol.cfg.type, "chunks": pol.chunks, "rows_limited": pol.rows_limited,
+    print(json.dumps({"lerobot_policy": pol.cfg.type, "chunks": pol.chunks, "rows": pol.rows, "rows_limited": pol.rows_limited,
+                      "gripper_clamped": pol.gripper_clamped,
                       "infer_ms_p50": round(float(np.median(pol.infer_ms)), 3) if pol.infer_ms else None}), flush=True)
     return rc
 
