@@ -152,12 +152,18 @@ fn default_layout() -> String {
 struct RawFlow {
     #[serde(default = "default_steps")]
     steps: usize,
+    #[serde(default = "default_noise_scale")]
+    noise_scale: f32,
 }
 
 impl Default for RawFlow {
     fn default() -> Self {
-        Self { steps: default_steps() }
+        Self { steps: default_steps(), noise_scale: default_noise_scale() }
     }
+}
+
+fn default_noise_scale() -> f32 {
+    1.0
 }
 
 fn default_steps() -> usize {
@@ -211,6 +217,9 @@ pub struct Manifest {
     pub step_period_ns: u64,
     /// Flow (Euler) steps N.
     pub flow_steps: usize,
+    /// Scale of the initial noise z_1 (the sampling temperature; 1 = the trained
+    /// distribution, 0 = the deterministic flow from z_1 = 0; docs/method.md, "Sampling").
+    pub noise_scale: f32,
     /// State vector composition.
     pub state_fields: Vec<StateField>,
     /// Joints taken from `q`/`qd`.
@@ -274,6 +283,9 @@ impl Manifest {
         if raw.flow.steps == 0 || raw.flow.steps > 1000 {
             return Err(manifest_err("flow.steps", format!("N = {} not in 1..=1000", raw.flow.steps)));
         }
+        if !(raw.flow.noise_scale.is_finite() && (0.0..=1.0).contains(&raw.flow.noise_scale)) {
+            return Err(manifest_err("flow.noise_scale", format!("{} not in [0, 1]", raw.flow.noise_scale)));
+        }
         let n_joints = raw.state.n_joints;
         if n_joints == 0 || n_joints > JOINTS_MAX {
             return Err(manifest_err("state.n_joints", format!("{n_joints} not in 1..={JOINTS_MAX}")));
@@ -313,6 +325,7 @@ impl Manifest {
             k: c.k,
             step_period_ns: (c.step_period_ms * 1e6).round() as u64,
             flow_steps: raw.flow.steps,
+            noise_scale: raw.flow.noise_scale,
             state_fields,
             n_joints,
             state,

@@ -377,6 +377,11 @@ impl OnnxPolicy {
         let n_steps = self.manifest.flow_steps;
         let dt = 1.0f32 / n_steps as f32;
         fill_standard_normal(&mut self.rng, &mut self.noise);
+        // The stream is drawn whatever the scale, so a chunk's noise does not depend on it.
+        let scale = self.manifest.noise_scale;
+        if scale != 1.0 {
+            self.noise.iter_mut().for_each(|x| *x *= scale);
+        }
         {
             let (_, z) = self.z.try_extract_tensor_mut::<f32>().map_err(rt)?;
             z.copy_from_slice(&self.noise);

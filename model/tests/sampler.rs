@@ -87,6 +87,34 @@ fn chunk_equals_closed_form_euler_with_the_sampled_noise() {
     assert_ne!(chunk.actions, chunk2.actions);
 }
 
+/// `[flow] noise_scale` (the sampling temperature) multiplies the drawn z_1, and the chunk is
+/// still the closed-form Euler sum from that scaled noise; the stream itself does not change
+/// with the scale, and scale 0 is the deterministic flow from z_1 = 0.
+#[test]
+fn noise_scale_multiplies_the_initial_noise() {
+    let (a, b) = (0.5, 0.25);
+    let full = make_bundle("linear-scale1", &["--kind", "linear", "--a", "0.5", "--b", "0.25"]);
+    let obs = observation(7, 1);
+    let (ctx, anchors) = linear_encoder(&obs, D, K);
+    let mut p1 = load(&full, 42);
+    let mut c1 = ActionChunk::zeroed();
+    p1.infer(&obs, &mut c1).expect("infer");
+    let base: Vec<f32> = p1.last_noise().to_vec();
+    for scale in [0.5f32, 0.0] {
+        let dir = make_bundle(&format!("linear-scale{scale}"), &["--kind", "linear", "--a", "0.5", "--b", "0.25"]);
+        edit_manifest(&dir, "steps = 10", &format!("steps = 10\nnoise_scale = {scale:?}"));
+        let mut p = load(&dir, 42);
+        let mut c = ActionChunk::zeroed();
+        p.infer(&obs, &mut c).expect("infer");
+        for (got, b0) in p.last_noise().iter().zip(&base) {
+            assert_eq!(*got, b0 * scale, "z_1 = scale x the unscaled stream");
+        }
+        let noise: Vec<f64> = p.last_noise().iter().map(|&x| x as f64).collect();
+        check_chunk(&c, |tau, col| euler_closed_form(noise[tau * D + col], a, b, ctx[col]), &anchors);
+        assert_ne!(c.actions, c1.actions, "scale {scale} changes the chunk (r^N = 0.6 keeps z_1 in it)");
+    }
+}
+
 #[test]
 fn chunk_equals_closed_form_euler_independent_of_noise() {
     // a = N makes r = 1 − aΔ = 0: the result no longer depends on z_0 and is, per element,
@@ -220,6 +248,9 @@ fn shape_dtype_and_manifest_mismatches_are_refused_with_the_offending_name() {
         ("std = [1.0, 1.5, 2.0,", "std = [0.0, 1.5, 2.0,", "state.std"),
         (r#""object""#, r#""objekt""#, "state.fields[3]"),
         ("steps = 10", "steps = 0", "flow.steps"),
+        ("steps = 10", "steps = 10\nnoise_scale = 1.5", "flow.noise_scale"),
+        ("steps = 10", "steps = 10\nnoise_scale = nan", "flow.noise_scale"),
+        ("steps = 10", "steps = 10\nnoise_scale = -0.1", "flow.noise_scale"),
         ("step_period_ms = 50.0", "step_period_ms = 50.0\ncolour = 3", "colour"),
     ];
     let copy_good = || {

@@ -114,6 +114,7 @@ layout = "corridor-v1"
 
 [flow]
 steps = {e['flow_steps']}
+noise_scale = {float(e.get('noise_scale', 1.0))}
 
 [state]
 fields = {json.dumps(STATE_FIELDS)}
@@ -147,8 +148,19 @@ def monitor_section(calibration: Dict) -> str:
             f"source = {json.dumps(src)}\n")
 
 
-def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None) -> Dict:
+def _with_noise_scale(cfg: Dict, noise_scale: Optional[float]) -> Dict:
+    """``cfg`` with ``export.noise_scale`` overridden (None: the checkpoint's, default 1)."""
+    if noise_scale is not None:
+        if not (np.isfinite(noise_scale) and 0.0 <= noise_scale <= 1.0):
+            raise SystemExit(f"--noise-scale {noise_scale}: must be in [0, 1]")
+        cfg["export"]["noise_scale"] = float(noise_scale)
+    return cfg
+
+
+def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None,
+                  noise_scale: Optional[float] = None) -> Dict:
     model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
+    cfg = _with_noise_scale(cfg, noise_scale)
     if model.cfg.anchors != "delta":
         raise SystemExit(
             f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models export"
@@ -264,14 +276,16 @@ def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.nda
 
 
 def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Optional[str | Path] = None, n_probe: int = 6,
-                  seed: int = 7, tol: float = 1e-4) -> Dict:
+                  seed: int = 7, tol: float = 1e-4, noise_scale: Optional[float] = None) -> Dict:
     import onnx
 
     bundle = Path(bundle)
     for g in ("encoder.onnx", "expert.onnx"):
         onnx.checker.check_model(onnx.load(str(bundle / g)))
     model, cfg, stats, _, _ = load_checkpoint(checkpoint)
+    cfg = _with_noise_scale(cfg, noise_scale)
     steps = int(cfg["export"]["flow_steps"])
+    scale = np.float32(cfg["export"].get("noise_scale", 1.0))  # z_1 = scale x N(0, 1), as the Rust sampler
     rng = np.random.default_rng(seed)
     states = _probe_states(stats, n_probe, rng)
     tasks = np.arange(n_probe) % model.cfg.n_tasks
@@ -297,13 +311,13 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
         if o.flags & OBS_FLAG_EPISODE_START:
             noise.reset()
             noise_other.reset()
-        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n), steps)
+        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps)
         ra, rk = rust[i]
         worst_a = max(worst_a, float(np.abs(a - ra).max()))
         worst_k = max(worst_k, float(np.abs(k - rk).max()))
         # Control: the same comparison with another seed's noise must *not* agree, or the
         # check would not be testing the noise path at all.
-        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n), steps)
+        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps)
         other = min(other, float(np.abs(a2 - ra).max()))
     ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
     rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,
@@ -321,14 +335,16 @@ def main(argv=None) -> int:
     ap.add_argument("--probes", type=int, default=6, help="observations compared in the parity check")
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--tol", type=float, default=1e-4)
+    ap.add_argument("--noise-scale", type=float, help="sampling temperature written to the manifest's [flow] noise_scale, "
+                    "in [0, 1] (default: the checkpoint's export.noise_scale; see docs/method.md, Sampling)")
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
     a = ap.parse_args(argv)
-    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration)
+    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale)
     print(json.dumps(info), flush=True)
     if a.no_verify:
         return 0
-    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol)
+    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale)
     rep["bundle_bytes"] = info["bytes"]
     Path(a.out, "export_check.json").write_text(json.dumps(rep, indent=2) + "\n")
     print(json.dumps(rep), flush=True)

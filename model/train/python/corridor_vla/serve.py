@@ -66,7 +66,7 @@ class TorchPolicy(sdk.Policy):
     intra-op threads (None: leave torch's setting). Raises :class:`CheckpointError`.
     """
 
-    def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None):
+    def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None):
         path = Path(checkpoint)
         if not path.exists():
             raise CheckpointError(f"checkpoint {path} not found (python -m corridor_vla.train writes OUT/checkpoint.pt)")
@@ -114,6 +114,12 @@ class TorchPolicy(sdk.Policy):
         self.t, self.d, self.k = t, d, k
         self.n_tasks = mc.n_tasks
         self.flow_steps = int(cfg["export"]["flow_steps"])
+        if noise_scale is not None:
+            if not (np.isfinite(noise_scale) and 0.0 <= noise_scale <= 1.0):
+                raise CheckpointError(f"noise_scale {noise_scale} not in [0, 1]")
+            cfg["export"]["noise_scale"] = float(noise_scale)
+        # The sampling temperature (the manifest's flow.noise_scale): z_1 = scale x N(0, 1).
+        self.noise_scale = np.float32(cfg["export"].get("noise_scale", 1.0))
         self.step_period_ns = int(round(step_ms * 1e6))
         self.state_fields, self.n_joints = list(STATE_FIELDS), N_JOINTS
         # What the Rust sampler reads from the manifest: the f32 statistics (written there with
@@ -148,7 +154,7 @@ class TorchPolicy(sdk.Policy):
         if not np.all(np.isfinite(st)):
             # Checked before the noise is drawn, as the Rust sampler refuses it before sampling.
             raise ValueError("the normalized state is not finite")
-        z0 = self.noise.draw(obs, self.t * self.d).reshape(1, self.t, self.d)
+        z0 = (self.noise.draw(obs, self.t * self.d) * self.noise_scale).reshape(1, self.t, self.d)
         torch = self.torch
         with torch.no_grad():
             z, an = self.model.sample_normalized(torch.from_numpy(st)[None], torch.tensor([obs.task_id], dtype=torch.int64),
@@ -191,6 +197,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                "exit codes: 0 served until the executor left; 2 bad checkpoint/option/chunk; 3 no executor; 130 interrupted")
     ap.add_argument("--checkpoint", required=True, help="OUT/checkpoint.pt written by python -m corridor_vla.train")
     ap.add_argument("--seed", type=_u64, default=0, help="base seed of the sampler's noise, as corridor-policy --seed (default 0)")
+    ap.add_argument("--noise-scale", type=float, default=None, help="sampling temperature in [0, 1] (default: the checkpoint's "
+                    "export.noise_scale, as corridor_vla.export writes it to the manifest)")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
     ap.add_argument("--manifest-out", metavar="DIR", help="also write DIR/manifest.toml, for corridor-executor --bundle DIR "
                                                            "(enforce the corridor this checkpoint was trained with)")
@@ -203,7 +211,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads)
+        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale)
     except CheckpointError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
