@@ -141,10 +141,10 @@ def _max_diff(a: List[Tuple[np.ndarray, np.ndarray]], b: List[Tuple[np.ndarray, 
     return np.array(out)
 
 
-def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None):
+def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None, noise_scale=None):
     """TorchPolicy.act on each observation, reset at the episode starts in ``reseed_at`` (the
     indices; default every episode start, as the SDK's serve loop does)."""
-    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1)
+    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1, noise_scale=noise_scale)
     out = []
     for i, o in enumerate(observations):
         if o.flags & OBS_FLAG_EPISODE_START and (reseed_at is None or i in reseed_at):
@@ -180,6 +180,22 @@ def test_served_chunks_equal_corridor_policys_on_the_same_noise(checkpoint, bund
     assert _max_diff(same, rust).max() <= TOL
     no_reseed = _max_diff(_in_process(checkpoint, obs, SEED, reseed_at={0}), rust)
     assert no_reseed[:3].max() <= TOL and no_reseed[3:].min() > 1e-3, no_reseed
+
+
+def test_the_noise_scale_is_applied_alike_in_rust_and_python(checkpoint, tmp_path):
+    """A bundle exported with ``noise_scale = 0.5`` (the sampling temperature): corridor-policy
+    and TorchPolicy at 0.5 agree; at scale 1 TorchPolicy does not, so the scale is really used."""
+    _iceoryx2()
+    pb = _bin("corridor-policy")
+    out = tmp_path / "bundle-half"
+    ex.export_bundle(checkpoint, out, noise_scale=0.5)
+    assert "noise_scale = 0.5" in (out / "manifest.toml").read_text()
+    obs = _probes(checkpoint)
+    rust = ex.rust_chunks(out, pb, obs, SEED)
+    assert _max_diff(_in_process(checkpoint, obs, SEED, noise_scale=0.5), rust).max() <= TOL
+    assert _max_diff(_in_process(checkpoint, obs, SEED, noise_scale=1.0), rust).min() > 1e-4
+    with pytest.raises(sv.CheckpointError, match="noise_scale"):
+        sv.TorchPolicy(checkpoint, noise_scale=1.5)
 
 
 def test_a_checkpoint_drives_the_executor_through_its_episodes(checkpoint, tmp_path):
