@@ -210,6 +210,9 @@ fn lockstep_matches_replica<P: Policy>(args: &[&str], prefix: &str, mut replica:
         let after = monotonic_ns();
 
         let mut want = ActionChunk::zeroed();
+        if o.flags & OBS_FLAG_EPISODE_START != 0 {
+            replica.reset(); // what the process does at an episode start (the ONNX sampler reseeds its noise)
+        }
         replica.infer(&o, &mut want).expect("replica infer");
         want.seq = seq;
         want.obs_seq = o.seq;
