@@ -32,7 +32,9 @@ def test_eps0_brute_force_on_ties(rng):
             idx, err = cv.select_anchors(dp, k, epsilon=0.0)
             bi, be = ref.brute_force_anchors(dp[0], k)
             assert idx[0].tolist() == bi.tolist()
-            assert err[0] == be
+            # The same selection; its error is 0 up to the round-off of the two evaluation orders
+            # (e.g. 8.7e-19 m from the extension on a straight line), far below any tie tolerance.
+            assert abs(err[0] - be) <= 1e-15, (err[0], be)
 
 
 @pytest.mark.parametrize("eps", [0.0, 1e-5, 1e-4, 1e-3, 1e-2])
