@@ -38,21 +38,26 @@ def _missing(reason: str) -> None:
     pytest.skip(reason)
 
 
+def _bin(name: str, build: str = "cargo build --release -p corridor-cli -p sim_bridge --bin corridor --bin corridor-executor") -> Path:
+    """A built project binary: $CARGO_TARGET_DIR/{release,debug}, then target/{release,debug}."""
+    roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
+    roots.append(REPO / "target")
+    for root in roots:
+        for prof in ("release", "debug"):
+            p = root / prof / name
+            if p.exists():
+                return p
+    _missing(f"{name} not built ({build})")
+    raise AssertionError("unreachable")
+
+
 def _executor() -> Path:
     env = os.environ.get("CORRIDOR_EXECUTOR")
     if env:
         if not Path(env).exists():
             _missing(f"CORRIDOR_EXECUTOR={env} does not exist")
         return Path(env)
-    roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
-    roots.append(REPO / "target")
-    for root in roots:
-        for prof in ("release", "debug"):
-            p = root / prof / "corridor-executor"
-            if p.exists():
-                return p
-    _missing("corridor-executor not built (cargo build --release -p sim_bridge --bin corridor-executor)")
-    raise AssertionError("unreachable")
+    return _bin("corridor-executor", "cargo build --release -p sim_bridge --bin corridor-executor")
 
 
 def _iceoryx2() -> None:

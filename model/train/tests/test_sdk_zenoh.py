@@ -21,25 +21,12 @@ import socket
 import struct
 import subprocess
 import time
-from pathlib import Path
 
 import pytest
 
 from corridor_vla import sdk, wire, zenoh_link as zl
 from corridor_vla.wire import ActionChunk, Observation, Telemetry
-from test_sdk import REPO, _missing, _stop
-
-
-def _bin(name: str) -> Path:
-    roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
-    roots.append(REPO / "target")
-    for root in roots:
-        for prof in ("release", "debug"):
-            p = root / prof / name
-            if p.exists():
-                return p
-    _missing(f"{name} not built (cargo build --release -p corridor-cli -p sim_bridge --bin corridor --bin corridor-executor)")
-    raise AssertionError("unreachable")
+from test_sdk import _bin, _missing, _stop
 
 
 def _zenoh() -> None:

@@ -36,8 +36,7 @@ from typing import List, Tuple
 import numpy as np
 import pytest
 
-from test_sdk import REPO, STRICT, _iceoryx2, _missing, _prefix, _start_executor, _stop
-from test_sdk_zenoh import _bin
+from test_sdk import REPO, STRICT, _bin, _iceoryx2, _missing, _prefix, _start_executor, _stop
 
 if STRICT:
     import torch  # noqa: F401  (a hard requirement under make test)

@@ -148,11 +148,12 @@ def monitor_section(calibration: Dict) -> str:
             f"source = {json.dumps(src)}\n")
 
 
-def _with_noise_scale(cfg: Dict, noise_scale: Optional[float]) -> Dict:
-    """``cfg`` with ``export.noise_scale`` overridden (None: the checkpoint's, default 1)."""
+def with_noise_scale(cfg: Dict, noise_scale: Optional[float]) -> Dict:
+    """``cfg`` with ``export.noise_scale`` overridden (None: the checkpoint's, default 1);
+    ValueError outside [0, 1] (the manifest's range)."""
     if noise_scale is not None:
         if not (np.isfinite(noise_scale) and 0.0 <= noise_scale <= 1.0):
-            raise SystemExit(f"--noise-scale {noise_scale}: must be in [0, 1]")
+            raise ValueError(f"noise_scale {noise_scale} not in [0, 1]")
         cfg["export"]["noise_scale"] = float(noise_scale)
     return cfg
 
@@ -160,7 +161,7 @@ def _with_noise_scale(cfg: Dict, noise_scale: Optional[float]) -> Dict:
 def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None,
                   noise_scale: Optional[float] = None) -> Dict:
     model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
-    cfg = _with_noise_scale(cfg, noise_scale)
+    cfg = with_noise_scale(cfg, noise_scale)
     if model.cfg.anchors != "delta":
         raise SystemExit(
             f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models export"
@@ -283,7 +284,7 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
     for g in ("encoder.onnx", "expert.onnx"):
         onnx.checker.check_model(onnx.load(str(bundle / g)))
     model, cfg, stats, _, _ = load_checkpoint(checkpoint)
-    cfg = _with_noise_scale(cfg, noise_scale)
+    cfg = with_noise_scale(cfg, noise_scale)
     steps = int(cfg["export"]["flow_steps"])
     scale = np.float32(cfg["export"].get("noise_scale", 1.0))  # z_1 = scale x N(0, 1), as the Rust sampler
     rng = np.random.default_rng(seed)
@@ -340,6 +341,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
     a = ap.parse_args(argv)
+    try:
+        with_noise_scale({"export": {}}, a.noise_scale)  # refuse a bad value before loading anything
+    except ValueError as e:
+        ap.error(f"--noise-scale: {e}")
     info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale)
     print(json.dumps(info), flush=True)
     if a.no_verify:

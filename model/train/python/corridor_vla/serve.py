@@ -114,10 +114,12 @@ class TorchPolicy(sdk.Policy):
         self.t, self.d, self.k = t, d, k
         self.n_tasks = mc.n_tasks
         self.flow_steps = int(cfg["export"]["flow_steps"])
-        if noise_scale is not None:
-            if not (np.isfinite(noise_scale) and 0.0 <= noise_scale <= 1.0):
-                raise CheckpointError(f"noise_scale {noise_scale} not in [0, 1]")
-            cfg["export"]["noise_scale"] = float(noise_scale)
+        from .export import with_noise_scale
+
+        try:
+            with_noise_scale(cfg, noise_scale)
+        except ValueError as e:
+            raise CheckpointError(str(e)) from None
         # The sampling temperature (the manifest's flow.noise_scale): z_1 = scale x N(0, 1).
         self.noise_scale = np.float32(cfg["export"].get("noise_scale", 1.0))
         self.step_period_ns = int(round(step_ms * 1e6))
