@@ -81,6 +81,13 @@ struct RunArgs {
     /// (s): it is not running on these services, or hangs.
     #[arg(long, default_value_t = 30.0)]
     connect_timeout_s: f64,
+    /// One more argument for `corridor-executor` (repeatable, in order), e.g. the harder
+    /// conditions and injected faults of an evaluation: `--executor-arg=--fault=push`.
+    #[arg(long = "executor-arg", value_name = "ARG", allow_hyphen_values = true)]
+    executor_args: Vec<String>,
+    /// One more argument for `corridor-policy` (repeatable, in order).
+    #[arg(long = "policy-arg", value_name = "ARG", allow_hyphen_values = true)]
+    policy_args: Vec<String>,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -175,6 +182,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         PolicyKind::Expert => pcmd.args(["--mode", "expert"]),
         PolicyKind::Onnx => pcmd.args(["--mode", "onnx"]).arg("--bundle").arg(a.bundle.as_deref().unwrap_or(Path::new("."))),
     };
+    pcmd.args(&a.policy_args);
     let policy = pcmd.stdout(Stdio::null()).spawn().map_err(|e| format!("cannot start {}: {e}", policy_bin.display()))?;
 
     let summary_path = out.join("executor_summary.json");
@@ -196,6 +204,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         // The executor enforces the corridor the bundle was trained with.
         ecmd.arg("--bundle").arg(b);
     }
+    ecmd.args(&a.executor_args);
     let mut exec = match ecmd.spawn() {
         Ok(c) => c,
         Err(e) => {

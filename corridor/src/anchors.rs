@@ -168,6 +168,71 @@ fn cumulative(dp: &[V3], out: &mut [V3]) -> Result<(), AnchorError> {
     Ok(())
 }
 
+/// How an anchor's increment is read off Δp at its step (docs/method.md, "Anchor targets"):
+/// the training label, and the anchors a policy without an anchor head derives from its own
+/// chunk (docs/method.md, "Policies without an anchor head").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AnchorLabel {
+    /// `Δp[τ_k]`, the single-step increment at the anchor step (the paper's label).
+    Step,
+    /// The mean increment over the segment `(τ_{k−1}, τ_k]` (`τ_{−1} = −1`).
+    SegmentMean,
+}
+
+impl AnchorLabel {
+    /// The spellings (the training config's `loss.anchor_target`, the bundle manifest).
+    pub const NAMES: [&'static str; 2] = ["step", "segment_mean"];
+
+    /// `"step"` or `"segment_mean"`.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Self::Step => Self::NAMES[0],
+            Self::SegmentMean => Self::NAMES[1],
+        }
+    }
+
+    /// The label spelled `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            n if n == Self::NAMES[0] => Some(Self::Step),
+            n if n == Self::NAMES[1] => Some(Self::SegmentMean),
+            _ => None,
+        }
+    }
+}
+
+/// The anchor increments of `dp` at the 0-based anchor steps `idx` (strictly increasing, each
+/// `< dp.len()`), written to `out[..idx.len()]`.
+pub fn anchor_labels(dp: &[V3], idx: &[u16], label: AnchorLabel, out: &mut [V3]) -> Result<(), AnchorError> {
+    if out.len() < idx.len() {
+        return Err(AnchorError::LengthMismatch);
+    }
+    let mut prev: isize = -1;
+    for (j, &i) in idx.iter().enumerate() {
+        let i = usize::from(i);
+        if i >= dp.len() || (i as isize) <= prev {
+            return Err(AnchorError::LengthMismatch);
+        }
+        out[j] = match label {
+            AnchorLabel::Step => dp[i],
+            AnchorLabel::SegmentMean => {
+                let lo = (prev + 1) as usize;
+                let mut s = [0.0; 3];
+                for d in &dp[lo..=i] {
+                    s = add(s, *d);
+                }
+                let n = (i + 1 - lo) as f64;
+                [s[0] / n, s[1] / n, s[2] / n]
+            }
+        };
+        if !is_finite3(out[j]) {
+            return Err(AnchorError::NonFinite { step: i });
+        }
+        prev = i as isize;
+    }
+    Ok(())
+}
+
 /// Worst-case error (as in [`AnchorSelection::max_error`]) of the given anchors on `dp`.
 /// `anchors` are 0-based step indices, strictly increasing, ending at `T − 1`; the caller
 /// guarantees that (this is the objective the DP minimises, exposed for tests and tooling).

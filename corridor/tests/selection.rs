@@ -245,3 +245,24 @@ fn selection_is_deterministic() {
         assert_eq!(sel.select(&dp, 3, SelectionMode::Rdp { epsilon: 0.001 }).unwrap(), a);
     }
 }
+
+/// The labels a policy without an anchor head derives from its own chunk: `Step` reads Δp at
+/// τ_k, `SegmentMean` averages Δp over (τ_{k−1}, τ_k]; bad indices are errors, not panics.
+#[test]
+fn anchor_labels_step_and_segment_mean() {
+    use corridor::{anchor_labels, AnchorError, AnchorLabel};
+    let dp: Vec<[f64; 3]> = (0..6).map(|i| [i as f64, -(i as f64) * 2.0, 1.0]).collect();
+    let idx = [1u16, 2, 5];
+    let mut out = [[0.0; 3]; 3];
+    anchor_labels(&dp, &idx, AnchorLabel::Step, &mut out).unwrap();
+    assert_eq!(out, [dp[1], dp[2], dp[5]]);
+    anchor_labels(&dp, &idx, AnchorLabel::SegmentMean, &mut out).unwrap();
+    // (0+1)/2, 2/1, (3+4+5)/3 on x; y = -2x; z constant 1.
+    assert_eq!(out, [[0.5, -1.0, 1.0], [2.0, -4.0, 1.0], [4.0, -8.0, 1.0]]);
+    assert_eq!(anchor_labels(&dp, &[2, 2], AnchorLabel::Step, &mut out), Err(AnchorError::LengthMismatch));
+    assert_eq!(anchor_labels(&dp, &[6], AnchorLabel::Step, &mut out), Err(AnchorError::LengthMismatch));
+    assert_eq!(anchor_labels(&dp, &[0, 1, 2, 3], AnchorLabel::Step, &mut out), Err(AnchorError::LengthMismatch));
+    for l in [AnchorLabel::Step, AnchorLabel::SegmentMean] {
+        assert_eq!(AnchorLabel::from_name(l.name()), Some(l));
+    }
+}

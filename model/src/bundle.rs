@@ -120,7 +120,7 @@ struct RawManifest {
     flow: RawFlow,
     state: RawState,
     action: RawStats,
-    anchors: RawStats,
+    anchors: RawAnchors,
     #[serde(default)]
     tensors: TensorNames,
     // Optional here only so that its absence gets an error of its own (below), not serde's.
@@ -191,6 +191,30 @@ struct RawStats {
     std: Vec<f64>,
 }
 
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAnchors {
+    mean: Vec<f64>,
+    std: Vec<f64>,
+    /// `"head"` (default): the encoder's anchor output; `"chunk"`: derived from the sampled chunk.
+    #[serde(default)]
+    source: Option<String>,
+    /// With `source = "chunk"`: `"step"` or `"segment_mean"`.
+    #[serde(default)]
+    label: Option<String>,
+}
+
+/// Where a chunk's anchors come from (manifest `[anchors] source`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AnchorSource {
+    /// The encoder's anchor head (the CorridorVLA policy).
+    Head,
+    /// A policy trained without an anchor head (an ablation): the anchors are read off its own
+    /// sampled chunk's planned Δp, at the steps the bundle's `[corridor]` selection picks, with
+    /// this label (docs/method.md, "Policies without an anchor head").
+    Chunk(corridor::AnchorLabel),
+}
+
 /// Normalization statistics `x_norm = (x − mean) / std`, stored as f32 (the graphs' dtype).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Stats {
@@ -230,6 +254,8 @@ pub struct Manifest {
     pub action: Stats,
     /// Anchor normalization (length 3).
     pub anchors: Stats,
+    /// Where the anchors come from.
+    pub anchor_source: AnchorSource,
     /// Graph tensor names.
     pub tensors: TensorNames,
     /// The corridor the policy was trained with (`[corridor]`): what the executor checks its
@@ -306,6 +332,15 @@ impl Manifest {
         let s_dim = state_dim(&state_fields, n_joints);
         let state = stats("state", raw.state.mean, raw.state.std, s_dim)?;
         let action = stats("action", raw.action.mean, raw.action.std, c.d)?;
+        let anchor_source = match (raw.anchors.source.as_deref(), raw.anchors.label.as_deref()) {
+            (None | Some("head"), None) => AnchorSource::Head,
+            (None | Some("head"), Some(_)) => return Err(manifest_err("anchors.label", "only meaningful with source = \"chunk\"")),
+            (Some("chunk"), Some(l)) => AnchorSource::Chunk(corridor::AnchorLabel::from_name(l).ok_or_else(|| {
+                manifest_err("anchors.label", format!("`{l}` is not one of {:?}", corridor::AnchorLabel::NAMES))
+            })?),
+            (Some("chunk"), None) => return Err(manifest_err("anchors.label", "missing (source = \"chunk\" needs \"step\" or \"segment_mean\")")),
+            (Some(other), _) => return Err(manifest_err("anchors.source", format!("`{other}` is not \"head\" or \"chunk\""))),
+        };
         let anchors = stats("anchors", raw.anchors.mean, raw.anchors.std, 3)?;
         // The values were checked when the table was read (`CorridorSpec`'s Deserialize).
         let Some(corridor) = raw.corridor else {
@@ -326,6 +361,7 @@ impl Manifest {
             step_period_ns: (c.step_period_ms * 1e6).round() as u64,
             flow_steps: raw.flow.steps,
             noise_scale: raw.flow.noise_scale,
+            anchor_source,
             state_fields,
             n_joints,
             state,
@@ -440,6 +476,26 @@ mod tests {
         for (e, want) in cases {
             assert!(e.contains(want), "got {e:?}, want it to contain {want:?}");
             assert!(e.contains("manifest.toml") || e.contains("corridor"), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_anchor_source_is_read_and_checked() {
+        // `manifest()` puts its argument right after `[anchors] std`, so these keys land there.
+        assert_eq!(parse(CORRIDOR).unwrap().anchor_source, AnchorSource::Head);
+        let with = |keys: &str| parse(&format!("{keys}{CORRIDOR}"));
+        assert_eq!(with("source = \"head\"\n").unwrap().anchor_source, AnchorSource::Head);
+        assert_eq!(with("source = \"chunk\"\nlabel = \"segment_mean\"\n").unwrap().anchor_source, AnchorSource::Chunk(corridor::AnchorLabel::SegmentMean));
+        assert_eq!(with("source = \"chunk\"\nlabel = \"step\"\n").unwrap().anchor_source, AnchorSource::Chunk(corridor::AnchorLabel::Step));
+        let cases = [
+            (with("source = \"chunk\"\n"), "manifest field `anchors.label`: missing"),
+            (with("source = \"chunk\"\nlabel = \"median\"\n"), "`median` is not one of"),
+            (with("label = \"step\"\n"), "only meaningful with source = \"chunk\""),
+            (with("source = \"oracle\"\n"), "manifest field `anchors.source`: `oracle`"),
+        ];
+        for (r, want) in cases {
+            let e = r.unwrap_err();
+            assert!(e.contains(want), "got {e:?}, want it to contain {want:?}");
         }
     }
 }

@@ -23,7 +23,7 @@ use ort::value::{Outlet, Tensor, TensorElementType, ValueType};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::bundle::{Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
+use crate::bundle::{AnchorSource, Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
 use crate::noise::fill_standard_normal;
 use crate::policy::{ChunkShape, InferError, Policy};
 
@@ -172,6 +172,10 @@ pub struct OnnxPolicy {
     /// `reset` was called (an episode started) and the episode's stream is not seeded yet.
     episode_pending: bool,
     context_shape: Vec<usize>,
+    /// Workspace for the anchors of a bundle whose anchors come from its chunk
+    /// (`AnchorSource::Chunk`), sized once here.
+    selector: Box<corridor::AnchorSelector>,
+    planned: [corridor::V3; corridor::T_MAX],
 }
 
 /// The noise seed of an episode: the policy's base seed mixed with what identifies the scene
@@ -297,6 +301,8 @@ impl OnnxPolicy {
             base_seed: opts.seed,
             episode_pending: false,
             context_shape,
+            selector: Box::new(corridor::AnchorSelector::new()),
+            planned: [[0.0; 3]; corridor::T_MAX],
             encoder,
             expert,
             encoder_run,
@@ -461,7 +467,23 @@ impl Policy for OnnxPolicy {
             // by a little means "fully open/closed", so it is clamped (NaN was excluded above).
             row[layout::GRIPPER] = row[layout::GRIPPER].clamp(-1.0, 1.0);
         }
-        out.anchors[..m.k].copy_from_slice(&anchors[..m.k]);
+        match m.anchor_source {
+            AnchorSource::Head => out.anchors[..m.k].copy_from_slice(&anchors[..m.k]),
+            AnchorSource::Chunk(label) => {
+                // No anchor head: the anchors are read off the chunk's own planned Δp, with the
+                // selection and label the policy was trained with (docs/method.md).
+                for (p, row) in self.planned.iter_mut().zip(&out.actions[..m.t]) {
+                    *p = [f64::from(row[layout::DP.start]), f64::from(row[layout::DP.start + 1]), f64::from(row[layout::DP.start + 2])];
+                }
+                let planned = &self.planned[..m.t];
+                let sel = self.selector.select(planned, m.k, m.corridor.selection).map_err(|e| InferError::Runtime(format!("anchors from the chunk: {e}")))?;
+                let mut an = [[0.0f64; 3]; corridor::K_MAX];
+                corridor::anchor_labels(planned, sel.indices(), label, &mut an).map_err(|e| InferError::Runtime(format!("anchors from the chunk: {e}")))?;
+                for (o, a) in out.anchors.iter_mut().zip(&an[..m.k]) {
+                    *o = [a[0] as f32, a[1] as f32, a[2] as f32];
+                }
+            }
+        }
         Ok(())
     }
 }

@@ -189,6 +189,42 @@ def test_ablation_switches_train(demos, tmp_path, over):
     assert np.isfinite(final["ema_loss"])
 
 
+def test_chunk_anchors_agree_with_the_training_labels():
+    """The anchors an anchor-free policy reads off its own chunk (data.chunk_anchors, numpy) are
+    the training labels of that chunk (torch_ops.anchor_targets on the same selection)."""
+    from corridor_vla.data import chunk_anchors, select_anchors_np
+    from corridor_vla.torch_ops import anchor_targets
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        dp = np.cumsum(rng.normal(0, 1e-3, (50, 3)), axis=0)
+        for mode in ("rdp", "uniform"):
+            idx = select_anchors_np(dp[None], 3, mode, 1e-3)[0]
+            for label in ("step", "segment_mean"):
+                want = anchor_targets(torch.from_numpy(dp[None]), torch.from_numpy(idx[None]), target=label)[0].numpy()
+                np.testing.assert_allclose(chunk_anchors(dp, 3, mode, 1e-3, label), want, rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError):
+        chunk_anchors(dp, 3, "rdp", 1e-3, "median")
+
+
+def test_anchor_free_model_exports_with_anchors_from_its_chunk(demos, tmp_path):
+    """model.anchors = "off" (the ablations without an anchor head) exports: the manifest says
+    the anchors come from the chunk, and the Rust policy derives the same anchors as PyTorch."""
+    cfg = _cfg(model={"anchors": "off"})
+    cfg["train"]["steps"] = 20
+    tr.train(cfg, str(demos), str(tmp_path / "run"))
+    bundle = tmp_path / "bundle"
+    ex.export_bundle(tmp_path / "run" / "checkpoint.pt", bundle)
+    text = (bundle / "manifest.toml").read_text()
+    assert 'source = "chunk"' in text and f'label = "{cfg["loss"].get("anchor_target", "step")}"' in text
+    pb = _binary("corridor-policy")
+    if pb is None:
+        _missing("corridor-policy not built: parity not checked")
+    rep = ex.verify_bundle(tmp_path / "run" / "checkpoint.pt", bundle, policy_bin=pb, n_probe=4)
+    assert rep["rust_parity"] == "pass", rep
+    assert rep["control_other_seed_min_diff"] > 1e-3, rep
+
+
 def test_rust_and_torch_loss_backends_agree(demos):
     from corridor_vla.policy import backend_available
 

@@ -47,6 +47,24 @@ def have_extension() -> bool:
         return False
 
 
+def chunk_anchors(dp: np.ndarray, k: int, mode: str, epsilon: float, label: str) -> np.ndarray:
+    """(T, 3) planned dp of one chunk -> (K, 3) anchors, for a policy trained without an anchor
+    head: the anchor steps its training selection picks on its own chunk, labelled as in
+    training (``"step"``: dp at tau_k; ``"segment_mean"``: mean dp over (tau_{k-1}, tau_k]).
+    The Rust policy does the same under a manifest's ``[anchors] source = "chunk"``
+    (model/src/onnx.rs; docs/method.md, "Policies without an anchor head")."""
+    if label not in ("step", "segment_mean"):
+        raise ValueError(f"anchor label must be 'step' or 'segment_mean', got {label!r}")
+    dp = np.asarray(dp, dtype=np.float64)
+    idx = select_anchors_np(dp[None], k, mode, epsilon)[0]
+    out = np.empty((k, 3))
+    prev = -1
+    for j, i in enumerate(idx):
+        out[j] = dp[i] if label == "step" else dp[prev + 1 : i + 1].sum(axis=0) / (i - prev)
+        prev = int(i)
+    return out
+
+
 def select_anchors_np(dp: np.ndarray, k: int, mode: str, epsilon: float, backend: str = "auto") -> np.ndarray:
     """(N, T, 3) -> (N, K) int64 anchor indices, by the Rust extension when available."""
     dp = np.ascontiguousarray(dp, dtype=np.float64)

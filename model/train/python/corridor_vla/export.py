@@ -44,7 +44,7 @@ import torch
 from torch import nn
 
 from . import wire
-from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats
+from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats, chunk_anchors
 from .noise import SamplerNoise, rust_noise  # noqa: F401  (rust_noise: re-exported, the tests' and users' name)
 from .policy import LossConfig
 from .train import build_model
@@ -98,6 +98,15 @@ def corridor_section(cfg) -> str:
     return wire.corridor_section(d["anchor_mode"], eps, lc.corridor_space, lc.sigma, d["k"])
 
 
+def anchor_source_lines(cfg) -> str:
+    """A model without an anchor head (``model.anchors = "off"``) has its anchors read off its
+    own chunk by the runtime, labelled as in training (docs/method.md, "Policies without an
+    anchor head"); the encoder's anchor output is then zeros, kept for the graph contract."""
+    if cfg["model"].get("anchors", "delta") != "off":
+        return ""
+    return f'source = "chunk"\nlabel = "{LossConfig(**cfg["loss"]).anchor_target}"\n'
+
+
 def manifest_text(cfg, stats: Stats, step_period_ms: float) -> str:
     e, d = cfg["export"], cfg["data"]
     return f"""# CorridorVLA policy bundle (written by corridor_vla.export; see model/README.md)
@@ -129,7 +138,7 @@ std = {_fmt(stats.action_std)}
 [anchors]
 mean = [0.0, 0.0, 0.0]
 std = {_fmt([stats.dp_scale] * 3)}
-
+{anchor_source_lines(cfg)}
 {corridor_section(cfg)}"""
 
 
@@ -162,9 +171,10 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
                   noise_scale: Optional[float] = None) -> Dict:
     model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
     cfg = with_noise_scale(cfg, noise_scale)
-    if model.cfg.anchors != "delta":
+    if model.cfg.anchors not in ("delta", "off"):
         raise SystemExit(
-            f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models export"
+            f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models "
+            "(and 'off' ones, whose anchors are read off their own chunk) export"
         )
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
@@ -265,14 +275,27 @@ def _probe_states(stats: Stats, n: int, rng: np.random.Generator) -> np.ndarray:
     return s.astype(np.float32)
 
 
-def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.ndarray, steps: int):
+def chunk_anchor_rule(cfg) -> Optional[tuple]:
+    """``(k, mode, epsilon, label)`` for ``data.chunk_anchors`` when the model has no anchor head
+    (``model.anchors = "off"``), else None (the head's anchors)."""
+    if cfg["model"].get("anchors", "delta") != "off":
+        return None
+    d = cfg["data"]
+    return (int(d["k"]), d["anchor_mode"], float(d["epsilon"]), LossConfig(**cfg["loss"]).anchor_target)
+
+
+def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.ndarray, steps: int,
+                chunk_anchor_rule: Optional[tuple] = None):
     st = torch.from_numpy(((state.astype(np.float32) - stats.state_mean) / stats.state_std).astype(np.float32))[None]
     z0 = torch.from_numpy(noise.reshape(1, model.cfg.t, model.cfg.d))
     with torch.no_grad():
         z, an = model.sample_normalized(st, torch.tensor([task], dtype=torch.int64), z0, steps)
     acts = z[0].numpy() * stats.action_std + stats.action_mean
     acts[:, wire.GRIPPER] = np.clip(acts[:, wire.GRIPPER], *wire.GRIPPER_RANGE)
-    anc = an[0].numpy() * stats.dp_scale
+    if chunk_anchor_rule is not None:
+        anc = chunk_anchors(acts.astype(np.float32)[:, wire.DP], *chunk_anchor_rule)
+    else:
+        anc = an[0].numpy() * stats.dp_scale
     return acts.astype(np.float32), anc.astype(np.float32)
 
 
@@ -312,13 +335,13 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
         if o.flags & OBS_FLAG_EPISODE_START:
             noise.reset()
             noise_other.reset()
-        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps)
+        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps, chunk_anchor_rule(cfg))
         ra, rk = rust[i]
         worst_a = max(worst_a, float(np.abs(a - ra).max()))
         worst_k = max(worst_k, float(np.abs(k - rk).max()))
         # Control: the same comparison with another seed's noise must *not* agree, or the
         # check would not be testing the noise path at all.
-        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps)
+        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps, chunk_anchor_rule(cfg))
         other = min(other, float(np.abs(a2 - ra).max()))
     ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
     rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,

@@ -93,8 +93,9 @@ class TorchPolicy(sdk.Policy):
         t, d, k = mc.t, mc.d, mc.k
         s_dim = sum(FIELD_WIDTHS[f] for f in STATE_FIELDS)
         problems = []
-        if mc.anchors != "delta":
-            problems.append(f"model.anchors = {mc.anchors!r}: a chunk carries anchor increments, only 'delta' models are served")
+        if mc.anchors not in ("delta", "off"):
+            problems.append(f"model.anchors = {mc.anchors!r}: a chunk carries anchor increments, only 'delta' models "
+                            "(and 'off' ones, whose anchors are read off their own chunk) are served")
         if not 1 <= t <= T_MAX:
             problems.append(f"T = {t} steps, the chunk carries 1..={T_MAX}")
         if d != wire.D_MIN:
@@ -111,6 +112,9 @@ class TorchPolicy(sdk.Policy):
         if problems:
             raise CheckpointError(f"{path}: " + "; ".join(problems))
         self.model, self.cfg, self.path = model, cfg, path
+        from .export import chunk_anchor_rule
+
+        self.chunk_anchor_rule = chunk_anchor_rule(cfg)  # None: the anchor head's anchors
         self.t, self.d, self.k = t, d, k
         self.n_tasks = mc.n_tasks
         self.flow_steps = int(cfg["export"]["flow_steps"])
@@ -164,7 +168,12 @@ class TorchPolicy(sdk.Policy):
         acts = z[0].numpy() * self.action_std + self.action_mean
         # A flow sample that overshoots [-1, 1] a little means fully open/closed (as in Rust).
         acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
-        anchors = an[0].numpy() * self.anchor_std
+        if self.chunk_anchor_rule is not None:
+            from .data import chunk_anchors
+
+            anchors = chunk_anchors(acts[:, DP], *self.chunk_anchor_rule).astype(np.float32)
+        else:
+            anchors = an[0].numpy() * self.anchor_std
         return sdk.Chunk(acts[:, : GRIPPER + 1], planned_dp=acts[:, DP], anchors=anchors)
 
     def manifest(self) -> str:

@@ -265,6 +265,36 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
     return final
 
 
+def config_from_overrides(config: str | Path | None, sets: list[str], steps: Optional[int] = None, seed: Optional[int] = None,
+                          time_budget: Optional[float] = None, loss_backend: Optional[str] = None) -> Dict[str, Any]:
+    """The effective config of ``--config`` plus ``--set SECTION.KEY=VALUE`` overrides (TOML values)
+    and the command-line overrides; what ``train`` writes to ``train_config.toml``."""
+    raw: Dict[str, Any] = {}
+    if config:
+        with open(config, "rb") as f:
+            raw = tomllib.load(f)
+    for item in sets:
+        key, eq, val = item.partition("=")
+        sec, dot, name = key.partition(".")
+        if not (sec and name and dot and eq):
+            raise SystemExit(f"--set {item!r}: expected SECTION.KEY=VALUE")
+        try:
+            v = tomllib.loads(f"v = {val}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = val  # a bare string
+        raw.setdefault(sec, {})[name] = v
+    cfg = _merge(raw)
+    if steps is not None:
+        cfg["train"]["steps"] = steps
+    if time_budget is not None:
+        cfg["train"]["time_budget_s"] = time_budget
+    if seed is not None:
+        cfg["train"]["seed"] = seed
+    if loss_backend is not None:
+        cfg["loss"]["loss_backend"] = loss_backend
+    return cfg
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m corridor_vla.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="TOML config (configs/default.toml)")
@@ -278,29 +308,7 @@ def main(argv=None) -> int:
                     help="override one config value (TOML syntax), e.g. --set model.anchors='\"off\"' --set loss.buffer=false")
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)
-    raw: Dict[str, Any] = {}
-    if a.config:
-        with open(a.config, "rb") as f:
-            raw = tomllib.load(f)
-    for item in a.set:
-        key, _, val = item.partition("=")
-        sec, _, name = key.partition(".")
-        if not (sec and name and _):
-            raise SystemExit(f"--set {item!r}: expected SECTION.KEY=VALUE")
-        try:
-            v = tomllib.loads(f"v = {val}")["v"]
-        except tomllib.TOMLDecodeError:
-            v = val  # a bare string
-        raw.setdefault(sec, {})[name] = v
-    cfg = _merge(raw)
-    if a.steps is not None:
-        cfg["train"]["steps"] = a.steps
-    if a.time_budget is not None:
-        cfg["train"]["time_budget_s"] = a.time_budget
-    if a.seed is not None:
-        cfg["train"]["seed"] = a.seed
-    if a.loss_backend is not None:
-        cfg["loss"]["loss_backend"] = a.loss_backend
+    cfg = config_from_overrides(a.config, a.set, steps=a.steps, seed=a.seed, time_budget=a.time_budget, loss_backend=a.loss_backend)
     train(cfg, a.data, a.out, resume=a.resume)
     return 0
 
