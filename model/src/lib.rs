@@ -25,6 +25,7 @@ pub mod clock;
 pub mod expert;
 pub mod noise;
 pub mod onnx;
+pub mod perturb;
 pub mod policy;
 pub mod runner;
 pub mod trigger;

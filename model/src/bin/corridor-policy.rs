@@ -3,12 +3,13 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use corridor_ipc::Services;
 use corridor_model::bench::run_bench;
-use corridor_model::{OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert};
+use corridor_model::perturb::{FaultConfig, FaultKind, PerturbConfig, Perturbed};
+use corridor_model::{OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
 
 /// Set by the SIGINT/SIGTERM handler; polled by the loop.
@@ -53,6 +54,9 @@ A chunk that is not finite or fails ActionChunk::validate is never sent, only co
 Modes: `--mode onnx --bundle DIR` runs a policy bundle (encoder.onnx, expert.onnx, manifest.toml; \
 see model/README.md) with the flow-matching Euler sampler; `--mode expert` runs the built-in scripted \
 reach/push/pick-place expert.\n\n\
+Evaluation perturbations (off by default; see model/src/perturb.rs): `--obs-noise M` adds \
+Gaussian noise to the observed positions, `--fault KIND` corrupts every chunk from `--fault-at-s` \
+on; the counts are logged at exit (`perturbation stopped`).\n\n\
 `corridor-policy bench --bundle DIR` prints chunk latency p50/p99 as one JSON line.\n\n\
 Stops cleanly on SIGINT/SIGTERM. Logs go to stderr (RUST_LOG=debug for more).",
     args_conflicts_with_subcommands = true
@@ -124,6 +128,86 @@ struct RunArgs {
     /// policy always numbers above its predecessor).
     #[arg(long)]
     first_seq: Option<u64>,
+    #[command(flatten)]
+    perturb: PerturbArgs,
+}
+
+/// `--fault` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum FaultArg {
+    /// Δpos rows replaced by a straight motion of --fault-magnitude m per step in a seeded random
+    /// direction (one per chunk); planned Δp and anchors kept as predicted.
+    Wild,
+    /// Δpos rows rotated about world z by --fault-angle-deg (180: horizontal motion reversed,
+    /// vertical kept); planned Δp and anchors kept as predicted.
+    Lying,
+    /// Δpos rows and planned Δp rotated as `lying`; only the anchors keep the prediction.
+    #[value(name = "lying_with_plan", alias = "lying-with-plan")]
+    LyingWithPlan,
+    /// As `wild`, with planned Δp = the rows and anchors re-selected on them: no corridor check
+    /// can see it (the control case).
+    #[value(name = "wild_consistent", alias = "wild-consistent")]
+    WildConsistent,
+}
+
+impl From<FaultArg> for FaultKind {
+    fn from(f: FaultArg) -> Self {
+        match f {
+            FaultArg::Wild => FaultKind::Wild,
+            FaultArg::Lying => FaultKind::Lying,
+            FaultArg::LyingWithPlan => FaultKind::LyingWithPlan,
+            FaultArg::WildConsistent => FaultKind::WildConsistent,
+        }
+    }
+}
+
+/// Policy-side perturbations for evaluations (model/src/perturb.rs). None given: the policy
+/// runs unwrapped, exactly as without these flags.
+#[derive(Args, Debug)]
+struct PerturbArgs {
+    /// Observation noise: std in metres (per coordinate) of Gaussian noise added to the EE
+    /// position, object and goal the policy reads, before inference (both modes; the joint
+    /// state and the commanded pose are left exact). Default: off.
+    #[arg(long, value_name = "M")]
+    obs_noise: Option<f64>,
+    /// Base seed of the perturbation streams; each episode's noise and fault streams are seeded
+    /// from it and the observation's episode counter (reproducible in lockstep, independent of
+    /// earlier episodes' draws).
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    perturb_seed: u64,
+    /// Inject a faulty policy: from --fault-at-s on, corrupt every chunk after inference. The
+    /// corridor compares a chunk's commanded Δpos rows, its planned Δp and its anchors with each
+    /// other and with the realized motion; `wild` and `lying` make the actions leave what the
+    /// chunk declares (plan and anchors kept), which the corridor exists to catch, while
+    /// `wild_consistent` makes all three agree (the control: undetectable by design). Note: the
+    /// executor refuses `wild`/`lying` chunks at acceptance (`plan_mismatch`: rows against their
+    /// own planned Δp, with the monitor's tolerances) before the run-time monitor sees them.
+    /// Δrot and the gripper are never changed. Default: no fault.
+    #[arg(long, value_enum, value_name = "KIND")]
+    fault: Option<FaultArg>,
+    /// Fault onset, seconds after the episode's first answered observation (observation time
+    /// stamps: simulated time in lockstep).
+    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "fault")]
+    fault_at_s: f64,
+    /// `wild*`: ‖Δpos‖ of every corrupted row, metres per chunk step, in (0, 0.05] (the
+    /// executor's default [chunk] max_step_translation, so the chunk passes acceptance bounds).
+    #[arg(long, value_name = "X", default_value_t = 0.01, requires = "fault")]
+    fault_magnitude: f64,
+    /// `lying*`: rotation of the horizontal motion about world z, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 180.0, allow_negative_numbers = true, requires = "fault")]
+    fault_angle_deg: f64,
+}
+
+impl PerturbArgs {
+    fn config(&self) -> PerturbConfig {
+        let fault = self.fault.map(|k| FaultConfig {
+            at_s: self.fault_at_s,
+            magnitude_m: self.fault_magnitude,
+            angle_rad: self.fault_angle_deg.to_radians(),
+            ..FaultConfig::new(k.into())
+        });
+        PerturbConfig { obs_noise_m: self.obs_noise, fault, seed: self.perturb_seed }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -187,6 +271,9 @@ fn expert_policy(p: &PolicyArgs) -> ScriptedExpert {
 }
 
 fn run(args: RunArgs) -> Result<(), String> {
+    // Refuse bad perturbation settings before anything is opened or loaded.
+    let perturb = args.perturb.config();
+    perturb.validate().map_err(|e| e.to_string())?;
     install_signal_handlers()?;
     let services = Services::builder().prefix(&args.prefix).node_name("corridor-policy").open().map_err(|e| e.to_string())?;
     let observations = services.observation_subscriber().map_err(|e| e.to_string())?;
@@ -194,9 +281,16 @@ fn run(args: RunArgs) -> Result<(), String> {
     let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
     let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
     let poll = Duration::from_micros(args.poll_us.max(1));
+    if !perturb.is_active() {
+        // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
+        return match args.policy.mode {
+            Mode::Onnx => serve(onnx_policy(&args.policy)?, &cfg, &services, &observations, &chunks, poll),
+            Mode::Expert => serve(expert_policy(&args.policy), &cfg, &services, &observations, &chunks, poll),
+        };
+    }
     match args.policy.mode {
-        Mode::Onnx => serve(onnx_policy(&args.policy)?, &cfg, &services, &observations, &chunks, poll),
-        Mode::Expert => serve(expert_policy(&args.policy), &cfg, &services, &observations, &chunks, poll),
+        Mode::Onnx => serve_perturbed(onnx_policy(&args.policy)?, &perturb, &cfg, &services, &observations, &chunks, poll),
+        Mode::Expert => serve_perturbed(expert_policy(&args.policy), &perturb, &cfg, &services, &observations, &chunks, poll),
     }
 }
 
@@ -222,6 +316,69 @@ fn serve<P: Policy>(
     runner.run(observations, chunks, &STOP, poll).map_err(|e| e.to_string())?;
     let c = runner.counters();
     tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
+    Ok(())
+}
+
+/// [`serve`] with the policy wrapped in [`Perturbed`]: the loop of `Runner::run`, plus telling
+/// the wrapper what became of each chunk (so it counts sequence numbers of corrupted chunks).
+fn serve_perturbed<P: Policy>(
+    policy: P,
+    perturb: &PerturbConfig,
+    cfg: &RunnerConfig,
+    services: &Services,
+    observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
+    chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
+    poll: Duration,
+) -> Result<(), String> {
+    let policy = Perturbed::new(policy, perturb).map_err(|e| e.to_string())?;
+    let shape = policy.shape();
+    let f = perturb.fault.as_ref();
+    tracing::info!(
+        policy = %policy.name(),
+        t = shape.t, d = shape.d, k = shape.k,
+        step_period_ms = shape.step_period_ns as f64 / 1e6,
+        observation = %services.service_name::<corridor_ipc::Observation>(),
+        chunk = %services.service_name::<corridor_ipc::ActionChunk>(),
+        threshold = cfg.threshold, lockstep = cfg.lockstep_only,
+        "policy ready"
+    );
+    tracing::warn!(
+        obs_noise_m = perturb.obs_noise_m.unwrap_or(0.0),
+        fault = f.map(|f| f.kind.name()).unwrap_or("none"),
+        fault_at_s = f.map(|f| f.at_s),
+        fault_magnitude_m = f.map(|f| f.magnitude_m),
+        fault_angle_deg = f.map(|f| f.angle_rad.to_degrees()),
+        perturb_seed = perturb.seed,
+        "perturbation on: this policy is deliberately degraded"
+    );
+    let mut runner = Runner::new(policy, cfg);
+    tracing::info!(session = format_args!("{:016x}", runner.session()), first_seq = cfg.first_seq, "policy session");
+    let mut last_report = Instant::now();
+    while !STOP.load(Ordering::Relaxed) {
+        let outcome = runner.step(observations, chunks).map_err(|e| e.to_string())?;
+        let corrupted = runner.policy().last_corrupted();
+        runner.policy_mut().note(&outcome);
+        match outcome {
+            StepOutcome::Sent { seq, obs_seq, .. } if corrupted => tracing::debug!(seq, obs_seq, "chunk sent corrupted"),
+            StepOutcome::Idle | StepOutcome::Waiting => std::thread::sleep(poll),
+            StepOutcome::Sent { .. } | StepOutcome::Dropped { .. } => {}
+        }
+        if last_report.elapsed() >= Duration::from_secs(10) {
+            last_report = Instant::now();
+            tracing::info!(counters = ?runner.counters(), perturbation = ?runner.policy().counters(), "policy running");
+        }
+    }
+    let c = runner.counters();
+    tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
+    let p = runner.policy().counters();
+    // Warn, like the start line: `corridor run` logs its processes at warn, and a degraded run's
+    // counts belong in its log.
+    tracing::warn!(
+        chunks_corrupted = p.chunks_corrupted,
+        first_corrupted_seq = p.first_corrupted_seq,
+        counters = %serde_json::to_string(p).unwrap_or_default(),
+        "perturbation stopped"
+    );
     Ok(())
 }
 
