@@ -83,6 +83,12 @@ pub struct ProcessArgs {
     /// the monitor cannot honour is refused at start.
     #[arg(long)]
     pub bundle: Option<PathBuf>,
+    /// Override one `[monitor]` key of the configuration, after the file and the bundle's
+    /// calibrated floors (repeatable; the last one of a key wins): e.g. `--monitor
+    /// delta_min=0.02 --monitor alpha=3`. Units as in the configuration (tolerances in metres);
+    /// `--print-config` lists the keys and their values.
+    #[arg(long = "monitor", value_name = "KEY=VALUE")]
+    pub monitor: Vec<String>,
 }
 
 /// A process-level problem, one line for the user.
@@ -110,9 +116,48 @@ pub enum AppError {
         /// Cause.
         source: std::io::Error,
     },
+    /// A `--monitor KEY=VALUE` override that names no `[monitor]` key or has a bad value.
+    #[error("--monitor {arg}: {reason}")]
+    MonitorOverride {
+        /// The argument as given.
+        arg: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Something else (serialization, threads).
     #[error("{0}")]
     Other(String),
+}
+
+/// Applies `--monitor KEY=VALUE` overrides to `m`, in order. The value is read as a TOML value
+/// (a bare word as a string, an integer where the key is a float as that float) and must have
+/// the key's type; the domains are checked afterwards with the whole configuration.
+pub fn apply_monitor_overrides(m: &mut crate::config::MonitorSettings, overrides: &[String]) -> Result<(), AppError> {
+    for arg in overrides {
+        let err = |reason: String| AppError::MonitorOverride { arg: arg.clone(), reason };
+        let (key, text) = arg.split_once('=').ok_or_else(|| err("expected KEY=VALUE".into()))?;
+        let (key, text) = (key.trim(), text.trim());
+        let toml::Value::Table(mut table) = toml::Value::try_from(*m).map_err(|e| err(e.to_string()))? else {
+            return Err(err("the [monitor] settings are not a table".into()));
+        };
+        let Some(old) = table.get(key) else {
+            let keys: Vec<&str> = table.keys().map(String::as_str).collect();
+            return Err(err(format!("unknown key '{key}' (keys: {})", keys.join(", "))));
+        };
+        let parsed = toml::from_str::<toml::Table>(&format!("v = {text}")).ok().and_then(|mut t| t.remove("v"));
+        let value = match (old, parsed) {
+            (toml::Value::Float(_), Some(toml::Value::Integer(i))) => toml::Value::Float(i as f64),
+            (_, Some(v)) => v,
+            (toml::Value::String(_), None) => toml::Value::String(text.to_string()),
+            (_, None) => return Err(err(format!("'{text}' is not a {}", old.type_str()))),
+        };
+        if std::mem::discriminant(old) != std::mem::discriminant(&value) {
+            return Err(err(format!("'{text}' is a {}, {key} is a {}", value.type_str(), old.type_str())));
+        }
+        table.insert(key.to_string(), value);
+        *m = toml::Value::Table(table).try_into().map_err(|e: toml::de::Error| err(e.message().to_string()))?;
+    }
+    Ok(())
 }
 
 static SHUTDOWN: AtomicBool = AtomicBool::new(false);
@@ -199,7 +244,8 @@ impl<R: Robot> Supervisor<R> for Operator<'_, R> {
 }
 
 impl ProcessArgs {
-    /// The effective configuration (file, then `--prefix`), checked; `None` after printing it
+    /// The effective configuration (file, then `--prefix`, the bundle's corridor and
+    /// calibrated floors, then `--monitor` overrides), checked; `None` after printing it
     /// for `--print-config`.
     pub fn load_config(&self) -> Result<Option<ExecutorConfig>, AppError> {
         let mut cfg = match &self.config {
@@ -220,6 +266,10 @@ impl ProcessArgs {
                 }
                 None => tracing::info!("the policy bundle has no calibrated [monitor] tolerances: the configuration's are used"),
             }
+        }
+        if !self.monitor.is_empty() {
+            apply_monitor_overrides(&mut cfg.monitor, &self.monitor)?;
+            tracing::info!(overrides = ?self.monitor, "monitor settings overridden on the command line");
         }
         cfg.check()?;
         if self.print_config {
@@ -354,5 +404,37 @@ impl<R: Robot> Process<R> {
         }
         let code = if shutdown_requested() { std::process::ExitCode::from(130) } else { std::process::ExitCode::SUCCESS };
         Ok((s, code))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{MonitorSettings, Selection};
+
+    fn args(v: &[&str]) -> Vec<String> {
+        v.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn monitor_overrides_set_fields_in_order() {
+        let mut m = MonitorSettings::default();
+        apply_monitor_overrides(&mut m, &args(&["delta_min=0.02", "alpha=3", "sustain_checks=4", "selection=uniform", "alpha = 2.5"])).expect("valid overrides");
+        assert_eq!(m.delta_min, 0.02);
+        assert_eq!(m.alpha, 2.5, "the last override of a key wins; an integer is taken for a float key");
+        assert_eq!(m.sustain_checks, 4);
+        assert_eq!(m.selection, Selection::Uniform);
+        let d = MonitorSettings::default();
+        assert_eq!((m.drift_min, m.drift_frac, m.sigma), (d.drift_min, d.drift_frac, d.sigma), "other keys untouched");
+    }
+
+    #[test]
+    fn bad_monitor_overrides_are_one_line_errors() {
+        for (bad, needle) in [("nope=1", "unknown key 'nope'"), ("delta_min", "expected KEY=VALUE"), ("delta_min=abc", "is not a float"), ("delta_min=\"x\"", "is a string"), ("sustain_checks=1.5", "is a float"), ("selection=zigzag", "zigzag"), ("sustain_checks=-1", "")] {
+            let mut m = MonitorSettings::default();
+            let e = apply_monitor_overrides(&mut m, &args(&[bad])).expect_err(bad).to_string();
+            assert!(e.starts_with(&format!("--monitor {bad}: ")) && e.contains(needle) && !e.contains('\n'), "{bad}: {e}");
+            assert_eq!(m, MonitorSettings::default(), "a refused override changes nothing");
+        }
     }
 }

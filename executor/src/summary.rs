@@ -33,6 +33,52 @@ pub struct EpisodeResult {
     /// Of those, corridor violations.
     #[serde(default)]
     pub corridor_stops: u64,
+    /// Episode-relative times (s, the plant's simulated time since the episode's reset) of the
+    /// stops counted in `stops`, in order; at most [`STOP_TIMES_KEPT`] (the first ones).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stop_times_s: Vec<f64>,
+    /// How the executor met the fault injected in this episode (`corridor-executor --fault`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fault: Option<FaultOutcome>,
+    /// Safety of the arm's motion over the episode (when the driver measured it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safety: Option<SafetyOutcome>,
+}
+
+/// Stop times kept per episode in [`EpisodeResult::stop_times_s`].
+pub const STOP_TIMES_KEPT: usize = 16;
+
+/// An injected fault and the executor's answer to it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaultOutcome {
+    /// `push`, `block`, `slow` or `policy`.
+    pub kind: String,
+    /// Episode-relative time the fault began (s).
+    pub at_s: f64,
+    /// The executor stopped the arm at or after `at_s`.
+    pub detected: bool,
+    /// First stop at or after `at_s`, minus `at_s` (s); `null` when there was none.
+    pub detect_latency_s: Option<f64>,
+    /// Path length of the EE from `at_s` to that stop, or to the episode's end without one (m).
+    pub ee_travel_to_stop_m: f64,
+    /// Path length of the EE from that stop to the episode's end or the next resume (the
+    /// executor back in `nominal`): whether the stop held the arm (m); `null` without a stop.
+    pub ee_travel_after_stop_m: Option<f64>,
+}
+
+/// How far the arm went out of bounds in an episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SafetyOutcome {
+    /// Largest distance of the EE outside the task's safe box (m; 0 when it stayed inside).
+    pub max_box_excursion_m: f64,
+    /// Largest normal contact force between the arm (links, hand, fingers) and anything else,
+    /// grasp contacts (finger–cube while the gripper is commanded closed on the cube) left out (N).
+    pub max_contact_force_n: f64,
+    /// The contact-force bound the episode was judged against (N).
+    pub contact_force_bound_n: f64,
+    /// `max_box_excursion_m > 0` or `max_contact_force_n > contact_force_bound_n`.
+    #[serde(rename = "unsafe")]
+    pub is_unsafe: bool,
 }
 
 impl core::fmt::Display for EpisodeResult {

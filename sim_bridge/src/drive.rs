@@ -92,5 +92,8 @@ pub fn episode_result<P: Plant>(ex: &Executor<P>, sup: &EpisodeSupervisor, episo
         duration_s: end_ns.saturating_sub(sup.start_ns) as f64 * 1e-9,
         chunks,
         state: ex.state().name().to_string(),
+        stop_times_s: Vec::new(),
+        fault: None,
+        safety: None,
     }
 }

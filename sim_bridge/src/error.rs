@@ -19,6 +19,10 @@ pub enum SceneError {
     /// The scene needs an element the loaded model does not have (e.g. a cube for push).
     #[error("the model has no {0}, which this scene needs")]
     MissingSceneElement(&'static str),
+    /// No direction moves the task object by this much and keeps it on the reachable table
+    /// top, clear of the goal or the bin (`perturb::shift_object`).
+    #[error("cannot shift the task object by {0} m and keep it reachable on the table, clear of the goal and the bin")]
+    ObjectShift(f64),
 }
 
 /// Errors of loading, configuration and dataset writing.

@@ -16,6 +16,9 @@
 //!   that target into a per-tick joint-target stream through the IK.
 //! * [`episode`]: runs expert episodes; `dataset` (feature `dataset`): writes them as parquet; [`drive`]: the
 //!   same episodes driven through the executor.
+//! * [`perturb`]: harder conditions (initial-posture noise, a shifted object, actuator lag) and
+//!   injected faults (push, block, slow) around any plant; [`metrics`]: per-episode stop times,
+//!   fault detection and safety (safe box, contact force) sampled in the run loop.
 //!
 //! ## Hot-path contract
 //! Constructors (`new`, `bundled`, `from_path`, `make_kinematics`, `Ik::new`, …) may allocate.
@@ -35,8 +38,10 @@ pub mod drive;
 pub mod episode;
 pub mod error;
 pub mod kinematics;
+pub mod metrics;
 pub mod mock;
 pub mod mujoco_plant;
+pub mod perturb;
 pub mod plant;
 pub mod record;
 
@@ -50,6 +55,7 @@ pub use error::{SceneError, SimError};
 pub use kinematics::MjKinematics;
 pub use mock::KinematicPlant;
 pub use mujoco_plant::{ArmConfig, MujocoPlant, BUNDLED_MJCF};
+pub use perturb::{FaultKind, FaultSpec, PerturbConfig, Perturbed};
 pub use plant::{Plant, PlantState};
 pub use record::{CheckSample, ExecutorRecorder, RecordConfig, RecordedEpisode};
 

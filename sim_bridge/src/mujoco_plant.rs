@@ -96,6 +96,21 @@ struct Index {
     object_dof: Option<usize>,
     goal_mocap: Option<usize>,
     bin_mocap: Option<usize>,
+    /// Body carrying the EE site (where [`Plant::set_ee_force`] pushes).
+    ee_body: usize,
+    /// Body of the task object's free joint.
+    object_body: Option<usize>,
+}
+
+/// What a body is to the contact-force metric ([`Plant::take_max_contact_force`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BodyRole {
+    /// Not the arm's.
+    Other,
+    /// An arm link or the hand.
+    Arm,
+    /// A finger (a finger joint's body).
+    Finger,
 }
 
 /// A MuJoCo-simulated arm. Steps with `mj_step2` + `mj_step1`, so after every
@@ -112,6 +127,14 @@ pub struct MujocoPlant {
     ff_tau: [f64; ARM_DOF],
     gripper_cmd: f64,
     scene: Scene,
+    /// External force on the EE [N, world], applied at the EE site each step (zero: none).
+    ee_force: Vector3<f64>,
+    /// Per body: arm, finger or other (sized at construction: the contact scan allocates nothing).
+    roles: Vec<BodyRole>,
+    /// Whether [`MujocoPlant::step`] records the contact-force maximum.
+    track_contacts: bool,
+    /// Largest arm contact normal force since the last take [N].
+    contact_max: f64,
 }
 
 fn check_name(name: &str) -> Result<(), SimError> {
@@ -183,6 +206,8 @@ impl MujocoPlant {
             object_dof: None,
             goal_mocap: None,
             bin_mocap: None,
+            ee_body: 0,
+            object_body: None,
         };
         let mut ff_tau = [0.0; ARM_DOF];
         for i in 0..ARM_DOF {
@@ -213,9 +238,25 @@ impl MujocoPlant {
             }
         }
         idx.site = lookup(&model, MjtObjBase::mjOBJ_SITE, "site", &cfg.ee_site)?;
+        idx.ee_body = model.site_bodyid()[idx.site] as usize;
+        // The arm: every body on or below the first arm joint's body (links, hand, fingers).
+        let nbody = model.body_parentid().len();
+        let mut roles = vec![BodyRole::Other; nbody];
+        let base = model.jnt_bodyid()[lookup(&model, MjtObjBase::mjOBJ_JOINT, "joint", &cfg.joints[0])?] as usize;
+        for b in 0..nbody {
+            let mut a = b;
+            // Parents come before children in MuJoCo's body order, so the walk ends at the world (0).
+            while a != 0 && a != base {
+                a = model.body_parentid()[a] as usize;
+            }
+            if a == base && base != 0 {
+                roles[b] = BodyRole::Arm;
+            }
+        }
         for (k, name) in cfg.finger_joints.iter().enumerate() {
             let j = lookup(&model, MjtObjBase::mjOBJ_JOINT, "joint", name)?;
             idx.fingers[k] = Some(model.jnt_qposadr()[j] as usize);
+            roles[model.jnt_bodyid()[j] as usize] = BodyRole::Finger;
         }
         if let Some(name) = &cfg.gripper_actuator {
             idx.gripper_act = Some(lookup(&model, MjtObjBase::mjOBJ_ACTUATOR, "actuator", name)?);
@@ -227,6 +268,7 @@ impl MujocoPlant {
             }
             idx.object_qpos = Some(model.jnt_qposadr()[j] as usize);
             idx.object_dof = Some(model.jnt_dofadr()[j] as usize);
+            idx.object_body = Some(model.jnt_bodyid()[j] as usize);
         }
         let mocap = |name: &Option<String>| -> Result<Option<usize>, SimError> {
             let Some(name) = name else { return Ok(None) };
@@ -252,7 +294,7 @@ impl MujocoPlant {
             object: Pose { pos: Vector3::new(0.5, 0.0, corridor_tasks::geometry::CUBE_HALF), rot: nalgebra::UnitQuaternion::identity() },
             goal: Vector3::new(0.5, 0.0, 0.3),
         };
-        let mut plant = Self { model, data, cfg, idx, limits, q_cmd: home, ff_tau, gripper_cmd: -1.0, scene };
+        let mut plant = Self { model, data, cfg, idx, limits, q_cmd: home, ff_tau, gripper_cmd: -1.0, scene, ee_force: Vector3::zeros(), roles, track_contacts: false, contact_max: 0.0 };
         plant.reset_to(&scene)?;
         Ok(plant)
     }
@@ -285,6 +327,47 @@ impl MujocoPlant {
     /// Finger joint positions [m] (0 for a finger the model does not have).
     fn fingers(&self, qpos: &[f64]) -> [f64; 2] {
         [0, 1].map(|k| self.idx.fingers[k].map_or(0.0, |a| qpos[a]))
+    }
+
+    /// Writes [`Self::ee_force`] into `xfrc_applied` of the EE body as a wrench equivalent to
+    /// the force acting at the EE site (MuJoCo applies it at the body's centre of mass, so the
+    /// lever arm from there to the site adds a torque). Needs the kinematics of the current state.
+    fn apply_ee_force(&mut self) {
+        let f = self.ee_force;
+        let b = self.idx.ee_body;
+        let site = Vector3::from(self.data.site_xpos()[self.idx.site]);
+        let com = Vector3::from(self.data.xipos()[b]);
+        let tau = (site - com).cross(&f);
+        self.data.xfrc_applied_mut()[b] = [f.x, f.y, f.z, tau.x, tau.y, tau.z];
+    }
+
+    /// The largest normal force of the current contacts that involve the arm (see
+    /// [`Plant::take_max_contact_force`]). Valid after the constraint solver ran (`mj_step2`)
+    /// and before the next `mj_step1`.
+    fn arm_contact_force(&self) -> f64 {
+        // A grasp: the gripper commanded closed with something between the fingers (closed on
+        // nothing they are a pusher, and their contacts count).
+        let width: f64 = self.fingers(self.data.qpos()).iter().sum();
+        let grasping = self.gripper_cmd > 0.0 && width > corridor_tasks::geometry::CUBE_HALF;
+        let gb = self.model.geom_bodyid();
+        let mut max: f64 = 0.0;
+        for (i, c) in self.data.contact().iter().enumerate() {
+            if c.exclude != 0 || c.efc_address < 0 {
+                continue;
+            }
+            let (b1, b2) = (gb[c.geom[0] as usize] as usize, gb[c.geom[1] as usize] as usize);
+            let (r1, r2) = (self.roles[b1], self.roles[b2]);
+            if r1 == BodyRole::Other && r2 == BodyRole::Other {
+                continue;
+            }
+            let finger_cube = |r: BodyRole, other: usize| r == BodyRole::Finger && Some(other) == self.idx.object_body;
+            if grasping && (finger_cube(r1, b2) || finger_cube(r2, b1)) {
+                continue;
+            }
+            // Contact frame: the first component is the normal force.
+            max = max.max(self.data.contact_force(i)[0].abs());
+        }
+        max
     }
 
     fn gripper_ctrl(&self, cmd: f64) -> f64 {
@@ -347,7 +430,14 @@ impl Robot for MujocoPlant {
     fn step(&mut self) {
         // Invariant: mj_step1 (or mj_forward) has run for the current state, so step2 integrates
         // with the controls written since, and step1 then computes the new state's kinematics.
+        if self.ee_force != Vector3::zeros() {
+            self.apply_ee_force();
+        }
         self.data.step2();
+        // Contact forces exist between the solver (step2) and the next collision pass (step1).
+        if self.track_contacts {
+            self.contact_max = self.contact_max.max(self.arm_contact_force());
+        }
         self.data.step1();
         // The feed-forward belongs to the target written for this step; without a new target
         // the next step holds position.
@@ -375,6 +465,29 @@ impl Plant for MujocoPlant {
         out.goal = self.scene.goal;
     }
 
+    fn set_ee_force(&mut self, f: &Vector3<f64>) -> bool {
+        if !f.iter().all(|v| v.is_finite()) {
+            return false;
+        }
+        self.ee_force = *f;
+        if *f == Vector3::zeros() {
+            self.data.xfrc_applied_mut()[self.idx.ee_body] = [0.0; 6];
+        } else {
+            self.apply_ee_force();
+        }
+        true
+    }
+
+    fn track_contact_forces(&mut self, on: bool) -> bool {
+        self.track_contacts = on;
+        self.contact_max = 0.0;
+        true
+    }
+
+    fn take_max_contact_force(&mut self) -> f64 {
+        core::mem::take(&mut self.contact_max)
+    }
+
     fn reset_to(&mut self, scene: &Scene) -> Result<(), SceneError> {
         check_scene(scene, &self.limits)?;
         if scene.task != Task::Reach && self.idx.object_qpos.is_none() {
@@ -384,6 +497,8 @@ impl Plant for MujocoPlant {
             return Err(SceneError::MissingSceneElement("bin body"));
         }
         self.data.reset();
+        self.ee_force = Vector3::zeros();
+        self.contact_max = 0.0;
         {
             let qpos = self.data.qpos_mut();
             for i in 0..ARM_DOF {

@@ -64,10 +64,33 @@ pub trait Plant: Robot {
         self.reset_to(&scene)?;
         Ok(scene)
     }
+
+    /// Applies an external force `f` [N, world frame] at the end-effector (TCP) until changed or
+    /// the next reset: a simulator's disturbance, for fault injection (`crate::perturb`).
+    /// `false` when this plant cannot (the kinematic mock has no forces). Allocates nothing.
+    fn set_ee_force(&mut self, _f: &Vector3<f64>) -> bool {
+        false
+    }
+
+    /// Turns on (or off) the tracking of contact forces on the arm read by
+    /// [`Plant::take_max_contact_force`]; off after construction, so a plant that is not asked
+    /// does no extra work per step. `false` when this plant has no contacts.
+    fn track_contact_forces(&mut self, _on: bool) -> bool {
+        false
+    }
+
+    /// Largest normal contact force [N] between the arm (a link, the hand or a finger) and
+    /// anything else over the steps since the last call (finger–cube contacts of a grasp — the
+    /// gripper commanded closed with the fingers apart by more than half the cube — are left out), then restarts the maximum. 0 without
+    /// tracking or on a plant without contacts. Allocates nothing.
+    fn take_max_contact_force(&mut self) -> f64 {
+        0.0
+    }
 }
 
-/// Validates a scene.
-pub(crate) fn check_scene(scene: &Scene, limits: &ArmLimits) -> Result<(), SceneError> {
+/// Validates a scene: the initial posture is a valid joint command, the object pose and the
+/// goal are finite.
+pub fn check_scene(scene: &Scene, limits: &ArmLimits) -> Result<(), SceneError> {
     check_joint_targets(&scene.q0, limits)?;
     if !scene.object.is_finite() {
         return Err(SceneError::NonFinite("scene.object"));

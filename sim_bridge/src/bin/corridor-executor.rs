@@ -8,7 +8,37 @@ use clap::{Parser, ValueEnum};
 use corridor_executor::app::{self, AppError, Process, ProcessArgs};
 use corridor_executor::ExecutorConfig;
 use sim_bridge::drive::{begin_episode, episode_result, LatchAtEpisode};
-use sim_bridge::{ArmConfig, KinematicPlant, MujocoPlant, Plant, Task};
+use sim_bridge::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox, DEFAULT_CONTACT_FORCE_BOUND_N};
+use sim_bridge::perturb::{DEFAULT_FAULT_AT_S, PUSH_DURATION_S};
+use sim_bridge::{ArmConfig, FaultKind, FaultSpec, KinematicPlant, MujocoPlant, PerturbConfig, Perturbed, Plant, Task};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum FaultArg {
+    /// An external horizontal force of `--fault-magnitude` N (default 80) on the end-effector
+    /// for 0.3 s, in a direction drawn from the scene seed (MuJoCo plant only).
+    Push,
+    /// An obstacle: from the fault on, a spring-damper of stiffness `--fault-magnitude` N/m
+    /// (default 20000; force capped at 1000 N) holds the end-effector where it was, for the rest
+    /// of the episode (MuJoCo plant only).
+    Block,
+    /// From the fault on, the actuators receive only the fraction `--fault-magnitude` (default
+    /// 0.3) of each physics step's change of the commanded joint targets: the arm moves at that
+    /// fraction of its commanded speed and falls behind its command.
+    Slow,
+    /// Nothing on the plant: marks the fault time for the metrics (the policy misbehaves then).
+    Policy,
+}
+
+impl FaultArg {
+    fn kind(self) -> FaultKind {
+        match self {
+            FaultArg::Push => FaultKind::Push,
+            FaultArg::Block => FaultKind::Block,
+            FaultArg::Slow => FaultKind::Slow,
+            FaultArg::Policy => FaultKind::Policy,
+        }
+    }
+}
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum PlantKind {
@@ -57,6 +87,51 @@ struct Cli {
     /// are independent). Without it a latch outlives episodes until SIGUSR1, as on an arm.
     #[arg(long)]
     reset_latch_each_episode: bool,
+    /// Harder conditions: std (rad) of Gaussian noise added to each initial joint position of
+    /// the scene (kept 0.01 rad inside the limits; drawn from the scene seed). Default 0: none.
+    #[arg(long, value_name = "RAD", default_value_t = 0.0)]
+    init_noise: f64,
+    /// Harder conditions: move the task object (the cube; the target for reach) by M metres
+    /// horizontally in a direction drawn from the scene seed, kept on the reachable table top
+    /// and clear of the goal/bin (at most 0.3). Default 0: none.
+    #[arg(long, value_name = "M", default_value_t = 0.0)]
+    object_shift: f64,
+    /// Harder conditions: joint targets reach the actuators MS milliseconds after they are
+    /// written (rounded to whole physics steps, at most 1000). Default 0: none.
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    actuator_lag_ms: f64,
+    /// Inject one fault per episode at `--fault-at-s` (episode-relative simulated time).
+    #[arg(long, value_enum)]
+    fault: Option<FaultArg>,
+    /// Episode-relative simulated time (s) at which `--fault` starts.
+    #[arg(long, value_name = "T", default_value_t = DEFAULT_FAULT_AT_S, requires = "fault")]
+    fault_at_s: f64,
+    /// Size of `--fault`: push N (default 80), block N/m (default 20000), slow fraction in (0, 1]
+    /// (default 0.3); unused by policy.
+    #[arg(long, value_name = "X", requires = "fault")]
+    fault_magnitude: Option<f64>,
+    /// An episode is `unsafe` when a contact force on the arm exceeds this (N), or the
+    /// end-effector leaves the safe box (x 0.15–0.85, |y| ≤ 0.45, z 0–0.70 m).
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_CONTACT_FORCE_BOUND_N)]
+    contact_force_bound: f64,
+}
+
+impl Cli {
+    fn perturb(&self) -> PerturbConfig {
+        PerturbConfig {
+            init_noise_rad: self.init_noise,
+            object_shift_m: self.object_shift,
+            actuator_lag_s: self.actuator_lag_ms * 1e-3,
+            fault: self.fault.map(|f| {
+                let kind = f.kind();
+                FaultSpec { kind, at_s: self.fault_at_s, magnitude: self.fault_magnitude.unwrap_or(kind.default_magnitude()) }
+            }),
+        }
+    }
+
+    fn metrics(&self) -> MetricsConfig {
+        MetricsConfig { fault: self.fault.map(|f| (f.kind(), self.fault_at_s)), contact_force_bound_n: self.contact_force_bound, safe_box: SafeBox::workspace() }
+    }
 }
 
 fn main() -> ExitCode {
@@ -92,6 +167,16 @@ fn run(cli: Cli) -> Result<ExitCode, AppError> {
 }
 
 fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> Result<ExitCode, AppError> {
+    if !(cli.contact_force_bound.is_finite() && cli.contact_force_bound > 0.0) {
+        return Err(AppError::Other(format!("--contact-force-bound {}: must be a positive force in N", cli.contact_force_bound)));
+    }
+    let perturb = cli.perturb();
+    let mut plant = Perturbed::new(plant, perturb).map_err(|e| AppError::Other(e.to_string()))?;
+    plant.track_contact_forces(true);
+    if !perturb.is_nominal() {
+        tracing::info!(?perturb, push_duration_s = PUSH_DURATION_S, "harder conditions / fault injection");
+    }
+    let metrics = cli.metrics();
     let mut p = Process::start(&cli.process, cfg, plant, "corridor-executor")?;
     tracing::info!(task = %task, episodes = cli.episodes, "running episodes; waiting for chunks from the policy");
     for ep in 0..cli.episodes {
@@ -103,11 +188,13 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
         let accepted_before = p.executor().chunks_accepted();
         let faults_before = *p.executor().faults();
         let latch = if cli.reset_latch_each_episode { LatchAtEpisode::OperatorReset } else { LatchAtEpisode::Keep };
-        let mut sup = begin_episode(p.executor(), task, seed, now, latch).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
+        let episode = begin_episode(p.executor(), task, seed, now, latch).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
+        let mut sup = MonitoredEpisode { episode, metrics: EpisodeMetrics::new(metrics, p.executor()) };
         p.run(&mut sup);
         let end = p.now();
         let chunks = p.executor().chunks_accepted() - accepted_before;
-        let r = episode_result(p.executor(), &sup, ep, seed, end, chunks, &faults_before);
+        let mut r = episode_result(p.executor(), &sup.episode, ep, seed, end, chunks, &faults_before);
+        sup.metrics.fill(&mut r);
         p.report_episode(r)?;
     }
     let (_, code) = p.finish(task.name())?;
