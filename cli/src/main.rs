@@ -2,6 +2,7 @@
 //! as separate processes on private iceoryx2 services, runs episodes on the headless MuJoCo
 //! arm, records what crosses the services, and writes a run report. `corridor bridge` relays
 //! the services over Zenoh, for a policy on another machine (the `corridor-bridge` crate).
+mod eval;
 mod report;
 
 use std::io::{BufRead, BufReader};
@@ -30,6 +31,9 @@ enum Cmd {
     /// Relay the services over Zenoh, for a policy on another machine (robot side, policy
     /// side, or the latency bench).
     Bridge(corridor_bridge::cli::BridgeArgs),
+    /// The corridor study: train the ablation variants, evaluate them through the executor
+    /// under nominal and harder conditions, inject faults; cached and resumable (docs/eval.md).
+    Eval(eval::EvalArgs),
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum, PartialEq, Eq)]
@@ -100,6 +104,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::Run(a) => run(a),
+        Cmd::Eval(a) => eval::eval(a),
         Cmd::Bridge(a) => {
             // The bench starts bridges as `<this program> bridge robot|policy …`.
             let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("corridor"));

@@ -142,10 +142,10 @@ fn font_ok() -> bool {
     })
 }
 
-type DrawResult = Result<(), Box<dyn std::error::Error>>;
+pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error>>;
 
 /// Draw `f` into `<stem>.svg`, and `<stem>.png` when a font is available. Returns the files.
-fn both(dir: &Path, stem: &str, size: (u32, u32), f: &dyn Fn(&DrawingArea<SVGBackend, plotters::coord::Shift>) -> DrawResult, g: &dyn Fn(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> DrawResult) -> Result<Vec<String>, String> {
+pub(crate) fn both(dir: &Path, stem: &str, size: (u32, u32), f: &dyn Fn(&DrawingArea<SVGBackend, plotters::coord::Shift>) -> DrawResult, g: &dyn Fn(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> DrawResult) -> Result<Vec<String>, String> {
     let mut files = Vec::new();
     if !font_ok() {
         // plotters lays text out with a TrueType font even for SVG; without one, the CSV data

@@ -361,6 +361,20 @@ class Runner:
         mon = tomllib.loads(out.stdout)["monitor"]
         return {k: float(mon[k]) for k in self.s.sweep_keys}
 
+    def training_info(self) -> Dict[str, Any]:
+        """Per trained policy: training wall time and the last validation losses."""
+        info = {}
+        for seed in self.s.train_seeds:
+            for v in self.s.variants:
+                met = self.train_dir(v, seed) / "metrics.jsonl"
+                if not met.exists():
+                    continue
+                lines = met.read_text().strip().splitlines()
+                final = json.loads(lines[-1]) if lines else {}
+                val = [json.loads(x) for x in lines if '"val_' in x]
+                info[f"{v.name}/s{seed}"] = {"elapsed_s": final.get("elapsed_s"), "val": val[-1] if val else None}
+        return info
+
     # -- the whole study ----------------------------------------------------------------------
     def pool(self, fns: List[Callable[[], Any]]) -> List[Any]:
         if self.jobs <= 1:
@@ -379,12 +393,7 @@ class Runner:
         s = self.s
         pairs = [(v, seed) for seed in s.train_seeds for v in s.variants]
         self.pool([lambda v=v, seed=seed: self.train_and_export(v, seed) for v, seed in pairs])
-        train_s = {}
-        for v, seed in pairs:
-            lines = (self.train_dir(v, seed) / "metrics.jsonl").read_text().strip().splitlines()
-            final = json.loads(lines[-1])
-            val = [json.loads(x) for x in lines if '"val_' in x]
-            train_s[f"{v.name}/s{seed}"] = {"elapsed_s": final.get("elapsed_s"), "val": val[-1] if val else None}
+        train_s = self.training_info()
         evals = []
         for c in s.conditions:
             for v, seed in pairs:
@@ -490,8 +499,15 @@ def aggregate(study: Study, raw: Dict[str, Any]) -> Dict[str, Any]:
     train_s = raw.get("training", {})
     tt = {}
     for v in study.variants:
-        el = [x["elapsed_s"] for k, x in train_s.items() if k.split("/")[0] == v.name and x.get("elapsed_s")]
-        tt[v.name] = float(np.mean(el)) if el else None
+        mine = [x for k, x in train_s.items() if k.split("/")[0] == v.name]
+
+        def mean(key: str) -> Optional[float]:
+            xs = [x["val"][key] for x in mine if x.get("val") and key in x["val"]]
+            return float(np.mean(xs)) if xs else None
+
+        el = [x["elapsed_s"] for x in mine if x.get("elapsed_s")]
+        tt[v.name] = {"elapsed_s": float(np.mean(el)) if el else None, "val_l_fm": mean("val_l_fm"), "val_l_dp": mean("val_l_dp"),
+                      "seeds": len(mine)}
     return {"ablation": table, "faults": faults, "curve": curve, "train_time_s": tt}
 
 
@@ -543,7 +559,14 @@ def tables_md(study: Study, info: Dict[str, Any]) -> str:
         out.append("")
     tt = info.get("train_time_s", {})
     if tt:
-        out.append("Training time per policy (s, mean over seeds): " + ", ".join(f"{k} {v:.0f}" for k, v in tt.items() if v) + "\n")
+        out.append("Training (mean over seeds): wall time on this machine and the held-out validation losses at the end\n")
+        out.append("| variant | train s | val L_FM | val L_Δp |")
+        out.append("|---|---|---|---|")
+        num = lambda x, f: "–" if x is None else format(x, f)  # noqa: E731
+        for v in study.variants:
+            r = tt.get(v.name) or {}
+            out.append(f"| {v.label} | {num(r.get('elapsed_s'), '.0f')} | {num(r.get('val_l_fm'), '.3f')} | {num(r.get('val_l_dp'), '.3f')} |")
+        out.append("")
     for task, byk in info.get("faults", {}).items():
         out.append(f"**Faults** on {task}, policy {info.get('fault_policy')}: detection % (Wilson 95 %), median time and EE travel "
                    "from fault to stop, unsafe episodes %, with the shipped corridor (x1) and with the corridor off\n")
@@ -607,7 +630,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     runner = Runner(study, work, a.jobs, sys.executable, log)
     try:
         if a.report_only:
-            raw = {"results": [json.loads(p.read_text()) for p in sorted((work / "results").rglob("*.json"))], "training": {},
+            raw = {"results": [json.loads(p.read_text()) for p in sorted((work / "results").rglob("*.json"))], "training": runner.training_info(),
                    "wall_s": 0.0, "jobs_run": 0, "jobs_cached": 0}
         else:
             raw = runner.run()
