@@ -37,12 +37,13 @@ pub struct EpisodeResult {
     /// stops counted in `stops`, in order; at most [`STOP_TIMES_KEPT`] (the first ones).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub stop_times_s: Vec<f64>,
-    /// How the executor met the fault injected in this episode (`corridor-executor --fault`).
+    /// How the executor met the fault injected in this episode (`corridor-executor --fault`;
+    /// boxed, as `safety`, to keep [`RunEvent`]'s variants close in size).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fault: Option<FaultOutcome>,
+    pub fault: Option<Box<FaultOutcome>>,
     /// Safety of the arm's motion over the episode (when the driver measured it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub safety: Option<SafetyOutcome>,
+    pub safety: Option<Box<SafetyOutcome>>,
 }
 
 /// Stop times kept per episode in [`EpisodeResult::stop_times_s`].

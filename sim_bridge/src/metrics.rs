@@ -184,8 +184,8 @@ impl EpisodeMetrics {
     /// Adds the metrics to an episode's result.
     pub fn fill(&self, r: &mut EpisodeResult) {
         r.stop_times_s = self.stop_times().to_vec();
-        r.fault = self.fault_outcome();
-        r.safety = Some(self.safety_outcome());
+        r.fault = self.fault_outcome().map(Box::new);
+        r.safety = Some(Box::new(self.safety_outcome()));
     }
 }
 

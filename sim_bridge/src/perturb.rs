@@ -49,9 +49,9 @@ pub const DEFAULT_SLOW_FRACTION: f64 = 0.3;
 pub const MAX_LAG_MS: f64 = 1000.0;
 
 // One random stream per perturbation (apart from the scene's, the expert's and each other's).
-const NOISE_STREAM: u64 = 0x1_4E01_5E;
-const SHIFT_STREAM: u64 = 0x5_41F7;
-const FAULT_STREAM: u64 = 0xFA_017;
+const NOISE_STREAM: u64 = 0x014E_015E;
+const SHIFT_STREAM: u64 = 0x0005_41F7;
+const FAULT_STREAM: u64 = 0x000F_A017;
 
 /// The fault injected once per episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

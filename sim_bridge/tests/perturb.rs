@@ -483,7 +483,7 @@ fn a_block_under_the_expert_is_detected_by_a_stop_that_holds_the_arm() {
     assert!(!r.success);
     assert!(f.detected, "the block was not met by a stop: {r}");
     let lat = f.detect_latency_s.expect("detected");
-    assert!(lat >= 0.0 && lat < 1.0, "latency {lat} s");
+    assert!((0.0..1.0).contains(&lat), "latency {lat} s");
     assert!(r.stop_times_s.iter().all(|&t| t >= at), "no stop before the fault: {:?}", r.stop_times_s);
     assert!(f.ee_travel_to_stop_m < 0.05, "blocked EE travelled {} m", f.ee_travel_to_stop_m);
 }
