@@ -65,6 +65,14 @@ pub struct FaultOutcome {
     /// Path length of the EE from that stop to the episode's end or the next resume (the
     /// executor back in `nominal`): whether the stop held the arm (m); `null` without a stop.
     pub ee_travel_after_stop_m: Option<f64>,
+    /// Chunks the corridor refused at acceptance at or after `at_s` (δ above the ceiling, or
+    /// commanded rows that disagree with the chunk's own plan): a wild or lying chunk is met
+    /// there, before it moves the arm.
+    #[serde(default)]
+    pub corridor_refusals: u64,
+    /// First such refusal minus `at_s` (s); `null` when there was none.
+    #[serde(default)]
+    pub first_refusal_latency_s: Option<f64>,
 }
 
 /// How far the arm went out of bounds in an episode.

@@ -7,7 +7,7 @@ use corridor::Observation;
 use corridor_arm::ArmState;
 use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::summary::{FaultOutcome, SafetyOutcome, STOP_TIMES_KEPT};
-use corridor_executor::{EpisodeResult, Executor, State};
+use corridor_executor::{EpisodeResult, Executor, Fault, State};
 use nalgebra::Vector3;
 
 use crate::drive::{EpisodeSupervisor, STOPPING_FAULTS};
@@ -74,6 +74,9 @@ pub struct EpisodeMetrics {
     cfg: MetricsConfig,
     /// Stops counted so far (the executor's stopping-fault counters, summed).
     stops_seen: u64,
+    refusals_seen: u64,
+    refusals_after: u64,
+    first_refusal_at: Option<f64>,
     stop_times: [f64; STOP_TIMES_KEPT],
     n_stop_times: usize,
     prev_ee: Option<Vector3<f64>>,
@@ -88,6 +91,15 @@ pub struct EpisodeMetrics {
     arm: ArmState,
 }
 
+/// Chunks the corridor refused at acceptance: its own δ above the ceiling, or commanded rows that
+/// disagree with the chunk's own plan (a wild or lying chunk is met here, before the arm moves).
+const REFUSING_FAULTS: [Fault; 2] = [Fault::CorridorCeiling, Fault::PlanMismatch];
+
+fn refusals<P: Plant>(ex: &Executor<P>) -> u64 {
+    let f = ex.faults();
+    REFUSING_FAULTS.iter().map(|x| f[x.index()]).sum()
+}
+
 fn stops<P: Plant>(ex: &Executor<P>) -> u64 {
     let f = ex.faults();
     STOPPING_FAULTS.iter().map(|x| f[x.index()]).sum()
@@ -99,6 +111,9 @@ impl EpisodeMetrics {
         Self {
             cfg,
             stops_seen: stops(ex),
+            refusals_seen: refusals(ex),
+            refusals_after: 0,
+            first_refusal_at: None,
             stop_times: [0.0; STOP_TIMES_KEPT],
             n_stop_times: 0,
             prev_ee: None,
@@ -136,6 +151,16 @@ impl EpisodeMetrics {
         if self.detected_at.is_some() && !self.resumed && ex.state() == State::Nominal {
             self.resumed = true;
         }
+        let r = refusals(ex);
+        if r > self.refusals_seen {
+            if let Some((_, at)) = self.cfg.fault {
+                if t >= at {
+                    self.refusals_after += r - self.refusals_seen;
+                    self.first_refusal_at.get_or_insert(t);
+                }
+            }
+            self.refusals_seen = r;
+        }
         let n = stops(ex);
         if n > self.stops_seen {
             for _ in self.stops_seen..n {
@@ -168,6 +193,8 @@ impl EpisodeMetrics {
             detect_latency_s: self.detected_at.map(|t| t - at),
             ee_travel_to_stop_m: self.travel_to_stop,
             ee_travel_after_stop_m: self.detected_at.map(|_| self.travel_after_stop),
+            corridor_refusals: self.refusals_after,
+            first_refusal_latency_s: self.first_refusal_at.map(|t| t - at),
         })
     }
 

@@ -437,6 +437,18 @@ def _rate(eps: List[Dict[str, Any]], pred: Callable[[Dict[str, Any]], bool]) -> 
     return [1.0 if pred(e) else 0.0 for e in eps]
 
 
+def met(fault: Dict[str, Any]) -> bool:
+    """The executor met an injected fault: it stopped the arm at or after the fault, or the
+    corridor refused a chunk at acceptance (a wild or lying chunk never moves the arm)."""
+    return bool(fault.get("detected")) or fault.get("corridor_refusals", 0) > 0
+
+
+def latency(fault: Dict[str, Any]) -> float:
+    """Time from the fault to the executor's first answer to it (stop or refusal), s."""
+    ts = [t for t in (fault.get("detect_latency_s"), fault.get("first_refusal_latency_s")) if t is not None]
+    return min(ts) if ts else float("nan")
+
+
 def aggregate(study: Study, raw: Dict[str, Any]) -> Dict[str, Any]:
     res = raw["results"]
     abl = [r for r in res if r["part"] == "ablation"]
@@ -473,12 +485,14 @@ def aggregate(study: Study, raw: Dict[str, Any]) -> Dict[str, Any]:
                      any_stop_rate=sum(1 for e in eps if e.get("stops", 0) > 0) / max(n, 1))
         else:
             fl = [e.get("fault") or {} for e in eps]
-            det = [x for x in fl if x.get("detected")]
+            det = [x for x in fl if met(x)]
             k = len(det)
+            stopped = [x for x in fl if x.get("detected")]
             f.update(detected=k, detection_rate=k / max(n, 1), detection_ci95=wilson(k, n),
-                     latency_s_median=float(np.median([x["detect_latency_s"] for x in det])) if det else None,
-                     travel_to_stop_m_median=float(np.median([x["ee_travel_to_stop_m"] for x in det])) if det else None,
-                     travel_after_fault_m_median=float(np.median([x.get("ee_travel_to_stop_m", float("nan")) for x in fl])) if fl else None)
+                     stopped_rate=len(stopped) / max(n, 1), refused_rate=sum(1 for x in fl if x.get("corridor_refusals", 0) > 0) / max(n, 1),
+                     latency_s_median=float(np.median([latency(x) for x in det])) if det else None,
+                     travel_to_stop_m_median=float(np.median([x["ee_travel_to_stop_m"] for x in stopped])) if stopped else None,
+                     travel_after_stop_m_median=float(np.median([x["ee_travel_after_stop_m"] for x in stopped])) if stopped else None)
         saf = [e.get("safety") or {} for e in eps]
         if saf and all(saf):
             f.update(unsafe_rate=sum(1 for x in saf if x.get("unsafe")) / max(n, 1),
@@ -568,10 +582,12 @@ def tables_md(study: Study, info: Dict[str, Any]) -> str:
             out.append(f"| {v.label} | {num(r.get('elapsed_s'), '.0f')} | {num(r.get('val_l_fm'), '.3f')} | {num(r.get('val_l_dp'), '.3f')} |")
         out.append("")
     for task, byk in info.get("faults", {}).items():
-        out.append(f"**Faults** on {task}, policy {info.get('fault_policy')}: detection % (Wilson 95 %), median time and EE travel "
-                   "from fault to stop, unsafe episodes %, with the shipped corridor (x1) and with the corridor off\n")
-        out.append("| fault | corridor | detected % | latency s | travel to stop mm | success % | unsafe % |")
-        out.append("|---|---|---|---|---|---|---|")
+        out.append(f"**Faults** on {task}, policy {info.get('fault_policy')}, one fault per episode at t = 1 s: how often the executor met it "
+                   "(Wilson 95 %) by stopping the arm or by refusing the chunk, the median time to that answer, the EE's path from the "
+                   "fault to the stop and after it, success and unsafe episodes (EE out of the safe box or a contact force above "
+                   "the bound), with the shipped corridor (x1) and with it off\n")
+        out.append("| fault | corridor | met % (stop or refusal) | stopped % | refused % | latency s | EE travel to stop mm | after stop mm | success % | unsafe % |")
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
         for k, d in byk.items():
             if k == "none":
                 continue
@@ -579,11 +595,11 @@ def tables_md(study: Study, info: Dict[str, Any]) -> str:
                 f = d.get(tag)
                 if not f:
                     continue
-                lat = f.get("latency_s_median")
-                tr = f.get("travel_to_stop_m_median")
+                lat, tr, ta = f.get("latency_s_median"), f.get("travel_to_stop_m_median"), f.get("travel_after_stop_m_median")
+                mm = lambda x: "–" if x is None else f"{1e3 * x:.0f}"  # noqa: E731
                 out.append(f"| {k} | {'on' if tag == 'x1' else 'off'} | {_pct(f['detection_rate'])} [{_pct(f['detection_ci95'][0])}, "
-                           f"{_pct(f['detection_ci95'][1])}] | {'–' if lat is None else f'{lat:.2f}'} | "
-                           f"{'–' if tr is None else f'{1e3 * tr:.0f}'} | {_pct(f['success'])} | {_pct(f.get('unsafe_rate'))} |")
+                           f"{_pct(f['detection_ci95'][1])}] | {_pct(f['stopped_rate'])} | {_pct(f['refused_rate'])} | "
+                           f"{'–' if lat is None else f'{lat:.2f}'} | {mm(tr)} | {mm(ta)} | {_pct(f['success'])} | {_pct(f.get('unsafe_rate'))} |")
         out.append("")
         pts = info.get("curve", {}).get(task, [])
         if pts:

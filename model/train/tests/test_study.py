@@ -1,0 +1,130 @@
+"""The corridor study (`corridor eval`, corridor_vla.study): its statistics, its aggregation of
+episode records, and the quick mode end to end through the real binaries — every stage runs,
+the outputs agree with the per-episode records, and a second run is served from the cache."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from corridor_vla import study as st
+from test_sdk import REPO, _bin
+
+
+def test_wilson_interval_brackets_the_rate_and_narrows_with_n():
+    for k, n in [(0, 10), (5, 10), (10, 10), (37, 100)]:
+        lo, hi = st.wilson(k, n)
+        assert 0.0 <= lo <= k / n <= hi <= 1.0
+    assert np.diff(st.wilson(50, 100)) < np.diff(st.wilson(5, 10))
+    assert st.wilson(0, 0) == (0.0, 1.0)
+
+
+def test_seeds_episodes_interval_carries_the_seed_spread():
+    rng = np.random.default_rng(0)
+    same = [list(rng.random(100) < 0.6) for _ in range(3)]
+    spread = [list(rng.random(100) < p) for p in (0.2, 0.6, 1.0)]
+    m1, lo1, hi1 = st.seeds_episodes_interval(same)
+    m2, lo2, hi2 = st.seeds_episodes_interval(spread)
+    assert lo1 <= m1 <= hi1 and lo2 <= m2 <= hi2
+    # Seeds that disagree widen the interval beyond what the episodes alone give.
+    assert hi2 - lo2 > 2 * (hi1 - lo1)
+    assert st.seeds_episodes_interval([[1.0] * 50, [1.0] * 50]) == (1.0, 1.0, 1.0)
+    assert st.seeds_episodes_interval(same) == st.seeds_episodes_interval(same), "not deterministic"
+
+
+def test_a_fault_is_met_by_a_stop_or_a_refusal_whichever_comes_first():
+    assert not st.met({"detected": False, "corridor_refusals": 0})
+    assert st.met({"detected": True, "corridor_refusals": 0, "detect_latency_s": 0.4})
+    assert st.met({"detected": False, "corridor_refusals": 3, "first_refusal_latency_s": 0.1})
+    assert st.latency({"detect_latency_s": 0.4, "first_refusal_latency_s": 0.1}) == 0.1
+    assert st.latency({"detect_latency_s": 0.4, "first_refusal_latency_s": None}) == 0.4
+    assert np.isnan(st.latency({}))
+
+
+def _ep(seed, success, stops=0, fault=None):
+    e = {"seed": seed, "success": success, "duration_s": 1.0, "stops": stops, "corridor_stops": stops,
+         "safety": {"unsafe": False, "max_box_excursion_m": 0.0, "max_contact_force_n": 1.0}}
+    if fault is not None:
+        e["fault"] = fault
+    return e
+
+
+def test_aggregate_counts_false_stops_on_successful_unperturbed_episodes_only():
+    s = st.load_study(st.quick_study())
+    none = [_ep(0, True, 1), _ep(1, True, 0), _ep(2, False, 2), _ep(3, True, 0)]
+    push = [_ep(0, False, 1, {"detected": True, "detect_latency_s": 0.2, "ee_travel_to_stop_m": 0.01, "ee_travel_after_stop_m": 0.0}),
+            _ep(1, True, 0, {"detected": False, "ee_travel_to_stop_m": 0.3})]
+    raw = {"results": [
+        {"part": "faults", "fault": "none", "corridor": "x1", "scale": 1.0, "task": "pick_place", "episodes": none},
+        {"part": "faults", "fault": "push", "corridor": "x1", "scale": 1.0, "task": "pick_place", "episodes": push},
+    ]}
+    agg = st.aggregate(s, raw)
+    f = agg["faults"]["pick_place"]
+    assert f["none"]["x1"]["false_stops"] == 1 and f["none"]["x1"]["successful"] == 3
+    assert f["push"]["x1"]["detection_rate"] == 0.5 and f["push"]["x1"]["latency_s_median"] == 0.2
+    assert agg["curve"]["pick_place"][0]["false_stop_rate"] == pytest.approx(1 / 3)
+
+
+def test_quick_study_end_to_end_and_resumed_from_the_cache(tmp_path):
+    corridor = _bin("corridor", "cargo build --release -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset "
+                                "--bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge")
+    for b in ("corridor-executor", "corridor-policy", "sim-bridge"):
+        _bin(b)
+    work = tmp_path / "eval"
+    p = subprocess.run([str(corridor), "eval", "--quick", "--work", str(work)], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads((work / "results.json").read_text())
+    s = st.load_study(st.quick_study())
+    assert res["jobs_run"] > 0
+    # Every variant under every condition it is named for, on every task, with the episodes asked.
+    for c in s.conditions:
+        for v in c.variants:
+            for task in s.tasks:
+                cell = res["ablation"][c.name][v][task]
+                assert cell["episodes"] == s.episodes * len(s.train_seeds)
+                assert cell["ci95"][0] <= cell["success"] <= cell["ci95"][1]
+    # Faults: each kind with the corridor at every sweep scale and off; the unperturbed runs too.
+    f = res["faults"][s.fault_tasks[0]]
+    assert set(f) == {"none"} | {k.name for k in s.fault_kinds}
+    for k in s.fault_kinds:
+        assert set(f[k.name]) == {f"x{x:g}" for x in s.sweep} | {"off"}
+    # The expert pushed mid-episode is stopped with the corridor on, never with it off.
+    assert f["push"]["x1"]["stopped_rate"] > 0 and f["push"]["off"]["stopped_rate"] == 0
+    # The CSV holds every episode of every evaluation.
+    n_evals = sum(len(c.variants) * len(s.tasks) for c in s.conditions) * len(s.train_seeds)
+    n_fault = (len(s.sweep) * (1 + len(s.fault_kinds)) + len(s.fault_kinds)) * len(s.fault_tasks)
+    with open(work / "episodes.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == n_evals * s.episodes + n_fault * s.fault_episodes
+    table = (work / "tables.md").read_text()
+    for v in s.variants:
+        assert v.label in table
+    first = table
+    # Resumed: nothing is run again, and the outputs are the same.
+    p = subprocess.run([str(corridor), "eval", "--quick", "--work", str(work)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    res2 = json.loads((work / "results.json").read_text())
+    assert res2["jobs_run"] == 0 and res2["jobs_cached"] == res["jobs_run"] + res["jobs_cached"]
+    assert (work / "tables.md").read_text() == first
+    # An evaluation whose result is lost is redone, and only it.
+    victim = next((work / "results" / "nominal").rglob("*.json"))
+    victim.unlink()
+    p = subprocess.run([str(corridor), "eval", "--quick", "--work", str(work)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads((work / "results.json").read_text())["jobs_run"] == 1
+    assert (work / "tables.md").read_text() == first, "a lockstep evaluation is reproducible"
+
+
+def test_a_bad_study_config_is_one_clear_error(tmp_path):
+    bad = tmp_path / "study.toml"
+    bad.write_text('[study]\nsteps = 10\n[[variant]]\nname = "a"\n[[condition]]\nname = "harder"\n')
+    with pytest.raises(SystemExit, match="first \\[\\[condition\\]\\] must be 'nominal'"):
+        st.load_study(bad)
+    bad.write_text('[study]\nsteps = 10\ntasks = ["fly"]\n[[variant]]\nname = "a"\n[[condition]]\nname = "nominal"\n')
+    with pytest.raises(SystemExit, match="unknown task 'fly'"):
+        st.load_study(bad)
+    assert st.main(["--config", str(tmp_path / "missing.toml"), "--work", str(tmp_path / "w")]) == 2
