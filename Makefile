@@ -7,12 +7,13 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train eval eval-quick bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
 	@echo "make demo-expert the same with the scripted expert as the policy"
 	@echo "make train       reproduce the shipped model (records data, trains on the CPU, exports)"
+	@echo "make eval        the corridor study: ablation variants x 3 seeds, harder conditions, faults (~1 h on 2 cores; resumable)"
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
@@ -74,6 +75,17 @@ train: setup-train ext
 	./target/release/sim-bridge record -n 300 --seed 0 --noise-pos 0 --noise-rot 0 --noise-drift 0.0003 --out data/demos-default
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default --out runs/train-default
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/demos-default/corridor_calibration.json --require-rust
+
+# The corridor study (docs/eval.md): cached under runs/eval, an interrupted run continues.
+STUDY_BINS := -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge
+eval: setup-train ext
+	$(CARGO) build --release -q $(STUDY_BINS)
+	./target/release/corridor eval --work runs/eval
+
+# Its minutes-long smoke version (also run by make test, model/train/tests/test_study.py).
+eval-quick: setup-train ext
+	$(CARGO) build --release -q $(STUDY_BINS)
+	./target/release/corridor eval --quick --work runs/eval-quick
 
 # The corridor core alone on a built-in example.
 demo-corridor: setup

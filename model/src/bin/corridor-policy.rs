@@ -294,14 +294,7 @@ fn run(args: RunArgs) -> Result<(), String> {
     }
 }
 
-fn serve<P: Policy>(
-    policy: P,
-    cfg: &RunnerConfig,
-    services: &Services,
-    observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
-    chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
-    poll: Duration,
-) -> Result<(), String> {
+fn log_ready<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services) {
     let shape = policy.shape();
     tracing::info!(
         policy = %policy.name(),
@@ -312,6 +305,17 @@ fn serve<P: Policy>(
         threshold = cfg.threshold, lockstep = cfg.lockstep_only,
         "policy ready"
     );
+}
+
+fn serve<P: Policy>(
+    policy: P,
+    cfg: &RunnerConfig,
+    services: &Services,
+    observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
+    chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
+    poll: Duration,
+) -> Result<(), String> {
+    log_ready(&policy, cfg, services);
     let mut runner = Runner::new(policy, cfg);
     runner.run(observations, chunks, &STOP, poll).map_err(|e| e.to_string())?;
     let c = runner.counters();
@@ -331,17 +335,8 @@ fn serve_perturbed<P: Policy>(
     poll: Duration,
 ) -> Result<(), String> {
     let policy = Perturbed::new(policy, perturb).map_err(|e| e.to_string())?;
-    let shape = policy.shape();
     let f = perturb.fault.as_ref();
-    tracing::info!(
-        policy = %policy.name(),
-        t = shape.t, d = shape.d, k = shape.k,
-        step_period_ms = shape.step_period_ns as f64 / 1e6,
-        observation = %services.service_name::<corridor_ipc::Observation>(),
-        chunk = %services.service_name::<corridor_ipc::ActionChunk>(),
-        threshold = cfg.threshold, lockstep = cfg.lockstep_only,
-        "policy ready"
-    );
+    log_ready(&policy, cfg, services);
     tracing::warn!(
         obs_noise_m = perturb.obs_noise_m.unwrap_or(0.0),
         fault = f.map(|f| f.kind.name()).unwrap_or("none"),

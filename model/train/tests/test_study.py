@@ -96,10 +96,11 @@ def test_quick_study_end_to_end_and_resumed_from_the_cache(tmp_path):
     assert f["push"]["x1"]["stopped_rate"] > 0 and f["push"]["off"]["stopped_rate"] == 0
     # The CSV holds every episode of every evaluation.
     n_evals = sum(len(c.variants) * len(s.tasks) for c in s.conditions) * len(s.train_seeds)
-    n_fault = (len(s.sweep) * (1 + len(s.fault_kinds)) + len(s.fault_kinds)) * len(s.fault_tasks)
+    n_fault_eps = (len(s.sweep) * (s.unperturbed_episodes + len(s.fault_kinds) * s.fault_episodes)
+                   + len(s.fault_kinds) * s.fault_episodes) * len(s.fault_tasks)
     with open(work / "episodes.csv") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == n_evals * s.episodes + n_fault * s.fault_episodes
+    assert len(rows) == n_evals * s.episodes + n_fault_eps
     table = (work / "tables.md").read_text()
     for v in s.variants:
         assert v.label in table

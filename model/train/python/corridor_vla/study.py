@@ -123,6 +123,7 @@ class Study:
     fault_policy: Optional[str]  # "variant:<name>" (its seed-0 bundle) or a bundle folder
     fault_tasks: List[str]
     fault_episodes: int
+    unperturbed_episodes: int
     fault_kinds: List[FaultKind]
     sweep: List[float]
     sweep_keys: List[str]
@@ -167,7 +168,8 @@ def load_study(path: Path) -> Study:
                  train_seeds=[int(x) for x in s.get("train_seeds", [0])], tasks=tasks, episodes=int(s.get("episodes", 100)),
                  heldout_seed=int(s.get("heldout_seed", 1000)), variants=variants, conditions=conds,
                  fault_policy=fa.get("policy"), fault_tasks=_strs(fa.get("tasks", []), "faults.tasks"),
-                 fault_episodes=int(fa.get("episodes", 0)), fault_kinds=kinds, sweep=[float(x) for x in fa.get("sweep", [1.0])],
+                 fault_episodes=int(fa.get("episodes", 0)), unperturbed_episodes=int(fa.get("unperturbed_episodes", fa.get("episodes", 0))),
+                 fault_kinds=kinds, sweep=[float(x) for x in fa.get("sweep", [1.0])],
                  sweep_keys=_strs(fa.get("sweep_keys", ["delta_min", "alpha", "drift_min", "drift_frac"]), "sweep_keys"), raw=raw)
 
 
@@ -416,8 +418,9 @@ class Runner:
                     tag = f"x{scale:g}"
                     for kind in [FaultKind("none", "unperturbed", [], [])] + s.fault_kinds:
                         meta = {"part": "faults", "fault": kind.name, "corridor": tag, "scale": scale, "policy": fp["name"]}
-                        fault_evals.append(lambda kind=kind, mon=mon, tag=tag, task=task, meta=meta: self.evaluate(
-                            Path("faults") / kind.name / tag / task, fp, task, s.fault_episodes, kind.executor_args + mon,
+                        n = s.unperturbed_episodes if kind.name == "none" else s.fault_episodes
+                        fault_evals.append(lambda kind=kind, mon=mon, tag=tag, task=task, meta=meta, n=n: self.evaluate(
+                            Path("faults") / kind.name / tag / task, fp, task, n, kind.executor_args + mon,
                             kind.policy_args, meta))
                 for kind in s.fault_kinds:
                     meta = {"part": "faults", "fault": kind.name, "corridor": "off", "scale": None, "policy": fp["name"]}
