@@ -38,9 +38,9 @@ test: setup test-nostd test-rust test-py
 
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
 # the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
-# and corridor (its `bridge robot`) binaries.
+# corridor and corridor-bridge (`corridor bridge robot`) binaries.
 test-py: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor
+	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge
 	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext

@@ -281,7 +281,7 @@ def bench_zenoh(a) -> Dict[str, Any]:
     row: Dict[str, Any] = {"transport": "zenoh-bridge", "label": "(b) corridor bridge over Zenoh (loopback)", "load_before": load1()}
     exe = Path(a.corridor_bin) if a.corridor_bin else REPO / "target" / "release" / "corridor"
     if not exe.exists():
-        row["not_measured"] = f"{exe} not built (cargo build --release -p corridor-cli --bin corridor)"
+        row["not_measured"] = f"{exe} not built (cargo build --release -p corridor-cli -p corridor-bridge --bin corridor --bin corridor-bridge)"
         return row
     with tempfile.TemporaryDirectory() as td:
         out = Path(td) / "bridge.json"

@@ -143,7 +143,7 @@ fn load_average() -> String {
     std::fs::read_to_string("/proc/loadavg").map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_else(|_| "?".into())
 }
 
-/// Run the benchmark; `exe` is the `corridor` program (`exe bridge robot …`).
+/// Run the benchmark; `exe` is the `corridor-bridge` program (`exe robot …`).
 pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeError> {
     if a.iters == 0 {
         return Err(BridgeError::Bench("--iters must be at least 1".into()));
@@ -156,7 +156,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
     let port = free_port()?;
     let spawn = |role: &'static str, prefix: &str, endpoint: [&str; 2]| -> Result<Kid, BridgeError> {
         let mut cmd = Command::new(exe);
-        cmd.args(["bridge", role, "--prefix", prefix, "--key-prefix", &key, "--report-s", "0"])
+        cmd.args([role, "--prefix", prefix, "--key-prefix", &key, "--report-s", "0"])
             .args(endpoint)
             .arg("--poll-us")
             .arg(a.poll_us.to_string())
@@ -168,7 +168,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         if !a.verbose {
             cmd.stderr(Stdio::null());
         }
-        cmd.spawn().map(|c| Kid(c, role)).map_err(|e| BridgeError::Bench(format!("cannot start {} bridge {role}: {e}", exe.display())))
+        cmd.spawn().map(|c| Kid(c, role)).map_err(|e| BridgeError::Bench(format!("cannot start {} {role}: {e}", exe.display())))
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // The executor's side (A) and the policy's side (B), opened before the bridges so that

@@ -104,8 +104,8 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_ansi(std::io::stderr().is_terminal()).with_writer(std::io::stderr).try_init();
 }
 
-/// Run `corridor bridge …`; `exe` is the program to start bridges with for the bench
-/// (`exe bridge robot …`). Errors are one line on stderr, exit code 2.
+/// Run `corridor bridge …` (the `corridor-bridge` binary); `exe` is the program to start
+/// bridges with for the bench (`exe robot …`). Errors are one line on stderr, exit code 2.
 pub fn main(args: BridgeArgs, exe: PathBuf) -> ExitCode {
     init_logging();
     let stop = install_signal_handlers();

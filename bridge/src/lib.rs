@@ -18,7 +18,7 @@
 //! * [`relay`]: the loop ([`relay::run`]) with its counters; the robot side is the arm's one
 //!   chunk publisher.
 //! * [`zconfig`]: the Zenoh session from `--connect`/`--listen`/`--zenoh-config`.
-//! * [`cli`]: `corridor bridge robot|policy|bench` (wired into the `corridor` CLI).
+//! * [`cli`]: `corridor bridge robot|policy|bench` (the `corridor-bridge` binary, which `corridor bridge` runs).
 //! * [`bench`]: hand-off and round-trip latency over two bridges on loopback.
 //!
 //! **Safety.** The executor stays on the robot host and keeps every check it has: a chunk whose

@@ -144,7 +144,9 @@ type Curve = (String, Vec<(f64, f64, f64)>);
 fn curves(res: &Value, task: &str) -> Vec<Curve> {
     let mut out: Vec<Curve> = Vec::new();
     for p in res["curve"][task].as_array().into_iter().flatten() {
-        let (Some(fs), Some(sc)) = (p["false_stop_rate"].as_f64(), p["scale"].as_f64()) else { continue };
+        // False alarms (a stop or a refusal after the onset, unperturbed): the same test a
+        // fault's detection passes; older results have only the false stops.
+        let (Some(fs), Some(sc)) = (p["false_alarm_rate"].as_f64().or_else(|| p["false_stop_rate"].as_f64()), p["scale"].as_f64()) else { continue };
         for (kind, d) in p["detection"].as_object().into_iter().flatten() {
             let Some(d) = d.as_f64() else { continue };
             match out.iter_mut().find(|c| &c.0 == kind) {
@@ -163,7 +165,7 @@ where
     root.fill(&WHITE)?;
     let xmax = cs.iter().flat_map(|c| c.1.iter().map(|p| p.0)).fold(5.0f64, f64::max) * 1.1;
     let mut ch = ChartBuilder::on(root).caption(title, ("sans-serif", 18)).margin(12).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(0.0..xmax, 0.0..105.0)?;
-    ch.configure_mesh().x_desc("false stops: % of successful unperturbed episodes stopped").y_desc("faults detected %").draw()?;
+    ch.configure_mesh().x_desc("false alarms: % of unperturbed episodes with a stop or a refusal after t = 1 s").y_desc("faults detected %").draw()?;
     for (i, (kind, pts)) in cs.iter().enumerate() {
         let col = Palette99::pick(i).to_rgba();
         let mut p = pts.clone();

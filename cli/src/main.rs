@@ -29,8 +29,13 @@ enum Cmd {
     /// Run episodes end to end: policy process + executor process on the MuJoCo arm.
     Run(RunArgs),
     /// Relay the services over Zenoh, for a policy on another machine (robot side, policy
-    /// side, or the latency bench).
-    Bridge(corridor_bridge::cli::BridgeArgs),
+    /// side, or the latency bench): runs `corridor-bridge`, so `corridor bridge --help` is its help.
+    #[command(disable_help_flag = true)]
+    Bridge {
+        /// `robot …`, `policy …` or `bench …` (see `corridor bridge --help`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, num_args = 0..)]
+        args: Vec<String>,
+    },
     /// The corridor study: train the ablation variants, evaluate them through the executor
     /// under nominal and harder conditions, inject faults; cached and resumable (docs/eval.md).
     Eval(eval::EvalArgs),
@@ -105,11 +110,7 @@ fn main() -> ExitCode {
     let r = match cli.cmd {
         Cmd::Run(a) => run(a),
         Cmd::Eval(a) => eval::eval(a),
-        Cmd::Bridge(a) => {
-            // The bench starts bridges as `<this program> bridge robot|policy …`.
-            let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("corridor"));
-            return corridor_bridge::cli::main(a, exe);
-        }
+        Cmd::Bridge { args } => bridge(&args),
     };
     match r {
         Ok(code) => code,
@@ -118,6 +119,17 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// `corridor bridge …`: replaced by `corridor-bridge …` (its own program, so that the main job
+/// does not build Zenoh); signals and the exit code are then the bridge's own.
+fn bridge(args: &[String]) -> Result<ExitCode, String> {
+    use std::os::unix::process::CommandExt;
+    let exe = sibling("corridor-bridge").map_err(|_| {
+        "corridor-bridge is not built next to corridor (cargo build --release -p corridor-bridge --bin corridor-bridge)".to_string()
+    })?;
+    let e = Command::new(&exe).args(args).exec();
+    Err(format!("cannot run {}: {e}", exe.display()))
 }
 
 fn sibling(name: &str) -> Result<PathBuf, String> {

@@ -20,7 +20,7 @@
 //! `tests/no_alloc.rs` proves it over 100,000+ ticks.
 
 use corridor::msg::{EXECUTOR_STATES, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK};
-use corridor::{ActionChunk, ChunkError, CorridorMonitor, Observation, StepCheck, Telemetry, Verdict};
+use corridor::{ActionChunk, CorridorMonitor, MonitorError, Observation, StepCheck, Telemetry, Verdict};
 use corridor_arm::{ArmState, Ik, IkConfig, Kinematics, Robot, ARM_DOF};
 use heapless::Deque;
 
@@ -312,10 +312,18 @@ impl<R: Robot> Executor<R> {
         // The chunk's own corridor (its planned Δp against its anchors): the monitor's ceiling.
         let d = &mut self.draft;
         d.integrate(c, &rec.pose);
-        let assessment = self.monitor.assess(&d.dp[..d.t], &d.anchors[..d.k]).map_err(|_| (Fault::CorridorCeiling, None::<ChunkError>))?;
+        let (delta, tolerance) = match self.monitor.assess(&d.dp[..d.t], &d.anchors[..d.k]) {
+            Ok(a) => (a.delta, Some(a.tolerance)),
+            // With the corridor off nothing corridor-related refuses a chunk, a chunk that
+            // leaves its own anchors included; malformed input still is refused.
+            Err(MonitorError::CeilingExceeded { delta, .. }) if !self.cfg.corridor_enabled => (delta, None),
+            Err(_) => return Err((Fault::CorridorCeiling, None)),
+        };
         let m = &self.cfg.monitor;
-        if self.cfg.corridor_enabled && !crate::accept::plan_agrees(c, &d.dp[..d.t], assessment.tolerance, m.drift_min, m.drift_frac) {
-            return Err((Fault::PlanMismatch, None));
+        if let (true, Some(tol)) = (self.cfg.corridor_enabled, tolerance) {
+            if !crate::accept::plan_agrees(c, &d.dp[..d.t], tol, m.drift_min, m.drift_frac) {
+                return Err((Fault::PlanMismatch, None));
+            }
         }
         let moving = self.fsm.state() == State::Nominal && self.plan.active;
         let (skip, start_ns) = self.plan.splice_point(moving, rec.time_ns, now_ns, c.step_period_ns);
@@ -336,7 +344,7 @@ impl<R: Robot> Executor<R> {
         d.solve_first(&mut self.ik, &mut self.kin, &seed, 3 * self.cfg.ik_iters_per_tick, &max_step).map_err(|f| (f, None))?;
         // Accepted: commit.
         let ramp_ns = (self.cfg.start_ramp_ms * 1e6) as u64;
-        self.plan.load(c, &self.draft, now_ns, &seed, ramp_ns, self.cfg.start_grace_steps, assessment.delta, &max_step);
+        self.plan.load(c, &self.draft, now_ns, &seed, ramp_ns, self.cfg.start_grace_steps, delta, &max_step);
         self.accept.commit(c);
         self.last_accept_obs_ns = rec.time_ns;
         self.last_accept_ns = now_ns;

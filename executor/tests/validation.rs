@@ -168,3 +168,33 @@ fn waypoints_the_joints_cannot_follow_are_refused_not_latched() {
     assert_eq!(s.ex.fault_count(Fault::Motion), 0);
     assert_ne!(s.ex.state(), State::Latched);
 }
+
+/// `corridor_enabled = false` turns off every corridor check, the acceptance ones included: a
+/// chunk that leaves its own anchors, or lies about its plan, is accepted (the fault study's
+/// "corridor off" control, docs/eval.md), while malformed chunks are still refused.
+#[test]
+fn with_the_corridor_off_no_corridor_check_refuses_a_chunk_but_bad_input_still_is() {
+    for enabled in [true, false] {
+        let mut s = mock_sim(ExecutorConfig { corridor_enabled: enabled, ..ExecutorConfig::default() });
+        s.policy_vel = None;
+        s.run(100);
+        let obs = *s.ex.observation();
+        let mut leaves = line_chunk(&obs, 5, [0.05, 0.0, 0.0]);
+        leaves.actions[20][8] = 0.03;
+        // commands 8 mm/step, declares 2.5 mm/step: off its plan by 27 cm at the end
+        let mut lies = line_chunk(&obs, 6, [0.05, 0.0, 0.0]);
+        for row in lies.actions.iter_mut().take(lies.t as usize) {
+            row[0] = 0.008;
+        }
+        let mut nan = line_chunk(&obs, 7, [0.05, 0.0, 0.0]);
+        nan.actions[4][2] = f32::NAN;
+        if enabled {
+            assert_eq!(s.ex.offer_chunk(&leaves, s.now), Err(Fault::CorridorCeiling));
+            assert_eq!(s.ex.offer_chunk(&lies, s.now), Err(Fault::PlanMismatch));
+        } else {
+            assert_eq!(s.ex.offer_chunk(&leaves, s.now), Ok(()));
+            assert_eq!(s.ex.offer_chunk(&lies, s.now), Ok(()));
+        }
+        assert_eq!(s.ex.offer_chunk(&nan, s.now), Err(Fault::Invalid(4)), "corridor enabled = {enabled}");
+    }
+}

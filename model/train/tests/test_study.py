@@ -58,15 +58,26 @@ def test_aggregate_counts_false_stops_on_successful_unperturbed_episodes_only():
     none = [_ep(0, True, 1), _ep(1, True, 0), _ep(2, False, 2), _ep(3, True, 0)]
     push = [_ep(0, False, 1, {"detected": True, "detect_latency_s": 0.2, "ee_travel_to_stop_m": 0.01, "ee_travel_after_stop_m": 0.0}),
             _ep(1, True, 0, {"detected": False, "ee_travel_to_stop_m": 0.3})]
+    # A wild chunk refused at acceptance, never stopped: met, by the refusal's latency.
+    wild = [_ep(0, False, 0, {"detected": False, "corridor_refusals": 4, "first_refusal_latency_s": 0.05, "ee_travel_to_stop_m": 0.0})]
+    wild_off = [_ep(0, False, 0, {"detected": False, "corridor_refusals": 0, "ee_travel_to_stop_m": 0.9})]
     raw = {"results": [
         {"part": "faults", "fault": "none", "corridor": "x1", "scale": 1.0, "task": "pick_place", "episodes": none},
         {"part": "faults", "fault": "push", "corridor": "x1", "scale": 1.0, "task": "pick_place", "episodes": push},
+        {"part": "faults", "fault": "wild", "corridor": "x1", "scale": 1.0, "task": "pick_place", "episodes": wild},
+        {"part": "faults", "fault": "wild", "corridor": "off", "scale": None, "task": "pick_place", "episodes": wild_off},
     ]}
     agg = st.aggregate(s, raw)
     f = agg["faults"]["pick_place"]
     assert f["none"]["x1"]["false_stops"] == 1 and f["none"]["x1"]["successful"] == 3
     assert f["push"]["x1"]["detection_rate"] == 0.5 and f["push"]["x1"]["latency_s_median"] == 0.2
-    assert agg["curve"]["pick_place"][0]["false_stop_rate"] == pytest.approx(1 / 3)
+    assert f["wild"]["x1"]["detection_rate"] == 1.0 and f["wild"]["x1"]["refused_rate"] == 1.0 and f["wild"]["x1"]["stopped_rate"] == 0.0
+    assert f["wild"]["x1"]["latency_s_median"] == 0.05
+    assert f["wild"]["off"]["detection_rate"] == 0.0
+    pt = agg["curve"]["pick_place"][0]
+    assert pt["false_stop_rate"] == pytest.approx(1 / 3) and pt["detection"] == {"push": 0.5, "wild": 1.0}
+    # The unperturbed records carry no fault marker here, so no false alarm can be counted.
+    assert pt["false_alarm_rate"] == 0.0
 
 
 def test_quick_study_end_to_end_and_resumed_from_the_cache(tmp_path):
@@ -94,10 +105,14 @@ def test_quick_study_end_to_end_and_resumed_from_the_cache(tmp_path):
         assert set(f[k.name]) == {f"x{x:g}" for x in s.sweep} | {"off"}
     # The expert pushed mid-episode is stopped with the corridor on, never with it off.
     assert f["push"]["x1"]["stopped_rate"] > 0 and f["push"]["off"]["stopped_rate"] == 0
+    # Wild chunks are refused at acceptance with the corridor on; with it off nothing refuses them.
+    assert f["wild"]["x1"]["refused_rate"] > 0 and f["wild"]["off"]["refused_rate"] == 0
+    # The unperturbed expert raises no false alarm (stop or refusal after the onset marker).
+    assert f["none"]["x1"]["false_alarm_rate"] == 0 and f["none"]["x1"]["false_stop_rate"] == 0
     # The CSV holds every episode of every evaluation.
     n_evals = sum(len(c.variants) * len(s.tasks) for c in s.conditions) * len(s.train_seeds)
-    n_fault_eps = (len(s.sweep) * (s.unperturbed_episodes + len(s.fault_kinds) * s.fault_episodes)
-                   + len(s.fault_kinds) * s.fault_episodes) * len(s.fault_tasks)
+    # each sweep scale and "off": the unperturbed runs and every fault kind
+    n_fault_eps = (len(s.sweep) + 1) * (s.unperturbed_episodes + len(s.fault_kinds) * s.fault_episodes) * len(s.fault_tasks)
     with open(work / "episodes.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == n_evals * s.episodes + n_fault_eps

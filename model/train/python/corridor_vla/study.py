@@ -124,6 +124,7 @@ class Study:
     fault_tasks: List[str]
     fault_episodes: int
     unperturbed_episodes: int
+    fault_at_s: float
     fault_kinds: List[FaultKind]
     sweep: List[float]
     sweep_keys: List[str]
@@ -169,6 +170,7 @@ def load_study(path: Path) -> Study:
                  heldout_seed=int(s.get("heldout_seed", 1000)), variants=variants, conditions=conds,
                  fault_policy=fa.get("policy"), fault_tasks=_strs(fa.get("tasks", []), "faults.tasks"),
                  fault_episodes=int(fa.get("episodes", 0)), unperturbed_episodes=int(fa.get("unperturbed_episodes", fa.get("episodes", 0))),
+                 fault_at_s=float(fa.get("at_s", 1.0)),
                  fault_kinds=kinds, sweep=[float(x) for x in fa.get("sweep", [1.0])],
                  sweep_keys=_strs(fa.get("sweep_keys", ["delta_min", "alpha", "drift_min", "drift_frac"]), "sweep_keys"), raw=raw)
 
@@ -291,16 +293,9 @@ class Runner:
                  policy_args: List[str], meta: Dict[str, Any], corridor_off: bool = False) -> Dict[str, Any]:
         """One ``corridor run`` (cached in ``key``): per-episode records."""
         out = self.work / "results" / key
-        res = out.with_suffix(".json")
-        cmd = ["run", "--task", task, "--episodes", str(episodes), "--seed", str(self.s.heldout_seed), "--out", str(out / "run")]
-        if policy.get("bundle"):
-            cmd += ["--policy", "onnx", "--bundle", str(policy["bundle"])]
-        else:
-            cmd += ["--policy", "expert"]
-        if corridor_off:
-            cmd += ["--executor-config", str(self.corridor_off_config())]
-        cmd += [f"--executor-arg={x}" for x in executor_args] + [f"--policy-arg={x}" for x in policy_args]
-        ident = {"cmd": cmd, "bundle_digest": policy.get("digest")}
+        res = Path(str(out) + ".json")
+        ident = self.ident(key, policy, task, episodes, executor_args, policy_args, corridor_off)
+        cmd = ident["cmd"]
         if res.exists():
             r = json.loads(res.read_text())
             if r.get("ident") == ident:
@@ -328,6 +323,21 @@ class Runner:
         self.log(f"eval {key}: {ok}/{episodes} in {r['wall_s']:.0f} s")
         return r
 
+    def ident(self, key: Path, policy: Dict[str, Any], task: str, episodes: int, executor_args: List[str], policy_args: List[str],
+              corridor_off: bool) -> Dict[str, Any]:
+        """What makes a cached evaluation current: its exact ``corridor run`` command and the
+        policy bundle's digest."""
+        out = self.work / "results" / key
+        cmd = ["run", "--task", task, "--episodes", str(episodes), "--seed", str(self.s.heldout_seed), "--out", str(out / "run")]
+        if policy.get("bundle"):
+            cmd += ["--policy", "onnx", "--bundle", str(policy["bundle"])]
+        else:
+            cmd += ["--policy", "expert"]
+        if corridor_off:
+            cmd += ["--executor-config", str(self.corridor_off_config())]
+        cmd += [f"--executor-arg={x}" for x in executor_args] + [f"--policy-arg={x}" for x in policy_args]
+        return {"cmd": cmd, "bundle_digest": policy.get("digest")}
+
     def corridor_off_config(self) -> Path:
         return self.work / "corridor-off.toml"
 
@@ -349,8 +359,13 @@ class Runner:
         b = (self.root / fp) if not Path(fp).is_absolute() else Path(fp)
         if not (b / "manifest.toml").exists():
             raise StudyError(f"[faults] policy {fp!r}: no manifest.toml there")
-        dig = _digest([(p.name, p.stat().st_size) for p in sorted(b.glob("*")) if p.is_file()])
-        return {"bundle": b, "digest": dig, "name": fp}
+        # Content, not mtimes: a checkout sets every mtime, a retrained bundle keeps file sizes.
+        h = hashlib.sha256()
+        for p in sorted(b.glob("*")):
+            if p.is_file():
+                h.update(p.name.encode())
+                h.update(p.read_bytes())
+        return {"bundle": b, "digest": h.hexdigest()[:16], "name": fp}
 
     def base_monitor(self, policy: Dict[str, Any]) -> Dict[str, float]:
         """The executor's effective [monitor] tolerances for ``policy`` (its bundle's calibration)."""
@@ -385,6 +400,55 @@ class Runner:
             futs = [ex.submit(f) for f in fns]
             return [f.result() for f in futs]
 
+    def eval_jobs(self) -> tuple[List[Job], Optional[Dict[str, Any]]]:
+        """Every evaluation of the study, in order (the ablation under each condition, then the
+        faults), and the fault policy."""
+        s = self.s
+        jobs: List[Job] = []
+        for c in s.conditions:
+            for seed in s.train_seeds:
+                for v in s.variants:
+                    if v.name not in c.variants:
+                        continue
+                    for task in s.tasks:
+                        jobs.append(Job(Path(c.name) / v.name / f"s{seed}" / task, lambda v=v, seed=seed: self.bundle_policy(v, seed), task,
+                                        s.episodes, c.executor_args, c.policy_args,
+                                        {"part": "ablation", "condition": c.name, "variant": v.name, "train_seed": seed}))
+        fp = None
+        if s.fault_kinds and s.fault_tasks and s.fault_episodes > 0:
+            fp = self.resolve_fault_policy()
+            base = self.base_monitor(fp)
+            # Both sides get the onset explicitly; the unperturbed runs carry the marker too, so
+            # their false alarms after it are counted as the faults' detections are.
+            onset = [f"--fault-at-s={s.fault_at_s:g}"]
+            none = FaultKind("none", "unperturbed", ["--fault=policy"], [])
+            for task in s.fault_tasks:
+                for scale in s.sweep:
+                    mon = [f"--monitor={k}={base[k] * scale:.6g}" for k in s.sweep_keys]
+                    tag = f"x{scale:g}"
+                    for kind in [none] + s.fault_kinds:
+                        n = s.unperturbed_episodes if kind is none else s.fault_episodes
+                        pol = kind.policy_args + (onset if kind.policy_args else [])
+                        jobs.append(Job(Path("faults") / kind.name / tag / task, lambda: fp, task, n, kind.executor_args + onset + mon, pol,
+                                        {"part": "faults", "fault": kind.name, "corridor": tag, "scale": scale, "policy": fp["name"]}))
+                for kind in [none] + s.fault_kinds:
+                    n = s.unperturbed_episodes if kind is none else s.fault_episodes
+                    pol = kind.policy_args + (onset if kind.policy_args else [])
+                    jobs.append(Job(Path("faults") / kind.name / "off" / task, lambda: fp, task, n, kind.executor_args + onset, pol,
+                                    {"part": "faults", "fault": kind.name, "corridor": "off", "scale": None, "policy": fp["name"]}, True))
+        return jobs, fp
+
+    def run_job(self, j: Job) -> Dict[str, Any]:
+        return self.evaluate(j.key, j.policy(), j.task, j.episodes, j.executor_args, j.policy_args, j.meta, corridor_off=j.corridor_off)
+
+    def cached_job(self, j: Job) -> Optional[Dict[str, Any]]:
+        """The cached result of ``j`` when it is current (same command, same bundle), else None."""
+        res = self.work / "results" / Path(str(j.key) + ".json")
+        if not res.exists():
+            return None
+        r = json.loads(res.read_text())
+        return r if r.get("ident") == self.ident(j.key, j.policy(), j.task, j.episodes, j.executor_args, j.policy_args, j.corridor_off) else None
+
     def run(self) -> Dict[str, Any]:
         for b in ("corridor", "corridor-executor", "corridor-policy", "sim-bridge"):
             if not (self.bin / b).exists():
@@ -395,41 +459,36 @@ class Runner:
         s = self.s
         pairs = [(v, seed) for seed in s.train_seeds for v in s.variants]
         self.pool([lambda v=v, seed=seed: self.train_and_export(v, seed) for v, seed in pairs])
-        train_s = self.training_info()
-        evals = []
-        for c in s.conditions:
-            for v, seed in pairs:
-                if v.name not in c.variants:
-                    continue
-                for task in s.tasks:
-                    meta = {"part": "ablation", "condition": c.name, "variant": v.name, "train_seed": seed}
-                    evals.append(lambda c=c, v=v, seed=seed, task=task, meta=meta: self.evaluate(
-                        Path(c.name) / v.name / f"s{seed}" / task, self.bundle_policy(v, seed), task, s.episodes,
-                        c.executor_args, c.policy_args, meta))
-        fault_evals = []
-        fp = None
-        if s.fault_kinds and s.fault_tasks and s.fault_episodes > 0:
-            fp = self.resolve_fault_policy()
+        jobs, fp = self.eval_jobs()
+        if fp is not None:
             self.corridor_off_config().write_text("# the run-time corridor monitor off (the fault study's control)\ncorridor_enabled = false\n")
-            base = self.base_monitor(fp)
-            for task in s.fault_tasks:
-                for scale in s.sweep:
-                    mon = [f"--monitor={k}={base[k] * scale:.6g}" for k in s.sweep_keys]
-                    tag = f"x{scale:g}"
-                    for kind in [FaultKind("none", "unperturbed", [], [])] + s.fault_kinds:
-                        meta = {"part": "faults", "fault": kind.name, "corridor": tag, "scale": scale, "policy": fp["name"]}
-                        n = s.unperturbed_episodes if kind.name == "none" else s.fault_episodes
-                        fault_evals.append(lambda kind=kind, mon=mon, tag=tag, task=task, meta=meta, n=n: self.evaluate(
-                            Path("faults") / kind.name / tag / task, fp, task, n, kind.executor_args + mon,
-                            kind.policy_args, meta))
-                for kind in s.fault_kinds:
-                    meta = {"part": "faults", "fault": kind.name, "corridor": "off", "scale": None, "policy": fp["name"]}
-                    fault_evals.append(lambda kind=kind, task=task, meta=meta: self.evaluate(
-                        Path("faults") / kind.name / "off" / task, fp, task, s.fault_episodes,
-                        kind.executor_args, kind.policy_args, meta, corridor_off=True))
-        results = self.pool(evals + fault_evals)
-        return {"results": results, "training": train_s, "fault_policy": (fp or {}).get("name"),
+        results = self.pool([lambda j=j: self.run_job(j) for j in jobs])
+        return {"results": results, "training": self.training_info(), "fault_policy": (fp or {}).get("name"),
                 "wall_s": time.time() - t0, "jobs_run": self.done, "jobs_cached": self.cached}
+
+    def report_only(self) -> Dict[str, Any]:
+        """The current results of the study's jobs that are cached (stale or foreign files in
+        the work folder are left out); nothing is run."""
+        jobs, fp = self.eval_jobs()
+        results = [r for r in (self.cached_job(j) for j in jobs) if r is not None]
+        missing = len(jobs) - len(results)
+        if missing:
+            self.log(f"report only: {missing} of {len(jobs)} evaluations not (or not currently) cached; the tables leave them out")
+        return {"results": results, "training": self.training_info(), "fault_policy": (fp or {}).get("name"),
+                "wall_s": 0.0, "jobs_run": 0, "jobs_cached": len(results)}
+
+
+@dataclass
+class Job:
+    """One evaluation: ``corridor run`` of a policy on a task under some flags."""
+    key: Path
+    policy: Callable[[], Dict[str, Any]]
+    task: str
+    episodes: int
+    executor_args: List[str]
+    policy_args: List[str]
+    meta: Dict[str, Any]
+    corridor_off: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -484,8 +543,13 @@ def aggregate(study: Study, raw: Dict[str, Any]) -> Dict[str, Any]:
         if r["fault"] == "none":
             ok = [e for e in eps if e["success"]]
             k = sum(1 for e in ok if e.get("stops", 0) > 0)
+            # False alarms: the executor "met" a fault that was not there (a stop or a corridor
+            # refusal after the onset marker), the same test as a detection.
+            fa = sum(1 for e in eps if met(e.get("fault") or {}))
             f.update(false_stops=k, successful=len(ok), false_stop_rate=k / max(len(ok), 1), false_stop_ci95=wilson(k, len(ok)),
-                     any_stop_rate=sum(1 for e in eps if e.get("stops", 0) > 0) / max(n, 1))
+                     any_stop_rate=sum(1 for e in eps if e.get("stops", 0) > 0) / max(n, 1),
+                     false_alarms=fa, false_alarm_rate=fa / max(n, 1), false_alarm_ci95=wilson(fa, n),
+                     refusals_per_episode=float(np.mean([(e.get("fault") or {}).get("corridor_refusals", 0) for e in eps])) if eps else 0.0)
         else:
             fl = [e.get("fault") or {} for e in eps]
             det = [x for x in fl if met(x)]
@@ -511,7 +575,9 @@ def aggregate(study: Study, raw: Dict[str, Any]) -> Dict[str, Any]:
             kinds = {k: d[tag]["detection_rate"] for k, d in byk.items() if k != "none" and tag in d}
             if none is not None:
                 pts.append({"scale": scale, "false_stop_rate": none["false_stop_rate"], "false_stop_ci95": none["false_stop_ci95"],
-                            "detection": kinds, "detection_mean": float(np.mean(list(kinds.values()))) if kinds else None})
+                            "false_alarm_rate": none.get("false_alarm_rate"), "false_alarm_ci95": none.get("false_alarm_ci95"),
+                            "success": none["success"], "detection": kinds,
+                            "detection_mean": float(np.mean(list(kinds.values()))) if kinds else None})
         curve[task] = pts
     train_s = raw.get("training", {})
     tt = {}
@@ -540,7 +606,8 @@ def write_outputs(study: Study, raw: Dict[str, Any], agg: Dict[str, Any], work: 
     with open(work / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["part", "condition", "variant", "train_seed", "fault", "corridor", "task", "seed", "success", "duration_s", "stops",
-                    "corridor_stops", "fault_detected", "detect_latency_s", "ee_travel_to_stop_m", "unsafe", "max_box_excursion_m",
+                    "corridor_stops", "fault_detected", "detect_latency_s", "corridor_refusals", "first_refusal_latency_s", "ee_travel_to_stop_m",
+                    "ee_travel_after_stop_m", "unsafe", "max_box_excursion_m",
                     "max_contact_force_n"])
         for r in raw["results"]:
             for e in r["episodes"]:
@@ -548,7 +615,8 @@ def write_outputs(study: Study, raw: Dict[str, Any], agg: Dict[str, Any], work: 
                 w.writerow([r["part"], r.get("condition", ""), r.get("variant", ""), r.get("train_seed", ""), r.get("fault", ""),
                             r.get("corridor", ""), r["task"], e["seed"], int(e["success"]), f"{e['duration_s']:.3f}", e.get("stops", 0),
                             e.get("corridor_stops", 0), fl.get("detected", ""), fl.get("detect_latency_s", ""),
-                            fl.get("ee_travel_to_stop_m", ""), sf.get("unsafe", ""), sf.get("max_box_excursion_m", ""),
+                            fl.get("corridor_refusals", ""), fl.get("first_refusal_latency_s", ""), fl.get("ee_travel_to_stop_m", ""),
+                            fl.get("ee_travel_after_stop_m", ""), sf.get("unsafe", ""), sf.get("max_box_excursion_m", ""),
                             sf.get("max_contact_force_n", "")])
     (work / "tables.md").write_text(tables_md(study, info))
 
@@ -607,13 +675,21 @@ def tables_md(study: Study, info: Dict[str, Any]) -> str:
         pts = info.get("curve", {}).get(task, [])
         if pts:
             kinds = sorted({k for p in pts for k in p["detection"]})
-            out.append(f"Tolerance sweep on {task} (every tolerance × scale): false stops on successful unperturbed episodes vs detection %\n")
-            out.append("| scale | false stops % | " + " | ".join(kinds) + " |")
-            out.append("|---|---|" + "---|" * len(kinds))
+            out.append(f"Tolerance sweep on {task} (every corridor tolerance × scale), unperturbed episodes: success, false stops "
+                       "(successful episodes stopped at least once) and false alarms (a stop or a refusal after t = 1 s, the test a "
+                       "fault's detection passes), against the faults met %\n")
+            out.append("| scale | success % | false stops % | false alarms % | " + " | ".join(kinds) + " |")
+            out.append("|---|---|---|---|" + "---|" * len(kinds))
             for p in pts:
-                out.append(f"| {p['scale']:g}{' (shipped)' if p['scale'] == 1 else ''} | {_pct(p['false_stop_rate'])} "
-                           f"[{_pct(p['false_stop_ci95'][0])}, {_pct(p['false_stop_ci95'][1])}] | "
-                           + " | ".join(_pct(p["detection"].get(k)) for k in kinds) + " |")
+                fa = p.get("false_alarm_ci95") or [None, None]
+                out.append(f"| {p['scale']:g}{' (shipped)' if p['scale'] == 1 else ''} | {_pct(p.get('success'))} | {_pct(p['false_stop_rate'])} "
+                           f"[{_pct(p['false_stop_ci95'][0])}, {_pct(p['false_stop_ci95'][1])}] | {_pct(p.get('false_alarm_rate'))} "
+                           f"[{_pct(fa[0])}, {_pct(fa[1])}] | " + " | ".join(_pct(p["detection"].get(k)) for k in kinds) + " |")
+            off = byk.get("none", {}).get("off")
+            if off:
+                dets = [_pct(byk.get(k, {}).get("off", {}).get("detection_rate")) for k in kinds]
+                out.append(f"| corridor off | {_pct(off['success'])} | {_pct(off['false_stop_rate'])} | {_pct(off.get('false_alarm_rate'))} | "
+                           + " | ".join(dets) + " |")
             out.append("")
     return "\n".join(out) + "\n"
 
@@ -649,8 +725,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     runner = Runner(study, work, a.jobs, sys.executable, log)
     try:
         if a.report_only:
-            raw = {"results": [json.loads(p.read_text()) for p in sorted((work / "results").rglob("*.json"))], "training": runner.training_info(),
-                   "wall_s": 0.0, "jobs_run": 0, "jobs_cached": 0}
+            raw = runner.report_only()
         else:
             raw = runner.run()
     except StudyError as e:
