@@ -337,13 +337,29 @@ fn metrics_count_a_constructed_episode() {
     let mut sup = MonitoredEpisode { episode: ep, metrics: EpisodeMetrics::new(mcfg, &ex) };
     let mut trace: Vec<(f64, Vector3<f64>, State)> = Vec::new();
     let mut offered = false;
+    let mut lied_late = false;
+    // A chunk whose commanded rows (8 mm/step) disagree with its own plan (1.5 mm/step): refused
+    // at acceptance. Offered once before T (not counted) and once 50 ms after T (counted).
+    let lie = |obs: &corridor::Observation, seq: u64| {
+        let mut c = velocity_chunk(obs, seq, 50_000_000, 50, |_| [0.03, 0.0, 0.0], &mut AnchorSelector::new()).expect("chunk");
+        for row in c.actions.iter_mut().take(c.t as usize) {
+            row[0] = 0.008;
+        }
+        c
+    };
     for _ in 0..1500 {
         let info = ex.tick(now);
         if info.observation_due && !offered {
             let obs = *ex.observation();
-            let c = velocity_chunk(&obs, 1, 50_000_000, 50, |_| [0.03, 0.0, 0.0], &mut AnchorSelector::new()).expect("chunk");
+            assert_eq!(ex.offer_chunk(&lie(&obs, 1), now), Err(corridor_executor::Fault::PlanMismatch));
+            let c = velocity_chunk(&obs, 2, 50_000_000, 50, |_| [0.03, 0.0, 0.0], &mut AnchorSelector::new()).expect("chunk");
             ex.offer_chunk(&c, now).expect("accepted");
             offered = true;
+        }
+        if info.observation_due && !lied_late && arm(ex.robot()).time >= at + 0.05 {
+            let obs = *ex.observation();
+            assert_eq!(ex.offer_chunk(&lie(&obs, 3), now), Err(corridor_executor::Fault::PlanMismatch));
+            lied_late = true;
         }
         sup.after_tick(&mut ex, now);
         let a = arm(ex.robot());
@@ -364,6 +380,11 @@ fn metrics_count_a_constructed_episode() {
     let f = r.fault.as_ref().expect("fault outcome");
     assert_eq!((f.kind.as_str(), f.at_s, f.detected), ("policy", at, true));
     assert!((f.detect_latency_s.expect("detected") - (t_stop - at)).abs() < 1e-12);
+    // Refusals: only the one after T, about 50 ms after it (the next observation).
+    assert!(lied_late);
+    assert_eq!(f.corridor_refusals, 1, "the refusal before T is not counted");
+    let lat = f.first_refusal_latency_s.expect("refused after T");
+    assert!((0.05..0.11).contains(&lat), "first refusal {lat} s after T");
     let path = |from: usize, to: usize| (from + 1..=to).map(|k| (trace[k].1 - trace[k - 1].1).norm()).sum::<f64>();
     let k_at = trace.iter().position(|t| t.0 > at).expect("after T") - 1;
     assert!((f.ee_travel_to_stop_m - path(k_at, ks)).abs() < 1e-9, "{} vs {}", f.ee_travel_to_stop_m, path(k_at, ks));
