@@ -138,8 +138,9 @@ where
     Ok(())
 }
 
-/// One curve of the tolerance sweep: (fault kind, [(false-stop %, detection %, scale)]).
-type Curve = (String, Vec<(f64, f64, f64)>);
+/// One curve of the tolerance sweep: (fault kind, [(false-alarm %, met %, scale)], the same
+/// with the corridor off).
+type Curve = (String, Vec<(f64, f64, f64)>, Option<(f64, f64)>);
 
 fn curves(res: &Value, task: &str) -> Vec<Curve> {
     let mut out: Vec<Curve> = Vec::new();
@@ -151,8 +152,15 @@ fn curves(res: &Value, task: &str) -> Vec<Curve> {
             let Some(d) = d.as_f64() else { continue };
             match out.iter_mut().find(|c| &c.0 == kind) {
                 Some(c) => c.1.push((100.0 * fs, 100.0 * d, sc)),
-                None => out.push((kind.clone(), vec![(100.0 * fs, 100.0 * d, sc)])),
+                None => out.push((kind.clone(), vec![(100.0 * fs, 100.0 * d, sc)], None)),
             }
+        }
+    }
+    let f = &res["faults"][task];
+    let off_alarm = f["none"]["off"]["false_alarm_rate"].as_f64();
+    for c in &mut out {
+        if let (Some(x), Some(y)) = (off_alarm, f[c.0.as_str()]["off"]["detection_rate"].as_f64()) {
+            c.2 = Some((100.0 * x, 100.0 * y));
         }
     }
     out
@@ -163,10 +171,10 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
-    let xmax = cs.iter().flat_map(|c| c.1.iter().map(|p| p.0)).fold(5.0f64, f64::max) * 1.1;
+    let xmax = cs.iter().flat_map(|c| c.1.iter().map(|p| p.0).chain(c.2.map(|o| o.0))).fold(5.0f64, f64::max) * 1.1;
     let mut ch = ChartBuilder::on(root).caption(title, ("sans-serif", 18)).margin(12).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(0.0..xmax, 0.0..105.0)?;
     ch.configure_mesh().x_desc("false alarms: % of unperturbed episodes with a stop or a refusal after t = 1 s").y_desc("faults detected %").draw()?;
-    for (i, (kind, pts)) in cs.iter().enumerate() {
+    for (i, (kind, pts, off)) in cs.iter().enumerate() {
         let col = Palette99::pick(i).to_rgba();
         let mut p = pts.clone();
         p.sort_by(|a, b| a.2.total_cmp(&b.2));
@@ -174,6 +182,9 @@ where
             .label(kind.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], col.stroke_width(2)));
         ch.draw_series(p.iter().map(|q| Circle::new((q.0, q.1), if (q.2 - 1.0).abs() < 1e-9 { 7 } else { 3 }, col.filled())))?;
+        if let Some(o) = off {
+            ch.draw_series(std::iter::once(Cross::new(*o, 6, col.stroke_width(2))))?;
+        }
     }
     ch.configure_series_labels().position(SeriesLabelPosition::LowerRight).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
     Ok(())
@@ -196,7 +207,7 @@ fn plots(work: &Path, res: &Value) -> Result<Vec<String>, String> {
         if cs.is_empty() {
             continue;
         }
-        let title = format!("run-time corridor on {t}: detection vs false stops (large dot: shipped tolerances)");
+        let title = format!("run-time corridor on {t}: faults met vs false alarms (large dot: shipped tolerances; cross: corridor off)");
         files.extend(both(work, &format!("corridor-curve-{t}"), (900, 560), &|r| draw_curve(r, &cs, &title), &|r| draw_curve(r, &cs, &title))?);
     }
     Ok(files)
