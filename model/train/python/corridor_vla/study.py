@@ -296,9 +296,10 @@ class Runner:
         res = Path(str(out) + ".json")
         ident = self.ident(key, policy, task, episodes, executor_args, policy_args, corridor_off)
         cmd = ident["cmd"]
+        ident = self.portable(ident)
         if res.exists():
             r = json.loads(res.read_text())
-            if r.get("ident") == ident:
+            if self.portable(r.get("ident") or {"cmd": []}) == ident:
                 self.cached += 1
                 return r
         t0 = time.time()
@@ -337,6 +338,25 @@ class Runner:
             cmd += ["--executor-config", str(self.corridor_off_config())]
         cmd += [f"--executor-arg={x}" for x in executor_args] + [f"--policy-arg={x}" for x in policy_args]
         return {"cmd": cmd, "bundle_digest": policy.get("digest")}
+
+    def portable(self, ident: Dict[str, Any]) -> Dict[str, Any]:
+        """``ident`` with the work folder and the repository spelled as placeholders, so a cache
+        is recognized whether the work folder was given relative or absolute, or the repository
+        was cloned elsewhere."""
+        w = self.work.resolve()
+        subs = [(str(w), "<work>"), (str(self.work), "<work>")]
+        if w.is_relative_to(self.root):  # the work folder as spelled from the repository root
+            subs.append((str(w.relative_to(self.root)), "<work>"))
+        subs.append((str(self.root), "<repo>"))
+
+        def one(x: str) -> str:
+            for a, b in subs:
+                if x.startswith(a):
+                    return b + x[len(a):]
+                x = x.replace("=" + a, "=" + b)
+            return x
+
+        return {**ident, "cmd": [one(x) for x in ident["cmd"]]}
 
     def corridor_off_config(self) -> Path:
         return self.work / "corridor-off.toml"
@@ -447,7 +467,8 @@ class Runner:
         if not res.exists():
             return None
         r = json.loads(res.read_text())
-        return r if r.get("ident") == self.ident(j.key, j.policy(), j.task, j.episodes, j.executor_args, j.policy_args, j.corridor_off) else None
+        want = self.portable(self.ident(j.key, j.policy(), j.task, j.episodes, j.executor_args, j.policy_args, j.corridor_off))
+        return r if self.portable(r.get("ident") or {"cmd": []}) == want else None
 
     def run(self) -> Dict[str, Any]:
         for b in ("corridor", "corridor-executor", "corridor-policy", "sim-bridge"):
