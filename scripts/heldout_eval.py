@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -24,14 +23,18 @@ ROOT = Path(__file__).resolve().parent.parent
 TASKS = ["reach", "push", "pick_place"]
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
+def _load_wilson():
+    # The package's own stdlib-only statistics file, loaded by path: importing the package would
+    # need its compiled extension, and this script runs on the system Python.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("corridor_stats", ROOT / "model/train/python/corridor_vla/stats.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.wilson
+
+
+wilson = _load_wilson()
 
 
 def main() -> int:

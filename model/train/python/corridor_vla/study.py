@@ -42,6 +42,8 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from .stats import wilson  # noqa: F401  (also this module's API: corridor_vla.study.wilson)
+
 TASKS = ("reach", "push", "pick_place")
 
 
@@ -51,17 +53,6 @@ def repo_root() -> Path:
 
 # ---------------------------------------------------------------------------------------------
 # Statistics
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of k successes in n trials."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def seeds_episodes_interval(groups: Sequence[Sequence[float]], reps: int = 4000, seed: int = 0) -> tuple[float, float, float]:
