@@ -82,7 +82,7 @@ train() {
   local stamp="$VENV/.stamp-train"
   if [ ! -f "$stamp" ] || [ "$ROOT/scripts/requirements-train.txt" -nt "$stamp" ]; then
     log "installing PyTorch into .venv (large download, CPU training works)"
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r "$ROOT/scripts/requirements-train.txt"
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-cache-dir -r "$ROOT/scripts/requirements-train.txt"
     touch "$stamp"
   fi
 }
