@@ -1,5 +1,5 @@
 //! Allocation-free timing statistics: the workspace's one latency histogram
-//! ([`corridor_ipc::stats::LatencyHistogram`], HDR, 3 significant digits), under the name the
+//! ([`corridor_ipc::stats::LatencyHistogram`], HDR, 2 significant digits), under the name the
 //! executor has always used for it.
 
 pub use corridor_ipc::stats::LatencyHistogram;

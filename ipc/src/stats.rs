@@ -32,6 +32,33 @@ pub struct LatencyHistogram {
     max: u64,
     sum: u128,
     saturated: u64,
+    /// Count per HDR bucket (power of two), an index over `h` so a quantile walks ≤ 33 totals
+    /// and then one bucket's ≤ 256 counters, not every counter below the quantile: the
+    /// executor's telemetry reads six quantiles on every observation tick, and HDR's own walk
+    /// made that the tick's largest cost after the physics (~170 k instructions).
+    octaves: [u64; OCTAVES],
+}
+
+/// HDR buckets at [`SIGNIFICANT_DIGITS`] = 2 over 0 ..= [`MAX_NS`]: bucket 0 holds 0..256 at
+/// unit width, bucket `o ≥ 1` holds `2^(o+7) .. 2^(o+8)` in 128 sub-buckets.
+const OCTAVES: usize = 33;
+/// Values below this are bucket 0 (256 sub-buckets at two significant digits).
+const SUB_BUCKETS_LOG2: u32 = 8;
+
+#[inline]
+fn octave(v: u64) -> usize {
+    let bits = 64 - v.leading_zeros();
+    (bits.saturating_sub(SUB_BUCKETS_LOG2) as usize).min(OCTAVES - 1)
+}
+
+/// Lowest value of bucket `o`.
+#[inline]
+fn octave_low(o: usize) -> u64 {
+    if o == 0 {
+        0
+    } else {
+        1u64 << (o as u32 + SUB_BUCKETS_LOG2 - 1)
+    }
 }
 
 impl core::fmt::Debug for LatencyHistogram {
@@ -64,7 +91,7 @@ impl LatencyHistogram {
         // test `bounds_are_valid` covers this call.
         let h = Hdr::new_with_bounds(1, MAX_NS, SIGNIFICANT_DIGITS).expect("constant HDR bounds are valid");
         debug_assert!(!h.is_auto_resize());
-        Self { h, max: 0, sum: 0, saturated: 0 }
+        Self { h, max: 0, sum: 0, saturated: 0, octaves: [0; OCTAVES] }
     }
 
     /// Record one value. Never allocates; a value above [`MAX_NS`] is saturated.
@@ -74,6 +101,7 @@ impl LatencyHistogram {
             self.saturated += 1;
         }
         self.h.saturating_record(v);
+        self.octaves[octave(v.min(MAX_NS))] += 1;
         self.max = self.max.max(v);
         self.sum += u128::from(v);
     }
@@ -112,7 +140,25 @@ impl LatencyHistogram {
         // HDR treats exactly 0 specially (lower bucket edge); a tiny positive q selects the same
         // first value but keeps the upper-edge convention of every other quantile.
         let q = if q > 0.0 { q.min(1.0) } else { f64::MIN_POSITIVE };
-        self.h.value_at_quantile(q).min(self.max)
+        // HDR's rank, computed as `value_at_quantile` computes it; then the same first counter
+        // that reaches it, found through the bucket totals (the test `quantiles_match_hdr`).
+        let rank = ((q * self.count() as f64).ceil() as u64).max(1);
+        let mut below = 0u64;
+        for (o, &n) in self.octaves.iter().enumerate() {
+            if below + n < rank {
+                below += n;
+                continue;
+            }
+            let mut v = octave_low(o);
+            loop {
+                below += self.h.count_at(v);
+                if below >= rank || v >= MAX_NS {
+                    return self.h.highest_equivalent(v).min(self.max);
+                }
+                v = self.h.next_non_equivalent(v);
+            }
+        }
+        self.max
     }
 
     /// p50, p99, p99.9 and max.
@@ -123,6 +169,7 @@ impl LatencyHistogram {
     /// Forget every value; keeps the counters' memory. Never allocates.
     pub fn clear(&mut self) {
         self.h.reset();
+        self.octaves = [0; OCTAVES];
         self.max = 0;
         self.sum = 0;
         self.saturated = 0;
@@ -147,6 +194,49 @@ impl LatencyHistogram {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bucket-total walk against HDR's own `value_at_quantile`, on seeded log-uniform data
+    /// (1 ns .. beyond `MAX_NS`), sizes and quantiles; `CORRIDOR_TEST_CASES` sets the count.
+    #[test]
+    fn quantiles_match_hdr() {
+        let cases: u64 = std::env::var("CORRIDOR_TEST_CASES").ok().and_then(|s| s.parse().ok()).unwrap_or(200);
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut checked = 0u64;
+        for case in 0..cases {
+            let mut h = LatencyHistogram::new();
+            let n = 1 + next() % [3, 50, 2000][case as usize % 3];
+            for _ in 0..n {
+                let bits = next() % 44;
+                h.record(next() >> (64 - bits.max(1)));
+            }
+            for q in [0.0, 1e-9, 0.1, 0.5, 0.9, 0.99, 0.999, 0.9999, 1.0, (next() % 1000) as f64 / 1000.0] {
+                let hq = if q > 0.0 { q } else { f64::MIN_POSITIVE };
+                assert_eq!(h.quantile(q), h.h.value_at_quantile(hq).min(h.max), "case {case}, q {q}, n {n}");
+                checked += 1;
+            }
+        }
+        assert!(checked >= cases * 10);
+    }
+
+    #[test]
+    fn octave_bounds_match_hdr_buckets() {
+        let h = LatencyHistogram::new();
+        for o in 1..OCTAVES {
+            let lo = octave_low(o);
+            assert_eq!(octave(lo), o);
+            assert_eq!(octave(lo - 1), o - 1);
+            // A bucket boundary of HDR is a sub-bucket boundary.
+            assert_eq!(h.h.lowest_equivalent(lo), lo, "octave {o}");
+        }
+        assert_eq!(octave(MAX_NS), OCTAVES - 1);
+        assert_eq!(octave(u64::MAX), OCTAVES - 1);
+    }
 
     #[test]
     fn bounds_are_valid() {
