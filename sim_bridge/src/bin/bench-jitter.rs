@@ -12,9 +12,14 @@
 //!   runner skips deadlines (counted as overruns).
 //!
 //! Lateness (wake − deadline) and compute are recorded by the runner's own HDR histograms.
+//! The arm's physics step is timed inside the tick (a `Robot` wrapper around the plant), so each
+//! tick splits into the *plant step* and the executor's *overhead*: everything else from the
+//! poll of the chunk source to the end of the iteration (validation, stitching, IK, Ruckig,
+//! corridor check, reading the arm, observations, telemetry, event forwarding). The headline of
+//! the overhead is its p99 over the plant step's p50, both from the same loop.
 //! The last stdout line is one JSON object. A benchmark, not a test: no thresholds.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::rc::Rc;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -26,6 +31,8 @@ use corridor_executor::clock::{monotonic_ns, Clock, WallClock};
 use corridor_executor::config::RtSettings;
 use corridor_executor::runner::{self, ChunkSource, Io, LoopStats, Sink, Stop, Until};
 use corridor_executor::scripted::velocity_chunk;
+use corridor_arm::{ArmLimits, ArmState, CommandError, Kinematics, Robot, ARM_DOF};
+use corridor_executor::stats::Histogram;
 use corridor_executor::{Executor, ExecutorConfig};
 use sim_bridge::MujocoPlant;
 
@@ -123,11 +130,56 @@ impl Policy {
     }
 }
 
+/// Per-tick split of the loop's time (one thread: `Cell`s, no lock).
+#[derive(Default)]
+struct TickClock {
+    /// When the current iteration began (its poll of the chunk source, the first thing it does).
+    start_ns: Cell<u64>,
+    /// Physics time in the current iteration so far.
+    step_ns: Cell<u64>,
+}
+
+/// The plant, with its physics step timed.
+struct Timed {
+    plant: MujocoPlant,
+    clock: Rc<TickClock>,
+}
+impl Robot for Timed {
+    fn timestep(&self) -> f64 {
+        self.plant.timestep()
+    }
+    fn limits(&self) -> &ArmLimits {
+        self.plant.limits()
+    }
+    fn home(&self) -> [f64; ARM_DOF] {
+        self.plant.home()
+    }
+    fn read(&self, out: &mut ArmState) {
+        self.plant.read(out)
+    }
+    fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
+        self.plant.write_joint_targets(q)
+    }
+    fn write_gripper(&mut self, cmd: f64) -> Result<(), CommandError> {
+        self.plant.write_gripper(cmd)
+    }
+    fn step(&mut self) {
+        let t = monotonic_ns();
+        self.plant.step();
+        self.clock.step_ns.set(self.clock.step_ns.get() + monotonic_ns().saturating_sub(t));
+    }
+    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
+        self.plant.make_kinematics()
+    }
+}
+
 /// The in-process policy as the loop's source and sink (one thread: a RefCell, no lock).
-struct InProcess(Rc<RefCell<Policy>>);
+struct InProcess(Rc<RefCell<Policy>>, Rc<TickClock>);
 impl ChunkSource for InProcess {
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
         let now = monotonic_ns();
+        self.1.start_ns.set(now);
+        self.1.step_ns.set(0);
         let due = {
             let mut p = self.0.borrow_mut();
             match p.in_flight {
@@ -175,6 +227,12 @@ impl Clock for DriftingSleep {
 struct Run {
     mode: Mode,
     stats: LoopStats,
+    /// Physics time per tick.
+    plant: Histogram,
+    /// Iteration time minus physics time, per tick.
+    overhead: Histogram,
+    /// The same, only on ticks that moved to the next chunk step (a new Ruckig target).
+    overhead_step: Histogram,
     ticks: u64,
     expected_ticks: u64,
     chunks_sent: u64,
@@ -185,7 +243,8 @@ struct Run {
 
 fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     let cfg = ExecutorConfig { rate_hz: args.rate_hz, ..ExecutorConfig::default() };
-    let plant = MujocoPlant::bundled().map_err(|e| format!("MuJoCo arm: {e}"))?;
+    let tick_clock = Rc::new(TickClock::default());
+    let plant = Timed { plant: MujocoPlant::bundled().map_err(|e| format!("MuJoCo arm: {e}"))?, clock: Rc::clone(&tick_clock) };
     let mut ex = Executor::new(cfg, plant, monotonic_ns()).map_err(|e| format!("executor: {e}"))?;
     let period = ex.period_ns();
     let t0 = monotonic_ns();
@@ -199,13 +258,31 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         t0,
         sent: 0,
     }));
-    let mut source = InProcess(Rc::clone(&policy));
-    let mut sink = InProcess(Rc::clone(&policy));
+    let mut source = InProcess(Rc::clone(&policy), Rc::clone(&tick_clock));
+    let mut sink = InProcess(Rc::clone(&policy), Rc::clone(&tick_clock));
     static LOG_STOP: AtomicBool = AtomicBool::new(false);
     let (mut log, _log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| format!("logger: {e}"))?;
     let shutdown = AtomicBool::new(false);
     let end = t0 + (args.seconds * 1e9) as u64;
-    let mut until = Until(move |_: &mut Executor<MujocoPlant>, now: u64| if now >= end { Stop::Stop } else { Stop::Continue });
+    // Histograms allocate here, before the loop; recording into them does not.
+    let (mut plant_h, mut overhead_h, mut overhead_step_h) = (Histogram::new(), Histogram::new(), Histogram::new());
+    let split = Rc::clone(&tick_clock);
+    let mut last_step = None;
+    let mut until = Until(|ex: &mut Executor<Timed>, now: u64| {
+        let (step, total) = (split.step_ns.get(), monotonic_ns().saturating_sub(split.start_ns.get()));
+        plant_h.record(step);
+        overhead_h.record(total.saturating_sub(step));
+        let s = ex.plan_step();
+        if s.is_some() && s != last_step {
+            overhead_step_h.record(total.saturating_sub(step));
+        }
+        last_step = s;
+        if now >= end {
+            Stop::Stop
+        } else {
+            Stop::Continue
+        }
+    });
     let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
     let mut stats = LoopStats::default();
     match mode {
@@ -213,10 +290,14 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         Mode::AbsSleep => runner::run(&mut ex, &mut WallClock { spin_ns: 0 }, &mut io, &mut stats),
         Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
     }
+    drop(until);
     let rejected = ex.faults().iter().sum::<u64>();
     let p = policy.borrow();
     Ok(Run {
         mode,
+        plant: plant_h,
+        overhead: overhead_h,
+        overhead_step: overhead_step_h,
         ticks: stats.lateness.count(),
         expected_ticks: (args.seconds * args.rate_hz).round() as u64,
         stats,
@@ -234,9 +315,15 @@ fn us(ns: u64) -> f64 {
 fn summary(r: &Run) -> serde_json::Value {
     let [l50, l99, l999, lmax] = r.stats.lateness.summary();
     let [c50, c99, c999, cmax] = r.stats.compute.summary();
+    let [s50, s99, s999, smax] = r.plant.summary();
+    let [o50, o99, o999, omax] = r.overhead.summary();
     serde_json::json!({
         "lateness_us": { "p50": us(l50), "p99": us(l99), "p99_9": us(l999), "max": us(lmax) },
         "compute_us": { "p50": us(c50), "p99": us(c99), "p99_9": us(c999), "max": us(cmax) },
+        "plant_step_us": { "p50": us(s50), "p99": us(s99), "p99_9": us(s999), "max": us(smax) },
+        "overhead_us": { "p50": us(o50), "p99": us(o99), "p99_9": us(o999), "max": us(omax) },
+        "overhead_p99_over_plant_p50": overhead_ratio(r),
+        "overhead_new_target_ticks_us": { "count": r.overhead_step.count(), "p50": us(r.overhead_step.quantile(0.5)), "p99": us(r.overhead_step.quantile(0.99)) },
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
         "expected_ticks": r.expected_ticks,
@@ -247,9 +334,31 @@ fn summary(r: &Run) -> serde_json::Value {
     })
 }
 
+/// The overhead's p99 over the plant step's p50 (the goal: ≤ 0.5).
+fn overhead_ratio(r: &Run) -> serde_json::Value {
+    match r.plant.quantile(0.5) {
+        0 => serde_json::Value::Null,
+        p => serde_json::json!((r.overhead.quantile(0.99) as f64 / p as f64 * 1000.0).round() / 1000.0),
+    }
+}
+
 fn print_run(r: &Run) {
     let [l50, l99, l999, lmax] = r.stats.lateness.summary();
     let [c50, c99, c999, cmax] = r.stats.compute.summary();
+    let [s50, s99] = [r.plant.quantile(0.5), r.plant.quantile(0.99)];
+    let [o50, o99, o999] = [r.overhead.quantile(0.5), r.overhead.quantile(0.99), r.overhead.quantile(0.999)];
+    println!(
+        "{:<9} plant step µs p50 {:>6.2} p99 {:>6.2} | overhead µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} (on the {} new-target ticks p50 {:.2}) | overhead p99 / plant p50 {}",
+        r.mode.name(),
+        us(s50),
+        us(s99),
+        us(o50),
+        us(o99),
+        us(o999),
+        r.overhead_step.count(),
+        us(r.overhead_step.quantile(0.5)),
+        overhead_ratio(r)
+    );
     println!(
         "{:<9} lateness µs p50 {:>8.2} p99 {:>8.2} p99.9 {:>8.2} max {:>9.2} | compute µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} max {:>8.2} | ticks {}/{} overruns {} | chunks {}/{} faults {} final {}",
         r.mode.name(),
