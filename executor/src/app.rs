@@ -316,6 +316,12 @@ impl<R: Robot> Process<R> {
         let rt = cfg.rt;
         let wall = args.clock == ClockKind::Wall;
         let now0 = if wall { monotonic_ns() } else { SIM_T0_NS };
+        let mut cfg = cfg;
+        if !wall {
+            // Lockstep ticks run as fast as the compute allows: a trajectory asked for a few
+            // ticks ahead would come back after its switch, a thread's work for nothing.
+            cfg.prefetch_ticks = 0;
+        }
         let ex = Executor::new(cfg, robot, now0)?;
         if wall {
             let applied = crate::rt::apply(&rt);

@@ -24,6 +24,11 @@ pub struct ExecutorConfig {
     pub ik_iters_per_tick: usize,
     /// Lockstep: request a new chunk when at most this fraction of the plan is left.
     pub request_threshold: f64,
+    /// The next waypoint's trajectory is calculated on a helper thread this many ticks before
+    /// it is due, so the control tick that switches to it only swaps it in (the calculation
+    /// is the costliest thing the executor does itself). Used only when its input turns out
+    /// bitwise as predicted, so the commands do not change; 0: calculate at the switch.
+    pub prefetch_ticks: u32,
     /// Check realized motion against the corridor (off only for comparisons).
     pub corridor_enabled: bool,
     /// After a start from standstill, chunk steps not checked while the arm accelerates to
@@ -54,6 +59,7 @@ impl Default for ExecutorConfig {
             stale_after_ms: 2000.0,
             ik_iters_per_tick: 10,
             request_threshold: 0.5,
+            prefetch_ticks: 5,
             corridor_enabled: true,
             start_grace_steps: 2,
             start_ramp_ms: 200.0,
@@ -321,6 +327,7 @@ impl ExecutorConfig {
         need("max_obs_age_ms", self.max_obs_age_ms, within(self.max_obs_age_ms, period_ms, 60_000.0), "must be in [one control period, 60000] ms")?;
         need("stale_after_ms", self.stale_after_ms, within(self.stale_after_ms, period_ms, 600_000.0), "must be in [one control period, 600000] ms")?;
         need("ik_iters_per_tick", self.ik_iters_per_tick, (1..=1000).contains(&self.ik_iters_per_tick), "must be in 1..=1000")?;
+        need("prefetch_ticks", self.prefetch_ticks, self.prefetch_ticks <= 1000, "must be in 0..=1000")?;
         need("request_threshold", self.request_threshold, within(self.request_threshold, 0.0, 1.0), "must be in [0, 1]")?;
         need("start_grace_steps", self.start_grace_steps, self.start_grace_steps <= corridor::T_MAX, "must be in 0..=64 (T_MAX)")?;
         need("start_ramp_ms", self.start_ramp_ms, within(self.start_ramp_ms, 0.0, 10_000.0), "must be in [0, 10000] ms")?;

@@ -48,6 +48,9 @@ pub enum ExecError {
     /// The robot refused a command at start-up.
     #[error("robot: {0}")]
     Robot(#[from] corridor_arm::CommandError),
+    /// The trajectory-prefetch thread could not be started (`prefetch_ticks = 0` runs without).
+    #[error("starting the trajectory prefetch thread: {0}")]
+    Prefetch(std::io::Error),
 }
 
 const EVENTS: usize = 256;
@@ -113,7 +116,10 @@ impl<R: Robot> Executor<R> {
         robot.read(&mut arm);
         let limits = *robot.limits();
         let monitor = CorridorMonitor::new(cfg.monitor.monitor()).map_err(|_| crate::config::ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" })?;
-        let motion = Motion::new(period_s, &limits, cfg.limit_scale, &arm.q);
+        let mut motion = Motion::new(period_s, &limits, cfg.limit_scale, &arm.q);
+        if cfg.prefetch_ticks > 0 {
+            motion.start_prefetch().map_err(ExecError::Prefetch)?;
+        }
         let kin = robot.make_kinematics();
         // No null-space pull toward a rest posture: joint-space interpolation between two
         // solutions that differ in the null space leaves the Cartesian line between waypoints.
@@ -424,6 +430,37 @@ impl<R: Robot> Executor<R> {
         check
     }
 
+    /// When the next waypoint switch is `prefetch_ticks` ticks away, have its trajectory
+    /// calculated off this thread (see [`Motion::prefetch`]): the target the plan will set
+    /// then, at the tick time it will be set. Ticks are `now + k·period` (the loop's clock
+    /// is its schedule), so the prediction holds unless something changes the plan first.
+    fn prefetch_next(&mut self, now_ns: u64) {
+        let ahead = self.cfg.prefetch_ticks as u64;
+        if ahead == 0 || self.fsm.state() != State::Nominal || !self.plan.target_set || self.plan.next >= self.plan.t {
+            return;
+        }
+        let due = self.plan.due(self.plan.next);
+        // The switch happens on the first tick at or after `due`.
+        let ticks = due.saturating_sub(now_ns).div_ceil(self.period_ns);
+        if ticks != ahead {
+            return;
+        }
+        let switch_ns = now_ns + ticks * self.period_ns;
+        if let Some(tg) = self.plan.target_at(self.plan.next + 1, switch_ns, self.period_ns) {
+            self.motion.prefetch(ticks as u32, &tg.q, &tg.qd, tg.remaining_s);
+        }
+    }
+
+    /// Prefetched trajectories used, and ones calculated at the switch despite a prefetch.
+    pub fn prefetch_counts(&self) -> (u64, u64) {
+        self.motion.prefetch_counts()
+    }
+
+    /// A trajectory prefetch is still being calculated (tests wait on this between ticks).
+    pub fn prefetch_pending(&self) -> bool {
+        self.motion.prefetch_pending()
+    }
+
     /// Update the motion generator; a failure brakes, and a failing brake latches.
     fn update_motion(&mut self, now_ns: u64) {
         if self.motion.update().is_ok() {
@@ -478,6 +515,7 @@ impl<R: Robot> Executor<R> {
             check = self.advance_plan(now_ns);
         }
         self.update_motion(now_ns);
+        self.prefetch_next(now_ns);
         if self.fsm.state() == State::Stopping && self.motion.at_rest(self.cfg.fallback.rest_velocity) {
             self.hold_here();
             let t = self.fsm.at_rest();

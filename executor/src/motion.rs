@@ -3,6 +3,9 @@
 //! acceleration and jerk are continuous and within the arm's limits by construction, at chunk
 //! switches and during fallback alike.
 
+use std::sync::atomic::{AtomicBool, AtomicPtr, Ordering};
+use std::sync::Arc;
+
 use rsruckig::prelude::*;
 use corridor_arm::{ArmLimits, ARM_DOF};
 
@@ -75,7 +78,13 @@ pub struct JointState {
 /// velocity and an arrival time), or brakes to rest.
 pub struct Motion {
     otg: Ruckig<ARM_DOF, CodesOnly>,
+    dt: f64,
     input: InputParameter<ARM_DOF>,
+    /// The input the active trajectory was calculated for (advanced with it every update):
+    /// a new calculation is due when `input` differs, as in `Ruckig::update`.
+    computed_for: InputParameter<ARM_DOF>,
+    computed: bool,
+    prefetch: Option<Prefetch>,
     min_position: DataArrayOrVec<f64, ARM_DOF>,
     max_position: DataArrayOrVec<f64, ARM_DOF>,
     output: OutputParameter<ARM_DOF>,
@@ -108,7 +117,21 @@ impl Motion {
         }
         input.min_position = Some(minp.clone());
         input.max_position = Some(maxp.clone());
-        let mut m = Self { otg: Ruckig::new(None, dt), input, min_position: minp, max_position: maxp, output: OutputParameter::new(None), state: JointState::default(), finished: true, limit_scale };
+        let computed_for = input.clone();
+        let mut m = Self {
+            otg: Ruckig::new(None, dt),
+            dt,
+            input,
+            computed_for,
+            computed: false,
+            prefetch: None,
+            min_position: minp,
+            max_position: maxp,
+            output: OutputParameter::new(None),
+            state: JointState::default(),
+            finished: true,
+            limit_scale,
+        };
         m.reset(q0);
         m
     }
@@ -125,7 +148,7 @@ impl Motion {
         }
         self.position_mode();
         self.input.minimum_duration = None;
-        self.otg.reset();
+        self.computed = false;
         self.state = JointState { q: *q, ..JointState::default() };
         self.finished = true;
     }
@@ -135,37 +158,100 @@ impl Motion {
     /// velocity limits and to what the arm can still brake from before the joint limit it
     /// moves toward.
     pub fn track(&mut self, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
-        self.position_mode();
-        for i in 0..ARM_DOF {
-            let vmax = self.input.max_velocity[i] * 0.95;
-            self.input.target_position[i] = q[i];
-            // Within the braking room left before the joint limit it moves toward: a target
-            // velocity the arm cannot brake from before the limit makes a position-limited
-            // Ruckig problem infeasible (a motion error, which latched the executor near the
-            // limits). Half the acceleration limit, since the jerk limit lengthens the brake.
-            let room = if qd[i] > 0.0 { self.max_position[i] - q[i] } else { q[i] - self.min_position[i] };
-            let v_room = (self.input.max_acceleration[i] * room.max(0.0)).sqrt();
-            let v = vmax.min(v_room);
-            self.input.target_velocity[i] = qd[i].clamp(-v, v);
-            self.input.target_acceleration[i] = 0.0;
-        }
-        self.input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
+        set_track(&mut self.input, &self.min_position, &self.max_position, q, qd, min_duration);
     }
 
     fn position_mode(&mut self) {
-        self.input.control_interface = ControlInterface::Position;
-        self.input.synchronization = Synchronization::Time;
-        // Copies into the existing stack arrays: no allocation.
-        if let Some(p) = self.input.min_position.as_mut() {
-            p.clone_from(&self.min_position);
-        } else {
-            self.input.min_position = Some(self.min_position.clone());
+        position_mode(&mut self.input, &self.min_position, &self.max_position);
+    }
+
+    /// Compute, on the prefetch thread, the trajectory the loop will need `ticks_ahead`
+    /// updates from now if it then calls [`Motion::track`] with these arguments: its start
+    /// state is the active trajectory sampled where those updates will have taken it. When
+    /// the time comes, [`Motion::update`] uses it only if the input is bitwise the one
+    /// predicted (anything else, a brake, a new chunk, a late tick, is calculated on the
+    /// spot, as without prefetching), so the commands are the same either way. Does nothing
+    /// without a prefetch thread, while a job is out, or for `ticks_ahead` = 0. No allocation.
+    pub fn prefetch(&mut self, ticks_ahead: u32, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
+        if ticks_ahead == 0 || !self.computed {
+            return;
         }
-        if let Some(p) = self.input.max_position.as_mut() {
-            p.clone_from(&self.max_position);
-        } else {
-            self.input.max_position = Some(self.max_position.clone());
+        let Some(pf) = self.prefetch.as_mut() else { return };
+        pf.collect();
+        let Some(mut job) = pf.spare.take() else { return };
+        job.input.copy_from(&self.input);
+        // The same repeated additions as the updates that will get there (bitwise the same time).
+        let mut t = self.output.time;
+        for _ in 1..ticks_ahead {
+            t += self.dt;
         }
+        let mut section = Some(self.output.new_section);
+        self.output.trajectory.at_time(
+            t,
+            &mut Some(&mut job.input.current_position),
+            &mut Some(&mut job.input.current_velocity),
+            &mut Some(&mut job.input.current_acceleration),
+            &mut None,
+            &mut section,
+        );
+        set_track(&mut job.input, &self.min_position, &self.max_position, q, qd, min_duration);
+        pf.submit(job);
+    }
+
+    /// Start the prefetch thread (allocates its job and calculator, once). See
+    /// [`Motion::prefetch`].
+    pub fn start_prefetch(&mut self) -> std::io::Result<()> {
+        if self.prefetch.is_none() {
+            self.prefetch = Some(Prefetch::spawn(&self.input, self.dt)?);
+        }
+        Ok(())
+    }
+
+    /// A prefetch job is still being calculated (asked for, not yet answered).
+    pub fn prefetch_pending(&self) -> bool {
+        self.prefetch.as_ref().is_some_and(|p| p.spare.is_none() && p.slots.response.load(Ordering::Acquire).is_null())
+    }
+
+    /// Prefetched trajectories used, and calculated on the control thread despite a prefetch
+    /// (mispredicted or late).
+    pub fn prefetch_counts(&self) -> (u64, u64) {
+        self.prefetch.as_ref().map_or((0, 0), |p| (p.hits, p.misses))
+    }
+
+    /// `Ruckig::update`, with the calculation taken from the prefetch thread when it did it.
+    fn step(&mut self) -> Result<RuckigResult, MotionError> {
+        if !self.computed || self.input != self.computed_for {
+            let prefetched = self.prefetch.as_mut().is_some_and(|p| p.take_for(&self.input, &mut self.output.trajectory));
+            if !prefetched {
+                let r = self.otg.calculate(&self.input, &mut self.output.trajectory).map_err(|_| MotionError::Other)?;
+                if r != RuckigResult::Working {
+                    return Ok(r);
+                }
+            }
+            self.output.time = 0.0;
+            self.output.new_section = 0;
+            self.output.did_section_change = false;
+            self.output.new_calculation = true;
+            self.computed_for.copy_from(&self.input);
+            self.computed = true;
+        } else {
+            self.output.new_calculation = false;
+        }
+        let old_section = self.output.new_section;
+        self.output.time += self.dt;
+        let mut section = Some(old_section);
+        self.output.trajectory.at_time(
+            self.output.time,
+            &mut Some(&mut self.output.new_position),
+            &mut Some(&mut self.output.new_velocity),
+            &mut Some(&mut self.output.new_acceleration),
+            &mut Some(&mut self.output.new_jerk),
+            &mut section,
+        );
+        self.output.new_section = section.unwrap_or(old_section);
+        self.output.did_section_change = self.output.new_section > old_section;
+        self.output.pass_to_input(&mut self.computed_for);
+        Ok(if self.output.time > self.output.trajectory.get_duration() { RuckigResult::Finished } else { RuckigResult::Working })
     }
 
     /// Brake to rest as fast as the acceleration and jerk limits allow, each joint on its own
@@ -189,7 +275,7 @@ impl Motion {
 
     /// Advance one period; returns the new commanded state.
     pub fn update(&mut self) -> Result<&JointState, MotionError> {
-        let r = self.otg.update(&self.input, &mut self.output).map_err(|_| MotionError::Other)?;
+        let r = self.step()?;
         self.finished = map(r)?;
         for i in 0..ARM_DOF {
             self.state.q[i] = self.output.new_position[i];
@@ -214,6 +300,155 @@ impl Motion {
     /// All joint speeds below `eps` rad/s and accelerations below `eps` rad/s².
     pub fn at_rest(&self, eps: f64) -> bool {
         self.state.qd.iter().all(|v| v.abs() < eps) && self.state.qdd.iter().all(|a| a.abs() < eps)
+    }
+}
+
+fn position_mode(input: &mut InputParameter<ARM_DOF>, min: &DataArrayOrVec<f64, ARM_DOF>, max: &DataArrayOrVec<f64, ARM_DOF>) {
+    input.control_interface = ControlInterface::Position;
+    input.synchronization = Synchronization::Time;
+    // Copies into the existing stack arrays: no allocation.
+    if let Some(p) = input.min_position.as_mut() {
+        p.clone_from(min);
+    } else {
+        input.min_position = Some(min.clone());
+    }
+    if let Some(p) = input.max_position.as_mut() {
+        p.clone_from(max);
+    } else {
+        input.max_position = Some(max.clone());
+    }
+}
+
+/// [`Motion::track`] on any input (the live one, or a prefetch job's).
+fn set_track(
+    input: &mut InputParameter<ARM_DOF>,
+    min: &DataArrayOrVec<f64, ARM_DOF>,
+    max: &DataArrayOrVec<f64, ARM_DOF>,
+    q: &[f64; ARM_DOF],
+    qd: &[f64; ARM_DOF],
+    min_duration: f64,
+) {
+    position_mode(input, min, max);
+    for i in 0..ARM_DOF {
+        let vmax = input.max_velocity[i] * 0.95;
+        input.target_position[i] = q[i];
+        // Within the braking room left before the joint limit it moves toward: a target
+        // velocity the arm cannot brake from before the limit makes a position-limited
+        // Ruckig problem infeasible (a motion error, which latched the executor near the
+        // limits). Half the acceleration limit, since the jerk limit lengthens the brake.
+        let room = if qd[i] > 0.0 { max[i] - q[i] } else { q[i] - min[i] };
+        let v_room = (input.max_acceleration[i] * room.max(0.0)).sqrt();
+        let v = vmax.min(v_room);
+        input.target_velocity[i] = qd[i].clamp(-v, v);
+        input.target_acceleration[i] = 0.0;
+    }
+    input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
+}
+
+/// One trajectory calculation handed between the control thread and the prefetch thread.
+struct Job {
+    input: InputParameter<ARM_DOF>,
+    traj: Trajectory<ARM_DOF>,
+    result: RuckigResult,
+}
+
+/// The two one-slot mailboxes (each has one writer and one reader) and the stop flag.
+struct Slots {
+    request: AtomicPtr<Job>,
+    response: AtomicPtr<Job>,
+    stop: AtomicBool,
+}
+
+impl Slots {
+    fn take(slot: &AtomicPtr<Job>) -> Option<Box<Job>> {
+        let p = slot.swap(std::ptr::null_mut(), Ordering::AcqRel);
+        // SAFETY: a non-null pointer in a slot always comes from `Box::into_raw` in `put`, and
+        // the swap hands it to exactly one taker.
+        (!p.is_null()).then(|| unsafe { Box::from_raw(p) })
+    }
+
+    fn put(slot: &AtomicPtr<Job>, job: Box<Job>) {
+        // The protocol has one job: a slot is empty whenever its writer fills it.
+        let old = slot.swap(Box::into_raw(job), Ordering::AcqRel);
+        debug_assert!(old.is_null());
+    }
+}
+
+/// Trajectory calculation off the control thread: one job in circulation (the control thread
+/// holds it as `spare`, or it sits in a slot, or the thread works on it), so nothing is
+/// allocated after [`Prefetch::spawn`] and neither side ever waits for the other.
+struct Prefetch {
+    slots: Arc<Slots>,
+    spare: Option<Box<Job>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    hits: u64,
+    misses: u64,
+}
+
+impl Prefetch {
+    fn spawn(template: &InputParameter<ARM_DOF>, dt: f64) -> std::io::Result<Self> {
+        let slots = Arc::new(Slots { request: AtomicPtr::new(std::ptr::null_mut()), response: AtomicPtr::new(std::ptr::null_mut()), stop: AtomicBool::new(false) });
+        let job = Box::new(Job { input: template.clone(), traj: Trajectory::new(None), result: RuckigResult::Error });
+        let s = Arc::clone(&slots);
+        let thread = std::thread::Builder::new().name("executor-prefetch".into()).spawn(move || {
+            let mut otg = Ruckig::<ARM_DOF, CodesOnly>::new(None, dt);
+            while !s.stop.load(Ordering::Acquire) {
+                match Slots::take(&s.request) {
+                    Some(mut job) => {
+                        job.result = otg.calculate(&job.input, &mut job.traj).unwrap_or(RuckigResult::Error);
+                        Slots::put(&s.response, job);
+                    }
+                    // A job is asked for a few control periods ahead: polling at a fraction of
+                    // a period is quick enough and keeps every syscall off the control thread.
+                    None => std::thread::sleep(std::time::Duration::from_micros(200)),
+                }
+            }
+        })?;
+        Ok(Self { slots, spare: Some(job), thread: Some(thread), hits: 0, misses: 0 })
+    }
+
+    /// Take back a finished job, if one is waiting.
+    fn collect(&mut self) {
+        if self.spare.is_none() {
+            self.spare = Slots::take(&self.slots.response);
+        }
+    }
+
+    fn submit(&mut self, job: Box<Job>) {
+        Slots::put(&self.slots.request, job);
+    }
+
+    /// The prefetched trajectory, swapped into `traj`, if it was calculated for exactly
+    /// `input` (and succeeded).
+    fn take_for(&mut self, input: &InputParameter<ARM_DOF>, traj: &mut Trajectory<ARM_DOF>) -> bool {
+        let waiting = self.spare.is_none();
+        self.collect();
+        let hit = match self.spare.as_mut() {
+            Some(job) if job.result == RuckigResult::Working && job.input == *input => {
+                std::mem::swap(traj, &mut job.traj);
+                // Used once: a second identical input (after a reset) is calculated anew.
+                job.result = RuckigResult::Error;
+                true
+            }
+            _ => false,
+        };
+        if hit {
+            self.hits += 1;
+        } else if waiting {
+            self.misses += 1;
+        }
+        hit
+    }
+}
+
+impl Drop for Prefetch {
+    fn drop(&mut self) {
+        self.slots.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        drop(Slots::take(&self.slots.request));
+        drop(Slots::take(&self.slots.response));
     }
 }
 

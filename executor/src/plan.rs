@@ -288,7 +288,11 @@ impl Plan {
 
     /// The motion target for step `next` at `now_ns`, or `None` while its IK is still behind.
     pub fn target(&self, now_ns: u64, control_period_ns: u64) -> Option<Target> {
-        let i = self.next;
+        self.target_at(self.next, now_ns, control_period_ns)
+    }
+
+    /// [`Plan::target`] for waypoint `i` (a prediction of the target the plan will set then).
+    pub fn target_at(&self, i: usize, now_ns: u64, control_period_ns: u64) -> Option<Target> {
         if i >= self.t || i >= self.solved {
             return None;
         }

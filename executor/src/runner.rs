@@ -223,6 +223,11 @@ fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats
 /// measured against the ideal schedule `t0 + k·period`; after an overrun the schedule skips the
 /// missed deadlines rather than bursting to catch up. How the loop waits is the clock's
 /// business ([`crate::clock::WallClock`]: `clock_nanosleep(TIMER_ABSTIME)` plus a short spin).
+///
+/// The executor's time is the schedule: each tick runs at its deadline `t0 + k·period`, not
+/// at the instant it woke (wake − deadline is the lateness, recorded). Its motion generator
+/// advances one period per tick whatever the wake jitter, so waypoint arrival times are on
+/// the same grid, and the tick a waypoint switches on is known ahead (trajectory prefetch).
 pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<'_, R>, stats: &mut LoopStats) {
     let period = ex.period_ns();
     let t0 = clock.now_ns();
@@ -233,7 +238,7 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
         let wake = clock.now_ns();
         let start = monotonic_ns();
         stats.lateness.record(wake.saturating_sub(deadline));
-        iterate(ex, io, stats, wake);
+        iterate(ex, io, stats, deadline);
         stats.compute.record(monotonic_ns().saturating_sub(start));
         io.log.forward(ex);
         k += 1;
@@ -242,7 +247,7 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
             stats.overruns += 1;
             k = (now - t0) / period + 1;
         }
-        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, wake) == Stop::Stop {
+        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, deadline) == Stop::Stop {
             break;
         }
     }

@@ -1,6 +1,7 @@
 //! A control tick allocates nothing: a counting global allocator (corridor-testkit) sees zero allocations inside
 //! `offer_chunk`, `tick`, `observation` and `telemetry` over more than 100,000 ticks that include
-//! chunk switches, rejected chunks, starvation and a full fallback cycle (Nominal → Stopping →
+//! chunk switches (with trajectories prefetched on the helper thread and calculated at the
+//! switch), rejected chunks, starvation and a full fallback cycle (Nominal → Stopping →
 //! Holding → Nominal).
 mod common;
 
@@ -51,6 +52,11 @@ fn ticks_allocate_nothing() {
         });
         in_hot += n.events();
         ex.drain_events(|_| {});
+        // Let the trajectory prefetch thread answer (outside the count: its own thread), so
+        // the ticks take the prefetched path, not only the calculate-at-the-switch one.
+        while ex.prefetch_pending() {
+            std::thread::yield_now();
+        }
         stopping_seen |= info.state == State::Stopping;
         if info.observation_due && pending.is_none() && obs.flags & OBS_FLAG_REQUEST_CHUNK != 0 && !silent {
             let mut c = line_chunk(&obs, seq, dirs[((sec / 5) % 4) as usize]);
@@ -75,6 +81,7 @@ fn ticks_allocate_nothing() {
     assert!(rejected >= 3, "rejected chunks: {rejected}");
     assert!(ex.fault_count(Fault::Stale) >= 1, "a stale fault ran the fallback");
     assert!(stopping_seen && ex.transitions()[State::Holding as usize] >= 2);
+    assert!(ex.prefetch_counts().0 > 500, "prefetched trajectories used: {:?}", ex.prefetch_counts());
     assert_eq!(in_hot, 0, "allocations on the control path over {ticks} ticks");
     // the counter is live
     assert!(is_counting());

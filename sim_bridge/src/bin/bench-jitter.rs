@@ -67,6 +67,10 @@ struct Args {
     /// Skip SCHED_FIFO, mlockall and affinity.
     #[arg(long)]
     no_rt: bool,
+    /// Ticks ahead the next waypoint's trajectory is calculated on the executor's helper
+    /// thread (0: at the switch, on the control thread; the default is the executor's).
+    #[arg(long)]
+    prefetch_ticks: Option<u32>,
     /// Loops to run, in this order (default all three).
     #[arg(long, value_enum, value_delimiter = ',')]
     only: Vec<Mode>,
@@ -239,10 +243,13 @@ struct Run {
     chunks_accepted: u64,
     rejected: u64,
     final_state: &'static str,
+    /// Trajectories prefetched and used, and calculated at the switch despite a prefetch.
+    prefetch: (u64, u64),
 }
 
 fn run(args: &Args, mode: Mode) -> Result<Run, String> {
-    let cfg = ExecutorConfig { rate_hz: args.rate_hz, ..ExecutorConfig::default() };
+    let d = ExecutorConfig::default();
+    let cfg = ExecutorConfig { rate_hz: args.rate_hz, prefetch_ticks: args.prefetch_ticks.unwrap_or(d.prefetch_ticks), ..d };
     let tick_clock = Rc::new(TickClock::default());
     let plant = Timed { plant: MujocoPlant::bundled().map_err(|e| format!("MuJoCo arm: {e}"))?, clock: Rc::clone(&tick_clock) };
     let mut ex = Executor::new(cfg, plant, monotonic_ns()).map_err(|e| format!("executor: {e}"))?;
@@ -305,6 +312,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         chunks_accepted: ex.chunks_accepted(),
         rejected,
         final_state: ex.state().name(),
+        prefetch: ex.prefetch_counts(),
     })
 }
 
@@ -323,6 +331,7 @@ fn summary(r: &Run) -> serde_json::Value {
         "plant_step_us": { "p50": us(s50), "p99": us(s99), "p99_9": us(s999), "max": us(smax) },
         "overhead_us": { "p50": us(o50), "p99": us(o99), "p99_9": us(o999), "max": us(omax) },
         "overhead_p99_over_plant_p50": overhead_ratio(r),
+        "prefetch": { "used": r.prefetch.0, "late_or_mispredicted": r.prefetch.1 },
         "overhead_new_target_ticks_us": { "count": r.overhead_step.count(), "p50": us(r.overhead_step.quantile(0.5)), "p99": us(r.overhead_step.quantile(0.99)) },
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
@@ -348,7 +357,7 @@ fn print_run(r: &Run) {
     let [s50, s99] = [r.plant.quantile(0.5), r.plant.quantile(0.99)];
     let [o50, o99, o999] = [r.overhead.quantile(0.5), r.overhead.quantile(0.99), r.overhead.quantile(0.999)];
     println!(
-        "{:<9} plant step µs p50 {:>6.2} p99 {:>6.2} | overhead µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} (on the {} new-target ticks p50 {:.2}) | overhead p99 / plant p50 {}",
+        "{:<9} plant step µs p50 {:>6.2} p99 {:>6.2} | overhead µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} (on the {} new-target ticks p50 {:.2}; prefetched {}/{}) | overhead p99 / plant p50 {}",
         r.mode.name(),
         us(s50),
         us(s99),
@@ -357,6 +366,8 @@ fn print_run(r: &Run) {
         us(o999),
         r.overhead_step.count(),
         us(r.overhead_step.quantile(0.5)),
+        r.prefetch.0,
+        r.prefetch.0 + r.prefetch.1,
         overhead_ratio(r)
     );
     println!(
