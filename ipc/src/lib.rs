@@ -47,6 +47,9 @@
 //! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
 //! [`Publisher::publish_with`] and [`Publisher::send_copy`] do not allocate and never block:
 //! they either return a sample, `None`, or an error value (all error types are `Copy`).
+//! A publisher loans the sample for its next message ahead of time, right after each send (see
+//! [Loan-ahead](Publisher#loan-ahead)): that is where a publish spends its loan, not before the
+//! message goes out.
 //!
 //! ## Configuration and logging
 //! The iceoryx2 [`Config`](iceoryx2::config::Config) is built in code (defaults) and handed to
@@ -469,7 +472,7 @@ impl Services {
         let deadline = Instant::now() + self.takeover;
         loop {
             match self.chunk.publisher_builder().create() {
-                Ok(inner) => return Ok(Publisher { inner }),
+                Ok(inner) => return Ok(Publisher::new(inner)),
                 Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {}
                 Err(source) => return Err(IpcError::Publisher { service: ActionChunk::SERVICE, source }),
             }
@@ -546,7 +549,7 @@ pub struct Participants {
 
 fn make_publisher<T: Message>(f: &PortFactory<ServiceKind, T, ()>) -> Result<Publisher<T>, IpcError> {
     let inner = f.publisher_builder().create().map_err(|source| IpcError::Publisher { service: T::SERVICE, source })?;
-    Ok(Publisher { inner })
+    Ok(Publisher::new(inner))
 }
 
 fn make_subscriber<T: Message>(f: &PortFactory<ServiceKind, T, ()>, buffer: usize) -> Result<Subscriber<T>, IpcError> {
@@ -570,31 +573,122 @@ pub enum PublishError<E> {
 }
 
 /// A typed publisher. Not `Send` (iceoryx2 `ipc::Service` ports are single-threaded).
-#[derive(Debug)]
+///
+/// ## Loan-ahead
+/// The publisher keeps the sample for its *next* message loaned and zeroed in advance: one is
+/// loaned when the publisher is created, and after every send the next one is loaned and zeroed
+/// before `publish_*` returns. Publishing then starts on memory this core already owns, so the
+/// two costs that otherwise sit between "the message is ready" and "the subscriber has it" leave
+/// that path: the loan itself (it reclaims the samples subscribers returned, cache lines another
+/// core wrote last) and the first write to each cache line of the sample (a read-for-ownership
+/// that must invalidate the copies the subscriber's core kept from reading it last time: about
+/// 0.6 µs for an [`ActionChunk`] between two cores of the project's VM). The loan and the zeroing
+/// still happen, once per message, just after the previous send rather than inside the next.
+/// The spare is one of the publisher's loans (iceoryx2's `max_loaned_samples`, 2 by default;
+/// the data segment is sized for them), invisible to subscribers.
+///
+/// After a send, the sample's cache lines are pushed towards the shared last-level cache
+/// (`cldemote` on x86-64, a no-op hint on processors without it), so the subscriber's core reads
+/// them from there instead of snooping this core's private caches.
+///
+/// Together, on the project's 2-core VM (`bench-ipc`, a receiver that reads the whole chunk):
+/// chunk hand-off p50 about 2.0 → 1.2 µs. The price is paid after the send: `publish_*`
+/// returns about 1 µs later than it did (the next loan and its zeroing), off the hand-off path.
 pub struct Publisher<T: Message> {
+    /// The next sample: loaned, zero-initialised, not sent. `None` only when loaning ahead
+    /// failed (then the next publish loans, and reports the error if it fails again).
+    spare: core::cell::Cell<Option<iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>>>,
     inner: iceoryx2::port::publisher::Publisher<ServiceKind, T, ()>,
 }
 
+impl<T: Message> Debug for Publisher<T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let spare = self.spare.take();
+        let armed = spare.is_some();
+        self.spare.set(spare);
+        f.debug_struct("Publisher").field("inner", &self.inner).field("spare_loaned", &armed).finish()
+    }
+}
+
+/// Pushes the cache lines of `len` bytes at `p` out of this core's private caches towards the
+/// shared last-level cache, where another core finds them sooner (x86-64 `cldemote`: a hint
+/// that changes no data; processors without it execute its encoding as a no-op). `p..p + len`
+/// must be mapped (the callers pass a sample of a live publisher).
+#[inline]
+fn demote(p: *const u8, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut a = p as usize & !63;
+        let end = p as usize + len;
+        while a < end {
+            // SAFETY: `cldemote` only hints where a cache line should live: it changes no memory
+            // and no register or flag, and on processors that lack it its encoding is a no-op.
+            // `a` lies in a line of `p..p + len`, which the caller keeps mapped.
+            unsafe { core::arch::asm!("cldemote [{0}]", in(reg) a, options(nostack, preserves_flags, readonly)) };
+            a += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (p, len);
+}
+
 impl<T: Message> Publisher<T> {
-    /// Zero-copy publish: loans a sample in shared memory, zero-initialises it in place, lets
-    /// `fill` write the message directly there, and sends it only if `fill` returns `Ok`.
-    /// On `Err` the sample is released unsent (so a failed inference or validation never
-    /// reaches a subscriber). Returns the number of subscribers reached. Allocates nothing.
-    pub fn publish_with<E>(&self, fill: impl FnOnce(&mut T) -> Result<(), E>) -> Result<usize, PublishError<E>> {
-        let uninit = self.inner.loan_uninit().map_err(IpcError::Loan)?;
-        // All corridor messages are plain numbers and arrays: zero is a valid value for every
-        // field, so the in-place write gives `fill` a fully initialised message to edit.
-        let mut sample = uninit.write_payload(T::ZEROED);
-        match fill(sample.payload_mut()) {
-            Ok(()) => sample.send().map_err(|e| PublishError::Ipc(IpcError::Send(e))),
-            Err(e) => Err(PublishError::Rejected(e)),
+    fn new(inner: iceoryx2::port::publisher::Publisher<ServiceKind, T, ()>) -> Self {
+        let p = Self { spare: core::cell::Cell::new(None), inner };
+        p.loan_ahead();
+        p
+    }
+
+    /// Loan and zero the next sample, unless one is waiting. A failure is not an error here:
+    /// the next publish loans again and reports it.
+    fn loan_ahead(&self) {
+        let spare = self.spare.take();
+        self.spare.set(spare.or_else(|| self.inner.loan_uninit().ok().map(|s| s.write_payload(T::ZEROED))));
+    }
+
+    /// The zero-initialised sample to publish next: the spare, or a fresh loan.
+    fn take_sample(&self) -> Result<iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>, IpcError> {
+        match self.spare.take() {
+            Some(s) => Ok(s),
+            None => Ok(self.inner.loan_uninit().map_err(IpcError::Loan)?.write_payload(T::ZEROED)),
         }
     }
 
-    /// Copy `value` into a loaned sample and send it. Returns the number of subscribers reached.
+    /// Send `sample`, demote its lines (still mapped: the publisher's data segment lives as long
+    /// as the publisher), loan the next one ahead.
+    fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>) -> Result<usize, IpcError> {
+        let p = sample.payload() as *const T as *const u8;
+        let r = sample.send().map_err(IpcError::Send);
+        demote(p, core::mem::size_of::<T>());
+        self.loan_ahead();
+        r
+    }
+
+    /// Zero-copy publish: takes a zero-initialised sample in shared memory (loaned ahead, see
+    /// [Loan-ahead](Publisher#loan-ahead)), lets `fill` write the message directly there, and
+    /// sends it only if `fill` returns `Ok`. On `Err` nothing is sent (so a failed inference or
+    /// validation never reaches a subscriber; the sample is zeroed again and kept for the next
+    /// publish). Returns the number of subscribers reached. Allocates nothing.
+    pub fn publish_with<E>(&self, fill: impl FnOnce(&mut T) -> Result<(), E>) -> Result<usize, PublishError<E>> {
+        // All corridor messages are plain numbers and arrays: zero is a valid value for every
+        // field, so `fill` edits a fully initialised message.
+        let mut sample = self.take_sample()?;
+        match fill(sample.payload_mut()) {
+            Ok(()) => Ok(self.send_sample(sample)?),
+            Err(e) => {
+                *sample.payload_mut() = T::ZEROED;
+                self.spare.set(Some(sample));
+                Err(PublishError::Rejected(e))
+            }
+        }
+    }
+
+    /// Copy `value` into a sample in shared memory and send it. Returns the number of
+    /// subscribers reached.
     pub fn send_copy(&self, value: &T) -> Result<usize, IpcError> {
-        let uninit = self.inner.loan_uninit().map_err(IpcError::Loan)?;
-        uninit.write_payload(*value).send().map_err(IpcError::Send)
+        let mut sample = self.take_sample()?;
+        *sample.payload_mut() = *value;
+        self.send_sample(sample)
     }
 }
 

@@ -2,15 +2,39 @@
 //! socket carrying the same bytes, between two processes, in one run.
 //!
 //! ```text
-//! cargo run --release -p corridor-tests --bin bench-ipc -- [--iters 20000] [--warmup 2000] [--pin]
+//! cargo run --release -p corridor-tests --bin bench-ipc -- [--iters 20000] [--warmup 2000]
+//!     [--no-pin] [--gap-us 0] [--phases iox,iox-header,uds,uds-blocking] [--breakdown]
 //! ```
-//! The bench process spawns itself as an echo peer. Ping-pong, one message in flight: the
-//! sender stamps `CLOCK_MONOTONIC` into the chunk and hands it off (iceoryx2: loan, write the
-//! whole `ActionChunk` in place, send; socket: copy the chunk's bytes into a buffer, `write`);
-//! the receiver busy-polls (iceoryx2 `receive`; socket: non-blocking `read`), and on the
-//! complete chunk reads the clock: *hand-off latency* = receive time − stamp (one way, same
-//! host clock). It answers with a chunk of the same size carrying that latency, which paces the
-//! next ping. A blocking-socket variant is measured too (the receiver sleeps in `read`).
+//! The bench process spawns itself as an echo peer; with two or more CPUs the bench is pinned to
+//! CPU 0 and the echo to CPU 1 (`--no-pin`: wherever the scheduler puts them). Ping-pong, one
+//! message in flight, both sides busy-polling:
+//!
+//! * **send**: stamp `CLOCK_MONOTONIC` (`t0`), build the whole 4,256-byte `ActionChunk` from a
+//!   template and hand it off. iceoryx2: the policy's call, [`corridor_ipc::Publisher::publish_with`]:
+//!   its closure copies the template straight into the sample in shared memory and sets the
+//!   sequence number and `t0`, then the sample is sent (the publisher loaned and zeroed that
+//!   sample after its previous send; the loan-ahead of `corridor-ipc`). Socket: copy the
+//!   template into the send buffer, set the same fields, `write`.
+//! * **receive**: iceoryx2 `receive` / non-blocking socket `read` in a loop; then **read the
+//!   whole chunk** (a sum over every byte of the actions and anchors, checked against the
+//!   template's; the executor reads the header, the T action rows and the K anchors it validates
+//!   and integrates, 52 of the 67 cache lines for T = 50: this reads all of them), then read the
+//!   clock (`t1`). Hand-off latency =
+//!   `t1 − t0` (one way, same host clock). The socket's `read` already copied the chunk into
+//!   the receiver's buffer; it reads that buffer the same way, so both sides do the same work.
+//!   Phase `iox-header` is the same iceoryx2 hand-off with a receiver that reads only the
+//!   header (sequence number, stamp) and never the body: shown for comparison, not the
+//!   headline figure.
+//! * **answer**: the echo builds a pong the same way (whole chunk from the template, carrying
+//!   the measured latency), which the bench receives and reads the same way. Round trip = two
+//!   hand-offs plus both reads. The next ping follows at once; `--gap-us N` makes the bench wait
+//!   N µs (busy) first, so that every ping meets a receiver idle in its receive loop rather
+//!   than one finishing its answer (both transports alike; on the project's VM it changes the
+//!   figures by less than their run-to-run spread).
+//!
+//! A blocking-socket variant is measured too (the receiver sleeps in `read`). `--breakdown`
+//! adds clock reads inside the iceoryx2 and polled-socket send paths (they inflate those
+//! phases' totals by a few tens of ns) and prints where the one-way time goes.
 //!
 //! Prints a table, then one JSON line last: p50/p99 per transport and the socket/iceoryx2
 //! ratios.
@@ -31,13 +55,17 @@ fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
 }
 
-fn pin(cpu: usize) {
+fn flag(args: &[String], name: &str) -> bool {
+    args.iter().any(|a| a == name)
+}
+
+fn pin(cpu: usize) -> bool {
     // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity only
     // read/write that local set.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         libc::CPU_SET(cpu, &mut set);
-        let _ = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
     }
 }
 
@@ -52,21 +80,75 @@ fn template() -> ActionChunk {
             *v = (i * 16 + j) as f32 * 1e-4;
         }
     }
+    for (i, a) in c.anchors.iter_mut().enumerate() {
+        *a = [i as f32 * 0.01, -0.02, 0.03];
+    }
     c
-}
-
-fn as_bytes(c: &ActionChunk) -> &[u8] {
-    c.as_bytes()
 }
 
 /// Byte offsets of the fields the socket path writes and reads, from the wire contract.
 const SEQ: usize = core::mem::offset_of!(ActionChunk, seq);
+const SESSION: usize = core::mem::offset_of!(ActionChunk, session);
+const OBS_SEQ: usize = core::mem::offset_of!(ActionChunk, obs_seq);
 const OBS_TIME: usize = core::mem::offset_of!(ActionChunk, obs_time_ns);
 const SEND_TIME: usize = core::mem::offset_of!(ActionChunk, send_time_ns);
+/// Where the body (actions, anchors) starts: [`consume`] reads from here to the end.
+const BODY: usize = core::mem::offset_of!(ActionChunk, actions);
 
-fn from_bytes(b: &[u8]) -> (u64, u64, u64) {
-    let r = |o: usize| u64::from_ne_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]));
-    (r(SEQ), r(OBS_TIME), r(SEND_TIME))
+/// Reads every byte of the chunk's body (actions and anchors; the header fields are read by
+/// the caller): a wrapping sum of its 64-bit words, which the caller checks against the
+/// template's, so the body is read for real. Not inlined, so both transports run the same code.
+#[inline(never)]
+fn consume(chunk: &[u8]) -> u64 {
+    let body = chunk.get(BODY..).unwrap_or(&[]);
+    body.chunks_exact(8).fold(0u64, |s, w| s.wrapping_add(u64::from_ne_bytes([w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]])))
+}
+
+fn get(b: &[u8], o: usize) -> u64 {
+    u64::from_ne_bytes(b[o..o + 8].try_into().unwrap_or([0; 8]))
+}
+
+fn put(b: &mut [u8], o: usize, v: u64) {
+    b[o..o + 8].copy_from_slice(&v.to_ne_bytes());
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phase {
+    /// iceoryx2, the receiver reads the whole chunk (the headline figure).
+    Iox,
+    /// iceoryx2, the receiver reads the header only.
+    IoxHeader,
+    /// Unix-domain socket, non-blocking reads in a loop.
+    Uds,
+    /// Unix-domain socket, blocking reads.
+    UdsBlocking,
+}
+
+impl Phase {
+    fn parse(s: &str) -> Result<Self, String> {
+        Ok(match s {
+            "iox" => Self::Iox,
+            "iox-header" => Self::IoxHeader,
+            "uds" => Self::Uds,
+            "uds-blocking" => Self::UdsBlocking,
+            _ => return Err(format!("unknown phase `{s}` (iox, iox-header, uds, uds-blocking)")),
+        })
+    }
+    fn label(self) -> &'static str {
+        match self {
+            Self::Iox => "iceoryx2 (polled)",
+            Self::IoxHeader => "iceoryx2 (header only)",
+            Self::Uds => "unix socket (polled)",
+            Self::UdsBlocking => "unix socket (blocking)",
+        }
+    }
+    fn reads_body(self) -> bool {
+        self != Self::IoxHeader
+    }
+}
+
+fn phases(args: &[String]) -> Result<Vec<Phase>, String> {
+    arg(args, "--phases").unwrap_or_else(|| "iox,iox-header,uds,uds-blocking".into()).split(',').map(Phase::parse).collect()
 }
 
 fn main() {
@@ -92,6 +174,17 @@ fn iox(prefix: &str, leader: bool) -> Result<Iox, String> {
     let pong = Services::builder().prefix(format!("{prefix}_pong")).node_name("bench-ipc").open().map_err(e)?;
     let (tx, rx) = if leader { (ping.chunk_publisher().map_err(e)?, pong.chunk_subscriber().map_err(e)?) } else { (pong.chunk_publisher().map_err(e)?, ping.chunk_subscriber().map_err(e)?) };
     Ok(Iox { _ping: ping, _pong: pong, tx, rx })
+}
+
+/// Sends one chunk: the template, copied into the sample, with `edit` applied.
+fn iox_send(tx: &Publisher<ActionChunk>, tpl: &ActionChunk, edit: impl FnOnce(&mut ActionChunk)) -> Result<(), String> {
+    tx.publish_with(|c| {
+        *c = *tpl;
+        edit(c);
+        Ok::<(), ()>(())
+    })
+    .map(|_| ())
+    .map_err(|e| format!("{e:?}"))
 }
 
 fn read_full(s: &mut UnixStream, buf: &mut [u8], poll: bool) -> Result<(), String> {
@@ -123,50 +216,94 @@ fn write_full(s: &mut UnixStream, buf: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
+/// Busy-waits `ns` before the next ping (`--gap-us`), so that the echo has finished what it
+/// does after answering (iceoryx2: loaning its next sample ahead) and is back in its receive
+/// loop, as for a policy publishing every few milliseconds.
+fn idle(ns: u64) {
+    if ns == 0 {
+        return;
+    }
+    let until = monotonic_ns() + ns;
+    while monotonic_ns() < until {
+        std::hint::spin_loop();
+    }
+}
+
+fn check_body(sum: u64, want: u64, what: &str, seq: u64) -> Result<(), String> {
+    if sum == want {
+        Ok(())
+    } else {
+        Err(format!("{what} {seq}: body sum {sum:#x}, template {want:#x}"))
+    }
+}
+
 fn echo(args: &[String]) -> Result<(), String> {
     let prefix = arg(args, "--prefix").ok_or("--prefix")?;
     let sock = arg(args, "--socket").ok_or("--socket")?;
-    if args.iter().any(|a| a == "--pin") {
-        pin(1);
-    }
-    // iceoryx2: receive a ping (polled), answer with its hand-off latency.
-    let io = iox(&prefix, false)?;
-    println!("READY");
-    loop {
-        let Some(s) = io.rx.try_receive().map_err(|e| e.to_string())? else {
-            std::hint::spin_loop();
-            continue;
-        };
-        let t1 = monotonic_ns();
-        let (seq, sent) = (s.seq, s.send_time_ns);
-        drop(s);
-        io.tx
-            .publish_with(|c: &mut ActionChunk| {
-                c.seq = seq;
-                c.obs_time_ns = t1.saturating_sub(sent);
-                c.send_time_ns = monotonic_ns();
-                Ok::<(), ()>(())
-            })
-            .map_err(|e| format!("{e:?}"))?;
-        if seq == STOP {
-            break;
+    if let Some(cpu) = arg(args, "--cpu").and_then(|s| s.parse().ok()) {
+        if !pin(cpu) {
+            return Err(format!("cannot pin the echo to CPU {cpu}"));
         }
     }
-    // Unix-domain socket, polled then blocking.
-    let mut stream = UnixStream::connect(&sock).map_err(|e| e.to_string())?;
+    let tpl = template();
+    let want = consume(tpl.as_bytes());
+    let io = iox(&prefix, false)?;
+    println!("READY");
+    let mut stream: Option<UnixStream> = None;
     let mut buf = vec![0u8; SIZE];
-    let mut out = as_bytes(&template()).to_vec();
-    for poll in [true, false] {
-        stream.set_nonblocking(poll).map_err(|e| e.to_string())?;
-        loop {
-            read_full(&mut stream, &mut buf, poll)?;
-            let t1 = monotonic_ns();
-            let (seq, _, sent) = from_bytes(&buf);
-            out[SEQ..SEQ + 8].copy_from_slice(&seq.to_ne_bytes());
-            out[OBS_TIME..OBS_TIME + 8].copy_from_slice(&t1.saturating_sub(sent).to_ne_bytes());
-            write_full(&mut stream, &out)?;
-            if seq == STOP {
-                break;
+    let mut out = tpl.as_bytes().to_vec();
+    // Pong fields: `obs_time_ns` = one-way latency (after reading the body), `session` = time
+    // to receipt (before reading it), `obs_seq` = time to release the received sample.
+    for phase in phases(args)? {
+        match phase {
+            Phase::Iox | Phase::IoxHeader => loop {
+                let Some(s) = io.rx.try_receive().map_err(|e| e.to_string())? else {
+                    std::hint::spin_loop();
+                    continue;
+                };
+                let tr = monotonic_ns();
+                let (seq, sent) = (s.seq, s.send_time_ns);
+                if phase.reads_body() {
+                    check_body(consume(s.as_bytes()), want, "ping", seq)?;
+                }
+                let td = monotonic_ns();
+                drop(s);
+                let te = monotonic_ns();
+                iox_send(&io.tx, &tpl, |c| {
+                    c.seq = seq;
+                    c.session = tr.saturating_sub(sent);
+                    c.obs_time_ns = td.saturating_sub(sent);
+                    c.obs_seq = te.saturating_sub(td);
+                    c.send_time_ns = monotonic_ns();
+                })?;
+                if seq == STOP {
+                    break;
+                }
+            },
+            Phase::Uds | Phase::UdsBlocking => {
+                if stream.is_none() {
+                    stream = Some(UnixStream::connect(&sock).map_err(|e| e.to_string())?);
+                }
+                let st = stream.as_mut().ok_or("socket")?;
+                let poll = phase == Phase::Uds;
+                st.set_nonblocking(poll).map_err(|e| e.to_string())?;
+                loop {
+                    read_full(st, &mut buf, poll)?;
+                    let tr = monotonic_ns();
+                    let (seq, sent) = (get(&buf, SEQ), get(&buf, SEND_TIME));
+                    check_body(consume(&buf), want, "ping", seq)?;
+                    let td = monotonic_ns();
+                    out.copy_from_slice(tpl.as_bytes());
+                    put(&mut out, SEQ, seq);
+                    put(&mut out, SESSION, tr.saturating_sub(sent));
+                    put(&mut out, OBS_TIME, td.saturating_sub(sent));
+                    put(&mut out, OBS_SEQ, 0);
+                    put(&mut out, SEND_TIME, monotonic_ns());
+                    write_full(st, &out)?;
+                    if seq == STOP {
+                        break;
+                    }
+                }
             }
         }
     }
@@ -179,16 +316,22 @@ fn echo(args: &[String]) -> Result<(), String> {
 struct Lat {
     one_way: LatencyHistogram,
     rtt: LatencyHistogram,
+    /// `--breakdown`: time from `t0` to: the sample in hand, `publish_with`'s closure entered
+    /// (iceoryx2) / the template copied (socket), the message built, the send returned, the receiver's receipt, the body read;
+    /// and the receiver's release of the sample.
+    steps: [LatencyHistogram; 6],
 }
+
+const STEPS: [&str; 6] = ["sample ready / template copied", "chunk written", "send returned", "receive returned", "body read (= one way)", "receiver: sample released (own time)"];
 
 fn bench(args: &[String]) -> Result<(), String> {
     let iters: usize = arg(args, "--iters").and_then(|s| s.parse().ok()).unwrap_or(20_000);
     let warmup: usize = arg(args, "--warmup").and_then(|s| s.parse().ok()).unwrap_or(2_000);
-    let pinned = args.iter().any(|a| a == "--pin");
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
-    if pinned {
-        pin(0);
-    }
+    let pinned = !flag(args, "--no-pin") && cpus >= 2 && pin(0);
+    let breakdown = flag(args, "--breakdown");
+    let gap_ns: u64 = arg(args, "--gap-us").and_then(|s| s.parse().ok()).unwrap_or(0) * 1000;
+    let phase_list = phases(args)?;
     let prefix = format!("bench_ipc_{}", std::process::id());
     let sock = std::env::temp_dir().join(format!("bench_ipc_{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&sock);
@@ -198,8 +341,9 @@ fn bench(args: &[String]) -> Result<(), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut cmd = Command::new(exe);
     cmd.args(["--role", "echo", "--prefix", &prefix, "--socket"]).arg(&sock).stdout(Stdio::piped()).stdin(Stdio::null());
+    cmd.args(["--phases", &arg(args, "--phases").unwrap_or_else(|| "iox,iox-header,uds,uds-blocking".into())]);
     if pinned {
-        cmd.arg("--pin");
+        cmd.args(["--cpu", "1"]);
     }
     let mut child = cmd.spawn().map_err(|e| e.to_string())?;
     let mut ready = [0u8; 6];
@@ -212,76 +356,129 @@ fn bench(args: &[String]) -> Result<(), String> {
         std::thread::sleep(Duration::from_millis(1));
     }
     let tpl = template();
-
-    // iceoryx2
-    let mut iox_lat = Lat::default();
-    for i in 0..(warmup + iters + 1) {
-        let seq = if i == warmup + iters { STOP } else { i as u64 };
-        let t0 = monotonic_ns();
-        io.tx
-            .publish_with(|c: &mut ActionChunk| {
-                *c = tpl; // the whole chunk, written in place into shared memory
-                c.seq = seq;
-                c.send_time_ns = t0;
-                Ok::<(), ()>(())
-            })
-            .map_err(|e| format!("{e:?}"))?;
-        let reply = loop {
-            if let Some(r) = io.rx.try_receive().map_err(|e| e.to_string())? {
-                break r;
-            }
-            std::hint::spin_loop();
-        };
-        let t2 = monotonic_ns();
-        if reply.seq != seq {
-            return Err(format!("iceoryx2 reply {} for ping {seq}", reply.seq));
-        }
-        if i >= warmup && seq != STOP {
-            iox_lat.one_way.record(reply.obs_time_ns);
-            iox_lat.rtt.record(t2 - t0);
-        }
-    }
-
-    // Unix-domain socket, the same bytes
-    let (mut stream, _) = listener.accept().map_err(|e| e.to_string())?;
-    let mut out = as_bytes(&tpl).to_vec();
+    let want = consume(tpl.as_bytes());
+    let mut out = tpl.as_bytes().to_vec();
     let mut buf = vec![0u8; SIZE];
-    let mut uds = [Lat::default(), Lat::default()];
-    for (k, poll) in [true, false].into_iter().enumerate() {
-        stream.set_nonblocking(poll).map_err(|e| e.to_string())?;
-        for i in 0..(warmup + iters + 1) {
-            let seq = if i == warmup + iters { STOP } else { i as u64 };
-            let t0 = monotonic_ns();
-            out.copy_from_slice(as_bytes(&tpl)); // build the bytes, like the chunk above
-            out[SEQ..SEQ + 8].copy_from_slice(&seq.to_ne_bytes());
-            out[SEND_TIME..SEND_TIME + 8].copy_from_slice(&t0.to_ne_bytes());
-            write_full(&mut stream, &out)?;
-            read_full(&mut stream, &mut buf, poll)?;
-            let t2 = monotonic_ns();
-            let (rseq, lat, _) = from_bytes(&buf);
-            if rseq != seq {
-                return Err(format!("socket reply {rseq} for ping {seq}"));
+    let mut stream: Option<UnixStream> = None;
+    let mut results: Vec<(Phase, Lat)> = Vec::new();
+
+    for &phase in &phase_list {
+        let mut lat = Lat::default();
+        match phase {
+            Phase::Iox | Phase::IoxHeader => {
+                for i in 0..(warmup + iters + 1) {
+                    let seq = if i == warmup + iters { STOP } else { i as u64 };
+                    let (mut ta, mut tb) = (0, 0);
+                    idle(gap_ns);
+                    let t0 = monotonic_ns();
+                    if breakdown {
+                        // The same call, with clock reads at the closure's entry and exit.
+                        io.tx
+                            .publish_with(|c| {
+                                ta = monotonic_ns();
+                                *c = tpl;
+                                c.seq = seq;
+                                c.send_time_ns = t0;
+                                tb = monotonic_ns();
+                                Ok::<(), ()>(())
+                            })
+                            .map_err(|e| format!("{e:?}"))?;
+                    } else {
+                        iox_send(&io.tx, &tpl, |c| {
+                            c.seq = seq;
+                            c.send_time_ns = t0;
+                        })?;
+                    }
+                    let tc = if breakdown { monotonic_ns() } else { 0 };
+                    let reply = loop {
+                        if let Some(r) = io.rx.try_receive().map_err(|e| e.to_string())? {
+                            break r;
+                        }
+                        std::hint::spin_loop();
+                    };
+                    if phase.reads_body() {
+                        check_body(consume(reply.as_bytes()), want, "pong", reply.seq)?;
+                    }
+                    let t2 = monotonic_ns();
+                    if reply.seq != seq {
+                        return Err(format!("iceoryx2 reply {} for ping {seq}", reply.seq));
+                    }
+                    if i >= warmup && seq != STOP {
+                        lat.one_way.record(reply.obs_time_ns);
+                        lat.rtt.record(t2 - t0);
+                        if breakdown {
+                            for (h, v) in lat.steps.iter_mut().zip([ta - t0, tb - t0, tc - t0, reply.session, reply.obs_time_ns, reply.obs_seq]) {
+                                h.record(v);
+                            }
+                        }
+                    }
+                }
             }
-            if i >= warmup && seq != STOP {
-                uds[k].one_way.record(lat);
-                uds[k].rtt.record(t2 - t0);
+            Phase::Uds | Phase::UdsBlocking => {
+                if stream.is_none() {
+                    stream = Some(listener.accept().map_err(|e| e.to_string())?.0);
+                }
+                let st = stream.as_mut().ok_or("socket")?;
+                let poll = phase == Phase::Uds;
+                st.set_nonblocking(poll).map_err(|e| e.to_string())?;
+                for i in 0..(warmup + iters + 1) {
+                    let seq = if i == warmup + iters { STOP } else { i as u64 };
+                    idle(gap_ns);
+                    let t0 = monotonic_ns();
+                    out.copy_from_slice(tpl.as_bytes()); // build the bytes, like the chunk above
+                    let ta = if breakdown { monotonic_ns() } else { 0 };
+                    put(&mut out, SEQ, seq);
+                    put(&mut out, SEND_TIME, t0);
+                    write_full(st, &out)?;
+                    let tc = if breakdown { monotonic_ns() } else { 0 };
+                    read_full(st, &mut buf, poll)?;
+                    let rseq = get(&buf, SEQ);
+                    check_body(consume(&buf), want, "pong", rseq)?;
+                    let t2 = monotonic_ns();
+                    if rseq != seq {
+                        return Err(format!("socket reply {rseq} for ping {seq}"));
+                    }
+                    if i >= warmup && seq != STOP {
+                        lat.one_way.record(get(&buf, OBS_TIME));
+                        lat.rtt.record(t2 - t0);
+                        if breakdown {
+                            for (h, v) in lat.steps.iter_mut().zip([ta - t0, ta - t0, tc - t0, get(&buf, SESSION), get(&buf, OBS_TIME), 0]) {
+                                h.record(v);
+                            }
+                        }
+                    }
+                }
             }
         }
+        results.push((phase, lat));
     }
     let _ = child.wait();
     let _ = std::fs::remove_file(&sock);
 
-    let [up, ub] = uds;
-    let stats = |l: &Lat| -> [u64; 4] { [l.one_way.quantile(0.5), l.one_way.quantile(0.99), l.rtt.quantile(0.5), l.rtt.quantile(0.99)] };
-    let i = stats(&iox_lat);
-    let p = stats(&up);
-    let b = stats(&ub);
-    println!("chunk hand-off, {SIZE} bytes, {iters} samples per transport, two processes{}", if pinned { " (pinned to CPU 0/1)" } else { "" });
+    let stats = |p: Phase| -> [u64; 4] {
+        results.iter().find(|(q, _)| *q == p).map(|(_, l)| [l.one_way.quantile(0.5), l.one_way.quantile(0.99), l.rtt.quantile(0.5), l.rtt.quantile(0.99)]).unwrap_or([0; 4])
+    };
+    println!(
+        "chunk hand-off, {SIZE} bytes, {iters} samples per transport, two processes{}; the receiver reads the whole chunk (except \"header only\")",
+        if pinned { " (pinned to CPU 0/1)" } else { "" }
+    );
     println!("{:<24} {:>10} {:>10} {:>12} {:>12}", "transport", "p50 [µs]", "p99 [µs]", "rtt p50", "rtt p99");
-    for (name, s) in [("iceoryx2 (polled)", i), ("unix socket (polled)", p), ("unix socket (blocking)", b)] {
-        println!("{:<24} {:>10.2} {:>10.2} {:>12.2} {:>12.2}", name, s[0] as f64 / 1e3, s[1] as f64 / 1e3, s[2] as f64 / 1e3, s[3] as f64 / 1e3);
+    for (phase, _) in &results {
+        let s = stats(*phase);
+        println!("{:<24} {:>10.2} {:>10.2} {:>12.2} {:>12.2}", phase.label(), s[0] as f64 / 1e3, s[1] as f64 / 1e3, s[2] as f64 / 1e3, s[3] as f64 / 1e3);
     }
-    let ratio = |a: u64, b: u64| if b == 0 { f64::NAN } else { a as f64 / b as f64 };
+    if breakdown {
+        println!("breakdown (p50 of the time from the sender's stamp, µs; the clock reads add to each):");
+        for (phase, l) in results.iter().filter(|(p, l)| matches!(p, Phase::Iox | Phase::IoxHeader | Phase::Uds) && l.steps[0].count() > 0) {
+            let cells: Vec<String> = STEPS.iter().zip(&l.steps).map(|(n, h)| format!("{n} {:.3}", h.quantile(0.5) as f64 / 1e3)).collect();
+            println!("  {:<22} {}", phase.label(), cells.join(" | "));
+        }
+    }
+    let i = stats(Phase::Iox);
+    let h = stats(Phase::IoxHeader);
+    let p = stats(Phase::Uds);
+    let b = stats(Phase::UdsBlocking);
+    let ratio = |a: u64, b: u64| if b == 0 || a == 0 { f64::NAN } else { a as f64 / b as f64 };
     let js = serde_json::json!({
         "bench": "ipc",
         "payload_bytes": SIZE,
@@ -289,14 +486,17 @@ fn bench(args: &[String]) -> Result<(), String> {
         "processes": 2,
         "pinned": pinned,
         "cpus": cpus,
+        "receiver_reads": "whole chunk",
+        "gap_ns": gap_ns,
         "iceoryx2_p50_ns": i[0], "iceoryx2_p99_ns": i[1],
+        "iceoryx2_header_only_p50_ns": h[0], "iceoryx2_header_only_p99_ns": h[1],
         "uds_p50_ns": p[0], "uds_p99_ns": p[1],
         "uds_blocking_p50_ns": b[0], "uds_blocking_p99_ns": b[1],
         "ratio_p50": ratio(p[0], i[0]), "ratio_p99": ratio(p[1], i[1]),
         "ratio_blocking_p50": ratio(b[0], i[0]), "ratio_blocking_p99": ratio(b[1], i[1]),
-        "rtt_ns": {"iceoryx2": [i[2], i[3]], "uds": [p[2], p[3]], "uds_blocking": [b[2], b[3]]},
-        "goal_p50_le_1us": i[0] <= 1000,
-        "goal_ratio_ge_5": ratio(p[0], i[0]) >= 5.0,
+        "rtt_ns": {"iceoryx2": [i[2], i[3]], "iceoryx2_header_only": [h[2], h[3]], "uds": [p[2], p[3]], "uds_blocking": [b[2], b[3]]},
+        "goal_p50_le_1us": i[0] > 0 && i[0] <= 1000,
+        "goal_ratio_ge_8": ratio(p[0], i[0]) >= 8.0,
     });
     println!("{js}");
     Ok(())
