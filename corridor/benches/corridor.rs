@@ -1,9 +1,11 @@
 //! Criterion micro-benchmarks of the corridor core (not tests):
 //!   cargo bench -p corridor --bench corridor
-//! Goals (issue 2): anchor selection ≥ 100,000 chunks/s on one core; loss forward + backward
-//! for B = 256, T = 50, K = 3 in ≤ 200 µs.
+//! Goals: anchor selection ≥ 100,000 chunks/s on one core (issue 2); loss forward + backward
+//! for B = 256, T = 50, K = 3 in ≤ 100 µs on one core (issue 15). The loss group also runs the
+//! scalar reference kernel (`…_scalar_reference`) on the same batch, the baseline to read the
+//! dispatched kernel against within one run.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]
-use corridor::batch::{corridor_loss_batch, select_anchors_batch, anchor_loss_batch, CorridorLossOut};
+use corridor::batch::{anchor_loss_batch, corridor_loss_batch, corridor_loss_batch_with, select_anchors_batch, CorridorLossOut, Kernel, LossBatch};
 use corridor::{AnchorSelector, LossConfig, Penalty, SelectionMode, V3};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use rand::{Rng, SeedableRng};
@@ -58,6 +60,15 @@ fn bench(c: &mut Criterion) {
             black_box(lb[0] + lc[0])
         })
     });
+    // The same batch through the per-sample scalar reference (`Kernel::Scalar`): the baseline.
+    g.bench_function("corridor_fwd_bwd_B256_T50_K3_scalar_reference", |bch| {
+        bch.iter(|| {
+            let batch = LossBatch { pred: black_box(&pred), gt: &gt, anchors: &idx, weights: Some(&w), b, t, k, cfg: &cfg };
+            corridor_loss_batch_with(Kernel::Scalar, &batch, CorridorLossOut { l_buf: &mut lb, l_cons: &mut lc, grad_buf: Some(&mut gb), grad_cons: Some(&mut gc) }).unwrap();
+            black_box(lb[0] + lc[0])
+        })
+    });
+    eprintln!("corridor_fwd_bwd_B256_T50_K3 runs Kernel::{:?}", Kernel::best());
     // The same batch split over the machine's two cores (what the pyo3 extension does), with
     // scoped threads spawned per call.
     g.bench_function("corridor_fwd_bwd_B256_T50_K3_2threads", |bch| {

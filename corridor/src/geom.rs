@@ -20,10 +20,29 @@ pub(crate) fn scale(a: V3, s: f64) -> V3 {
 pub(crate) fn dot(a: V3, b: V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
-/// Euclidean norm (libm's correctly rounded `sqrt`, so std and no_std builds agree bit for bit).
+/// IEEE `sqrt`, correctly rounded, so every build agrees bit for bit (std or no_std, any
+/// instruction set). On x86_64 the SSE2 instruction through its intrinsic, which a function
+/// compiled for AVX encodes as VEX; libm's inline-asm `sqrtsd` is legacy SSE, and in the AVX-512
+/// lane kernel each one stalled on the upper register state (more than half of that kernel's
+/// time).
+#[inline(always)]
+pub(crate) fn sqrt(x: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use core::arch::x86_64::{_mm_cvtsd_f64, _mm_set_sd, _mm_sqrt_pd};
+        // SAFETY: the three intrinsics need SSE2, part of every x86_64 target.
+        unsafe { _mm_cvtsd_f64(_mm_sqrt_pd(_mm_set_sd(x))) }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        libm::sqrt(x)
+    }
+}
+
+/// Euclidean norm (a correctly rounded `sqrt`, so std and no_std builds agree bit for bit).
 #[inline]
 pub fn norm(a: V3) -> f64 {
-    libm::sqrt(dot(a, a))
+    sqrt(dot(a, a))
 }
 #[inline]
 pub(crate) fn is_finite3(a: V3) -> bool {
@@ -69,7 +88,7 @@ pub(crate) fn inv_len2(ab: V3) -> f64 {
 pub fn point_segment(p: V3, a: V3, b: V3) -> SegmentProjection {
     let ab = sub(b, a);
     let (d2, t, closest) = seg_d2(p, a, ab, inv_len2(ab));
-    SegmentProjection { dist: libm::sqrt(d2), t, closest }
+    SegmentProjection { dist: sqrt(d2), t, closest }
 }
 
 /// Where a point projects onto a polyline.
@@ -219,7 +238,7 @@ impl Polyline {
                 best = (i, t, c);
             }
         }
-        PolylineProjection { dist: libm::sqrt(best_d2), segment: best.0, t: best.1, closest: best.2 }
+        PolylineProjection { dist: sqrt(best_d2), segment: best.0, t: best.1, closest: best.2 }
     }
 }
 

@@ -30,6 +30,7 @@
 pub mod anchors;
 pub mod batch;
 pub mod geom;
+mod lanes;
 pub mod loss;
 pub mod monitor;
 pub mod msg;

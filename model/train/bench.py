@@ -168,13 +168,16 @@ def main() -> None:
         "loadavg_1min_at_start": round(os.getloadavg()[0], 2),
     }
     # Default threading on both sides (torch's intra-op pool, the extension's automatic split),
-    # then one thread each: on a small or shared machine torch's thread-pool barriers can
-    # dominate its timings, and the single-thread figure isolates the arithmetic.
+    # then one thread each, then two each: on a small or shared machine torch's thread-pool
+    # barriers can dominate its timings, and the single-thread figure isolates the arithmetic.
     default_threads = torch.get_num_threads()
     out["loss_f32"] = loss_bench(rng, torch.float32, a.batch, a.steps, a.anchors, a.rounds, a.iters)
     out["loss_f64"] = loss_bench(rng, torch.float64, a.batch, a.steps, a.anchors, a.rounds, a.iters)
     torch.set_num_threads(1)
     out["loss_f32_1thread"] = loss_bench(rng, torch.float32, a.batch, a.steps, a.anchors, a.rounds, a.iters, threads=1)
+    # Two threads on both sides, explicitly (torch's pool at 2, the extension split in two).
+    torch.set_num_threads(2)
+    out["loss_f32_2threads"] = loss_bench(rng, torch.float32, a.batch, a.steps, a.anchors, a.rounds, a.iters, threads=2)
     torch.set_num_threads(default_threads)
     out["labelling"] = labelling_bench(rng, a.chunks, a.steps, a.anchors, a.epsilon, a.rounds)
     print(json.dumps(out))

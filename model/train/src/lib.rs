@@ -17,7 +17,7 @@ use std::borrow::Cow;
 
 use corridor::batch::{
     anchor_loss_batch, corridor_loss_batch, corridor_width_batch, select_anchors_batch, AnchorIndex, BatchError,
-    CorridorLossOut, Scalar,
+    CorridorLossOut, CorridorLossSumOut, Scalar,
 };
 use corridor::msg::{
     layout, task, ActionChunk, ExecutorState, MessageInfo, Observation, StateField, Telemetry, CHUNK_ERROR_CLASSES,
@@ -691,6 +691,133 @@ fn corridor_loss<'py>(
     )
 }
 
+/// Borrow `a` as a writable, C-contiguous `S` array (an output buffer the caller allocated).
+fn out_floats<'py, S: Float>(
+    name: &str,
+    a: &Bound<'py, PyAny>,
+    shape: &[usize],
+) -> PyResult<numpy::PyReadwriteArrayDyn<'py, S>> {
+    let u = ndarray(name, a)?;
+    let typed = u.cast::<PyArrayDyn<S>>().map_err(|_| {
+        type_err(format!("{name} must have dtype {} (the dtype of pred), got {}", S::NAME, dtype_str(u)))
+    })?;
+    if typed.shape() != shape {
+        return Err(value_err(format!("{name} must have shape {shape:?}, got {:?}", typed.shape())));
+    }
+    if !typed.is_c_contiguous() {
+        return Err(value_err(format!("{name} must be C-contiguous")));
+    }
+    typed.try_readwrite().map_err(|e| value_err(format!("{name}: {e}")))
+}
+
+/// The elements of an input that must already be C-contiguous (no copy is made).
+fn contiguous<'a, T: Element + Copy>(name: &str, a: &'a PyReadonlyArrayDyn<'_, T>) -> PyResult<&'a [T]> {
+    if a.is_c_contiguous() {
+        if let Ok(s) = a.as_slice() {
+            return Ok(s);
+        }
+    }
+    Err(value_err(format!("{name} must be C-contiguous")))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn loss_sum_impl<S: Float, I: Index>(
+    py: Python<'_>,
+    tr: &Triple<'_, '_>,
+    weights: Option<&Bound<'_, PyUntypedArray>>,
+    outs: (&Bound<'_, PyAny>, &Bound<'_, PyAny>, &Bound<'_, PyAny>),
+    cfg: LossConfig,
+    threads: Option<i64>,
+) -> PyResult<()> {
+    let (b, t, k) = (tr.b, tr.t, tr.k);
+    let pred_ro = floats::<S>("pred", "pred", tr.first)?;
+    let gt_ro = floats::<S>("gt", "pred", tr.gt)?;
+    let an_ro = indices::<I>(tr.anchors)?;
+    let w_ro = weights.map(|w| floats::<S>("weights", "pred", w)).transpose()?;
+    let (pred, gt, an) = (contiguous("pred", &pred_ro)?, contiguous("gt", &gt_ro)?, contiguous("anchors", &an_ro)?);
+    let w = w_ro.as_ref().map(|w| contiguous("weights", w)).transpose()?;
+    if let Some(w) = w {
+        if let Some(i) = w.iter().position(|x| !x.is_finite()) {
+            return Err(value_err(format!("weights[{i}] is not finite ({})", w[i].to_f64())));
+        }
+    }
+    let mut lb_rw = out_floats::<S>("l_buf", outs.0, &[b])?;
+    let mut lc_rw = out_floats::<S>("l_cons", outs.1, &[b])?;
+    let mut g_rw = out_floats::<S>("grad", outs.2, &[b, t, 3])?;
+    let (l_buf, l_cons, grad) = (
+        lb_rw.as_slice_mut().map_err(internal)?,
+        lc_rw.as_slice_mut().map_err(internal)?,
+        g_rw.as_slice_mut().map_err(internal)?,
+    );
+    if b == 0 {
+        return Ok(());
+    }
+    let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_LOSS, threads)?);
+    let n = chunk * t * 3;
+    let jobs: Vec<_> = pred
+        .chunks(n)
+        .zip(gt.chunks(n))
+        .zip(an.chunks(chunk * k))
+        .zip(l_buf.chunks_mut(chunk).zip(l_cons.chunks_mut(chunk)))
+        .zip(grad.chunks_mut(n))
+        .enumerate()
+        .map(|(c, ((((p, g), a), (lb, lc)), gr))| {
+            let w = w.map(|w| &w[c * chunk..(c * chunk + lb.len())]);
+            (c * chunk, p, g, a, w, CorridorLossSumOut { l_buf: lb, l_cons: lc, grad: gr })
+        })
+        .collect();
+    let res = py.detach(|| {
+        run_jobs(jobs, |(start, p, g, a, w, out)| {
+            let nb = out.l_buf.len();
+            corridor_loss_batch(p, g, a, w, nb, t, k, &cfg, out).map_err(offset(start))
+        })
+    });
+    res.map_err(|e| corridor_err(e, ("pred", pred), ("gt", gt), an, t, k))
+}
+
+/// The torch adapter's entry point: per-sample `L_buf`, `L_cons` and the summed gradient
+/// `weights · (∂L_buf + ∂L_cons)/∂pred`, written into the caller's preallocated, C-contiguous
+/// buffers `l_buf` (B,), `l_cons` (B,), `grad` (B, T, 3) of pred's dtype. Inputs must be
+/// C-contiguous (checked, never copied). One call per batch, the GIL released, the batch split
+/// over `threads` as `corridor_loss` does. Private (no stub): `corridor_vla.torch_ops` calls it.
+#[pyfunction]
+#[pyo3(name = "_corridor_loss_sum_into")]
+#[pyo3(signature = (pred, gt, anchors, weights, l_buf, l_cons, grad, space, sigma, buffer, consistency, threads))]
+#[allow(clippy::too_many_arguments)]
+fn corridor_loss_sum_into(
+    py: Python<'_>,
+    pred: &Bound<'_, PyAny>,
+    gt: &Bound<'_, PyAny>,
+    anchors: &Bound<'_, PyAny>,
+    weights: Option<&Bound<'_, PyAny>>,
+    l_buf: &Bound<'_, PyAny>,
+    l_cons: &Bound<'_, PyAny>,
+    grad: &Bound<'_, PyAny>,
+    space: &str,
+    sigma: f64,
+    buffer: bool,
+    consistency: bool,
+    threads: Option<i64>,
+) -> PyResult<()> {
+    check_threads(threads)?;
+    let tr = triple("pred", pred, gt, anchors)?;
+    let w = weights.map(|w| ndarray("weights", w)).transpose()?;
+    if let Some(w) = w {
+        expect_shape("weights", w.shape(), &[Some(tr.b)], &format!("(B,) with B = {}", tr.b))?;
+    }
+    let cfg = LossConfig { space: parse_space(space)?, sigma, buffer, consistency };
+    check_sigma(sigma)?;
+    let outs = (l_buf, l_cons, grad);
+    with_index!(
+        tr.anchors,
+        I,
+        match tr.kind {
+            FloatKind::F32 => loss_sum_impl::<f32, I>(py, &tr, w, outs, cfg, threads),
+            FloatKind::F64 => loss_sum_impl::<f64, I>(py, &tr, w, outs, cfg, threads),
+        }
+    )
+}
+
 // ---------------------------------------------------------------------------------------------
 // anchor_loss
 // ---------------------------------------------------------------------------------------------
@@ -953,6 +1080,7 @@ fn _corridor(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(select_anchors, m)?)?;
     m.add_function(wrap_pyfunction!(corridor_width, m)?)?;
     m.add_function(wrap_pyfunction!(corridor_loss, m)?)?;
+    m.add_function(wrap_pyfunction!(corridor_loss_sum_into, m)?)?;
     m.add_function(wrap_pyfunction!(anchor_loss, m)?)?;
     m.add("T_MAX", T_MAX)?;
     m.add("K_MAX", K_MAX)?;

@@ -188,11 +188,27 @@ def _reduce_numpy(per_sample: np.ndarray, reduction: str) -> Tuple[np.ndarray, f
     return per_sample, 1.0
 
 
+def _corridor_sum(pred: np.ndarray, gt: np.ndarray, anchors: np.ndarray, w, space, sigma, buffer, consistency, threads):
+    """One extension call: per-sample ``L_buf``, ``L_cons`` (numpy, (B,)) and the weighted
+    gradient of their sum as a CPU tensor (B, T, 3), written into buffers allocated here (no
+    zero fill, no second gradient buffer, no numpy add)."""
+    grad = torch.empty(pred.shape, dtype=_TORCH_DTYPE[pred.dtype.type])
+    l_buf, l_cons = np.empty(pred.shape[:1], pred.dtype), np.empty(pred.shape[:1], pred.dtype)
+    _corridor._corridor_loss_sum_into(
+        pred, gt, anchors, w, l_buf, l_cons, grad.numpy(), space, float(sigma), bool(buffer), bool(consistency), threads
+    )
+    return l_buf, l_cons, grad
+
+
+_TORCH_DTYPE = {np.float32: torch.float32, np.float64: torch.float64}
+
+
 class _CorridorLossFused(torch.autograd.Function):
-    """``reduce(weights * (L_buf + L_cons))`` in one autograd node: the extension scales the
-    gradient by the weights and numpy does the sum and reduction, so backward is a single
-    multiply of the saved (B, T, 3) gradient. Few torch ops matter here: at training batch
-    sizes each costs more than the whole per-sample arithmetic."""
+    """``reduce(weights * (L_buf + L_cons))`` in one autograd node: one extension call writes the
+    losses and the weighted gradient of their sum, numpy does the (B,) sum and reduction, and
+    backward scales that gradient in place and hands it to autograd (which adopts it as
+    ``pred.grad`` without a copy). Few torch ops matter here: at training batch sizes each costs
+    more than the whole per-sample arithmetic."""
 
     @staticmethod
     def forward(ctx, pred, gt, anchors, weights, space, sigma, buffer, consistency, reduction, threads):
@@ -202,14 +218,11 @@ class _CorridorLossFused(torch.autograd.Function):
         if weights is not None:
             _compute_dtype(weights, "weights")
             w = _as_numpy(weights, dtype)
-        l_buf, l_cons, g_buf, g_cons = _corridor.corridor_loss(
-            _as_numpy(pred, dtype), _as_numpy(gt, dtype), _indices_numpy(anchors), w, space, sigma, buffer, consistency, threads
-        )
+        ctx.args = (_as_numpy(pred, dtype), _as_numpy(gt, dtype), _indices_numpy(anchors), w, space, sigma, buffer, consistency, threads)
+        l_buf, l_cons, grad = _corridor_sum(*ctx.args)
         per = l_buf + l_cons
         out, factor = _reduce_numpy(per if w is None else per * w, reduction)
-        np.add(g_buf, g_cons, out=g_buf)
-        ctx.factor = factor
-        ctx.grad = _SavedGrad(g_buf, pred)
+        ctx.factor, ctx.grad, ctx.device, ctx.dtype = factor, grad, pred.device, pred.dtype
         # d(out)/d(weights_b) = per_b (times the reduction factor).
         ctx.per = _SavedGrad(per, weights) if weights is not None else None
         return _back(out, pred)
@@ -217,12 +230,23 @@ class _CorridorLossFused(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, go):
-        g_pred = ctx.grad.scaled(go, ctx.factor) if ctx.needs_input_grad[0] else None
+        g_pred = None
+        if ctx.needs_input_grad[0]:
+            grad, ctx.grad = ctx.grad, None
+            if grad is None:  # a second backward through a retained graph: the first one took it
+                grad = _corridor_sum(*ctx.args)[2]
+            g = grad.numpy()
+            if go.dim() == 0:
+                up = float(go) * ctx.factor
+                if up != 1.0:
+                    np.multiply(g, g.dtype.type(up), out=g)
+            else:
+                np.multiply(g, go.detach().to(device="cpu").numpy().reshape(-1, 1, 1).astype(g.dtype, copy=False), out=g)
+            del g
+            g_pred = grad.to(device=ctx.device, dtype=ctx.dtype)
         g_w = None
         if ctx.needs_input_grad[3]:
             g_w = ctx.per.scaled(go, ctx.factor).reshape(-1).to(device=ctx.per.device)
-        if g_pred is not None:
-            g_pred = g_pred.to(device=ctx.grad.device)
         return g_pred, None, None, g_w, None, None, None, None, None, None
 
 
