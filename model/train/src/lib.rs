@@ -3,7 +3,8 @@
 //! The training loss must be the exact code the executor runs (docs/method.md), so this module
 //! only marshals: it validates shapes, dtypes and parameters with errors that name the Python
 //! argument, borrows C-contiguous arrays without copying, releases the GIL and splits the batch
-//! into contiguous sub-batches, one per thread, each calling the `corridor::batch` entry points.
+//! into contiguous sub-batches, claimed by the calling thread and by helper threads kept between
+//! calls ([`Helpers`]), each calling the `corridor::batch` entry points.
 //! Samples are independent, so the result does not depend on the thread count.
 //!
 //! Conventions are the core's: 0-based anchor step indices, PyTorch's SmoothL1 Huber (`beta`),
@@ -37,8 +38,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList, PyTuple};
 
 /// With `threads=None`, the fewest samples worth a thread of their own, per operation (about
-/// 0.2–0.4 ms of work each). Below that a split costs more than it saves: spawning a scoped
-/// thread is ~10–20 µs on an idle machine, but in a training loop torch's OpenMP workers are
+/// 0.2–0.4 ms of work each). Below that a split costs more than it saves: waking a helper
+/// thread is microseconds on an idle machine, but in a training loop torch's OpenMP workers are
 /// still spinning after the previous op, and on a small or shared machine the new thread
 /// waits for a core (on the shared 2-core machine this was tuned on, a B = 256 loss through
 /// the PyTorch adapter took ~3× longer split in two than on one thread). An explicit
@@ -47,6 +48,9 @@ const MIN_PER_THREAD_SELECT: usize = 128;
 const MIN_PER_THREAD_LOSS: usize = 256;
 const MIN_PER_THREAD_WIDTH: usize = 512;
 const MIN_PER_THREAD_ANCHOR_LOSS: usize = 4096;
+/// Samples per piece of the adapter's loss when threads share it (a multiple of the core's
+/// 8 lanes).
+const CLAIM_CHUNK: usize = 32;
 
 // ---------------------------------------------------------------------------------------------
 // Argument validation
@@ -211,28 +215,164 @@ fn check_threads(requested: Option<i64>) -> PyResult<()> {
     thread_count(1, 1, requested).map(|_| ())
 }
 
-/// Run one job per sub-batch: the first on the calling thread, the rest on scoped threads.
-/// Returns the error of the lowest failing sample (jobs are in batch order).
-fn run_jobs<J: Send, E: Send>(
+// ---------------------------------------------------------------------------------------------
+// Helper threads kept between calls
+// ---------------------------------------------------------------------------------------------
+
+/// A type-erased `&(dyn Fn() + Sync)` handed to the helpers; see [`Helpers::run`] for why the
+/// erased lifetime is never outlived.
+#[derive(Clone, Copy)]
+struct Job(*const (dyn Fn() + Sync + 'static));
+// SAFETY: the pointee is `Sync` (shared calls from several threads are sound), and `Helpers::run`
+// keeps it alive while any helper can reach it.
+unsafe impl Send for Job {}
+
+struct HelperState {
+    job: Option<Job>,
+    /// Bumped per job, so a helper takes each job at most once.
+    seq: u64,
+    /// Helpers wanted for the current job, and how many took it.
+    wanted: usize,
+    taken: usize,
+    /// Helpers inside the current job.
+    active: usize,
+    spawned: usize,
+    panicked: bool,
+}
+
+/// Threads that stay alive between calls and join a call's work when they get a core. Spawning
+/// threads per call cost 10–30 µs, and on a loaded machine the caller then waited for a thread
+/// that had not been scheduled yet; here the caller claims work itself, helpers claim what is
+/// left when they wake, and the caller waits only for chunks a helper has already started.
+struct Helpers {
+    state: std::sync::Mutex<HelperState>,
+    wake: std::sync::Condvar,
+    idle: std::sync::Condvar,
+    /// One call at a time uses the helpers; a concurrent call runs on its own thread.
+    caller: std::sync::Mutex<()>,
+}
+
+static HELPERS: std::sync::OnceLock<Helpers> = std::sync::OnceLock::new();
+
+impl Helpers {
+    fn get() -> &'static Helpers {
+        HELPERS.get_or_init(|| Helpers {
+            state: std::sync::Mutex::new(HelperState { job: None, seq: 0, wanted: 0, taken: 0, active: 0, spawned: 0, panicked: false }),
+            wake: std::sync::Condvar::new(),
+            idle: std::sync::Condvar::new(),
+            caller: std::sync::Mutex::new(()),
+        })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HelperState> {
+        self.state.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn helper(&'static self) {
+        let mut seen = 0;
+        loop {
+            let job = {
+                let mut st = self.lock();
+                loop {
+                    if let Some(j) = st.job {
+                        if st.seq != seen && st.taken < st.wanted {
+                            seen = st.seq;
+                            st.taken += 1;
+                            st.active += 1;
+                            break j;
+                        }
+                    }
+                    st = self.wake.wait(st).unwrap_or_else(std::sync::PoisonError::into_inner);
+                }
+            };
+            // SAFETY: taken under the lock while `job` was set, and counted in `active`, so the
+            // caller of `run` is still inside it (see there) and the closure is alive.
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { (*job.0)() }));
+            let mut st = self.lock();
+            st.active -= 1;
+            st.panicked |= r.is_err();
+            if st.active == 0 {
+                self.idle.notify_all();
+            }
+        }
+    }
+
+    /// Run `work` on this thread and on up to `extra` helpers at once; `work` claims its own
+    /// pieces (every call of it returns when nothing is left to claim).
+    fn run(extra: usize, work: &(dyn Fn() + Sync)) {
+        let h = Self::get();
+        let Ok(_one) = h.caller.try_lock() else {
+            work();
+            return;
+        };
+        {
+            let mut st = h.lock();
+            while st.spawned < extra {
+                if std::thread::Builder::new().name("corridor-helper".into()).spawn(move || h.helper()).is_err() {
+                    break;
+                }
+                st.spawned += 1;
+            }
+            let borrowed: *const (dyn Fn() + Sync + '_) = work;
+            // SAFETY: only the lifetime changes. Helpers reach the pointer only under this lock
+            // while `job` is set, registering in `active` in the same critical section; below,
+            // `job` is cleared under the lock and this call waits for `active == 0` before
+            // returning, so no helper uses `work` after its borrow ends.
+            let erased = unsafe { std::mem::transmute::<*const (dyn Fn() + Sync + '_), *const (dyn Fn() + Sync + 'static)>(borrowed) };
+            st.job = Some(Job(erased));
+            st.seq += 1;
+            (st.wanted, st.taken, st.panicked) = (extra, 0, false);
+            h.wake.notify_all();
+        }
+        let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+        let mut st = h.lock();
+        st.job = None;
+        while st.active > 0 {
+            st = h.idle.wait(st).unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+        let helper_panicked = st.panicked;
+        drop(st);
+        if let Err(p) = mine {
+            std::panic::resume_unwind(p);
+        }
+        // The core does not panic on any input; if a helper did, fail loudly here, where pyo3
+        // turns it into a PanicException.
+        assert!(!helper_panicked, "corridor helper thread panicked");
+    }
+}
+
+/// Run `jobs` (sub-batches in batch order) on `threads` threads through [`Helpers`]: each thread
+/// claims the next job until none is left. Returns the error of the lowest failing sample.
+fn run_claimed<J: Send, E: Send>(
+    threads: usize,
     jobs: Vec<J>,
     work: impl Fn(J) -> Result<(), BatchError<E>> + Sync,
 ) -> Result<(), BatchError<E>> {
-    let work = &work;
-    let mut it = jobs.into_iter();
-    let Some(first) = it.next() else { return Ok(()) };
-    std::thread::scope(|s| {
-        let handles: Vec<_> = it.map(|j| s.spawn(move || work(j))).collect();
-        let mut res = work(first);
-        for h in handles {
-            // The core does not panic on any input; if a thread did, re-raise it here, where
-            // pyo3 turns it into a PanicException instead of aborting.
-            let r = h.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
-            if res.is_ok() {
-                res = r;
+    if threads <= 1 || jobs.len() <= 1 {
+        return jobs.into_iter().try_for_each(work);
+    }
+    let n = jobs.len();
+    let slots: Vec<std::sync::Mutex<Option<J>>> = jobs.into_iter().map(|j| std::sync::Mutex::new(Some(j))).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let first_err: std::sync::Mutex<Option<BatchError<E>>> = std::sync::Mutex::new(None);
+    let claim = || loop {
+        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        if i >= n {
+            return;
+        }
+        let job = slots[i].lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+        if let Some(Err(e)) = job.map(&work) {
+            let mut f = first_err.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            if f.as_ref().is_none_or(|x| e.sample < x.sample) {
+                *f = Some(e);
             }
         }
-        res
-    })
+    };
+    Helpers::run(threads - 1, &claim);
+    match first_err.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// Offset a sub-batch's error to the sample index in the whole batch.
@@ -347,7 +487,7 @@ fn select_impl<'py, S: Float>(
             .map(|(c, ((d, i), e))| (c * chunk, d, i, e))
             .collect();
         let res = py.detach(|| {
-            run_jobs(jobs, |(start, d, i, e)| {
+            run_claimed(jobs.len(), jobs, |(start, d, i, e)| {
                 // One ~40 KB workspace per thread, on the heap to spare the thread's stack.
                 let mut sel = Box::new(AnchorSelector::new());
                 let nb = e.len();
@@ -532,7 +672,7 @@ fn width_impl<'py, S: Float, I: Index>(
             .map(|(c, (((d, g), a), o))| (c * chunk, d, g, a, o))
             .collect();
         let res = py.detach(|| {
-            run_jobs(jobs, |(start, d, g, a, o)| {
+            run_claimed(jobs.len(), jobs, |(start, d, g, a, o)| {
                 let nb = o.len();
                 corridor_width_batch(d, g, a, nb, t, k, space, sigma, o).map_err(offset(start))
             })
@@ -634,7 +774,7 @@ fn loss_impl<'py, S: Float, I: Index>(
             })
             .collect();
         let res = py.detach(|| {
-            run_jobs(jobs, |(start, p, g, a, w, out)| {
+            run_claimed(jobs.len(), jobs, |(start, p, g, a, w, out)| {
                 let nb = out.l_buf.len();
                 corridor_loss_batch(p, g, a, w, nb, t, k, &cfg, out).map_err(offset(start))
             })
@@ -752,7 +892,9 @@ fn loss_sum_impl<S: Float, I: Index>(
     if b == 0 {
         return Ok(());
     }
-    let chunk = b.div_ceil(thread_count(b, MIN_PER_THREAD_LOSS, threads)?);
+    let nthreads = thread_count(b, MIN_PER_THREAD_LOSS, threads)?;
+    // Pieces of 32 samples (four lane groups, ~10 µs) claimed by whichever thread is free.
+    let chunk = if nthreads > 1 { CLAIM_CHUNK } else { b };
     let n = chunk * t * 3;
     let jobs: Vec<_> = pred
         .chunks(n)
@@ -767,7 +909,7 @@ fn loss_sum_impl<S: Float, I: Index>(
         })
         .collect();
     let res = py.detach(|| {
-        run_jobs(jobs, |(start, p, g, a, w, out)| {
+        run_claimed(nthreads, jobs, |(start, p, g, a, w, out)| {
             let nb = out.l_buf.len();
             corridor_loss_batch(p, g, a, w, nb, t, k, &cfg, out).map_err(offset(start))
         })
@@ -845,7 +987,7 @@ fn anchor_loss_impl<'py, S: Float>(
             .map(|(c, ((p, q), (l, g)))| (c * chunk, p, q, l, g))
             .collect();
         let res = py.detach(|| {
-            run_jobs(jobs, |(start, p, q, l, g)| {
+            run_claimed(jobs.len(), jobs, |(start, p, q, l, g)| {
                 let nb = l.len();
                 anchor_loss_batch(p, q, nb, k, penalty, l, Some(g)).map_err(offset(start))
             })

@@ -121,3 +121,27 @@ def test_gradient_is_adopted_not_copied(rng, monkeypatch):
     cv.CorridorLoss()(pred, torch.tensor(gt_np), idx).backward()
     assert pred.grad.dtype == torch.float32
     assert seen == [pred.grad.data_ptr()]
+
+
+def test_split_reports_the_lowest_failing_sample(rng):
+    pred, gt, idx = batch(rng, b=300)
+    pred[250, 3, 0] = np.inf
+    pred[77, 9, 2] = np.nan
+    for threads in (2, 5):
+        with pytest.raises(ValueError, match=r"pred\[77, 9, 2\] is not finite"):
+            sum_into(pred, gt, idx, threads=threads)
+        with pytest.raises(ValueError, match=r"pred\[77, 9, 2\] is not finite"):
+            cv.corridor_loss(pred, gt, idx, threads=threads)
+
+
+def test_concurrent_callers_share_the_helpers(rng):
+    # several Python threads (the GIL released) calling at once: each result as if alone
+    from concurrent.futures import ThreadPoolExecutor
+
+    data = [batch(rng, b=int(rng.integers(40, 200))) for _ in range(6)]
+    want = [sum_into(*d, threads=1) for d in data]
+    with ThreadPoolExecutor(4) as ex:
+        got = list(ex.map(lambda d: sum_into(*d, threads=2), data * 3))
+    for g, w in zip(got, want * 3):
+        for a, b in zip(g, w):
+            np.testing.assert_array_equal(a, b)
