@@ -72,6 +72,11 @@ pub struct ProcessArgs {
     /// Lockstep: wall time to wait for a requested chunk before moving on (ms).
     #[arg(long, default_value_t = 2000)]
     pub chunk_wait_ms: u64,
+    /// Lockstep: before the first episode, wait up to this long (s) for a policy to connect
+    /// (a chunk publisher and an observation subscriber), so that a slow policy start does
+    /// not change the first episode. 0: do not wait.
+    #[arg(long, default_value_t = 120)]
+    pub policy_wait_s: u64,
     /// Write the run summary (JSON) here.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
@@ -179,6 +184,31 @@ pub fn install_signals() {
         // sighandler_t representation of a C function pointer.
         unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
     }
+}
+
+/// Lockstep: hold simulated time until a policy is connected (or `limit` passes, or a signal).
+/// A lockstep episode is reproducible only if the policy answers its first request: its wait
+/// for a chunk (`--chunk-wait-ms`) is sized for inference, not for a policy process still
+/// loading its model, and an observation published before the policy subscribed is lost.
+fn wait_for_policy(services: &Services, limit: Duration) {
+    use corridor_ipc::Channel;
+    let connected = || services.participants(Channel::Chunk).publishers >= 1 && services.participants(Channel::Observation).subscribers >= 1;
+    if limit.is_zero() || connected() {
+        return;
+    }
+    tracing::info!(limit_s = limit.as_secs(), "lockstep: waiting for a policy to connect");
+    let until = std::time::Instant::now() + limit;
+    while !connected() {
+        if shutdown_requested() {
+            return;
+        }
+        if std::time::Instant::now() >= until {
+            tracing::warn!(waited_s = limit.as_secs(), "lockstep: no policy connected; starting anyway (episodes wait --chunk-wait-ms per request)");
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    tracing::info!("lockstep: policy connected");
 }
 
 /// Whether SIGINT/SIGTERM arrived.
@@ -326,6 +356,9 @@ impl<R: Robot> Process<R> {
         if wall {
             let applied = crate::rt::apply(&rt);
             tracing::info!(?applied, "real-time settings");
+        }
+        if !wall {
+            wait_for_policy(&services, Duration::from_secs(args.policy_wait_s));
         }
         tracing::info!(prefix = %services.config().prefix, clock = args.clock.name(), "executor up; waiting for chunks");
         Ok(Self {

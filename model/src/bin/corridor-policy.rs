@@ -275,6 +275,16 @@ fn run(args: RunArgs) -> Result<(), String> {
     let perturb = args.perturb.config();
     perturb.validate().map_err(|e| e.to_string())?;
     install_signal_handlers()?;
+    match args.policy.mode {
+        Mode::Onnx => serve_loaded(onnx_policy(&args.policy)?, &args, &perturb),
+        Mode::Expert => serve_loaded(expert_policy(&args.policy), &args, &perturb),
+    }
+}
+
+/// Open the services and serve `policy`. Only now, with the model loaded: a connected chunk
+/// publisher then means a policy able to answer, which a lockstep executor waits for before
+/// its first episode (a cold ONNX Runtime start can take longer than its wait for a chunk).
+fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig) -> Result<(), String> {
     let services = Services::builder().prefix(&args.prefix).node_name("corridor-policy").open().map_err(|e| e.to_string())?;
     let observations = services.observation_subscriber().map_err(|e| e.to_string())?;
     let chunks = services.chunk_publisher().map_err(|e| e.to_string())?;
@@ -283,15 +293,9 @@ fn run(args: RunArgs) -> Result<(), String> {
     let poll = Duration::from_micros(args.poll_us.max(1));
     if !perturb.is_active() {
         // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
-        return match args.policy.mode {
-            Mode::Onnx => serve(onnx_policy(&args.policy)?, &cfg, &services, &observations, &chunks, poll),
-            Mode::Expert => serve(expert_policy(&args.policy), &cfg, &services, &observations, &chunks, poll),
-        };
+        return serve(policy, &cfg, &services, &observations, &chunks, poll);
     }
-    match args.policy.mode {
-        Mode::Onnx => serve_perturbed(onnx_policy(&args.policy)?, &perturb, &cfg, &services, &observations, &chunks, poll),
-        Mode::Expert => serve_perturbed(expert_policy(&args.policy), &perturb, &cfg, &services, &observations, &chunks, poll),
-    }
+    serve_perturbed(policy, perturb, &cfg, &services, &observations, &chunks, poll)
 }
 
 fn log_ready<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services) {
