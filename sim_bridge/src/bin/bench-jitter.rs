@@ -227,6 +227,23 @@ impl Clock for DriftingSleep {
     }
 }
 
+/// What a tick did besides the physics, for the overhead split.
+#[derive(Clone, Copy)]
+enum TickKind {
+    /// Neither of the two below.
+    Plain,
+    /// Published an observation (and telemetry).
+    Observation,
+    /// Moved to the next chunk step (a new Ruckig target).
+    Switch,
+    /// Both.
+    Both,
+}
+
+impl TickKind {
+    const NAMES: [&'static str; 4] = ["plain", "observation", "switch", "switch_and_observation"];
+}
+
 /// One loop's measurements.
 struct Run {
     mode: Mode,
@@ -235,8 +252,8 @@ struct Run {
     plant: Histogram,
     /// Iteration time minus physics time, per tick.
     overhead: Histogram,
-    /// The same, only on ticks that moved to the next chunk step (a new Ruckig target).
-    overhead_step: Histogram,
+    /// The same by kind of tick: index [`TickKind`].
+    overhead_by_kind: [Histogram; 4],
     ticks: u64,
     expected_ticks: u64,
     chunks_sent: u64,
@@ -272,7 +289,8 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     let shutdown = AtomicBool::new(false);
     let end = t0 + (args.seconds * 1e9) as u64;
     // Histograms allocate here, before the loop; recording into them does not.
-    let (mut plant_h, mut overhead_h, mut overhead_step_h) = (Histogram::new(), Histogram::new(), Histogram::new());
+    let (mut plant_h, mut overhead_h) = (Histogram::new(), Histogram::new());
+    let mut by_kind: [Histogram; 4] = std::array::from_fn(|_| Histogram::new());
     let split = Rc::clone(&tick_clock);
     let mut last_step = None;
     let mut until = Until(|ex: &mut Executor<Timed>, now: u64| {
@@ -280,9 +298,15 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         plant_h.record(step);
         overhead_h.record(total.saturating_sub(step));
         let s = ex.plan_step();
-        if s.is_some() && s != last_step {
-            overhead_step_h.record(total.saturating_sub(step));
-        }
+        let switched = s.is_some() && s != last_step;
+        let observed = ex.observation().time_ns == now;
+        let kind = match (switched, observed) {
+            (false, false) => TickKind::Plain,
+            (false, true) => TickKind::Observation,
+            (true, false) => TickKind::Switch,
+            (true, true) => TickKind::Both,
+        };
+        by_kind[kind as usize].record(total.saturating_sub(step));
         last_step = s;
         if now >= end {
             Stop::Stop
@@ -304,7 +328,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         mode,
         plant: plant_h,
         overhead: overhead_h,
-        overhead_step: overhead_step_h,
+        overhead_by_kind: by_kind,
         ticks: stats.lateness.count(),
         expected_ticks: (args.seconds * args.rate_hz).round() as u64,
         stats,
@@ -332,7 +356,13 @@ fn summary(r: &Run) -> serde_json::Value {
         "overhead_us": { "p50": us(o50), "p99": us(o99), "p99_9": us(o999), "max": us(omax) },
         "overhead_p99_over_plant_p50": overhead_ratio(r),
         "prefetch": { "used": r.prefetch.0, "late_or_mispredicted": r.prefetch.1 },
-        "overhead_new_target_ticks_us": { "count": r.overhead_step.count(), "p50": us(r.overhead_step.quantile(0.5)), "p99": us(r.overhead_step.quantile(0.99)) },
+        "overhead_by_tick_us": serde_json::Value::Object(
+            TickKind::NAMES
+                .iter()
+                .zip(&r.overhead_by_kind)
+                .map(|(n, h)| (n.to_string(), serde_json::json!({ "count": h.count(), "p50": us(h.quantile(0.5)), "p99": us(h.quantile(0.99)) })))
+                .collect()
+        ),
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
         "expected_ticks": r.expected_ticks,
@@ -357,15 +387,19 @@ fn print_run(r: &Run) {
     let [s50, s99] = [r.plant.quantile(0.5), r.plant.quantile(0.99)];
     let [o50, o99, o999] = [r.overhead.quantile(0.5), r.overhead.quantile(0.99), r.overhead.quantile(0.999)];
     println!(
-        "{:<9} plant step µs p50 {:>6.2} p99 {:>6.2} | overhead µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} (on the {} new-target ticks p50 {:.2}; prefetched {}/{}) | overhead p99 / plant p50 {}",
+        "{:<9} plant step µs p50 {:>6.2} p99 {:>6.2} | overhead µs p50 {:>6.2} p99 {:>6.2} p99.9 {:>7.2} (p50 by tick: {}; prefetched {}/{}) | overhead p99 / plant p50 {}",
         r.mode.name(),
         us(s50),
         us(s99),
         us(o50),
         us(o99),
         us(o999),
-        r.overhead_step.count(),
-        us(r.overhead_step.quantile(0.5)),
+        TickKind::NAMES
+            .iter()
+            .zip(&r.overhead_by_kind)
+            .map(|(n, h)| format!("{n} {:.2} ×{}", us(h.quantile(0.5)), h.count()))
+            .collect::<Vec<_>>()
+            .join(", "),
         r.prefetch.0,
         r.prefetch.0 + r.prefetch.1,
         overhead_ratio(r)
