@@ -576,8 +576,9 @@ pub enum PublishError<E> {
 ///
 /// ## Loan-ahead
 /// The publisher keeps the sample for its *next* message loaned and zeroed in advance: one is
-/// loaned when the publisher is created, and after every send the next one is loaned and zeroed
-/// before `publish_*` returns. Publishing then starts on memory this core already owns, so the
+/// loaned when the publisher is created, and after every [`Publisher::publish_with`] the next
+/// one is loaned and zeroed before it returns ([`Publisher::send_copy`] overwrites a whole
+/// sample anyway and loans as it sends). Publishing then starts on memory this core already owns, so the
 /// two costs that otherwise sit between "the message is ready" and "the subscriber has it" leave
 /// that path: the loan itself (it reclaims the samples subscribers returned, cache lines another
 /// core wrote last) and the first write to each cache line of the sample (a read-for-ownership
@@ -592,7 +593,7 @@ pub enum PublishError<E> {
 /// them from there instead of snooping this core's private caches.
 ///
 /// Together, on the project's 2-core VM (`bench-ipc`, a receiver that reads the whole chunk):
-/// chunk hand-off p50 about 2.0 → 1.2 µs. The price is paid after the send: `publish_*`
+/// chunk hand-off p50 about 2.0 → 1.2 µs. The price is paid after the send: `publish_with`
 /// returns about 1 µs later than it did (the next loan and its zeroing), off the hand-off path.
 pub struct Publisher<T: Message> {
     /// The next sample: loaned, zero-initialised, not sent. `None` only when loaning ahead
@@ -654,13 +655,12 @@ impl<T: Message> Publisher<T> {
         }
     }
 
-    /// Send `sample`, demote its lines (still mapped: the publisher's data segment lives as long
-    /// as the publisher), loan the next one ahead.
+    /// Send `sample` and demote its lines (still mapped: the publisher's data segment lives as
+    /// long as the publisher).
     fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>) -> Result<usize, IpcError> {
         let p = sample.payload() as *const T as *const u8;
         let r = sample.send().map_err(IpcError::Send);
         demote(p, core::mem::size_of::<T>());
-        self.loan_ahead();
         r
     }
 
@@ -674,7 +674,11 @@ impl<T: Message> Publisher<T> {
         // field, so `fill` edits a fully initialised message.
         let mut sample = self.take_sample()?;
         match fill(sample.payload_mut()) {
-            Ok(()) => Ok(self.send_sample(sample)?),
+            Ok(()) => {
+                let r = self.send_sample(sample);
+                self.loan_ahead();
+                Ok(r?)
+            }
             Err(e) => {
                 *sample.payload_mut() = T::ZEROED;
                 self.spare.set(Some(sample));
@@ -684,10 +688,17 @@ impl<T: Message> Publisher<T> {
     }
 
     /// Copy `value` into a sample in shared memory and send it. Returns the number of
-    /// subscribers reached.
+    /// subscribers reached. No loan-ahead here: the copy overwrites the whole sample anyway, so
+    /// zeroing a spare after each send would be work for nothing (the executor sends its
+    /// observations and telemetry this way, from its control tick).
     pub fn send_copy(&self, value: &T) -> Result<usize, IpcError> {
-        let mut sample = self.take_sample()?;
-        *sample.payload_mut() = *value;
+        let sample = match self.spare.take() {
+            Some(mut s) => {
+                *s.payload_mut() = *value;
+                s
+            }
+            None => self.inner.loan_uninit().map_err(IpcError::Loan)?.write_payload(*value),
+        };
         self.send_sample(sample)
     }
 }
