@@ -11,14 +11,16 @@ use corridor_tasks::Task;
 
 use crate::plant::{Plant, PlantState};
 
-/// Ends an episode on success or at the task's time limit; fills the observation's task
-/// fields from the plant's world.
+/// Ends an episode on success (or a settle period after it) or at the task's time limit; fills
+/// the observation's task fields from the plant's world.
 #[derive(Debug, Clone)]
 pub struct EpisodeSupervisor {
     task: Task,
     start_ns: u64,
     limit_ns: u64,
-    /// The success predicate held.
+    settle_ns: u64,
+    success_ns: Option<u64>,
+    /// The success predicate held (at least once: it stays set through the settle period).
     pub success: bool,
     world: PlantState,
 }
@@ -26,7 +28,15 @@ pub struct EpisodeSupervisor {
 impl EpisodeSupervisor {
     /// An episode of `task` starting at `start_ns` on the executor's clock.
     pub fn new(task: Task, start_ns: u64) -> Self {
-        Self { task, start_ns, limit_ns: (task.time_limit() * 1e9) as u64, success: false, world: PlantState::default() }
+        Self { task, start_ns, limit_ns: (task.time_limit() * 1e9) as u64, settle_ns: 0, success_ns: None, success: false, world: PlantState::default() }
+    }
+
+    /// Keep the episode running `settle_ns` past the first tick the success predicate holds
+    /// (recording demonstrations: a demonstration cut at the success radius teaches a policy to
+    /// stop at its edge; docs/method.md, "Demonstrations"). 0 (the default) ends on success.
+    pub fn settle_after_success(mut self, settle_ns: u64) -> Self {
+        self.settle_ns = settle_ns;
+        self
     }
 }
 
@@ -41,9 +51,13 @@ impl<P: Plant> Supervisor<P> for EpisodeSupervisor {
 
     fn after_tick(&mut self, ex: &mut Executor<P>, now_ns: u64) -> Stop {
         ex.robot().read_world(&mut self.world);
+        if let Some(t) = self.success_ns {
+            return if now_ns.saturating_sub(t) >= self.settle_ns { Stop::Stop } else { Stop::Continue };
+        }
         if self.task.is_success(&self.world.view()) {
             self.success = true;
-            return Stop::Stop;
+            self.success_ns = Some(now_ns);
+            return if self.settle_ns == 0 { Stop::Stop } else { Stop::Continue };
         }
         if now_ns.saturating_sub(self.start_ns) >= self.limit_ns {
             return Stop::Stop;

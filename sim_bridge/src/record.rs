@@ -52,11 +52,15 @@ pub struct RecordConfig {
     /// recorded include recoveries (white per-row noise is smoothed away by the motion
     /// generator and mostly adds label noise).
     pub noise_drift: f64,
+    /// How long an episode goes on after it first succeeds [s]: the expert keeps converging
+    /// (the reach target's centre, the cube onto the goal), so the frames near the success
+    /// radius are labelled with motion that crosses it instead of a stop at its edge.
+    pub settle_s: f64,
 }
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        Self { executor: ExecutorConfig::default(), chunk: ChunkConfig::default(), noise_pos: 0.001, noise_rot: 0.005, noise_drift: 0.0 }
+        Self { executor: ExecutorConfig::default(), chunk: ChunkConfig::default(), noise_pos: 0.001, noise_rot: 0.005, noise_drift: 0.0, settle_s: 0.0 }
     }
 }
 
@@ -158,6 +162,15 @@ impl<P: Plant> core::fmt::Debug for ExecutorRecorder<P> {
     }
 }
 
+/// A settle period in seconds as the executor clock's nanoseconds (negative or NaN: none).
+fn settle_ns(s: f64) -> u64 {
+    if s.is_finite() && s > 0.0 {
+        (s * 1e9) as u64
+    } else {
+        0
+    }
+}
+
 /// Chunks kept for labelling: the executor only ever runs the newest accepted one, so two
 /// would do; a few more cover rejected ones in between.
 const SENT_KEPT: usize = 4;
@@ -247,7 +260,7 @@ impl<P: Plant> ExecutorRecorder<P> {
     /// requests (lockstep): the expert for [`Self::run`], anything else for tests (a replay).
     pub fn run_with(&mut self, task: Task, seed: u64, mut frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool) -> Result<RecordedEpisode, SimError> {
         let start = self.now_ns;
-        let mut sup = begin_episode(&mut self.ex, task, seed, start, LatchAtEpisode::OperatorReset)?;
+        let mut sup = begin_episode(&mut self.ex, task, seed, start, LatchAtEpisode::OperatorReset)?.settle_after_success(settle_ns(self.cfg.settle_s));
         self.sent.clear();
         let faults_before = *self.ex.faults();
         let accepted_before = self.ex.chunks_accepted();

@@ -112,3 +112,34 @@ fn replay_check() {
     assert!(off > 4.0 * same.max(1e-4), "per-step actions replayed through the executor leave their path: {:.2} mm vs {:.3} mm", off * 1e3, same * 1e3);
     eprintln!("replay: executor-recorded worst {:.4} mm, per-step-recorded worst {:.2} mm", same * 1e3, off * 1e3);
 }
+
+#[test]
+fn a_settle_period_records_the_expert_crossing_the_success_radius_instead_of_stopping_at_its_edge() {
+    let h = std::thread::Builder::new().stack_size(64 << 20).spawn(settle_check).expect("thread");
+    h.join().expect("settle check");
+}
+
+fn settle_check() {
+    let (task, seed) = (Task::Reach, 5);
+    let mut cut = Vec::new();
+    let base = RecordConfig { noise_drift: 0.0003, ..RecordConfig::default() };
+    let a = ExecutorRecorder::new(MujocoPlant::bundled().expect("bundled scene"), base.clone()).expect("recorder").run(task, seed, Some(&mut cut)).expect("episode");
+    let mut settled = Vec::new();
+    let cfg = RecordConfig { settle_s: 1.0, ..base };
+    let b = ExecutorRecorder::new(MujocoPlant::bundled().expect("bundled scene"), cfg).expect("recorder").run(task, seed, Some(&mut settled)).expect("episode");
+    assert!(a.summary.success && b.summary.success, "the expert succeeds on reach seed {seed} either way");
+    // One second at the chunk step rate (20 Hz) more, within a frame of rounding.
+    let extra = settled.len() as i64 - cut.len() as i64;
+    assert!((19..=21).contains(&extra), "settle adds ~20 frames ({} vs {})", settled.len(), cut.len());
+    // Same scene, same noise, same executor: the common prefix is the same episode.
+    let n = cut.len();
+    assert!(max_gap(&path(&cut), &path(&settled[..n])) < 1e-9, "the settled recording starts as the cut one");
+    let dist = |f: &Frame| (f.state.arm.ee.pos - f.state.goal).norm();
+    let at_cut = dist(&cut[n - 1]);
+    let at_end = dist(&settled[settled.len() - 1]);
+    assert!(at_cut < 0.03, "the cut recording ends near the success radius ({:.1} mm)", at_cut * 1e3);
+    assert!(at_end < 0.5 * at_cut, "the settled one goes on to the target: {:.1} mm at the end vs {:.1} mm at success", at_end * 1e3, at_cut * 1e3);
+    // The frame where the cut recording ended is labelled with motion in the settled one.
+    let step = |f: &Frame| nalgebra::Vector3::new(f.action[0], f.action[1], f.action[2]).norm();
+    assert!(step(&settled[n]) > 1e-4, "motion on through the radius ({:.2} mm/step)", step(&settled[n]) * 1e3);
+}

@@ -50,6 +50,11 @@ struct Common {
     /// executor` only): smooth excursions the expert recovers from at the next splice.
     #[arg(long, default_value_t = 0.0)]
     noise_drift: f64,
+    /// Seconds an episode goes on after it first succeeds (`--via executor` only): the expert
+    /// keeps converging, so frames near the success radius are labelled with motion that crosses
+    /// it rather than a stop at its edge. 0 ends each episode on success.
+    #[arg(long, default_value_t = 0.0, value_name = "S")]
+    settle_s: f64,
     /// Executor configuration (TOML, as `corridor-executor --config`) for `--via executor`.
     #[arg(long)]
     executor_config: Option<PathBuf>,
@@ -121,7 +126,7 @@ fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, Si
                 Some(p) => corridor_executor::ExecutorConfig::from_file(p).map_err(|e| SimError::Config(e.to_string()))?,
                 None => corridor_executor::ExecutorConfig::default(),
             };
-            let cfg = RecordConfig { executor, noise_pos: c.noise_pos, noise_rot: c.noise_rot, noise_drift: c.noise_drift, ..Default::default() };
+            let cfg = RecordConfig { executor, noise_pos: c.noise_pos, noise_rot: c.noise_rot, noise_drift: c.noise_drift, settle_s: c.settle_s, ..Default::default() };
             let mut r = ExecutorRecorder::new(plant, cfg)?;
             Ok(Box::new(move |t, s, f| {
                 let rec = r.run(t, s, f)?;
@@ -161,6 +166,12 @@ struct Tally {
 
 fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     let tasks = parse_tasks(&common.tasks)?;
+    if !(common.settle_s.is_finite() && common.settle_s >= 0.0) {
+        return Err(SimError::Config(format!("--settle-s must be a non-negative number of seconds, got {}", common.settle_s)));
+    }
+    if common.settle_s > 0.0 && common.via != Via::Executor {
+        return Err(SimError::Config("--settle-s needs --via executor".into()));
+    }
     let mut run_episode = plant_from(common)?;
     let mut writer = match out {
         Some(dir) => Some(DatasetWriter::create(dir)?),
@@ -256,6 +267,8 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
             "base_seed": common.seed,
             "noise_pos": common.noise_pos,
             "noise_rot": common.noise_rot,
+            "noise_drift": common.noise_drift,
+            "settle_s": common.settle_s,
             "episodes": eps,
             "frames": nframes,
             "success_rate": ok as f64 / eps.max(1) as f64,
