@@ -24,6 +24,7 @@
 //! | `next.done` | bool | last frame of its episode |
 //! | `episode_success` | bool | the episode's success flag, on every frame |
 //! | `seed` | u64 | the episode's seed |
+//! | `action.expert` | bool | the frame's row is the expert's (false: a takeover episode's policy part, a state without a label) |
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -74,6 +75,7 @@ pub fn schema() -> SchemaRef {
     fields.push(Field::new("next.done", DataType::Boolean, false));
     fields.push(Field::new("episode_success", DataType::Boolean, false));
     fields.push(Field::new("seed", DataType::UInt64, false));
+    fields.push(Field::new("action.expert", DataType::Boolean, false));
     Arc::new(Schema::new(fields))
 }
 
@@ -95,6 +97,7 @@ pub struct DatasetWriter {
     done: BooleanBuilder,
     success: BooleanBuilder,
     seed: UInt64Builder,
+    expert: BooleanBuilder,
     rows: usize,
     pending: usize,
 }
@@ -131,6 +134,7 @@ impl DatasetWriter {
             done: BooleanBuilder::new(),
             success: BooleanBuilder::new(),
             seed: UInt64Builder::new(),
+            expert: BooleanBuilder::new(),
             rows: 0,
             pending: 0,
         })
@@ -178,6 +182,7 @@ impl DatasetWriter {
             self.done.append_value(k + 1 == frames.len());
             self.success.append_value(summary.success);
             self.seed.append_value(summary.seed);
+            self.expert.append_value(f.expert_label);
             self.rows += 1;
             self.pending += 1;
         }
@@ -203,6 +208,7 @@ impl DatasetWriter {
         cols.push(Arc::new(self.done.finish()));
         cols.push(Arc::new(self.success.finish()));
         cols.push(Arc::new(self.seed.finish()));
+        cols.push(Arc::new(self.expert.finish()));
         let batch = RecordBatch::try_new(Arc::clone(&self.schema), cols).map_err(|e| SimError::Dataset(e.to_string()))?;
         let w = self.writer.as_mut().ok_or_else(|| SimError::Dataset("writer already closed".into()))?;
         w.write(&batch).map_err(|e| SimError::Dataset(e.to_string()))?;

@@ -37,6 +37,10 @@ pub struct Frame {
     /// first rows), never fewer than one; the chunk's rows in execution order, each once, are
     /// what a policy must send (see `corridor_vla.data`).
     pub chunk_row: Option<(u64, usize)>,
+    /// The row is the expert's, a label to learn from. `false` only in a takeover episode's
+    /// policy part (`ExecutorRecorder::run_takeover`): the state is recorded, the row is not a
+    /// demonstration.
+    pub expert_label: bool,
 }
 
 /// Outcome of one episode.
@@ -126,6 +130,7 @@ impl<P: Plant> Runner<P> {
                     planned_delta: target.pose.pos - state.arm.ee.pos,
                     ee_cmd: self.tracker.command_pose().pos,
                     chunk_row: None,
+                    expert_label: true,
                 });
             }
             prev = state.arm.ee.pos;

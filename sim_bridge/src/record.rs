@@ -256,9 +256,45 @@ impl<P: Plant> ExecutorRecorder<P> {
         r
     }
 
+    /// A takeover episode (DAgger-style coverage of the states a learned policy gets itself
+    /// into; docs/method.md, "Takeover demonstrations"): `policy` answers the executor's chunk
+    /// requests until `switch_s` of simulated time into the episode, the (noisy) expert every
+    /// request after that. Frames executing the policy's rows are states the expert then
+    /// recovers from, not labels: they are recorded with `expert_label = false`.
+    pub fn run_takeover(&mut self, task: Task, seed: u64, frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool, switch_s: f64) -> Result<RecordedEpisode, SimError> {
+        let Some(mut expert) = self.expert.take() else { return Err(SimError::Config("recorder expert in use".into())) };
+        expert.expert.reset();
+        expert.rng = Rng::new(seed, NOISE_STREAM);
+        let switch_ns = settle_ns(switch_s);
+        let first_seq = self.seq + 1;
+        // All the policy's chunks come before all the expert's: counting what the policy gave
+        // tells which sequence numbers are the expert's.
+        let given = core::cell::Cell::new(0u64);
+        let expert_on = core::cell::Cell::new(false);
+        let start = self.now_ns;
+        let mut answer = |o: &corridor::Observation, c: &mut ActionChunk| {
+            if !expert_on.get() && o.time_ns.saturating_sub(start) < switch_ns {
+                let ok = policy(o, c);
+                given.set(given.get() + u64::from(ok));
+                return ok;
+            }
+            expert_on.set(true);
+            expert.chunk(o, c)
+        };
+        let label = |seq: Option<u64>| expert_on.get() && seq.is_none_or(|s| s >= first_seq + given.get());
+        let r = self.run_inner(task, seed, frames, &mut answer, &label);
+        self.expert = Some(expert);
+        r
+    }
+
     /// Runs one episode of `task` from `seed` with `policy` answering the executor's chunk
     /// requests (lockstep): the expert for [`Self::run`], anything else for tests (a replay).
-    pub fn run_with(&mut self, task: Task, seed: u64, mut frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool) -> Result<RecordedEpisode, SimError> {
+    pub fn run_with(&mut self, task: Task, seed: u64, frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool) -> Result<RecordedEpisode, SimError> {
+        self.run_inner(task, seed, frames, policy, &|_| true)
+    }
+
+    /// `label(chunk seq being executed, None for a hold)`: whether the frame's row is a label.
+    fn run_inner(&mut self, task: Task, seed: u64, mut frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool, label: &dyn Fn(Option<u64>) -> bool) -> Result<RecordedEpisode, SimError> {
         let start = self.now_ns;
         let mut sup = begin_episode(&mut self.ex, task, seed, start, LatchAtEpisode::OperatorReset)?.settle_after_success(settle_ns(self.cfg.settle_s));
         self.sent.clear();
@@ -304,6 +340,7 @@ impl<P: Plant> ExecutorRecorder<P> {
                     planned_delta: planned,
                     ee_cmd: Vector3::from(obs.ee_cmd_pos),
                     chunk_row: self.ex.plan_step(),
+                    expert_label: label(self.ex.plan_step().map(|(seq, _)| seq)),
                 });
                 prev_ee = Some(ee);
                 steps += 1;

@@ -143,3 +143,41 @@ fn settle_check() {
     let step = |f: &Frame| nalgebra::Vector3::new(f.action[0], f.action[1], f.action[2]).norm();
     assert!(step(&settled[n]) > 1e-4, "motion on through the radius ({:.2} mm/step)", step(&settled[n]) * 1e3);
 }
+
+#[test]
+fn a_takeover_episode_labels_only_the_experts_rows() {
+    let h = std::thread::Builder::new().stack_size(64 << 20).spawn(takeover_check).expect("thread");
+    h.join().expect("takeover check");
+}
+
+fn takeover_check() {
+    let (task, seed) = (Task::Push, 4);
+    // The "policy": a second, noise-free expert (its chunks are valid and get the arm going),
+    // so the hand-over is visible only in the sequence numbers and the flag.
+    let mut other = corridor_tasks::ChunkExpert::new(corridor_tasks::ChunkConfig::default());
+    let mut asked = 0u32;
+    let mut policy = |o: &Observation, c: &mut ActionChunk| {
+        asked += 1;
+        other.infer(o, c).is_ok()
+    };
+    let cfg = RecordConfig { noise_drift: 0.0003, ..RecordConfig::default() };
+    let mut rec = ExecutorRecorder::new(MujocoPlant::bundled().expect("bundled scene"), cfg).expect("recorder");
+    let mut frames = Vec::new();
+    let switch_s = 2.0;
+    let r = rec.run_takeover(task, seed, Some(&mut frames), &mut policy, switch_s).expect("episode");
+    assert!(r.summary.success, "the expert finishes the episode");
+    assert!(asked >= 2, "the policy answered the requests before the hand-over ({asked})");
+    let first = frames.iter().position(|f| f.expert_label).expect("the expert took over");
+    assert!(frames[first..].iter().all(|f| f.expert_label), "one hand-over: expert rows to the end");
+    // The policy's rows run until the expert's first chunk is spliced in, after the switch time.
+    let t_first = frames[first].timestamp;
+    assert!(t_first >= switch_s && t_first < switch_s + 2.0, "hand-over at {t_first} s for a switch at {switch_s} s");
+    let seq_of = |f: &Frame| f.chunk_row.map(|(s, _)| s);
+    let last_policy = frames[..first].iter().filter_map(seq_of).max().expect("policy rows");
+    assert!(frames[first..].iter().filter_map(seq_of).all(|s| s > last_policy), "expert chunks follow the policy's");
+    // Non-vacuity: the plain recording of the same episode labels every frame.
+    let mut plain = Vec::new();
+    let mut rec = ExecutorRecorder::new(MujocoPlant::bundled().expect("bundled scene"), RecordConfig { noise_drift: 0.0003, ..RecordConfig::default() }).expect("recorder");
+    rec.run(task, seed, Some(&mut plain)).expect("episode");
+    assert!(plain.iter().all(|f| f.expert_label));
+}

@@ -244,3 +244,41 @@ def test_rust_and_torch_loss_backends_agree(demos):
     for k in ("l_fm", "l_dp", "l_corr", "loss"):
         assert vals["rust"][0][k] == pytest.approx(vals["torch"][0][k], rel=1e-4, abs=1e-6), k
     torch.testing.assert_close(vals["rust"][1], vals["torch"][1], rtol=1e-3, atol=1e-6)
+
+
+def test_takeover_episodes_give_states_from_the_policy_and_labels_from_the_expert(tmp_path):
+    """`sim-bridge record --takeover-bundle`: the shipped policy drives the first part of each
+    takeover episode, the expert the rest. The policy's frames are recorded (flag
+    `action.expert` false) and come before the expert's; `load_dataset` builds samples from
+    the expert's frames only, each window holding expert rows only."""
+    import pyarrow.parquet as pq
+
+    sb = _binary("sim-bridge")
+    if sb is None:
+        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
+    out = tmp_path / "tk"
+    cmd = [str(sb), "record", "-n", "1", "--tasks", "push", "--seed", "5", "--settle-s", "0.5",
+           "--takeover-bundle", str(REPO / "model/bundles/default"), "--takeover-episodes", "4", "--out", str(out)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+    tab = pq.read_table(out / "data.parquet")
+    ep = tab.column("episode_index").to_numpy()
+    expert = tab.column("action.expert").to_numpy(zero_copy_only=False).astype(bool)
+    ok = tab.column("episode_success").to_numpy(zero_copy_only=False).astype(bool)
+    seq = tab.column("action.chunk_seq").to_numpy()
+    assert expert[ep == 0].all(), "the plain episode is the expert's throughout"
+    policy_frames = 0
+    for e in range(1, 5):
+        m = expert[ep == e]
+        # policy frames first, then (if the policy did not finish alone) the expert's
+        first = int(np.argmax(m)) if m.any() else len(m)
+        assert not m[:first].any() and m[first:].all(), f"episode {e}: one hand-over"
+        policy_frames += first
+        if 0 < first < len(m):
+            s = seq[ep == e]
+            assert s[first] > s[:first].max(), "the expert's chunks follow the policy's"
+    assert policy_frames > 20, "the policy drove part of the takeover episodes"
+    ds = load_dataset(out, t=50, k=3)
+    want = sum(int((expert & (ep == e)).sum()) for e in np.unique(ep) if ok[ep == e][0])
+    assert len(ds) == want, "one sample per expert frame of the successful episodes"
+    # Non-vacuity: without the flag the policy's frames would be samples too.
+    assert want < sum(int((ep == e).sum()) for e in np.unique(ep) if ok[ep == e][0])

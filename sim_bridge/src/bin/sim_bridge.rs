@@ -55,6 +55,19 @@ struct Common {
     /// it rather than a stop at its edge. 0 ends each episode on success.
     #[arg(long, default_value_t = 0.0, value_name = "S")]
     settle_s: f64,
+    /// Takeover episodes (DAgger-style): this policy bundle drives the first part of each of
+    /// `--takeover-episodes` more episodes per task, the expert the rest; only the expert's
+    /// rows are labels, so the data covers the states the policy gets itself into and how the
+    /// expert recovers from them (docs/method.md, "Takeover demonstrations").
+    #[arg(long, value_name = "DIR", requires = "takeover_episodes")]
+    takeover_bundle: Option<PathBuf>,
+    /// Takeover episodes per task (after the `-n` plain ones, with seeds of their own).
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "takeover_bundle")]
+    takeover_episodes: u64,
+    /// The hand-over time of a takeover episode, drawn uniformly in [0.1, this] × the task's
+    /// time limit (seeded by the episode).
+    #[arg(long, value_name = "FRACTION", default_value_t = 0.6)]
+    takeover_until: f64,
     /// Executor configuration (TOML, as `corridor-executor --config`) for `--via executor`.
     #[arg(long)]
     executor_config: Option<PathBuf>,
@@ -99,6 +112,9 @@ enum Cmd {
 /// (docs/method.md, "Calibrating the run-time corridor").
 const CALIBRATION_QUANTILE: f64 = 0.99;
 
+/// Stream of a takeover episode's hand-over time (apart from the scene's and the noise's).
+const TAKEOVER_STREAM: u64 = 0x7461_6B65_6F76;
+
 fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
     names
         .iter()
@@ -106,7 +122,16 @@ fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
         .collect()
 }
 
-type EpisodeFn = Box<dyn FnMut(Task, u64, Option<&mut Vec<Frame>>) -> Result<(RecordedEpisode, Vec<CheckSample>), SimError>>;
+/// Runs one episode: task, seed, the hand-over time of a takeover episode (None: the expert
+/// throughout), the frames to fill.
+type EpisodeFn = Box<dyn FnMut(Task, u64, Option<f64>, Option<&mut Vec<Frame>>) -> Result<(RecordedEpisode, Vec<CheckSample>), SimError>>;
+
+/// The takeover policy (`--takeover-bundle`), loaded once.
+fn takeover_policy(c: &Common) -> Result<Option<corridor_model::OnnxPolicy>, SimError> {
+    let Some(dir) = &c.takeover_bundle else { return Ok(None) };
+    let opts = corridor_model::OnnxOptions { seed: c.seed ^ 0x7A6B_E0FF, ..Default::default() };
+    corridor_model::OnnxPolicy::load(dir, &opts).map(Some).map_err(|e| SimError::Config(format!("--takeover-bundle {}: {e}", dir.display())))
+}
 
 fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, SimError> {
     match c.via {
@@ -116,7 +141,7 @@ fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, Si
                 ..Default::default()
             };
             let mut r = Runner::new(plant, cfg);
-            Ok(Box::new(move |t, s, f| {
+            Ok(Box::new(move |t, s, _, f| {
                 let summary = r.run(t, s, f)?;
                 Ok((RecordedEpisode { summary, chunks: 0, rejected: 0, corridor_violations: 0, stops: 0 }, Vec::new()))
             }))
@@ -128,9 +153,26 @@ fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, Si
             };
             let cfg = RecordConfig { executor, noise_pos: c.noise_pos, noise_rot: c.noise_rot, noise_drift: c.noise_drift, settle_s: c.settle_s, ..Default::default() };
             let mut r = ExecutorRecorder::new(plant, cfg)?;
-            Ok(Box::new(move |t, s, f| {
-                let rec = r.run(t, s, f)?;
-                Ok((rec, r.take_checks()))
+            let mut policy = takeover_policy(c)?;
+            Ok(Box::new(move |t, s, switch, f| {
+                let rec = match (switch, policy.as_mut()) {
+                    (Some(at), Some(p)) => {
+                        use corridor_model::Policy;
+                        p.reset();
+                        let mut answer = |o: &corridor::Observation, out: &mut corridor::ActionChunk| match p.infer(o, out) {
+                            Ok(()) => out.validate(&corridor::ChunkLimits::default()).is_ok(),
+                            Err(e) => {
+                                tracing::warn!(error = %e, "takeover policy produced no chunk");
+                                false
+                            }
+                        };
+                        r.run_takeover(t, s, f, &mut answer, at)?
+                    }
+                    _ => r.run(t, s, f)?,
+                };
+                // Calibration takes the expert's own episodes only.
+                let checks = r.take_checks();
+                Ok((rec, if switch.is_some() { Vec::new() } else { checks }))
             }))
         }
     }
@@ -172,12 +214,18 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     if common.settle_s > 0.0 && common.via != Via::Executor {
         return Err(SimError::Config("--settle-s needs --via executor".into()));
     }
+    if common.takeover_episodes > 0 && common.via != Via::Executor {
+        return Err(SimError::Config("--takeover-episodes needs --via executor".into()));
+    }
+    if !(common.takeover_until > 0.1 && common.takeover_until <= 1.0) {
+        return Err(SimError::Config(format!("--takeover-until must be in (0.1, 1], got {}", common.takeover_until)));
+    }
     let mut run_episode = plant_from(common)?;
     let mut writer = match out {
         Some(dir) => Some(DatasetWriter::create(dir)?),
         None => None,
     };
-    let total = common.episodes * tasks.len() as u64;
+    let total = (common.episodes + common.takeover_episodes) * tasks.len() as u64;
     let bar = ProgressBar::new(total);
     bar.set_style(
         ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes ({eta} left) {msg}")
@@ -190,10 +238,16 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     let mut checks: Vec<Vec<CheckSample>> = Vec::new();
     for &task in &tasks {
         let mut t = Tally { task, episodes: 0, successes: 0, frames: 0, rejected: 0, corridor_violations: 0, stops: 0 };
-        for i in 0..common.episodes {
+        for i in 0..common.episodes + common.takeover_episodes {
             let seed = episode_seed(common.seed, task, i);
+            // Takeover episodes follow the plain ones; the hand-over time is drawn from the
+            // episode's seed (a stream of its own).
+            let switch = (i >= common.episodes).then(|| {
+                let u = corridor_tasks::rng::Rng::new(seed, TAKEOVER_STREAM).uniform(0.1, common.takeover_until);
+                u * task.time_limit()
+            });
             frames.clear();
-            let (rec, c) = run_episode(task, seed, Some(&mut frames))?;
+            let (rec, c) = run_episode(task, seed, switch, Some(&mut frames))?;
             if rec.summary.success {
                 checks.push(c);
             }
@@ -269,6 +323,9 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
             "noise_rot": common.noise_rot,
             "noise_drift": common.noise_drift,
             "settle_s": common.settle_s,
+            "takeover_bundle": common.takeover_bundle.as_ref().map(|p| p.display().to_string()),
+            "takeover_episodes": common.takeover_episodes,
+            "takeover_until": common.takeover_until,
             "episodes": eps,
             "frames": nframes,
             "success_rate": ok as f64 / eps.max(1) as f64,

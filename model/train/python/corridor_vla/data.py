@@ -162,6 +162,10 @@ def load_dataset(
     crow = None
     if "action.chunk_seq" in table.column_names:
         crow = np.stack([_col(table, "action.chunk_seq"), _col(table, "action.chunk_row")], axis=1).astype(np.int64)[order]
+    # Takeover episodes (sim-bridge record --takeover-bundle): frames whose row is the takeover
+    # policy's are states, not labels; a sample starts only at an expert frame (docs/method.md,
+    # "Takeover demonstrations"). Older datasets: every frame is the expert's.
+    expert = _col(table, "action.expert")[order].astype(bool) if "action.expert" in table.column_names else None
     ts = _col(table, "timestamp")[order] if "timestamp" in table.column_names else None
     step_ms = 50.0
     if ts is not None and len(ts) > 1:
@@ -217,6 +221,11 @@ def load_dataset(
         states.append(st.astype(np.float32))
         tasks_out.append(task[s0:s1])
         eps.append(ep[s0:s1])
+        if expert is not None and not expert[s0:s1].all():
+            # The policy's frames all come first, so every window from an expert frame holds
+            # expert rows only.
+            lab = expert[s0:s1]
+            chunks[-1], states[-1], tasks_out[-1], eps[-1] = chunks[-1][lab], states[-1][lab], tasks_out[-1][lab], eps[-1][lab]
     chunk = np.concatenate(chunks)
     anchors = select_anchors_np(chunk[..., DP], k, anchor_mode, epsilon, backend)
     return Dataset(
