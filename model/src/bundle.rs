@@ -154,11 +154,13 @@ struct RawFlow {
     steps: usize,
     #[serde(default = "default_noise_scale")]
     noise_scale: f32,
+    #[serde(default)]
+    smooth_sigma: f64,
 }
 
 impl Default for RawFlow {
     fn default() -> Self {
-        Self { steps: default_steps(), noise_scale: default_noise_scale() }
+        Self { steps: default_steps(), noise_scale: default_noise_scale(), smooth_sigma: 0.0 }
     }
 }
 
@@ -244,6 +246,9 @@ pub struct Manifest {
     /// Scale of the initial noise z_1 (the sampling temperature; 1 = the trained
     /// distribution, 0 = the deterministic flow from z_1 = 0; docs/method.md, "Sampling").
     pub noise_scale: f32,
+    /// Standard deviation [chunk steps] of the Gaussian chunk smoothing applied to the
+    /// sampled chunk's motion columns; 0 = none (docs/method.md, "Chunk smoothing").
+    pub smooth_sigma: f64,
     /// State vector composition.
     pub state_fields: Vec<StateField>,
     /// Joints taken from `q`/`qd`.
@@ -312,6 +317,9 @@ impl Manifest {
         if !(raw.flow.noise_scale.is_finite() && (0.0..=1.0).contains(&raw.flow.noise_scale)) {
             return Err(manifest_err("flow.noise_scale", format!("{} not in [0, 1]", raw.flow.noise_scale)));
         }
+        if !(raw.flow.smooth_sigma.is_finite() && (0.0..=crate::smooth::SIGMA_MAX).contains(&raw.flow.smooth_sigma)) {
+            return Err(manifest_err("flow.smooth_sigma", format!("{} not in [0, {}] steps", raw.flow.smooth_sigma, crate::smooth::SIGMA_MAX)));
+        }
         let n_joints = raw.state.n_joints;
         if n_joints == 0 || n_joints > JOINTS_MAX {
             return Err(manifest_err("state.n_joints", format!("{n_joints} not in 1..={JOINTS_MAX}")));
@@ -361,6 +369,7 @@ impl Manifest {
             step_period_ns: (c.step_period_ms * 1e6).round() as u64,
             flow_steps: raw.flow.steps,
             noise_scale: raw.flow.noise_scale,
+            smooth_sigma: raw.flow.smooth_sigma,
             anchor_source,
             state_fields,
             n_joints,

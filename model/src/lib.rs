@@ -28,6 +28,7 @@ pub mod onnx;
 pub mod perturb;
 pub mod policy;
 pub mod runner;
+pub mod smooth;
 pub mod trigger;
 
 pub use bundle::{Bundle, BundleError, Manifest};

@@ -176,6 +176,8 @@ pub struct OnnxPolicy {
     /// (`AnchorSource::Chunk`), sized once here.
     selector: Box<corridor::AnchorSelector>,
     planned: [corridor::V3; corridor::T_MAX],
+    /// The manifest's chunk smoothing (`None`: σ = 0).
+    smoother: Option<crate::smooth::ChunkSmoother>,
 }
 
 /// The noise seed of an episode: the policy's base seed mixed with what identifies the scene
@@ -303,6 +305,7 @@ impl OnnxPolicy {
             context_shape,
             selector: Box::new(corridor::AnchorSelector::new()),
             planned: [[0.0; 3]; corridor::T_MAX],
+            smoother: crate::smooth::ChunkSmoother::new(m.t, m.smooth_sigma),
             encoder,
             expert,
             encoder_run,
@@ -466,6 +469,9 @@ impl Policy for OnnxPolicy {
             // The gripper is a bounded actuator command: a flow sample that overshoots [-1, 1]
             // by a little means "fully open/closed", so it is clamped (NaN was excluded above).
             row[layout::GRIPPER] = row[layout::GRIPPER].clamp(-1.0, 1.0);
+        }
+        if let Some(sm) = self.smoother.as_mut() {
+            sm.apply(&mut out.actions[..m.t]);
         }
         match m.anchor_source {
             AnchorSource::Head => out.anchors[..m.k].copy_from_slice(&anchors[..m.k]),

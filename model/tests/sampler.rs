@@ -251,6 +251,9 @@ fn shape_dtype_and_manifest_mismatches_are_refused_with_the_offending_name() {
         ("steps = 10", "steps = 10\nnoise_scale = 1.5", "flow.noise_scale"),
         ("steps = 10", "steps = 10\nnoise_scale = nan", "flow.noise_scale"),
         ("steps = 10", "steps = 10\nnoise_scale = -0.1", "flow.noise_scale"),
+        ("steps = 10", "steps = 10\nsmooth_sigma = -1.0", "flow.smooth_sigma"),
+        ("steps = 10", "steps = 10\nsmooth_sigma = inf", "flow.smooth_sigma"),
+        ("steps = 10", "steps = 10\nsmooth_sigma = 11.0", "flow.smooth_sigma"),
         ("step_period_ms = 50.0", "step_period_ms = 50.0\ncolour = 3", "colour"),
     ];
     let copy_good = || {

@@ -140,10 +140,10 @@ def _max_diff(a: List[Tuple[np.ndarray, np.ndarray]], b: List[Tuple[np.ndarray, 
     return np.array(out)
 
 
-def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None, noise_scale=None):
+def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None, noise_scale=None, smooth_sigma=None):
     """TorchPolicy.act on each observation, reset at the episode starts in ``reseed_at`` (the
     indices; default every episode start, as the SDK's serve loop does)."""
-    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1, noise_scale=noise_scale)
+    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1, noise_scale=noise_scale, smooth_sigma=smooth_sigma)
     out = []
     for i, o in enumerate(observations):
         if o.flags & OBS_FLAG_EPISODE_START and (reseed_at is None or i in reseed_at):
@@ -318,3 +318,29 @@ def test_the_transport_bench_measures_the_sdk_and_websocket_rows(tmp_path):
             q = row[fig]
             assert q["n"] == 30 and 0 < q["p50"] <= q["p90"] <= q["p99"] <= q["max"], (key, fig, q)
     assert rep["rows"]["sdk"]["label"] in r.stdout and "1.0×" in r.stdout, r.stdout
+
+
+def test_chunk_smoothing_is_applied_alike_in_rust_and_python(checkpoint, tmp_path):
+    """A bundle exported with ``smooth_sigma = 1`` (docs/method.md, "Chunk smoothing"):
+    corridor-policy and TorchPolicy at sigma 1 agree; without smoothing TorchPolicy does not,
+    so the filter is really applied; the gripper column is left alone."""
+    from corridor_vla.smooth import smooth_chunk
+
+    _iceoryx2()
+    pb = _bin("corridor-policy")
+    out = tmp_path / "bundle-smooth"
+    ex.export_bundle(checkpoint, out, smooth_sigma=1.0)
+    assert "smooth_sigma = 1.0" in (out / "manifest.toml").read_text()
+    obs = _probes(checkpoint)
+    rust = ex.rust_chunks(out, pb, obs, SEED)
+    assert _max_diff(_in_process(checkpoint, obs, SEED, smooth_sigma=1.0), rust).max() <= TOL
+    raw = _in_process(checkpoint, obs, SEED, smooth_sigma=0.0)
+    assert _max_diff(raw, rust).min() > 1e-4
+    # Only the motion columns differ; smoothing cuts the second differences of dpos.
+    a_raw, a_sm = raw[0][0], rust[0][0]
+    assert np.allclose(a_raw[:, wire.GRIPPER], a_sm[:, wire.GRIPPER], atol=TOL)
+    d2 = lambda a: float(np.square(np.diff(a[:, wire.DPOS], n=2, axis=0)).mean())  # noqa: E731
+    assert d2(a_sm) < 0.5 * d2(a_raw)
+    assert np.allclose(smooth_chunk(a_raw, 1.0), a_sm, atol=TOL)
+    with pytest.raises(sv.CheckpointError, match="smooth_sigma"):
+        sv.TorchPolicy(checkpoint, smooth_sigma=-1.0)

@@ -47,6 +47,7 @@ from . import wire
 from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats, chunk_anchors
 from .noise import SamplerNoise, rust_noise  # noqa: F401  (rust_noise: re-exported, the tests' and users' name)
 from .policy import LossConfig
+from .smooth import check_sigma, smooth_chunk
 from .train import build_model
 from .wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, Observation
 
@@ -124,6 +125,7 @@ layout = "corridor-v1"
 [flow]
 steps = {e['flow_steps']}
 noise_scale = {float(e.get('noise_scale', 1.0))}
+smooth_sigma = {float(e.get('smooth_sigma', 0.0))}
 
 [state]
 fields = {json.dumps(STATE_FIELDS)}
@@ -157,20 +159,23 @@ def monitor_section(calibration: Dict) -> str:
             f"source = {json.dumps(src)}\n")
 
 
-def with_noise_scale(cfg: Dict, noise_scale: Optional[float]) -> Dict:
-    """``cfg`` with ``export.noise_scale`` overridden (None: the checkpoint's, default 1);
-    ValueError outside [0, 1] (the manifest's range)."""
+def with_noise_scale(cfg: Dict, noise_scale: Optional[float], smooth_sigma: Optional[float] = None) -> Dict:
+    """``cfg`` with ``export.noise_scale`` (None: the checkpoint's, default 1) and
+    ``export.smooth_sigma`` (None: the checkpoint's, default 0) overridden; ValueError outside
+    the manifest's ranges ([0, 1]; [0, 10] steps)."""
     if noise_scale is not None:
         if not (np.isfinite(noise_scale) and 0.0 <= noise_scale <= 1.0):
             raise ValueError(f"noise_scale {noise_scale} not in [0, 1]")
         cfg["export"]["noise_scale"] = float(noise_scale)
+    if smooth_sigma is not None:
+        cfg["export"]["smooth_sigma"] = check_sigma(smooth_sigma)
     return cfg
 
 
 def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None,
-                  noise_scale: Optional[float] = None) -> Dict:
+                  noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None) -> Dict:
     model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
-    cfg = with_noise_scale(cfg, noise_scale)
+    cfg = with_noise_scale(cfg, noise_scale, smooth_sigma)
     if model.cfg.anchors not in ("delta", "off"):
         raise SystemExit(
             f"model.anchors = {model.cfg.anchors!r}: the bundle contract carries anchor *increments*; only 'delta' models "
@@ -285,13 +290,14 @@ def chunk_anchor_rule(cfg) -> Optional[tuple]:
 
 
 def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.ndarray, steps: int,
-                chunk_anchor_rule: Optional[tuple] = None):
+                chunk_anchor_rule: Optional[tuple] = None, smooth_sigma: float = 0.0):
     st = torch.from_numpy(((state.astype(np.float32) - stats.state_mean) / stats.state_std).astype(np.float32))[None]
     z0 = torch.from_numpy(noise.reshape(1, model.cfg.t, model.cfg.d))
     with torch.no_grad():
         z, an = model.sample_normalized(st, torch.tensor([task], dtype=torch.int64), z0, steps)
     acts = z[0].numpy() * stats.action_std + stats.action_mean
     acts[:, wire.GRIPPER] = np.clip(acts[:, wire.GRIPPER], *wire.GRIPPER_RANGE)
+    acts = smooth_chunk(acts, smooth_sigma)
     if chunk_anchor_rule is not None:
         anc = chunk_anchors(acts.astype(np.float32)[:, wire.DP], *chunk_anchor_rule)
     else:
@@ -300,15 +306,16 @@ def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.nda
 
 
 def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Optional[str | Path] = None, n_probe: int = 6,
-                  seed: int = 7, tol: float = 1e-4, noise_scale: Optional[float] = None) -> Dict:
+                  seed: int = 7, tol: float = 1e-4, noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None) -> Dict:
     import onnx
 
     bundle = Path(bundle)
     for g in ("encoder.onnx", "expert.onnx"):
         onnx.checker.check_model(onnx.load(str(bundle / g)))
     model, cfg, stats, _, _ = load_checkpoint(checkpoint)
-    cfg = with_noise_scale(cfg, noise_scale)
+    cfg = with_noise_scale(cfg, noise_scale, smooth_sigma)
     steps = int(cfg["export"]["flow_steps"])
+    sigma = float(cfg["export"].get("smooth_sigma", 0.0))
     scale = np.float32(cfg["export"].get("noise_scale", 1.0))  # z_1 = scale x N(0, 1), as the Rust sampler
     rng = np.random.default_rng(seed)
     states = _probe_states(stats, n_probe, rng)
@@ -335,13 +342,13 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
         if o.flags & OBS_FLAG_EPISODE_START:
             noise.reset()
             noise_other.reset()
-        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps, chunk_anchor_rule(cfg))
+        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps, chunk_anchor_rule(cfg), sigma)
         ra, rk = rust[i]
         worst_a = max(worst_a, float(np.abs(a - ra).max()))
         worst_k = max(worst_k, float(np.abs(k - rk).max()))
         # Control: the same comparison with another seed's noise must *not* agree, or the
         # check would not be testing the noise path at all.
-        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps, chunk_anchor_rule(cfg))
+        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps, chunk_anchor_rule(cfg), sigma)
         other = min(other, float(np.abs(a2 - ra).max()))
     ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
     rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,
@@ -361,18 +368,21 @@ def main(argv=None) -> int:
     ap.add_argument("--tol", type=float, default=1e-4)
     ap.add_argument("--noise-scale", type=float, help="sampling temperature written to the manifest's [flow] noise_scale, "
                     "in [0, 1] (default: the checkpoint's export.noise_scale; see docs/method.md, Sampling)")
+    ap.add_argument("--smooth-sigma", type=float, help="chunk smoothing written to the manifest's [flow] smooth_sigma, a Gaussian "
+                    "kernel's std in chunk steps, in [0, 10], 0 = none (default: the checkpoint's export.smooth_sigma; "
+                    "see docs/method.md, Chunk smoothing)")
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
     a = ap.parse_args(argv)
     try:
-        with_noise_scale({"export": {}}, a.noise_scale)  # refuse a bad value before loading anything
+        with_noise_scale({"export": {}}, a.noise_scale, a.smooth_sigma)  # refuse a bad value before loading anything
     except ValueError as e:
-        ap.error(f"--noise-scale: {e}")
-    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale)
+        ap.error(str(e))
+    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale, a.smooth_sigma)
     print(json.dumps(info), flush=True)
     if a.no_verify:
         return 0
-    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale)
+    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale, a.smooth_sigma)
     rep["bundle_bytes"] = info["bytes"]
     Path(a.out, "export_check.json").write_text(json.dumps(rep, indent=2) + "\n")
     print(json.dumps(rep), flush=True)

@@ -43,6 +43,7 @@ import numpy as np
 
 from . import sdk, wire
 from .noise import SamplerNoise
+from .smooth import smooth_chunk
 from .wire import DP, GRIPPER, K_MAX, T_MAX
 
 log = logging.getLogger("corridor_vla.serve")
@@ -66,7 +67,8 @@ class TorchPolicy(sdk.Policy):
     intra-op threads (None: leave torch's setting). Raises :class:`CheckpointError`.
     """
 
-    def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None):
+    def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None,
+                 smooth_sigma: Optional[float] = None):
         path = Path(checkpoint)
         if not path.exists():
             raise CheckpointError(f"checkpoint {path} not found (python -m corridor_vla.train writes OUT/checkpoint.pt)")
@@ -121,11 +123,13 @@ class TorchPolicy(sdk.Policy):
         from .export import with_noise_scale
 
         try:
-            with_noise_scale(cfg, noise_scale)
+            with_noise_scale(cfg, noise_scale, smooth_sigma)
         except ValueError as e:
             raise CheckpointError(str(e)) from None
         # The sampling temperature (the manifest's flow.noise_scale): z_1 = scale x N(0, 1).
         self.noise_scale = np.float32(cfg["export"].get("noise_scale", 1.0))
+        # The chunk smoothing (the manifest's flow.smooth_sigma; docs/method.md, "Chunk smoothing").
+        self.smooth_sigma = float(cfg["export"].get("smooth_sigma", 0.0))
         self.step_period_ns = int(round(step_ms * 1e6))
         self.state_fields, self.n_joints = list(STATE_FIELDS), N_JOINTS
         # What the Rust sampler reads from the manifest: the f32 statistics (written there with
@@ -168,6 +172,7 @@ class TorchPolicy(sdk.Policy):
         acts = z[0].numpy() * self.action_std + self.action_mean
         # A flow sample that overshoots [-1, 1] a little means fully open/closed (as in Rust).
         acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
+        acts = smooth_chunk(acts, self.smooth_sigma)
         if self.chunk_anchor_rule is not None:
             from .data import chunk_anchors
 
@@ -210,6 +215,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--seed", type=_u64, default=0, help="base seed of the sampler's noise, as corridor-policy --seed (default 0)")
     ap.add_argument("--noise-scale", type=float, default=None, help="sampling temperature in [0, 1] (default: the checkpoint's "
                     "export.noise_scale, as corridor_vla.export writes it to the manifest)")
+    ap.add_argument("--smooth-sigma", type=float, default=None, help="chunk smoothing in chunk steps, [0, 10] (default: the "
+                    "checkpoint's export.smooth_sigma, as corridor_vla.export writes it to the manifest)")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
     ap.add_argument("--manifest-out", metavar="DIR", help="also write DIR/manifest.toml, for corridor-executor --bundle DIR "
                                                            "(enforce the corridor this checkpoint was trained with)")
@@ -222,7 +229,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale)
+        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale, smooth_sigma=a.smooth_sigma)
     except CheckpointError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

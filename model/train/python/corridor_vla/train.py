@@ -47,7 +47,7 @@ DEFAULTS: Dict[str, Dict[str, Any]] = {
         "eval_every": 500,
         "ckpt_every": 1000,
     },
-    "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10, "noise_scale": 1.0},
+    "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10, "noise_scale": 1.0, "smooth_sigma": 0.0},
 }
 
 
