@@ -7,12 +7,13 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train eval eval-quick bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train train-rounds eval eval-quick bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
 	@echo "make demo-expert the same with the scripted expert as the policy"
 	@echo "make train       reproduce the shipped model (records data, trains on the CPU, exports)"
+	@echo "make train-rounds  also retrain the two round policies whose takeover episodes it records"
 	@echo "make eval        the corridor study: ablation variants x 3 seeds, harder conditions, faults (~1 h on 2 cores; resumable)"
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
@@ -69,12 +70,33 @@ demo-expert: setup
 	./target/release/corridor run --policy expert --task pick_place --episodes 5 --out runs/demo-expert
 
 # Reproduce the shipped model: record demonstrations, train (CPU), export and verify the bundle.
+# The data: 900 plain expert episodes (settle period 1 s) and takeover episodes started by the
+# committed round policies model/bundles/takeover-r0 and -r1 (docs/method.md, "Takeover
+# demonstrations"); `make train-rounds` retrains those two from scratch first.
+RECORD := ./target/release/sim-bridge record --noise-pos 0 --noise-rot 0 --noise-drift 0.0003 --settle-s 1.0
+ROUND0 ?= model/bundles/takeover-r0
+ROUND1 ?= model/bundles/takeover-r1
 train: setup-train ext
 	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
-	./target/release/sim-bridge record -n 300 --seed 0 --noise-pos 0 --noise-rot 0 --noise-drift 0.0003 --out data/demos-default
-	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default --out runs/train-default
+	$(RECORD) -n 300 --seed 0 --takeover-bundle $(ROUND0) --takeover-episodes 300 --out data/demos-default
+	$(RECORD) -n 0 --seed 1 --tasks push --takeover-bundle $(ROUND1) --takeover-episodes 500 --out data/demos-default-r2-push
+	$(RECORD) -n 0 --seed 1 --tasks reach,pick_place --takeover-bundle $(ROUND1) --takeover-episodes 150 --out data/demos-default-r2
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default data/demos-default-r2-push data/demos-default-r2 --out runs/train-default
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/demos-default/corridor_calibration.json --require-rust
+
+# The two round policies of `make train`, from scratch (about 35 min more on this machine): round 0
+# on plain demonstrations, round 1 on round 0's takeover data; then `make train` with them.
+train-rounds: setup-train ext
+	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
+	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
+	$(RECORD) -n 300 --seed 0 --out data/demos-r0
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-r0 --out runs/train-r0
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-r0/checkpoint.pt --out runs/rounds/takeover-r0 --smooth-sigma 0 --require-rust
+	$(RECORD) -n 300 --seed 0 --takeover-bundle runs/rounds/takeover-r0 --takeover-episodes 300 --out data/demos-r1
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-r1 --out runs/train-r1
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-r1/checkpoint.pt --out runs/rounds/takeover-r1 --calibration data/demos-r1/corridor_calibration.json --require-rust
+	$(MAKE) train ROUND0=runs/rounds/takeover-r0 ROUND1=runs/rounds/takeover-r1
 
 # The corridor study (docs/eval.md): cached under runs/eval, an interrupted run continues.
 STUDY_BINS := -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge

@@ -62,4 +62,7 @@ pub enum SimError {
     /// Parquet/Arrow writing.
     #[error("dataset writing failed: {0}")]
     Dataset(String),
+    /// A command-line option or an input it names is unusable (the message names it).
+    #[error("{0}")]
+    Options(String),
 }

@@ -130,7 +130,7 @@ type EpisodeFn = Box<dyn FnMut(Task, u64, Option<f64>, Option<&mut Vec<Frame>>) 
 fn takeover_policy(c: &Common) -> Result<Option<corridor_model::OnnxPolicy>, SimError> {
     let Some(dir) = &c.takeover_bundle else { return Ok(None) };
     let opts = corridor_model::OnnxOptions { seed: c.seed ^ 0x7A6B_E0FF, ..Default::default() };
-    corridor_model::OnnxPolicy::load(dir, &opts).map(Some).map_err(|e| SimError::Config(format!("--takeover-bundle {}: {e}", dir.display())))
+    corridor_model::OnnxPolicy::load(dir, &opts).map(Some).map_err(|e| SimError::Options(format!("--takeover-bundle {}: {e}", dir.display())))
 }
 
 fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, SimError> {
@@ -209,16 +209,16 @@ struct Tally {
 fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     let tasks = parse_tasks(&common.tasks)?;
     if !(common.settle_s.is_finite() && common.settle_s >= 0.0) {
-        return Err(SimError::Config(format!("--settle-s must be a non-negative number of seconds, got {}", common.settle_s)));
+        return Err(SimError::Options(format!("--settle-s must be a non-negative number of seconds, got {}", common.settle_s)));
     }
     if common.settle_s > 0.0 && common.via != Via::Executor {
-        return Err(SimError::Config("--settle-s needs --via executor".into()));
+        return Err(SimError::Options("--settle-s needs --via executor".into()));
     }
     if common.takeover_episodes > 0 && common.via != Via::Executor {
-        return Err(SimError::Config("--takeover-episodes needs --via executor".into()));
+        return Err(SimError::Options("--takeover-episodes needs --via executor".into()));
     }
     if !(common.takeover_until > 0.1 && common.takeover_until <= 1.0) {
-        return Err(SimError::Config(format!("--takeover-until must be in (0.1, 1], got {}", common.takeover_until)));
+        return Err(SimError::Options(format!("--takeover-until must be in (0.1, 1], got {}", common.takeover_until)));
     }
     let mut run_episode = plant_from(common)?;
     let mut writer = match out {

@@ -119,7 +119,8 @@ def load_dataset(
     only_success: bool = True,
     dpos_source: str = "commanded",
 ) -> Dataset:
-    """Read ``data`` (a folder with data.parquet, or the parquet file) and build the samples.
+    """Read ``data`` (a folder with data.parquet, or the parquet file, or a list of them: their
+    samples concatenated, episodes numbered apart) and build the samples.
 
     Datasets recorded through the executor (``sim-bridge record``, the default) carry, per
     frame, the chunk row the executor was executing (``action``) and what the arm then did
@@ -139,6 +140,23 @@ def load_dataset(
     chunks whose command and plan agree."""
     if dpos_source not in ("commanded", "realized"):
         raise ValueError(f"dpos_source must be 'commanded' or 'realized', got {dpos_source!r}")
+    if isinstance(data, (list, tuple)):
+        parts = [load_dataset(x, t, k, anchor_mode, epsilon, extra_a, backend, tasks, only_success, dpos_source) for x in data]
+        if not parts:
+            raise ValueError("no dataset given")
+        if len({p.step_period_ms for p in parts}) != 1:
+            raise ValueError(f"the datasets have different step periods: {[p.step_period_ms for p in parts]} ms")
+        offsets = np.cumsum([0] + [int(p.episode.max()) + 1 if len(p) else 0 for p in parts[:-1]])
+        return Dataset(
+            state=np.concatenate([p.state for p in parts]),
+            task=np.concatenate([p.task for p in parts]),
+            chunk=np.concatenate([p.chunk for p in parts]),
+            anchors=np.concatenate([p.anchors for p in parts]),
+            episode=np.concatenate([p.episode + o for p, o in zip(parts, offsets)]),
+            t=t,
+            k=k,
+            step_period_ms=parts[0].step_period_ms,
+        )
     import pyarrow.parquet as pq
 
     p = Path(data)

@@ -298,7 +298,8 @@ def config_from_overrides(config: str | Path | None, sets: list[str], steps: Opt
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m corridor_vla.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="TOML config (configs/default.toml)")
-    ap.add_argument("--data", required=True, help="sim-bridge record output folder (data.parquet)")
+    ap.add_argument("--data", required=True, nargs="+", help="sim-bridge record output folder(s) (data.parquet); several: "
+                    "their samples together (e.g. plain demonstrations and a later round of takeover episodes)")
     ap.add_argument("--out", required=True, help="output folder (checkpoint.pt, metrics.jsonl, train_config.toml)")
     ap.add_argument("--steps", type=int, help="override train.steps")
     ap.add_argument("--time-budget", type=float, help="override train.time_budget_s (seconds)")
@@ -309,7 +310,7 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)
     cfg = config_from_overrides(a.config, a.set, steps=a.steps, seed=a.seed, time_budget=a.time_budget, loss_backend=a.loss_backend)
-    train(cfg, a.data, a.out, resume=a.resume)
+    train(cfg, a.data if len(a.data) > 1 else a.data[0], a.out, resume=a.resume)
     return 0
 
 
