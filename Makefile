@@ -72,7 +72,9 @@ demo-expert: setup
 # Reproduce the shipped model: record demonstrations, train (CPU), export and verify the bundle.
 # The data: 900 plain expert episodes (settle period 1 s) and takeover episodes started by the
 # committed round policies model/bundles/takeover-r0 and -r1 (docs/method.md, "Takeover
-# demonstrations"); `make train-rounds` retrains those two from scratch first.
+# demonstrations"); `make train-rounds` retrains those two from scratch first. The corridor's
+# floors: the larger of the expert's and the trained policy's own (sim-bridge calibrate, on
+# scenes of base seed 2: neither training nor held-out).
 RECORD := ./target/release/sim-bridge record --noise-pos 0 --noise-rot 0 --noise-drift 0.0003 --settle-s 1.0
 ROUND0 ?= model/bundles/takeover-r0
 ROUND1 ?= model/bundles/takeover-r1
@@ -84,6 +86,8 @@ train: setup-train ext
 	$(RECORD) -n 0 --seed 1 --tasks reach,pick_place --takeover-bundle $(ROUND1) --takeover-episodes 150 --out data/demos-default-r2
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-default data/demos-default-r2-push data/demos-default-r2 --out runs/train-default
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/demos-default/corridor_calibration.json --require-rust
+	./target/release/sim-bridge calibrate -n 100 --seed 2 --bundle model/bundles/default --with data/demos-default/corridor_calibration.json --out data/calibration-default
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/calibration-default/corridor_calibration.json --require-rust
 
 # The two round policies of `make train`, from scratch (about 35 min more on this machine): round 0
 # on plain demonstrations, round 1 on round 0's takeover data; then `make train` with them.

@@ -372,7 +372,7 @@ impl<P: Plant> ExecutorRecorder<P> {
 /// through the executor (docs/method.md, "Calibrating the run-time corridor"): the floor of
 /// each tolerance is `margin ×` a high quantile of what the expert itself produced, so the
 /// monitor does not stop the expert (nor a policy as precise as it), and no wider than that.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Calibration {
     /// Episodes the figures come from.
     pub episodes: usize,
@@ -402,6 +402,32 @@ pub struct Calibration {
     pub delta_min: f64,
     /// Calibrated drift-tolerance floor (`monitor.drift_min`) [m].
     pub drift_min: f64,
+    /// What the checks came from (written into the bundle manifest's `[monitor] source`).
+    #[serde(default = "expert_source")]
+    pub source: String,
+}
+
+fn expert_source() -> String {
+    "successful expert episodes recorded through the executor".into()
+}
+
+impl Calibration {
+    /// Floors that stop neither the episodes behind `self` nor those behind `other`: each floor
+    /// the larger of the two (the statistics are `self`'s; `source` names both).
+    pub fn or_looser(mut self, other: &Calibration) -> Calibration {
+        self.source = format!(
+            "the larger of two calibrations: delta_min {:.1} / {:.1} mm, drift_min {:.1} / {:.1} mm from {} / {}",
+            self.delta_min * 1e3,
+            other.delta_min * 1e3,
+            self.drift_min * 1e3,
+            other.drift_min * 1e3,
+            self.source,
+            other.source
+        );
+        self.delta_min = self.delta_min.max(other.delta_min);
+        self.drift_min = self.drift_min.max(other.drift_min);
+        self
+    }
 }
 
 /// Smallest calibrated floors: below these the checks would judge sensor-level noise.
@@ -466,5 +492,6 @@ pub fn calibrate(episodes: &[Vec<CheckSample>], q: f64, margin: f64, drift_frac:
         drift_frac,
         delta_min: up((margin * iq).max(CALIBRATION_FLOOR_DELTA_M)),
         drift_min: up((margin * dq).max(CALIBRATION_FLOOR_DRIFT_M)),
+        source: expert_source(),
     })
 }

@@ -104,6 +104,26 @@ enum Cmd {
         #[command(flatten)]
         common: Common,
     },
+    /// Run a policy bundle on the scenes of `--seed` (use one that is neither the training base
+    /// seed nor a held-out one) with the corridor observing only (floors far out
+    /// of reach) and write the tolerance floors its successful episodes need:
+    /// `<out>/corridor_calibration.json`, as `record` writes for the expert (docs/method.md,
+    /// "Calibrating the run-time corridor").
+    Calibrate {
+        #[command(flatten)]
+        common: Common,
+        /// The policy bundle to calibrate the corridor for.
+        #[arg(long, value_name = "DIR")]
+        bundle: PathBuf,
+        /// An expert calibration (`record`'s corridor_calibration.json) to combine with: the
+        /// written floors are then the larger of the two, so neither the expert nor the policy
+        /// is stopped.
+        #[arg(long, value_name = "FILE")]
+        with: Option<PathBuf>,
+        /// Output directory.
+        #[arg(short, long)]
+        out: PathBuf,
+    },
     /// Print the bundled model's summary.
     Info,
 }
@@ -347,6 +367,73 @@ fn run(common: &Common, out: Option<&PathBuf>) -> Result<(), SimError> {
     Ok(())
 }
 
+/// Tolerance floors while calibrating on a policy: far beyond anything an episode produces, so
+/// the monitor checks (and the checks are recorded) but never stops the arm.
+const OBSERVE_ONLY_FLOOR_M: f64 = 1.0;
+
+fn calibrate_on_policy(c: &Common, bundle: &std::path::Path, with: Option<&std::path::Path>, out: &std::path::Path) -> Result<(), SimError> {
+    use corridor_model::Policy;
+    let tasks = parse_tasks(&c.tasks)?;
+    let mut executor = match &c.executor_config {
+        Some(p) => corridor_executor::ExecutorConfig::from_file(p).map_err(|e| SimError::Config(e.to_string()))?,
+        None => corridor_executor::ExecutorConfig::default(),
+    };
+    let (drift_frac, sustain) = (executor.monitor.drift_frac, executor.monitor.sustain_checks as usize);
+    executor.monitor.delta_min = OBSERVE_ONLY_FLOOR_M;
+    executor.monitor.drift_min = OBSERVE_ONLY_FLOOR_M;
+    let cfg = RecordConfig { executor, noise_pos: 0.0, noise_rot: 0.0, noise_drift: 0.0, ..Default::default() };
+    let mut r = ExecutorRecorder::new(MujocoPlant::bundled()?, cfg)?;
+    let opts = corridor_model::OnnxOptions { seed: c.seed ^ 0xCA1B, ..Default::default() };
+    let mut policy = corridor_model::OnnxPolicy::load(bundle, &opts).map_err(|e| SimError::Options(format!("--bundle {}: {e}", bundle.display())))?;
+    let bar = ProgressBar::new(c.episodes * tasks.len() as u64);
+    let mut checks: Vec<Vec<CheckSample>> = Vec::new();
+    let mut per_task = Vec::new();
+    for &task in &tasks {
+        let mut ok = 0u64;
+        for i in 0..c.episodes {
+            let seed = episode_seed(c.seed, task, i);
+            policy.reset();
+            let mut answer = |o: &corridor::Observation, out: &mut corridor::ActionChunk| match policy.infer(o, out) {
+                Ok(()) => out.validate(&corridor::ChunkLimits::default()).is_ok(),
+                Err(_) => false,
+            };
+            // The policy throughout: a hand-over later than any episode.
+            let rec = r.run_takeover(task, seed, None, &mut answer, POLICY_THROUGHOUT_S)?;
+            let cs = r.take_checks();
+            if rec.summary.success {
+                ok += 1;
+                checks.push(cs);
+            }
+            bar.inc(1);
+        }
+        per_task.push(format!("{task} {ok}/{}", c.episodes));
+    }
+    bar.finish_and_clear();
+    let mut cal = calibrate(&checks, CALIBRATION_QUANTILE, c.calibration_margin, drift_frac, sustain)
+        .ok_or_else(|| SimError::Options(format!("the policy succeeded in no episode ({}): nothing to calibrate on", per_task.join(", "))))?;
+    cal.source = format!("successful episodes of the policy {} on the scenes of base seed {}, corridor observing only", bundle.display(), c.seed);
+    println!(
+        "policy {} on the scenes of base seed {}: {}; corridor checks of {} successful episodes: {}; per-episode max, q{}: increment (held {} checks) {:.2} mm (max {:.2}), drift excess {:.2} mm (max {:.2}) -> delta_min {:.1} mm, drift_min {:.1} mm (x{})",
+        bundle.display(), c.seed, per_task.join(", "), cal.episodes, cal.checks, cal.quantile, cal.sustain, cal.increment_quantile_m * 1e3, cal.increment_max_m * 1e3, cal.drift_excess_quantile_m * 1e3, cal.drift_excess_max_m * 1e3, cal.delta_min * 1e3, cal.drift_min * 1e3, cal.margin
+    );
+    std::fs::create_dir_all(out)?;
+    let text = serde_json::to_string_pretty(&cal).map_err(|e| SimError::Dataset(e.to_string()))?;
+    std::fs::write(out.join("policy_calibration.json"), text)?;
+    if let Some(p) = with {
+        let read = std::fs::read_to_string(p).map_err(|e| SimError::Options(format!("--with {}: {e}", p.display())))?;
+        let expert: sim_bridge::record::Calibration = serde_json::from_str(&read).map_err(|e| SimError::Options(format!("--with {}: {e}", p.display())))?;
+        cal = cal.or_looser(&expert);
+        println!("combined with {}: delta_min {:.1} mm, drift_min {:.1} mm", p.display(), cal.delta_min * 1e3, cal.drift_min * 1e3);
+    }
+    let text = serde_json::to_string_pretty(&cal).map_err(|e| SimError::Dataset(e.to_string()))?;
+    std::fs::write(out.join("corridor_calibration.json"), text)?;
+    println!("wrote {}", out.join("corridor_calibration.json").display());
+    Ok(())
+}
+
+/// A takeover time no episode reaches [s].
+const POLICY_THROUGHOUT_S: f64 = 1.0e6;
+
 fn info() -> Result<(), SimError> {
     let p = MujocoPlant::bundled()?;
     let m = p.model().ffi();
@@ -364,6 +451,7 @@ fn main() -> ExitCode {
     let r = match &cli.cmd {
         Cmd::Record { common, out } => run(common, Some(out)),
         Cmd::Eval { common } => run(common, None),
+        Cmd::Calibrate { common, bundle, with, out } => calibrate_on_policy(common, bundle, with.as_deref(), out),
         Cmd::Info => info(),
     };
     match r {

@@ -153,8 +153,9 @@ def monitor_section(calibration: Dict) -> str:
         v = calibration.get(key)
         if not isinstance(v, (int, float)) or not (0.0 < float(v) < 1.0):
             raise ValueError(f"corridor calibration: {key} = {v!r}, expected metres in (0, 1)")
+    of = calibration.get("source", "successful expert episodes recorded through the executor")
     src = (f"q{calibration['quantile']} x {calibration['margin']} of {calibration['checks']} corridor checks "
-           f"(increment: min of {calibration.get('sustain', 1)} in a row) of successful expert episodes recorded through the executor")
+           f"(increment: min of {calibration.get('sustain', 1)} in a row) of {of}")
     return (f"\n[monitor]\ndelta_min = {float(calibration['delta_min']):.6g}\ndrift_min = {float(calibration['drift_min']):.6g}\n"
             f"source = {json.dumps(src)}\n")
 
