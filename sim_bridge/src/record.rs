@@ -495,3 +495,39 @@ pub fn calibrate(episodes: &[Vec<CheckSample>], q: f64, margin: f64, drift_frac:
         source: expert_source(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(inc: f64, drift: Option<f64>, planned: f64) -> CheckSample {
+        CheckSample { increment_distance: inc, delta_chunk: 0.005, drift, planned_norm: planned }
+    }
+
+    #[test]
+    fn floors_come_from_the_per_episode_worst_held_checks() {
+        // Episode 1: a single 30 mm spike (not held over 3 checks) and 8 mm held; drift 12 mm
+        // against a 50 mm plan (excess 12 − 0.1·50 = 7 mm). Episode 2: 4 mm held, no drift.
+        let e1 = vec![check(0.008, None, 0.0), check(0.030, None, 0.0), check(0.008, None, 0.0), check(0.008, Some(0.012), 0.05), check(0.008, None, 0.0)];
+        let e2 = vec![check(0.004, None, 0.0), check(0.004, None, 0.0), check(0.004, None, 0.0)];
+        let c = calibrate(&[e1, e2], 1.0, 1.25, 0.1, 3).expect("calibration");
+        assert_eq!(c.episodes, 2);
+        assert!((c.increment_quantile_m - 0.008).abs() < 1e-12, "the spike is not held: {}", c.increment_quantile_m);
+        assert!((c.drift_excess_quantile_m - 0.007).abs() < 1e-12, "{}", c.drift_excess_quantile_m);
+        assert!((c.delta_min - 0.01).abs() < 1e-12 && (c.drift_min - 0.0088).abs() < 1e-12, "{} {}", c.delta_min, c.drift_min);
+        assert!(calibrate(&[], 0.99, 1.25, 0.1, 3).is_none());
+    }
+
+    #[test]
+    fn the_combined_calibration_takes_the_looser_floor_of_each() {
+        let e = vec![check(0.008, Some(0.02), 0.0); 3];
+        let expert = calibrate(std::slice::from_ref(&e), 0.99, 1.0, 0.1, 3).expect("calibration");
+        let mut policy = expert.clone();
+        policy.delta_min = 0.004;
+        policy.drift_min = 0.05;
+        policy.source = "policy".into();
+        let both = policy.or_looser(&expert);
+        assert_eq!((both.delta_min, both.drift_min), (expert.delta_min, 0.05));
+        assert!(both.source.contains("policy") && both.source.contains("expert"), "{}", both.source);
+    }
+}

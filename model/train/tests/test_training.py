@@ -282,3 +282,27 @@ def test_takeover_episodes_give_states_from_the_policy_and_labels_from_the_exper
     assert len(ds) == want, "one sample per expert frame of the successful episodes"
     # Non-vacuity: without the flag the policy's frames would be samples too.
     assert want < sum(int((ep == e).sum()) for e in np.unique(ep) if ok[ep == e][0])
+
+
+def test_sim_bridge_calibrate_gives_the_policys_floors_and_combines_them_with_the_experts(demos, tmp_path):
+    """`sim-bridge calibrate`: the shipped policy's own floors from its successful episodes
+    (monitor observing only), written alone and, with `--with`, combined with an expert
+    calibration (each floor the larger); bad input is refused with a clear line."""
+    sb = _binary("sim-bridge")
+    if sb is None:
+        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
+    out = tmp_path / "cal"
+    cmd = [str(sb), "calibrate", "-n", "3", "--tasks", "reach", "--seed", "2", "--bundle", str(REPO / "model/bundles/default"),
+           "--with", str(demos / "corridor_calibration.json"), "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    pol = json.loads((out / "policy_calibration.json").read_text())
+    both = json.loads((out / "corridor_calibration.json").read_text())
+    exp = json.loads((demos / "corridor_calibration.json").read_text())
+    assert pol["episodes"] >= 1 and pol["checks"] > 0 and "observing only" in pol["source"]
+    for k in ("delta_min", "drift_min"):
+        assert both[k] == max(pol[k], exp[k]), (k, both[k], pol[k], exp[k])
+    assert "expert" in both["source"] and "policy" in both["source"]
+    bad = subprocess.run([str(sb), "calibrate", "-n", "1", "--bundle", str(tmp_path / "nope"), "--out", str(out)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "--bundle" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
