@@ -162,8 +162,8 @@ impl<P: Plant> core::fmt::Debug for ExecutorRecorder<P> {
     }
 }
 
-/// A settle period in seconds as the executor clock's nanoseconds (negative or NaN: none).
-fn settle_ns(s: f64) -> u64 {
+/// A duration in seconds as the executor clock's nanoseconds (negative or NaN: zero).
+fn secs_to_ns(s: f64) -> u64 {
     if s.is_finite() && s > 0.0 {
         (s * 1e9) as u64
     } else {
@@ -265,7 +265,7 @@ impl<P: Plant> ExecutorRecorder<P> {
         let Some(mut expert) = self.expert.take() else { return Err(SimError::Config("recorder expert in use".into())) };
         expert.expert.reset();
         expert.rng = Rng::new(seed, NOISE_STREAM);
-        let switch_ns = settle_ns(switch_s);
+        let switch_ns = secs_to_ns(switch_s);
         let first_seq = self.seq + 1;
         // All the policy's chunks come before all the expert's: counting what the policy gave
         // tells which sequence numbers are the expert's.
@@ -296,7 +296,7 @@ impl<P: Plant> ExecutorRecorder<P> {
     /// `label(chunk seq being executed, None for a hold)`: whether the frame's row is a label.
     fn run_inner(&mut self, task: Task, seed: u64, mut frames: Option<&mut Vec<Frame>>, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool, label: &dyn Fn(Option<u64>) -> bool) -> Result<RecordedEpisode, SimError> {
         let start = self.now_ns;
-        let mut sup = begin_episode(&mut self.ex, task, seed, start, LatchAtEpisode::OperatorReset)?.settle_after_success(settle_ns(self.cfg.settle_s));
+        let mut sup = begin_episode(&mut self.ex, task, seed, start, LatchAtEpisode::OperatorReset)?.settle_after_success(secs_to_ns(self.cfg.settle_s));
         self.sent.clear();
         let faults_before = *self.ex.faults();
         let accepted_before = self.ex.chunks_accepted();

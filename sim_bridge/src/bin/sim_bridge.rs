@@ -146,6 +146,19 @@ fn parse_tasks(names: &[String]) -> Result<Vec<Task>, SimError> {
 /// throughout), the frames to fill.
 type EpisodeFn = Box<dyn FnMut(Task, u64, Option<f64>, Option<&mut Vec<Frame>>) -> Result<(RecordedEpisode, Vec<CheckSample>), SimError>>;
 
+/// A policy bundle's answer to a chunk request in the recorder: a chunk only when it infers one
+/// and it passes the wire checks (otherwise the executor holds, as with a silent policy).
+fn answer(p: &mut corridor_model::OnnxPolicy, o: &corridor::Observation, out: &mut corridor::ActionChunk) -> bool {
+    use corridor_model::Policy;
+    match p.infer(o, out) {
+        Ok(()) => out.validate(&corridor::ChunkLimits::default()).is_ok(),
+        Err(e) => {
+            tracing::warn!(error = %e, "policy produced no chunk");
+            false
+        }
+    }
+}
+
 /// The takeover policy (`--takeover-bundle`), loaded once.
 fn takeover_policy(c: &Common) -> Result<Option<corridor_model::OnnxPolicy>, SimError> {
     let Some(dir) = &c.takeover_bundle else { return Ok(None) };
@@ -179,14 +192,7 @@ fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, Si
                     (Some(at), Some(p)) => {
                         use corridor_model::Policy;
                         p.reset();
-                        let mut answer = |o: &corridor::Observation, out: &mut corridor::ActionChunk| match p.infer(o, out) {
-                            Ok(()) => out.validate(&corridor::ChunkLimits::default()).is_ok(),
-                            Err(e) => {
-                                tracing::warn!(error = %e, "takeover policy produced no chunk");
-                                false
-                            }
-                        };
-                        r.run_takeover(t, s, f, &mut answer, at)?
+                        r.run_takeover(t, s, f, &mut |o, out| answer(p, o, out), at)?
                     }
                     _ => r.run(t, s, f)?,
                 };
@@ -393,12 +399,8 @@ fn calibrate_on_policy(c: &Common, bundle: &std::path::Path, with: Option<&std::
         for i in 0..c.episodes {
             let seed = episode_seed(c.seed, task, i);
             policy.reset();
-            let mut answer = |o: &corridor::Observation, out: &mut corridor::ActionChunk| match policy.infer(o, out) {
-                Ok(()) => out.validate(&corridor::ChunkLimits::default()).is_ok(),
-                Err(_) => false,
-            };
             // The policy throughout: a hand-over later than any episode.
-            let rec = r.run_takeover(task, seed, None, &mut answer, POLICY_THROUGHOUT_S)?;
+            let rec = r.run_takeover(task, seed, None, &mut |o, out| answer(&mut policy, o, out), POLICY_THROUGHOUT_S)?;
             let cs = r.take_checks();
             if rec.summary.success {
                 ok += 1;
