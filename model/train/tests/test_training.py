@@ -189,6 +189,40 @@ def test_ablation_switches_train(demos, tmp_path, over):
     assert np.isfinite(final["ema_loss"])
 
 
+def test_weight_average_leaves_the_raw_weights_alone_and_exports(demos, tmp_path):
+    """train.ema_decay keeps a moving average beside the weights: the raw weights of the run are
+    bit-identical to the same run without it (it draws no random numbers), the average differs
+    from them, and export picks either; asking a checkpoint without one for it is a clear error."""
+    import torch
+
+    def run(name, **train_over):
+        cfg = _cfg(train={"steps": 60, **train_over})
+        tr.train(cfg, str(demos), str(tmp_path / name))
+        return torch.load(tmp_path / name / "checkpoint.pt", weights_only=False)
+
+    plain, avg = run("plain"), run("avg", ema_decay=0.9)
+    assert "model_ema" not in plain and "model_ema" in avg
+    for k, v in plain["model"].items():
+        assert torch.equal(v, avg["model"][k]), f"raw weight {k} changed by the average"
+    moved = [k for k, v in avg["model"].items() if v.is_floating_point() and not torch.allclose(v, avg["model_ema"][k])]
+    assert moved, "the averaged weights equal the raw ones: the average was never updated"
+
+    raw_model = ex.load_checkpoint(tmp_path / "avg" / "checkpoint.pt", "raw")[0]
+    ema_model = ex.load_checkpoint(tmp_path / "avg" / "checkpoint.pt", "ema")[0]
+    k = moved[0]
+    assert torch.equal(raw_model.state_dict()[k], avg["model"][k])
+    assert torch.equal(ema_model.state_dict()[k], avg["model_ema"][k])
+    with pytest.raises(ValueError, match="no averaged weights"):
+        ex.load_checkpoint(tmp_path / "plain" / "checkpoint.pt", "ema")
+    with pytest.raises(SystemExit):
+        tr.train(_cfg(train={"steps": 5, "ema_decay": 1.0}), str(demos), str(tmp_path / "bad"))
+    # --weights ema through the CLI, without the parity run (test_train_smoke covers it)
+    assert ex.main(["--checkpoint", str(tmp_path / "avg" / "checkpoint.pt"), "--out", str(tmp_path / "b"), "--weights", "ema",
+                    "--no-verify"]) == 0
+    assert ex.main(["--checkpoint", str(tmp_path / "plain" / "checkpoint.pt"), "--out", str(tmp_path / "b2"), "--weights", "ema",
+                    "--no-verify"]) == 2
+
+
 def test_chunk_anchors_agree_with_the_training_labels():
     """The anchors an anchor-free policy reads off its own chunk (data.chunk_anchors, numpy) are
     the training labels of that chunk (torch_ops.anchor_targets on the same selection)."""

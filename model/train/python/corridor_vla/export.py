@@ -76,12 +76,20 @@ class _ExpertGraph(nn.Module):
         return self.exp(context, z, s)
 
 
-def load_checkpoint(path: str | Path):
+def load_checkpoint(path: str | Path, weights: Optional[str] = None):
+    """The checkpoint's model in eval mode, its config, statistics and step period. ``weights``:
+    "raw" (the optimizer's last weights) or "ema" (their moving average, docs/method.md "Weight
+    averaging"); default the config's ``[export] weights``."""
     ck = torch.load(path, weights_only=False, map_location="cpu")
     cfg = ck["config"]
     cfg = {**cfg, "loss": {**cfg["loss"], "loss_backend": "torch"}}  # no loss needed here
+    weights = weights or cfg.get("export", {}).get("weights", "raw")
+    if weights not in ("raw", "ema"):
+        raise ValueError(f"weights {weights!r}: expected 'raw' or 'ema'")
+    if weights == "ema" and "model_ema" not in ck:
+        raise ValueError(f"{path}: no averaged weights in this checkpoint (trained with train.ema_decay = 0); use weights 'raw'")
     model = build_model(cfg)
-    model.load_state_dict(ck["model"])
+    model.load_state_dict(ck["model_ema" if weights == "ema" else "model"])
     model.eval()
     return model, cfg, Stats.from_dict(ck["stats"]), float(ck.get("step_period_ms", 50.0)), ck
 
@@ -174,8 +182,8 @@ def with_noise_scale(cfg: Dict, noise_scale: Optional[float], smooth_sigma: Opti
 
 
 def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str | Path] = None, calibration: Optional[str | Path] = None,
-                  noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None) -> Dict:
-    model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint)
+                  noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None, weights: Optional[str] = None) -> Dict:
+    model, cfg, stats, step_ms, _ = load_checkpoint(checkpoint, weights)
     cfg = with_noise_scale(cfg, noise_scale, smooth_sigma)
     if model.cfg.anchors not in ("delta", "off"):
         raise SystemExit(
@@ -307,13 +315,14 @@ def torch_chunk(model, stats: Stats, state: np.ndarray, task: int, noise: np.nda
 
 
 def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Optional[str | Path] = None, n_probe: int = 6,
-                  seed: int = 7, tol: float = 1e-4, noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None) -> Dict:
+                  seed: int = 7, tol: float = 1e-4, noise_scale: Optional[float] = None, smooth_sigma: Optional[float] = None,
+                  weights: Optional[str] = None) -> Dict:
     import onnx
 
     bundle = Path(bundle)
     for g in ("encoder.onnx", "expert.onnx"):
         onnx.checker.check_model(onnx.load(str(bundle / g)))
-    model, cfg, stats, _, _ = load_checkpoint(checkpoint)
+    model, cfg, stats, _, _ = load_checkpoint(checkpoint, weights)
     cfg = with_noise_scale(cfg, noise_scale, smooth_sigma)
     steps = int(cfg["export"]["flow_steps"])
     sigma = float(cfg["export"].get("smooth_sigma", 0.0))
@@ -372,6 +381,8 @@ def main(argv=None) -> int:
     ap.add_argument("--smooth-sigma", type=float, help="chunk smoothing written to the manifest's [flow] smooth_sigma, a Gaussian "
                     "kernel's std in chunk steps, in [0, 10], 0 = none (default: the checkpoint's export.smooth_sigma; "
                     "see docs/method.md, Chunk smoothing)")
+    ap.add_argument("--weights", choices=["raw", "ema"], help="which weights of the checkpoint: the optimizer's last ('raw') or "
+                    "their moving average ('ema', needs train.ema_decay > 0); default: the checkpoint's export.weights")
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--require-rust", action="store_true", help="fail when the Rust parity check cannot run")
     a = ap.parse_args(argv)
@@ -379,11 +390,15 @@ def main(argv=None) -> int:
         with_noise_scale({"export": {}}, a.noise_scale, a.smooth_sigma)  # refuse a bad value before loading anything
     except ValueError as e:
         ap.error(str(e))
-    info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale, a.smooth_sigma)
+    try:
+        info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale, a.smooth_sigma, a.weights)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(info), flush=True)
     if a.no_verify:
         return 0
-    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale, a.smooth_sigma)
+    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale, a.smooth_sigma, a.weights)
     rep["bundle_bytes"] = info["bytes"]
     Path(a.out, "export_check.json").write_text(json.dumps(rep, indent=2) + "\n")
     print(json.dumps(rep), flush=True)

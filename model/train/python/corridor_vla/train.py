@@ -46,8 +46,10 @@ DEFAULTS: Dict[str, Dict[str, Any]] = {
         "log_every": 50,
         "eval_every": 500,
         "ckpt_every": 1000,
+        "ema_decay": 0.0,  # 0 = off; else an exponential moving average of the weights is kept beside them
     },
-    "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10, "noise_scale": 1.0, "smooth_sigma": 0.0},
+    "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10, "noise_scale": 1.0, "smooth_sigma": 0.0,
+               "weights": "raw"},
 }
 
 
@@ -185,37 +187,69 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
     step0 = 0
     ckpt = outp / "checkpoint.pt"
     mode = "w"
+    state: Dict[str, Any] = {}
     if resume and ckpt.exists():
         state = torch.load(ckpt, weights_only=False)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         step0 = state["step"]
         mode = "a"
+    # The weights' exponential moving average (docs/method.md, "Weight averaging"): its own copy,
+    # updated after every optimizer step; it draws no random numbers, so the raw weights of a run
+    # are the same with it on or off.
+    ema_decay = float(tc.get("ema_decay", 0.0))
+    if not 0.0 <= ema_decay < 1.0:
+        raise SystemExit(f"train.ema_decay = {ema_decay}: expected 0 (off) or a decay in (0, 1)")
+    ema_model = None
+    if ema_decay > 0.0:
+        with torch.random.fork_rng(devices=[]):  # its initialisation is overwritten: keep the RNG stream as without it
+            ema_model = build_model(cfg)
+        ema_model.load_state_dict(state.get("model_ema", model.state_dict()))
+        ema_model.requires_grad_(False)
     metrics = open(outp / "metrics.jsonl", mode)
 
     def save(step: int) -> None:
         tmp = outp / "checkpoint.pt.tmp"
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "config": cfg, "stats": stats.to_dict(),
-                    "step_period_ms": ds.step_period_ms}, tmp)
+        ck = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "config": cfg, "stats": stats.to_dict(),
+              "step_period_ms": ds.step_period_ms}
+        if ema_model is not None:
+            ck["model_ema"] = ema_model.state_dict()
+        torch.save(ck, tmp)
         os.replace(tmp, ckpt)
 
     @torch.no_grad()
-    def validate() -> Dict[str, float]:
+    def ema_update(step: int) -> None:
+        # The usual warm-up of the decay, so the first steps' weights do not linger in the average.
+        d = min(ema_decay, (1.0 + step) / (10.0 + step))
+        ps = [p for p in model.parameters()]
+        es = [p for p in ema_model.parameters()]
+        torch._foreach_lerp_(es, ps, 1.0 - d)
+        for be, b in zip(ema_model.buffers(), model.buffers()):
+            be.copy_(b)
+
+    @torch.no_grad()
+    def validate(net=model, prefix: str = "val_") -> Dict[str, float]:
         if len(va_idx) == 0:
             return {}
         g = torch.Generator().manual_seed(1234)
         state_rng = torch.get_rng_state()
         torch.manual_seed(1234)
-        model.eval()
+        net.eval()
         # The whole held-out split, in batches of 1024 (memory), averaged by sample count.
         sums: Dict[str, float] = {}
         for b in torch.split(va_idx, 1024):
-            _, logs = model.loss(st[b], task[b], ch[b], anc[b], gen=g)
+            _, logs = net.loss(st[b], task[b], ch[b], anc[b], gen=g)
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * len(b)
-        model.train()
+        net.train()
         torch.set_rng_state(state_rng)
-        return {f"val_{k}": v / len(va_idx) for k, v in sums.items()}
+        return {f"{prefix}{k}": v / len(va_idx) for k, v in sums.items()}
+
+    def validate_all() -> Dict[str, float]:
+        out = validate()
+        if ema_model is not None:
+            out.update(validate(ema_model, "val_ema_model_"))
+        return out
 
     steps, budget = int(tc["steps"]), float(tc["time_budget_s"])
     bar = Progress(steps)
@@ -239,6 +273,8 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), tc["grad_clip"])
         opt.step()
         step += 1
+        if ema_model is not None:
+            ema_update(step)
         if first_loss is None:
             first_loss = logs["loss"]
         for k, v in logs.items():
@@ -247,7 +283,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
             rec = {"step": step, "elapsed_s": round(time.time() - t_train, 2), "lr": lr, "grad_norm": float(gn), **logs,
                    **{f"ema_{k}": v for k, v in ema.items()}}
             if step % tc["eval_every"] == 0:
-                rec.update(validate())
+                rec.update(validate_all())
             metrics.write(json.dumps(rec) + "\n")
             metrics.flush()
         if step % tc["ckpt_every"] == 0:
@@ -255,7 +291,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         bar.update(step, {"loss": ema["loss"], "lr": lr}, max(step / steps, (time.time() - t_train) / budget if budget > 0 else 0.0))
     bar.close()
     final = {"step": step, "elapsed_s": round(time.time() - t_train, 2), "final": True, **{f"ema_{k}": v for k, v in ema.items()},
-             **validate(), "first_loss": first_loss, "encoder_params": n_enc, "expert_params": n_exp, "samples": len(ds),
+             **validate_all(), "first_loss": first_loss, "encoder_params": n_enc, "expert_params": n_exp, "samples": len(ds),
              "episodes": int(len(eps)), "loss_backend": model.backend}
     metrics.write(json.dumps(final) + "\n")
     metrics.close()
