@@ -370,7 +370,7 @@ impl<R: Robot> Process<R> {
             stats: LoopStats::default(),
             args: args.clone(),
             sim_clock: SimClock::new(SIM_T0_NS),
-            wall_clock: WallClock::default(),
+            wall_clock: rt.wall_clock(),
             episodes: Vec::new(),
             _services: services,
         })

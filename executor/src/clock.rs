@@ -37,16 +37,99 @@ impl Clock for SimClock {
 }
 
 /// CLOCK_MONOTONIC with absolute-deadline sleeps: `clock_nanosleep(TIMER_ABSTIME)` to
-/// `deadline − spin`, then a short busy-wait, which removes most of the wake-up latency.
+/// `deadline − spin`, then a busy-wait to the deadline, which removes the wake-up latency the
+/// spin window covers.
+///
+/// The window is fixed ([`WallClock::fixed`]) or follows the sleep's own overshoot
+/// ([`WallClock::adaptive`], the default): how late `clock_nanosleep` returns depends on the
+/// kernel, the hypervisor and the load, and a fixed window either burns a core or misses the
+/// tail (on this project's shared 2-core VMs the overshoot's p99 is ~200 µs, so 50 µs of spin
+/// left most of the lateness in).
 #[derive(Debug, Clone)]
 pub struct WallClock {
-    /// Busy-wait window before each deadline (ns).
-    pub spin_ns: u64,
+    spin: SpinWindow,
 }
 
 impl Default for WallClock {
     fn default() -> Self {
-        Self { spin_ns: 50_000 }
+        Self::adaptive(SpinWindow::DEFAULT_MIN_NS, SpinWindow::DEFAULT_MAX_NS)
+    }
+}
+
+impl WallClock {
+    /// A fixed busy-wait window of `spin_ns` before each deadline (0: sleep to the deadline).
+    pub fn fixed(spin_ns: u64) -> Self {
+        Self { spin: SpinWindow::fixed(spin_ns) }
+    }
+
+    /// A window that tracks a high quantile of the sleep's overshoot, within `min_ns..=max_ns`.
+    pub fn adaptive(min_ns: u64, max_ns: u64) -> Self {
+        Self { spin: SpinWindow::adaptive(min_ns, max_ns) }
+    }
+
+    /// The busy-wait window the next sleep will use (ns).
+    pub fn spin_ns(&self) -> u64 {
+        self.spin.window_ns()
+    }
+}
+
+/// The busy-wait window before a deadline: fixed, or the running estimate of a high quantile
+/// ([`SpinWindow::QUANTILE`]) of how late `clock_nanosleep` returned, plus a margin, clamped.
+///
+/// The estimate is a stochastic quantile tracker: each overshoot above it moves it up by `UP`,
+/// each one below it down by `UP·(1−q)/q`, so it settles where a fraction 1 − q of the
+/// overshoots lies above it. O(1), no memory, no allocation: it runs on the control thread.
+#[derive(Debug, Clone)]
+pub struct SpinWindow {
+    min_ns: u64,
+    max_ns: u64,
+    adaptive: bool,
+    estimate_ns: f64,
+}
+
+impl SpinWindow {
+    /// The quantile of the overshoot the adaptive window covers.
+    pub const QUANTILE: f64 = 0.995;
+    /// Step of the estimate per overshoot above it (ns).
+    const UP_NS: f64 = 4_000.0;
+    /// Added to the estimate: the spin must end after the wake-up, not at it.
+    pub const MARGIN_NS: u64 = 10_000;
+    /// Default bounds of the adaptive window (ns): at most a quarter of a 1 kHz period spins.
+    pub const DEFAULT_MIN_NS: u64 = 50_000;
+    /// See [`SpinWindow::DEFAULT_MIN_NS`].
+    pub const DEFAULT_MAX_NS: u64 = 250_000;
+
+    /// Always `spin_ns`.
+    pub fn fixed(spin_ns: u64) -> Self {
+        Self { min_ns: spin_ns, max_ns: spin_ns, adaptive: false, estimate_ns: 0.0 }
+    }
+
+    /// Adaptive within `min_ns..=max_ns` (a `max_ns` below `min_ns` is raised to it).
+    pub fn adaptive(min_ns: u64, max_ns: u64) -> Self {
+        Self { min_ns, max_ns: max_ns.max(min_ns), adaptive: true, estimate_ns: 0.0 }
+    }
+
+    /// The window for the next sleep (ns).
+    pub fn window_ns(&self) -> u64 {
+        if !self.adaptive {
+            return self.min_ns;
+        }
+        ((self.estimate_ns as u64).saturating_add(Self::MARGIN_NS)).clamp(self.min_ns, self.max_ns)
+    }
+
+    /// Record how late a sleep returned after the time it was asked to wake at (ns).
+    pub fn record_overshoot(&mut self, overshoot_ns: u64) {
+        if !self.adaptive {
+            return;
+        }
+        let x = overshoot_ns as f64;
+        if x > self.estimate_ns {
+            self.estimate_ns += Self::UP_NS;
+        } else {
+            self.estimate_ns = (self.estimate_ns - Self::UP_NS * (1.0 - Self::QUANTILE) / Self::QUANTILE).max(0.0);
+        }
+        // Never above what the window can use: a long stall must not keep it pinned there.
+        self.estimate_ns = self.estimate_ns.min(self.max_ns as f64);
     }
 }
 
@@ -58,7 +141,7 @@ impl Clock for WallClock {
         monotonic_ns()
     }
     fn sleep_until(&mut self, deadline_ns: u64) {
-        let wake = deadline_ns.saturating_sub(self.spin_ns);
+        let wake = deadline_ns.saturating_sub(self.spin.window_ns());
         if monotonic_ns() < wake {
             let ts = libc::timespec { tv_sec: (wake / 1_000_000_000) as libc::time_t, tv_nsec: (wake % 1_000_000_000) as libc::c_long };
             loop {
@@ -68,9 +151,72 @@ impl Clock for WallClock {
                     break;
                 }
             }
+            self.spin.record_overshoot(monotonic_ns().saturating_sub(wake));
         }
         while monotonic_ns() < deadline_ns {
             std::hint::spin_loop();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A seeded xorshift, so the test needs no RNG crate.
+    fn xorshift(s: &mut u64) -> f64 {
+        *s ^= *s << 13;
+        *s ^= *s >> 7;
+        *s ^= *s << 17;
+        (*s >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn adaptive_window_settles_on_the_overshoots_high_quantile() {
+        // Overshoots: 20 µs most of the time, a tail uniform in 60..160 µs 5 % of the time. The
+        // 99.5 % quantile is then 150 µs (the tail's 90 % point); the window is that plus the margin.
+        let mut w = SpinWindow::adaptive(30_000, 400_000);
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut windows = Vec::new();
+        for i in 0..200_000 {
+            let x = if xorshift(&mut s) < 0.05 { 60_000.0 + 100_000.0 * xorshift(&mut s) } else { 20_000.0 };
+            w.record_overshoot(x as u64);
+            if i >= 100_000 {
+                windows.push(w.window_ns() as f64);
+            }
+        }
+        let mean = windows.iter().sum::<f64>() / windows.len() as f64;
+        let want = 150_000.0 + SpinWindow::MARGIN_NS as f64;
+        assert!((mean - want).abs() < 15_000.0, "window {mean} ns, want about {want} ns");
+    }
+
+    #[test]
+    fn adaptive_window_stays_within_its_bounds_and_a_fixed_one_never_moves() {
+        let mut w = SpinWindow::adaptive(50_000, 120_000);
+        assert_eq!(w.window_ns(), 50_000, "starts at its minimum");
+        for _ in 0..10_000 {
+            w.record_overshoot(5_000_000); // a stalled machine
+        }
+        assert_eq!(w.window_ns(), 120_000);
+        // and it comes back down once the sleeps are punctual again
+        for _ in 0..2_000_000 {
+            w.record_overshoot(1_000);
+        }
+        assert_eq!(w.window_ns(), 50_000);
+        let mut f = SpinWindow::fixed(70_000);
+        f.record_overshoot(5_000_000);
+        assert_eq!(f.window_ns(), 70_000);
+        assert_eq!(WallClock::fixed(0).spin_ns(), 0);
+    }
+
+    #[test]
+    fn wall_clock_returns_at_or_after_the_deadline() {
+        for mut c in [WallClock::fixed(0), WallClock::fixed(50_000), WallClock::default()] {
+            for _ in 0..20 {
+                let d = monotonic_ns() + 300_000;
+                c.sleep_until(d);
+                assert!(monotonic_ns() >= d);
+            }
         }
     }
 }

@@ -237,11 +237,35 @@ pub struct RtSettings {
     pub cpu: Option<usize>,
     /// mlockall(MCL_CURRENT | MCL_FUTURE) at start.
     pub mlockall: bool,
+    /// Busy-wait before each deadline (µs): the smallest window of the adaptive spin, which
+    /// follows the sleep's overshoot (`clock::SpinWindow`); with `spin_max_us` equal, a fixed one.
+    pub spin_min_us: u64,
+    /// The largest window of the adaptive spin (µs): the most of each period the control
+    /// thread may busy-wait.
+    pub spin_max_us: u64,
 }
 
 impl Default for RtSettings {
     fn default() -> Self {
-        Self { fifo_priority: Some(80), cpu: None, mlockall: true }
+        Self {
+            fifo_priority: Some(80),
+            cpu: None,
+            mlockall: true,
+            spin_min_us: crate::clock::SpinWindow::DEFAULT_MIN_NS / 1000,
+            spin_max_us: crate::clock::SpinWindow::DEFAULT_MAX_NS / 1000,
+        }
+    }
+}
+
+impl RtSettings {
+    /// The wall clock these settings ask for.
+    pub fn wall_clock(&self) -> crate::clock::WallClock {
+        let (lo, hi) = (self.spin_min_us * 1000, self.spin_max_us * 1000);
+        if lo == hi {
+            crate::clock::WallClock::fixed(lo)
+        } else {
+            crate::clock::WallClock::adaptive(lo, hi)
+        }
     }
 }
 
@@ -357,6 +381,9 @@ impl ExecutorConfig {
         if let Some(p) = self.rt.fifo_priority {
             need("rt.fifo_priority", p, (1..=99).contains(&p), "must be in 1..=99")?;
         }
+        let period_us = 1e6 / self.rate_hz;
+        need("rt.spin_max_us", self.rt.spin_max_us, (self.rt.spin_max_us as f64) < period_us, "must be below one control period")?;
+        need("rt.spin_min_us", self.rt.spin_min_us, self.rt.spin_min_us <= self.rt.spin_max_us, "must be at most rt.spin_max_us")?;
         if let Some(cpu) = self.rt.cpu {
             need("rt.cpu", cpu, cpu < libc::CPU_SETSIZE as usize, "must be a CPU index below 1024")?;
         }

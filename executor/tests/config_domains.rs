@@ -54,6 +54,8 @@ const KEYS: &[(&str, &str, Kind)] = &[
     ("rt", "fifo_priority", Kind::OptInt),
     ("rt", "cpu", Kind::OptInt),
     ("rt", "mlockall", Kind::Bool),
+    ("rt", "spin_min_us", Kind::Int),
+    ("rt", "spin_max_us", Kind::Int),
 ];
 
 fn value(kind: Kind, r: &mut ChaCha8Rng) -> String {

@@ -179,8 +179,9 @@ def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
         {"loss": {"anchor_target": "step"}},
         {"loss": {"anchor_target": "segment_mean"}},
         {"data": {"dpos_source": "realized"}, "loss": {"corridor_space": "position"}},
+        {"model": {"relative": ["goal-ee_pos", "object-ee_pos"]}},
     ],
-    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch", "dpos-commanded", "anchor-step", "anchor-segment-mean", "dpos-realized-pos-space"],
+    ids=["anchors-off", "anchors-pos", "no-extra-a-uniform", "no-buf", "no-cons-torch", "dpos-commanded", "anchor-step", "anchor-segment-mean", "dpos-realized-pos-space", "relative-tokens"],
 )
 def test_ablation_switches_train(demos, tmp_path, over):
     cfg = _cfg(**over)
@@ -221,6 +222,92 @@ def test_weight_average_leaves_the_raw_weights_alone_and_exports(demos, tmp_path
                     "--no-verify"]) == 0
     assert ex.main(["--checkpoint", str(tmp_path / "plain" / "checkpoint.pt"), "--out", str(tmp_path / "b2"), "--weights", "ema",
                     "--no-verify"]) == 2
+
+
+REL = {"relative": ["goal-ee_pos", "object-ee_pos"]}
+
+
+def test_relative_tokens_see_raw_differences_only():
+    """A relative-position token reads A - B in metres from the de-normalized state: moving the
+    EE and the goal by the same raw offset leaves it unchanged, moving the goal alone does not;
+    an entry naming no 3-wide field is refused."""
+    import torch
+    from corridor_vla.data import FIELD_WIDTHS, STATE_FIELDS
+
+    cfg = _cfg(model=REL)
+    model = tr.build_model(cfg)
+    s_dim = sum(FIELD_WIDTHS[f] for f in STATE_FIELDS)
+    mean, std = torch.linspace(-0.3, 0.4, s_dim), torch.linspace(0.05, 0.3, s_dim)
+    model.encoder.set_state_stats(mean, std)
+    off = {f: sum(FIELD_WIDTHS[g] for g in STATE_FIELDS[: STATE_FIELDS.index(f)]) for f in STATE_FIELDS}
+    raw = mean + std * torch.randn(s_dim, generator=torch.Generator().manual_seed(3))
+
+    def token(raw_state):
+        a, b = model.encoder.rel[0]
+        r = raw_state * 1.0
+        return model.encoder.rel_lin[0]((r[a : a + 3] - r[b : b + 3]) / 0.1)
+
+    def enc_input(raw_state):
+        return ((raw_state - mean) / std)[None]
+
+    shifted = raw.clone()
+    for f in ("ee_pos", "goal"):
+        shifted[off[f] : off[f] + 3] += torch.tensor([0.05, -0.02, 0.03])
+    with torch.no_grad():
+        # the encoder's own computation, through its buffers
+        def rel_in(x):
+            r = x * model.encoder.state_std + model.encoder.state_mean
+            a, b = model.encoder.rel[0]
+            return r[0, a : a + 3] - r[0, b : b + 3]
+
+        assert torch.allclose(rel_in(enc_input(raw)), rel_in(enc_input(shifted)), atol=1e-5)
+        moved = raw.clone()
+        moved[off["goal"] : off["goal"] + 3] += 0.05
+        assert not torch.allclose(rel_in(enc_input(raw)), rel_in(enc_input(moved)), atol=1e-3)
+        assert torch.allclose(token(raw), token(shifted), atol=1e-4)
+    with pytest.raises(ValueError, match="3-wide state fields"):
+        tr.build_model(_cfg(model={"relative": ["goal-q"]}))
+
+
+def test_ensemble_of_two_trainings_exports_with_parity(demos, tmp_path):
+    """Two trainings (seeds 0 and 1, relative tokens on) exported as one bundle: the ensemble's
+    velocity is the members' mean, the Rust sampler reproduces it, and a member of another
+    config is refused."""
+    import torch
+
+    runs = []
+    for seed in (0, 1):
+        cfg = _cfg(model=REL, train={"steps": 40, "seed": seed})
+        tr.train(cfg, str(demos), str(tmp_path / f"s{seed}"))
+        runs.append(tmp_path / f"s{seed}" / "checkpoint.pt")
+    ens, *_ = ex.load_checkpoint(runs)
+    members = [ex.load_checkpoint(r)[0] for r in runs]
+    st, tk = torch.randn(2, sum(ens.cfg.field_widths)), torch.tensor([0, 2])
+    z, s = torch.randn(2, ens.cfg.t, ens.cfg.d), torch.tensor([0.7, 0.3])
+    with torch.no_grad():
+        ctx, anc = ens.encoder(st, tk)
+        outs = [m.encoder(st, tk) for m in members]
+        assert torch.allclose(anc, (outs[0][1] + outs[1][1]) / 2, atol=1e-6)
+        v = ens.expert(ctx, z, s)
+        want = (members[0].expert(outs[0][0], z, s) + members[1].expert(outs[1][0], z, s)) / 2
+        assert torch.allclose(v, want, atol=1e-5)
+        assert not torch.allclose(v, members[0].expert(outs[0][0], z, s), atol=1e-3), "the members are the same model"
+
+    bundle = tmp_path / "bundle"
+    info = ex.export_bundle(runs, bundle)
+    assert info["context_shape"][1] == 2 * members[0].encoder.n_tokens
+    assert "An ensemble of 2 trainings (training seeds 0, 1)" in (bundle / "manifest.toml").read_text()
+    assert (bundle / "metrics.member2.jsonl").exists()
+    pb = _binary("corridor-policy")
+    if pb is None:
+        _missing("corridor-policy not built: parity not checked")
+    rep = ex.verify_bundle(runs, bundle, policy_bin=pb, n_probe=4)
+    assert rep["rust_parity"] == "pass", rep
+
+    other = tmp_path / "other"
+    tr.train(_cfg(train={"steps": 5}), str(demos), str(other))
+    with pytest.raises(ValueError, match="config differs"):
+        ex.load_checkpoint([runs[0], other / "checkpoint.pt"])
 
 
 def test_chunk_anchors_agree_with_the_training_labels():

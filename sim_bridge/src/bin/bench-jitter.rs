@@ -4,7 +4,8 @@
 //! same work, at the same priority and with the same RT setup (`corridor_executor::rt::apply`):
 //!
 //! * **executor**: `WallClock` as `corridor-executor` uses it: `clock_nanosleep(TIMER_ABSTIME)`
-//!   to shortly before each absolute deadline `t0 + k·period`, then a short spin;
+//!   to shortly before each absolute deadline `t0 + k·period`, then a spin to the deadline, the
+//!   window following the sleep's own overshoot (`--spin-min-us`, `--spin-max-us`; equal: fixed);
 //! * **abs_sleep** (the ros2_control-style loop): `clock_nanosleep(TIMER_ABSTIME)` to the
 //!   deadline itself, no spin — the baseline of the headline ratio;
 //! * **drift**: `sleep(period − elapsed)` after each tick (the common robot-script pattern): its
@@ -46,9 +47,14 @@ struct Args {
     /// Control rate (Hz).
     #[arg(long, default_value_t = 1000.0)]
     rate_hz: f64,
-    /// Busy-wait window before each deadline of the executor loop (µs).
-    #[arg(long, default_value_t = 50)]
-    spin_us: u64,
+    /// Smallest busy-wait window before each deadline of the executor loop (µs); the window
+    /// follows the sleep's overshoot up to --spin-max-us (the executor's `rt.spin_min_us`).
+    #[arg(long, default_value_t = RtSettings::default().spin_min_us)]
+    spin_min_us: u64,
+    /// Largest busy-wait window of the executor loop (µs); equal to --spin-min-us: a fixed
+    /// window (the executor's `rt.spin_max_us`).
+    #[arg(long, default_value_t = RtSettings::default().spin_max_us)]
+    spin_max_us: u64,
     /// Simulated policy latency: a requested chunk arrives this long after its observation (ms).
     #[arg(long, default_value_t = 30.0)]
     latency_ms: f64,
@@ -262,6 +268,8 @@ struct Run {
     final_state: &'static str,
     /// Trajectories prefetched and used, and calculated at the switch despite a prefetch.
     prefetch: (u64, u64),
+    /// The executor loop's busy-wait window when it ended (ns).
+    spin_window_ns: Option<u64>,
 }
 
 fn run(args: &Args, mode: Mode) -> Result<Run, String> {
@@ -316,9 +324,15 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     });
     let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
     let mut stats = LoopStats::default();
+    let mut spin_window_ns = None;
     match mode {
-        Mode::Executor => runner::run(&mut ex, &mut WallClock { spin_ns: args.spin_us * 1000 }, &mut io, &mut stats),
-        Mode::AbsSleep => runner::run(&mut ex, &mut WallClock { spin_ns: 0 }, &mut io, &mut stats),
+        Mode::Executor => {
+            let rt = RtSettings { spin_min_us: args.spin_min_us, spin_max_us: args.spin_max_us, ..RtSettings::default() };
+            let mut clock = rt.wall_clock();
+            runner::run(&mut ex, &mut clock, &mut io, &mut stats);
+            spin_window_ns = Some(clock.spin_ns());
+        }
+        Mode::AbsSleep => runner::run(&mut ex, &mut WallClock::fixed(0), &mut io, &mut stats),
         Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
     }
     drop(until);
@@ -337,6 +351,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         rejected,
         final_state: ex.state().name(),
         prefetch: ex.prefetch_counts(),
+        spin_window_ns,
     })
 }
 
@@ -363,6 +378,7 @@ fn summary(r: &Run) -> serde_json::Value {
                 .map(|(n, h)| (n.to_string(), serde_json::json!({ "count": h.count(), "p50": us(h.quantile(0.5)), "p99": us(h.quantile(0.99)) })))
                 .collect()
         ),
+        "spin_window_at_end_us": r.spin_window_ns.map(us),
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
         "expected_ticks": r.expected_ticks,
@@ -446,9 +462,14 @@ fn main() {
     }
     let modes = if args.only.is_empty() { vec![Mode::Executor, Mode::AbsSleep, Mode::Drift] } else { args.only.clone() };
     let rt = if args.no_rt {
-        RtSettings { fifo_priority: None, cpu: None, mlockall: false }
+        RtSettings { fifo_priority: None, cpu: None, mlockall: false, ..RtSettings::default() }
     } else {
-        RtSettings { fifo_priority: (args.fifo_priority > 0).then_some(args.fifo_priority), cpu: args.cpu.or_else(last_allowed_cpu), mlockall: true }
+        RtSettings {
+            fifo_priority: (args.fifo_priority > 0).then_some(args.fifo_priority),
+            cpu: args.cpu.or_else(last_allowed_cpu),
+            mlockall: true,
+            ..RtSettings::default()
+        }
     };
     let applied = corridor_executor::rt::apply(&rt);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();

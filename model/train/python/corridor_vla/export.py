@@ -46,7 +46,7 @@ from torch import nn
 from . import wire
 from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats, chunk_anchors
 from .noise import SamplerNoise, rust_noise  # noqa: F401  (rust_noise: re-exported, the tests' and users' name)
-from .policy import LossConfig
+from .policy import EnsembleVLA, LossConfig
 from .smooth import check_sigma, smooth_chunk
 from .train import build_model
 from .wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, Observation
@@ -76,10 +76,7 @@ class _ExpertGraph(nn.Module):
         return self.exp(context, z, s)
 
 
-def load_checkpoint(path: str | Path, weights: Optional[str] = None):
-    """The checkpoint's model in eval mode, its config, statistics and step period. ``weights``:
-    "raw" (the optimizer's last weights) or "ema" (their moving average, docs/method.md "Weight
-    averaging"); default the config's ``[export] weights``."""
+def _load_one(path: str | Path, weights: Optional[str]):
     ck = torch.load(path, weights_only=False, map_location="cpu")
     cfg = ck["config"]
     cfg = {**cfg, "loss": {**cfg["loss"], "loss_backend": "torch"}}  # no loss needed here
@@ -92,6 +89,36 @@ def load_checkpoint(path: str | Path, weights: Optional[str] = None):
     model.load_state_dict(ck["model_ema" if weights == "ema" else "model"])
     model.eval()
     return model, cfg, Stats.from_dict(ck["stats"]), float(ck.get("step_period_ms", 50.0)), ck
+
+
+def checkpoint_list(path) -> List[Path]:
+    """``path`` as a list of checkpoint paths (one path, or several for an ensemble)."""
+    return [Path(p) for p in path] if isinstance(path, (list, tuple)) else [Path(path)]
+
+
+def load_checkpoint(path, weights: Optional[str] = None):
+    """The checkpoint's model in eval mode, its config, statistics and step period. ``weights``:
+    "raw" (the optimizer's last weights) or "ema" (their moving average, docs/method.md "Weight
+    averaging"); default the config's ``[export] weights``.
+
+    ``path`` may be a list of checkpoints: trainings of one model config on one dataset (the same
+    normalization statistics and step period; e.g. several training seeds), loaded as one
+    :class:`EnsembleVLA` (docs/method.md, "Ensembles"); the config returned is the first's."""
+    paths = checkpoint_list(path)
+    loaded = [_load_one(p, weights) for p in paths]
+    if len(loaded) == 1:
+        return loaded[0]
+    model0, cfg0, stats0, step0, ck0 = loaded[0]
+    for p, (_, cfg, stats, step_ms, _) in zip(paths[1:], loaded[1:]):
+        d0, d = stats0.to_dict(), stats.to_dict()
+        same_stats = d0.keys() == d.keys() and all(np.array_equal(np.asarray(d0[k]), np.asarray(d[k])) for k in d0)
+        if not same_stats or step_ms != step0:
+            raise ValueError(f"{p}: not trained on the same data as {paths[0]} (other normalization statistics or step period); "
+                             "an ensemble's members must share them")
+        for sec in ("data", "model", "loss"):
+            if {k: v for k, v in cfg[sec].items() if k != "loss_backend"} != {k: v for k, v in cfg0[sec].items() if k != "loss_backend"}:
+                raise ValueError(f"{p}: its [{sec}] config differs from {paths[0]}'s; an ensemble's members must share it")
+    return EnsembleVLA([m for m, *_ in loaded]), cfg0, stats0, step0, ck0
 
 
 def _fmt(xs) -> str:
@@ -208,18 +235,27 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
                           input_names=["context", "z", "s"], output_names=["v"], opset_version=OPSET, dynamo=False,
                           do_constant_folding=True)
     text = manifest_text(cfg, stats, step_ms)
+    members = checkpoint_list(checkpoint)
+    if len(members) > 1:
+        seeds = ", ".join(str(torch.load(p, weights_only=False, map_location="cpu")["config"]["train"]["seed"]) for p in members)
+        text = text.replace("\n", f"\n# An ensemble of {len(members)} trainings (training seeds {seeds}): the flow velocity and the anchors "
+                            "are the members' means (docs/method.md, \"Ensembles\").\n", 1)
     if calibration is not None:
         cal = json.loads(Path(calibration).read_text())
         text += monitor_section(cal)
         if Path(calibration).resolve() != (outp / "corridor_calibration.json").resolve():
             shutil.copy(calibration, outp / "corridor_calibration.json")
     (outp / "manifest.toml").write_text(text)
-    ck_dir = Path(checkpoint).parent
-    if (ck_dir / "train_config.toml").exists() and (ck_dir / "train_config.toml").resolve() != (outp / "train_config.toml").resolve():
-        shutil.copy(ck_dir / "train_config.toml", outp / "train_config.toml")
-    m = Path(metrics) if metrics else ck_dir / "metrics.jsonl"
-    if m.exists() and m.resolve() != (outp / "metrics.jsonl").resolve():
-        shutil.copy(m, outp / "metrics.jsonl")
+    for i, ck in enumerate(members):
+        # The first member's files under their usual names, the others' as NAME.member<i>.EXT.
+        ck_dir, tag = ck.parent, "" if i == 0 else f".member{i + 1}"
+        cfg_out = outp / f"train_config{tag}.toml"
+        if (ck_dir / "train_config.toml").exists() and (ck_dir / "train_config.toml").resolve() != cfg_out.resolve():
+            shutil.copy(ck_dir / "train_config.toml", cfg_out)
+        m = Path(metrics) if metrics and i == 0 else ck_dir / "metrics.jsonl"
+        m_out = outp / f"metrics{tag}.jsonl"
+        if m.exists() and m.resolve() != m_out.resolve():
+            shutil.copy(m, m_out)
     size = sum(f.stat().st_size for f in outp.iterdir() if f.is_file())
     return {"bundle": str(outp), "bytes": size, "context_shape": list(ctx.shape)}
 
@@ -368,7 +404,9 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m corridor_vla.export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--checkpoint", required=True, nargs="+", help="OUT/checkpoint.pt of a training; several: an ensemble of "
+                    "trainings of one config on one dataset (e.g. training seeds), the members' mean velocity and anchors "
+                    "(docs/method.md, Ensembles)")
     ap.add_argument("--out", required=True, help="bundle folder")
     ap.add_argument("--metrics", help="metrics file to copy into the bundle (default: beside the checkpoint)")
     ap.add_argument("--calibration", help="corridor_calibration.json from sim-bridge record: the bundle's calibrated [monitor] tolerances")
@@ -391,14 +429,15 @@ def main(argv=None) -> int:
     except ValueError as e:
         ap.error(str(e))
     try:
-        info = export_bundle(a.checkpoint, a.out, a.metrics, a.calibration, a.noise_scale, a.smooth_sigma, a.weights)
+        ckpt = a.checkpoint[0] if len(a.checkpoint) == 1 else a.checkpoint
+        info = export_bundle(ckpt, a.out, a.metrics, a.calibration, a.noise_scale, a.smooth_sigma, a.weights)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(json.dumps(info), flush=True)
     if a.no_verify:
         return 0
-    rep = verify_bundle(a.checkpoint, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale, a.smooth_sigma, a.weights)
+    rep = verify_bundle(ckpt, a.out, a.policy_bin, a.probes, a.seed, a.tol, a.noise_scale, a.smooth_sigma, a.weights)
     rep["bundle_bytes"] = info["bytes"]
     Path(a.out, "export_check.json").write_text(json.dumps(rep, indent=2) + "\n")
     print(json.dumps(rep), flush=True)

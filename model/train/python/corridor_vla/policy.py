@@ -63,6 +63,32 @@ class ModelConfig:
     patch: int = 5
     ff_mult: int = 2
     anchors: str = "delta"  # "delta" | "pos" | "off"
+    # Relative-position tokens (docs/method.md, "Relative-position tokens"): "A-B" for two
+    # 3-wide state fields, e.g. "goal-ee_pos", one more encoder token from A - B in metres,
+    # computed inside the graph from the de-normalized state (the bundle contract is unchanged).
+    relative: List[str] = field(default_factory=list)
+    field_names: List[str] = field(default_factory=list)  # the state fields, in order (needed by `relative`)
+
+
+# Metres per unit of a relative-position token's input (the workspace is a few decimetres).
+RELATIVE_SCALE_M = 0.1
+
+
+def relative_pairs(cfg: ModelConfig) -> List[Tuple[int, int]]:
+    """State-vector offsets (a, b) of each ``cfg.relative`` entry "A-B"; ValueError when a name is
+    not a 3-wide field of ``cfg.field_names``."""
+    offs, at = {}, 0
+    for n, w in zip(cfg.field_names, cfg.field_widths):
+        offs[n] = (at, w)
+        at += w
+    out = []
+    for r in cfg.relative:
+        a, dash, b = r.partition("-")
+        for f in (a, b):
+            if not dash or f not in offs or offs[f][1] != 3:
+                raise ValueError(f"model.relative entry {r!r}: expected 'A-B' with A and B 3-wide state fields of {cfg.field_names}")
+        out.append((offs[a][0], offs[b][0]))
+    return out
 
 
 @dataclass
@@ -126,7 +152,15 @@ class Encoder(nn.Module):
         self.fields = nn.ModuleList([nn.Linear(w, dm) for w in self.widths])
         self.task = nn.Embedding(cfg.n_tasks, dm)
         self.n_anchor_tokens = 0 if cfg.anchors == "off" else cfg.k
-        n_tok = len(self.widths) + 1 + self.n_anchor_tokens
+        self.rel = relative_pairs(cfg)
+        if self.rel:
+            # The state normalization, so the graph can difference raw positions (set from the
+            # dataset's statistics before training: `set_state_stats`; saved with the weights).
+            s_dim = sum(self.widths)
+            self.register_buffer("state_mean", torch.zeros(s_dim))
+            self.register_buffer("state_std", torch.ones(s_dim))
+            self.rel_lin = nn.ModuleList([nn.Linear(3, dm) for _ in self.rel])
+        n_tok = len(self.widths) + len(self.rel) + 1 + self.n_anchor_tokens
         self.pos = nn.Parameter(torch.randn(1, n_tok, dm) * 0.02)
         if self.n_anchor_tokens:
             self.anchor_tokens = nn.Parameter(torch.randn(1, cfg.k, dm) * 0.02)
@@ -142,6 +176,10 @@ class Encoder(nn.Module):
         for w, lin in zip(self.widths, self.fields):
             toks.append(lin(state[:, at : at + w]))
             at += w
+        if self.rel:
+            raw = state * self.state_std + self.state_mean
+            for (a, bb), lin in zip(self.rel, self.rel_lin):
+                toks.append(lin((raw[:, a : a + 3] - raw[:, bb : bb + 3]) * (1.0 / RELATIVE_SCALE_M)))
         toks.append(self.task(task))
         x = torch.stack(toks, dim=1)
         if self.n_anchor_tokens:
@@ -154,6 +192,13 @@ class Encoder(nn.Module):
         else:
             anchors = x.new_zeros(b, self.cfg.k, 3)
         return self.norm(x), anchors
+
+    @torch.no_grad()
+    def set_state_stats(self, mean, std) -> None:
+        """The state normalization the relative tokens undo (no-op without them)."""
+        if self.rel:
+            self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+            self.state_std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
 
 def time_embedding(s: torch.Tensor, dim: int) -> torch.Tensor:
@@ -293,6 +338,60 @@ class CorridorVLA(nn.Module):
             s_i = torch.full((z.shape[0],), 1.0, dtype=torch.float32) - torch.tensor(float(i), dtype=torch.float32) * dt
             z = z - dt * self.expert(ctx, z, s_i)
         return z, anchors
+
+
+class _EnsembleEncoder(nn.Module):
+    """The members' encoders on one input: their contexts side by side along the token axis,
+    their anchors averaged."""
+
+    def __init__(self, encoders: List[nn.Module]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(encoders)
+
+    def forward(self, state: torch.Tensor, task: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        outs = [m(state, task) for m in self.members]
+        ctx = torch.cat([c for c, _ in outs], dim=1)
+        anchors = sum(a for _, a in outs) * (1.0 / len(outs))
+        return ctx, anchors
+
+
+class _EnsembleExpert(nn.Module):
+    """The members' flow experts, each on its own part of the context: their velocities averaged."""
+
+    def __init__(self, experts: List[nn.Module], lengths: List[int]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(experts)
+        self.lengths = list(lengths)
+
+    def forward(self, ctx: torch.Tensor, z: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        parts = torch.split(ctx, self.lengths, dim=1)
+        return sum(m(c, z, s) for m, c in zip(self.members, parts)) * (1.0 / len(self.members))
+
+
+class EnsembleVLA(nn.Module):
+    """Several trainings of one model config on one dataset, sampled as one policy: the flow's
+    velocity is the members' mean and so are the anchors (docs/method.md, "Ensembles"). It has
+    the same ``encoder`` / ``expert`` / ``sample_normalized`` interface as :class:`CorridorVLA`,
+    so it exports to the same two-graph bundle contract (the context is the members' contexts
+    concatenated, which the runtime reads off the encoder's declared output)."""
+
+    def __init__(self, models: List[CorridorVLA]) -> None:
+        super().__init__()
+        if len(models) < 2:
+            raise ValueError("an ensemble needs at least two models")
+        cfg = models[0].cfg
+        for i, m in enumerate(models[1:], 2):
+            if m.cfg != cfg:
+                raise ValueError(f"ensemble member {i} has another model config than member 1: {m.cfg} vs {cfg}")
+        self.cfg = cfg
+        with torch.no_grad():
+            st = torch.zeros(1, sum(cfg.field_widths))
+            tk = torch.zeros(1, dtype=torch.int64)
+            lengths = [int(m.encoder(st, tk)[0].shape[1]) for m in models]
+        self.encoder = _EnsembleEncoder([m.encoder for m in models])
+        self.expert = _EnsembleExpert([m.expert for m in models], lengths)
+
+    sample_normalized = CorridorVLA.sample_normalized
 
 
 def denormalize(z: torch.Tensor, anchors_n: torch.Tensor, action_mean, action_std, anchor_mean, anchor_std):

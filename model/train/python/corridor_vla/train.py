@@ -108,7 +108,7 @@ def dump_toml(cfg: Dict[str, Any]) -> str:
 
 def build_model(cfg: Dict[str, Any]) -> CorridorVLA:
     d = cfg["data"]
-    m = ModelConfig(**{**cfg["model"], "t": d["t"], "k": d["k"], "field_widths": field_widths(STATE_FIELDS)})
+    m = ModelConfig(**{**cfg["model"], "t": d["t"], "k": d["k"], "field_widths": field_widths(STATE_FIELDS), "field_names": list(STATE_FIELDS)})
     lc = dict(cfg["loss"])
     if "time_beta" in lc:
         lc["time_beta"] = tuple(lc["time_beta"])
@@ -181,6 +181,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
     va_idx = torch.from_numpy(np.flatnonzero(is_val))
 
     model = build_model(cfg)
+    model.encoder.set_state_stats(stats.state_mean, stats.state_std)
     n_enc, n_exp = count_params(model.encoder), count_params(model.expert)
     print(f"model: encoder {n_enc / 1e6:.3f} M, expert {n_exp / 1e6:.3f} M params; loss backend {model.backend}", file=sys.stderr)
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
