@@ -201,20 +201,39 @@ impl<R: Robot> core::fmt::Debug for Io<'_, R> {
 
 /// One iteration's work at `now`: poll once, tick, publish what is due. Returns whether an
 /// observation asking for a chunk went out.
-fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64) -> bool {
+///
+/// `telemetry_due`: `None` publishes the telemetry record on the observation's own tick;
+/// `Some(flag)` publishes it on the tick after (the wall-clock loop): an observation tick is
+/// the loop's heaviest after a waypoint switch, with which it mostly coincides, and the record's
+/// timing percentiles cost microseconds, which the next (plain) tick has to spare.
+fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64, telemetry_due: Option<&mut bool>) -> bool {
     io.source.poll(&mut |c| {
         let _ = ex.offer_chunk(c, now);
     });
     let info = ex.tick(now);
     let mut asked = false;
+    let publish = |ex: &mut Executor<R>, io: &mut Io<'_, R>| {
+        let mut t = *ex.telemetry(now);
+        stats.fill(&mut t);
+        io.sink.telemetry(&t);
+    };
+    let deferred = match telemetry_due {
+        Some(due) => {
+            if core::mem::replace(due, info.observation_due) {
+                publish(ex, io);
+            }
+            true
+        }
+        None => false,
+    };
     if info.observation_due {
         let (robot, obs) = ex.observation_mut();
         io.supervisor.observe(robot, obs);
         io.sink.observation(ex.observation());
         asked = ex.observation().flags & OBS_FLAG_REQUEST_CHUNK != 0;
-        let mut t = *ex.telemetry(now);
-        stats.fill(&mut t);
-        io.sink.telemetry(&t);
+        if !deferred {
+            publish(ex, io);
+        }
     }
     asked
 }
@@ -232,13 +251,14 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
     let period = ex.period_ns();
     let t0 = clock.now_ns();
     let mut k: u64 = 0;
+    let mut telemetry_due = false;
     loop {
         let deadline = t0 + k * period;
         clock.sleep_until(deadline);
         let wake = clock.now_ns();
         let start = monotonic_ns();
         stats.lateness.record(wake.saturating_sub(deadline));
-        iterate(ex, io, stats, deadline);
+        iterate(ex, io, stats, deadline, Some(&mut telemetry_due));
         stats.compute.record(monotonic_ns().saturating_sub(start));
         io.log.forward(ex);
         k += 1;
@@ -262,7 +282,7 @@ pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::Si
     loop {
         let now = clock.now_ns();
         let start = monotonic_ns();
-        let asked = iterate(ex, io, stats, now);
+        let asked = iterate(ex, io, stats, now, None);
         let mut spent = monotonic_ns().saturating_sub(start);
         stats.lateness.record(0);
         if asked {
