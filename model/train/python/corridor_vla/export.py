@@ -1,7 +1,8 @@
 """Export a trained CorridorVLA checkpoint as a policy bundle and verify it.
 
     python -m corridor_vla.export --checkpoint OUT/checkpoint.pt --out model/bundles/default \\
-        [--policy-bin target/release/corridor-policy] [--seeds 3] [--no-verify]
+        [--policy-bin target/release/corridor-policy] [--weights raw|ema] [--no-verify]
+    python -m corridor_vla.export --checkpoint A/checkpoint.pt B/checkpoint.pt --out BUNDLE   # an ensemble
 
 Writes ``encoder.onnx`` (``state`` f32 [1, S], ``task`` i64 [1] -> ``context`` f32 [1, L, d],
 ``anchors`` f32 [1, K, 3]), ``expert.onnx`` (``context``, ``z`` f32 [1, T, D], ``s`` f32 [1] ->
