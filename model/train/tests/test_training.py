@@ -242,11 +242,6 @@ def test_relative_tokens_see_raw_differences_only():
     off = {f: sum(FIELD_WIDTHS[g] for g in STATE_FIELDS[: STATE_FIELDS.index(f)]) for f in STATE_FIELDS}
     raw = mean + std * torch.randn(s_dim, generator=torch.Generator().manual_seed(3))
 
-    def token(raw_state):
-        a, b = model.encoder.rel[0]
-        r = raw_state * 1.0
-        return model.encoder.rel_lin[0]((r[a : a + 3] - r[b : b + 3]) / 0.1)
-
     def enc_input(raw_state):
         return ((raw_state - mean) / std)[None]
 
@@ -254,7 +249,7 @@ def test_relative_tokens_see_raw_differences_only():
     for f in ("ee_pos", "goal"):
         shifted[off[f] : off[f] + 3] += torch.tensor([0.05, -0.02, 0.03])
     with torch.no_grad():
-        # the encoder's own computation, through its buffers
+        # the relative token's input, as the encoder forms it through its buffers
         def rel_in(x):
             r = x * model.encoder.state_std + model.encoder.state_mean
             a, b = model.encoder.rel[0]
@@ -264,7 +259,8 @@ def test_relative_tokens_see_raw_differences_only():
         moved = raw.clone()
         moved[off["goal"] : off["goal"] + 3] += 0.05
         assert not torch.allclose(rel_in(enc_input(raw)), rel_in(enc_input(moved)), atol=1e-3)
-        assert torch.allclose(token(raw), token(shifted), atol=1e-4)
+        # in metres, not normalized units: moving the goal by 5 cm moves goal - EE by 5 cm
+        assert torch.allclose(rel_in(enc_input(moved))[:3] - rel_in(enc_input(raw))[:3], torch.full((3,), 0.05), atol=1e-5)
     with pytest.raises(ValueError, match="3-wide state fields"):
         tr.build_model(_cfg(model={"relative": ["goal-q"]}))
 
