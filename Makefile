@@ -90,15 +90,18 @@ train: setup-train ext
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-default/checkpoint.pt --out model/bundles/default --calibration data/calibration-default/corridor_calibration.json --require-rust
 
 # The two round policies of `make train`, from scratch (about 35 min more on this machine): round 0
-# on plain demonstrations, round 1 on round 0's takeover data; then `make train` with them.
+# on plain demonstrations, round 1 on round 0's takeover data; then `make train` with them. Their
+# recipe is the shipped one without the relative-position tokens (they predate them); they were
+# trained under torch 2.15, so a retrain here gives round policies of their recipe, not their bytes.
+ROUND_RECIPE := --set 'model.relative=[]'
 train-rounds: setup-train ext
 	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
 	$(RECORD) -n 300 --seed 0 --out data/demos-r0
-	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-r0 --out runs/train-r0
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml $(ROUND_RECIPE) --data data/demos-r0 --out runs/train-r0
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-r0/checkpoint.pt --out runs/rounds/takeover-r0 --smooth-sigma 0 --require-rust
 	$(RECORD) -n 300 --seed 0 --takeover-bundle runs/rounds/takeover-r0 --takeover-episodes 300 --out data/demos-r1
-	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml --data data/demos-r1 --out runs/train-r1
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml $(ROUND_RECIPE) --data data/demos-r1 --out runs/train-r1
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-r1/checkpoint.pt --out runs/rounds/takeover-r1 --calibration data/demos-r1/corridor_calibration.json --require-rust
 	$(MAKE) train ROUND0=runs/rounds/takeover-r0 ROUND1=runs/rounds/takeover-r1
 
