@@ -83,7 +83,6 @@ impl WallClock {
 pub struct SpinWindow {
     min_ns: u64,
     max_ns: u64,
-    adaptive: bool,
     estimate_ns: f64,
 }
 
@@ -99,29 +98,23 @@ impl SpinWindow {
     /// See [`SpinWindow::DEFAULT_MIN_NS`].
     pub const DEFAULT_MAX_NS: u64 = 250_000;
 
-    /// Always `spin_ns`.
+    /// Always `spin_ns` (an adaptive window whose bounds are equal).
     pub fn fixed(spin_ns: u64) -> Self {
-        Self { min_ns: spin_ns, max_ns: spin_ns, adaptive: false, estimate_ns: 0.0 }
+        Self::adaptive(spin_ns, spin_ns)
     }
 
     /// Adaptive within `min_ns..=max_ns` (a `max_ns` below `min_ns` is raised to it).
     pub fn adaptive(min_ns: u64, max_ns: u64) -> Self {
-        Self { min_ns, max_ns: max_ns.max(min_ns), adaptive: true, estimate_ns: 0.0 }
+        Self { min_ns, max_ns: max_ns.max(min_ns), estimate_ns: 0.0 }
     }
 
     /// The window for the next sleep (ns).
     pub fn window_ns(&self) -> u64 {
-        if !self.adaptive {
-            return self.min_ns;
-        }
         ((self.estimate_ns as u64).saturating_add(Self::MARGIN_NS)).clamp(self.min_ns, self.max_ns)
     }
 
     /// Record how late a sleep returned after the time it was asked to wake at (ns).
     pub fn record_overshoot(&mut self, overshoot_ns: u64) {
-        if !self.adaptive {
-            return;
-        }
         let x = overshoot_ns as f64;
         if x > self.estimate_ns {
             self.estimate_ns += Self::UP_NS;

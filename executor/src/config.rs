@@ -260,12 +260,7 @@ impl Default for RtSettings {
 impl RtSettings {
     /// The wall clock these settings ask for.
     pub fn wall_clock(&self) -> crate::clock::WallClock {
-        let (lo, hi) = (self.spin_min_us * 1000, self.spin_max_us * 1000);
-        if lo == hi {
-            crate::clock::WallClock::fixed(lo)
-        } else {
-            crate::clock::WallClock::adaptive(lo, hi)
-        }
+        crate::clock::WallClock::adaptive(self.spin_min_us * 1000, self.spin_max_us * 1000)
     }
 }
 

@@ -119,7 +119,9 @@ def load_checkpoint(path, weights: Optional[str] = None):
         for sec in ("data", "model", "loss"):
             if {k: v for k, v in cfg[sec].items() if k != "loss_backend"} != {k: v for k, v in cfg0[sec].items() if k != "loss_backend"}:
                 raise ValueError(f"{p}: its [{sec}] config differs from {paths[0]}'s; an ensemble's members must share it")
-    return EnsembleVLA([m for m, *_ in loaded]), cfg0, stats0, step0, ck0
+    ens = EnsembleVLA([m for m, *_ in loaded])
+    ens.member_seeds = [int(cfg["train"]["seed"]) for _, cfg, *_ in loaded]
+    return ens, cfg0, stats0, step0, ck0
 
 
 def _fmt(xs) -> str:
@@ -238,7 +240,7 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
     text = manifest_text(cfg, stats, step_ms)
     members = checkpoint_list(checkpoint)
     if len(members) > 1:
-        seeds = ", ".join(str(torch.load(p, weights_only=False, map_location="cpu")["config"]["train"]["seed"]) for p in members)
+        seeds = ", ".join(str(x) for x in model.member_seeds)
         text = text.replace("\n", f"\n# An ensemble of {len(members)} trainings (training seeds {seeds}): the flow velocity and the anchors "
                             "are the members' means (docs/method.md, \"Ensembles\").\n", 1)
     if calibration is not None:
