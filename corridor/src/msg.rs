@@ -21,10 +21,15 @@ mod codes;
 mod info;
 mod state;
 pub mod task;
+mod vision;
 
 pub use codes::{fault_name, ExecutorState, FaultClass, FAULT_CLASSES, FAULT_NAMES};
 pub use info::{ElemKind, FieldInfo, MessageInfo, MESSAGES};
 pub use state::{state_dim, write_state, StateError, StateField};
+pub use vision::{
+    cameras_hash, FrameError, FrameSpec, ImageFrame, SceneError, SceneState, IMAGE_BYTES_MAX, IMAGE_CHANNELS, IMAGE_PIXELS_MAX, SCENE_MOCAP_MAX, SCENE_QPOS_MAX,
+    VIEWS_MAX,
+};
 
 /// Column layout of an extended action `[a, Δp]` (D = 10 by default): Δ EE position 3,
 /// Δ EE rotation (axis-angle) 3, gripper 1 (LIBERO convention), then the realized Δp 3.

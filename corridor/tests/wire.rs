@@ -7,16 +7,19 @@ use corridor::msg::{
     fault_name, state_dim, task, write_state, ElemKind, ExecutorState, FaultClass, MessageInfo, StateError, StateField,
     CHUNK_ERROR_CLASSES, EXECUTOR_STATES, FAULT_CLASSES, FAULT_COUNTERS, FAULT_NAMES, MESSAGES,
 };
+use corridor::msg::{ImageFrame, SceneState};
 use corridor::{ActionChunk, ChunkError, Observation, Telemetry, D_MAX, JOINTS_MAX, K_MAX, T_MAX};
 
 /// The layout of each message as reviewed, by type name. A failure here means a field was moved,
 /// resized, retyped, renamed, added or removed: that breaks every process built against the old
 /// layout, so bump the version in the type name (the `TYPE_NAME` const *and* the derive's
 /// `type_name(...)`), then pin the new hash here.
-const PINNED: [(&str, u64); 3] = [
+const PINNED: [(&str, u64); 5] = [
     ("corridor::ActionChunk/v2", 0x546c_98ce_e856_8426),
     ("corridor::Observation/v2", 0x31fc_428f_19fe_755a),
     ("corridor::Telemetry/v2", 0x7dcf_0c42_78a6_12e7),
+    ("corridor::SceneState/v1", 0x6067_1528_a1de_6a1a),
+    ("corridor::ImageFrame/v1", 0x4e59_2849_ecc1_495a),
 ];
 
 #[test]
@@ -40,12 +43,20 @@ fn type_names_match_the_derive() {
     use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
     // SAFETY: `type_name` is unsafe only because an implementor promises layout compatibility;
     // reading the name has no precondition.
-    let derived = unsafe { [<ActionChunk as ZeroCopySend>::type_name(), <Observation as ZeroCopySend>::type_name(), <Telemetry as ZeroCopySend>::type_name()] };
-    assert_eq!(derived, [ActionChunk::TYPE_NAME, Observation::TYPE_NAME, Telemetry::TYPE_NAME]);
+    let derived = unsafe {
+        [
+            <ActionChunk as ZeroCopySend>::type_name(),
+            <Observation as ZeroCopySend>::type_name(),
+            <Telemetry as ZeroCopySend>::type_name(),
+            <SceneState as ZeroCopySend>::type_name(),
+            <ImageFrame as ZeroCopySend>::type_name(),
+        ]
+    };
+    assert_eq!(derived, [ActionChunk::TYPE_NAME, Observation::TYPE_NAME, Telemetry::TYPE_NAME, SceneState::TYPE_NAME, ImageFrame::TYPE_NAME]);
     let tables: Vec<&str> = MESSAGES.iter().map(|m| m.type_name).collect();
     assert_eq!(tables, derived);
     let names: Vec<&str> = MESSAGES.iter().map(|m| m.name).collect();
-    assert_eq!(names, ["ActionChunk", "Observation", "Telemetry"]);
+    assert_eq!(names, ["ActionChunk", "Observation", "Telemetry", "SceneState", "ImageFrame"]);
 }
 
 fn check_table(info: &MessageInfo, size: usize, align: usize) {
@@ -76,6 +87,8 @@ fn tables_are_in_order_without_overlap_and_cover_every_byte() {
     check_table(&ActionChunk::INFO, size_of::<ActionChunk>(), align_of::<ActionChunk>());
     check_table(&Observation::INFO, size_of::<Observation>(), align_of::<Observation>());
     check_table(&Telemetry::INFO, size_of::<Telemetry>(), align_of::<Telemetry>());
+    check_table(&SceneState::INFO, size_of::<SceneState>(), align_of::<SceneState>());
+    check_table(&ImageFrame::INFO, size_of::<ImageFrame>(), align_of::<ImageFrame>());
     assert_eq!(ActionChunk::LAYOUT_HASH, ActionChunk::INFO.layout_hash());
 }
 

@@ -1,12 +1,15 @@
 //! # corridor-ipc — iceoryx2 glue for the corridor messages
 //!
-//! Three publish/subscribe services, all opened (or created) at start-up by one [`Services`]:
+//! Three publish/subscribe services, all opened (or created) at start-up by one [`Services`],
+//! and the camera path's two, opened on request ([`Services::camera_services`]):
 //!
 //! | service                  | payload                         | who publishes | who subscribes |
 //! |--------------------------|---------------------------------|---------------|----------------|
 //! | `{prefix}/chunk`         | [`ActionChunk`]                 | policy        | executor       |
 //! | `{prefix}/observation`   | [`Observation`]                 | executor      | policy         |
 //! | `{prefix}/telemetry`     | [`Telemetry`]                   | executor      | tools          |
+//! | `{prefix}/scene`         | [`SceneState`]                  | executor (sim)| camera         |
+//! | `{prefix}/image`         | [`ImageFrame`]                  | camera        | vision policy  |
 //!
 //! The prefix defaults to [`DEFAULT_PREFIX`] (`"corridor"`); tests pass a unique one so they can
 //! run in parallel without seeing each other's samples.
@@ -77,7 +80,7 @@ use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateE
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 
-pub use corridor::msg::{ActionChunk, Observation, Telemetry};
+pub use corridor::msg::{ActionChunk, ImageFrame, Observation, SceneState, Telemetry};
 
 pub mod security;
 pub mod stats;
@@ -103,10 +106,12 @@ mod sealed {
     impl Sealed for corridor::msg::ActionChunk {}
     impl Sealed for corridor::msg::Observation {}
     impl Sealed for corridor::msg::Telemetry {}
+    impl Sealed for corridor::msg::SceneState {}
+    impl Sealed for corridor::msg::ImageFrame {}
 }
 
-/// A corridor message that travels over one of the three services. Sealed: only
-/// [`ActionChunk`], [`Observation`] and [`Telemetry`] implement it.
+/// A corridor message that travels over one of the services. Sealed: only [`ActionChunk`],
+/// [`Observation`], [`Telemetry`], [`SceneState`] and [`ImageFrame`] implement it.
 pub trait Message: sealed::Sealed + ZeroCopySend + Debug + Copy + 'static {
     /// Last segment of the service name (`{prefix}/{SERVICE}`).
     const SERVICE: &'static str;
@@ -132,6 +137,18 @@ impl Message for Telemetry {
     const SERVICE: &'static str = "telemetry";
     const EXCLUSIVE: bool = false;
     const ZEROED: Self = Telemetry::zeroed();
+}
+
+impl Message for SceneState {
+    const SERVICE: &'static str = "scene";
+    const EXCLUSIVE: bool = false;
+    const ZEROED: Self = SceneState::zeroed();
+}
+
+impl Message for ImageFrame {
+    const SERVICE: &'static str = "image";
+    const EXCLUSIVE: bool = false;
+    const ZEROED: Self = ImageFrame::zeroed();
 }
 
 /// Errors of this crate. The iceoryx2 causes are kept as sources (all `Copy` enums).
@@ -524,6 +541,53 @@ impl Services {
     /// Subscriber of telemetry (tools).
     pub fn telemetry_subscriber(&self) -> Result<Subscriber<Telemetry>, IpcError> {
         make_subscriber(&self.telemetry, self.config.subscriber_buffer)
+    }
+
+    /// The camera path's two services, `{prefix}/scene` ([`SceneState`], simulation → camera)
+    /// and `{prefix}/image` ([`ImageFrame`], camera → policy). Opened on request, not by
+    /// [`ServicesBuilder::open`]: only a deployment with a camera uses them.
+    pub fn camera_services(&self) -> Result<CameraServices, IpcError> {
+        Ok(CameraServices {
+            scene: open_service::<SceneState>(&self.node, &self.config)?,
+            image: open_service::<ImageFrame>(&self.node, &self.config)?,
+            buffer: self.config.subscriber_buffer,
+        })
+    }
+}
+
+/// The scene-state and image services ([`Services::camera_services`]). Same sizing and overflow
+/// behaviour as the other services: a reader that falls behind finds the newest frame.
+#[derive(Debug)]
+pub struct CameraServices {
+    scene: PortFactory<ServiceKind, SceneState, ()>,
+    image: PortFactory<ServiceKind, ImageFrame, ()>,
+    buffer: usize,
+}
+
+impl CameraServices {
+    /// Publisher of scene states (the simulation).
+    pub fn scene_publisher(&self) -> Result<Publisher<SceneState>, IpcError> {
+        make_publisher(&self.scene)
+    }
+    /// Subscriber of scene states (the camera).
+    pub fn scene_subscriber(&self) -> Result<Subscriber<SceneState>, IpcError> {
+        make_subscriber(&self.scene, self.buffer)
+    }
+    /// Publisher of frames (the camera).
+    pub fn image_publisher(&self) -> Result<Publisher<ImageFrame>, IpcError> {
+        make_publisher(&self.image)
+    }
+    /// Subscriber of frames (a vision policy).
+    pub fn image_subscriber(&self) -> Result<Subscriber<ImageFrame>, IpcError> {
+        make_subscriber(&self.image, self.buffer)
+    }
+    /// Subscribers attached to the image service (all processes).
+    pub fn image_subscribers(&self) -> usize {
+        self.image.dynamic_config().number_of_subscribers()
+    }
+    /// Publishers attached to the image service (all processes): a policy can wait for its camera.
+    pub fn image_publishers(&self) -> usize {
+        self.image.dynamic_config().number_of_publishers()
     }
 }
 

@@ -38,7 +38,17 @@
     <material name="table" texture="grid" texrepeat="8 8"/>
   </asset>
 
+  <!-- Rendering only (no effect on the physics): no shadow map and no multisampling, which cost
+       ~20 ms a frame in Mesa's software rasterizer against ~1.3 ms without (docs/vision.md). -->
+  <visual>
+    <quality shadowsize="0" offsamples="0"/>
+  </visual>
+
   <worldbody>
+    <!-- The camera node's two fixed views (docs/vision.md): the workspace from beyond the table's
+         far edge, and from the side, where the gripper's height shows. -->
+    <camera name="front" pos="1.05 0 0.85" xyaxes="0 1 0 -0.8064 0 0.5914" fovy="42"/>
+    <camera name="side" pos="0.5 -0.85 0.4" xyaxes="1 0 0 0 0.2717 0.9624" fovy="42"/>
     <light pos="0.5 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="table" type="box" pos="0.4 0 -0.02" size="0.6 0.6 0.02" material="table"
           friction="0.6 0.005 0.0001"/>

@@ -9,11 +9,13 @@
 
 use core::mem::{align_of, offset_of, size_of};
 
-use super::{ActionChunk, Observation, Telemetry};
+use super::{ActionChunk, ImageFrame, Observation, SceneState, Telemetry};
 
 /// Element type of a message field.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ElemKind {
+    /// `u8` (image data).
+    U8,
     /// `u32`.
     U32,
     /// `u64`.
@@ -25,9 +27,10 @@ pub enum ElemKind {
 }
 
 impl ElemKind {
-    /// The Rust spelling: `"u32"`, `"u64"`, `"f32"`, `"f64"`.
+    /// The Rust spelling: `"u8"`, `"u32"`, `"u64"`, `"f32"`, `"f64"`.
     pub const fn name(self) -> &'static str {
         match self {
+            Self::U8 => "u8",
             Self::U32 => "u32",
             Self::U64 => "u64",
             Self::F32 => "f32",
@@ -38,6 +41,7 @@ impl ElemKind {
     /// Size in bytes.
     pub const fn size(self) -> usize {
         match self {
+            Self::U8 => 1,
             Self::U32 | Self::F32 => 4,
             Self::U64 | Self::F64 => 8,
         }
@@ -65,6 +69,7 @@ macro_rules! scalar {
         }
     };
 }
+scalar!(u8, U8);
 scalar!(u32, U32);
 scalar!(u64, U64);
 scalar!(f32, F32);
@@ -293,8 +298,22 @@ impl Telemetry {
     pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();
 }
 
+impl SceneState {
+    /// The layout table.
+    pub const INFO: MessageInfo = message_info!(SceneState, [seq, time_ns, episode, task_id, nq, nmocap, qpos, mocap_pos, mocap_quat]);
+    /// [`MessageInfo::layout_hash`] of [`SceneState::INFO`].
+    pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();
+}
+
+impl ImageFrame {
+    /// The layout table.
+    pub const INFO: MessageInfo = message_info!(ImageFrame, [seq, obs_seq, time_ns, send_time_ns, cameras_hash, episode, views, width, height, pixels]);
+    /// [`MessageInfo::layout_hash`] of [`ImageFrame::INFO`].
+    pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();
+}
+
 /// The tables of every message.
-pub const MESSAGES: [&MessageInfo; 3] = [&ActionChunk::INFO, &Observation::INFO, &Telemetry::INFO];
+pub const MESSAGES: [&MessageInfo; 5] = [&ActionChunk::INFO, &Observation::INFO, &Telemetry::INFO, &SceneState::INFO, &ImageFrame::INFO];
 
 /// A message type whose every byte belongs to a field of plain integers and floats.
 ///
@@ -308,7 +327,7 @@ macro_rules! plain {
     ($($ty:ident),*) => {$(
         // No padding, so every byte of a value is initialized and `as_bytes` is sound.
         const _: () = assert!($ty::INFO.padding() == 0, "a message must not have padding: add an explicit reserved field");
-        // SAFETY: `repr(C)` (see the struct), fields are the table's u32/u64/f32/f64 scalars and
+        // SAFETY: `repr(C)` (see the struct), fields are the table's u8/u32/u64/f32/f64 scalars and
         // arrays (the table is built from the field types), no padding (asserted above).
         unsafe impl Plain for $ty {}
         impl $ty {
@@ -325,7 +344,7 @@ macro_rules! plain {
         }
     )*};
 }
-plain!(ActionChunk, Observation, Telemetry);
+plain!(ActionChunk, Observation, Telemetry, SceneState, ImageFrame);
 
 fn bytes_of<T: Plain>(v: &T) -> &[u8] {
     // SAFETY: `T: Plain` has no padding, so all `size_of::<T>()` bytes behind `v` are
