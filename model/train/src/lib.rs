@@ -21,8 +21,9 @@ use corridor::batch::{
     CorridorLossOut, CorridorLossSumOut, Scalar,
 };
 use corridor::msg::{
-    layout, task, ActionChunk, ExecutorState, MessageInfo, Observation, StateField, Telemetry, CHUNK_ERROR_CLASSES,
-    EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, MESSAGES, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK,
+    cameras_hash as rust_cameras_hash, layout, task, ActionChunk, ExecutorState, ImageFrame, MessageInfo, Observation, SceneState, StateField, Telemetry,
+    CHUNK_ERROR_CLASSES, EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, IMAGE_CHANNELS, IMAGE_PIXELS_MAX, MESSAGES,
+    OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, VIEWS_MAX,
 };
 use corridor::{
     AnchorError, AnchorSelector, CorridorError, CorridorSpace, CorridorSpec, LossConfig, Penalty, SelectionMode, D_MAX,
@@ -1052,7 +1053,7 @@ fn anchor_loss<'py>(
 // ---------------------------------------------------------------------------------------------
 
 /// A layout table as a dict: name, type_name, size, align, layout_hash and fields, a list of
-/// dicts with name, offset, kind ("u32" | "u64" | "f32" | "f64") and shape (a tuple).
+/// dicts with name, offset, kind ("u8" | "u32" | "u64" | "f32" | "f64") and shape (a tuple).
 fn message_dict<'py>(py: Python<'py>, info: &MessageInfo) -> PyResult<Bound<'py, PyDict>> {
     let fields = PyList::empty(py);
     for f in info.fields {
@@ -1073,10 +1074,17 @@ fn message_dict<'py>(py: Python<'py>, info: &MessageInfo) -> PyResult<Bound<'py,
     Ok(d)
 }
 
-/// A field value for the examples; every example number is an integer below 2^24, which all
-/// four element types hold exactly.
+/// A field value for the examples; every example number is an integer below 2^24, which the
+/// u32, u64, f32 and f64 element types hold exactly; a u8 holds it modulo 251 (a prime, so the
+/// bytes of a long array do not repeat with the 256-periodic pattern of a plain truncation and
+/// still depend on the field's position).
 trait ExampleValue {
     fn from_example(v: u32) -> Self;
+}
+impl ExampleValue for u8 {
+    fn from_example(v: u32) -> Self {
+        (v % 251) as u8
+    }
 }
 impl ExampleValue for u32 {
     fn from_example(v: u32) -> Self {
@@ -1118,8 +1126,9 @@ macro_rules! fill_example {
     }};
 }
 
-/// The bytes of an example message (`"ActionChunk"`, `"Observation"` or `"Telemetry"`) in which
-/// element j of the i-th field (table order) is `(i + 1) * 4096 + j`, for testing mirrors.
+/// The bytes of an example message (any of `MESSAGES`: `"ActionChunk"`, `"Observation"`,
+/// `"Telemetry"`, `"SceneState"`, `"ImageFrame"`) in which element j of the i-th field (table
+/// order) is `(i + 1) * 4096 + j` (for a u8 field, that modulo 251), for testing mirrors.
 #[pyfunction]
 fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyBytes>> {
     let bytes = match name {
@@ -1148,12 +1157,31 @@ fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyByte
             );
             t.as_bytes().to_vec()
         }
+        "SceneState" => {
+            let mut s = SceneState::zeroed();
+            fill_example!(s: SceneState, [seq, time_ns, episode, task_id, nq, nmocap], [qpos], [mocap_pos, mocap_quat]);
+            s.as_bytes().to_vec()
+        }
+        "ImageFrame" => {
+            // Boxed: the frame is 55 kB.
+            let mut f = Box::new(ImageFrame::zeroed());
+            fill_example!(f: ImageFrame, [seq, obs_seq, time_ns, send_time_ns, cameras_hash, episode, views, width, height], [pixels], []);
+            f.as_bytes().to_vec()
+        }
         other => {
             let names: Vec<&str> = MESSAGES.iter().map(|m| m.name).collect();
             return Err(PyKeyError::new_err(format!("no message {other:?}; the messages are {names:?}")));
         }
     };
     Ok(PyBytes::new(py, &bytes))
+}
+
+/// `corridor::msg::cameras_hash` of camera names in view order: the `cameras_hash` of an
+/// `ImageFrame` with these views.
+#[pyfunction]
+fn cameras_hash(names: Vec<String>) -> u64 {
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    rust_cameras_hash(&refs)
 }
 
 /// Widths of the state fields for `n_joints` joints, by name.
@@ -1213,6 +1241,10 @@ fn add_contract(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(example_bytes, m)?)?;
     m.add_function(wrap_pyfunction!(state_field_widths, m)?)?;
     m.add_function(wrap_pyfunction!(corridor_section, m)?)?;
+    m.add("VIEWS_MAX", VIEWS_MAX)?;
+    m.add("IMAGE_PIXELS_MAX", IMAGE_PIXELS_MAX)?;
+    m.add("IMAGE_CHANNELS", IMAGE_CHANNELS)?;
+    m.add_function(wrap_pyfunction!(cameras_hash, m)?)?;
     Ok(())
 }
 

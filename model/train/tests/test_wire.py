@@ -15,8 +15,22 @@ import pytest
 from corridor_vla import _corridor, wire
 
 REPO = Path(__file__).resolve().parents[3]
-NAMES = ["ActionChunk", "Observation", "Telemetry"]
-DTYPES = {"u32": np.uint32, "u64": np.uint64, "f32": np.float32, "f64": np.float64}
+# Every message of the contract with its versioned type name: a message added on the Rust side
+# fails test_every_message_is_covered until it is listed here (and so read by the tests below).
+TYPE_NAMES = {
+    "ActionChunk": "corridor::ActionChunk/v2",
+    "Observation": "corridor::Observation/v2",
+    "Telemetry": "corridor::Telemetry/v2",
+    "SceneState": "corridor::SceneState/v1",
+    "ImageFrame": "corridor::ImageFrame/v1",
+}
+NAMES = list(TYPE_NAMES)
+DTYPES = {"u8": np.uint8, "u32": np.uint32, "u64": np.uint64, "f32": np.float32, "f64": np.float64}
+
+
+def test_every_message_is_covered():
+    assert list(_corridor.MESSAGES) == NAMES
+    assert list(wire.MESSAGES) == NAMES
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -25,10 +39,13 @@ def test_mirror_reads_the_rust_example_field_by_field(name):
     data = _corridor.example_bytes(name)
     assert len(data) == ctypes.sizeof(cls) == info["size"]
     msg = cls.from_buffer_copy(data)
-    # Rust wrote element j of the i-th field as (i + 1) * 4096 + j, through its field names.
+    # Rust wrote element j of the i-th field as (i + 1) * 4096 + j, through its field names (a
+    # u8 field: that modulo 251).
     for i, f in enumerate(info["fields"]):
         shape = tuple(f["shape"])
         want = ((i + 1) * 4096 + np.arange(int(np.prod(shape)))).reshape(shape)
+        if f["kind"] == "u8":
+            want %= 251
         got = wire.field_values(msg, f["name"])
         assert got.shape == shape, f["name"]
         assert np.array_equal(got, want), (f["name"], got.ravel()[:4], want.ravel()[:4])
@@ -42,7 +59,7 @@ def test_layout_hash_recomputed_from_the_mirror_is_the_rust_one(name):
     cls, info = wire.MESSAGES[name], _corridor.MESSAGES[name]
     table = wire.mirror_table(cls)
     assert wire.layout_hash(table) == info["layout_hash"]
-    assert cls.type_name() == info["type_name"] and info["type_name"].endswith("/v2")
+    assert cls.type_name() == info["type_name"] == TYPE_NAMES[name]
     assert [f["name"] for f in table["fields"]] == [f["name"] for f in info["fields"]]
 
 
@@ -162,3 +179,19 @@ def test_the_shipped_bundle_carries_the_corridor_it_was_trained_with():
         shipped = tomllib.load(f)["corridor"]
     assert tomllib.loads(ex.corridor_section(cfg))["corridor"] == shipped
     assert shipped["k"] == tomllib.loads((bundle / "manifest.toml").read_text())["chunk"]["k"]
+
+
+def test_image_frame_capacity_and_cameras_hash():
+    px = {f["name"]: f for f in _corridor.MESSAGES["ImageFrame"]["fields"]}["pixels"]
+    assert px["kind"] == "u8" and tuple(px["shape"]) == (wire.VIEWS_MAX * wire.IMAGE_PIXELS_MAX * wire.IMAGE_CHANNELS,)
+    assert (wire.VIEWS_MAX, wire.IMAGE_PIXELS_MAX, wire.IMAGE_CHANNELS) == (2, 96 * 96, 3)
+
+    def fnv(names):  # FNV-1a 64 of each name's bytes and a 0 byte, as corridor::msg::cameras_hash documents it
+        h = 0xCBF29CE484222325
+        for b in b"".join(n.encode() + b"\0" for n in names):
+            h = ((h ^ b) * 0x100000001B3) & ((1 << 64) - 1)
+        return h
+
+    for names in (["front", "side"], ["side", "front"], ["front"], []):
+        assert wire.cameras_hash(names) == fnv(names)
+    assert wire.cameras_hash(["front", "side"]) != wire.cameras_hash(["side", "front"])

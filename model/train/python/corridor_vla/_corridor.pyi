@@ -45,10 +45,22 @@ CORRIDOR_KEYS: list[str]
 """Keys of a bundle manifest's ``[corridor]`` table."""
 MESSAGES: dict[str, dict[str, Any]]
 """Layout table of each message by Rust name: name, type_name, size, align, layout_hash, and
-fields (dicts of name, offset, kind "u32" | "u64" | "f32" | "f64", shape tuple), in order."""
+fields (dicts of name, offset, kind "u8" | "u32" | "u64" | "f32" | "f64", shape tuple), in order:
+ActionChunk, Observation, Telemetry, SceneState, ImageFrame."""
+VIEWS_MAX: int
+"""Most camera views in one ImageFrame."""
+IMAGE_PIXELS_MAX: int
+"""Most width x height pixels of one view."""
+IMAGE_CHANNELS: int
+"""Bytes per pixel (RGB)."""
 
 def example_bytes(name: str) -> bytes:
-    """Bytes of an example message filled by Rust: element j of the i-th field is (i + 1) * 4096 + j."""
+    """Bytes of an example message filled by Rust: element j of the i-th field is (i + 1) * 4096 + j
+    (modulo 251 in a u8 field)."""
+
+def cameras_hash(names: list[str]) -> int:
+    """``corridor::msg::cameras_hash``: FNV-1a 64 of the camera names in view order (each name's
+    UTF-8 bytes and a 0 byte), the ``cameras_hash`` of an ImageFrame with these views."""
 
 def state_field_widths(n_joints: int) -> dict[str, int]:
     """Values each state field contributes for ``n_joints`` joints."""

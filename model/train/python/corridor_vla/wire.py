@@ -4,7 +4,8 @@ Nothing here is a copy: the capacities, the extended-action columns, the executo
 fault classes, the task ids, the state fields and the messages' layouts all come from
 ``corridor_vla._corridor``, which exports the Rust definitions.
 
-The messages :class:`ActionChunk`, :class:`Observation` and :class:`Telemetry` are
+The messages :class:`ActionChunk`, :class:`Observation`, :class:`Telemetry` and the camera path's
+:class:`SceneState` and :class:`ImageFrame` are
 ``ctypes.Structure`` mirrors *built* from the Rust layout tables (name, element kind and shape of
 every field, in order) and then checked against them: size, alignment, every field's offset and
 the layout hash, recomputed here from the mirror itself (:func:`layout_hash`). A mirror that does
@@ -76,7 +77,8 @@ class WireLayoutError(RuntimeError):
     """A ctypes mirror disagrees with the Rust layout table."""
 
 
-_KIND_CTYPES: Dict[str, Any] = {"u32": ctypes.c_uint32, "u64": ctypes.c_uint64, "f32": ctypes.c_float, "f64": ctypes.c_double}
+_KIND_CTYPES: Dict[str, Any] = {"u8": ctypes.c_uint8, "u32": ctypes.c_uint32, "u64": ctypes.c_uint64, "f32": ctypes.c_float,
+                                 "f64": ctypes.c_double}
 
 
 def _ctype(kind: str, shape) -> Any:
@@ -177,6 +179,20 @@ MESSAGES: Dict[str, Type[ctypes.Structure]] = {name: build_mirror(info) for name
 ActionChunk = MESSAGES["ActionChunk"]
 Observation = MESSAGES["Observation"]
 Telemetry = MESSAGES["Telemetry"]
+SceneState = MESSAGES["SceneState"]
+ImageFrame = MESSAGES["ImageFrame"]
+
+# The camera path's capacities (corridor::msg::vision): views per frame, pixels per view, bytes
+# per pixel (RGB).
+VIEWS_MAX: int = _corridor.VIEWS_MAX
+IMAGE_PIXELS_MAX: int = _corridor.IMAGE_PIXELS_MAX
+IMAGE_CHANNELS: int = _corridor.IMAGE_CHANNELS
+
+
+def cameras_hash(names) -> int:
+    """``corridor::msg::cameras_hash`` of camera names in view order: the ``cameras_hash`` an
+    ``ImageFrame`` of these views carries (computed by the Rust function)."""
+    return int(_corridor.cameras_hash([str(n) for n in names]))
 
 
 def field_values(msg: ctypes.Structure, name: str) -> np.ndarray:
