@@ -389,6 +389,11 @@ impl<R: Robot> Process<R> {
         }
     }
 
+    /// The process's services (to open more ports on its node, e.g. the camera path's).
+    pub fn services(&self) -> &Services {
+        &self._services
+    }
+
     /// The loop's statistics so far.
     pub fn stats(&self) -> &LoopStats {
         &self.stats

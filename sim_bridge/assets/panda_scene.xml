@@ -47,8 +47,8 @@
   <worldbody>
     <!-- The camera node's two fixed views (docs/vision.md): the workspace from beyond the table's
          far edge, and from the side, where the gripper's height shows. -->
-    <camera name="front" pos="1.05 0 0.85" xyaxes="0 1 0 -0.8064 0 0.5914" fovy="42"/>
-    <camera name="side" pos="0.5 -0.85 0.4" xyaxes="1 0 0 0 0.2717 0.9624" fovy="42"/>
+    <camera name="front" pos="1.15 0 0.95" xyaxes="0 1 0 -0.7627 0 0.6468" fovy="48"/>
+    <camera name="side" pos="0.5 -0.95 0.45" xyaxes="1 0 0 0 0.2545 0.9671" fovy="48"/>
     <light pos="0.5 0 1.5" dir="0 0 -1" directional="true"/>
     <geom name="table" type="box" pos="0.4 0 -0.02" size="0.6 0.6 0.02" material="table"
           friction="0.6 0.005 0.0001"/>

@@ -6,6 +6,7 @@ use mujoco_rs::prelude::*;
 use nalgebra::Vector3;
 
 use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, Pose, Robot, ARM_DOF, PANDA_HOME};
+use corridor::msg::{SceneState, SCENE_MOCAP_MAX, SCENE_QPOS_MAX};
 use corridor_tasks::{Scene, Task};
 
 use crate::error::{SceneError, SimError};
@@ -376,6 +377,32 @@ impl MujocoPlant {
     }
 }
 
+impl MujocoPlant {
+    /// Poses the scene without simulating: after [`Plant::reset_to`] (which places the task's
+    /// mocap bodies), sets the arm joints, the finger joints and the object's pose, and updates
+    /// the kinematics. What rendering a recorded frame needs (the camera's `render-dataset`:
+    /// a dataset row has these, [`crate::dataset`]). Allocates nothing.
+    pub fn pose(&mut self, q: &[f64; ARM_DOF], fingers: [f64; 2], object: &Pose) {
+        {
+            let qpos = self.data.qpos_mut();
+            for i in 0..ARM_DOF {
+                qpos[self.idx.qpos[i]] = q[i];
+            }
+            for (a, f) in self.idx.fingers.iter().zip(fingers) {
+                if let Some(a) = a {
+                    qpos[*a] = f;
+                }
+            }
+            if let Some(a) = self.idx.object_qpos {
+                let p = object.pos;
+                qpos[a..a + 3].copy_from_slice(&[p.x, p.y, p.z]);
+                qpos[a + 3..a + 7].copy_from_slice(&object.quat_wxyz());
+            }
+        }
+        self.data.forward();
+    }
+}
+
 impl Robot for MujocoPlant {
     fn timestep(&self) -> f64 {
         self.model.opt().timestep
@@ -486,6 +513,19 @@ impl Plant for MujocoPlant {
 
     fn take_max_contact_force(&mut self) -> f64 {
         core::mem::take(&mut self.contact_max)
+    }
+
+    fn scene_state(&self, out: &mut SceneState) -> bool {
+        let (qpos, mp, mq) = (self.data.qpos(), self.data.mocap_pos(), self.data.mocap_quat());
+        if qpos.len() > SCENE_QPOS_MAX || mp.len() > SCENE_MOCAP_MAX {
+            return false;
+        }
+        out.nq = qpos.len() as u32;
+        out.qpos[..qpos.len()].copy_from_slice(qpos);
+        out.nmocap = mp.len() as u32;
+        out.mocap_pos[..mp.len()].copy_from_slice(mp);
+        out.mocap_quat[..mq.len()].copy_from_slice(mq);
+        true
     }
 
     fn reset_to(&mut self, scene: &Scene) -> Result<(), SceneError> {

@@ -555,4 +555,8 @@ impl<P: Plant> Plant for Perturbed<P> {
     fn take_max_contact_force(&mut self) -> f64 {
         self.inner.take_max_contact_force()
     }
+
+    fn scene_state(&self, out: &mut corridor::msg::SceneState) -> bool {
+        self.inner.scene_state(out)
+    }
 }

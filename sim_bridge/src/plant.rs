@@ -1,6 +1,7 @@
 //! [`Plant`]: a simulated [`Robot`] with a world around it — scenes, a task object, a goal.
 //! The executor drives the [`Robot`] part only; episodes (resets, scenes, success checks,
 //! ground-truth object poses) are the simulation's, and live here.
+use corridor::msg::SceneState;
 use corridor_arm::{check_joint_targets, ArmLimits, ArmState, Pose, Robot};
 use corridor_tasks::{Scene, Task, WorldView};
 use nalgebra::Vector3;
@@ -85,6 +86,13 @@ pub trait Plant: Robot {
     /// tracking or on a plant without contacts. Allocates nothing.
     fn take_max_contact_force(&mut self) -> f64 {
         0.0
+    }
+
+    /// Writes what a renderer of the same scene needs (`nq`, `qpos`, the mocap bodies' poses)
+    /// into `out`, leaving its stamps (`seq`, `time_ns`, `episode`, `task_id`) alone; `false`
+    /// when this plant has no such scene (the kinematic mock). Allocates nothing.
+    fn scene_state(&self, _out: &mut SceneState) -> bool {
+        false
     }
 }
 

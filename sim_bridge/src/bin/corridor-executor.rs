@@ -6,7 +6,11 @@ use std::process::ExitCode;
 
 use clap::{Parser, ValueEnum};
 use corridor_executor::app::{self, AppError, Process, ProcessArgs};
-use corridor_executor::ExecutorConfig;
+use corridor::msg::SceneState;
+use corridor::Observation;
+use corridor_executor::runner::{Stop, Supervisor};
+use corridor_executor::{Executor, ExecutorConfig};
+use corridor_ipc::Publisher;
 use sim_bridge::drive::{begin_episode, episode_result, LatchAtEpisode};
 use sim_bridge::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox, DEFAULT_CONTACT_FORCE_BOUND_N};
 use sim_bridge::perturb::{DEFAULT_FAULT_AT_S, PUSH_DURATION_S};
@@ -114,6 +118,39 @@ struct Cli {
     /// end-effector leaves the safe box (x 0.15–0.85, |y| ≤ 0.45, z 0–0.70 m).
     #[arg(long, value_name = "N", default_value_t = DEFAULT_CONTACT_FORCE_BOUND_N)]
     contact_force_bound: f64,
+    /// Publish the simulated scene (joint positions, object and mocap poses) with every
+    /// observation on `{prefix}/scene`, stamped with the observation's sequence number: what the
+    /// camera node (`corridor-camera serve`) renders a vision policy's frames from.
+    #[arg(long)]
+    publish_scene: bool,
+}
+
+/// Publishes the plant's scene state with each observation, around the episode's supervisor.
+/// Called from the control loop: copies into a preallocated message, allocates nothing.
+struct WithScene<'a, S> {
+    inner: &'a mut S,
+    publisher: &'a Publisher<SceneState>,
+    state: &'a mut SceneState,
+    failed: &'a mut u64,
+}
+
+impl<P: Plant, S: Supervisor<P>> Supervisor<P> for WithScene<'_, S> {
+    fn observe(&mut self, plant: &P, obs: &mut Observation) {
+        self.inner.observe(plant, obs);
+        if plant.scene_state(self.state) {
+            self.state.seq = obs.seq;
+            self.state.time_ns = obs.time_ns;
+            self.state.episode = obs.episode;
+            self.state.task_id = obs.task_id;
+            if self.publisher.send_copy(self.state).is_err() {
+                *self.failed += 1;
+            }
+        }
+    }
+
+    fn after_tick(&mut self, ex: &mut Executor<P>, now_ns: u64) -> Stop {
+        self.inner.after_tick(ex, now_ns)
+    }
 }
 
 impl Cli {
@@ -178,6 +215,16 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
     }
     let metrics = cli.metrics();
     let mut p = Process::start(&cli.process, cfg, plant, "corridor-executor")?;
+    let scene_publisher = if cli.publish_scene {
+        let cam = p.services().camera_services()?;
+        let publisher = cam.scene_publisher()?;
+        tracing::info!(service = %format!("{}/scene", p.services().config().prefix), "publishing the scene state with every observation");
+        Some((cam, publisher))
+    } else {
+        None
+    };
+    let mut scene = SceneState::zeroed();
+    let mut scene_failed = 0u64;
     tracing::info!(task = %task, episodes = cli.episodes, "running episodes; waiting for chunks from the policy");
     for ep in 0..cli.episodes {
         if app::shutdown_requested() {
@@ -190,12 +237,18 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
         let latch = if cli.reset_latch_each_episode { LatchAtEpisode::OperatorReset } else { LatchAtEpisode::Keep };
         let episode = begin_episode(p.executor(), task, seed, now, latch).map_err(|e| AppError::Other(format!("episode {ep}: {e}")))?;
         let mut sup = MonitoredEpisode { episode, metrics: EpisodeMetrics::new(metrics, p.executor()) };
-        p.run(&mut sup);
+        match &scene_publisher {
+            Some((_, publisher)) => p.run(&mut WithScene { inner: &mut sup, publisher, state: &mut scene, failed: &mut scene_failed }),
+            None => p.run(&mut sup),
+        }
         let end = p.now();
         let chunks = p.executor().chunks_accepted() - accepted_before;
         let mut r = episode_result(p.executor(), &sup.episode, ep, seed, end, chunks, &faults_before);
         sup.metrics.fill(&mut r);
         p.report_episode(r)?;
+    }
+    if scene_failed > 0 {
+        tracing::warn!(failed = scene_failed, "scene states not published (iceoryx2 loan or send failed)");
     }
     let (_, code) = p.finish(task.name())?;
     Ok(code)

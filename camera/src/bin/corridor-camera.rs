@@ -1,0 +1,145 @@
+//! `corridor-camera`: the simulated arm's cameras, headless.
+//!
+//! `serve` renders the executor's scene states (`corridor-executor --publish-scene`) into frames
+//! on `{prefix}/image` for a vision policy; `render-dataset` renders a recorded dataset's frames
+//! for training; `snapshot` writes a task's initial scene as one PPM image per view.
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use corridor_camera::{dataset, serve, CameraError, CameraRig, DEFAULT_CAMERAS, DEFAULT_SIZE};
+use corridor_executor::app;
+use corridor_ipc::{Services, DEFAULT_PREFIX};
+
+#[derive(Parser, Debug)]
+#[command(name = "corridor-camera", version, about = "Render the simulated arm's fixed cameras headless (MuJoCo offscreen rendering on EGL; Mesa's software rasterizer without a GPU)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct RigArgs {
+    /// Cameras of the bundled scene, in view order (at most 2).
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_CAMERAS.map(String::from))]
+    cameras: Vec<String>,
+    /// Width of each view (pixels; width × height ≤ 96 × 96).
+    #[arg(long, default_value_t = DEFAULT_SIZE)]
+    width: u32,
+    /// Height of each view (pixels).
+    #[arg(long, default_value_t = DEFAULT_SIZE)]
+    height: u32,
+}
+
+impl RigArgs {
+    fn rig(&self) -> Result<CameraRig, CameraError> {
+        let names: Vec<&str> = self.cameras.iter().map(String::as_str).collect();
+        CameraRig::bundled(&names, self.width, self.height)
+    }
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Render every scene state the executor publishes on `{prefix}/scene` (run it with
+    /// `--publish-scene`) and publish the frames on `{prefix}/image`, stamped with the
+    /// observation they show. Runs until SIGINT/SIGTERM.
+    Serve {
+        #[command(flatten)]
+        rig: RigArgs,
+        /// iceoryx2 service-name prefix (as the executor's and the policy's).
+        #[arg(long, default_value = DEFAULT_PREFIX)]
+        prefix: String,
+        /// Stop after this many frames (tests).
+        #[arg(long)]
+        max_frames: Option<u64>,
+        /// Write the run's statistics (frames, render time percentiles) here as JSON.
+        #[arg(long)]
+        stats_json: Option<PathBuf>,
+    },
+    /// Render the frames of a recorded dataset (`sim-bridge record` output: data.parquet) into
+    /// `DIR/frames/` (frames.npy, meta.json), for training a vision policy.
+    RenderDataset {
+        /// The dataset directory.
+        dir: PathBuf,
+        #[command(flatten)]
+        rig: RigArgs,
+        /// Render again even if `DIR/frames/meta.json` exists.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Write one image (binary PPM) per view of a task's initial scene, to look at the cameras.
+    Snapshot {
+        #[command(flatten)]
+        rig: RigArgs,
+        /// Task (reach, push, pick_place).
+        #[arg(long, default_value = "pick_place")]
+        task: String,
+        /// Scene seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output directory.
+        #[arg(long, default_value = "runs/camera")]
+        out: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    app::init_logging();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("corridor-camera: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode, CameraError> {
+    match cli.cmd {
+        Cmd::Serve { rig, prefix, max_frames, stats_json } => {
+            app::install_signals();
+            let mut r = rig.rig()?;
+            let services = Services::builder().prefix(prefix.clone()).node_name("corridor-camera").open()?;
+            tracing::info!(prefix = %prefix, cameras = ?r.names(), width = r.width(), height = r.height(), "camera up; rendering scene states into frames");
+            let stats = serve::serve(&mut r, &services, max_frames, &app::shutdown_requested)?;
+            tracing::info!(frames = stats.frames, skipped = stats.skipped, refused = stats.refused, render_p50_ms = stats.render_ms[0], render_p99_ms = stats.render_ms[1], "camera stopped");
+            if let Some(p) = stats_json {
+                let text = serde_json::to_string_pretty(&stats).map_err(|e| CameraError::Dataset(e.to_string()))?;
+                std::fs::write(&p, text + "\n").map_err(|source| CameraError::Io { what: "cannot write", path: p.display().to_string(), source })?;
+            }
+            Ok(if app::shutdown_requested() { ExitCode::from(130) } else { ExitCode::SUCCESS })
+        }
+        Cmd::RenderDataset { dir, rig, force } => {
+            let meta = dir.join("frames").join("meta.json");
+            if meta.exists() && !force {
+                eprintln!("{} exists; --force renders again", meta.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let mut r = rig.rig()?;
+            let out = dataset::render_dataset(&dir, &mut r, true)?;
+            println!("rendered {} rows × {} views of {}x{} in {:.0} s into {}", out.rows, out.cameras.len(), out.width, out.height, out.seconds, dir.join("frames").display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Snapshot { rig, task, seed, out } => {
+            let task = sim_bridge::Task::from_name(&task).ok_or_else(|| CameraError::Dataset(format!("unknown task `{task}` (reach, push, pick_place)")))?;
+            let mut r = rig.rig()?;
+            let mut plant = sim_bridge::MujocoPlant::bundled().map_err(|e| CameraError::Model(e.to_string()))?;
+            sim_bridge::Plant::reset(&mut plant, task, seed).map_err(|e| CameraError::Dataset(e.to_string()))?;
+            let mut state = corridor::msg::SceneState::zeroed();
+            sim_bridge::Plant::scene_state(&plant, &mut state);
+            let mut buf = vec![0u8; r.frame_bytes()];
+            r.render(&state, &mut buf)?;
+            std::fs::create_dir_all(&out).map_err(|source| CameraError::Io { what: "cannot create", path: out.display().to_string(), source })?;
+            let n = r.width() as usize * r.height() as usize * 3;
+            for (v, name) in r.names().iter().enumerate() {
+                let p = out.join(format!("{}_{}_{seed}.ppm", task.name(), name));
+                let mut bytes = format!("P6\n{} {}\n255\n", r.width(), r.height()).into_bytes();
+                bytes.extend_from_slice(&buf[v * n..(v + 1) * n]);
+                std::fs::write(&p, bytes).map_err(|source| CameraError::Io { what: "cannot write", path: p.display().to_string(), source })?;
+                println!("{}", p.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

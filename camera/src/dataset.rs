@@ -1,0 +1,150 @@
+//! Frames for a recorded dataset, rendered after the fact from the scene each row records (arm
+//! joints, fingers, cube pose, goal: sim_bridge's dataset columns), so that recording stays as
+//! fast as it is and the frames come from the same [`CameraRig`] as the live camera's.
+//!
+//! Output, next to the dataset's `data.parquet` (read by the training code, docs/vision.md):
+//! `frames/frames.npy`, uint8 `[rows, views, height, width, 3]` in the parquet's row order
+//! (NumPy's `.npy` format, version 1.0, C order), and `frames/meta.json` (cameras, size,
+//! rows, the cameras' hash, the render time).
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::time::Instant;
+
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float32Type, Int64Type};
+use arrow_array::{Array, RecordBatch};
+use corridor::msg::SceneState;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use sim_bridge::{MujocoPlant, Plant, Pose, Robot, Scene, Task};
+
+use crate::{CameraError, CameraRig};
+
+/// What a render-dataset run wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DatasetFrames {
+    /// Camera names, view order.
+    pub cameras: Vec<String>,
+    /// Width of a view.
+    pub width: u32,
+    /// Height of a view.
+    pub height: u32,
+    /// Rows rendered (= the dataset's rows).
+    pub rows: usize,
+    /// [`corridor::msg::cameras_hash`] of the cameras.
+    pub cameras_hash: u64,
+    /// Wall time of the whole render (s).
+    pub seconds: f64,
+    /// The renderer (for the record).
+    pub renderer: String,
+}
+
+/// The `.npy` (format 1.0) header of a C-order uint8 array of `shape`: magic, version, header
+/// length, then the dict padded with spaces to a multiple of 64 bytes and ended by a newline.
+pub fn npy_header(shape: &[usize]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let tuple = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let mut dict = format!("{{'descr': '|u1', 'fortran_order': False, 'shape': {tuple}, }}");
+    let unpadded = 10 + dict.len() + 1;
+    dict.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+    dict.push('\n');
+    let mut h = Vec::with_capacity(10 + dict.len());
+    h.extend_from_slice(b"\x93NUMPY\x01\x00");
+    h.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    h.extend_from_slice(dict.as_bytes());
+    h
+}
+
+fn io_err<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CameraError + 'a {
+    move |source| CameraError::Io { what, path: path.display().to_string(), source }
+}
+
+fn f32_column<'a>(batch: &'a RecordBatch, name: &str, width: usize) -> Result<&'a [f32], CameraError> {
+    let col = batch.column_by_name(name).ok_or_else(|| CameraError::Dataset(format!("no column `{name}`")))?;
+    let list = col.as_fixed_size_list_opt().ok_or_else(|| CameraError::Dataset(format!("`{name}` is not a fixed-size list")))?;
+    if list.value_length() as usize != width {
+        return Err(CameraError::Dataset(format!("`{name}` has width {}, expected {width}", list.value_length())));
+    }
+    let values = list.values().as_primitive_opt::<Float32Type>().ok_or_else(|| CameraError::Dataset(format!("`{name}` is not f32")))?;
+    let off = list.offset() * width;
+    Ok(&values.values()[off..off + list.len() * width])
+}
+
+/// One dataset row's scene, posed on `plant`, as a [`SceneState`].
+fn row_scene(plant: &mut MujocoPlant, task: Task, q: &[f32], state: &[f32], env: &[f32], out: &mut SceneState) -> Result<(), CameraError> {
+    let d = |x: &[f32]| -> Vec<f64> { x.iter().map(|v| f64::from(*v)).collect() };
+    let (q, state, env) = (d(q), d(state), d(env));
+    let object = Pose::from_pos_quat(&env[0..3], &env[3..7]);
+    let goal = nalgebra::Vector3::new(env[7], env[8], env[9]);
+    // The task's mocap bodies (goal marker, bin) come from reset_to; the posture from the row.
+    let scene = Scene { task, seed: 0, q0: plant.home(), object, goal };
+    plant.reset_to(&scene).map_err(|e| CameraError::Dataset(format!("row scene: {e}")))?;
+    let mut qa = [0.0; sim_bridge::ARM_DOF];
+    qa.copy_from_slice(&q[..sim_bridge::ARM_DOF]);
+    plant.pose(&qa, [state[6], state[7]], &object);
+    if !plant.scene_state(out) {
+        return Err(CameraError::Dataset("the plant has no scene state".into()));
+    }
+    Ok(())
+}
+
+/// Render every row of the dataset in `dir` with `rig`; writes `dir/frames/`.
+pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result<DatasetFrames, CameraError> {
+    let t0 = Instant::now();
+    let data = dir.join("data.parquet");
+    let file = File::open(&data).map_err(io_err("cannot open", &data))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| CameraError::Dataset(format!("{}: {e}", data.display())))?;
+    let rows = builder.metadata().file_metadata().num_rows() as usize;
+    let reader = builder.with_batch_size(4096).build().map_err(|e| CameraError::Dataset(e.to_string()))?;
+    let out_dir = dir.join("frames");
+    std::fs::create_dir_all(&out_dir).map_err(io_err("cannot create", &out_dir))?;
+    // Written under a temporary name and renamed at the end: a killed run leaves no frames file
+    // that looks complete.
+    let tmp = out_dir.join("frames.npy.partial");
+    let mut w = BufWriter::with_capacity(1 << 20, File::create(&tmp).map_err(io_err("cannot create", &tmp))?);
+    let shape = [rows, rig.views(), rig.height() as usize, rig.width() as usize, 3];
+    w.write_all(&npy_header(&shape)).map_err(io_err("cannot write", &tmp))?;
+    let mut plant = MujocoPlant::bundled().map_err(|e| CameraError::Model(e.to_string()))?;
+    let mut state = SceneState::zeroed();
+    let mut buf = vec![0u8; rig.frame_bytes()];
+    let bar = if progress { indicatif::ProgressBar::new(rows as u64) } else { indicatif::ProgressBar::hidden() };
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} rows, {per_sec}, eta {eta}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    let mut done = 0usize;
+    for batch in reader {
+        let batch = batch.map_err(|e| CameraError::Dataset(e.to_string()))?;
+        let q = f32_column(&batch, "observation.joint_pos", 7)?;
+        let st = f32_column(&batch, "observation.state", 8)?;
+        let env = f32_column(&batch, "observation.environment_state", 10)?;
+        let task = batch.column_by_name("task_index").and_then(|c| c.as_primitive_opt::<Int64Type>()).ok_or_else(|| CameraError::Dataset("no i64 column `task_index`".into()))?;
+        for i in 0..batch.num_rows() {
+            let t = Task::from_task_id(task.value(i) as u32).ok_or_else(|| CameraError::Dataset(format!("row {}: task_index {}", done + i, task.value(i))))?;
+            row_scene(&mut plant, t, &q[i * 7..i * 7 + 7], &st[i * 8..i * 8 + 8], &env[i * 10..i * 10 + 10], &mut state)?;
+            rig.render(&state, &mut buf)?;
+            w.write_all(&buf).map_err(io_err("cannot write", &tmp))?;
+        }
+        done += batch.num_rows();
+        bar.set_position(done as u64);
+    }
+    bar.finish_and_clear();
+    if done != rows {
+        return Err(CameraError::Dataset(format!("read {done} rows, the file says {rows}")));
+    }
+    w.flush().map_err(io_err("cannot write", &tmp))?;
+    drop(w);
+    let npy = out_dir.join("frames.npy");
+    std::fs::rename(&tmp, &npy).map_err(io_err("cannot rename to", &npy))?;
+    let meta = DatasetFrames {
+        cameras: rig.names().to_vec(),
+        width: rig.width(),
+        height: rig.height(),
+        rows,
+        cameras_hash: rig.cameras_hash(),
+        seconds: t0.elapsed().as_secs_f64(),
+        renderer: "corridor-camera (MuJoCo offscreen, EGL)".into(),
+    };
+    let mp = out_dir.join("meta.json");
+    let text = serde_json::to_string_pretty(&meta).map_err(|e| CameraError::Dataset(e.to_string()))?;
+    std::fs::write(&mp, text + "\n").map_err(io_err("cannot write", &mp))?;
+    Ok(meta)
+}
