@@ -581,6 +581,11 @@ impl CameraServices {
     pub fn image_subscriber(&self) -> Result<Subscriber<ImageFrame>, IpcError> {
         make_subscriber(&self.image, self.buffer)
     }
+    /// Subscribers attached to the scene service (all processes): the simulation can wait for
+    /// its camera.
+    pub fn scene_subscribers(&self) -> usize {
+        self.scene.dynamic_config().number_of_subscribers()
+    }
     /// Subscribers attached to the image service (all processes).
     pub fn image_subscribers(&self) -> usize {
         self.image.dynamic_config().number_of_subscribers()
