@@ -16,11 +16,18 @@ every frame t of every episode:
 
 Normalization statistics (state, action per column, anchors) are computed here and go into the
 bundle manifest unchanged.
+
+The state fields are configurable (``state_fields``, any of ``RECORDED_FIELDS`` in any order; a
+vision policy uses ``["q", "gripper", "ee_pos"]`` and sees the cube and the goal in its images).
+With ``frames=True`` every sample also knows the dataset row it starts at (the observation its
+chunk is computed from) and :meth:`Dataset.images` reads those rows' camera frames from
+``DIR/frames/frames.npy`` (uint8 ``[rows, views, height, width, 3]`` in data.parquet's row order,
+written by ``corridor-camera render-dataset DIR``), memory-mapped.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional
 
@@ -31,8 +38,69 @@ from .wire import DP, DPOS, GRIPPER, TASKS, D_MIN, state_field_widths
 # Observation fields of the run-time state vector this model is trained on, in manifest order
 # (the names and widths of the fields are the Rust contract's, corridor_vla.wire).
 STATE_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
+# The state fields a sim_bridge dataset records (qd and ee_quat are Observation fields too, but
+# not dataset columns).
+RECORDED_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
 N_JOINTS = 7  # the Panda arm
 FIELD_WIDTHS: Dict[str, int] = state_field_widths(N_JOINTS)
+
+
+def check_state_fields(fields) -> List[str]:
+    """``fields`` as a list, ValueError unless each is a recorded state field, at most once."""
+    out = [str(f) for f in fields]
+    bad = [f for f in out if f not in RECORDED_FIELDS]
+    if bad or not out or len(set(out)) != len(out):
+        raise ValueError(f"state fields {out}: expected distinct names of {RECORDED_FIELDS} (the Observation fields a dataset records)")
+    return out
+
+
+class FramesMissingError(FileNotFoundError):
+    """A dataset has no rendered camera frames (``DIR/frames/``)."""
+
+
+@dataclass
+class Frames:
+    """The camera frames of one dataset: ``pixels`` uint8 [rows, views, height, width, 3]
+    (memory-mapped) and the renderer's ``meta`` (cameras, width, height, rows, cameras_hash)."""
+
+    pixels: np.ndarray
+    meta: dict
+    path: Path
+
+    @property
+    def cameras(self) -> List[str]:
+        return list(self.meta["cameras"])
+
+    @property
+    def shape(self):
+        """(views, height, width, 3) of one row."""
+        return tuple(self.pixels.shape[1:])
+
+
+def load_frames(data: str | Path, rows: Optional[int] = None) -> Frames:
+    """``DATA/frames/frames.npy`` memory-mapped and ``DATA/frames/meta.json``, checked against
+    each other (and against the dataset's ``rows`` when given). :class:`FramesMissingError`
+    naming the command that renders them when there are none."""
+    d = Path(data)
+    if d.name == "data.parquet":
+        d = d.parent
+    fdir = d / "frames"
+    npy, meta_p = fdir / "frames.npy", fdir / "meta.json"
+    if not npy.exists() or not meta_p.exists():
+        raise FramesMissingError(
+            f"{d}: no camera frames ({fdir}/frames.npy and meta.json), and this training config asks for images ([image]); "
+            f"render them first: corridor-camera render-dataset {d}")
+    import json
+
+    meta = json.loads(meta_p.read_text())
+    px = np.load(npy, mmap_mode="r")
+    want = (int(meta["rows"]), len(meta["cameras"]), int(meta["height"]), int(meta["width"]), 3)
+    if px.dtype != np.uint8 or px.ndim != 5 or tuple(px.shape) != want:
+        raise ValueError(f"{npy}: {px.dtype} {tuple(px.shape)}, its meta.json says uint8 {want} [rows, views, height, width, 3]")
+    if rows is not None and px.shape[0] != rows:
+        raise ValueError(f"{npy}: {px.shape[0]} rows of frames for the {rows} rows of {d / 'data.parquet'}: render them again "
+                         f"(corridor-camera render-dataset {d} --force)")
+    return Frames(px, meta, npy)
 
 # Extended chunk width: the action columns dpos, drot, gripper and the planned/realized dp.
 D = D_MIN
@@ -102,9 +170,29 @@ class Dataset:
     t: int
     k: int
     step_period_ms: float
+    state_fields: List[str] = field(default_factory=lambda: list(STATE_FIELDS))
+    # With frames: the data.parquet row (file order) each sample starts at, the dataset it comes
+    # from (an index into `frames`), and each dataset's frames.
+    row: Optional[np.ndarray] = None  # (N,) int64
+    source: Optional[np.ndarray] = None  # (N,) int64
+    frames: Optional[List[Frames]] = None
 
     def __len__(self) -> int:
         return len(self.task)
+
+    def images(self, idx) -> np.ndarray:
+        """uint8 [len(idx), views, height, width, 3]: the frames of samples ``idx`` (the rows
+        they start at), read from the memory-mapped files in row order."""
+        if self.frames is None:
+            raise ValueError("this dataset was loaded without frames (load_dataset(..., frames=True))")
+        idx = np.asarray(idx, dtype=np.int64)
+        out = np.empty((len(idx),) + self.frames[0].shape, dtype=np.uint8)
+        src, row = self.source[idx], self.row[idx]
+        for s in np.unique(src):
+            m = np.flatnonzero(src == s)
+            o = np.argsort(row[m], kind="stable")  # ascending rows: sequential reads of the file
+            out[m[o]] = self.frames[int(s)].pixels[row[m[o]]]
+        return out
 
 
 def load_dataset(
@@ -118,6 +206,8 @@ def load_dataset(
     tasks: Optional[List[str]] = None,
     only_success: bool = True,
     dpos_source: str = "commanded",
+    state_fields: Optional[List[str]] = None,
+    frames: bool = False,
 ) -> Dataset:
     """Read ``data`` (a folder with data.parquet, or the parquet file, or a list of them: their
     samples concatenated, episodes numbered apart) and build the samples.
@@ -137,16 +227,35 @@ def load_dataset(
     chunk for push); "realized" -- hindsight relabelling ``dpos := p_{t+1} - p_t``, the motion
     that actually happened. The executor integrates a chunk's dpos open-loop from the commanded
     pose and checks the realized motion against the chunk's planned dp, so "realized" gives
-    chunks whose command and plan agree."""
+    chunks whose command and plan agree.
+
+    ``state_fields``: the state vector's fields, in order (default ``STATE_FIELDS``).
+    ``frames``: also read the dataset's camera frames (:func:`load_frames`; every dataset must
+    have them, rendered with the same cameras and size) and keep each sample's row for
+    :meth:`Dataset.images`."""
+    fields_used = check_state_fields(STATE_FIELDS if state_fields is None else state_fields)
     if dpos_source not in ("commanded", "realized"):
         raise ValueError(f"dpos_source must be 'commanded' or 'realized', got {dpos_source!r}")
     if isinstance(data, (list, tuple)):
-        parts = [load_dataset(x, t, k, anchor_mode, epsilon, extra_a, backend, tasks, only_success, dpos_source) for x in data]
+        parts = [load_dataset(x, t, k, anchor_mode, epsilon, extra_a, backend, tasks, only_success, dpos_source, fields_used, frames)
+                 for x in data]
         if not parts:
             raise ValueError("no dataset given")
         if len({p.step_period_ms for p in parts}) != 1:
             raise ValueError(f"the datasets have different step periods: {[p.step_period_ms for p in parts]} ms")
         offsets = np.cumsum([0] + [int(p.episode.max()) + 1 if len(p) else 0 for p in parts[:-1]])
+        extra = {}
+        if frames:
+            f0 = parts[0].frames[0]
+            for x, p in zip(data[1:], parts[1:]):
+                f = p.frames[0]
+                if (f.cameras, f.shape, f.meta.get("cameras_hash")) != (f0.cameras, f0.shape, f0.meta.get("cameras_hash")):
+                    raise ValueError(f"{x}: frames of cameras {f.cameras} {f.shape[1:3]} (hash {f.meta.get('cameras_hash')}), but "
+                                     f"{data[0]} has {f0.cameras} {f0.shape[1:3]} (hash {f0.meta.get('cameras_hash')}): render "
+                                     "every dataset with the same cameras and size")
+            extra = dict(row=np.concatenate([p.row for p in parts]),
+                         source=np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(parts)]),
+                         frames=[p.frames[0] for p in parts])
         return Dataset(
             state=np.concatenate([p.state for p in parts]),
             task=np.concatenate([p.task for p in parts]),
@@ -156,6 +265,8 @@ def load_dataset(
             t=t,
             k=k,
             step_period_ms=parts[0].step_period_ms,
+            state_fields=fields_used,
+            **extra,
         )
     import pyarrow.parquet as pq
 
@@ -163,6 +274,7 @@ def load_dataset(
     if p.is_dir():
         p = p / "data.parquet"
     table = pq.read_table(p)
+    fr_set = load_frames(p.parent, table.num_rows) if frames else None
     ep = _col(table, "episode_index").astype(np.int64)
     fr = _col(table, "frame_index").astype(np.int64)
     order = np.lexsort((fr, ep))
@@ -198,7 +310,7 @@ def load_dataset(
         ids = [TASKS[x] for x in tasks]
         keep &= np.isin(task, ids)
 
-    states, tasks_out, chunks, eps = [], [], [], []
+    states, tasks_out, chunks, eps, rows_out = [], [], [], [], []
     bounds = np.flatnonzero(np.diff(ep)) + 1
     starts = np.concatenate([[0], bounds])
     ends = np.concatenate([bounds, [len(ep)]])
@@ -208,7 +320,8 @@ def load_dataset(
         n = s1 - s0
         a = act[s0:s1]
         g_prev = gcmd[s0:s1, 0] if gcmd is not None else np.concatenate([[-1.0], a[:-1, GRIPPER]])
-        st = np.concatenate([q[s0:s1, :N_JOINTS], g_prev[:, None], ee[s0:s1], env[s0:s1, 0:3], env[s0:s1, 7:10]], axis=1)
+        cols = {"q": q[s0:s1, :N_JOINTS], "gripper": g_prev[:, None], "ee_pos": ee[s0:s1], "object": env[s0:s1, 0:3], "goal": env[s0:s1, 7:10]}
+        st = np.concatenate([cols[f] for f in fields_used], axis=1)
         ext = np.zeros((n + t, D), dtype=np.float64)
         ext[:n, : GRIPPER + 1] = a
         if dpos_source == "realized":
@@ -239,11 +352,13 @@ def load_dataset(
         states.append(st.astype(np.float32))
         tasks_out.append(task[s0:s1])
         eps.append(ep[s0:s1])
+        rows_out.append(order[s0:s1])  # the data.parquet rows of these frames (file order)
         if expert is not None and not expert[s0:s1].all():
             # The policy's frames all come first, so every window from an expert frame holds
             # expert rows only.
             lab = expert[s0:s1]
             chunks[-1], states[-1], tasks_out[-1], eps[-1] = chunks[-1][lab], states[-1][lab], tasks_out[-1][lab], eps[-1][lab]
+            rows_out[-1] = rows_out[-1][lab]
     chunk = np.concatenate(chunks)
     anchors = select_anchors_np(chunk[..., DP], k, anchor_mode, epsilon, backend)
     return Dataset(
@@ -255,7 +370,28 @@ def load_dataset(
         t=t,
         k=k,
         step_period_ms=step_ms,
+        state_fields=fields_used,
+        row=np.concatenate(rows_out).astype(np.int64) if frames else None,
+        source=np.zeros(len(chunk), dtype=np.int64) if frames else None,
+        frames=[fr_set] if frames else None,
     )
+
+
+def random_shift(images: np.ndarray, pad: int, rng: np.random.Generator) -> np.ndarray:
+    """Random-shift augmentation (DrQ's): each view of each sample, uint8 (B, V, H, W, 3), padded
+    by ``pad`` pixels repeating its border and cropped back to H x W at a random offset in
+    [0, 2 pad] on each axis, i.e. shifted by up to +-pad pixels."""
+    if pad <= 0:
+        return images
+    b, v, h, w, _ = images.shape
+    padded = np.pad(images, ((0, 0), (0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    off = rng.integers(0, 2 * pad + 1, size=(b, v, 2))
+    out = np.empty_like(images)
+    for i in range(b):
+        for j in range(v):
+            y, x = off[i, j]
+            out[i, j] = padded[i, j, y : y + h, x : x + w]
+    return out
 
 
 def row_windows(crow: np.ndarray):

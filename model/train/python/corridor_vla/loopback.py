@@ -1,4 +1,5 @@
-"""The executor's end of the services, played from Python: publish observations, read chunks.
+"""The executor's end of the services, played from Python: publish observations, read chunks;
+and the camera's end of ``{prefix}/image`` (:class:`CameraEnd`).
 
 For checks and benchmarks that drive a policy process (``corridor-policy``, an SDK policy)
 without the real executor: the export parity check, ``tests/test_serve.py`` and
@@ -16,7 +17,7 @@ from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .wire import ActionChunk, Observation
+from .wire import ActionChunk, ImageFrame, Observation
 
 
 class LoopbackError(RuntimeError):
@@ -113,11 +114,15 @@ class ExecutorEnd:
             idle()
 
     def answers(self, observations: Sequence[Observation], timeout_s: float = 20.0,
-                alive: Optional[Callable[[], None]] = None) -> List[Tuple[np.ndarray, np.ndarray]]:
+                alive: Optional[Callable[[], None]] = None,
+                before: Optional[Callable[[int], None]] = None) -> List[Tuple[np.ndarray, np.ndarray]]:
         """Publish each observation and collect the chunk answering it, one at a time (a
-        lockstep policy answers requests): (actions (T, D), anchors (K, 3)) float32, in order."""
+        lockstep policy answers requests): (actions (T, D), anchors (K, 3)) float32, in order.
+        ``before(i)`` runs before observation i is published (e.g. publish its camera frame)."""
         out = []
-        for o in observations:
+        for i, o in enumerate(observations):
+            if before is not None:
+                before(i)
             self.publish(o)
             c = self.chunk_for(int(o.seq), timeout_s, alive)
             out.append((np.ctypeslib.as_array(c.actions)[: c.t, : c.d].copy(), np.ctypeslib.as_array(c.anchors)[: c.k].copy()))
@@ -129,3 +134,51 @@ class ExecutorEnd:
             if p is not None:
                 p.delete()
                 setattr(self, a, None)
+
+
+class CameraEnd:
+    """``{prefix}/image`` publisher, the camera's end (``corridor-camera serve``): opens or creates
+    the service with corridor-ipc's settings (as ``CameraServices``: safe overflow, no history,
+    queues of 4, 2 borrowed samples, 2 publishers, 4 subscribers, 8 nodes). Each frame is written
+    in place into a loaned sample."""
+
+    def __init__(self, prefix: str, node=None):
+        iox2 = _iox2()
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+        self.prefix = prefix
+        self.node = node or (iox2.NodeBuilder.new().config(iox2.config.default())
+                             .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
+        self.srv = (self.node.service_builder(iox2.ServiceName.new(f"{prefix}/image")).publish_subscribe(ImageFrame)
+                    .enable_safe_overflow(True).history_size(0).subscriber_max_buffer_size(4).subscriber_max_borrowed_samples(2)
+                    .max_publishers(2).max_subscribers(4).max_nodes(8).open_or_create())
+        self.pub = self.srv.publisher_builder().create()
+
+    def subscribers(self) -> int:
+        return int(self.srv.dynamic_config.number_of_subscribers)
+
+    def publish(self, frame: ImageFrame) -> None:
+        """Send a copy of ``frame``."""
+        sample = self.pub.loan_uninit()
+        ctypes.memmove(sample.payload_ptr, ctypes.addressof(frame), ctypes.sizeof(ImageFrame))
+        sample.assume_init().send()
+
+    def publish_views(self, pixels: np.ndarray, *, seq: int, obs_seq: int, time_ns: int, episode: int, cameras_hash: int,
+                      send_time_ns: Optional[int] = None) -> None:
+        """Send the views ``pixels`` uint8 (V, H, W, 3) as a frame of observation ``obs_seq``,
+        written straight into the loaned sample."""
+        px = np.ascontiguousarray(pixels, dtype=np.uint8)
+        v, h, w, _ = px.shape
+        sample = self.pub.loan_uninit()
+        f = ctypes.cast(sample.payload_ptr, ctypes.POINTER(ImageFrame)).contents
+        f.seq, f.obs_seq, f.time_ns, f.cameras_hash = seq, obs_seq, time_ns, cameras_hash
+        f.episode, f.views, f.width, f.height = episode, v, w, h
+        buf = np.ctypeslib.as_array(f.pixels)
+        buf[: px.size] = px.reshape(-1)
+        buf[px.size :] = 0
+        f.send_time_ns = time.monotonic_ns() if send_time_ns is None else send_time_ns
+        sample.assume_init().send()
+
+    def close(self) -> None:
+        if getattr(self, "pub", None) is not None:
+            self.pub.delete()
+            self.pub = None

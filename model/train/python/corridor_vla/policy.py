@@ -27,6 +27,16 @@ Huber beta = 0.5 (dp_scale units, ~ 2-3 mm). With dp_scale ~ 5 mm the corridor t
 O(1-10) for an untrained expert and fall to O(0.01-0.1), i.e. a tenth of L_FM or less, so they
 shape the chunk's geometry without swamping the flow-matching fit.
 
+Vision (``ModelConfig.image``, the training config's ``[image]`` table; docs in
+configs/vision.toml and model/train/README.md): the encoder also takes the camera frames,
+uint8 ``[B, V, H, W, 3]`` exactly as ``ImageFrame`` carries them; inside the graph they become
+floats in [-2, 2] ((x / 255 - 0.5) / 0.25), and each view goes through its own small conv stem
+(:class:`ImageStem`: strided 3x3/5x5 convolutions with GroupNorm and GELU, then a spatial softmax
+that turns each of ``keypoints`` feature maps into the expected (x, y) image position of its
+activation) whose keypoints a linear map turns into ``tokens`` encoder tokens per view, placed
+after the state (and relative) tokens. Without ``image`` nothing of this exists and the encoder
+is the state policy's, parameter for parameter.
+
 Ablations (``LossConfig`` / ``ModelConfig``): ``anchors = "delta" | "pos" | "off"`` (anchor
 targets dp at the anchor steps / cumulative positions P there / no anchor tokens, head nor
 L_dp), ``extra_a`` (the dp columns carry the realized displacement, or -- off -- the commanded
@@ -45,6 +55,18 @@ from torch import nn
 import torch.nn.functional as F
 
 from .wire import DP, GRIPPER, GRIPPER_RANGE
+
+
+@dataclass
+class ImageConfig:
+    """The image stem of a vision policy (one per view)."""
+
+    views: int = 2
+    height: int = 64
+    width: int = 64
+    channels: List[int] = field(default_factory=lambda: [16, 32, 32])  # conv widths: 5x5 stride 2, 3x3 stride 2, then 3x3 stride 1
+    keypoints: int = 32  # spatial-softmax keypoints per view (a 1x1 conv to this many maps)
+    tokens: int = 2  # encoder tokens per view, a linear map of its keypoints
 
 
 @dataclass
@@ -68,6 +90,8 @@ class ModelConfig:
     # computed inside the graph from the de-normalized state (the bundle contract is unchanged).
     relative: List[str] = field(default_factory=list)
     field_names: List[str] = field(default_factory=list)  # the state fields, in order (needed by `relative`)
+    # Camera frames as more encoder tokens (a vision policy); None: the state policy.
+    image: Optional[ImageConfig] = None
 
 
 # Metres per unit of a relative-position token's input (the workspace is a few decimetres).
@@ -143,6 +167,48 @@ class Block(nn.Module):
         return x + self.ff(self.n2(x))
 
 
+def _conv_out(n: int, k: int, stride: int) -> int:
+    return (n + 2 * (k // 2) - k) // stride + 1
+
+
+class ImageStem(nn.Module):
+    """One view, float (B, 3, H, W) -> (B, tokens, dim): convolutions, a spatial softmax per
+    keypoint map (expected x, y in [-1, 1] over the map, a learned temperature), a linear map of
+    the 2 x keypoints coordinates to the tokens."""
+
+    def __init__(self, ic: ImageConfig, dim: int) -> None:
+        super().__init__()
+        if not ic.channels:
+            raise ValueError("image.channels: at least one convolution")
+        layers: List[nn.Module] = []
+        cin, h, w = 3, ic.height, ic.width
+        for i, c in enumerate(ic.channels):
+            k, st = (5, 2) if i == 0 else ((3, 2) if i == 1 else (3, 1))
+            layers += [nn.Conv2d(cin, c, k, st, padding=k // 2), nn.GroupNorm(max(1, c // 8), c), nn.GELU(approximate="tanh")]
+            cin, h, w = c, _conv_out(h, k, st), _conv_out(w, k, st)
+        layers.append(nn.Conv2d(cin, ic.keypoints, 1))
+        self.net = nn.Sequential(*layers)
+        self.log_temp = nn.Parameter(torch.zeros(1))
+        self.out = nn.Linear(2 * ic.keypoints, ic.tokens * dim)
+        self.tokens, self.dim, self.hw = ic.tokens, dim, (h, w)
+        ys = torch.linspace(-1.0, 1.0, h)[:, None].expand(h, w)
+        xs = torch.linspace(-1.0, 1.0, w)[None, :].expand(h, w)
+        self.register_buffer("coords", torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1), persistent=False)  # (h*w, 2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f = self.net(x)
+        b, c = f.shape[0], f.shape[1]
+        att = torch.softmax(f.reshape(b, c, -1) * torch.exp(self.log_temp), dim=-1)
+        kp = att @ self.coords  # (B, keypoints, 2)
+        return self.out(kp.reshape(b, -1)).reshape(b, self.tokens, self.dim)
+
+
+def image_to_float(image: torch.Tensor) -> torch.Tensor:
+    """uint8 (B, V, H, W, 3) -> float (B, V, 3, H, W) in [-2, 2]: (x / 255 - 0.5) / 0.25."""
+    x = image.to(torch.float32) * (1.0 / 255.0)
+    return ((x - 0.5) * 4.0).permute(0, 1, 4, 2, 3)
+
+
 class Encoder(nn.Module):
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
@@ -160,7 +226,9 @@ class Encoder(nn.Module):
             self.register_buffer("state_mean", torch.zeros(s_dim))
             self.register_buffer("state_std", torch.ones(s_dim))
             self.rel_lin = nn.ModuleList([nn.Linear(3, dm) for _ in self.rel])
-        n_tok = len(self.widths) + len(self.rel) + 1 + self.n_anchor_tokens
+        ic = cfg.image
+        self.n_image_tokens = ic.views * ic.tokens if ic is not None else 0
+        n_tok = len(self.widths) + len(self.rel) + self.n_image_tokens + 1 + self.n_anchor_tokens
         self.pos = nn.Parameter(torch.randn(1, n_tok, dm) * 0.02)
         if self.n_anchor_tokens:
             self.anchor_tokens = nn.Parameter(torch.randn(1, cfg.k, dm) * 0.02)
@@ -168,8 +236,11 @@ class Encoder(nn.Module):
         self.blocks = nn.ModuleList([Block(dm, cfg.enc_heads, cfg.ff_mult) for _ in range(cfg.enc_layers)])
         self.norm = nn.LayerNorm(dm)
         self.n_tokens = n_tok
+        if ic is not None:  # created last: the state policy's parameters are initialized as without it
+            self.stems = nn.ModuleList([ImageStem(ic, dm) for _ in range(ic.views)])
 
-    def forward(self, state: torch.Tensor, task: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, state: torch.Tensor, task: torch.Tensor, image: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        """``image``: uint8 (B, V, H, W, 3), required by a vision encoder and refused otherwise."""
         b = state.shape[0]
         toks = []
         at = 0
@@ -180,8 +251,18 @@ class Encoder(nn.Module):
             raw = state * self.state_std + self.state_mean
             for (a, bb), lin in zip(self.rel, self.rel_lin):
                 toks.append(lin((raw[:, a : a + 3] - raw[:, bb : bb + 3]) * (1.0 / RELATIVE_SCALE_M)))
-        toks.append(self.task(task))
-        x = torch.stack(toks, dim=1)
+        if self.n_image_tokens:
+            if image is None:
+                raise ValueError("a vision encoder needs the camera frames (image)")
+            views = image_to_float(image)
+            img = torch.cat([stem(views[:, v]) for v, stem in enumerate(self.stems)], dim=1)  # (B, V * tokens, d)
+            toks.append(self.task(task))
+            x = torch.cat([torch.stack(toks[:-1], dim=1), img, toks[-1][:, None]], dim=1)
+        else:
+            if image is not None:
+                raise ValueError("this encoder takes no image (model.image is not set)")
+            toks.append(self.task(task))
+            x = torch.stack(toks, dim=1)
         if self.n_anchor_tokens:
             x = torch.cat([x, self.anchor_tokens.expand(b, -1, -1)], dim=1)
         x = x + self.pos
@@ -295,9 +376,11 @@ class CorridorVLA(nn.Module):
         return reference.anchor_loss(pred, target, lc.anchor_penalty, lc.anchor_beta).mean()
 
     def loss(
-        self, state: torch.Tensor, task: torch.Tensor, x: torch.Tensor, idx: torch.Tensor, gen: Optional[torch.Generator] = None
+        self, state: torch.Tensor, task: torch.Tensor, x: torch.Tensor, idx: torch.Tensor, gen: Optional[torch.Generator] = None,
+        image: Optional[torch.Tensor] = None,
     ) -> Tuple[torch.Tensor, dict]:
-        """state (B, S) normalized, task (B,), x (B, T, D) normalized chunk, idx (B, K) anchors."""
+        """state (B, S) normalized, task (B,), x (B, T, D) normalized chunk, idx (B, K) anchors;
+        image uint8 (B, V, H, W, 3) for a vision model."""
         lc = self.loss_cfg
         b = x.shape[0]
         a, bb = lc.time_beta
@@ -305,7 +388,7 @@ class CorridorVLA(nn.Module):
         xi = torch.randn(x.shape, generator=gen, dtype=x.dtype, device=x.device)
         st = s[:, None, None]
         z = (1 - st) * x + st * xi
-        ctx, anchors = self.encoder(state, task)
+        ctx, anchors = self.encoder(state, task) if image is None else self.encoder(state, task, image)
         v = self.expert(ctx, z, s)
         l_fm = F.mse_loss(v, xi - x)
         total = l_fm
@@ -329,9 +412,10 @@ class CorridorVLA(nn.Module):
 
     # -- sampling -------------------------------------------------------------------------------
     @torch.no_grad()
-    def sample_normalized(self, state: torch.Tensor, task: torch.Tensor, noise: torch.Tensor, steps: int = 10) -> Tuple[torch.Tensor, torch.Tensor]:
+    def sample_normalized(self, state: torch.Tensor, task: torch.Tensor, noise: torch.Tensor, steps: int = 10,
+                          image: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Euler from s = 1 to 0 exactly as the Rust sampler: s_i = 1 - i/N, z <- z - v/N."""
-        ctx, anchors = self.encoder(state, task)
+        ctx, anchors = self.encoder(state, task) if image is None else self.encoder(state, task, image)
         z = noise.clone()
         dt = torch.tensor(1.0 / steps, dtype=torch.float32)
         for i in range(steps):
@@ -348,8 +432,8 @@ class _EnsembleEncoder(nn.Module):
         super().__init__()
         self.members = nn.ModuleList(encoders)
 
-    def forward(self, state: torch.Tensor, task: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        outs = [m(state, task) for m in self.members]
+    def forward(self, state: torch.Tensor, task: torch.Tensor, image: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
+        outs = [m(state, task) if image is None else m(state, task, image) for m in self.members]
         ctx = torch.cat([c for c, _ in outs], dim=1)
         anchors = sum(a for _, a in outs) * (1.0 / len(outs))
         return ctx, anchors
@@ -387,7 +471,8 @@ class EnsembleVLA(nn.Module):
         with torch.no_grad():
             st = torch.zeros(1, sum(cfg.field_widths))
             tk = torch.zeros(1, dtype=torch.int64)
-            lengths = [int(m.encoder(st, tk)[0].shape[1]) for m in models]
+            im = () if cfg.image is None else (torch.zeros(1, cfg.image.views, cfg.image.height, cfg.image.width, 3, dtype=torch.uint8),)
+            lengths = [int(m.encoder(st, tk, *im)[0].shape[1]) for m in models]
         self.encoder = _EnsembleEncoder([m.encoder for m in models])
         self.expert = _EnsembleExpert([m.expert for m in models], lengths)
 

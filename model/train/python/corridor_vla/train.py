@@ -3,6 +3,9 @@
     python -m corridor_vla.train --config model/train/configs/default.toml \\
         --data /tmp/demos --out /tmp/train-default [--steps N] [--time-budget S] [--seed S]
 
+A config with an ``[image]`` table trains a vision policy (configs/vision.toml): the encoder also
+reads each sample's camera frames from ``DATA/frames/`` (``corridor-camera render-dataset DATA``).
+
 Writes ``OUT/checkpoint.pt`` (model, configs, normalization statistics; every
 ``train.ckpt_every`` steps and at the end), ``OUT/metrics.jsonl`` (one JSON object per
 ``train.log_every`` steps: step, elapsed, lr, the loss terms, and a held-out validation loss
@@ -26,8 +29,8 @@ from typing import Any, Dict, Optional
 import numpy as np
 import torch
 
-from .data import STATE_FIELDS, compute_stats, field_widths, load_dataset
-from .policy import CorridorVLA, LossConfig, ModelConfig, count_params
+from .data import STATE_FIELDS, FramesMissingError, check_state_fields, compute_stats, field_widths, load_dataset, random_shift
+from .policy import CorridorVLA, ImageConfig, LossConfig, ModelConfig, count_params
 
 DEFAULTS: Dict[str, Dict[str, Any]] = {
     "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": 1e-3, "extra_a": True, "val_fraction": 0.05,
@@ -51,6 +54,14 @@ DEFAULTS: Dict[str, Dict[str, Any]] = {
     "export": {"name": "corridorvla-small", "version": "0.1.0", "flow_steps": 10, "noise_scale": 1.0, "smooth_sigma": 0.0,
                "weights": "raw"},
 }
+# Keys a config may set that are not in DEFAULTS, so that a config without them (the shipped
+# one) has the effective config it always had: [data] state_fields (default data.STATE_FIELDS).
+OPTIONAL: Dict[str, set] = {"data": {"state_fields"}}
+# The optional [image] table (a vision policy; configs/vision.toml): the cameras and the size of
+# the frames (they must be the datasets' frames'), the random-shift augmentation (pixels, 0 = off),
+# the oldest frame the runtime may use (manifest [image] max_age_ms), and the stem (policy.ImageConfig).
+IMAGE_REQUIRED = ("cameras", "width", "height")
+IMAGE_DEFAULTS: Dict[str, Any] = {"shift": 0, "max_age_ms": 100.0, "channels": [16, 32, 32], "keypoints": 32, "tokens": 2}
 
 
 def _merge(cfg: Dict[str, Any]) -> Dict[str, Any]:
@@ -64,14 +75,44 @@ def _merge(cfg: Dict[str, Any]) -> Dict[str, Any]:
         if bad:
             raise SystemExit(f"config [{sec}]: unknown keys {sorted(bad)} (known: {sorted(allowed)})")
         out[sec] = dict(cfg.get(sec, {}))
+    if "image" in out["model"]:
+        raise SystemExit("config [model]: `image` is set by the [image] table (cameras, width, height, ...)")
+    if "image" in cfg:
+        im = cfg["image"]
+        known = set(IMAGE_REQUIRED) | set(IMAGE_DEFAULTS)
+        bad, missing = set(im) - known, [k for k in IMAGE_REQUIRED if k not in im]
+        if bad:
+            raise SystemExit(f"config [image]: unknown keys {sorted(bad)} (known: {sorted(known)})")
+        if missing:
+            raise SystemExit(f"config [image]: missing {missing} (the datasets' frames: their frames/meta.json)")
+        out["image"] = {**{k: im[k] for k in IMAGE_REQUIRED}, **IMAGE_DEFAULTS, **im}
     for sec in cfg:
         if sec not in out:
             raise SystemExit(f"config: unknown section [{sec}]")
     for sec in ("data", "train", "export"):
-        bad = set(cfg.get(sec, {})) - set(DEFAULTS[sec])
+        bad = set(cfg.get(sec, {})) - set(DEFAULTS[sec]) - OPTIONAL.get(sec, set())
         if bad:
-            raise SystemExit(f"config [{sec}]: unknown keys {sorted(bad)} (known: {sorted(DEFAULTS[sec])})")
+            raise SystemExit(f"config [{sec}]: unknown keys {sorted(bad)} (known: {sorted(set(DEFAULTS[sec]) | OPTIONAL.get(sec, set()))})")
+    if "state_fields" in out["data"]:
+        try:
+            out["data"]["state_fields"] = check_state_fields(out["data"]["state_fields"])
+        except ValueError as e:
+            raise SystemExit(f"config [data]: {e}") from None
     return out
+
+
+def state_fields(cfg: Dict[str, Any]) -> list:
+    """The state fields of a config, in order (``[data] state_fields``, default data.STATE_FIELDS)."""
+    return list(cfg["data"].get("state_fields", STATE_FIELDS))
+
+
+def image_config(cfg: Dict[str, Any]) -> Optional[ImageConfig]:
+    """The image stem of a vision config (its ``[image]`` table), or None."""
+    im = cfg.get("image")
+    if im is None:
+        return None
+    return ImageConfig(views=len(im["cameras"]), height=int(im["height"]), width=int(im["width"]), channels=[int(c) for c in im["channels"]],
+                       keypoints=int(im["keypoints"]), tokens=int(im["tokens"]))
 
 
 def load_config(path: str | Path | None) -> Dict[str, Any]:
@@ -108,7 +149,9 @@ def dump_toml(cfg: Dict[str, Any]) -> str:
 
 def build_model(cfg: Dict[str, Any]) -> CorridorVLA:
     d = cfg["data"]
-    m = ModelConfig(**{**cfg["model"], "t": d["t"], "k": d["k"], "field_widths": field_widths(STATE_FIELDS), "field_names": list(STATE_FIELDS)})
+    fields_ = state_fields(cfg)
+    m = ModelConfig(**{**cfg["model"], "t": d["t"], "k": d["k"], "field_widths": field_widths(fields_), "field_names": fields_,
+                       "image": image_config(cfg)})
     lc = dict(cfg["loss"])
     if "time_beta" in lc:
         lc["time_beta"] = tuple(lc["time_beta"])
@@ -149,10 +192,34 @@ class Progress:
             self.bar.close()
 
 
+def frames_info(cfg: Dict[str, Any], ds) -> Optional[Dict[str, Any]]:
+    """The frames a vision config trains on (cameras, width, height, cameras_hash: what the
+    bundle's manifest [image] table declares), checked against its [image] table; None for a
+    state config."""
+    im = cfg.get("image")
+    if im is None:
+        return None
+    f = ds.frames[0]
+    got = (f.cameras, int(f.meta["width"]), int(f.meta["height"]))
+    want = (list(im["cameras"]), int(im["width"]), int(im["height"]))
+    if got != want:
+        raise SystemExit(f"config [image]: cameras {want[0]} of {want[1]}x{want[2]}, but the datasets' frames are {got[0]} of "
+                         f"{got[1]}x{got[2]} ({f.path.parent / 'meta.json'}); render them with those cameras (corridor-camera "
+                         "render-dataset DIR --cameras ... --width ... --height ... --force) or change [image]")
+    if "cameras_hash" not in f.meta:
+        raise SystemExit(f"{f.path.parent / 'meta.json'}: no cameras_hash")
+    return {"cameras": got[0], "width": got[1], "height": got[2], "cameras_hash": int(f.meta["cameras_hash"])}
+
+
 def prepare(cfg: Dict[str, Any], data: str):
     d = cfg["data"]
+    kw = {}
+    if "state_fields" in d:
+        kw["state_fields"] = d["state_fields"]
+    if cfg.get("image") is not None:
+        kw["frames"] = True
     ds = load_dataset(data, t=d["t"], k=d["k"], anchor_mode=d["anchor_mode"], epsilon=d["epsilon"], extra_a=d["extra_a"],
-                      dpos_source=d["dpos_source"], backend=cfg["loss"].get("loss_backend", "auto"))
+                      dpos_source=d["dpos_source"], backend=cfg["loss"].get("loss_backend", "auto"), **kw)
     stats = compute_stats(ds)
     st = torch.from_numpy((ds.state - stats.state_mean) / stats.state_std).float()
     ch = torch.from_numpy((ds.chunk - stats.action_mean) / stats.action_std).float()
@@ -169,8 +236,21 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
     (outp / "train_config.toml").write_text(dump_toml(cfg))
 
     t0 = time.time()
-    ds, stats, st, task, ch, anc = prepare(cfg, data)
+    ds, stats, st, task, ch, anc = prepare(cfg, data)  # FramesMissingError: a vision config on a dataset without frames
+    frames = frames_info(cfg, ds)
     print(f"dataset: {len(ds)} samples from {len(np.unique(ds.episode))} episodes, prepared in {time.time() - t0:.1f} s", file=sys.stderr)
+    # A vision config's frames: read per batch from the memory-mapped files; the augmentation's
+    # shifts come from their own generator (the batches and the flow noise draw what they always drew).
+    shift = int(cfg["image"]["shift"]) if frames else 0
+    aug_rng = np.random.default_rng([int(tc["seed"]), 16])
+
+    def images(idx: torch.Tensor, augment: bool) -> Optional[torch.Tensor]:
+        if frames is None:
+            return None
+        im = ds.images(idx.numpy())
+        if augment and shift > 0:
+            im = random_shift(im, shift, aug_rng)
+        return torch.from_numpy(im)
     # Held-out episodes for a validation loss.
     rng = np.random.default_rng(int(tc["seed"]))
     eps = np.unique(ds.episode)
@@ -213,6 +293,8 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         tmp = outp / "checkpoint.pt.tmp"
         ck = {"model": model.state_dict(), "opt": opt.state_dict(), "step": step, "config": cfg, "stats": stats.to_dict(),
               "step_period_ms": ds.step_period_ms}
+        if frames is not None:
+            ck["frames"] = frames
         if ema_model is not None:
             ck["model_ema"] = ema_model.state_dict()
         torch.save(ck, tmp)
@@ -239,7 +321,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         # The whole held-out split, in batches of 1024 (memory), averaged by sample count.
         sums: Dict[str, float] = {}
         for b in torch.split(va_idx, 1024):
-            _, logs = net.loss(st[b], task[b], ch[b], anc[b], gen=g)
+            _, logs = net.loss(st[b], task[b], ch[b], anc[b], gen=g, image=images(b, False))
             for k, v in logs.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * len(b)
         net.train()
@@ -268,7 +350,7 @@ def train(cfg: Dict[str, Any], data: str, out: str, resume: bool = False) -> Dic
         for gparam in opt.param_groups:
             gparam["lr"] = lr
         bi = tr_idx[torch.randint(len(tr_idx), (tc["batch"],))]
-        loss, logs = model.loss(st[bi], task[bi], ch[bi], anc[bi])
+        loss, logs = model.loss(st[bi], task[bi], ch[bi], anc[bi], image=images(bi, True))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), tc["grad_clip"])
@@ -336,7 +418,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m corridor_vla.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", help="TOML config (configs/default.toml)")
     ap.add_argument("--data", required=True, nargs="+", help="sim-bridge record output folder(s) (data.parquet); several: "
-                    "their samples together (e.g. plain demonstrations and a later round of takeover episodes)")
+                    "their samples together (e.g. plain demonstrations and a later round of takeover episodes); a vision "
+                    "config ([image]) also reads each folder's frames/ (corridor-camera render-dataset DIR)")
     ap.add_argument("--out", required=True, help="output folder (checkpoint.pt, metrics.jsonl, train_config.toml)")
     ap.add_argument("--steps", type=int, help="override train.steps")
     ap.add_argument("--time-budget", type=float, help="override train.time_budget_s (seconds)")
@@ -347,7 +430,11 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true")
     a = ap.parse_args(argv)
     cfg = config_from_overrides(a.config, a.set, steps=a.steps, seed=a.seed, time_budget=a.time_budget, loss_backend=a.loss_backend)
-    train(cfg, a.data if len(a.data) > 1 else a.data[0], a.out, resume=a.resume)
+    try:
+        train(cfg, a.data if len(a.data) > 1 else a.data[0], a.out, resume=a.resume)
+    except FramesMissingError as e:
+        print(f"corridor_vla.train: error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
