@@ -130,6 +130,42 @@ struct RawManifest {
     #[serde(default)]
     #[allow(dead_code)]
     monitor: Option<toml::Table>,
+    /// A vision policy's camera input (docs/vision.md); absent for a state policy.
+    #[serde(default)]
+    image: Option<RawImage>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawImage {
+    #[serde(default = "default_image_input")]
+    input: String,
+    cameras: Vec<String>,
+    width: u32,
+    height: u32,
+    cameras_hash: u64,
+    #[serde(default = "default_max_age_ms")]
+    max_age_ms: f64,
+}
+
+fn default_image_input() -> String {
+    "image".into()
+}
+
+fn default_max_age_ms() -> f64 {
+    100.0
+}
+
+/// A vision bundle's camera input (manifest `[image]`): the encoder takes the frame's bytes as
+/// they travel, uint8 `[1, views, height, width, 3]`, under the tensor name `input`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageInput {
+    /// Encoder input name.
+    pub input: String,
+    /// Camera names, view order (what the policy was trained on).
+    pub cameras: Vec<String>,
+    /// What a frame must be to be used (cameras, size, the wall-clock age bound).
+    pub spec: corridor::msg::FrameSpec,
 }
 
 #[derive(Debug, Deserialize)]
@@ -266,6 +302,8 @@ pub struct Manifest {
     /// The corridor the policy was trained with (`[corridor]`): what the executor checks its
     /// chunks against.
     pub corridor: CorridorSpec,
+    /// The camera input of a vision policy (`[image]`); `None` for a state policy.
+    pub image: Option<ImageInput>,
 }
 
 fn stats(field: &str, mean: Vec<f64>, std: Vec<f64>, len: usize) -> Result<Stats, BundleError> {
@@ -282,6 +320,27 @@ fn stats(field: &str, mean: Vec<f64>, std: Vec<f64>, len: usize) -> Result<Stats
         return Err(manifest_err(format!("{field}.std"), format!("value {i} = {} is not a positive finite number", std[i])));
     }
     Ok(Stats { mean: mean.iter().map(|x| *x as f32).collect(), std: std.iter().map(|x| *x as f32).collect() })
+}
+
+fn image_input(im: RawImage) -> Result<ImageInput, BundleError> {
+    use corridor::msg::{cameras_hash, FrameSpec, IMAGE_PIXELS_MAX, VIEWS_MAX};
+    let views = im.cameras.len();
+    if views == 0 || views > VIEWS_MAX {
+        return Err(manifest_err("image.cameras", format!("{views} cameras; 1..={VIEWS_MAX} fit a frame")));
+    }
+    if im.width == 0 || im.height == 0 || (im.width as usize) * (im.height as usize) > IMAGE_PIXELS_MAX {
+        return Err(manifest_err("image.width", format!("{}x{} is not within 1..={IMAGE_PIXELS_MAX} pixels", im.width, im.height)));
+    }
+    let names: Vec<&str> = im.cameras.iter().map(String::as_str).collect();
+    let hash = cameras_hash(&names);
+    if hash != im.cameras_hash {
+        return Err(manifest_err("image.cameras_hash", format!("{} is not the hash of the cameras {:?} ({hash})", im.cameras_hash, im.cameras)));
+    }
+    if !(im.max_age_ms.is_finite() && (0.0..=10_000.0).contains(&im.max_age_ms)) {
+        return Err(manifest_err("image.max_age_ms", format!("{} not in [0, 10000]", im.max_age_ms)));
+    }
+    let spec = FrameSpec { cameras_hash: hash, views: views as u32, width: im.width, height: im.height, max_age_ns: (im.max_age_ms * 1e6).round() as u64 };
+    Ok(ImageInput { input: im.input, cameras: im.cameras, spec })
 }
 
 impl Manifest {
@@ -360,7 +419,12 @@ impl Manifest {
         if corridor.k != c.k {
             return Err(manifest_err("corridor.k", format!("K = {} disagrees with chunk.k = {}", corridor.k, c.k)));
         }
+        let image = match raw.image {
+            None => None,
+            Some(im) => Some(image_input(im)?),
+        };
         Ok(Self {
+            image,
             name: raw.name,
             version: raw.version,
             t: c.t,

@@ -31,9 +31,9 @@ pub mod runner;
 pub mod smooth;
 pub mod trigger;
 
-pub use bundle::{Bundle, BundleError, Manifest};
+pub use bundle::{Bundle, BundleError, ImageInput, Manifest};
 pub use expert::ScriptedExpert;
 pub use onnx::{OnnxOptions, OnnxPolicy};
 pub use policy::{ChunkShape, InferError, Policy};
-pub use runner::{Counters, Runner, RunnerConfig, StepOutcome};
+pub use runner::{Counters, FrameGate, Runner, RunnerConfig, StepOutcome};
 pub use trigger::{Reason, Trigger};

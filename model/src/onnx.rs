@@ -161,6 +161,11 @@ pub struct OnnxPolicy {
     expert_run: RunOptions<HasSelectedOutputs>,
     state: Tensor<f32>,
     task: Tensor<i64>,
+    /// A vision bundle's frame, uint8 [1, V, H, W, 3] (`[image]`), as the frame carries it.
+    image: Option<Tensor<u8>>,
+    /// `set_image` was called since the last inference (a vision policy refuses to run on an
+    /// old frame).
+    image_fresh: bool,
     context: Tensor<f32>,
     z: Tensor<f32>,
     s: Tensor<f32>,
@@ -220,16 +225,20 @@ impl OnnxPolicy {
         let s_dim = m.state_dim() as i64;
         let (t, d, k) = (m.t as i64, m.d as i64, m.k as i64);
 
-        check_contract(
-            ENCODER_FILE,
-            "input",
-            encoder.inputs(),
-            &[
-                Expect { name: &n.state, ty: TensorElementType::Float32, dims: vec![1, s_dim], why: "[1, S], S from manifest state.fields" },
-                Expect { name: &n.task, ty: TensorElementType::Int64, dims: vec![1], why: "[1], the task id" },
-            ],
-            false,
-        )?;
+        let mut inputs = vec![
+            Expect { name: &n.state, ty: TensorElementType::Float32, dims: vec![1, s_dim], why: "[1, S], S from manifest state.fields" },
+            Expect { name: &n.task, ty: TensorElementType::Int64, dims: vec![1], why: "[1], the task id" },
+        ];
+        if let Some(im) = &m.image {
+            let sp = &im.spec;
+            inputs.push(Expect {
+                name: &im.input,
+                ty: TensorElementType::Uint8,
+                dims: vec![1, i64::from(sp.views), i64::from(sp.height), i64::from(sp.width), 3],
+                why: "[1, V, H, W, 3] uint8 from manifest image.cameras, image.height, image.width",
+            });
+        }
+        check_contract(ENCODER_FILE, "input", encoder.inputs(), &inputs, false)?;
         // The context's shape comes from the encoder; it must be fully known (batch 1).
         let ctx_out = encoder.outputs().iter().find(|o| o.name() == n.context).ok_or_else(|| BundleError::Tensor {
             graph: ENCODER_FILE,
@@ -292,7 +301,17 @@ impl OnnxPolicy {
             .map_err(rt)?
             .with_outputs(OutputSelector::no_default().with(n.v.clone()).preallocate(n.v.clone(), output_f32(&[1, tu, du])?));
         let task = Tensor::from_array((vec![1i64], vec![0i64])).map_err(rt)?;
+        let image = match &m.image {
+            Some(im) => {
+                let sp = &im.spec;
+                let dims = vec![1i64, i64::from(sp.views), i64::from(sp.height), i64::from(sp.width), 3];
+                Some(Tensor::from_array((dims, vec![0u8; sp.bytes()])).map_err(rt)?)
+            }
+            None => None,
+        };
         Ok(Self {
+            image,
+            image_fresh: false,
             state: tensor_f32(&[1, m.state_dim()])?,
             task,
             context: tensor_f32(&context_shape)?,
@@ -350,10 +369,17 @@ impl OnnxPolicy {
             task[0] = i64::from(obs.task_id);
         }
         let n = &m.tensors;
-        let out = self
-            .encoder
-            .run_with_options(ort::inputs![n.state.as_str() => &self.state, n.task.as_str() => &self.task], &self.encoder_run)
-            .map_err(rt)?;
+        let out = match (&self.image, &m.image) {
+            (Some(img), Some(im)) => {
+                if !self.image_fresh {
+                    return Err(InferError::Observation("a vision policy needs the observation's frame (none was set)".into()));
+                }
+                self.image_fresh = false;
+                self.encoder.run_with_options(ort::inputs![n.state.as_str() => &self.state, n.task.as_str() => &self.task, im.input.as_str() => img], &self.encoder_run)
+            }
+            _ => self.encoder.run_with_options(ort::inputs![n.state.as_str() => &self.state, n.task.as_str() => &self.task], &self.encoder_run),
+        }
+        .map_err(rt)?;
         let ctx = out.get(n.context.as_str()).ok_or_else(|| InferError::Runtime(format!("encoder returned no `{}`", n.context)))?;
         let (_, ctx) = ctx.try_extract_tensor::<f32>().map_err(rt)?;
         if ctx.iter().any(|x| !x.is_finite()) {
@@ -442,6 +468,23 @@ impl Policy for OnnxPolicy {
 
     fn reset(&mut self) {
         self.episode_pending = true;
+    }
+
+    fn image_spec(&self) -> Option<corridor::msg::FrameSpec> {
+        self.manifest.image.as_ref().map(|im| im.spec)
+    }
+
+    fn set_image(&mut self, frame: &corridor::msg::ImageFrame) -> Result<(), InferError> {
+        let rt = |e: ort::Error| InferError::Runtime(e.to_string());
+        let Some(img) = self.image.as_mut() else { return Ok(()) };
+        let (_, dst) = img.try_extract_tensor_mut::<u8>().map_err(rt)?;
+        let src = frame.data();
+        if src.len() != dst.len() {
+            return Err(InferError::Observation(format!("frame has {} bytes of image, the bundle needs {}", src.len(), dst.len())));
+        }
+        dst.copy_from_slice(src);
+        self.image_fresh = true;
+        Ok(())
     }
 
     fn infer(&mut self, obs: &Observation, out: &mut ActionChunk) -> Result<(), InferError> {

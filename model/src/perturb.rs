@@ -475,6 +475,14 @@ impl<P: Policy> Policy for Perturbed<P> {
         self.inner.reset();
     }
 
+    fn image_spec(&self) -> Option<corridor::msg::FrameSpec> {
+        self.inner.image_spec()
+    }
+
+    fn set_image(&mut self, frame: &corridor::msg::ImageFrame) -> Result<(), InferError> {
+        self.inner.set_image(frame)
+    }
+
     fn infer(&mut self, obs: &Observation, out: &mut ActionChunk) -> Result<(), InferError> {
         self.last_corrupted = None;
         if self.episode_pending || self.episode != Some(obs.episode) {

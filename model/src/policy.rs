@@ -1,6 +1,6 @@
 //! What every policy (ONNX or scripted) offers the runner.
 
-use corridor::msg::{ActionChunk, Observation};
+use corridor::msg::{ActionChunk, FrameSpec, ImageFrame, Observation};
 
 /// Shape and timing of the chunks a policy produces.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -50,4 +50,13 @@ pub trait Policy {
     fn reset(&mut self) {}
     /// Compute the chunk for `obs` into `out`.
     fn infer(&mut self, obs: &Observation, out: &mut ActionChunk) -> Result<(), InferError>;
+    /// What frames a vision policy needs (its bundle's `[image]`); `None` (default): no camera.
+    fn image_spec(&self) -> Option<FrameSpec> {
+        None
+    }
+    /// The frame the next [`Policy::infer`] sees; the runner has checked it against the
+    /// observation (`ImageFrame::check_for`). Must not allocate.
+    fn set_image(&mut self, _frame: &ImageFrame) -> Result<(), InferError> {
+        Ok(())
+    }
 }

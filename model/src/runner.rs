@@ -5,7 +5,7 @@ use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, Observation, OBS_FLAG_EPISODE_START};
+use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, FrameError, FrameSpec, ImageFrame, Observation, OBS_FLAG_EPISODE_START};
 use corridor_ipc::{IpcError, PublishError, Publisher, Subscriber};
 use serde::Serialize;
 
@@ -62,6 +62,56 @@ pub struct Counters {
     pub invalid_chunks: u64,
     /// Loan/send failures.
     pub ipc_errors: u64,
+    /// Chunks not computed because no usable frame arrived in time (a vision policy: the
+    /// frames were stale, of another episode, or missing).
+    pub frames_missing: u64,
+    /// Frames refused because they are not the policy's cameras or resolution.
+    pub frames_wrong_cameras: u64,
+}
+
+/// A vision policy's frames: the image subscriber and the newest frame received, copied out of
+/// shared memory so that the sample goes back to the camera at once (sized at start-up).
+#[derive(Debug)]
+pub struct FrameGate {
+    sub: Subscriber<ImageFrame>,
+    newest: Box<ImageFrame>,
+    have: bool,
+    wait: Duration,
+    own_only: bool,
+}
+
+impl FrameGate {
+    /// Frames from `sub`. `wait`: how long an inference waits for a usable frame. `own_only`
+    /// (lockstep): use only the frame of the observation itself, whatever the bundle's age
+    /// bound (simulated time stands still until the chunk arrives, so it always comes).
+    pub fn new(sub: Subscriber<ImageFrame>, wait: Duration, own_only: bool) -> Self {
+        Self { sub, newest: Box::new(ImageFrame::zeroed()), have: false, wait, own_only }
+    }
+
+    fn pull(&mut self) -> Result<(), IpcError> {
+        while let Some(f) = self.sub.try_receive()? {
+            *self.newest = *f;
+            self.have = true;
+        }
+        Ok(())
+    }
+
+    /// The newest frame usable for `obs`, waiting up to the gate's bound for one.
+    fn frame_for(&mut self, obs: &Observation, spec: &FrameSpec) -> Result<&ImageFrame, FrameError> {
+        let spec = if self.own_only { FrameSpec { max_age_ns: 0, ..*spec } } else { *spec };
+        let deadline = Instant::now() + self.wait;
+        loop {
+            // A receive error is a broken connection: no frame, like a timeout.
+            let pulled = self.pull().is_ok();
+            let verdict = if self.have { self.newest.check_for(obs, &spec) } else { Err(FrameError::Stale { age_ns: u64::MAX }) };
+            match verdict {
+                Ok(()) => return Ok(&self.newest),
+                Err(e @ (FrameError::WrongCameras { .. } | FrameError::BadShape { .. } | FrameError::FromTheFuture)) => return Err(e),
+                Err(e) if !pulled || Instant::now() >= deadline => return Err(e),
+                Err(_) => std::thread::sleep(Duration::from_micros(100)),
+            }
+        }
+    }
 }
 
 /// Outcome of one [`Runner::step`].
@@ -87,6 +137,15 @@ pub enum StepOutcome {
     },
 }
 
+/// Why a vision policy's frame was not used.
+#[derive(Debug, thiserror::Error)]
+enum FrameRefusal {
+    #[error("{0}")]
+    Frame(FrameError),
+    #[error("{0}")]
+    Policy(InferError),
+}
+
 enum Refusal {
     Infer(InferError),
     Invalid(ChunkError),
@@ -102,16 +161,24 @@ pub struct Runner<P: Policy> {
     session: u64,
     pending_flags: u32,
     counters: Counters,
+    frames: Option<FrameGate>,
 }
 
 impl<P: Policy> Runner<P> {
+    /// Feed a vision policy its frames from `gate` (needed when [`Policy::image_spec`] is
+    /// `Some`; without it every inference of such a policy is dropped as `frames_missing`).
+    pub fn with_frames(mut self, gate: FrameGate) -> Self {
+        self.frames = Some(gate);
+        self
+    }
+
     /// Wrap `policy`.
     pub fn new(policy: P, cfg: &RunnerConfig) -> Self {
         let t = policy.shape().t;
         // rand's thread RNG is seeded from the OS: two runs (two processes) draw independent
         // ids; a collision has probability ~2⁻⁶⁴.
         let session = cfg.session.unwrap_or_else(rand::random::<NonZeroU64>).get();
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default() }
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default(), frames: None }
     }
 
     /// The session id stamped on every chunk (never 0).
@@ -168,6 +235,26 @@ impl<P: Policy> Runner<P> {
         if flags & OBS_FLAG_EPISODE_START != 0 {
             self.policy.reset();
             self.trigger.reset();
+        }
+        if let Some(spec) = self.policy.image_spec() {
+            let frame = match self.frames.as_mut() {
+                Some(g) => g.frame_for(obs, &spec),
+                None => Err(FrameError::Stale { age_ns: u64::MAX }),
+            };
+            let fed = match frame {
+                Ok(f) => self.policy.set_image(f).map_err(|e| FrameRefusal::Policy(e)),
+                Err(e) => {
+                    if matches!(e, FrameError::WrongCameras { .. } | FrameError::BadShape { .. }) {
+                        self.counters.frames_wrong_cameras += 1;
+                    }
+                    Err(FrameRefusal::Frame(e))
+                }
+            };
+            if let Err(e) = fed {
+                self.counters.frames_missing += 1;
+                tracing::warn!(obs_seq = obs.seq, error = %e, "no usable frame: chunk not computed");
+                return StepOutcome::Dropped { reason };
+            }
         }
         let seq = self.seq + 1;
         let (policy, limits, session) = (&mut self.policy, &self.limits, self.session);

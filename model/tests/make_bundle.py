@@ -15,6 +15,9 @@ Kinds:
   mlp     a benchmark-sized policy: encoder 2-layer MLP (S -> H -> C) plus a task embedding,
           expert 3-layer MLP on [flatten(z), context, s] (T*D + C + 1 -> H -> H -> T*D).
   nan     like linear, but the expert multiplies by NaN (a model that outputs garbage).
+  vision  like linear, plus a camera input `image` (uint8 [1, V, H, W, 3], --views, --size) and a
+          manifest [image] table: context += mean(image / 255) * w_img, w_img[j] = 0.2 * ((j mod 3) - 1),
+          so the chunk depends on the frame.
 
 Options let a test produce a wrong dtype or shape on purpose (--z-dtype, --graph-d).
 """
@@ -76,6 +79,54 @@ def encoder_linear(s_dim, c_dim, k, path):
         nodes,
         "encoder",
         [helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s_dim]), helper.make_tensor_value_info("task", TensorProto.INT64, [1])],
+        [helper.make_tensor_value_info("context", TensorProto.FLOAT, [1, c_dim]), helper.make_tensor_value_info("anchors", TensorProto.FLOAT, [1, k, 3])],
+        inits,
+    )
+    save(graph, path)
+
+
+def cameras_hash(names):
+    """corridor::msg::cameras_hash: FNV-1a 64 over each name's UTF-8 bytes and one 0 byte."""
+    h = 0xCBF29CE484222325
+    for n in names:
+        for b in n.encode() + b"\0":
+            h = ((h ^ b) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+VISION_CAMERAS = ["front", "side"]
+
+
+def encoder_vision(s_dim, c_dim, k, views, size, path):
+    nodes = [
+        helper.make_node("MatMul", ["state", "W"], ["sw"]),
+        helper.make_node("Cast", ["task"], ["task_f"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["task_f", "u"], ["tu"]),
+        helper.make_node("Add", ["sw", "tu"], ["c0"]),
+        helper.make_node("Cast", ["image"], ["img_f"], to=TensorProto.FLOAT),
+        helper.make_node("ReduceMean", ["img_f"], ["img_m"], keepdims=0),
+        helper.make_node("Mul", ["img_m", "inv255"], ["img_n"]),
+        helper.make_node("Mul", ["img_n", "w_img"], ["ci"]),
+        helper.make_node("Add", ["c0", "ci"], ["context"]),
+        helper.make_node("MatMul", ["state", "Wa"], ["sa"]),
+        helper.make_node("Reshape", ["sa", "anchor_shape"], ["anchors"]),
+    ]
+    inits = [
+        const("W", w_linear(s_dim, c_dim)),
+        const("u", u_linear(c_dim)),
+        const("Wa", wa_linear(s_dim, k)),
+        const("inv255", np.array(1.0 / 255.0, dtype=np.float32)),
+        const("w_img", (0.2 * ((np.arange(c_dim) % 3) - 1)).astype(np.float32)),
+        const("anchor_shape", np.array([1, k, 3], dtype=np.int64)),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "encoder",
+        [
+            helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s_dim]),
+            helper.make_tensor_value_info("task", TensorProto.INT64, [1]),
+            helper.make_tensor_value_info("image", TensorProto.UINT8, [1, views, size, size, 3]),
+        ],
         [helper.make_tensor_value_info("context", TensorProto.FLOAT, [1, c_dim]), helper.make_tensor_value_info("anchors", TensorProto.FLOAT, [1, k, 3])],
         inits,
     )
@@ -253,7 +304,9 @@ v = "v"
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True)
-    p.add_argument("--kind", choices=["linear", "mlp", "nan"], default="linear")
+    p.add_argument("--kind", choices=["linear", "mlp", "nan", "vision"], default="linear")
+    p.add_argument("--views", type=int, default=2, help="camera views of the vision kind (front, side)")
+    p.add_argument("--size", type=int, default=8, help="width = height of a view of the vision kind")
     p.add_argument("--t", type=int, default=50)
     p.add_argument("--d", type=int, default=10)
     p.add_argument("--k", type=int, default=3)
@@ -271,14 +324,32 @@ def main():
     gd = args.graph_d if args.graph_d is not None else args.d
     enc = os.path.join(args.out, "encoder.onnx")
     exp = os.path.join(args.out, "expert.onnx")
-    if args.kind in ("linear", "nan"):
+    if args.kind == "vision":
+        encoder_vision(S_DIM, gd, args.k, args.views, args.size, enc)
+        expert_linear(args.t, gd, args.a, args.b, exp, args.z_dtype)
+    elif args.kind in ("linear", "nan"):
         encoder_linear(S_DIM, gd, args.k, enc)
         expert_linear(args.t, gd, args.a, args.b, exp, args.z_dtype, nan=args.kind == "nan")
     else:
         rng = np.random.default_rng(args.seed)
         encoder_mlp(S_DIM, args.context, args.k, args.hidden, enc, rng)
         expert_mlp(args.t, gd, args.context, args.hidden, exp, rng)
-    write_manifest(os.path.join(args.out, "manifest.toml"), f"test-{args.kind}", args.t, args.d, args.k, args.steps, args.manifest_fields.split(","))
+    manifest = os.path.join(args.out, "manifest.toml")
+    write_manifest(manifest, f"test-{args.kind}", args.t, args.d, args.k, args.steps, args.manifest_fields.split(","))
+    if args.kind == "vision":
+        cams = VISION_CAMERAS[: args.views]
+        with open(manifest, "a") as f:
+            f.write(
+                f"""
+[image]
+input = "image"
+cameras = {cams!r}
+width = {args.size}
+height = {args.size}
+cameras_hash = {cameras_hash(cams)}
+max_age_ms = 100.0
+""".replace("'", '"')
+            )
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use corridor_ipc::Services;
 use corridor_model::bench::run_bench;
 use corridor_model::perturb::{FaultConfig, FaultKind, PerturbConfig, Perturbed};
-use corridor_model::{OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_model::{FrameGate, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
 
 /// Set by the SIGINT/SIGTERM handler; polled by the loop.
@@ -128,6 +128,12 @@ struct RunArgs {
     /// policy always numbers above its predecessor).
     #[arg(long)]
     first_seq: Option<u64>,
+    /// A vision bundle: how long an inference waits for a usable frame from `{prefix}/image`
+    /// (the camera node, `corridor-camera serve`) before it gives up and sends no chunk (ms).
+    /// In lockstep only the observation's own frame is used; on the wall clock the newest one
+    /// within the bundle's `[image] max_age_ms`.
+    #[arg(long, default_value_t = 2000)]
+    frame_wait_ms: u64,
     #[command(flatten)]
     perturb: PerturbArgs,
 }
@@ -291,11 +297,26 @@ fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig) -
     let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
     let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
     let poll = Duration::from_micros(args.poll_us.max(1));
+    let frame_wait = Duration::from_millis(args.frame_wait_ms);
     if !perturb.is_active() {
         // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
-        return serve(policy, &cfg, &services, &observations, &chunks, poll);
+        return serve(policy, &cfg, &services, &observations, &chunks, poll, frame_wait);
     }
-    serve_perturbed(policy, perturb, &cfg, &services, &observations, &chunks, poll)
+    serve_perturbed(policy, perturb, &cfg, &services, &observations, &chunks, poll, frame_wait)
+}
+
+/// A vision policy's frames (`None` for a state policy).
+fn frame_gate<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services, wait: Duration) -> Result<Option<FrameGate>, String> {
+    let Some(spec) = policy.image_spec() else { return Ok(None) };
+    let cam = services.camera_services().map_err(|e| e.to_string())?;
+    let sub = cam.image_subscriber().map_err(|e| e.to_string())?;
+    tracing::info!(
+        image = %format!("{}/image", services.config().prefix),
+        views = spec.views, width = spec.width, height = spec.height,
+        max_age_ms = spec.max_age_ns as f64 / 1e6, own_frame_only = cfg.lockstep_only,
+        "vision policy: frames from the camera node"
+    );
+    Ok(Some(FrameGate::new(sub, wait, cfg.lockstep_only)))
 }
 
 fn log_ready<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services) {
@@ -318,9 +339,14 @@ fn serve<P: Policy>(
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
     poll: Duration,
+    frame_wait: Duration,
 ) -> Result<(), String> {
     log_ready(&policy, cfg, services);
+    let frames = frame_gate(&policy, cfg, services, frame_wait)?;
     let mut runner = Runner::new(policy, cfg);
+    if let Some(g) = frames {
+        runner = runner.with_frames(g);
+    }
     runner.run(observations, chunks, &STOP, poll).map_err(|e| e.to_string())?;
     let c = runner.counters();
     tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
@@ -337,10 +363,12 @@ fn serve_perturbed<P: Policy>(
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
     poll: Duration,
+    frame_wait: Duration,
 ) -> Result<(), String> {
     let policy = Perturbed::new(policy, perturb).map_err(|e| e.to_string())?;
     let f = perturb.fault.as_ref();
     log_ready(&policy, cfg, services);
+    let frames = frame_gate(&policy, cfg, services, frame_wait)?;
     tracing::warn!(
         obs_noise_m = perturb.obs_noise_m.unwrap_or(0.0),
         fault = f.map(|f| f.kind.name()).unwrap_or("none"),
@@ -351,6 +379,9 @@ fn serve_perturbed<P: Policy>(
         "perturbation on: this policy is deliberately degraded"
     );
     let mut runner = Runner::new(policy, cfg);
+    if let Some(g) = frames {
+        runner = runner.with_frames(g);
+    }
     tracing::info!(session = format_args!("{:016x}", runner.session()), first_seq = cfg.first_seq, "policy session");
     let mut last_report = Instant::now();
     while !STOP.load(Ordering::Relaxed) {
