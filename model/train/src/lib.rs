@@ -21,7 +21,7 @@ use corridor::batch::{
     CorridorLossOut, CorridorLossSumOut, Scalar,
 };
 use corridor::msg::{
-    cameras_hash as rust_cameras_hash, layout, task, ActionChunk, ExecutorState, ImageFrame, MessageInfo, Observation, SceneState, StateField, Telemetry,
+    cameras_hash as rust_cameras_hash, layout, task, ActionChunk, ExecutorState, FrameError, FrameSpec, ImageFrame, MessageInfo, Observation, SceneState, StateField, Telemetry,
     CHUNK_ERROR_CLASSES, EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, IMAGE_CHANNELS, IMAGE_PIXELS_MAX, MESSAGES,
     OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, VIEWS_MAX,
 };
@@ -1184,6 +1184,39 @@ fn cameras_hash(names: Vec<String>) -> u64 {
     rust_cameras_hash(&refs)
 }
 
+/// `ImageFrame::check_for`: whether the frame (its bytes) may answer the observation (its bytes)
+/// under the spec; `None`, or the error's kind (`"bad_shape"`, `"wrong_cameras"`, `"stale"`,
+/// `"from_the_future"`, `"other_episode"`). For holding the SDK's Python check to the Rust one.
+#[pyfunction]
+#[pyo3(signature = (frame, obs, cameras_hash, views, width, height, max_age_ns))]
+fn frame_check(
+    frame: &[u8],
+    obs: &[u8],
+    cameras_hash: u64,
+    views: u32,
+    width: u32,
+    height: u32,
+    max_age_ns: u64,
+) -> PyResult<Option<&'static str>> {
+    let mut f = Box::new(ImageFrame::zeroed());
+    let mut o = Observation::zeroed();
+    for (what, dst, src) in [("frame", f.as_bytes_mut(), frame), ("obs", o.as_bytes_mut(), obs)] {
+        if dst.len() != src.len() {
+            return Err(value_err(format!("{what}: {} bytes, the message has {}", src.len(), dst.len())));
+        }
+        dst.copy_from_slice(src);
+    }
+    let spec = FrameSpec { cameras_hash, views, width, height, max_age_ns };
+    Ok(match f.check_for(&o, &spec) {
+        Ok(()) => None,
+        Err(FrameError::BadShape { .. }) => Some("bad_shape"),
+        Err(FrameError::WrongCameras { .. }) => Some("wrong_cameras"),
+        Err(FrameError::Stale { .. }) => Some("stale"),
+        Err(FrameError::FromTheFuture) => Some("from_the_future"),
+        Err(FrameError::OtherEpisode) => Some("other_episode"),
+    })
+}
+
 /// Widths of the state fields for `n_joints` joints, by name.
 #[pyfunction]
 fn state_field_widths(py: Python<'_>, n_joints: usize) -> PyResult<Bound<'_, PyDict>> {
@@ -1245,6 +1278,7 @@ fn add_contract(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("IMAGE_PIXELS_MAX", IMAGE_PIXELS_MAX)?;
     m.add("IMAGE_CHANNELS", IMAGE_CHANNELS)?;
     m.add_function(wrap_pyfunction!(cameras_hash, m)?)?;
+    m.add_function(wrap_pyfunction!(frame_check, m)?)?;
     Ok(())
 }
 

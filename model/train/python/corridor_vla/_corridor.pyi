@@ -62,6 +62,11 @@ def cameras_hash(names: list[str]) -> int:
     """``corridor::msg::cameras_hash``: FNV-1a 64 of the camera names in view order (each name's
     UTF-8 bytes and a 0 byte), the ``cameras_hash`` of an ImageFrame with these views."""
 
+def frame_check(frame: bytes, obs: bytes, cameras_hash: int, views: int, width: int, height: int, max_age_ns: int) -> str | None:
+    """``ImageFrame::check_for`` on an ImageFrame's and an Observation's bytes under that
+    ``FrameSpec``: None, or the error's kind ("bad_shape", "wrong_cameras", "stale",
+    "from_the_future", "other_episode")."""
+
 def state_field_widths(n_joints: int) -> dict[str, int]:
     """Values each state field contributes for ``n_joints`` joints."""
 

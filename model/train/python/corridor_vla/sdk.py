@@ -39,6 +39,14 @@ Example (reach: move toward the goal, at most 5 mm per step)::
 Run it against ``corridor-executor --clock sim --task reach --prefix corridor`` (lockstep), or
 try the built-in one: ``python -m corridor_vla.sdk --example line --prefix corridor``.
 
+A vision policy also reads the camera's frames (``{prefix}/image``, ``corridor-camera serve``):
+:class:`ImageSubscriber` receives them (numpy views ``[V, H, W, 3]``) and ``frame_for(obs)``
+picks the frame that may answer an observation by the rule of the Rust
+``ImageFrame::check_for`` (:func:`frame_problem`: shape and cameras of the policy's
+:class:`FrameSpec`, same episode, not of a later observation, at most ``max_age`` older; with
+``max_age`` 0 only the observation's own frame). ``serve(policy, frames=ImageSubscriber(...))``
+hands each observation's frame to ``act`` as ``obs.frame``.
+
 Needs the official iceoryx2 Python bindings (``iceoryx2==0.10.0``, scripts/requirements-train.txt).
 The executor owns the services: :func:`serve` opens them (waiting up to ``connect_timeout_s`` for
 the executor to create them) and never creates them.
@@ -57,7 +65,9 @@ import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Dict, Optional, Sequence, Tuple, Union
+from collections import deque
+from pathlib import Path
+from typing import Any, Callable, Deque, Dict, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -74,6 +84,7 @@ from .wire import (
     OBS_FLAG_REQUEST_CHUNK,
     T_MAX,
     ActionChunk,
+    ImageFrame,
     Observation,
 )
 
@@ -109,6 +120,14 @@ class ChunkPublisherTakenError(SdkError):
     """``{prefix}/chunk`` already has its one publisher (another policy commands the arm)."""
 
 
+class CameraNotFoundError(SdkError, TimeoutError):
+    """``{prefix}/image`` did not appear within the connect timeout (no camera)."""
+
+
+class NoFrameError(SdkError):
+    """No received frame may answer the observation (none came, or each fails the frame check)."""
+
+
 # ---------------------------------------------------------------------------------------------
 # Limits a chunk must respect (the executor's `[chunk]` defaults, `corridor-executor
 # --print-config`; corridor::msg::ChunkLimits::default). Checked here so that a policy bug is a
@@ -128,13 +147,15 @@ class ObservationView:
     the commanded EE position a chunk is integrated from), ``ee_cmd_quat`` (4,), ``gripper``
     (command in force, -1 open .. +1 closed), ``gripper_width`` (m), ``task_id`` (int) and
     ``task`` (its name), ``goal`` (3,), ``object`` (3,), ``flags``, ``seq``, ``time_ns``,
-    ``episode``; :attr:`raw` is the ctypes ``wire.Observation``.
+    ``episode``; :attr:`raw` is the ctypes ``wire.Observation``. :attr:`frame` is the camera
+    frame (:class:`FrameView`) that ``serve(..., frames=...)`` picked for it, else None.
     """
 
-    __slots__ = ("raw", "q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object")
+    __slots__ = ("raw", "q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object", "frame")
 
-    def __init__(self, raw: Observation):
+    def __init__(self, raw: Observation, frame: Optional["FrameView"] = None):
         self.raw = raw
+        self.frame = frame
         n = min(int(raw.n_joints), wire.JOINTS_MAX)
 
         def view(name: str, n_used: Optional[int] = None) -> np.ndarray:
@@ -559,6 +580,233 @@ class Connection:
 
 
 # ---------------------------------------------------------------------------------------------
+# Camera frames (corridor::msg::vision): {prefix}/image
+@dataclass(frozen=True)
+class FrameSpec:
+    """What a policy expects of its frames (``corridor::msg::FrameSpec``): the cameras' hash
+    (``wire.cameras_hash`` of the names in view order), views, width, height, and the oldest
+    frame it accepts, ``max_age_ns`` older than the observation (0: only its own frame)."""
+
+    cameras_hash: int
+    views: int
+    width: int
+    height: int
+    max_age_ns: int = 0
+
+    @property
+    def bytes(self) -> int:
+        return self.views * self.width * self.height * wire.IMAGE_CHANNELS
+
+    @staticmethod
+    def for_cameras(cameras: Sequence[str], width: int, height: int, max_age_ms: float = 0.0) -> "FrameSpec":
+        """The spec of frames of these cameras (view order) and size."""
+        return FrameSpec(wire.cameras_hash(cameras), len(cameras), int(width), int(height), _age_ns(max_age_ms))
+
+    @staticmethod
+    def from_manifest(bundle: Union[str, Path]) -> "FrameSpec":
+        """The ``[image]`` table of a vision bundle's manifest (a bundle folder or its
+        manifest.toml); ValueError when it has none."""
+        import tomllib
+
+        p = Path(bundle)
+        if p.is_dir():
+            p = p / "manifest.toml"
+        with open(p, "rb") as f:
+            man = tomllib.load(f)
+        im = man.get("image")
+        if im is None:
+            raise ValueError(f"{p}: no [image] table (not a vision bundle)")
+        spec = FrameSpec(int(im["cameras_hash"]), len(im["cameras"]), int(im["width"]), int(im["height"]), _age_ns(im.get("max_age_ms", 0.0)))
+        if spec.cameras_hash != wire.cameras_hash(im["cameras"]):
+            log.warning("%s: [image] cameras_hash %d is not the hash of its cameras %s", p, spec.cameras_hash, im["cameras"])
+        return spec
+
+
+def _age_ns(ms: float) -> int:
+    ms = float(ms)
+    if not (math.isfinite(ms) and ms >= 0.0):
+        raise ValueError(f"max_age_ms = {ms}: expected milliseconds >= 0")
+    return int(round(ms * 1e6))
+
+
+class FrameError(ValueError):
+    """Why a frame may not answer an observation (``corridor::msg::FrameError``); ``kind`` is one
+    of ``bad_shape``, ``wrong_cameras``, ``other_episode``, ``from_the_future``, ``stale``."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+def frame_problem(frame: ImageFrame, obs: Any, spec: FrameSpec) -> Optional[FrameError]:
+    """Why ``frame`` may not be used to answer ``obs`` (a ``wire.Observation`` or an
+    :class:`ObservationView`), or None: the rule of ``ImageFrame::check_for``, in its order --
+    shape within capacity, the spec's views, size and cameras, the observation's episode, not of a
+    later observation, at most ``spec.max_age_ns`` older (with 0: only the observation's own)."""
+    o = getattr(obs, "raw", obs)
+    v, w, h = int(frame.views), int(frame.width), int(frame.height)
+    if v == 0 or v > wire.VIEWS_MAX or w == 0 or h == 0 or w * h > wire.IMAGE_PIXELS_MAX:
+        return FrameError("bad_shape", f"frame of {v} views of {w}x{h} is outside 1..={wire.VIEWS_MAX} views of at most "
+                                       f"{wire.IMAGE_PIXELS_MAX} pixels")
+    if (v, w, h, int(frame.cameras_hash)) != (spec.views, spec.width, spec.height, spec.cameras_hash):
+        return FrameError("wrong_cameras", f"frame from cameras {int(frame.cameras_hash):#018x} ({v} views of {w}x{h}), the policy was "
+                                           f"trained on {spec.cameras_hash:#018x} ({spec.views} views of {spec.width}x{spec.height})")
+    if int(frame.episode) != int(o.episode):
+        return FrameError("other_episode", f"frame belongs to episode {int(frame.episode)}, the observation to {int(o.episode)}")
+    if int(frame.obs_seq) > int(o.seq) or int(frame.time_ns) > int(o.time_ns):
+        return FrameError("from_the_future", f"frame shows observation {int(frame.obs_seq)}, later than {int(o.seq)}")
+    age = int(o.time_ns) - int(frame.time_ns)
+    if age > spec.max_age_ns or (spec.max_age_ns == 0 and int(frame.obs_seq) != int(o.seq)):
+        return FrameError("stale", f"stale frame: it shows the scene {age / 1e6:.1f} ms before the observation")
+    return None
+
+
+def check_frame(frame: ImageFrame, obs: Any, spec: FrameSpec) -> None:
+    """Raise the :class:`FrameError` of :func:`frame_problem`, if any."""
+    e = frame_problem(frame, obs, spec)
+    if e is not None:
+        raise e
+
+
+class FrameView:
+    """One received frame (a private copy of the sample): :attr:`pixels` is a read-only numpy
+    view ``[views, height, width, 3]`` uint8 of its image data; ``seq``, ``obs_seq``,
+    ``time_ns``, ``send_time_ns``, ``cameras_hash``, ``episode``, ``views``, ``width``,
+    ``height``; :attr:`raw` is the ctypes ``wire.ImageFrame``."""
+
+    __slots__ = ("raw", "pixels")
+
+    def __init__(self, raw: ImageFrame):
+        self.raw = raw
+        v, h, w = int(raw.views), int(raw.height), int(raw.width)
+        n = v * h * w * wire.IMAGE_CHANNELS
+        if not 0 < n <= ctypes.sizeof(raw.pixels):
+            a = np.zeros((0, 0, 0, wire.IMAGE_CHANNELS), np.uint8)  # a frame of no or impossible shape (frame_problem says so)
+        else:
+            a = np.ctypeslib.as_array(raw.pixels)[:n].reshape(v, h, w, wire.IMAGE_CHANNELS)
+        a.flags.writeable = False
+        self.pixels = a
+
+    seq = property(lambda self: int(self.raw.seq))
+    obs_seq = property(lambda self: int(self.raw.obs_seq))
+    time_ns = property(lambda self: int(self.raw.time_ns))
+    send_time_ns = property(lambda self: int(self.raw.send_time_ns))
+    cameras_hash = property(lambda self: int(self.raw.cameras_hash))
+    episode = property(lambda self: int(self.raw.episode))
+    views = property(lambda self: int(self.raw.views))
+    width = property(lambda self: int(self.raw.width))
+    height = property(lambda self: int(self.raw.height))
+
+    def __repr__(self) -> str:
+        return f"FrameView(seq={self.seq}, obs_seq={self.obs_seq}, episode={self.episode}, {self.views}x{self.height}x{self.width})"
+
+
+class ImageSubscriber:
+    """Subscriber of ``{prefix}/image``, the camera's frames, for a vision policy.
+
+    The camera (``corridor-camera serve``) owns the service: this opens it, waiting up to
+    ``connect_timeout_s`` for it to appear (:class:`CameraNotFoundError`). Received frames are
+    copied out of the shared memory at once (the service lends 2 samples per subscriber) and the
+    newest ``keep`` are kept; :meth:`frame_for` picks the one that may answer an observation.
+    """
+
+    def __init__(self, prefix: str, spec: FrameSpec, connect_timeout_s: float = 10.0, keep: int = 8, node: Any = None):
+        try:
+            import iceoryx2 as iox2
+        except ImportError as e:
+            raise SdkError("the iceoryx2 Python package is not installed (pip install iceoryx2==0.10.0; "
+                           "scripts/requirements-train.txt)") from e
+        info = _corridor.MESSAGES["ImageFrame"]
+        if ImageFrame.type_name() != info["type_name"] or ctypes.sizeof(ImageFrame) != info["size"]:
+            raise ContractError(f"ImageFrame: the mirror is {ImageFrame.type_name()}, the Rust extension exports {info['type_name']}: "
+                                "rebuild the extension (make ext)")
+        self.iox2, self.prefix, self.spec = iox2, prefix, spec
+        iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
+        self.node = node or (iox2.NodeBuilder.new().config(iox2.config.default())
+                             .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
+        self.name = f"{prefix}/image"
+        deadline = time.monotonic() + connect_timeout_s
+        while True:
+            try:
+                self.srv = self.node.service_builder(iox2.ServiceName.new(self.name)).publish_subscribe(ImageFrame).open()
+                break
+            except iox2.PublishSubscribeOpenError as e:
+                what = _err_name(e)
+                if what == "IncompatibleTypes":
+                    raise ContractError(f"{self.name} exists with another message type than {ImageFrame.type_name()} "
+                                        f"({ctypes.sizeof(ImageFrame)} bytes): camera and SDK are built from different contracts") from None
+                if what not in ("DoesNotExist", "InsufficientPermissions", "ServiceInCorruptedState", "IsMarkedForDestruction",
+                                "HangsInCreation"):
+                    raise SdkError(f"cannot open {self.name}: {what}") from None
+                if time.monotonic() >= deadline:
+                    raise CameraNotFoundError(f"no camera: {self.name} not found within {connect_timeout_s:g} s ({what}); start "
+                                              f"corridor-camera serve --prefix {prefix} (and corridor-executor --publish-scene)") from None
+                time.sleep(0.05)
+        _check_service_type(self.srv, ImageFrame, self.name)
+        self.subscriber = self.srv.subscriber_builder().buffer_size(4).create()
+        self.frames: Deque[FrameView] = deque(maxlen=max(1, int(keep)))
+        self.received = 0
+
+    def camera_present(self) -> bool:
+        """A publisher (the camera) is attached to the service."""
+        return self.srv.dynamic_config.number_of_publishers > 0
+
+    def receive(self) -> Optional[FrameView]:
+        """The oldest pending frame (a copy; the sample goes back at once), or None. It is also
+        kept for :meth:`frame_for`."""
+        s = self.subscriber.receive()
+        if s is None:
+            return None
+        f = ImageFrame()
+        ctypes.memmove(ctypes.addressof(f), s.payload_ptr, ctypes.sizeof(f))
+        s.delete()
+        v = FrameView(f)
+        self.frames.append(v)
+        self.received += 1
+        return v
+
+    def poll(self) -> int:
+        """Take every pending frame; how many came."""
+        n = 0
+        while self.receive() is not None:
+            n += 1
+        return n
+
+    def _pick(self, obs: Any, spec: FrameSpec) -> Tuple[Optional[FrameView], Optional[FrameError]]:
+        first_err = None
+        for v in reversed(self.frames):  # newest first
+            e = frame_problem(v.raw, obs, spec)
+            if e is None:
+                return v, None
+            first_err = first_err or e
+        return None, first_err
+
+    def frame_for(self, obs: Any, timeout_s: float = 0.0, poll_s: float = 0.0002, own_only: bool = False) -> FrameView:
+        """The newest received frame that may answer ``obs`` (:func:`frame_problem` with the
+        spec; ``own_only``: with ``max_age_ns`` 0, i.e. only the observation's own frame, as
+        the Rust policy runner takes frames in lockstep), waiting up to ``timeout_s`` for it to
+        come (the camera renders an observation's frame after the observation is sent).
+        :class:`NoFrameError` saying why otherwise: no frame at all, or the newest frame's problem."""
+        spec = FrameSpec(self.spec.cameras_hash, self.spec.views, self.spec.width, self.spec.height, 0) if own_only else self.spec
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            v, err = self._pick(obs, spec)
+            if v is not None:
+                return v
+            if time.monotonic() >= deadline:
+                o = getattr(obs, "raw", obs)
+                why = str(err) if err is not None else f"no frame received on {self.name}"
+                raise NoFrameError(f"no frame for observation {int(o.seq)} (episode {int(o.episode)}) within {timeout_s:g} s: {why}")
+            time.sleep(poll_s)
+
+    def close(self) -> None:
+        if getattr(self, "subscriber", None) is not None:
+            self.subscriber.delete()
+            self.subscriber = None
+
+
+# ---------------------------------------------------------------------------------------------
 # The serve loop
 @dataclass
 class ServeSummary:
@@ -572,6 +820,7 @@ class ServeSummary:
     chunks_sent: int = 0
     chunks_unheard: int = 0
     invalid_chunks: int = 0  # answers refused by prepare_chunk and not sent (skip_invalid only)
+    frames_missing: int = 0  # chunk requests left unanswered for want of a usable camera frame (frames= only)
     first_seq: Optional[int] = None
     last_seq: Optional[int] = None
     episodes_started: int = 0
@@ -615,7 +864,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
           limits: ChunkLimits = ChunkLimits(), connect_timeout_s: float = 10.0, idle_timeout_s: float = 10.0,
           duration_s: Optional[float] = None, max_chunks: Optional[int] = None, session: Optional[int] = None,
           first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002,
-          zenoh: Optional[ZenohLink] = None, skip_invalid: bool = False) -> ServeSummary:
+          zenoh: Optional[ZenohLink] = None, skip_invalid: bool = False, frames: Optional[ImageSubscriber] = None,
+          frame_timeout_s: float = 1.0) -> ServeSummary:
     """Serve ``policy`` to the executor on ``prefix`` until it goes away; returns the summary.
 
     ``mode``: ``"lockstep"`` answers only the executor's requests (``OBS_FLAG_REQUEST_CHUNK``) and
@@ -637,6 +887,12 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     (``invalid_chunks``) and not sent, and serving goes on -- what ``corridor-policy`` does with
     a sampled chunk that fails ``ActionChunk::validate``. For a learned policy, whose rare
     out-of-bounds sample is not a bug; a scripted policy is better off with the error.
+
+    ``frames``: a vision policy's camera (:class:`ImageSubscriber`). Each observation ``act``
+    answers gets the frame :meth:`ImageSubscriber.frame_for` picks for it as ``obs.frame``
+    (in lockstep the observation's own frame, as the Rust runner; in async mode the newest
+    within the spec's age bound), waiting up to ``frame_timeout_s``; without one the observation
+    is not answered (logged, counted in ``frames_missing``; in lockstep the executor asks again).
     """
     pol: Policy = policy if isinstance(policy, Policy) else FunctionPolicy(policy)
     kk = int(k if k is not None else getattr(pol, "k", DEFAULT_K))
@@ -712,6 +968,13 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 trig.reset()
             ctypes.memmove(ctypes.addressof(buf), ctypes.addressof(latest), ctypes.sizeof(buf))
             view = ObservationView(buf)
+            if frames is not None:
+                try:
+                    view.frame = frames.frame_for(buf, frame_timeout_s, own_only=mode == "lockstep")
+                except NoFrameError as e:
+                    summ.frames_missing += 1
+                    log.warning("observation %d not answered: %s", latest.seq, e)
+                    continue
             a0 = time.perf_counter()
             result = pol.act(view)
             acts_ms.append((time.perf_counter() - a0) * 1e3)
