@@ -142,6 +142,27 @@ fn sibling(name: &str) -> Result<PathBuf, String> {
     }
 }
 
+/// The cameras a vision bundle was trained on (its manifest's `[image]`); `None` for a state
+/// bundle. The policy process checks the rest of the table when it loads the bundle.
+#[derive(Debug)]
+struct Vision {
+    cameras: Vec<String>,
+    width: u32,
+    height: u32,
+}
+
+fn vision_of(bundle: &Path) -> Result<Option<Vision>, String> {
+    let p = bundle.join("manifest.toml");
+    let text = std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+    let t: toml::Table = text.parse().map_err(|e| format!("{}: {e}", p.display()))?;
+    let Some(im) = t.get("image") else { return Ok(None) };
+    let bad = |what: &str| format!("{}: [image] {what}", p.display());
+    let cameras = im.get("cameras").and_then(|c| c.as_array()).ok_or_else(|| bad("needs cameras = [\"front\", …]"))?;
+    let cameras: Vec<String> = cameras.iter().map(|c| c.as_str().map(str::to_owned).ok_or_else(|| bad("cameras must be strings"))).collect::<Result<_, _>>()?;
+    let dim = |k: &str| im.get(k).and_then(|v| v.as_integer()).and_then(|v| u32::try_from(v).ok()).ok_or_else(|| bad(&format!("needs {k} (pixels)")));
+    Ok(Some(Vision { cameras, width: dim("width")?, height: dim("height")? }))
+}
+
 fn signal(child: &Child, sig: libc::c_int) {
     // SAFETY: kill(2) on a pid we spawned; no memory is involved.
     unsafe { libc::kill(child.id() as libc::pid_t, sig) };
@@ -176,6 +197,10 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     }
     let policy_bin = sibling("corridor-policy")?;
     let exec_bin = sibling("corridor-executor")?;
+    let vision = match (&a.policy, &a.bundle) {
+        (PolicyKind::Onnx, Some(b)) => vision_of(b)?,
+        _ => None,
+    };
     let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/{}-{stamp}", a.task)));
     std::fs::create_dir_all(&out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
@@ -187,6 +212,25 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let obs_rx = sv.observation_subscriber().map_err(|e| e.to_string())?;
     let tel_rx = sv.telemetry_subscriber().map_err(|e| e.to_string())?;
     let chunk_rx = sv.chunk_subscriber().map_err(|e| e.to_string())?;
+    // A vision bundle: a third process renders the cameras from the executor's scene states.
+    let camera_services = if vision.is_some() { Some(sv.camera_services().map_err(|e| e.to_string())?) } else { None };
+    let frame_rx = match &camera_services {
+        Some(c) => Some(c.image_subscriber().map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let mut camera = match &vision {
+        Some(v) => {
+            let cam_bin = sibling("corridor-camera").map_err(|_| "a vision bundle needs corridor-camera next to corridor (cargo build --release -p corridor-camera)".to_string())?;
+            let child = Command::new(&cam_bin)
+                .args(["serve", "--prefix", &prefix, "--cameras", &v.cameras.join(","), "--width", &v.width.to_string(), "--height", &v.height.to_string()])
+                .env("RUST_LOG", log_env)
+                .stdout(Stdio::null())
+                .spawn()
+                .map_err(|e| format!("cannot start {}: {e}", cam_bin.display()))?;
+            Some(child)
+        }
+        None => None,
+    };
 
     let mut pcmd = Command::new(&policy_bin);
     pcmd.arg("--prefix").arg(&prefix).env("RUST_LOG", log_env);
@@ -200,7 +244,15 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         PolicyKind::Onnx => pcmd.args(["--mode", "onnx"]).arg("--bundle").arg(a.bundle.as_deref().unwrap_or(Path::new("."))),
     };
     pcmd.args(&a.policy_args);
-    let policy = pcmd.stdout(Stdio::null()).spawn().map_err(|e| format!("cannot start {}: {e}", policy_bin.display()))?;
+    let policy = match pcmd.stdout(Stdio::null()).spawn() {
+        Ok(p) => p,
+        Err(e) => {
+            if let Some(c) = camera.take() {
+                stop_child(c, "corridor-camera");
+            }
+            return Err(format!("cannot start {}: {e}", policy_bin.display()));
+        }
+    };
 
     let summary_path = out.join("executor_summary.json");
     let mut ecmd = Command::new(&exec_bin);
@@ -221,15 +273,22 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         // The executor enforces the corridor the bundle was trained with.
         ecmd.arg("--bundle").arg(b);
     }
+    if vision.is_some() {
+        ecmd.arg("--publish-scene");
+    }
     ecmd.args(&a.executor_args);
     let mut exec = match ecmd.spawn() {
         Ok(c) => c,
         Err(e) => {
             stop_child(policy, "corridor-policy");
+            if let Some(c) = camera.take() {
+                stop_child(c, "corridor-camera");
+            }
             return Err(format!("cannot start {}: {e}", exec_bin.display()));
         }
     };
-    println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {}, executor pid {}; services {prefix}/*", a.episodes, a.task, a.policy, a.clock, policy.id(), exec.id());
+    let camera_note = camera.as_ref().map(|c| format!(", camera pid {}", c.id())).unwrap_or_default();
+    println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {}, executor pid {}{camera_note}; services {prefix}/*", a.episodes, a.task, a.policy, a.clock, policy.id(), exec.id());
 
     // Executor stdout (JSON lines, `corridor_executor::RunEvent`) → progress bar, episode lines
     // and the run summary (a thread: reading blocks).
@@ -259,6 +318,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let mut rec = report::Recording::default();
     let mut exit = None;
     let mut policy_died = None;
+    let mut camera_died = None;
     let mut never_connected = false;
     let started = Instant::now();
     let mut policy = Some(policy);
@@ -275,6 +335,20 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         while let Ok(Some(t)) = tel_rx.try_receive() {
             rec.telemetry(&t);
             got = true;
+        }
+        if let Some(rx) = &frame_rx {
+            while let Ok(Some(f)) = rx.try_receive() {
+                rec.frame(&f);
+                got = true;
+            }
+        }
+        // A camera that exits ends the run like a policy that does: nothing would see again.
+        if let Some(c) = camera.as_mut() {
+            if let Ok(Some(st)) = c.try_wait() {
+                camera_died = Some(st);
+                camera = None;
+                signal(&exec, libc::SIGINT);
+            }
         }
         if STOP.load(Ordering::Relaxed) {
             signal(&exec, libc::SIGINT);
@@ -302,6 +376,9 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     if let Some(p) = policy {
         stop_child(p, "corridor-policy");
     }
+    if let Some(c) = camera {
+        stop_child(c, "corridor-camera");
+    }
     let summary = reader.join().ok().flatten();
     if let Some(s) = &summary {
         println!("{}", s.human());
@@ -309,6 +386,9 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let status = exit.ok_or("executor did not finish")?;
     if let Some(st) = policy_died {
         return Err(format!("corridor-policy exited ({st}) before the run ended; its error is above"));
+    }
+    if let Some(st) = camera_died {
+        return Err(format!("corridor-camera exited ({st}) before the run ended; its error is above"));
     }
     if never_connected {
         return Err(format!("corridor-policy sent no chunk within {} s (--connect-timeout-s); its log is above (--verbose for more)", a.connect_timeout_s));
@@ -330,7 +410,8 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         "episodes": a.episodes,
         "seed": a.seed,
         "executor": summary,
-        "recorded": {"observations": rec.obs.len(), "chunks": rec.chunks.len(), "telemetry": rec.tel.len()},
+        "recorded": {"observations": rec.obs.len(), "chunks": rec.chunks.len(), "telemetry": rec.tel.len(), "frames": rec.frames.len()},
+        "camera": vision.as_ref().map(|v| serde_json::json!({"cameras": v.cameras, "width": v.width, "height": v.height})),
         "plan_smoothness": smooth,
         "plots": files,
     });

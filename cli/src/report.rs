@@ -83,9 +83,15 @@ pub struct Recording {
     /// (time s, state, increment distance m, tolerance m, drift m).
     pub tel: Vec<(f64, u32, f32, f32, f32)>,
     pub chunks: Vec<ChunkRec>,
+    /// Camera frames seen on `{prefix}/image` (a vision policy's run), by observation seq:
+    /// (time s, episode, views, width, height, the image data).
+    pub frames: HashMap<u64, (f64, u32, u32, u32, u32, Vec<u8>)>,
     t0: Option<u64>,
     sel: Option<Box<AnchorSelector>>,
 }
+
+/// Frames kept for the report (the first ones of a run: the report draws the first episodes).
+const FRAMES_KEPT: usize = 4000;
 
 impl Recording {
     fn t(&mut self, ns: u64) -> f64 {
@@ -96,6 +102,13 @@ impl Recording {
         let t = self.t(o.time_ns);
         self.obs.push((t, o.ee_pos, o.episode, o.object));
         self.obs_pos.insert(o.seq, (o.ee_pos, o.episode));
+    }
+    pub fn frame(&mut self, f: &corridor::msg::ImageFrame) {
+        if f.validate().is_err() || self.frames.len() >= FRAMES_KEPT {
+            return;
+        }
+        let t = self.t(f.time_ns);
+        self.frames.insert(f.obs_seq, (t, f.episode, f.views, f.width, f.height, f.data().to_vec()));
     }
     pub fn telemetry(&mut self, m: &corridor::Telemetry) {
         let t = self.t(m.time_ns);
@@ -302,6 +315,54 @@ draw_fn!(draw_hist, |root, hist: &[(u64, u64)], title: &str| {
     Ok(())
 });
 
+/// An episode's camera views at each chunk's observation, beside its EE path (side view): what
+/// a vision policy saw when it planned. PNG only (an SVG of every pixel would be megabytes).
+fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<String>, String> {
+    const MAX_ROWS: usize = 8;
+    const SCALE: u32 = 2;
+    let shots: Vec<(u64, &(f64, u32, u32, u32, u32, Vec<u8>))> =
+        rec.chunks.iter().filter(|c| c.episode == episode).filter_map(|c| rec.frames.get(&c.obs_seq).map(|f| (c.seq, f))).take(MAX_ROWS).collect();
+    if shots.is_empty() || !font_ok() {
+        return Ok(None);
+    }
+    let (views, w, h) = (shots[0].1 .2, shots[0].1 .3, shots[0].1 .4);
+    let (cell_w, cell_h) = (w * SCALE + 8, h * SCALE + 22);
+    let sheet_w = (views * cell_w + 10).max(240);
+    let height = (shots.len() as u32 * cell_h + 40).max(520);
+    let path = dir.join(format!("camera_episode{episode}.png"));
+    let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+    {
+        let root = BitMapBackend::new(&path, (900 + sheet_w, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (left, right) = root.split_horizontally(900);
+        let title = format!("episode {episode}: EE path vs chunk plans (side view)");
+        draw_path(&left, rec, episode, (0, 2), &title).map_err(|e| err(&e))?;
+        right.draw(&Text::new("camera at each chunk's observation", (4, 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
+        for (row, (_, (t, _, v, fw, fh, data))) in shots.iter().enumerate() {
+            if (*v, *fw, *fh) != (views, w, h) {
+                continue;
+            }
+            let y0 = 30 + row as i32 * cell_h as i32;
+            right.draw(&Text::new(format!("t = {t:.2} s"), (4, y0), ("sans-serif", 11))).map_err(|e| err(&e))?;
+            let n = (w * h * 3) as usize;
+            for view in 0..views as usize {
+                let x0 = 4 + view as i32 * cell_w as i32;
+                let img = &data[view * n..(view + 1) * n];
+                for py in 0..h as i32 {
+                    for px in 0..w as i32 {
+                        let i = (py as usize * w as usize + px as usize) * 3;
+                        let c = RGBColor(img[i], img[i + 1], img[i + 2]);
+                        let (x, y) = (x0 + px * SCALE as i32, y0 + 14 + py * SCALE as i32);
+                        right.draw(&Rectangle::new([(x, y), (x + SCALE as i32, y + SCALE as i32)], c.filled())).map_err(|e| err(&e))?;
+                    }
+                }
+            }
+        }
+        root.present().map_err(|e| err(&e))?;
+    }
+    Ok(Some(path.display().to_string()))
+}
+
 fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> Result<String, String> {
     let mut text = String::from(header);
     text.push('\n');
@@ -345,6 +406,11 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
         let stem = format!("ee_side_episode{ep}");
         let title = format!("episode {ep}: EE path vs chunk plans and anchors (side view)");
         files.extend(both(dir, &stem, (900, 500), &|r| draw_path(r, rec, ep, (0, 2), &title), &|r| draw_path(r, rec, ep, (0, 2), &title))?);
+    }
+    for &ep in episodes.iter().take(5) {
+        if let Some(f) = camera_sheet(dir, rec, ep)? {
+            files.push(f);
+        }
     }
     files.extend(both(dir, "state_timeline", (1000, 700), &|r| draw_states(r, rec), &|r| draw_states(r, rec))?);
     let empty = Vec::new();

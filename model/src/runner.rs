@@ -103,7 +103,7 @@ impl FrameGate {
         loop {
             // A receive error is a broken connection: no frame, like a timeout.
             let pulled = self.pull().is_ok();
-            let verdict = if self.have { self.newest.check_for(obs, &spec) } else { Err(FrameError::Stale { age_ns: u64::MAX }) };
+            let verdict = if self.have { self.newest.check_for(obs, &spec) } else { Err(FrameError::NoFrame) };
             match verdict {
                 Ok(()) => return Ok(&self.newest),
                 Err(e @ (FrameError::WrongCameras { .. } | FrameError::BadShape { .. } | FrameError::FromTheFuture)) => return Err(e),
@@ -239,7 +239,7 @@ impl<P: Policy> Runner<P> {
         if let Some(spec) = self.policy.image_spec() {
             let frame = match self.frames.as_mut() {
                 Some(g) => g.frame_for(obs, &spec),
-                None => Err(FrameError::Stale { age_ns: u64::MAX }),
+                None => Err(FrameError::NoFrame),
             };
             let fed = match frame {
                 Ok(f) => self.policy.set_image(f).map_err(|e| FrameRefusal::Policy(e)),

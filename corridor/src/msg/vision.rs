@@ -214,6 +214,8 @@ pub enum FrameError {
     FromTheFuture,
     /// The frame is of another episode.
     OtherEpisode,
+    /// No frame has arrived at all.
+    NoFrame,
 }
 
 impl core::fmt::Display for FrameError {
@@ -226,6 +228,7 @@ impl core::fmt::Display for FrameError {
             Self::Stale { age_ns } => write!(f, "stale frame: it shows the scene {:.1} ms before the observation", age_ns as f64 / 1e6),
             Self::FromTheFuture => write!(f, "frame shows a later observation than the one asked about"),
             Self::OtherEpisode => write!(f, "frame belongs to another episode"),
+            Self::NoFrame => write!(f, "no frame received (is `corridor-camera serve` running on these services, and the executor publishing its scene with --publish-scene?)"),
         }
     }
 }

@@ -218,6 +218,17 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
     let scene_publisher = if cli.publish_scene {
         let cam = p.services().camera_services()?;
         let publisher = cam.scene_publisher()?;
+        if cli.process.clock == app::ClockKind::Sim {
+            // Lockstep: a scene state published before the camera subscribed would be lost, and
+            // the policy would wait in vain for that observation's frame.
+            let until = std::time::Instant::now() + std::time::Duration::from_secs(cli.process.policy_wait_s);
+            while cam.scene_subscribers() == 0 && std::time::Instant::now() < until && !app::shutdown_requested() {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            if cam.scene_subscribers() == 0 {
+                tracing::warn!("lockstep: no camera subscribed to the scene service; starting anyway");
+            }
+        }
         tracing::info!(service = %format!("{}/scene", p.services().config().prefix), "publishing the scene state with every observation");
         Some((cam, publisher))
     } else {
