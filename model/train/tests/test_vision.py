@@ -245,10 +245,15 @@ def test_onnx_runtime_runs_the_vision_graphs_as_pytorch(trained, tmp_path):
     assert rep["ort_parity"] == "pass", rep
     assert rep["ort_max_abs_diff_actions"] <= 1e-4 and rep["ort_max_abs_diff_anchors"] <= 1e-4
     assert rep["encoder_inputs"] == ["state", "task", "image"]
-    # the Rust policy serves it once it reads frames; until then the check says why it did not run
-    assert rep["rust_parity"] in ("pass", "skipped"), rep
+    # The Rust policy (corridor-policy, the frames published on {prefix}/image before each
+    # observation) gives the same chunks; a binary without the camera path says why it did not run.
     if rep["rust_parity"] == "skipped":
-        assert rep["reason"], rep
+        msg = f"Rust parity of the vision bundle not run: {rep['reason']}"
+        pytest.fail(msg) if os.environ.get("CORRIDOR_STRICT") else pytest.skip(msg)
+    assert rep["rust_parity"] == "pass", rep
+    assert rep["max_abs_diff_actions"] <= 1e-4 and rep["max_abs_diff_anchors"] <= 1e-4
+    # the comparison sees the frames: the same noise with another image gives another chunk
+    assert rep["control_other_image_min_diff"] > 1e-3 and rep["control_other_seed_min_diff"] > 1e-3, rep
 
 
 def test_a_state_model_exports_as_before(vdata, tmp_path):
@@ -281,3 +286,40 @@ def test_the_shipped_manifest_is_what_the_exporter_writes_for_its_config():
     got = ex.manifest_text(cfg, stats, man["chunk"]["step_period_ms"])
     got += ex.monitor_section(json.loads((b / "corridor_calibration.json").read_text()))
     assert got == text
+
+
+def test_serve_samples_a_vision_checkpoint_from_the_observations_frame(trained, tmp_path):
+    """corridor_vla.serve's TorchPolicy on a vision checkpoint: the chunk for an observation and
+    its frame is the export check's PyTorch chunk (same state fields, noise and image); without
+    a frame, or with another observation's, it refuses; its manifest is the export's."""
+    from corridor_vla import sdk
+    from corridor_vla.noise import SamplerNoise
+    from corridor_vla.serve import TorchPolicy
+
+    out, _ = trained
+    pol = TorchPolicy(out / "checkpoint.pt", seed=3)
+    assert pol.state_fields == FIELDS and pol.frame_spec == sdk.FrameSpec(wire.cameras_hash(vd.CAMERAS), 2, SIZE, SIZE, 60_000_000)
+    model, cfg, stats, _, _ = ex.load_checkpoint(out / "checkpoint.pt")
+    rng = np.random.default_rng(4)
+    states = ex._probe_states(stats, 3, rng, FIELDS)
+    obs = ex.probe_observations(states, np.array([0, 1, 2]), fields=FIELDS)
+    images = rng.integers(0, 256, (3, 2, SIZE, SIZE, 3), dtype=np.uint8)
+    frames = ex.probe_frames(obs, images, wire.cameras_hash(vd.CAMERAS))
+    noise = SamplerNoise(3)
+    for o, f, st, im in zip(obs, frames, states, images):
+        view = sdk.ObservationView(o, sdk.FrameView(f))
+        if o.flags & wire.OBS_FLAG_EPISODE_START:
+            pol.reset()
+            noise.reset()
+        got = pol.act(view)
+        a, k = ex.torch_chunk(model, stats, st, int(o.task_id), noise.draw(o, 500) * np.float32(1.0), int(cfg["export"]["flow_steps"]),
+                              None, 0.0, image=im)
+        np.testing.assert_allclose(got.actions, a[:, :7], atol=1e-6)
+        np.testing.assert_allclose(got.anchors, k, atol=1e-6)
+    with pytest.raises(ValueError, match="needs the observation's camera frame"):
+        pol.act(sdk.ObservationView(obs[1]))
+    with pytest.raises(ValueError, match="frame is not usable: .*later than"):
+        pol.act(sdk.ObservationView(obs[1], sdk.FrameView(frames[2])))
+    bundle = tmp_path / "b"
+    ex.export_bundle(out / "checkpoint.pt", bundle)
+    assert pol.manifest() == (bundle / "manifest.toml").read_text()

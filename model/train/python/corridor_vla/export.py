@@ -496,24 +496,32 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
             return rep
     n = model.cfg.t * model.cfg.d
     worst_a = worst_k = 0.0
-    other = float("inf")
+    other = other_image = float("inf")
     noise, noise_other = SamplerNoise(seed), SamplerNoise(seed + 1)
     for i, (st, tk, o) in enumerate(zip(states, tasks, obs)):
         if o.flags & OBS_FLAG_EPISODE_START:
             noise.reset()
             noise_other.reset()
-        a, k = torch_chunk(model, stats, st, int(tk), noise.draw(o, n) * scale, steps, chunk_anchor_rule(cfg), sigma, image=images[i])
+        z0 = noise.draw(o, n) * scale
+        a, k = torch_chunk(model, stats, st, int(tk), z0, steps, chunk_anchor_rule(cfg), sigma, image=images[i])
         ra, rk = rust[i]
         worst_a = max(worst_a, float(np.abs(a - ra).max()))
         worst_k = max(worst_k, float(np.abs(k - rk).max()))
         # Control: the same comparison with another seed's noise must *not* agree, or the
         # check would not be testing the noise path at all.
-        a2, _ = torch_chunk(model, stats, st, int(tk), noise_other.draw(o, n) * scale, steps, chunk_anchor_rule(cfg), sigma,
-                            image=images[i])
+        z1 = noise_other.draw(o, n) * scale
+        a2, _ = torch_chunk(model, stats, st, int(tk), z1, steps, chunk_anchor_rule(cfg), sigma, image=images[i])
         other = min(other, float(np.abs(a2 - ra).max()))
+        if ic is not None:
+            # And a vision bundle's: the same noise with another image must not agree either, or
+            # the Rust side's frames would not be tested.
+            a3, _ = torch_chunk(model, stats, st, int(tk), z0, steps, chunk_anchor_rule(cfg), sigma, image=255 - images[i])
+            other_image = min(other_image, float(np.abs(a3 - ra).max()))
     ok = max(worst_a, worst_k) <= tol  # the control is reported (a converged model may barely depend on the noise)
     rep.update(rust_parity="pass" if ok else "FAIL", max_abs_diff_actions=worst_a, max_abs_diff_anchors=worst_k,
                control_other_seed_min_diff=other, policy_bin=str(pb))
+    if ic is not None:
+        rep["control_other_image_min_diff"] = other_image
     return rep
 
 

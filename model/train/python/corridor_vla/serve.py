@@ -20,6 +20,11 @@ it to 1e-4):
 * a chunk that fails the executor's bounds is counted and not sent (``invalid_chunks`` in the
   summary), as ``corridor-policy`` counts it.
 
+A vision checkpoint (trained with an ``[image]`` table) is served with the camera's frames: the
+observation's own frame from ``{prefix}/image`` in lockstep (``corridor-camera serve``, next to
+``corridor-executor --publish-scene``), the newest within the checkpoint's ``max_age_ms``
+otherwise (``sdk.ImageSubscriber``); its state is the checkpoint's ``[data] state_fields``.
+
 ``--manifest-out DIR`` writes ``DIR/manifest.toml`` (the bundle manifest without the graphs), so
 that ``corridor-executor --bundle DIR`` enforces the corridor this checkpoint was trained with,
 as it does for ``corridor run --bundle``.
@@ -76,14 +81,15 @@ class TorchPolicy(sdk.Policy):
             raise CheckpointError(f"checkpoint {path} is not a file (pass OUT/checkpoint.pt, not the folder)")
         import torch  # after the cheap checks: importing torch takes seconds
 
-        from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS
+        from .data import FIELD_WIDTHS, N_JOINTS
         from .export import load_checkpoint
+        from .train import state_fields
 
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.torch = torch
         try:
-            model, cfg, stats, step_ms, _ = load_checkpoint(path)
+            model, cfg, stats, step_ms, ck = load_checkpoint(path)
         except KeyError as e:
             raise CheckpointError(f"{path} is not a CorridorVLA checkpoint: no {e} entry") from None
         except (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, TypeError, ValueError, AttributeError) as e:
@@ -93,7 +99,8 @@ class TorchPolicy(sdk.Policy):
             raise CheckpointError(f"{path} cannot be loaded as a CorridorVLA checkpoint: {_one_line(e)}") from None
         mc = model.cfg
         t, d, k = mc.t, mc.d, mc.k
-        s_dim = sum(FIELD_WIDTHS[f] for f in STATE_FIELDS)
+        fields = state_fields(cfg)
+        s_dim = sum(FIELD_WIDTHS[f] for f in fields)
         problems = []
         if mc.anchors not in ("delta", "off"):
             problems.append(f"model.anchors = {mc.anchors!r}: a chunk carries anchor increments, only 'delta' models "
@@ -131,7 +138,14 @@ class TorchPolicy(sdk.Policy):
         # The chunk smoothing (the manifest's flow.smooth_sigma; docs/method.md, "Chunk smoothing").
         self.smooth_sigma = float(cfg["export"].get("smooth_sigma", 0.0))
         self.step_period_ns = int(round(step_ms * 1e6))
-        self.state_fields, self.n_joints = list(STATE_FIELDS), N_JOINTS
+        self.state_fields, self.n_joints = list(fields), N_JOINTS
+        # A vision checkpoint: the frames it needs (sdk.FrameSpec of the frames it was trained on).
+        self.frames_info = ck.get("frames")
+        self.frame_spec = None
+        if mc.image is not None:
+            fi = self.frames_info
+            self.frame_spec = sdk.FrameSpec(int(fi["cameras_hash"]), len(fi["cameras"]), int(fi["width"]), int(fi["height"]),
+                                            int(round(float(cfg["image"]["max_age_ms"]) * 1e6)))
         # What the Rust sampler reads from the manifest: the f32 statistics (written there with
         # 9 significant digits, which round-trip f32) and the anchors' std, dp_scale as f32.
         self.state_mean, self.state_std = stats.state_mean.astype(np.float32), stats.state_std.astype(np.float32)
@@ -164,11 +178,20 @@ class TorchPolicy(sdk.Policy):
         if not np.all(np.isfinite(st)):
             # Checked before the noise is drawn, as the Rust sampler refuses it before sampling.
             raise ValueError("the normalized state is not finite")
-        z0 = (self.noise.draw(obs, self.t * self.d) * self.noise_scale).reshape(1, self.t, self.d)
         torch = self.torch
+        image = None
+        if self.frame_spec is not None:
+            f = obs.frame
+            if f is None:
+                raise ValueError("a vision checkpoint needs the observation's camera frame (serve it with frames=sdk.ImageSubscriber(...))")
+            problem = sdk.frame_problem(f.raw, obs, self.frame_spec)
+            if problem is not None:
+                raise ValueError(f"the observation's frame is not usable: {problem}")
+            image = torch.from_numpy(np.array(f.pixels))[None]
+        z0 = (self.noise.draw(obs, self.t * self.d) * self.noise_scale).reshape(1, self.t, self.d)
         with torch.no_grad():
             z, an = self.model.sample_normalized(torch.from_numpy(st)[None], torch.tensor([obs.task_id], dtype=torch.int64),
-                                                 torch.from_numpy(z0), self.flow_steps)
+                                                 torch.from_numpy(z0), self.flow_steps, image=image)
         acts = z[0].numpy() * self.action_std + self.action_mean
         # A flow sample that overshoots [-1, 1] a little means fully open/closed (as in Rust).
         acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
@@ -185,7 +208,7 @@ class TorchPolicy(sdk.Policy):
         """The bundle manifest of this checkpoint (what ``corridor_vla.export`` writes)."""
         from .export import manifest_text
 
-        return manifest_text(self.cfg, self.stats, self.step_period_ns / 1e6)
+        return manifest_text(self.cfg, self.stats, self.step_period_ns / 1e6, self.frames_info)
 
 
 def _u64(text: str) -> int:
@@ -248,9 +271,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     log.info("checkpoint %s: T = %d, D = %d, K = %d, %d flow steps, step %.0f ms, %d parameters; noise seed %d; loaded in %.1f s",
              pol.path, pol.t, pol.d, pol.k, pol.flow_steps, pol.step_period_ns / 1e6, sum(p.numel() for p in pol.model.parameters()),
              pol.seed, time.monotonic() - t0)
+    kw = {}
+    if pol.frame_spec is not None:
+        if a.zenoh_connect or a.zenoh_listen or a.zenoh_config:
+            print(f"{prog}: error: a vision checkpoint needs the camera's frames, which do not cross the Zenoh bridge; serve it on "
+                  "the robot host", file=sys.stderr)
+            return 2
+        try:
+            kw["frames"] = sdk.ImageSubscriber(a.prefix, pol.frame_spec, connect_timeout_s=a.connect_timeout_s)
+        except sdk.SdkError as e:
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            return 3 if isinstance(e, sdk.CameraNotFoundError) else 2
+        log.info("vision checkpoint: frames of %s from %s/image", ", ".join(pol.frames_info["cameras"]), a.prefix)
     # skip_invalid: a sampled chunk over the executor's bounds is counted and not sent, as
     # corridor-policy does, instead of ending the run.
-    return sdk.serve_cli(pol, a, prog, step_period_ns=pol.step_period_ns, skip_invalid=True)
+    return sdk.serve_cli(pol, a, prog, step_period_ns=pol.step_period_ns, skip_invalid=True, **kw)
 
 
 if __name__ == "__main__":
