@@ -7,11 +7,12 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-expert demo-corridor train train-rounds eval eval-quick bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds eval eval-quick bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
 	@echo "make demo-expert the same with the scripted expert as the policy"
+	@echo "make demo-vision the vision policy: camera node, policy and executor (docs/vision.md)"
 	@echo "make train       reproduce the shipped model (records data, trains on the CPU, exports)"
 	@echo "make train-rounds  also retrain the two round policies whose takeover episodes it records"
 	@echo "make eval        the corridor study: ablation variants x 3 seeds, harder conditions, faults (~1 h on 2 cores; resumable)"
@@ -63,6 +64,12 @@ RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor -
 demo: setup
 	$(CARGO) build --release -q $(RELEASE_BINS)
 	./target/release/corridor run --policy onnx --bundle model/bundles/default --task pick_place --episodes 5 --out runs/demo
+
+# A vision policy (docs/vision.md): three processes, the camera node rendering what the policy sees.
+VISION_BINS := $(RELEASE_BINS) -p corridor-camera --bin corridor-camera
+demo-vision: setup
+	$(CARGO) build --release -q $(VISION_BINS)
+	./target/release/corridor run --policy onnx --bundle model/bundles/vision --task pick_place --episodes 5 --out runs/demo-vision
 
 # The same with the built-in scripted expert as the policy.
 demo-expert: setup

@@ -1,14 +1,16 @@
 //! `corridor-policy bench`: latency of one chunk = encoder + N expert steps + de-normalization
-//! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread.
+//! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread. A
+//! vision policy also takes its frame from `{prefix}/image` (published by the bench before each
+//! chunk, a fixed test pattern): that copy is part of its chunk's latency.
 
-use corridor::msg::{ActionChunk, Observation, OBS_FLAG_REQUEST_CHUNK};
+use corridor::msg::{ActionChunk, ImageFrame, Observation, OBS_FLAG_REQUEST_CHUNK};
 use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::{IpcError, Services};
 use serde::Serialize;
 
 use crate::clock::monotonic_ns;
 use crate::policy::Policy;
-use crate::runner::{Runner, RunnerConfig, StepOutcome};
+use crate::runner::{FrameGate, Runner, RunnerConfig, StepOutcome};
 
 /// One bench result (printed as a JSON line).
 #[derive(Clone, Debug, Serialize)]
@@ -57,7 +59,23 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
     let rx = services.chunk_subscriber()?;
     let shape = policy.shape();
     let name = policy.name();
+    let spec = policy.image_spec();
     let mut runner = Runner::new(policy, &RunnerConfig { lockstep_only: true, ..RunnerConfig::default() });
+    let camera = match spec {
+        Some(_) => {
+            let cam = services.camera_services()?;
+            let tx = cam.image_publisher()?;
+            runner = runner.with_frames(FrameGate::new(cam.image_subscriber()?, std::time::Duration::from_secs(1), true));
+            Some((cam, tx))
+        }
+        None => None,
+    };
+    let mut frame = Box::new(ImageFrame::zeroed());
+    if let Some(sp) = spec {
+        (frame.views, frame.width, frame.height, frame.cameras_hash) = (sp.views, sp.width, sp.height, sp.cameras_hash);
+        let n = sp.bytes();
+        frame.pixels[..n].iter_mut().enumerate().for_each(|(i, p)| *p = (i * 37 % 251) as u8);
+    }
     let mut obs = Observation::zeroed();
     obs.n_joints = 7;
     obs.ee_pos = [0.45, 0.0, 0.30];
@@ -71,6 +89,10 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
         obs.task_id = (i % 3) as u32;
         // Vary the state a little so no cache can make later runs trivially cheap.
         obs.q[0] = (i as f64 * 0.01).sin();
+        if let Some((_, tx)) = &camera {
+            (frame.seq, frame.obs_seq, frame.time_ns) = (obs.seq, obs.seq, obs.time_ns);
+            tx.send_copy(&frame)?;
+        }
         let t0 = monotonic_ns();
         let outcome = runner.answer(&obs, &chunks);
         let dt = monotonic_ns().saturating_sub(t0);
@@ -101,6 +123,6 @@ pub fn run_bench<P: Policy>(policy: P, iters: usize, warmup: usize) -> Result<Be
         p99_us: us(lat.quantile(0.99)),
         max_us: us(lat.max()),
         mean_us: lat.mean() / 1e3,
-        dropped: c.infer_bad_observation + c.infer_non_finite + c.infer_failed + c.invalid_chunks + c.ipc_errors,
+        dropped: c.infer_bad_observation + c.infer_non_finite + c.infer_failed + c.invalid_chunks + c.ipc_errors + c.frames_missing,
     })
 }
