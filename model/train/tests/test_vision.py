@@ -323,3 +323,16 @@ def test_serve_samples_a_vision_checkpoint_from_the_observations_frame(trained, 
     bundle = tmp_path / "b"
     ex.export_bundle(out / "checkpoint.pt", bundle)
     assert pol.manifest() == (bundle / "manifest.toml").read_text()
+
+
+def test_the_vision_recipe():
+    """configs/vision.toml: the state without the cube and the goal, no relative tokens, the two
+    cameras at 64 x 64, the default recipe's model otherwise."""
+    cfg = tr.load_config(REPO / "model" / "train" / "configs" / "vision.toml")
+    default = tr.load_config(REPO / "model" / "train" / "configs" / "default.toml")
+    assert tr.state_fields(cfg) == FIELDS and cfg["model"]["relative"] == []
+    assert cfg["image"]["cameras"] == ["front", "side"] and (cfg["image"]["width"], cfg["image"]["height"]) == (64, 64)
+    assert {k: v for k, v in cfg["model"].items() if k != "relative"} == {k: v for k, v in default["model"].items() if k != "relative"}
+    assert cfg["loss"] == default["loss"]
+    m = tr.build_model(cfg)
+    assert m.cfg.field_names == FIELDS and m.cfg.image.views == 2 and m.encoder.n_tokens == 3 + 4 + 1 + 3
