@@ -83,11 +83,21 @@ pub struct Recording {
     /// (time s, state, increment distance m, tolerance m, drift m).
     pub tel: Vec<(f64, u32, f32, f32, f32)>,
     pub chunks: Vec<ChunkRec>,
-    /// Camera frames seen on `{prefix}/image` (a vision policy's run), by observation seq:
-    /// (time s, episode, views, width, height, the image data).
-    pub frames: HashMap<u64, (f64, u32, u32, u32, u32, Vec<u8>)>,
+    /// Camera frames seen on `{prefix}/image` (a vision policy's run), by observation seq.
+    pub frames: HashMap<u64, FrameRec>,
     t0: Option<u64>,
     sel: Option<Box<AnchorSelector>>,
+}
+
+/// One recorded camera frame.
+#[derive(Debug, Clone)]
+pub struct FrameRec {
+    /// Time of its observation (s since the recording's first).
+    pub t: f64,
+    /// Views, width, height.
+    pub shape: (u32, u32, u32),
+    /// The image data, `[views][height][width][3]`.
+    pub data: Vec<u8>,
 }
 
 /// Frames kept for the report (the first ones of a run: the report draws the first episodes).
@@ -108,7 +118,7 @@ impl Recording {
             return;
         }
         let t = self.t(f.time_ns);
-        self.frames.insert(f.obs_seq, (t, f.episode, f.views, f.width, f.height, f.data().to_vec()));
+        self.frames.insert(f.obs_seq, FrameRec { t, shape: (f.views, f.width, f.height), data: f.data().to_vec() });
     }
     pub fn telemetry(&mut self, m: &corridor::Telemetry) {
         let t = self.t(m.time_ns);
@@ -320,12 +330,11 @@ draw_fn!(draw_hist, |root, hist: &[(u64, u64)], title: &str| {
 fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<String>, String> {
     const MAX_ROWS: usize = 8;
     const SCALE: u32 = 2;
-    let shots: Vec<(u64, &(f64, u32, u32, u32, u32, Vec<u8>))> =
-        rec.chunks.iter().filter(|c| c.episode == episode).filter_map(|c| rec.frames.get(&c.obs_seq).map(|f| (c.seq, f))).take(MAX_ROWS).collect();
+    let shots: Vec<&FrameRec> = rec.chunks.iter().filter(|c| c.episode == episode).filter_map(|c| rec.frames.get(&c.obs_seq)).take(MAX_ROWS).collect();
     if shots.is_empty() || !font_ok() {
         return Ok(None);
     }
-    let (views, w, h) = (shots[0].1 .2, shots[0].1 .3, shots[0].1 .4);
+    let (views, w, h) = shots[0].shape;
     let (cell_w, cell_h) = (w * SCALE + 8, h * SCALE + 22);
     let sheet_w = (views * cell_w + 10).max(240);
     let height = (shots.len() as u32 * cell_h + 40).max(520);
@@ -338,8 +347,8 @@ fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<Stri
         let title = format!("episode {episode}: EE path vs chunk plans (side view)");
         draw_path(&left, rec, episode, (0, 2), &title).map_err(|e| err(&e))?;
         right.draw(&Text::new("camera at each chunk's observation", (4, 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
-        for (row, (_, (t, _, v, fw, fh, data))) in shots.iter().enumerate() {
-            if (*v, *fw, *fh) != (views, w, h) {
+        for (row, FrameRec { t, shape, data }) in shots.iter().copied().enumerate() {
+            if *shape != (views, w, h) {
                 continue;
             }
             let y0 = 30 + row as i32 * cell_h as i32;

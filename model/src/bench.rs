@@ -1,7 +1,8 @@
 //! `corridor-policy bench`: latency of one chunk = encoder + N expert steps + de-normalization
-//! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread. A
-//! vision policy also takes its frame from `{prefix}/image` (published by the bench before each
-//! chunk, a fixed test pattern): that copy is part of its chunk's latency.
+//! + anchors + validation + iceoryx2 loan/send to a live subscriber, on the calling thread.
+//!
+//! A vision policy also takes its frame from `{prefix}/image` (published by the bench before
+//! each chunk, a fixed test pattern): that copy is part of its chunk's latency.
 
 use corridor::msg::{ActionChunk, ImageFrame, Observation, OBS_FLAG_REQUEST_CHUNK};
 use corridor_ipc::stats::LatencyHistogram;

@@ -242,7 +242,7 @@ impl<P: Policy> Runner<P> {
                 None => Err(FrameError::NoFrame),
             };
             let fed = match frame {
-                Ok(f) => self.policy.set_image(f).map_err(|e| FrameRefusal::Policy(e)),
+                Ok(f) => self.policy.set_image(f).map_err(FrameRefusal::Policy),
                 Err(e) => {
                     if matches!(e, FrameError::WrongCameras { .. } | FrameError::BadShape { .. }) {
                         self.counters.frames_wrong_cameras += 1;

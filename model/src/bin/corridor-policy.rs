@@ -296,13 +296,19 @@ fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig) -
     let chunks = services.chunk_publisher().map_err(|e| e.to_string())?;
     let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
     let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
-    let poll = Duration::from_micros(args.poll_us.max(1));
-    let frame_wait = Duration::from_millis(args.frame_wait_ms);
+    let waits = Waits { poll: Duration::from_micros(args.poll_us.max(1)), frame: Duration::from_millis(args.frame_wait_ms) };
     if !perturb.is_active() {
         // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
-        return serve(policy, &cfg, &services, &observations, &chunks, poll, frame_wait);
+        return serve(policy, &cfg, &services, &observations, &chunks, waits);
     }
-    serve_perturbed(policy, perturb, &cfg, &services, &observations, &chunks, poll, frame_wait)
+    serve_perturbed(policy, perturb, &cfg, &services, &observations, &chunks, waits)
+}
+
+/// How the serving loop waits: between polls when idle, and for a vision policy's frame.
+#[derive(Clone, Copy, Debug)]
+struct Waits {
+    poll: Duration,
+    frame: Duration,
 }
 
 /// A vision policy's frames (`None` for a state policy).
@@ -338,9 +344,9 @@ fn serve<P: Policy>(
     services: &Services,
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
-    poll: Duration,
-    frame_wait: Duration,
+    waits: Waits,
 ) -> Result<(), String> {
+    let Waits { poll, frame: frame_wait } = waits;
     log_ready(&policy, cfg, services);
     let frames = frame_gate(&policy, cfg, services, frame_wait)?;
     let mut runner = Runner::new(policy, cfg);
@@ -362,9 +368,9 @@ fn serve_perturbed<P: Policy>(
     services: &Services,
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
-    poll: Duration,
-    frame_wait: Duration,
+    waits: Waits,
 ) -> Result<(), String> {
+    let Waits { poll, frame: frame_wait } = waits;
     let policy = Perturbed::new(policy, perturb).map_err(|e| e.to_string())?;
     let f = perturb.fault.as_ref();
     log_ready(&policy, cfg, services);
