@@ -223,6 +223,8 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
             let cam_bin = sibling("corridor-camera").map_err(|_| "a vision bundle needs corridor-camera next to corridor (cargo build --release -p corridor-camera)".to_string())?;
             let child = Command::new(&cam_bin)
                 .args(["serve", "--prefix", &prefix, "--cameras", &v.cameras.join(","), "--width", &v.width.to_string(), "--height", &v.height.to_string()])
+                .arg("--stats-json")
+                .arg(out.join("camera_stats.json"))
                 .env("RUST_LOG", log_env)
                 .stdout(Stdio::null())
                 .spawn()
@@ -411,7 +413,11 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         "seed": a.seed,
         "executor": summary,
         "recorded": {"observations": rec.obs.len(), "chunks": rec.chunks.len(), "telemetry": rec.tel.len(), "frames": rec.frames.len()},
-        "camera": vision.as_ref().map(|v| serde_json::json!({"cameras": v.cameras, "width": v.width, "height": v.height})),
+        "camera": vision.as_ref().map(|v| {
+            // The camera's own statistics (frames, render time), written when it stopped.
+            let stats = std::fs::read_to_string(out.join("camera_stats.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+            serde_json::json!({"cameras": v.cameras, "width": v.width, "height": v.height, "stats": stats})
+        }),
         "plan_smoothness": smooth,
         "plots": files,
     });
