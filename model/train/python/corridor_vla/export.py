@@ -339,6 +339,10 @@ def probe_frames(observations: List[Observation], images: np.ndarray, cameras_ha
     return out
 
 
+class PolicyExited(RuntimeError):
+    """The policy binary of the parity check exited (e.g. it refused the bundle)."""
+
+
 def rust_chunks(bundle: Path, policy_bin: Path, observations: List[Observation], seed: int, timeout_s: float = 20.0,
                 frames: Optional[List] = None):
     """Serve ``bundle`` with the real binary (lockstep) and collect its chunk for each
@@ -354,7 +358,7 @@ def rust_chunks(bundle: Path, policy_bin: Path, observations: List[Observation],
 
     def alive() -> None:
         if proc.poll() is not None:
-            raise RuntimeError(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
+            raise PolicyExited(f"corridor-policy exited {proc.returncode}: {proc.stderr.read().decode(errors='replace')[-2000:]}")
 
     end = cam = None
     try:
@@ -362,6 +366,13 @@ def rust_chunks(bundle: Path, policy_bin: Path, observations: List[Observation],
             cam = CameraEnd(prefix)
         end = ExecutorEnd(prefix, create=False, timeout_s=timeout_s, alive=alive)  # the policy creates the services
         end.wait_policy(timeout_s, alive)
+        if cam is not None:  # and its frame subscriber: a frame sent before it is there is lost (no history)
+            deadline = time.monotonic() + timeout_s
+            while cam.subscribers() == 0:
+                alive()
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"corridor-policy did not subscribe {prefix}/image within {timeout_s:g} s")
+                time.sleep(0.01)
         return end.answers(observations, timeout_s, alive, before=None if cam is None else (lambda i: cam.publish(frames[i])))
     finally:
         if end is not None:
@@ -489,7 +500,7 @@ def verify_bundle(checkpoint: str | Path, bundle: str | Path, policy_bin: Option
     else:
         try:
             rust = rust_chunks(bundle, pb, obs, seed, frames=probe_frames(obs, images, ck["frames"]["cameras_hash"]))
-        except RuntimeError as e:  # the binary refused the bundle, e.g. one without the camera path
+        except PolicyExited as e:  # the binary refused the bundle, e.g. one without the camera path
             msg = str(e).strip().splitlines()
             rep.update(rust_parity="skipped", reason=f"corridor-policy did not serve this vision bundle: {msg[-1] if msg else e}",
                        policy_bin=str(pb))
