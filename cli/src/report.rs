@@ -77,8 +77,8 @@ pub fn smoothness(rec: &Recording) -> Option<Smoothness> {
 /// Everything recorded during a run.
 #[derive(Debug, Default)]
 pub struct Recording {
-    /// (time s, EE position, episode, object position).
-    pub obs: Vec<(f64, [f64; 3], u32, [f64; 3])>,
+    /// (time s, EE position, episode, object position, goal position).
+    pub obs: Vec<(f64, [f64; 3], u32, [f64; 3], [f64; 3])>,
     obs_pos: HashMap<u64, ([f64; 3], u32)>,
     /// (time s, state, increment distance m, tolerance m, drift m).
     pub tel: Vec<(f64, u32, f32, f32, f32)>,
@@ -110,7 +110,7 @@ impl Recording {
     }
     pub fn observation(&mut self, o: &corridor::Observation) {
         let t = self.t(o.time_ns);
-        self.obs.push((t, o.ee_pos, o.episode, o.object));
+        self.obs.push((t, o.ee_pos, o.episode, o.object, o.goal));
         self.obs_pos.insert(o.seq, (o.ee_pos, o.episode));
     }
     pub fn frame(&mut self, f: &corridor::msg::ImageFrame) {
@@ -388,8 +388,8 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
     let mut files = Vec::new();
     files.push(write_csv(
         &dir.join("ee_path.csv"),
-        "t_s,episode,x,y,z,object_x,object_y,object_z",
-        rec.obs.iter().map(|o| format!("{:.4},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}", o.0, o.2, o.1[0], o.1[1], o.1[2], o.3[0], o.3[1], o.3[2])),
+        "t_s,episode,x,y,z,object_x,object_y,object_z,goal_x,goal_y,goal_z",
+        rec.obs.iter().map(|o| format!("{:.4},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}", o.0, o.2, o.1[0], o.1[1], o.1[2], o.3[0], o.3[1], o.3[2], o.4[0], o.4[1], o.4[2])),
     )?);
     files.push(write_csv(
         &dir.join("telemetry.csv"),
