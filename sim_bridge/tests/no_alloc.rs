@@ -4,6 +4,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use corridor_testkit::{AllocScope, CountingAlloc};
 
+use corridor::msg::SceneState;
 use nalgebra::Vector3;
 use sim_bridge::{
     action_to_ee_target, ActionLimits, CartesianTracker, Ik, KinematicPlant, Kinematics, MujocoPlant, Plant, Robot, PlantState, Pose, Task,
@@ -46,13 +47,18 @@ fn disarm(a: Armed) -> (u64, usize) {
 }
 
 /// 10 chunk steps × 50 ticks of: action → EE target → tracker (IK) → write → step → read, plus
-/// a full IK solve and rejected commands.
-fn hot_loop<P: Plant, K: Kinematics>(plant: &mut P, tracker: &mut CartesianTracker<K>, ik: &mut Ik, kin: &mut dyn Kinematics) {
+/// a full IK solve and rejected commands, and per chunk step the scene state a camera renders
+/// from (what `corridor-executor --publish-scene` copies out with each observation). Returns
+/// whether the plant has a scene state.
+fn hot_loop<P: Plant, K: Kinematics>(plant: &mut P, tracker: &mut CartesianTracker<K>, ik: &mut Ik, kin: &mut dyn Kinematics) -> bool {
     let mut s = PlantState::default();
+    let mut scene = SceneState::zeroed();
+    let mut has_scene = true;
     let lim = ActionLimits::default();
     let mut q = [0.0; 7];
     for k in 0..10 {
         plant.read_world(&mut s);
+        has_scene &= plant.scene_state(&mut scene);
         let a = [0.004, if k % 2 == 0 { 0.003 } else { -0.003 }, -0.002, 0.0, 0.0, 0.02, if k > 5 { 1.0 } else { -1.0 }];
         let t = action_to_ee_target(&s.arm.ee, &a, &lim).expect("finite action");
         plant.write_gripper(t.gripper).expect("valid");
@@ -70,6 +76,7 @@ fn hot_loop<P: Plant, K: Kinematics>(plant: &mut P, tracker: &mut CartesianTrack
         assert!(plant.write_joint_targets(&bad).is_err());
         assert!(plant.write_joint_targets(&bad[..3]).is_err());
     }
+    has_scene
 }
 
 #[test]
@@ -96,7 +103,7 @@ fn hot_path_allocates_nothing() {
     assert!(C_ALLOCS.load(Ordering::Relaxed) > 0, "the MuJoCo allocation hook is not active");
     hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin); // warm-up
     let a = arm();
-    hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin);
+    assert!(hot_loop(&mut plant, &mut tracker, &mut ik, &mut kin), "the MuJoCo plant gave no scene state");
     plant.reset_to(&scene).expect("valid");
     let (rust, c) = disarm(a);
     assert_eq!((rust, c), (0, 0), "MuJoCo hot path allocated: {rust} Rust, {c} MuJoCo allocations");
@@ -108,7 +115,7 @@ fn hot_path_allocates_nothing() {
     let mut kin = mock.make_kinematics();
     hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
     let a = arm();
-    hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin);
+    assert!(!hot_loop(&mut mock, &mut tracker, &mut ik, &mut *kin), "the kinematic mock has no scene to render");
     let (rust, c) = disarm(a);
     assert_eq!((rust, c), (0, 0), "mock hot path allocated: {rust} Rust, {c} MuJoCo allocations");
 }
