@@ -1214,6 +1214,8 @@ fn frame_check(
         Err(FrameError::Stale { .. }) => Some("stale"),
         Err(FrameError::FromTheFuture) => Some("from_the_future"),
         Err(FrameError::OtherEpisode) => Some("other_episode"),
+        // Only the runner reports this one (no frame at all); check_for never does.
+        Err(FrameError::NoFrame) => Some("no_frame"),
     })
 }
 
