@@ -83,8 +83,10 @@ pub struct Recording {
     /// (time s, state, increment distance m, tolerance m, drift m).
     pub tel: Vec<(f64, u32, f32, f32, f32)>,
     pub chunks: Vec<ChunkRec>,
-    /// Camera frames seen on `{prefix}/image` (a vision policy's run), by observation seq.
+    /// Camera frames seen on `{prefix}/image` (a vision policy's run), by observation seq: those
+    /// of the first [`REPORT_EPISODES`] episodes, the ones the report draws.
     pub frames: HashMap<u64, FrameRec>,
+    frame_episodes: Vec<u32>,
     t0: Option<u64>,
     sel: Option<Box<AnchorSelector>>,
 }
@@ -100,8 +102,8 @@ pub struct FrameRec {
     pub data: Vec<u8>,
 }
 
-/// Frames kept for the report (the first ones of a run: the report draws the first episodes).
-const FRAMES_KEPT: usize = 4000;
+/// Episodes the report draws (paths, camera sheets): the first ones of a run.
+pub const REPORT_EPISODES: usize = 5;
 
 impl Recording {
     fn t(&mut self, ns: u64) -> f64 {
@@ -114,8 +116,14 @@ impl Recording {
         self.obs_pos.insert(o.seq, (o.ee_pos, o.episode));
     }
     pub fn frame(&mut self, f: &corridor::msg::ImageFrame) {
-        if f.validate().is_err() || self.frames.len() >= FRAMES_KEPT {
+        if f.validate().is_err() {
             return;
+        }
+        if !self.frame_episodes.contains(&f.episode) {
+            if self.frame_episodes.len() >= REPORT_EPISODES {
+                return;
+            }
+            self.frame_episodes.push(f.episode);
         }
         let t = self.t(f.time_ns);
         self.frames.insert(f.obs_seq, FrameRec { t, shape: (f.views, f.width, f.height), data: f.data().to_vec() });
@@ -408,7 +416,7 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
     episodes.dedup();
     episodes.sort_unstable();
     episodes.dedup();
-    for &ep in episodes.iter().take(5) {
+    for &ep in episodes.iter().take(REPORT_EPISODES) {
         let stem = format!("ee_path_episode{ep}");
         let title = format!("episode {ep}: EE path vs chunk plans and anchors (top view)");
         files.extend(both(dir, &stem, (900, 700), &|r| draw_path(r, rec, ep, (0, 1), &title), &|r| draw_path(r, rec, ep, (0, 1), &title))?);
@@ -416,7 +424,7 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
         let title = format!("episode {ep}: EE path vs chunk plans and anchors (side view)");
         files.extend(both(dir, &stem, (900, 500), &|r| draw_path(r, rec, ep, (0, 2), &title), &|r| draw_path(r, rec, ep, (0, 2), &title))?);
     }
-    for &ep in episodes.iter().take(5) {
+    for &ep in episodes.iter().take(REPORT_EPISODES) {
         if let Some(f) = camera_sheet(dir, rec, ep)? {
             files.push(f);
         }

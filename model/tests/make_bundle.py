@@ -60,25 +60,41 @@ def const(name, arr):
     return numpy_helper.from_array(np.asarray(arr), name=name)
 
 
-def encoder_linear(s_dim, c_dim, k, path):
+def encoder_linear(s_dim, c_dim, k, path, image=None):
+    """The linear encoder; with ``image = (views, size)`` also the vision kind's camera input,
+    whose mean brightness shifts the context."""
+    c0 = "c0" if image else "context"
     nodes = [
         helper.make_node("MatMul", ["state", "W"], ["sw"]),
         helper.make_node("Cast", ["task"], ["task_f"], to=TensorProto.FLOAT),
         helper.make_node("Mul", ["task_f", "u"], ["tu"]),  # [1] * [C] -> [C]
-        helper.make_node("Add", ["sw", "tu"], ["context"]),
+        helper.make_node("Add", ["sw", "tu"], [c0]),
+    ]
+    inits = [const("W", w_linear(s_dim, c_dim)), const("u", u_linear(c_dim))]
+    inputs = [helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s_dim]), helper.make_tensor_value_info("task", TensorProto.INT64, [1])]
+    if image:
+        views, size = image
+        nodes += [
+            helper.make_node("Cast", ["image"], ["img_f"], to=TensorProto.FLOAT),
+            helper.make_node("ReduceMean", ["img_f"], ["img_m"], keepdims=0),
+            helper.make_node("Mul", ["img_m", "inv255"], ["img_n"]),
+            helper.make_node("Mul", ["img_n", "w_img"], ["ci"]),
+            helper.make_node("Add", ["c0", "ci"], ["context"]),
+        ]
+        inits += [
+            const("inv255", np.array(1.0 / 255.0, dtype=np.float32)),
+            const("w_img", (0.2 * ((np.arange(c_dim) % 3) - 1)).astype(np.float32)),
+        ]
+        inputs.append(helper.make_tensor_value_info("image", TensorProto.UINT8, [1, views, size, size, 3]))
+    nodes += [
         helper.make_node("MatMul", ["state", "Wa"], ["sa"]),
         helper.make_node("Reshape", ["sa", "anchor_shape"], ["anchors"]),
     ]
-    inits = [
-        const("W", w_linear(s_dim, c_dim)),
-        const("u", u_linear(c_dim)),
-        const("Wa", wa_linear(s_dim, k)),
-        const("anchor_shape", np.array([1, k, 3], dtype=np.int64)),
-    ]
+    inits += [const("Wa", wa_linear(s_dim, k)), const("anchor_shape", np.array([1, k, 3], dtype=np.int64))]
     graph = helper.make_graph(
         nodes,
         "encoder",
-        [helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s_dim]), helper.make_tensor_value_info("task", TensorProto.INT64, [1])],
+        inputs,
         [helper.make_tensor_value_info("context", TensorProto.FLOAT, [1, c_dim]), helper.make_tensor_value_info("anchors", TensorProto.FLOAT, [1, k, 3])],
         inits,
     )
@@ -95,42 +111,6 @@ def cameras_hash(names):
 
 
 VISION_CAMERAS = ["front", "side"]
-
-
-def encoder_vision(s_dim, c_dim, k, views, size, path):
-    nodes = [
-        helper.make_node("MatMul", ["state", "W"], ["sw"]),
-        helper.make_node("Cast", ["task"], ["task_f"], to=TensorProto.FLOAT),
-        helper.make_node("Mul", ["task_f", "u"], ["tu"]),
-        helper.make_node("Add", ["sw", "tu"], ["c0"]),
-        helper.make_node("Cast", ["image"], ["img_f"], to=TensorProto.FLOAT),
-        helper.make_node("ReduceMean", ["img_f"], ["img_m"], keepdims=0),
-        helper.make_node("Mul", ["img_m", "inv255"], ["img_n"]),
-        helper.make_node("Mul", ["img_n", "w_img"], ["ci"]),
-        helper.make_node("Add", ["c0", "ci"], ["context"]),
-        helper.make_node("MatMul", ["state", "Wa"], ["sa"]),
-        helper.make_node("Reshape", ["sa", "anchor_shape"], ["anchors"]),
-    ]
-    inits = [
-        const("W", w_linear(s_dim, c_dim)),
-        const("u", u_linear(c_dim)),
-        const("Wa", wa_linear(s_dim, k)),
-        const("inv255", np.array(1.0 / 255.0, dtype=np.float32)),
-        const("w_img", (0.2 * ((np.arange(c_dim) % 3) - 1)).astype(np.float32)),
-        const("anchor_shape", np.array([1, k, 3], dtype=np.int64)),
-    ]
-    graph = helper.make_graph(
-        nodes,
-        "encoder",
-        [
-            helper.make_tensor_value_info("state", TensorProto.FLOAT, [1, s_dim]),
-            helper.make_tensor_value_info("task", TensorProto.INT64, [1]),
-            helper.make_tensor_value_info("image", TensorProto.UINT8, [1, views, size, size, 3]),
-        ],
-        [helper.make_tensor_value_info("context", TensorProto.FLOAT, [1, c_dim]), helper.make_tensor_value_info("anchors", TensorProto.FLOAT, [1, k, 3])],
-        inits,
-    )
-    save(graph, path)
 
 
 def expert_linear(t, d, a, b, path, z_dtype, nan=False):
@@ -325,7 +305,7 @@ def main():
     enc = os.path.join(args.out, "encoder.onnx")
     exp = os.path.join(args.out, "expert.onnx")
     if args.kind == "vision":
-        encoder_vision(S_DIM, gd, args.k, args.views, args.size, enc)
+        encoder_linear(S_DIM, gd, args.k, enc, image=(args.views, args.size))
         expert_linear(args.t, gd, args.a, args.b, exp, args.z_dtype)
     elif args.kind in ("linear", "nan"):
         encoder_linear(S_DIM, gd, args.k, enc)

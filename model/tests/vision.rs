@@ -10,8 +10,8 @@ mod common;
 use std::time::Duration;
 
 use common::*;
-use corridor::msg::{cameras_hash, ActionChunk, ImageFrame, OBS_FLAG_REQUEST_CHUNK};
-use corridor_ipc::Services;
+use corridor::msg::{cameras_hash, ActionChunk, ImageFrame, Observation, OBS_FLAG_REQUEST_CHUNK};
+use corridor_ipc::{CameraServices, Publisher, Services, Subscriber};
 use corridor_model::{BundleError, FrameGate, InferError, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, StepOutcome};
 
 const SIZE: u32 = 8;
@@ -82,17 +82,41 @@ fn manifest_and_graph_must_agree_on_the_image() {
     assert!(e.contains("`image`") && e.contains("no such input"), "{e}");
 }
 
+/// A vision bundle's runner on private services, the test playing camera and executor.
+struct Rig {
+    frames_tx: Publisher<ImageFrame>,
+    obs_tx: Publisher<Observation>,
+    obs_rx: Subscriber<Observation>,
+    chunk_tx: Publisher<ActionChunk>,
+    chunk_rx: Subscriber<ActionChunk>,
+    runner: Runner<OnnxPolicy>,
+    _cam: CameraServices,
+    _sv: Services,
+}
+
+/// `lockstep`: the runner infers on request only and takes only the observation's own frame.
+fn rig(tag: &str, lockstep: bool) -> Rig {
+    let dir = make_bundle(tag, &["--kind", "vision", "--size", "8"]);
+    let policy = OnnxPolicy::load(&dir, &OnnxOptions::default()).expect("load");
+    let sv = Services::builder().prefix(unique_prefix(tag)).open().expect("services");
+    let cam = sv.camera_services().expect("camera services");
+    let gate = FrameGate::new(cam.image_subscriber().expect("image sub"), Duration::from_millis(30), lockstep);
+    let runner = Runner::new(policy, &RunnerConfig { lockstep_only: lockstep, ..RunnerConfig::default() }).with_frames(gate);
+    Rig {
+        frames_tx: cam.image_publisher().expect("image pub"),
+        obs_tx: sv.observation_publisher().expect("pub"),
+        obs_rx: sv.observation_subscriber().expect("sub"),
+        chunk_tx: sv.chunk_publisher().expect("pub"),
+        chunk_rx: sv.chunk_subscriber().expect("sub"),
+        runner,
+        _cam: cam,
+        _sv: sv,
+    }
+}
+
 #[test]
 fn the_runner_feeds_only_usable_frames() {
-    let dir = make_bundle("vision-runner", &["--kind", "vision", "--size", "8"]);
-    let policy = OnnxPolicy::load(&dir, &OnnxOptions::default()).expect("load");
-    let sv = Services::builder().prefix(unique_prefix("vision")).open().expect("services");
-    let cam = sv.camera_services().expect("camera services");
-    let frames_tx = cam.image_publisher().expect("image pub");
-    let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
-    let (chunk_tx, chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
-    let gate = FrameGate::new(cam.image_subscriber().expect("image sub"), Duration::from_millis(30), true);
-    let mut runner = Runner::new(policy, &RunnerConfig { lockstep_only: true, ..RunnerConfig::default() }).with_frames(gate);
+    let Rig { frames_tx, obs_tx, obs_rx, chunk_tx, chunk_rx, mut runner, .. } = rig("vision-runner", true);
     let ask = |seq| {
         let mut o = observation(seq, 0);
         o.flags = OBS_FLAG_REQUEST_CHUNK;
@@ -132,15 +156,7 @@ fn the_runner_feeds_only_usable_frames() {
 
 #[test]
 fn off_lockstep_a_frame_within_the_age_bound_is_used() {
-    let dir = make_bundle("vision-wall", &["--kind", "vision", "--size", "8"]);
-    let policy = OnnxPolicy::load(&dir, &OnnxOptions::default()).expect("load");
-    let sv = Services::builder().prefix(unique_prefix("vision-wall")).open().expect("services");
-    let cam = sv.camera_services().expect("camera services");
-    let frames_tx = cam.image_publisher().expect("image pub");
-    let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
-    let (chunk_tx, _chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
-    let gate = FrameGate::new(cam.image_subscriber().expect("image sub"), Duration::from_millis(30), false);
-    let mut runner = Runner::new(policy, &RunnerConfig::default()).with_frames(gate);
+    let Rig { frames_tx, obs_tx, obs_rx, chunk_tx, mut runner, .. } = rig("vision-wall", false);
     // The previous observation's frame (50 ms older, the bound is 100 ms): used.
     let o = observation(11, 0);
     frames_tx.send_copy(&frame(10, o.time_ns - 50_000_000, 50)).expect("send frame");

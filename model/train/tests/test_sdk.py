@@ -248,6 +248,24 @@ def _stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
+
+def reach_rows(obs) -> np.ndarray:
+    """20 rows of [dpos, drot, gripper] that close 30 % of the distance to the goal each step,
+    at most 7.5 mm a step (ramped up over 4 steps from rest), gripper open: a scripted reach."""
+    p = obs.ee_cmd_pos.copy()
+    resting = np.all(np.abs(obs.qd) < 1e-3)
+    out = np.zeros((20, 7))
+    out[:, 6] = -1.0
+    for i in range(20):
+        d = 0.3 * (obs.goal - p)
+        lim = 0.0075 * (min(1.0, (i + 1) / 4) if resting else 1.0)
+        n = np.linalg.norm(d)
+        if n > lim:
+            d *= lim / n
+        out[i, 0:3] = d
+        p += d
+    return out
+
 class ScriptedReach(sdk.Policy):
     """Toward obs.goal from the commanded EE position: 30 % of the remaining distance per step,
     at most 7.5 mm (0.15 m/s), ramped up over 4 steps from rest; no plan, no anchors (the SDK
@@ -264,18 +282,7 @@ class ScriptedReach(sdk.Policy):
     def act(self, obs):
         self.calls += 1
         assert obs.task == "reach" and obs.q.shape == (obs.n_joints,)
-        p = obs.ee_cmd_pos.copy()
-        resting = np.all(np.abs(obs.qd) < 1e-3)
-        out = np.zeros((20, 7))
-        out[:, 6] = -1.0
-        for i in range(20):
-            d = 0.3 * (obs.goal - p)
-            lim = 0.0075 * (min(1.0, (i + 1) / 4) if resting else 1.0)
-            n = np.linalg.norm(d)
-            if n > lim:
-                d *= lim / n
-            out[i, 0:3] = d
-            p += d
+        out = reach_rows(obs)
         if self.own_plan:  # the plan is the command; anchors at the first, middle and last step
             return sdk.Chunk(out, planned_dp=out[:, 0:3], anchors=out[[0, 9, 19], 0:3])
         return out

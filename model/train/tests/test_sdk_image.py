@@ -30,7 +30,7 @@ import pytest
 from corridor_vla import _corridor, sdk, wire
 from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
-from test_sdk import REPO, _bin, _executor, _iceoryx2, _missing, _prefix, _stop  # noqa: F401
+from test_sdk import REPO, _bin, _executor, _iceoryx2, _missing, _prefix, _stop, reach_rows  # noqa: F401
 
 CAMS = ["front", "side"]
 HASH = wire.cameras_hash(CAMS)
@@ -258,19 +258,7 @@ class _SeeingReach(sdk.Policy):
         f = obs.frame
         assert f is not None and f.obs_seq == obs.seq and f.episode == obs.episode
         self.frames.append((f.pixels.shape, float(f.pixels.std())))
-        p = obs.ee_cmd_pos.copy()
-        resting = np.all(np.abs(obs.qd) < 1e-3)
-        out = np.zeros((20, 7))
-        out[:, 6] = -1.0
-        for i in range(20):
-            d = 0.3 * (obs.goal - p)
-            lim = 0.0075 * (min(1.0, (i + 1) / 4) if resting else 1.0)
-            n = np.linalg.norm(d)
-            if n > lim:
-                d *= lim / n
-            out[i, 0:3] = d
-            p += d
-        return out
+        return reach_rows(obs)
 
 
 def test_a_python_vision_policy_reads_the_real_cameras_frames(tmp_path):

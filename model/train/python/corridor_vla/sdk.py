@@ -491,25 +491,8 @@ class Connection:
         self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
 
     def _open(self, name: str, cls: Any, deadline: float, timeout_s: float):
-        iox2 = self.iox2
-        while True:
-            try:
-                srv = self.node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(cls).open()
-            except iox2.PublishSubscribeOpenError as e:
-                what = _err_name(e)
-                if what == "IncompatibleTypes":
-                    raise ContractError(f"{name} exists with another message type than {cls.type_name()} "
-                                        f"({ctypes.sizeof(cls)} bytes): executor and SDK are built from different contracts") from None
-                if what not in ("DoesNotExist", "InsufficientPermissions", "ServiceInCorruptedState", "IsMarkedForDestruction",
-                                "HangsInCreation"):
-                    raise SdkError(f"cannot open {name}: {what}") from None
-                if time.monotonic() >= deadline:
-                    raise ExecutorNotFoundError(f"no executor: {name} not found within {timeout_s:g} s ({what}); start "
-                                                f"corridor-executor with --prefix {self.prefix}") from None
-                time.sleep(0.05)
-                continue
-            _check_service_type(srv, cls, name)
-            return srv
+        return _open_service(self.iox2, self.node, name, cls, deadline, "executor", lambda what: ExecutorNotFoundError(
+            f"no executor: {name} not found within {timeout_s:g} s ({what}); start corridor-executor with --prefix {self.prefix}"))
 
     def _chunk_publisher(self, takeover_timeout_s: float):
         iox2 = self.iox2
@@ -701,6 +684,29 @@ class FrameView:
         return f"FrameView(seq={self.seq}, obs_seq={self.obs_seq}, episode={self.episode}, {self.views}x{self.height}x{self.width})"
 
 
+def _open_service(iox2: Any, node: Any, name: str, cls: Any, deadline: float, peer: str, not_found: Callable[[str], Exception]):
+    """Open the publish-subscribe service ``name`` of ``cls`` that ``peer`` (the executor, the
+    camera) creates, retrying until ``deadline``; then ``not_found(reason)`` is raised. A service of
+    another type is a :class:`ContractError` at once."""
+    while True:
+        try:
+            srv = node.service_builder(iox2.ServiceName.new(name)).publish_subscribe(cls).open()
+        except iox2.PublishSubscribeOpenError as e:
+            what = _err_name(e)
+            if what == "IncompatibleTypes":
+                raise ContractError(f"{name} exists with another message type than {cls.type_name()} "
+                                    f"({ctypes.sizeof(cls)} bytes): {peer} and SDK are built from different contracts") from None
+            if what not in ("DoesNotExist", "InsufficientPermissions", "ServiceInCorruptedState", "IsMarkedForDestruction",
+                            "HangsInCreation"):
+                raise SdkError(f"cannot open {name}: {what}") from None
+            if time.monotonic() >= deadline:
+                raise not_found(what) from None
+            time.sleep(0.05)
+            continue
+        _check_service_type(srv, cls, name)
+        return srv
+
+
 class ImageSubscriber:
     """Subscriber of ``{prefix}/image``, the camera's frames, for a vision policy.
 
@@ -726,23 +732,9 @@ class ImageSubscriber:
                              .signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc))
         self.name = f"{prefix}/image"
         deadline = time.monotonic() + connect_timeout_s
-        while True:
-            try:
-                self.srv = self.node.service_builder(iox2.ServiceName.new(self.name)).publish_subscribe(ImageFrame).open()
-                break
-            except iox2.PublishSubscribeOpenError as e:
-                what = _err_name(e)
-                if what == "IncompatibleTypes":
-                    raise ContractError(f"{self.name} exists with another message type than {ImageFrame.type_name()} "
-                                        f"({ctypes.sizeof(ImageFrame)} bytes): camera and SDK are built from different contracts") from None
-                if what not in ("DoesNotExist", "InsufficientPermissions", "ServiceInCorruptedState", "IsMarkedForDestruction",
-                                "HangsInCreation"):
-                    raise SdkError(f"cannot open {self.name}: {what}") from None
-                if time.monotonic() >= deadline:
-                    raise CameraNotFoundError(f"no camera: {self.name} not found within {connect_timeout_s:g} s ({what}); start "
-                                              f"corridor-camera serve --prefix {prefix} (and corridor-executor --publish-scene)") from None
-                time.sleep(0.05)
-        _check_service_type(self.srv, ImageFrame, self.name)
+        self.srv = _open_service(iox2, self.node, self.name, ImageFrame, deadline, "camera", lambda what: CameraNotFoundError(
+            f"no camera: {self.name} not found within {connect_timeout_s:g} s ({what}); start "
+            f"corridor-camera serve --prefix {prefix} (and corridor-executor --publish-scene)"))
         self.subscriber = self.srv.subscriber_builder().buffer_size(4).create()
         self.frames: Deque[FrameView] = deque(maxlen=max(1, int(keep)))
         self.received = 0
