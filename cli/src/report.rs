@@ -77,8 +77,8 @@ pub fn smoothness(rec: &Recording) -> Option<Smoothness> {
 /// Everything recorded during a run.
 #[derive(Debug, Default)]
 pub struct Recording {
-    /// (time s, EE position, episode, object position, goal position).
-    pub obs: Vec<(f64, [f64; 3], u32, [f64; 3], [f64; 3])>,
+    /// The observations seen.
+    pub obs: Vec<ObsRec>,
     obs_pos: HashMap<u64, ([f64; 3], u32)>,
     /// (time s, state, increment distance m, tolerance m, drift m).
     pub tel: Vec<(f64, u32, f32, f32, f32)>,
@@ -89,6 +89,21 @@ pub struct Recording {
     frame_episodes: Vec<u32>,
     t0: Option<u64>,
     sel: Option<Box<AnchorSelector>>,
+}
+
+/// One recorded observation.
+#[derive(Debug, Clone, Copy)]
+pub struct ObsRec {
+    /// Time (s since the recording's first message).
+    pub t: f64,
+    /// Measured EE position.
+    pub ee: [f64; 3],
+    /// Episode counter.
+    pub episode: u32,
+    /// Object position.
+    pub object: [f64; 3],
+    /// Goal position.
+    pub goal: [f64; 3],
 }
 
 /// One recorded camera frame.
@@ -112,7 +127,7 @@ impl Recording {
     }
     pub fn observation(&mut self, o: &corridor::Observation) {
         let t = self.t(o.time_ns);
-        self.obs.push((t, o.ee_pos, o.episode, o.object, o.goal));
+        self.obs.push(ObsRec { t, ee: o.ee_pos, episode: o.episode, object: o.object, goal: o.goal });
         self.obs_pos.insert(o.seq, (o.ee_pos, o.episode));
     }
     pub fn frame(&mut self, f: &corridor::msg::ImageFrame) {
@@ -229,7 +244,7 @@ fn bounds(pts: impl Iterator<Item = (f64, f64)>) -> (f64, f64, f64, f64) {
 draw_fn!(draw_path, |root, rec: &Recording, episode: u32, axes: (usize, usize), title: &str| {
     root.fill(&WHITE)?;
     let (a, b) = axes;
-    let real: Vec<(f64, f64)> = rec.obs.iter().filter(|o| o.2 == episode).map(|o| (o.1[a], o.1[b])).collect();
+    let real: Vec<(f64, f64)> = rec.obs.iter().filter(|o| o.episode == episode).map(|o| (o.ee[a], o.ee[b])).collect();
     let chunks: Vec<&ChunkRec> = rec.chunks.iter().filter(|c| c.episode == episode).collect();
     let all = real.iter().copied().chain(chunks.iter().flat_map(|c| c.planned.iter().map(move |p| (p[a], p[b]))));
     let (x0, x1, y0, y1) = bounds(all);
@@ -397,7 +412,7 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
     files.push(write_csv(
         &dir.join("ee_path.csv"),
         "t_s,episode,x,y,z,object_x,object_y,object_z,goal_x,goal_y,goal_z",
-        rec.obs.iter().map(|o| format!("{:.4},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}", o.0, o.2, o.1[0], o.1[1], o.1[2], o.3[0], o.3[1], o.3[2], o.4[0], o.4[1], o.4[2])),
+        rec.obs.iter().map(|o| format!("{:.4},{},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}", o.t, o.episode, o.ee[0], o.ee[1], o.ee[2], o.object[0], o.object[1], o.object[2], o.goal[0], o.goal[1], o.goal[2])),
     )?);
     files.push(write_csv(
         &dir.join("telemetry.csv"),
@@ -412,7 +427,7 @@ pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_execut
     if !font_ok() {
         eprintln!("corridor: no TrueType font found (DejaVuSans); the report has CSV data but no plots");
     }
-    let mut episodes: Vec<u32> = rec.obs.iter().map(|o| o.2).collect();
+    let mut episodes: Vec<u32> = rec.obs.iter().map(|o| o.episode).collect();
     episodes.dedup();
     episodes.sort_unstable();
     episodes.dedup();
