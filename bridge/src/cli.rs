@@ -60,6 +60,10 @@ pub struct SideArgs {
     /// Write the final summary as JSON here.
     #[arg(long, value_name = "FILE")]
     pub summary_json: Option<PathBuf>,
+    /// Also relay the camera's frames (`{prefix}/image`: robot → policy), for a vision policy
+    /// on the policy host. Both sides need it. Each frame is ~55 KB: at 30 frames/s ~13 Mbit/s.
+    #[arg(long)]
+    pub images: bool,
 }
 
 impl SideArgs {
@@ -76,6 +80,7 @@ impl SideArgs {
             poll: Duration::from_micros(self.poll_us),
             report_every: Duration::from_secs_f64(self.report_s),
             summary_json: self.summary_json.clone(),
+            images: self.images,
         })
     }
 }

@@ -10,6 +10,7 @@
 //!    {prefix}/observation  ──────▶ {key}/observation ══════════════▶ {prefix}/observation ──▶
 //!    {prefix}/telemetry    ──────▶ {key}/telemetry   ══════════════▶ {prefix}/telemetry   ──▶
 //!    {prefix}/chunk        ◀────── {key}/chunk       ◀══════════════ {prefix}/chunk       ◀──
+//!    {prefix}/image        ──────▶ {key}/image       ══════════════▶ {prefix}/image       ──▶  (--images: a vision policy's camera frames)
 //! ```
 //!
 //! * [`wire`]: the bytes on a Zenoh key, a fixed header (magic, version, type name, size,

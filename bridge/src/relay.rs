@@ -12,6 +12,12 @@
 //!   entry when full (counted as dropped) and wakes the loop, which checks the header
 //!   ([`crate::wire::decode`]) and copies the payload straight into a loaned iceoryx2 sample.
 //!
+//! * **frames** (`--images`, both sides): the camera's `{prefix}/image` on the robot host goes
+//!   to `{key}/image` and is published on the policy host's `{prefix}/image`, newest only each
+//!   way (a 1-deep inbox), below the control data's priority so a 55 KB frame never holds up a
+//!   chunk on the same link. The policy side judges each frame as it would a local one (camera
+//!   names, episode, observation, age: `ImageFrame::check_for`).
+//!
 //! Nothing is queued for later: a message is either forwarded at once or dropped for a newer
 //! one. Zenoh publishes with `CongestionControl::Drop` (a stalled link drops instead of
 //! blocking the loop). What a stalled TCP connection delivers late is bounded by the inboxes and
@@ -24,6 +30,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use corridor::msg::ImageFrame;
 use corridor::{ActionChunk, Observation, Telemetry};
 use corridor_ipc::{Publisher, Services, Subscriber};
 use serde::Serialize;
@@ -72,6 +79,8 @@ pub struct BridgeConfig {
     pub report_every: Duration,
     /// Where the final summary goes as JSON (also written on a clean exit after an error).
     pub summary_json: Option<PathBuf>,
+    /// Also relay the camera's frames (`{prefix}/image`, robot → policy), for a vision policy.
+    pub images: bool,
 }
 
 /// Direction of a relayed channel.
@@ -88,7 +97,7 @@ pub enum Direction {
 /// The counters of one relayed channel.
 #[derive(Clone, Debug, Serialize)]
 pub struct ChannelSummary {
-    /// `chunk`, `observation` or `telemetry`.
+    /// `chunk`, `observation`, `telemetry` or `image`.
     pub channel: &'static str,
     /// Which way.
     pub direction: Direction,
@@ -406,31 +415,40 @@ impl<T: WireMessage> Inbound<T> {
 
 /// The ports of one side.
 enum Ports {
-    Robot { obs: Outbound<Observation>, tel: Outbound<Telemetry>, chunk: Inbound<ActionChunk> },
-    Policy { chunk: Outbound<ActionChunk>, obs: Inbound<Observation>, tel: Inbound<Telemetry> },
+    Robot { obs: Outbound<Observation>, tel: Outbound<Telemetry>, chunk: Inbound<ActionChunk>, image: Option<Outbound<ImageFrame>> },
+    Policy { chunk: Outbound<ActionChunk>, obs: Inbound<Observation>, tel: Inbound<Telemetry>, image: Option<Inbound<ImageFrame>> },
 }
 
 impl Ports {
     fn pump(&self) -> usize {
         match self {
-            // Inbound first: a chunk waiting is what the arm needs soonest.
-            Ports::Robot { obs, tel, chunk } => chunk.pump() + obs.pump() + tel.pump(),
-            Ports::Policy { chunk, obs, tel } => obs.pump() + chunk.pump() + tel.pump(),
+            // Inbound first: a chunk waiting is what the arm needs soonest. A frame before the
+            // observation on the policy side: a lockstep request's policy then finds its frame.
+            Ports::Robot { obs, tel, chunk, image } => chunk.pump() + obs.pump() + image.as_ref().map_or(0, |i| i.pump()) + tel.pump(),
+            Ports::Policy { chunk, obs, tel, image } => image.as_ref().map_or(0, |i| i.pump()) + obs.pump() + chunk.pump() + tel.pump(),
         }
     }
 
     fn summaries(&self) -> Vec<ChannelSummary> {
         match self {
-            Ports::Robot { obs, tel, chunk } => vec![
-                obs.counters.summary("observation", Direction::Out),
-                tel.counters.summary("telemetry", Direction::Out),
-                chunk.counters().summary("chunk", Direction::In),
-            ],
-            Ports::Policy { chunk, obs, tel } => vec![
-                chunk.counters.summary("chunk", Direction::Out),
-                obs.counters().summary("observation", Direction::In),
-                tel.counters().summary("telemetry", Direction::In),
-            ],
+            Ports::Robot { obs, tel, chunk, image } => {
+                let mut v = vec![
+                    obs.counters.summary("observation", Direction::Out),
+                    tel.counters.summary("telemetry", Direction::Out),
+                    chunk.counters().summary("chunk", Direction::In),
+                ];
+                v.extend(image.as_ref().map(|i| i.counters.summary("image", Direction::Out)));
+                v
+            }
+            Ports::Policy { chunk, obs, tel, image } => {
+                let mut v = vec![
+                    chunk.counters.summary("chunk", Direction::Out),
+                    obs.counters().summary("observation", Direction::In),
+                    tel.counters().summary("telemetry", Direction::In),
+                ];
+                v.extend(image.as_ref().map(|i| i.counters().summary("image", Direction::In)));
+                v
+            }
         }
     }
 }
@@ -444,7 +462,7 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
     let node = format!("corridor-bridge-{}", cfg.role.name());
     let services = Services::builder().prefix(cfg.prefix.clone()).node_name(node).open()?;
     let key = |channel: &str| format!("{}/{channel}", cfg.key_prefix);
-    for k in [key("chunk"), key("observation"), key("telemetry")] {
+    for k in [key("chunk"), key("observation"), key("telemetry"), key("image")] {
         let ke = zenoh::key_expr::KeyExpr::try_from(k.as_str()).map_err(|e| BridgeError::KeyExpr { key: k.clone(), msg: crate::zenoh_msg(&e) })?;
         // A wildcard would subscribe to other arms' keys and cannot be put on.
         if ke.is_wild() {
@@ -459,25 +477,36 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
     };
     let session = zenoh::open(cfg.zenoh).wait().map_err(|e| BridgeError::Zenoh { what: "cannot open the Zenoh session".into(), msg: crate::zenoh_msg(&e) })?;
     let wake = Arc::new(Wake::default());
+    let cameras = if cfg.images { Some(services.camera_services()?) } else { None };
     // Control data (chunks, observations) at real-time priority, sent at once (express: not
-    // batched); telemetry below it, batched, so it never delays a chunk on the same link.
+    // batched); frames between them (sent at once, but a 55 KB frame must not delay a chunk);
+    // telemetry below, batched, so it never delays a chunk on the same link.
     let ports = match (cfg.role, robot_chunk_pub) {
         (Role::Robot, Some(chunk_pub)) => Ports::Robot {
             obs: Outbound::new(&session, services.observation_subscriber()?, key("observation"), Take::All, Priority::RealTime, true)?,
             tel: Outbound::new(&session, services.telemetry_subscriber()?, key("telemetry"), Take::Newest, Priority::DataLow, false)?,
             chunk: Inbound::new(&session, chunk_pub, key("chunk"), 1, wake.clone())?,
+            image: match &cameras {
+                Some(c) => Some(Outbound::new(&session, c.image_subscriber()?, key("image"), Take::Newest, Priority::InteractiveHigh, true)?),
+                None => None,
+            },
         },
         _ => Ports::Policy {
             chunk: Outbound::new(&session, services.chunk_subscriber()?, key("chunk"), Take::Newest, Priority::RealTime, true)?,
             obs: Inbound::new(&session, services.observation_publisher()?, key("observation"), OBSERVATION_INBOX, wake.clone())?,
             tel: Inbound::new(&session, services.telemetry_publisher()?, key("telemetry"), 1, wake.clone())?,
+            image: match &cameras {
+                Some(c) => Some(Inbound::new(&session, c.image_publisher()?, key("image"), 1, wake.clone())?),
+                None => None,
+            },
         },
     };
     precise_sleeps();
+    let channels = if cfg.images { "chunk,observation,telemetry,image" } else { "chunk,observation,telemetry" };
     let peers = || session.info().peers_zid().wait().count();
     tracing::info!(
         role = cfg.role.name(),
-        "relaying iceoryx2 {}/{{chunk,observation,telemetry}} ↔ Zenoh {}/{{chunk,observation,telemetry}} (Zenoh id {}); polling every {} µs",
+        "relaying iceoryx2 {}/{{{channels}}} ↔ Zenoh {}/{{{channels}}} (Zenoh id {}); polling every {} µs",
         cfg.prefix,
         cfg.key_prefix,
         session.zid(),

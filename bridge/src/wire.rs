@@ -20,6 +20,7 @@
 //! [`encode`] and [`decode`] are the pair; [`Header`] is public so that tests (and tools) can
 //! build a deliberately wrong header.
 
+use corridor::msg::ImageFrame;
 use corridor::{ActionChunk, Observation, Telemetry};
 
 /// First four bytes of every bridged message ("corridor VLA relay bridge").
@@ -66,7 +67,7 @@ macro_rules! wire_message {
         }
     )*};
 }
-wire_message!(ActionChunk, Observation, Telemetry);
+wire_message!(ActionChunk, Observation, Telemetry, ImageFrame);
 
 /// The header's fields, decoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -364,6 +365,15 @@ mod tests {
         t.faults[3] = 9;
         let b = encoded(&t);
         assert_eq!(decode::<Telemetry>(&b).expect("decodes"), t.as_bytes());
+
+        let mut f = ImageFrame::zeroed();
+        f.obs_seq = 11;
+        f.pixels.iter_mut().enumerate().for_each(|(i, p)| *p = (i * 7 % 251) as u8);
+        let b = encoded(&f);
+        assert_eq!(b.len(), HEADER_LEN + size_of::<ImageFrame>());
+        assert_eq!(decode::<ImageFrame>(&b).expect("decodes"), f.as_bytes());
+        // A frame is not a chunk, whatever its length.
+        assert!(matches!(decode::<ActionChunk>(&b), Err(WireError::TypeName { .. })));
     }
 
     #[test]

@@ -6,9 +6,13 @@
 //! Zenoh runs in peer mode on 127.0.0.1 with a fresh port per test and no multicast scouting,
 //! so tests running at the same time never see each other.
 //!
+//! The camera's frames (`--images`): relayed bit for bit, a foreign header refused, and the
+//! shipped vision bundle (`model/bundles/vision`) driving the arm with the camera node on the
+//! robot host and the policy on the other bus.
+//!
 //! Binaries: `target/debug` (or `$CORRIDOR_BIN_DIR`, or `target/release`): build them with
-//! `cargo build -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin
-//! corridor-executor --bin corridor-policy`. A missing binary fails the test.
+//! `cargo build -p corridor-cli -p sim_bridge -p corridor-model -p corridor-bridge -p
+//! corridor-camera --bins`. A missing binary fails the test.
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -31,6 +35,11 @@ fn free_port() -> u16 {
 /// `corridor bridge ROLE` on `prefix` ↔ Zenoh `key`, listening on or connecting to `port`.
 /// Logs to `dir/TAG.err`, summary to `dir/TAG.json`.
 fn spawn_bridge(role: &str, prefix: &str, key: &str, endpoint: (&str, u16), dir: &Path, tag: &str) -> (Proc, PathBuf) {
+    spawn_bridge_with(role, prefix, key, endpoint, dir, tag, &[])
+}
+
+/// [`spawn_bridge`] with more arguments (`--images`).
+fn spawn_bridge_with(role: &str, prefix: &str, key: &str, endpoint: (&str, u16), dir: &Path, tag: &str, extra: &[&str]) -> (Proc, PathBuf) {
     let summary = dir.join(format!("{tag}.json"));
     let _ = std::fs::remove_file(&summary);
     let err = std::fs::File::create(dir.join(format!("{tag}.err"))).expect("log file");
@@ -40,6 +49,7 @@ fn spawn_bridge(role: &str, prefix: &str, key: &str, endpoint: (&str, u16), dir:
         .arg(format!("tcp/127.0.0.1:{}", endpoint.1))
         .arg("--summary-json")
         .arg(&summary)
+        .args(extra)
         .env("RUST_LOG", "warn,corridor_bridge=info")
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -66,6 +76,7 @@ fn read_summary(text: &str) -> BridgeSummary {
             let name: &'static str = match c["channel"].as_str() {
                 Some("chunk") => "chunk",
                 Some("observation") => "observation",
+                Some("image") => "image",
                 _ => "telemetry",
             };
             corridor_bridge::ChannelSummary {
@@ -169,6 +180,7 @@ fn episodes_complete_with_the_policy_on_another_iceoryx2_bus_over_zenoh() {
     let obs_in = policy.channel("observation", Direction::In).expect("observation channel");
     assert!(obs_in.forwarded > 0 && obs_in.refused_total() == 0, "{obs_in:?}");
     assert!(policy.channel("telemetry", Direction::In).expect("telemetry").forwarded > 0);
+    assert!(robot.channel("image", Direction::Out).is_none() && policy.channel("image", Direction::In).is_none(), "frames are relayed only with --images");
     eprintln!("end to end over Zenoh in {:.1} s", t0.elapsed().as_secs_f64());
 }
 
@@ -367,4 +379,151 @@ fn a_wrong_layout_hash_is_refused_and_nothing_reaches_the_executor() {
     assert!(c.forwarded >= 1);
     let log = std::fs::read_to_string(dir.join("bridge-robot.err")).unwrap_or_default();
     assert_eq!(log.matches("layout hash").count(), 1, "the refusal is logged once, then counted:\n{log}");
+}
+
+#[test]
+fn camera_frames_cross_bit_for_bit_with_images_and_a_foreign_frame_is_refused() {
+    use corridor::msg::ImageFrame;
+    let robot = unique_prefix("zb_img_r");
+    let policy = unique_prefix("zb_img_p");
+    let dir = test_dir(&robot);
+    let key = format!("cvt/{robot}");
+    let port = free_port();
+    let mut pb = spawn_bridge_with("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy", &["--images"]);
+    let mut rb = spawn_bridge_with("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot", &["--images"]);
+    // The camera's side: the image publisher on the robot host; a vision policy's subscriber on
+    // the policy host.
+    let r = corridor_ipc::Services::builder().prefix(robot.clone()).node_name("zb-img-camera").open().expect("robot services");
+    let camera = r.camera_services().expect("camera services").image_publisher().expect("image publisher");
+    let p = corridor_ipc::Services::builder().prefix(policy.clone()).node_name("zb-img-policy").open().expect("policy services");
+    let frames = p.camera_services().expect("camera services").image_subscriber().expect("image subscriber");
+    let frame = |seq: u64| {
+        let mut f = ImageFrame::zeroed();
+        (f.seq, f.obs_seq, f.episode, f.views, f.width, f.height) = (seq, seq + 100, 3, 2, 64, 64);
+        f.cameras_hash = corridor::msg::cameras_hash(&["front", "side"]);
+        // Every byte of the payload depends on the sequence number: a frame mixed from two
+        // others, or shifted, cannot compare equal.
+        f.pixels.iter_mut().enumerate().for_each(|(i, b)| *b = (i as u64 * 31 + seq * 17) as u8);
+        f
+    };
+    // Frames every 20 ms (a camera's rate) until one crosses (Zenoh discovery), then 20 more.
+    let mut seq = 0;
+    let mut got: Vec<ImageFrame> = Vec::new();
+    let t0 = Instant::now();
+    while got.len() < 20 {
+        assert!(t0.elapsed() < BOUND, "no frame crossed the bridges in {BOUND:?}; logs in {}", dir.display());
+        seq += 1;
+        camera.send_copy(&frame(seq)).expect("publish");
+        std::thread::sleep(Duration::from_millis(20));
+        while let Some(m) = frames.try_receive().expect("receive") {
+            got.push(*m);
+        }
+    }
+    for f in &got {
+        assert!(f.seq >= 1 && f.seq <= seq);
+        assert_eq!(f.as_bytes(), frame(f.seq).as_bytes(), "frame {} arrived altered", f.seq);
+    }
+    assert!(got.windows(2).all(|w| w[0].seq < w[1].seq), "frames arrive in order, none twice");
+
+    // A frame from another wire contract (wrong layout hash), put on the key by a third peer:
+    // refused by the policy bridge, never published.
+    let peer = test_peer(port);
+    let bad = peer.declare_publisher(format!("{key}/image")).wait().expect("publisher");
+    let mut h = Header::of::<ImageFrame>();
+    h.layout_hash ^= 1;
+    let mut bytes = h.to_bytes().to_vec();
+    bytes.extend_from_slice(frame(9_999).as_bytes());
+    let counted = || std::fs::read_to_string(dir.join("bridge-policy.err")).unwrap_or_default().contains("layout hash");
+    wait_for(BOUND, "the wrong frame refused", || {
+        bad.put(bytes.clone()).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(50));
+        counted().then_some(())
+    })
+    .expect("the policy bridge logs the refusal");
+    std::thread::sleep(Duration::from_millis(200));
+    while let Some(m) = frames.try_receive().expect("receive") {
+        assert_ne!(m.seq, 9_999, "a frame with a wrong layout hash reached the policy host");
+    }
+    drop(bad);
+    let _ = peer.close().wait();
+
+    let robot_s = stop_bridge(&mut rb.0, &rb.1);
+    let policy_s = stop_bridge(&mut pb.0, &pb.1);
+    eprintln!("{}\n{}", robot_s.line(), policy_s.line());
+    let out = robot_s.channel("image", Direction::Out).expect("robot bridge relays frames");
+    let inn = policy_s.channel("image", Direction::In).expect("policy bridge publishes frames");
+    assert!(out.forwarded >= got.len() as u64 && inn.forwarded >= got.len() as u64, "{out:?} {inn:?}");
+    assert!(inn.refused.get("layout_hash").copied().unwrap_or(0) >= 1, "{inn:?}");
+}
+
+/// The `"name":N` counter in the policy's closing `counters={…}` log line.
+fn logged_counter(log: &str, name: &str) -> Option<u64> {
+    let line = log.lines().rev().find(|l| l.contains("policy stopped"))?;
+    let at = line.find(&format!("\"{name}\":"))? + name.len() + 3;
+    line[at..].split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+}
+
+#[test]
+fn the_shipped_vision_policy_sees_the_arm_through_the_bridge() {
+    // Robot host: executor (publishing scene states) + camera node + robot bridge; policy host:
+    // policy bridge + the shipped vision bundle, which sends no chunk without its observation's
+    // own frame (lockstep). So every accepted chunk is a frame that crossed Zenoh.
+    let robot = unique_prefix("zb_vis_r");
+    let policy = unique_prefix("zb_vis_p");
+    let dir = test_dir(&robot);
+    let key = format!("cvt/{robot}");
+    let port = free_port();
+    let log = |n: &str| Stdio::from(std::fs::File::create(dir.join(n)).expect("log file"));
+    let mut pb = spawn_bridge_with("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy", &["--images"]);
+    let mut rb = spawn_bridge_with("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot", &["--images"]);
+    let bundle = corridor_tests::workspace_root().join("model/bundles/vision");
+    let mut pol = Proc::spawn(
+        "policy",
+        Command::new(workspace_bin("corridor-policy"))
+            .args(["--mode", "onnx", "--lockstep", "--prefix", &policy, "--frame-wait-ms", "20000"])
+            .arg("--bundle")
+            .arg(&bundle)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(log("policy.out"))
+            .stderr(log("policy.err")),
+    );
+    let mut cam = Proc::spawn(
+        "camera",
+        Command::new(workspace_bin("corridor-camera")).args(["serve", "--prefix", &robot]).stdin(Stdio::null()).stdout(log("camera.out")).stderr(log("camera.err")),
+    );
+    let summary = dir.join("executor_summary.json");
+    let mut ex = Proc::spawn(
+        "executor",
+        Command::new(workspace_bin("corridor-executor"))
+            .args(["--task", "reach", "--episodes", "2", "--clock", "sim", "--publish-scene", "--reset-latch-each-episode", "--prefix", &robot])
+            .arg("--summary-json")
+            .arg(&summary)
+            .stdin(Stdio::null())
+            .stdout(log("executor.out"))
+            .stderr(log("executor.err")),
+    );
+    let st = ex.wait_timeout(Duration::from_secs(240)).unwrap_or_else(|e| panic!("executor: {e}; logs in {}", dir.display()));
+    assert!(st.success(), "executor exit {st:?}; logs in {}", dir.display());
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).expect("executor summary")).expect("JSON");
+    let accepted = s["chunks_accepted"].as_u64().unwrap_or(0);
+    let episodes = s["episodes"].as_array().map(|e| e.len()).unwrap_or(0);
+    assert_eq!(episodes, 2, "{s}");
+    let st = pol.terminate(BOUND).expect("policy stops");
+    assert!(st.success(), "policy exit {st:?}");
+    let _ = cam.terminate(BOUND);
+    let robot_s = stop_bridge(&mut rb.0, &rb.1);
+    let policy_s = stop_bridge(&mut pb.0, &pb.1);
+    eprintln!("{}\n{}\nexecutor: {accepted} chunks accepted, faults {}", robot_s.line(), policy_s.line(), s["faults"]);
+    let policy_log = std::fs::read_to_string(dir.join("policy.err")).unwrap_or_default();
+    let missing = logged_counter(&policy_log, "frames_missing");
+    let sent = logged_counter(&policy_log, "chunks_sent");
+    eprintln!("policy: chunks_sent {sent:?}, frames_missing {missing:?}");
+    // Two reach episodes need many chunks; each one needed its frame on the policy host.
+    assert!(accepted >= 4, "chunks accepted {accepted}; logs in {}", dir.display());
+    assert_eq!(missing, Some(0), "every chunk request found its frame over Zenoh; policy log in {}", dir.display());
+    let out = robot_s.channel("image", Direction::Out).expect("robot bridge relays frames");
+    let inn = policy_s.channel("image", Direction::In).expect("policy bridge publishes frames");
+    assert!(inn.forwarded >= accepted && out.forwarded >= inn.forwarded, "{out:?} {inn:?}, {accepted} chunks");
+    assert_eq!(inn.refused_total(), 0, "{inn:?}");
 }
