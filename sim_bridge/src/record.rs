@@ -20,7 +20,7 @@
 //! planned Δp follows the noisy Δpos, and the anchors are re-selected on it, so every chunk is
 //! one the executor accepts); the expert re-plans from the measured world at each splice, so
 //! the recorded states include its recoveries from the noise it was given.
-use corridor::msg::{layout, OBS_FLAG_REQUEST_CHUNK};
+use corridor::msg::{layout, SceneState, OBS_FLAG_REQUEST_CHUNK};
 use corridor::{ActionChunk, AnchorSelector, SelectionMode, V3, T_MAX};
 use corridor_executor::{Executor, ExecutorConfig, Fault};
 use corridor_tasks::rng::Rng;
@@ -154,6 +154,9 @@ pub struct ExecutorRecorder<P: Plant> {
     now_ns: u64,
     /// Every corridor check of the episodes run so far (drain with [`Self::take_checks`]).
     checks: Vec<CheckSample>,
+    /// Where the plant's scene state goes before each chunk request is answered
+    /// ([`Self::share_scene_states`]).
+    scene: Option<std::rc::Rc<core::cell::Cell<SceneState>>>,
 }
 
 impl<P: Plant> core::fmt::Debug for ExecutorRecorder<P> {
@@ -189,7 +192,7 @@ impl<P: Plant> ExecutorRecorder<P> {
             rdp_epsilon: cfg.chunk.rdp_epsilon,
             rng: Rng::new(0, NOISE_STREAM),
         };
-        Ok(Self { ex, expert: Some(expert), cfg, chunk: Box::new(ActionChunk::zeroed()), sent: Vec::with_capacity(SENT_KEPT), seq: 0, now_ns: 0, checks: Vec::new() })
+        Ok(Self { ex, expert: Some(expert), cfg, chunk: Box::new(ActionChunk::zeroed()), sent: Vec::with_capacity(SENT_KEPT), seq: 0, now_ns: 0, checks: Vec::new(), scene: None })
     }
 
     /// The executor (its counters, its robot).
@@ -210,7 +213,25 @@ impl<P: Plant> ExecutorRecorder<P> {
     }
 
     /// Ask `policy` for a chunk for `obs`; stamp and keep it when it gives one.
+    /// From now on, before each chunk request is answered, the plant's scene state (stamped with
+    /// the observation's seq, time, episode and task) is put into the returned cell: a policy
+    /// that sees (a camera rendering that state) reads it there. The recorder's loop is single-
+    /// threaded and the policy is called from inside it, hence a shared `Cell`.
+    pub fn share_scene_states(&mut self) -> std::rc::Rc<core::cell::Cell<SceneState>> {
+        self.scene.get_or_insert_with(|| std::rc::Rc::new(core::cell::Cell::new(SceneState::zeroed()))).clone()
+    }
+
+    fn share_scene(&self, obs: &corridor::Observation) {
+        let Some(cell) = &self.scene else { return };
+        let mut s = SceneState::zeroed();
+        if self.ex.robot().scene_state(&mut s) {
+            (s.seq, s.time_ns, s.episode, s.task_id) = (obs.seq, obs.time_ns, obs.episode, obs.task_id);
+        }
+        cell.set(s);
+    }
+
     fn make_chunk(&mut self, obs: &corridor::Observation, policy: &mut dyn FnMut(&corridor::Observation, &mut ActionChunk) -> bool) -> bool {
+        self.share_scene(obs);
         let c = &mut *self.chunk;
         *c = ActionChunk::zeroed();
         if !policy(obs, c) {

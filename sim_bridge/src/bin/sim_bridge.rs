@@ -159,6 +159,129 @@ fn answer(p: &mut corridor_model::OnnxPolicy, o: &corridor::Observation, out: &m
     }
 }
 
+/// A vision bundle's eyes in an in-process run (`calibrate`, takeover recording): a
+/// `corridor-camera serve` child on a private iceoryx2 prefix renders the recorder's scene state
+/// at each chunk request, and the policy gets that observation's own frame, as in a lockstep
+/// `corridor run` (docs/vision.md, "In-process runs").
+struct Eyes {
+    scene: std::rc::Rc<std::cell::Cell<corridor::msg::SceneState>>,
+    publisher: corridor_ipc::Publisher<corridor::msg::SceneState>,
+    frames: corridor_ipc::Subscriber<corridor::msg::ImageFrame>,
+    spec: corridor::msg::FrameSpec,
+    camera: std::process::Child,
+    /// The first failure (no scene state, no frame, a refused frame): ends the run.
+    error: Option<String>,
+    /// Frames given to the policy.
+    seen: u64,
+    // Kept open for the ports' lifetime.
+    _cameras: corridor_ipc::CameraServices,
+    _services: corridor_ipc::Services,
+}
+
+/// How long a chunk request waits for the camera's frame.
+const FRAME_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
+impl Eyes {
+    /// `None` for a bundle without `[image]`; otherwise the camera child, started and connected.
+    fn open<P: Plant>(policy: &corridor_model::OnnxPolicy, r: &mut ExecutorRecorder<P>) -> Result<Option<Eyes>, SimError> {
+        use corridor_model::Policy;
+        let (Some(spec), Some(image)) = (policy.image_spec(), policy.manifest().image.as_ref()) else { return Ok(None) };
+        let exe = std::env::current_exe().map_err(|e| SimError::Options(format!("cannot locate myself: {e}")))?;
+        let bin = exe.with_file_name("corridor-camera");
+        if !bin.exists() {
+            return Err(SimError::Options(format!("a vision bundle needs the camera node {} (cargo build --release -p corridor-camera)", bin.display())));
+        }
+        let prefix = format!("sim_bridge_eyes_{}", std::process::id());
+        let ipc = |e: corridor_ipc::IpcError| SimError::Options(format!("camera services on {prefix}: {e}"));
+        let services = corridor_ipc::Services::builder().prefix(prefix.clone()).node_name("sim-bridge-eyes").open().map_err(ipc)?;
+        let cameras = services.camera_services().map_err(ipc)?;
+        let publisher = cameras.scene_publisher().map_err(ipc)?;
+        let frames = cameras.image_subscriber().map_err(ipc)?;
+        let camera = std::process::Command::new(&bin)
+            .args(["serve", "--prefix", &prefix, "--cameras", &image.cameras.join(","), "--width", &spec.width.to_string(), "--height", &spec.height.to_string()])
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .map_err(|e| SimError::Options(format!("cannot start {}: {e}", bin.display())))?;
+        let mut eyes = Eyes { scene: r.share_scene_states(), publisher, frames, spec: corridor::msg::FrameSpec { max_age_ns: 0, ..spec }, camera, error: None, seen: 0, _cameras: cameras, _services: services };
+        let until = std::time::Instant::now() + FRAME_WAIT;
+        while eyes._cameras.scene_subscribers() == 0 || eyes._cameras.image_publishers() == 0 {
+            if let Ok(Some(st)) = eyes.camera.try_wait() {
+                return Err(SimError::Options(format!("corridor-camera exited ({st}) at start-up; its error is above")));
+            }
+            if std::time::Instant::now() > until {
+                return Err(SimError::Options(format!("corridor-camera did not connect within {FRAME_WAIT:?}")));
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        tracing::info!(cameras = ?image.cameras, width = spec.width, height = spec.height, "vision bundle: the camera node renders each chunk request's scene");
+        Ok(Some(eyes))
+    }
+
+    /// Give `p` the frame of observation `o` (rendered now); false (and the run's error) if
+    /// there is none.
+    fn see(&mut self, p: &mut corridor_model::OnnxPolicy, o: &corridor::Observation) -> bool {
+        use corridor_model::Policy;
+        if self.error.is_some() {
+            return false;
+        }
+        let r = self.frame_for(o).and_then(|f| p.set_image(&f).map_err(|e| e.to_string()));
+        if let Err(e) = r {
+            self.error = Some(format!("observation {}: {e}", o.seq));
+            return false;
+        }
+        self.seen += 1;
+        true
+    }
+
+    fn frame_for(&mut self, o: &corridor::Observation) -> Result<corridor::msg::ImageFrame, String> {
+        let s = self.scene.get();
+        if s.seq != o.seq || s.nq == 0 {
+            return Err("the plant gave no scene state to render (the camera needs the MuJoCo plant)".into());
+        }
+        self.publisher.send_copy(&s).map_err(|e| format!("cannot publish the scene state: {e}"))?;
+        let until = std::time::Instant::now() + FRAME_WAIT;
+        loop {
+            while let Some(f) = self.frames.try_receive().map_err(|e| e.to_string())? {
+                if f.obs_seq == o.seq {
+                    f.check_for(o, &self.spec).map_err(|e| format!("the camera's frame is refused: {e}"))?;
+                    return Ok(*f);
+                }
+            }
+            if let Ok(Some(st)) = self.camera.try_wait() {
+                return Err(format!("corridor-camera exited ({st})"));
+            }
+            if std::time::Instant::now() > until {
+                return Err(format!("no frame from the camera within {FRAME_WAIT:?}"));
+            }
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        }
+    }
+
+    /// The run's error, if a request found no frame.
+    fn check(&self) -> Result<(), SimError> {
+        self.error.as_ref().map_or(Ok(()), |e| Err(SimError::Options(format!("vision bundle: {e}"))))
+    }
+}
+
+impl Drop for Eyes {
+    fn drop(&mut self) {
+        tracing::info!(frames = self.seen, "vision bundle: frames rendered for the policy");
+        let _ = self.camera.kill();
+        let _ = self.camera.wait();
+    }
+}
+
+/// [`answer`], first giving a vision bundle its frame.
+fn answer_seeing(p: &mut corridor_model::OnnxPolicy, eyes: Option<&mut Eyes>, o: &corridor::Observation, out: &mut corridor::ActionChunk) -> bool {
+    if let Some(e) = eyes {
+        if !e.see(p, o) {
+            return false;
+        }
+    }
+    answer(p, o, out)
+}
+
 /// The takeover policy (`--takeover-bundle`), loaded once.
 fn takeover_policy(c: &Common) -> Result<Option<corridor_model::OnnxPolicy>, SimError> {
     let Some(dir) = &c.takeover_bundle else { return Ok(None) };
@@ -187,12 +310,18 @@ fn episodes_on<P: Plant + 'static>(c: &Common, plant: P) -> Result<EpisodeFn, Si
             let cfg = RecordConfig { executor, noise_pos: c.noise_pos, noise_rot: c.noise_rot, noise_drift: c.noise_drift, settle_s: c.settle_s, ..Default::default() };
             let mut r = ExecutorRecorder::new(plant, cfg)?;
             let mut policy = takeover_policy(c)?;
+            let mut eyes = match &policy {
+                Some(p) => Eyes::open(p, &mut r)?,
+                None => None,
+            };
             Ok(Box::new(move |t, s, switch, f| {
                 let rec = match (switch, policy.as_mut()) {
                     (Some(at), Some(p)) => {
                         use corridor_model::Policy;
                         p.reset();
-                        r.run_takeover(t, s, f, &mut |o, out| answer(p, o, out), at)?
+                        let rec = r.run_takeover(t, s, f, &mut |o, out| answer_seeing(p, eyes.as_mut(), o, out), at)?;
+                        eyes.as_ref().map_or(Ok(()), Eyes::check)?;
+                        rec
                     }
                     _ => r.run(t, s, f)?,
                 };
@@ -391,6 +520,7 @@ fn calibrate_on_policy(c: &Common, bundle: &std::path::Path, with: Option<&std::
     let mut r = ExecutorRecorder::new(MujocoPlant::bundled()?, cfg)?;
     let opts = corridor_model::OnnxOptions { seed: c.seed ^ 0xCA1B, ..Default::default() };
     let mut policy = corridor_model::OnnxPolicy::load(bundle, &opts).map_err(|e| SimError::Options(format!("--bundle {}: {e}", bundle.display())))?;
+    let mut eyes = Eyes::open(&policy, &mut r)?;
     let bar = ProgressBar::new(c.episodes * tasks.len() as u64);
     let mut checks: Vec<Vec<CheckSample>> = Vec::new();
     let mut per_task = Vec::new();
@@ -400,7 +530,8 @@ fn calibrate_on_policy(c: &Common, bundle: &std::path::Path, with: Option<&std::
             let seed = episode_seed(c.seed, task, i);
             policy.reset();
             // The policy throughout: a hand-over later than any episode.
-            let rec = r.run_takeover(task, seed, None, &mut |o, out| answer(&mut policy, o, out), POLICY_THROUGHOUT_S)?;
+            let rec = r.run_takeover(task, seed, None, &mut |o, out| answer_seeing(&mut policy, eyes.as_mut(), o, out), POLICY_THROUGHOUT_S)?;
+            eyes.as_ref().map_or(Ok(()), Eyes::check)?;
             let cs = r.take_checks();
             if rec.summary.success {
                 ok += 1;
@@ -450,6 +581,13 @@ fn info() -> Result<(), SimError> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // Warnings (a policy that produced no chunk, a refused frame) on stderr; RUST_LOG for more.
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_target(false)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_writer(std::io::stderr)
+        .init();
     let r = match &cli.cmd {
         Cmd::Record { common, out } => run(common, Some(out)),
         Cmd::Eval { common } => run(common, None),
