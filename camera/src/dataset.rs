@@ -22,7 +22,7 @@ use sim_bridge::{MujocoPlant, Plant, Pose, Robot, Scene, Task};
 use crate::{CameraError, CameraRig};
 
 /// What a render-dataset run wrote.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct DatasetFrames {
     /// Camera names, view order.
     pub cameras: Vec<String>,
@@ -34,10 +34,34 @@ pub struct DatasetFrames {
     pub rows: usize,
     /// [`corridor::msg::cameras_hash`] of the cameras.
     pub cameras_hash: u64,
+    /// [`scene_hash`] of the scene rendered: frames of an older scene (another goal marker,
+    /// other lights) are not the frames a policy sees now. 0 in frames written before it existed.
+    #[serde(default)]
+    pub scene_hash: u64,
     /// Wall time of the whole render (s).
     pub seconds: f64,
     /// The renderer (for the record).
     pub renderer: String,
+}
+
+/// FNV-1a 64 of the bundled scene's MJCF text ([`corridor::msg::cameras_hash`] of that one
+/// string): what the camera renders, for telling frames of another scene apart.
+pub fn scene_hash() -> u64 {
+    corridor::msg::cameras_hash(&[sim_bridge::mujoco_plant::BUNDLED_MJCF])
+}
+
+impl DatasetFrames {
+    /// Whether these frames are what a rig of `cameras` at `width` × `height` renders of the
+    /// bundled scene now; `Err` says why not.
+    pub fn matches(&self, cameras: &[String], width: u32, height: u32) -> Result<(), String> {
+        if self.cameras != cameras || (self.width, self.height) != (width, height) {
+            return Err(format!("they are {:?} at {}x{}, the rig is {:?} at {width}x{height}", self.cameras, self.width, self.height, cameras));
+        }
+        if self.scene_hash != scene_hash() {
+            return Err(format!("they show another scene (hash {:#x}, the bundled scene's is {:#x})", self.scene_hash, scene_hash()));
+        }
+        Ok(())
+    }
 }
 
 /// The `.npy` (format 1.0) header of a C-order uint8 array of `shape`: magic, version, header
@@ -140,6 +164,7 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
         height: rig.height(),
         rows,
         cameras_hash: rig.cameras_hash(),
+        scene_hash: scene_hash(),
         seconds: t0.elapsed().as_secs_f64(),
         renderer: "corridor-camera (MuJoCo offscreen, EGL)".into(),
     };
@@ -147,4 +172,28 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
     let text = serde_json::to_string_pretty(&meta).map_err(|e| CameraError::Dataset(e.to_string()))?;
     std::fs::write(&mp, text + "\n").map_err(io_err("cannot write", &mp))?;
     Ok(meta)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_match_only_the_same_cameras_size_and_scene() {
+        let names = vec!["front".to_string(), "side".to_string()];
+        let m = DatasetFrames { cameras: names.clone(), width: 64, height: 64, rows: 1, cameras_hash: 0, scene_hash: scene_hash(), seconds: 0.0, renderer: String::new() };
+        assert!(m.matches(&names, 64, 64).is_ok());
+        assert!(m.matches(&names, 96, 64).unwrap_err().contains("96x64"));
+        assert!(m.matches(&names[..1], 64, 64).is_err());
+        let old = DatasetFrames { scene_hash: scene_hash() ^ 1, ..m.clone() };
+        assert!(old.matches(&names, 64, 64).unwrap_err().contains("another scene"));
+        // A meta.json from before the scene hash: read as 0, so stale.
+        let text = r#"{"cameras":["front","side"],"width":64,"height":64,"rows":1,"cameras_hash":0,"seconds":1.0,"renderer":"x"}"#;
+        let pre: DatasetFrames = serde_json::from_str(text).unwrap();
+        assert_eq!(pre.scene_hash, 0);
+        assert!(pre.matches(&names, 64, 64).is_err());
+        // The hash is of the scene text: any edit changes it.
+        assert_ne!(scene_hash(), corridor::msg::cameras_hash(&[&sim_bridge::mujoco_plant::BUNDLED_MJCF.replace("goal", "gaol")]));
+    }
 }

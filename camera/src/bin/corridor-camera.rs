@@ -63,7 +63,8 @@ enum Cmd {
         dir: PathBuf,
         #[command(flatten)]
         rig: RigArgs,
-        /// Render again even if `DIR/frames/meta.json` exists.
+        /// Render again even if `DIR/frames/` holds frames of the same cameras, size and scene
+        /// (without it, such frames are kept and stale ones rendered again).
         #[arg(long)]
         force: bool,
     },
@@ -112,11 +113,18 @@ fn run(cli: Cli) -> Result<ExitCode, CameraError> {
         }
         Cmd::RenderDataset { dir, rig, force } => {
             let meta = dir.join("frames").join("meta.json");
-            if meta.exists() && !force {
-                eprintln!("{} exists; --force renders again", meta.display());
-                return Ok(ExitCode::SUCCESS);
-            }
             let mut r = rig.rig()?;
+            if meta.exists() && !force {
+                let old = std::fs::read_to_string(&meta).ok().and_then(|t| serde_json::from_str::<dataset::DatasetFrames>(&t).ok());
+                match old.map(|m| m.matches(r.names(), r.width(), r.height())) {
+                    Some(Ok(())) => {
+                        eprintln!("{} is up to date (same cameras, size and scene); --force renders again", meta.display());
+                        return Ok(ExitCode::SUCCESS);
+                    }
+                    Some(Err(why)) => eprintln!("the frames in {} are stale: {why}; rendering again", meta.display()),
+                    None => eprintln!("{} is unreadable; rendering again", meta.display()),
+                }
+            }
             let out = dataset::render_dataset(&dir, &mut r, true)?;
             println!("rendered {} rows × {} views of {}x{} in {:.0} s into {}", out.rows, out.cameras.len(), out.width, out.height, out.seconds, dir.join("frames").display());
             Ok(ExitCode::SUCCESS)

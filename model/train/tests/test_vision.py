@@ -107,6 +107,13 @@ def test_frames_that_do_not_match_their_dataset_are_refused(vdata, tmp_path):
     small = vd.make_dataset(tmp_path / "small", n_episodes=3, seed=1, size=8)
     with pytest.raises(ValueError, match="same cameras and size"):
         load_dataset([vdata, small], frames=True)
+    # Same cameras and size, frames of another scene (an older goal marker): refused too.
+    other = vd.make_dataset(tmp_path / "other", n_episodes=3, seed=1, size=SIZE)
+    m = json.loads((other / "frames" / "meta.json").read_text())
+    (other / "frames" / "meta.json").write_text(json.dumps({**m, "scene_hash": 12345}))
+    with pytest.raises(ValueError, match="shows an older scene"):
+        load_dataset([vdata, other], frames=True)
+    load_dataset([vdata, vd.make_dataset(tmp_path / "same", n_episodes=3, seed=1, size=SIZE)], frames=True)
 
 
 def test_a_vision_config_on_a_dataset_without_frames_names_the_render_command(tmp_path):

@@ -253,6 +253,10 @@ def load_dataset(
                     raise ValueError(f"{x}: frames of cameras {f.cameras} {f.shape[1:3]} (hash {f.meta.get('cameras_hash')}), but "
                                      f"{data[0]} has {f0.cameras} {f0.shape[1:3]} (hash {f0.meta.get('cameras_hash')}): render "
                                      "every dataset with the same cameras and size")
+                if f.meta.get("scene_hash", 0) != f0.meta.get("scene_hash", 0):
+                    raise ValueError(f"{x}: frames of scene {f.meta.get('scene_hash', 0):#x}, but {data[0]} has scene "
+                                     f"{f0.meta.get('scene_hash', 0):#x}: one of them shows an older scene; "
+                                     "`corridor-camera render-dataset DIR` renders it again")
             extra = dict(row=np.concatenate([p.row for p in parts]),
                          source=np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(parts)]),
                          frames=[p.frames[0] for p in parts])
