@@ -7,7 +7,7 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds eval eval-quick bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -15,6 +15,7 @@ help:
 	@echo "make demo-vision the vision policy: camera node, policy and executor (docs/vision.md)"
 	@echo "make train       reproduce the shipped model (records data, trains on the CPU, exports)"
 	@echo "make train-rounds  also retrain the two round policies whose takeover episodes it records"
+	@echo "make train-vision  reproduce the vision policy on make train's recordings (renders their frames first)"
 	@echo "make eval        the corridor study: ablation variants x 3 seeds, harder conditions, faults (~1 h on 2 cores; resumable)"
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
@@ -111,6 +112,20 @@ train-rounds: setup-train ext
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml $(ROUND_RECIPE) --data data/demos-r1 --out runs/train-r1
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-r1/checkpoint.pt --out runs/rounds/takeover-r1 --calibration data/demos-r1/corridor_calibration.json --require-rust
 	$(MAKE) train ROUND0=runs/rounds/takeover-r0 ROUND1=runs/rounds/takeover-r1
+
+# The vision policy (docs/vision.md) on `make train`'s three recordings: their camera frames
+# (render-dataset keeps frames of the same cameras, size and scene; ~25 min on one core for all
+# three), training (CPU, 1 thread, 9,000 steps: 75 min beside another job), export, the corridor calibrated on the policy itself
+# through the camera (sim-bridge calibrate with a corridor-camera child), export again.
+VISION_DATA := data/demos-default data/demos-default-r2-push data/demos-default-r2
+train-vision: setup-train ext
+	@for d in $(VISION_DATA); do test -f $$d/data.parquet || { echo "$$d/data.parquet is missing: make train records it"; exit 1; }; done
+	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge -p corridor-camera --bin corridor-camera
+	for d in $(VISION_DATA); do ./target/release/corridor-camera render-dataset $$d || exit 1; done
+	.venv/bin/python -m corridor_vla.train --config model/train/configs/vision.toml --data $(VISION_DATA) --out runs/train-vision
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-vision/checkpoint.pt --out model/bundles/vision --calibration data/demos-default/corridor_calibration.json --require-rust
+	./target/release/sim-bridge calibrate -n 100 --seed 2 --bundle model/bundles/vision --with data/demos-default/corridor_calibration.json --out data/calibration-vision
+	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-vision/checkpoint.pt --out model/bundles/vision --calibration data/calibration-vision/corridor_calibration.json --require-rust
 
 # The corridor study (docs/eval.md): cached under runs/eval, an interrupted run continues.
 STUDY_BINS := -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge

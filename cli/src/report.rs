@@ -371,13 +371,13 @@ fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<Stri
         let (left, right) = root.split_horizontally(900);
         let title = format!("episode {episode}: EE path vs chunk plans (side view)");
         draw_path(&left, rec, episode, (0, 2), &title).map_err(|e| err(&e))?;
-        right.draw(&Text::new("camera at each chunk's observation (t: into the episode)", (4, 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
+        right.draw(&Text::new("camera at each chunk's observation", (4, 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
         for (row, FrameRec { t, shape, data }) in shots.iter().copied().enumerate() {
             if *shape != (views, w, h) {
                 continue;
             }
             let y0 = 30 + row as i32 * cell_h as i32;
-            right.draw(&Text::new(format!("t = {:.2} s", t - start), (4, y0), ("sans-serif", 11))).map_err(|e| err(&e))?;
+            right.draw(&Text::new(format!("t = {:.2} s into the episode", t - start), (4, y0), ("sans-serif", 11))).map_err(|e| err(&e))?;
             let n = (w * h * 3) as usize;
             for view in 0..views as usize {
                 let x0 = 4 + view as i32 * cell_w as i32;

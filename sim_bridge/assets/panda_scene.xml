@@ -36,6 +36,11 @@
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1="0.55 0.45 0.35" rgb2="0.5 0.4 0.3" width="64" height="64"/>
     <material name="table" texture="grid" texrepeat="8 8"/>
+    <!-- Rendering only: a light backdrop and an opaque, self-lit goal marker, so the goal stands out
+         in the camera views (a translucent marker against a black background was a few dark pixels
+         there; docs/vision.md). -->
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.78 0.82 0.88" rgb2="0.45 0.48 0.52" width="32" height="32"/>
+    <material name="goal" rgba="0.1 1 0.1 1" emission="0.6"/>
   </asset>
 
   <!-- Rendering only (no effect on the physics): no shadow map and no multisampling, which cost
@@ -126,7 +131,7 @@
       <geom name="bin_wall_ny" type="box" size="0.08 0.004 0.025" pos="0 -0.076 0.025" rgba="0.2 0.4 0.8 1"/>
     </body>
     <body name="goal" mocap="true" pos="0.5 -0.2 0.001">
-      <site name="goal_site" type="sphere" size="0.03" rgba="0.1 0.9 0.1 0.3"/>
+      <site name="goal_site" type="sphere" size="0.03" material="goal"/>
     </body>
   </worldbody>
 
