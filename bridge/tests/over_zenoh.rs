@@ -519,8 +519,9 @@ fn the_shipped_vision_policy_sees_the_arm_through_the_bridge() {
     let missing = logged_counter(&policy_log, "frames_missing");
     let sent = logged_counter(&policy_log, "chunks_sent");
     eprintln!("policy: chunks_sent {sent:?}, frames_missing {missing:?}");
-    // Two reach episodes need many chunks; each one needed its frame on the policy host.
-    assert!(accepted >= 4, "chunks accepted {accepted}; logs in {}", dir.display());
+    // Each episode needs at least one chunk to move at all (a good reach may need only one);
+    // each chunk needed its observation's frame on the policy host.
+    assert!(accepted >= episodes as u64, "chunks accepted {accepted} in {episodes} episodes; logs in {}", dir.display());
     assert_eq!(missing, Some(0), "every chunk request found its frame over Zenoh; policy log in {}", dir.display());
     let out = robot_s.channel("image", Direction::Out).expect("robot bridge relays frames");
     let inn = policy_s.channel("image", Direction::In).expect("policy bridge publishes frames");
