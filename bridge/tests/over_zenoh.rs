@@ -381,16 +381,33 @@ fn a_wrong_layout_hash_is_refused_and_nothing_reaches_the_executor() {
     assert_eq!(log.matches("layout hash").count(), 1, "the refusal is logged once, then counted:\n{log}");
 }
 
-#[test]
-fn camera_frames_cross_bit_for_bit_with_images_and_a_foreign_frame_is_refused() {
-    use corridor::msg::ImageFrame;
-    let robot = unique_prefix("zb_img_r");
-    let policy = unique_prefix("zb_img_p");
+/// Two bridges with `--images`: the robot side on one prefix, the policy side (listening) on
+/// another.
+struct ImageBridges {
+    robot: String,
+    policy: String,
+    dir: PathBuf,
+    key: String,
+    port: u16,
+    pb: (Proc, PathBuf),
+    rb: (Proc, PathBuf),
+}
+
+fn image_bridges(tag: &str) -> ImageBridges {
+    let robot = unique_prefix(&format!("{tag}_r"));
+    let policy = unique_prefix(&format!("{tag}_p"));
     let dir = test_dir(&robot);
     let key = format!("cvt/{robot}");
     let port = free_port();
-    let mut pb = spawn_bridge_with("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy", &["--images"]);
-    let mut rb = spawn_bridge_with("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot", &["--images"]);
+    let pb = spawn_bridge_with("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy", &["--images"]);
+    let rb = spawn_bridge_with("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot", &["--images"]);
+    ImageBridges { robot, policy, dir, key, port, pb, rb }
+}
+
+#[test]
+fn camera_frames_cross_bit_for_bit_with_images_and_a_foreign_frame_is_refused() {
+    use corridor::msg::ImageFrame;
+    let ImageBridges { robot, policy, dir, key, port, mut pb, mut rb } = image_bridges("zb_img");
     // The camera's side: the image publisher on the robot host; a vision policy's subscriber on
     // the policy host.
     let r = corridor_ipc::Services::builder().prefix(robot.clone()).node_name("zb-img-camera").open().expect("robot services");
@@ -468,14 +485,8 @@ fn the_shipped_vision_policy_sees_the_arm_through_the_bridge() {
     // Robot host: executor (publishing scene states) + camera node + robot bridge; policy host:
     // policy bridge + the shipped vision bundle, which sends no chunk without its observation's
     // own frame (lockstep). So every accepted chunk is a frame that crossed Zenoh.
-    let robot = unique_prefix("zb_vis_r");
-    let policy = unique_prefix("zb_vis_p");
-    let dir = test_dir(&robot);
-    let key = format!("cvt/{robot}");
-    let port = free_port();
+    let ImageBridges { robot, policy, dir, mut pb, mut rb, .. } = image_bridges("zb_vis");
     let log = |n: &str| Stdio::from(std::fs::File::create(dir.join(n)).expect("log file"));
-    let mut pb = spawn_bridge_with("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy", &["--images"]);
-    let mut rb = spawn_bridge_with("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot", &["--images"]);
     let bundle = corridor_tests::workspace_root().join("model/bundles/vision");
     let mut pol = Proc::spawn(
         "policy",

@@ -173,8 +173,9 @@ struct Eyes {
     error: Option<String>,
     /// Frames given to the policy.
     seen: u64,
+    /// The camera services (their subscriber counts at start-up; kept open for the ports).
+    cameras: corridor_ipc::CameraServices,
     // Kept open for the ports' lifetime.
-    _cameras: corridor_ipc::CameraServices,
     _services: corridor_ipc::Services,
 }
 
@@ -203,9 +204,9 @@ impl Eyes {
             .stdout(std::process::Stdio::null())
             .spawn()
             .map_err(|e| SimError::Options(format!("cannot start {}: {e}", bin.display())))?;
-        let mut eyes = Eyes { scene: r.share_scene_states(), publisher, frames, spec: corridor::msg::FrameSpec { max_age_ns: 0, ..spec }, camera, error: None, seen: 0, _cameras: cameras, _services: services };
+        let mut eyes = Eyes { scene: r.share_scene_states(), publisher, frames, spec: corridor::msg::FrameSpec { max_age_ns: 0, ..spec }, camera, error: None, seen: 0, cameras, _services: services };
         let until = std::time::Instant::now() + FRAME_WAIT;
-        while eyes._cameras.scene_subscribers() == 0 || eyes._cameras.image_publishers() == 0 {
+        while eyes.cameras.scene_subscribers() == 0 || eyes.cameras.image_publishers() == 0 {
             if let Ok(Some(st)) = eyes.camera.try_wait() {
                 return Err(SimError::Options(format!("corridor-camera exited ({st}) at start-up; its error is above")));
             }
