@@ -225,7 +225,7 @@ impl<P: Plant> ExecutorRecorder<P> {
         let Some(cell) = &self.scene else { return };
         let mut s = SceneState::zeroed();
         if self.ex.robot().scene_state(&mut s) {
-            (s.seq, s.time_ns, s.episode, s.task_id) = (obs.seq, obs.time_ns, obs.episode, obs.task_id);
+            s.stamp_from(obs);
         }
         cell.set(s);
     }

@@ -73,6 +73,12 @@ impl SceneState {
         }
     }
 
+    /// Stamp the state as the scene of `obs` (its seq, time, episode and task): what a frame
+    /// rendered from it will name.
+    pub fn stamp_from(&mut self, obs: &Observation) {
+        (self.seq, self.time_ns, self.episode, self.task_id) = (obs.seq, obs.time_ns, obs.episode, obs.task_id);
+    }
+
     /// Counts in range and every used number finite.
     pub fn validate(&self) -> Result<(), SceneError> {
         let (nq, nm) = (self.nq as usize, self.nmocap as usize);

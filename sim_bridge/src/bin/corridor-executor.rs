@@ -138,10 +138,7 @@ impl<P: Plant, S: Supervisor<P>> Supervisor<P> for WithScene<'_, S> {
     fn observe(&mut self, plant: &P, obs: &mut Observation) {
         self.inner.observe(plant, obs);
         if plant.scene_state(self.state) {
-            self.state.seq = obs.seq;
-            self.state.time_ns = obs.time_ns;
-            self.state.episode = obs.episode;
-            self.state.task_id = obs.task_id;
+            self.state.stamp_from(obs);
             if self.publisher.send_copy(self.state).is_err() {
                 *self.failed += 1;
             }
