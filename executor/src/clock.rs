@@ -48,6 +48,25 @@ impl Clock for SimClock {
 #[derive(Debug, Clone)]
 pub struct WallClock {
     spin: SpinWindow,
+    late: LateCounts,
+}
+
+/// Why deadlines were missed by more than [`LateCounts::THRESHOLD_NS`], counted by the wall
+/// clock (two integers per sleep, no allocation): the attribution `bench-jitter` reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LateCounts {
+    /// The sleep returned (or the call came) after the deadline: the spin window was too short
+    /// for that wake-up.
+    pub woke_late: u64,
+    /// The spin began before the deadline and still ended late: the thread lost its CPU while
+    /// spinning (an interrupt, or on a VM the hypervisor running something else on that
+    /// core), which no window can cover.
+    pub lost_cpu_spinning: u64,
+}
+
+impl LateCounts {
+    /// Lateness above this counts (ns); below it is the spin loop's own granularity.
+    pub const THRESHOLD_NS: u64 = 2_000;
 }
 
 impl Default for WallClock {
@@ -59,17 +78,22 @@ impl Default for WallClock {
 impl WallClock {
     /// A fixed busy-wait window of `spin_ns` before each deadline (0: sleep to the deadline).
     pub fn fixed(spin_ns: u64) -> Self {
-        Self { spin: SpinWindow::fixed(spin_ns) }
+        Self { spin: SpinWindow::fixed(spin_ns), late: LateCounts::default() }
     }
 
     /// A window that tracks a high quantile of the sleep's overshoot, within `min_ns..=max_ns`.
     pub fn adaptive(min_ns: u64, max_ns: u64) -> Self {
-        Self { spin: SpinWindow::adaptive(min_ns, max_ns) }
+        Self { spin: SpinWindow::adaptive(min_ns, max_ns), late: LateCounts::default() }
     }
 
     /// The busy-wait window the next sleep will use (ns).
     pub fn spin_ns(&self) -> u64 {
         self.spin.window_ns()
+    }
+
+    /// The deadlines missed so far, by cause.
+    pub fn late_counts(&self) -> LateCounts {
+        self.late
     }
 }
 
@@ -146,8 +170,18 @@ impl Clock for WallClock {
             }
             self.spin.record_overshoot(monotonic_ns().saturating_sub(wake));
         }
-        while monotonic_ns() < deadline_ns {
+        let spin_from = monotonic_ns();
+        let mut now = spin_from;
+        while now < deadline_ns {
             std::hint::spin_loop();
+            now = monotonic_ns();
+        }
+        if now > deadline_ns + LateCounts::THRESHOLD_NS {
+            if spin_from >= deadline_ns {
+                self.late.woke_late += 1;
+            } else {
+                self.late.lost_cpu_spinning += 1;
+            }
         }
     }
 }
@@ -155,6 +189,14 @@ impl Clock for WallClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_deadline_already_past_counts_as_a_late_wake() {
+        let mut c = WallClock::default();
+        assert_eq!(c.late_counts(), LateCounts::default());
+        c.sleep_until(monotonic_ns().saturating_sub(1_000_000));
+        assert_eq!(c.late_counts(), LateCounts { woke_late: 1, lost_cpu_spinning: 0 });
+    }
 
     /// A seeded xorshift, so the test needs no RNG crate.
     fn xorshift(s: &mut u64) -> f64 {

@@ -392,7 +392,9 @@ impl Prefetch {
         let s = Arc::clone(&slots);
         let thread = std::thread::Builder::new().name("executor-prefetch".into()).spawn(move || {
             let mut otg = Ruckig::<ARM_DOF, CodesOnly>::new(None, dt);
+            let mut off = crate::rt::OffControlCpu::new();
             while !s.stop.load(Ordering::Acquire) {
+                off.check();
                 match Slots::take(&s.request) {
                     Some(mut job) => {
                         job.result = otg.calculate(&job.input, &mut job.traj).unwrap_or(RuckigResult::Error);

@@ -128,7 +128,9 @@ pub fn spawn_logger(stop: &'static AtomicBool) -> std::io::Result<(EventLog, std
 }
 
 fn log_loop(mut rx: Consumer<'static, Event>, stop: &'static AtomicBool) {
+    let mut off = crate::rt::OffControlCpu::new();
     loop {
+        off.check();
         while let Some(e) = rx.dequeue() {
             log_event(&e);
         }

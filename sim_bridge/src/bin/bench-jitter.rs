@@ -147,6 +147,8 @@ struct TickClock {
     start_ns: Cell<u64>,
     /// Physics time in the current iteration so far.
     step_ns: Cell<u64>,
+    /// Telemetry records published so far.
+    telemetry: Cell<u64>,
 }
 
 /// The plant, with its physics step timed.
@@ -209,7 +211,9 @@ impl Sink for InProcess {
     fn observation(&mut self, o: &Observation) {
         self.0.borrow_mut().observe(o);
     }
-    fn telemetry(&mut self, _t: &Telemetry) {}
+    fn telemetry(&mut self, _t: &Telemetry) {
+        self.1.telemetry.set(self.1.telemetry.get() + 1);
+    }
 }
 
 /// `sleep(period − elapsed)` after each tick, whatever the deadline says: the drifting loop.
@@ -236,18 +240,20 @@ impl Clock for DriftingSleep {
 /// What a tick did besides the physics, for the overhead split.
 #[derive(Clone, Copy)]
 enum TickKind {
-    /// Neither of the two below.
+    /// None of the ones below.
     Plain,
-    /// Published an observation (and telemetry).
+    /// Published an observation.
     Observation,
     /// Moved to the next chunk step (a new Ruckig target).
     Switch,
     /// Both.
     Both,
+    /// Published the telemetry record (the tick after an observation), nothing else.
+    Telemetry,
 }
 
 impl TickKind {
-    const NAMES: [&'static str; 4] = ["plain", "observation", "switch", "switch_and_observation"];
+    const NAMES: [&'static str; 5] = ["plain", "observation", "switch", "switch_and_observation", "telemetry"];
 }
 
 /// One loop's measurements.
@@ -259,7 +265,7 @@ struct Run {
     /// Iteration time minus physics time, per tick.
     overhead: Histogram,
     /// The same by kind of tick: index [`TickKind`].
-    overhead_by_kind: [Histogram; 4],
+    overhead_by_kind: [Histogram; 5],
     ticks: u64,
     expected_ticks: u64,
     chunks_sent: u64,
@@ -270,6 +276,7 @@ struct Run {
     prefetch: (u64, u64),
     /// The executor loop's busy-wait window when it ended (ns).
     spin_window_ns: Option<u64>,
+    late_counts: Option<corridor_executor::clock::LateCounts>,
 }
 
 fn run(args: &Args, mode: Mode) -> Result<Run, String> {
@@ -298,7 +305,8 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     let end = t0 + (args.seconds * 1e9) as u64;
     // Histograms allocate here, before the loop; recording into them does not.
     let (mut plant_h, mut overhead_h) = (Histogram::new(), Histogram::new());
-    let mut by_kind: [Histogram; 4] = std::array::from_fn(|_| Histogram::new());
+    let mut by_kind: [Histogram; 5] = std::array::from_fn(|_| Histogram::new());
+    let mut telemetry_seen = 0;
     let split = Rc::clone(&tick_clock);
     let mut last_step = None;
     let mut until = Until(|ex: &mut Executor<Timed>, now: u64| {
@@ -308,11 +316,14 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         let s = ex.plan_step();
         let switched = s.is_some() && s != last_step;
         let observed = ex.observation().time_ns == now;
-        let kind = match (switched, observed) {
-            (false, false) => TickKind::Plain,
-            (false, true) => TickKind::Observation,
-            (true, false) => TickKind::Switch,
-            (true, true) => TickKind::Both,
+        let published = split.telemetry.get() != telemetry_seen;
+        telemetry_seen = split.telemetry.get();
+        let kind = match (switched, observed, published) {
+            (false, false, false) => TickKind::Plain,
+            (false, false, true) => TickKind::Telemetry,
+            (false, true, _) => TickKind::Observation,
+            (true, false, _) => TickKind::Switch,
+            (true, true, _) => TickKind::Both,
         };
         by_kind[kind as usize].record(total.saturating_sub(step));
         last_step = s;
@@ -324,13 +335,14 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
     });
     let mut io = Io { source: &mut source, sink: &mut sink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
     let mut stats = LoopStats::default();
-    let mut spin_window_ns = None;
+    let (mut spin_window_ns, mut late_counts) = (None, None);
     match mode {
         Mode::Executor => {
             let rt = RtSettings { spin_min_us: args.spin_min_us, spin_max_us: args.spin_max_us, ..RtSettings::default() };
             let mut clock = rt.wall_clock();
             runner::run(&mut ex, &mut clock, &mut io, &mut stats);
             spin_window_ns = Some(clock.spin_ns());
+            late_counts = Some(clock.late_counts());
         }
         Mode::AbsSleep => runner::run(&mut ex, &mut WallClock::fixed(0), &mut io, &mut stats),
         Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
@@ -352,6 +364,7 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         final_state: ex.state().name(),
         prefetch: ex.prefetch_counts(),
         spin_window_ns,
+        late_counts,
     })
 }
 
@@ -379,6 +392,9 @@ fn summary(r: &Run) -> serde_json::Value {
                 .collect()
         ),
         "spin_window_at_end_us": r.spin_window_ns.map(us),
+        // Ticks late by > 2 µs, by cause (the executor loop's clock only): the sleep overran
+        // the spin window, or the thread lost its CPU while spinning (interrupts, the VM's host).
+        "late_ticks": r.late_counts.map(|c| serde_json::json!({ "woke_late": c.woke_late, "lost_cpu_spinning": c.lost_cpu_spinning })),
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
         "expected_ticks": r.expected_ticks,
@@ -439,6 +455,14 @@ fn print_run(r: &Run) {
         r.rejected,
         r.final_state
     );
+    if let Some(c) = r.late_counts {
+        println!(
+            "{:<9} ticks late > 2 µs: {} woke after the deadline (spin window too short), {} lost the CPU while spinning",
+            r.mode.name(),
+            c.woke_late,
+            c.lost_cpu_spinning
+        );
+    }
 }
 
 /// The last allowed CPU (the executor's default pin when none is given).
