@@ -7,7 +7,7 @@ VENV_STAMP := .venv/.stamp-runtime
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py clean help
+.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -21,6 +21,7 @@ help:
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
 	@echo "make bench       criterion micro-benchmarks of the corridor core"
+	@echo "make bench-table every performance row of the README's table, one after the other (~15 min)"
 
 $(NATIVE_STAMP) $(VENV_STAMP): scripts/setup.sh scripts/requirements-runtime.txt
 	bash scripts/setup.sh runtime
@@ -48,6 +49,9 @@ test-py: setup-train ext
 
 bench-py: setup-train ext
 	.venv/bin/python model/train/bench.py
+
+bench-table: setup-train ext
+	bash scripts/bench_table.sh
 
 test-nostd:
 	$(CARGO) build -p corridor --no-default-features

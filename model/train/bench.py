@@ -3,7 +3,9 @@
 
 1. Loss forward + backward on one CPU batch (B = 256, T = 50, K = 3): the Rust loss through the
    PyTorch adapter (`CorridorLoss`, `AnchorLoss`) against the plain PyTorch reference of the same
-   formulas (`corridor_vla.reference`), both from a leaf tensor to its `.grad`.
+   formulas (`corridor_vla.reference`), both from a leaf tensor to its `.grad`. Beside them, the
+   extension alone (numpy in and out) and an autograd node that computes nothing (the floor
+   under any custom loss node: the reference's time over it bounds the adapter's ratio).
 2. Anchor labelling of a whole synthetic dataset (20,000 chunks, RDP eps = 1e-3 + DP minimax):
    one `select_anchors` call against the pure numpy implementation (`reference.select_anchors`,
    the same algorithm chunk by chunk, vectorised within each span). The labels are compared.
@@ -77,6 +79,25 @@ def loss_bench(rng, dtype, b, t, k, rounds, iters, threads=None):
         # The extension alone (numpy in and out, no autograd): the floor under the adapter.
         cv.corridor_loss(pred_np_t, gt_np_t, idx_np, threads=threads)
 
+    grad_floor = torch.zeros_like(pred_rust)
+    pred_floor = pred_rust.detach().clone().requires_grad_()
+
+    class _Floor(torch.autograd.Function):
+        """An autograd node that computes nothing: forward returns a zero, backward a gradient
+        made beforehand. Its time is what any custom loss node costs before its arithmetic."""
+
+        @staticmethod
+        def forward(ctx, x):
+            return x.new_zeros(())
+
+        @staticmethod
+        def backward(ctx, go):
+            return grad_floor
+
+    def floor():
+        pred_floor.grad = None
+        _Floor.apply(pred_floor).backward()
+
     def rust_anchor():
         a_rust.grad = None
         anch(a_rust, tgt).backward()
@@ -97,6 +118,7 @@ def loss_bench(rng, dtype, b, t, k, rounds, iters, threads=None):
             "rust_corridor": rust_corridor,
             "ref_corridor": ref_corridor,
             "rust_raw": rust_raw,
+            "floor": floor,
             "rust_anchor": rust_anchor,
             "ref_anchor": ref_anchor,
         },
@@ -111,6 +133,9 @@ def loss_bench(rng, dtype, b, t, k, rounds, iters, threads=None):
         "corridor_torch_reference_us": round(s["ref_corridor"] * 1e6, 1),
         "corridor_ratio": round(s["ref_corridor"] / s["rust_corridor"], 1),
         "corridor_extension_only_us": round(s["rust_raw"] * 1e6, 1),
+        # The do-nothing autograd node: the reference over it bounds the ratio of any adapter.
+        "autograd_node_floor_us": round(s["floor"] * 1e6, 1),
+        "corridor_ratio_bound_at_floor": round(s["ref_corridor"] / s["floor"], 1),
         "anchor_rust_adapter_us": round(s["rust_anchor"] * 1e6, 1),
         "anchor_torch_reference_us": round(s["ref_anchor"] * 1e6, 1),
         "anchor_ratio": round(s["ref_anchor"] / s["rust_anchor"], 1),
