@@ -138,11 +138,11 @@ impl Motion {
 
     /// Forget all motion: at rest at `q`.
     pub fn reset(&mut self, q: &[f64; ARM_DOF]) {
-        for i in 0..ARM_DOF {
-            self.input.current_position[i] = q[i];
+        for (i, &qi) in q.iter().enumerate() {
+            self.input.current_position[i] = qi;
             self.input.current_velocity[i] = 0.0;
             self.input.current_acceleration[i] = 0.0;
-            self.input.target_position[i] = q[i];
+            self.input.target_position[i] = qi;
             self.input.target_velocity[i] = 0.0;
             self.input.target_acceleration[i] = 0.0;
         }

@@ -347,7 +347,6 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
         Mode::AbsSleep => runner::run(&mut ex, &mut WallClock::fixed(0), &mut io, &mut stats),
         Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
     }
-    drop(until);
     let rejected = ex.faults().iter().sum::<u64>();
     let p = policy.borrow();
     Ok(Run {
