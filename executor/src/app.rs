@@ -427,7 +427,7 @@ impl<R: Robot> Process<R> {
             let _ = h.join();
         }
         let episodes = std::mem::take(&mut self.episodes);
-        let s = RunSummary::new(
+        let mut s = RunSummary::new(
             task,
             self.args.clock.name(),
             episodes,
@@ -438,6 +438,9 @@ impl<R: Robot> Process<R> {
             self.source.1 + self.sink.2,
             self.log.dropped + self.ex.events_dropped(),
         );
+        if self.args.clock == ClockKind::Wall {
+            s.late_ticks = Some(self.wall_clock.late_counts());
+        }
         match self.args.output {
             Output::Human => println!("{}", s.human()),
             Output::Jsonl => println!("{}", serde_json::to_string(&RunEvent::Summary(Box::new(s.clone()))).map_err(|e| AppError::Other(e.to_string()))?),

@@ -53,7 +53,7 @@ pub struct WallClock {
 
 /// Why deadlines were missed by more than [`LateCounts::THRESHOLD_NS`], counted by the wall
 /// clock (two integers per sleep, no allocation): the attribution `bench-jitter` reports.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LateCounts {
     /// The sleep returned (or the call came) after the deadline: the spin window was too short
     /// for that wake-up.

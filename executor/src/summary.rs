@@ -162,6 +162,9 @@ pub struct RunSummary {
     pub ipc_errors: u64,
     /// Log events lost because the logger fell behind.
     pub events_dropped: u64,
+    /// Wall-clock runs: the ticks late by more than 2 µs, by cause (`clock::LateCounts`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub late_ticks: Option<crate::clock::LateCounts>,
 }
 
 impl RunSummary {
@@ -186,6 +189,7 @@ impl RunSummary {
             ticks: stats.lateness.count(),
             ipc_errors,
             events_dropped,
+            late_ticks: None,
         }
     }
 
@@ -214,7 +218,7 @@ impl RunSummary {
             us(c.p999),
             us(c.max),
             self.overruns
-        )
+        ) + &self.late_ticks.map(|t| format!("; late > 2 µs: {} woke late, {} lost the CPU while spinning", t.woke_late, t.lost_cpu_spinning)).unwrap_or_default()
     }
 }
 
@@ -226,4 +230,26 @@ pub enum RunEvent {
     Episode(EpisodeResult),
     /// The run ended.
     Summary(Box<RunSummary>),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::LateCounts;
+
+    /// A wall-clock run's summary names its late ticks by cause (line and JSON); a simulated
+    /// run's has none and its JSON has no such key, so older readers see what they saw.
+    #[test]
+    fn late_ticks_in_the_human_line_and_the_json() {
+        let mut s = RunSummary::new("reach", "wall", Vec::new(), 0, &[0; FAULT_CLASSES], &[0; State::ALL.len()], &LoopStats::default(), 0, 0);
+        let sim = serde_json::to_value(&s).expect("json");
+        assert!(sim.get("late_ticks").is_none());
+        assert!(!s.human().contains("late >"));
+        s.late_ticks = Some(LateCounts { woke_late: 3, lost_cpu_spinning: 5 });
+        assert!(s.human().ends_with("; late > 2 µs: 3 woke late, 5 lost the CPU while spinning"), "{}", s.human());
+        let back: RunSummary = serde_json::from_value(serde_json::to_value(&s).expect("json")).expect("round trip");
+        assert_eq!(back.late_ticks, s.late_ticks);
+        let old: RunSummary = serde_json::from_value(sim).expect("a summary without the key still reads");
+        assert_eq!(old.late_ticks, None);
+    }
 }
