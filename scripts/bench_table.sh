@@ -5,7 +5,7 @@
 # with the load average before and after it in `load.txt`. Nothing here is a test: it asserts
 # nothing and never fails on a figure.
 #
-#   bash scripts/bench_table.sh [OUT]      (about 15 minutes; run it on an otherwise idle machine)
+#   bash scripts/bench_table.sh [OUT]      (about 10 minutes; run it on an otherwise idle machine)
 #
 # The rows it covers: anchor selection and the corridor loss kernel (criterion), physics step +
 # IK, the executor loop's lateness and overhead (bench-jitter, three runs), the chunk hand-off
@@ -20,10 +20,12 @@ PY=${PY:-.venv/bin/python}
 [ -x "$PY" ] || { echo "bench_table: $PY not found; run 'make setup-train' first" >&2; exit 2; }
 
 echo "building the release binaries and benches (not timed)"
+# With --bin given, cargo builds only the named binaries of the selected packages: name each.
 $CARGO build --release -q -p sim_bridge --bin bench-jitter -p corridor-tests --bin bench-ipc --bin ipc-peer \
-  -p corridor-cli -p corridor-bridge -p corridor-model --bin corridor-policy
-$CARGO bench -q -p corridor --bench corridor --no-run 2>/dev/null
-$CARGO bench -q -p sim_bridge --bench step_ik --no-run 2>/dev/null
+  -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge -p corridor-model --bin corridor-policy \
+  || { echo "bench_table: the release build failed" >&2; exit 1; }
+$CARGO bench -q -p corridor --bench corridor --no-run || { echo "bench_table: building the corridor benches failed" >&2; exit 1; }
+$CARGO bench -q -p sim_bridge --bench step_ik --no-run || { echo "bench_table: building the step_ik bench failed" >&2; exit 1; }
 
 { echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) CPUs, SIMD: $(grep -o -m1 -w 'avx512f' /proc/cpuinfo || grep -o -m1 -w avx2 /proc/cpuinfo || echo baseline)"
   echo "git: $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (dirty)')"; } > "$OUT/load.txt"

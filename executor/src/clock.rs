@@ -55,8 +55,9 @@ pub struct WallClock {
 /// clock (two integers per sleep, no allocation): the attribution `bench-jitter` reports.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LateCounts {
-    /// The sleep returned (or the call came) after the deadline: the spin window was too short
-    /// for that wake-up.
+    /// The spin began after the deadline: the sleep returned late (the spin window was too
+    /// short for that wake-up, or the VM stalled during it), or the call itself came late (the
+    /// previous tick ran long).
     pub woke_late: u64,
     /// The spin began before the deadline and still ended late: the thread lost its CPU while
     /// spinning (an interrupt, or on a VM the hypervisor running something else on that
@@ -67,6 +68,17 @@ pub struct LateCounts {
 impl LateCounts {
     /// Lateness above this counts (ns); below it is the spin loop's own granularity.
     pub const THRESHOLD_NS: u64 = 2_000;
+
+    /// Count one wait for `deadline_ns` whose spin began at `spin_from_ns` and ended at `end_ns`.
+    fn count(&mut self, deadline_ns: u64, spin_from_ns: u64, end_ns: u64) {
+        if end_ns > deadline_ns.saturating_add(Self::THRESHOLD_NS) {
+            if spin_from_ns >= deadline_ns {
+                self.woke_late += 1;
+            } else {
+                self.lost_cpu_spinning += 1;
+            }
+        }
+    }
 }
 
 impl Default for WallClock {
@@ -176,13 +188,7 @@ impl Clock for WallClock {
             std::hint::spin_loop();
             now = monotonic_ns();
         }
-        if now > deadline_ns + LateCounts::THRESHOLD_NS {
-            if spin_from >= deadline_ns {
-                self.late.woke_late += 1;
-            } else {
-                self.late.lost_cpu_spinning += 1;
-            }
-        }
+        self.late.count(deadline_ns, spin_from, now);
     }
 }
 
@@ -196,6 +202,20 @@ mod tests {
         assert_eq!(c.late_counts(), LateCounts::default());
         c.sleep_until(monotonic_ns().saturating_sub(1_000_000));
         assert_eq!(c.late_counts(), LateCounts { woke_late: 1, lost_cpu_spinning: 0 });
+    }
+
+    #[test]
+    fn late_ticks_are_told_apart_by_when_the_spin_began() {
+        let mut l = LateCounts::default();
+        let d = 1_000_000;
+        let t = LateCounts::THRESHOLD_NS;
+        l.count(d, d - 50_000, d + 100); // on time (within the spin's granularity)
+        l.count(d, d - 50_000, d + t); // exactly at the threshold: not counted
+        assert_eq!(l, LateCounts::default());
+        l.count(d, d - 50_000, d + t + 1); // spun from before the deadline, ended late
+        l.count(d, d, d + 10_000); // began spinning at the deadline: woke late
+        l.count(d, d + 9_000, d + 10_000); // woke after it
+        assert_eq!(l, LateCounts { woke_late: 2, lost_cpu_spinning: 1 });
     }
 
     /// A seeded xorshift, so the test needs no RNG crate.

@@ -63,7 +63,8 @@ pub fn apply(rt: &RtSettings) -> RtApplied {
 // Helper threads off the control CPU
 // ---------------------------------------------------------------------------------------------
 
-/// Bumped each time [`apply`] pins a control thread; 0: none pinned.
+/// Bumped each time [`apply`] pins a control thread; 0: none pinned. One slot: a process has
+/// one control thread (a second pin replaces the first, and helpers follow the newest).
 static CONTROL_GEN: AtomicU64 = AtomicU64::new(0);
 /// The pinned control CPU and the CPUs the process may use besides it, as of the last pin.
 static CONTROL: std::sync::Mutex<Option<(usize, libc::cpu_set_t)>> = std::sync::Mutex::new(None);
@@ -109,7 +110,8 @@ impl OffControlCpu {
     }
 
     /// Leave the control CPU if a control thread was pinned since the last call. Returns the
-    /// CPU left, when this call moved the thread.
+    /// CPU left, when this call moved the thread. A move the kernel refuses is not retried
+    /// (retrying would be a syscall per poll).
     pub fn check(&mut self) -> Option<usize> {
         let g = CONTROL_GEN.load(Ordering::Acquire);
         if g == self.seen {
@@ -162,9 +164,8 @@ mod tests {
             let expect: Vec<usize> = all.iter().copied().filter(|&c| c != control).collect();
             assert_eq!(after, expect, "the helper runs on the other CPUs");
         }
-        // A second check with no new pin does nothing.
-        let mut off = OffControlCpu::new();
-        off.check();
+        // The same helper checking again, with no new pin, does not move.
+        let mut off = OffControlCpu { seen: CONTROL_GEN.load(Ordering::Acquire) };
         assert_eq!(off.check(), None);
     }
 }

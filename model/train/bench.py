@@ -79,12 +79,13 @@ def loss_bench(rng, dtype, b, t, k, rounds, iters, threads=None):
         # The extension alone (numpy in and out, no autograd): the floor under the adapter.
         cv.corridor_loss(pred_np_t, gt_np_t, idx_np, threads=threads)
 
-    grad_floor = torch.zeros_like(pred_rust)
     pred_floor = pred_rust.detach().clone().requires_grad_()
+    shape, fdtype = tuple(pred_rust.shape), pred_rust.dtype
 
     class _Floor(torch.autograd.Function):
-        """An autograd node that computes nothing: forward returns a zero, backward a gradient
-        made beforehand. Its time is what any custom loss node costs before its arithmetic."""
+        """An autograd node that computes nothing: forward returns a zero, backward a new
+        uninitialised gradient (which autograd adopts as `.grad` without a copy, as it does the
+        adapter's). Its time is what any custom loss node costs before its arithmetic."""
 
         @staticmethod
         def forward(ctx, x):
@@ -92,7 +93,7 @@ def loss_bench(rng, dtype, b, t, k, rounds, iters, threads=None):
 
         @staticmethod
         def backward(ctx, go):
-            return grad_floor
+            return torch.empty(shape, dtype=fdtype)
 
     def floor():
         pred_floor.grad = None

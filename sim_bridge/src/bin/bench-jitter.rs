@@ -344,7 +344,11 @@ fn run(args: &Args, mode: Mode) -> Result<Run, String> {
             spin_window_ns = Some(clock.spin_ns());
             late_counts = Some(clock.late_counts());
         }
-        Mode::AbsSleep => runner::run(&mut ex, &mut WallClock::fixed(0), &mut io, &mut stats),
+        Mode::AbsSleep => {
+            let mut clock = WallClock::fixed(0);
+            runner::run(&mut ex, &mut clock, &mut io, &mut stats);
+            late_counts = Some(clock.late_counts());
+        }
         Mode::Drift => runner::run(&mut ex, &mut DriftingSleep { period_ns: period, last_wake: None }, &mut io, &mut stats),
     }
     let rejected = ex.faults().iter().sum::<u64>();
@@ -391,8 +395,9 @@ fn summary(r: &Run) -> serde_json::Value {
                 .collect()
         ),
         "spin_window_at_end_us": r.spin_window_ns.map(us),
-        // Ticks late by > 2 µs, by cause (the executor loop's clock only): the sleep overran
-        // the spin window, or the thread lost its CPU while spinning (interrupts, the VM's host).
+        // Ticks late by > 2 µs, by cause (the two loops on a WallClock): the spin began after
+        // the deadline (the baseline, which does not spin, has only these), or the thread lost
+        // its CPU while spinning (interrupts, the VM's host).
         "late_ticks": r.late_counts.map(|c| serde_json::json!({ "woke_late": c.woke_late, "lost_cpu_spinning": c.lost_cpu_spinning })),
         "overruns": r.stats.overruns,
         "ticks": r.ticks,
@@ -456,7 +461,7 @@ fn print_run(r: &Run) {
     );
     if let Some(c) = r.late_counts {
         println!(
-            "{:<9} ticks late > 2 µs: {} woke after the deadline (spin window too short), {} lost the CPU while spinning",
+            "{:<9} ticks late > 2 µs: {} woke after the deadline, {} lost the CPU while spinning",
             r.mode.name(),
             c.woke_late,
             c.lost_cpu_spinning
