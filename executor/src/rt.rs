@@ -32,7 +32,7 @@ pub fn apply(rt: &RtSettings) -> RtApplied {
         }
     }
     if let Some(cpu) = rt.cpu {
-        let allowed = this_thread_cpus();
+        let allowed = affinity_of(0);
         // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; CPU_SET writes inside it.
         let r = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -69,12 +69,20 @@ static CONTROL_GEN: AtomicU64 = AtomicU64::new(0);
 /// The pinned control CPU and the CPUs the process may use besides it, as of the last pin.
 static CONTROL: std::sync::Mutex<Option<(usize, libc::cpu_set_t)>> = std::sync::Mutex::new(None);
 
-fn this_thread_cpus() -> Option<libc::cpu_set_t> {
-    // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; pid 0 is this thread.
+fn affinity_of(tid: libc::pid_t) -> Option<libc::cpu_set_t> {
+    // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; the kernel checks `tid`.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
-        (libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0).then_some(set)
+        (libc::sched_getaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0).then_some(set)
     }
+}
+
+/// The CPUs thread `tid` may run on, in increasing order (0: the calling thread); `None` when
+/// the kernel does not say (no such thread).
+pub fn cpus_of(tid: libc::pid_t) -> Option<Vec<usize>> {
+    let set = affinity_of(tid)?;
+    // SAFETY: CPU_ISSET reads inside the set.
+    Some((0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, &set) }).collect())
 }
 
 fn control_pinned(cpu: usize, allowed: Option<libc::cpu_set_t>) {
@@ -129,24 +137,23 @@ impl OffControlCpu {
 mod tests {
     use super::*;
 
-    fn cpus(set: &libc::cpu_set_t) -> Vec<usize> {
-        // SAFETY: CPU_ISSET reads inside the set.
-        (0..libc::CPU_SETSIZE as usize).filter(|&c| unsafe { libc::CPU_ISSET(c, set) }).collect()
+    fn cpus() -> Vec<usize> {
+        cpus_of(0).expect("affinity readable")
     }
 
     /// A helper started after the pin (so it inherited the control CPU) moves off it on its
     /// next check, onto every other CPU the process had; with one CPU, nothing moves.
     #[test]
     fn helpers_leave_the_control_cpu() {
-        let all = cpus(&this_thread_cpus().expect("affinity readable"));
+        let all = cpus();
         let control = *all.last().expect("at least one CPU");
         let rt = RtSettings { fifo_priority: None, cpu: Some(control), mlockall: false, ..RtSettings::default() };
         let (moved, after) = std::thread::spawn(move || {
             assert!(apply(&rt).affinity, "pinning to an allowed CPU works");
             std::thread::spawn(|| {
-                let inherited = cpus(&this_thread_cpus().expect("affinity readable"));
+                let inherited = cpus();
                 let moved = OffControlCpu::new().check();
-                (inherited, moved, cpus(&this_thread_cpus().expect("affinity readable")))
+                (inherited, moved, cpus())
             })
             .join()
             .expect("helper")

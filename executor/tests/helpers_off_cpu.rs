@@ -11,12 +11,7 @@ use corridor_executor::config::RtSettings;
 use corridor_executor::{rt, runner, Executor, ExecutorConfig};
 
 fn cpus_of(tid: i32) -> Vec<usize> {
-    // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; CPU_ISSET reads inside it.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        assert_eq!(libc::sched_getaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &mut set), 0, "affinity of {tid}");
-        (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect()
-    }
+    rt::cpus_of(tid).unwrap_or_else(|| panic!("affinity of {tid}"))
 }
 
 /// (tid, name) of every thread of this process.

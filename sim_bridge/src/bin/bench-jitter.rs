@@ -471,14 +471,7 @@ fn print_run(r: &Run) {
 
 /// The last allowed CPU (the executor's default pin when none is given).
 fn last_allowed_cpu() -> Option<usize> {
-    // SAFETY: `set` is a properly sized, zero-initialised cpu_set_t; pid 0 is this thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return None;
-        }
-        (0..libc::CPU_SETSIZE as usize).rev().find(|&c| libc::CPU_ISSET(c, &set))
-    }
+    corridor_executor::rt::cpus_of(0)?.last().copied()
 }
 
 fn main() {
