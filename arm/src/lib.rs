@@ -30,7 +30,7 @@ pub mod robot;
 pub use error::CommandError;
 pub use ik::{Ik, IkConfig, IkError, IkReport, IkStatus, UnreachableReason};
 pub use kinematics::{Jacobian, Kinematics, PandaDh};
-pub use limits::{ArmLimits, ARM_DOF, PANDA_HOME};
+pub use limits::{ArmLimits, BrakingEnvelope, ARM_DOF, PANDA_HOME};
 pub use mock::KinematicArm;
 pub use pose::Pose;
 pub use robot::{check_gripper, check_joint_targets, ArmState, Robot};

@@ -191,7 +191,7 @@ fn executor_states() {
 
 #[test]
 fn fault_classes_follow_the_chunk_checks() {
-    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 15);
+    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 16);
     assert_eq!(FAULT_COUNTERS, 32);
     assert_eq!(&FAULT_NAMES[..CHUNK_ERROR_CLASSES], &ChunkError::CLASS_NAMES[..]);
     for (j, f) in FaultClass::ALL.iter().enumerate() {

@@ -47,6 +47,8 @@ pub enum Fault {
     /// Consecutive joint waypoints jump by more than the joints can move in one step: the
     /// chunk is refused at acceptance, or its plan ends before that waypoint.
     IkDiscontinuity,
+    /// The motion would have left a joint no room to brake within its limits: braked.
+    JointLimit,
 }
 
 impl Fault {
@@ -69,6 +71,7 @@ impl Fault {
             Self::WhileStopping => FaultClass::ChunkWhileStopping,
             Self::PlanMismatch => FaultClass::PlanMismatch,
             Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
+            Self::JointLimit => FaultClass::JointLimit,
         })
     }
 
@@ -90,7 +93,7 @@ impl Fault {
 
     /// Whether this fault stops the arm (the others only reject a chunk).
     pub const fn stops(self) -> bool {
-        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant)
+        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit)
     }
 }
 
@@ -157,6 +160,7 @@ mod tests {
             Fault::WhileStopping,
             Fault::PlanMismatch,
             Fault::IkDiscontinuity,
+            Fault::JointLimit,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

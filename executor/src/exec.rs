@@ -28,7 +28,7 @@ use crate::accept::{Acceptance, Rejection};
 use crate::config::ExecutorConfig;
 use crate::events::{Event, Fault, State, FAULT_CLASSES};
 use crate::fallback::{Fallback, Transition};
-use crate::motion::Motion;
+use crate::motion::{Motion, MotionError};
 use crate::plan::{Draft, Plan};
 
 /// A start-up problem.
@@ -463,7 +463,21 @@ impl<R: Robot> Executor<R> {
 
     /// Update the motion generator; a failure brakes, and a failing brake latches.
     fn update_motion(&mut self, now_ns: u64) {
-        if self.motion.update().is_ok() {
+        let err = match self.motion.update() {
+            Ok(_) => return,
+            Err(e) => e,
+        };
+        if matches!(err, MotionError::NoRoom { .. } | MotionError::PositionLimits) && self.fsm.state() != State::Stopping {
+            // The step was refused before it was commanded (or no trajectory to the target
+            // stays within the position limits): brake from the last command, which still
+            // leaves every joint its room. A stopping fault, not a failure of the generator.
+            self.fallback(Fault::JointLimit, now_ns);
+            if self.motion.update().is_err() {
+                self.count(Fault::Motion);
+                self.hold_here();
+                let t = self.fsm.latch_now();
+                self.transition(t, now_ns);
+            }
             return;
         }
         if self.fsm.state() == State::Stopping {
@@ -523,9 +537,20 @@ impl<R: Robot> Executor<R> {
         }
         let q = self.motion.state().q;
         if self.robot.write_joint_targets(&q).is_err() {
-            self.count(Fault::Plant);
+            // The arm keeps its last accepted command: so does the motion, from rest there,
+            // so that whatever follows (the brake, a hold, a resume) continues from what the
+            // arm was actually commanded.
             if self.fsm.state() == State::Nominal {
                 self.fallback(Fault::Plant, now_ns);
+            } else {
+                self.count(Fault::Plant);
+            }
+            self.robot.read(&mut self.arm);
+            let q_cmd = self.arm.q_cmd;
+            self.motion.reset(&q_cmd);
+            if self.fsm.state() == State::Stopping {
+                let t = self.fsm.at_rest();
+                self.transition(t, now_ns);
             }
         }
         for _ in 0..self.substeps {

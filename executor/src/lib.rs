@@ -12,6 +12,7 @@
 //! * [`summary`]: the typed run summary shared with `corridor run`.
 pub mod accept;
 pub mod app;
+pub mod brake;
 pub mod clock;
 pub mod config;
 pub mod events;

@@ -7,7 +7,9 @@ use std::sync::atomic::{AtomicBool, AtomicPtr, Ordering};
 use std::sync::Arc;
 
 use rsruckig::prelude::*;
-use corridor_arm::{ArmLimits, ARM_DOF};
+use corridor_arm::{ArmLimits, BrakingEnvelope, ARM_DOF};
+
+use crate::brake::JointBounds;
 
 /// Ruckig error handler that propagates nothing: failures come back as [`RuckigResult`]
 /// codes (mapped to [`MotionError`]) instead of `Err(String)`. Note that rsruckig formats its
@@ -46,6 +48,13 @@ pub enum MotionError {
     /// Unclassified.
     #[error("ruckig: unclassified error")]
     Other,
+    /// The step would leave a joint no room to brake within its limits (position, or the
+    /// velocity envelope): refused, the command stays where it was (see [`crate::brake`]).
+    #[error("joint {joint}: the step leaves no room to brake within its limits")]
+    NoRoom {
+        /// The joint (0-based).
+        joint: u8,
+    },
 }
 
 fn map(r: RuckigResult) -> Result<bool, MotionError> {
@@ -90,6 +99,12 @@ pub struct Motion {
     output: OutputParameter<ARM_DOF>,
     state: JointState,
     finished: bool,
+    /// Braking (velocity interface): the guard has nothing left to refuse.
+    braking: bool,
+    /// What each joint's brake must respect (the limits at `limit_scale`, see [`crate::brake`]).
+    bounds: [JointBounds; ARM_DOF],
+    /// The arm's velocity envelope at `limit_scale`, for the tracking targets.
+    envelope: Option<Envelope>,
     /// Fraction of the arm's velocity/acceleration/jerk limits used (safety margin).
     pub limit_scale: f64,
 }
@@ -118,6 +133,18 @@ impl Motion {
         input.min_position = Some(minp.clone());
         input.max_position = Some(maxp.clone());
         let computed_for = input.clone();
+        let bounds = core::array::from_fn(|i| JointBounds {
+            q_min: limits.q_min[i],
+            q_max: limits.q_max[i],
+            amax: limits.qdd_max[i] * limit_scale,
+            jmax: limits.qddd_max[i] * limit_scale,
+            envelope: limits.envelope.map(|e| (e[i], limit_scale)),
+        });
+        // The envelope the targets are planned within: the arm's, at the limit scale.
+        let envelope = limits.envelope.map(|e| Envelope {
+            speed: e.map(|e| BrakingEnvelope { offset: e.offset * limit_scale, deceleration: e.deceleration * limit_scale * limit_scale, ..e }),
+            vmax: core::array::from_fn(|i| limits.qd_max[i] * limit_scale),
+        });
         let mut m = Self {
             otg: Ruckig::new(None, dt),
             dt,
@@ -130,6 +157,9 @@ impl Motion {
             output: OutputParameter::new(None),
             state: JointState::default(),
             finished: true,
+            braking: false,
+            bounds,
+            envelope,
             limit_scale,
         };
         m.reset(q0);
@@ -151,6 +181,7 @@ impl Motion {
         self.computed = false;
         self.state = JointState { q: *q, ..JointState::default() };
         self.finished = true;
+        self.braking = false;
     }
 
     /// Track `q` with velocity `qd` at arrival, arriving no earlier than `min_duration` s from
@@ -158,7 +189,8 @@ impl Motion {
     /// velocity limits and to what the arm can still brake from before the joint limit it
     /// moves toward.
     pub fn track(&mut self, q: &[f64; ARM_DOF], qd: &[f64; ARM_DOF], min_duration: f64) {
-        set_track(&mut self.input, &self.min_position, &self.max_position, q, qd, min_duration);
+        set_track(&mut self.input, &self.min_position, &self.max_position, self.envelope.as_ref(), q, qd, min_duration);
+        self.braking = false;
     }
 
     fn position_mode(&mut self) {
@@ -194,7 +226,7 @@ impl Motion {
             &mut None,
             &mut section,
         );
-        set_track(&mut job.input, &self.min_position, &self.max_position, q, qd, min_duration);
+        set_track(&mut job.input, &self.min_position, &self.max_position, self.envelope.as_ref(), q, qd, min_duration);
         pf.submit(job);
     }
 
@@ -259,9 +291,11 @@ impl Motion {
     /// 3.0.1's synchronized velocity-interface profiles can exceed the jerk limit on the
     /// joints that do not set the duration (found by `tests/ruckig_oracle.rs` against the
     /// official Ruckig), and its position-limited variant still synchronizes; the unsynchronized
-    /// brake matches the official Ruckig. A brake from within the limits travels a few
-    /// hundredths of a radian.
+    /// brake matches the official Ruckig. It needs no position limits of its own: every state
+    /// [`Motion::update`] commands while tracking leaves each joint the room this brake takes
+    /// ([`crate::brake`]).
     pub fn brake(&mut self) {
+        self.braking = true;
         self.input.control_interface = ControlInterface::Velocity;
         self.input.synchronization = Synchronization::None;
         self.input.min_position = None;
@@ -273,10 +307,31 @@ impl Motion {
         self.input.minimum_duration = None;
     }
 
-    /// Advance one period; returns the new commanded state.
+    /// Advance one period; returns the new commanded state. While tracking, a step after which
+    /// some joint could no longer brake within its limits is refused
+    /// ([`MotionError::NoRoom`]) and nothing changes: the caller brakes from the last state.
     pub fn update(&mut self) -> Result<&JointState, MotionError> {
-        let r = self.step()?;
-        self.finished = map(r)?;
+        let mut r = self.step()?;
+        if r == RuckigResult::ErrorPositionalLimits && !self.braking && self.input.target_velocity.iter().any(|v| *v != 0.0) {
+            // Arriving with that velocity needs a profile that overshoots the target into a
+            // limit (time synchronization can ask for one): arrive at rest instead.
+            for i in 0..ARM_DOF {
+                self.input.target_velocity[i] = 0.0;
+            }
+            r = self.step()?;
+        }
+        let finished = map(r)?;
+        if !self.braking {
+            let o = &self.output;
+            for j in 0..ARM_DOF {
+                if crate::brake::viable(o.new_position[j], o.new_velocity[j], o.new_acceleration[j], &self.bounds[j]).is_err() {
+                    // The trajectory is forgotten: whatever comes next is calculated afresh.
+                    self.computed = false;
+                    return Err(MotionError::NoRoom { joint: j as u8 });
+                }
+            }
+        }
+        self.finished = finished;
         for i in 0..ARM_DOF {
             self.state.q[i] = self.output.new_position[i];
             self.state.qd[i] = self.output.new_velocity[i];
@@ -324,25 +379,57 @@ fn set_track(
     input: &mut InputParameter<ARM_DOF>,
     min: &DataArrayOrVec<f64, ARM_DOF>,
     max: &DataArrayOrVec<f64, ARM_DOF>,
+    envelope: Option<&Envelope>,
     q: &[f64; ARM_DOF],
     qd: &[f64; ARM_DOF],
     min_duration: f64,
 ) {
     position_mode(input, min, max);
+    // Speed limits toward each side (the constant ones, or the envelope's where the segment
+    // comes closest to that side's limit; a floor keeps Ruckig's limits non-zero, and the
+    // viability guard in `update` has the last word).
+    let mut up = [0.0; ARM_DOF];
+    let mut down = [0.0; ARM_DOF];
     for i in 0..ARM_DOF {
-        let vmax = input.max_velocity[i] * 0.95;
+        match envelope {
+            Some(env) => {
+                let (lo, hi) = (input.current_position[i].min(q[i]), input.current_position[i].max(q[i]));
+                let e = &env.speed[i];
+                up[i] = env.vmax[i].min(e.speed(e.upper - hi)).max(1e-3);
+                down[i] = env.vmax[i].min(e.speed(lo - e.lower)).max(1e-3);
+            }
+            None => (up[i], down[i]) = (input.max_velocity[i], input.max_velocity[i]),
+        }
+    }
+    if envelope.is_some() {
+        for i in 0..ARM_DOF {
+            input.max_velocity[i] = up[i];
+        }
+        let mins = input.min_velocity.get_or_insert_with(|| DataArrayOrVec::Stack([0.0; ARM_DOF]));
+        for i in 0..ARM_DOF {
+            mins[i] = -down[i];
+        }
+    }
+    for i in 0..ARM_DOF {
         input.target_position[i] = q[i];
         // Within the braking room left before the joint limit it moves toward: a target
         // velocity the arm cannot brake from before the limit makes a position-limited
         // Ruckig problem infeasible (a motion error, which latched the executor near the
         // limits). Half the acceleration limit, since the jerk limit lengthens the brake.
-        let room = if qd[i] > 0.0 { max[i] - q[i] } else { q[i] - min[i] };
+        let (room, vmax) = if qd[i] > 0.0 { (max[i] - q[i], up[i]) } else { (q[i] - min[i], down[i]) };
         let v_room = (input.max_acceleration[i] * room.max(0.0)).sqrt();
-        let v = vmax.min(v_room);
+        let v = (0.95 * vmax).min(v_room);
         input.target_velocity[i] = qd[i].clamp(-v, v);
         input.target_acceleration[i] = 0.0;
     }
     input.minimum_duration = if min_duration > 0.0 { Some(min_duration) } else { None };
+}
+
+/// A velocity envelope at the motion's limit scale, with the constant limits it narrows.
+#[derive(Debug, Clone, Copy)]
+struct Envelope {
+    speed: [BrakingEnvelope; ARM_DOF],
+    vmax: [f64; ARM_DOF],
 }
 
 /// One trajectory calculation handed between the control thread and the prefetch thread.

@@ -85,11 +85,14 @@ pub enum FaultClass {
     /// Consecutive joint waypoints of a chunk differ by more than the arm can move in one
     /// chunk step (an IK branch flip, or a motion too fast for the joints).
     IkDiscontinuity,
+    /// The motion would have left a joint no room to brake within its limits (position, or
+    /// the arm's velocity envelope): the arm braked from the last command instead.
+    JointLimit,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 15;
+    pub const COUNT: usize = 16;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -107,6 +110,7 @@ impl FaultClass {
         Self::ChunkWhileStopping,
         Self::PlanMismatch,
         Self::IkDiscontinuity,
+        Self::JointLimit,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -125,6 +129,7 @@ impl FaultClass {
         "chunk_while_stopping",
         "plan_mismatch",
         "ik_discontinuity",
+        "joint_limit",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).
