@@ -88,7 +88,7 @@ struct RunArgs {
     verbose: bool,
     /// End the run with an error when the policy has sent no chunk this long after the start
     /// (s): it is not running on these services, or hangs.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = seconds)]
     connect_timeout_s: f64,
     /// One more argument for `corridor-executor` (repeatable, in order), e.g. the harder
     /// conditions and injected faults of an evaluation: `--executor-arg=--fault=push`.
@@ -97,6 +97,16 @@ struct RunArgs {
     /// One more argument for `corridor-policy` (repeatable, in order).
     #[arg(long = "policy-arg", value_name = "ARG", allow_hyphen_values = true)]
     policy_args: Vec<String>,
+}
+
+/// A duration flag in seconds: a finite number ≥ 0 (NaN and ∞ would make the timeout never or
+/// always fire).
+fn seconds(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        Ok(_) => Err(format!("{s} is not a finite number of seconds >= 0")),
+        Err(e) => Err(format!("{s}: {e}")),
+    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -429,4 +439,20 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
         return Ok(ExitCode::from(130));
     }
     Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_connect_timeout_is_a_finite_number_of_seconds() {
+        for bad in ["nan", "NaN", "inf", "-inf", "-1", "1e400", "x", ""] {
+            let r = Cli::try_parse_from(["corridor", "run", "--connect-timeout-s", bad]);
+            assert!(r.is_err(), "--connect-timeout-s {bad} accepted");
+        }
+        for good in ["0", "0.0", "30", "1e3"] {
+            assert!(Cli::try_parse_from(["corridor", "run", "--connect-timeout-s", good]).is_ok(), "{good}");
+        }
+    }
 }

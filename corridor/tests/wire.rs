@@ -189,6 +189,14 @@ fn executor_states() {
     assert_eq!(ExecutorState::NAMES, ["idle", "nominal", "stopping", "holding", "latched"]);
 }
 
+/// The README says how many fault classes are in use; that number comes from here.
+#[test]
+fn the_readme_counts_the_fault_classes_the_contract_has() {
+    let readme = include_str!("../../README.md");
+    let said = format!("({FAULT_CLASSES} classes in use, named by `corridor::msg::FAULT_NAMES`)");
+    assert!(readme.contains(&said), "README.md must say {said:?}: update its telemetry paragraph to the contract's FAULT_CLASSES");
+}
+
 #[test]
 fn fault_classes_follow_the_chunk_checks() {
     assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 16);
