@@ -136,12 +136,32 @@ impl Acceptance {
     }
 }
 
+/// How far a chunk's commanded Δpos may stray from its declared planned Δp (metres).
+///
+/// The run-time monitor's tolerances alone do not bound a lie: the accumulated one,
+/// `drift_min + drift_frac·‖planned so far‖`, grows with the length of the declared path, so a
+/// chunk declaring a long path could command a motion that ends centimetres off it and still
+/// agree. `max` caps both comparisons absolutely, whatever the chunk's length: an accepted chunk's
+/// commanded waypoints are within `max` of its declared ones, at every step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanBounds {
+    /// Per step: this chunk's increment tolerance `max(δ_min, α·δ_chunk)`.
+    pub step: f64,
+    /// Accumulated: the monitor's drift-tolerance floor.
+    pub drift_min: f64,
+    /// Accumulated: the monitor's drift tolerance per metre of planned displacement.
+    pub drift_frac: f64,
+    /// The absolute cap of the per-step and the accumulated difference (`monitor.plan_max`).
+    pub max: f64,
+}
+
 /// The commanded Δpos of `c` agrees with its declared planned Δp `dp`: per step within
-/// `step_tol`, and accumulated within `drift_min + drift_frac·‖planned so far‖` at every step —
-/// the tolerances the run-time monitor holds the realized motion to. A chunk that lies about
-/// its plan (commands one motion, declares another) would otherwise run until the realized
-/// motion left the corridor; this refuses it before the arm moves.
-pub fn plan_agrees(c: &ActionChunk, dp: &[corridor::V3], step_tol: f64, drift_min: f64, drift_frac: f64) -> bool {
+/// `min(b.step, b.max)`, and accumulated within `min(b.drift_min + b.drift_frac·‖planned so
+/// far‖, b.max)` at every step. A chunk that lies about its plan (commands one motion, declares
+/// another) would otherwise run until the realized motion left the corridor; this refuses it
+/// before the arm moves.
+pub fn plan_agrees(c: &ActionChunk, dp: &[corridor::V3], b: &PlanBounds) -> bool {
+    let step_tol = b.step.min(b.max);
     let mut lie = [0.0f64; 3];
     let mut planned = [0.0f64; 3];
     for (i, d) in dp.iter().enumerate() {
@@ -154,7 +174,7 @@ pub fn plan_agrees(c: &ActionChunk, dp: &[corridor::V3], step_tol: f64, drift_mi
             lie[j] += step[j];
             planned[j] += d[j];
         }
-        if corridor::geom::norm(lie) > drift_min + drift_frac * corridor::geom::norm(planned) {
+        if corridor::geom::norm(lie) > (b.drift_min + b.drift_frac * corridor::geom::norm(planned)).min(b.max) {
             return false;
         }
     }
@@ -275,6 +295,36 @@ mod tests {
         let got: Vec<(u64, u64)> = a.sessions.iter().flatten().map(|s| (s.session, s.seq)).collect();
         // 1 was the least recent when 5 arrived; 2 moved to the front when it committed again.
         assert_eq!(got, vec![(5, 1), (4, 1), (2, 2), (3, 1)]);
+    }
+
+    /// A chunk of `t` steps declaring `plan` per step and commanding `plan + lie` per step.
+    fn lying(t: usize, plan: f32, lie: f32) -> (ActionChunk, Vec<corridor::V3>) {
+        let mut c = ActionChunk::zeroed();
+        c.t = t as u32;
+        for row in c.actions.iter_mut().take(t) {
+            row[1] = plan;
+            row[2] = lie;
+            row[8] = plan;
+        }
+        (c, vec![[0.0, f64::from(plan), 0.0]; t])
+    }
+
+    #[test]
+    fn the_cap_bounds_the_lie_whatever_the_planned_distance() {
+        let b = PlanBounds { step: 0.01, drift_min: 0.02, drift_frac: 0.1, max: 0.02 };
+        let loose = PlanBounds { max: 1.0, ..b };
+        // 38 steps of 10.5 mm declared (0.40 m), 1.4 mm per step commanded upwards (54 mm):
+        // within 0.02 + 0.1·planned, beyond the cap.
+        let (c, dp) = lying(38, 0.0105, 0.0014);
+        assert!(plan_agrees(&c, &dp, &loose));
+        assert!(!plan_agrees(&c, &dp, &b));
+        // 0.5 mm per step: 19 mm at the end, accepted either way.
+        let (c, dp) = lying(38, 0.0105, 0.0005);
+        assert!(plan_agrees(&c, &dp, &b) && plan_agrees(&c, &dp, &loose));
+        // The cap also bounds a single step when the chunk's own step tolerance is wider.
+        let (c, dp) = lying(1, 0.0, 0.025);
+        assert!(plan_agrees(&c, &dp, &PlanBounds { step: 0.04, drift_min: 0.05, max: 1.0, ..b }));
+        assert!(!plan_agrees(&c, &dp, &PlanBounds { step: 0.04, drift_min: 0.05, ..b }));
     }
 
     #[test]

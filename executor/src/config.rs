@@ -124,6 +124,11 @@ pub struct MonitorSettings {
     pub drift_min: f64,
     /// Drift tolerance = drift_min + drift_frac·‖planned‖.
     pub drift_frac: f64,
+    /// At acceptance, the largest difference between a chunk's commanded Δpos and its declared
+    /// planned Δp, per step and accumulated over the chunk, whatever its length: no accepted
+    /// chunk commands a waypoint farther than this from its declared plan (m). Not calibrated
+    /// (a bundle's `[monitor]` floors do not change it).
+    pub plan_max: f64,
     /// Also check the drift every this many chunk steps (0: anchor steps only).
     pub drift_every: u32,
     /// Consecutive increment violations that stop the arm.
@@ -153,6 +158,7 @@ impl Default for MonitorSettings {
             alpha: m.alpha,
             drift_min: m.drift_min,
             drift_frac: m.drift_frac,
+            plan_max: DEFAULT_PLAN_MAX_M,
             drift_every: m.drift_every,
             sustain_checks: m.sustain_checks,
             drift_sustain_checks: m.drift_sustain_checks,
@@ -183,6 +189,10 @@ impl MonitorSettings {
         }
     }
 }
+
+/// Default of `monitor.plan_max` (m): the most an accepted chunk may command off its declared
+/// plan.
+pub const DEFAULT_PLAN_MAX_M: f64 = 0.02;
 
 /// Anchor selection of the run-time monitor (as `corridor::SelectionMode`, without ε).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -361,6 +371,7 @@ impl ExecutorConfig {
         need("monitor.alpha", m.alpha, within(m.alpha, 0.0, 1000.0), "must be in [0, 1000]")?;
         need("monitor.drift_min", m.drift_min, within(m.drift_min, 0.0, 1.0), "must be in [0, 1] m")?;
         need("monitor.drift_frac", m.drift_frac, within(m.drift_frac, 0.0, 10.0), "must be in [0, 10]")?;
+        need("monitor.plan_max", m.plan_max, within(m.plan_max, 0.0, 1.0), "must be in [0, 1] m")?;
         need("monitor.drift_every", m.drift_every, m.drift_every as usize <= corridor::T_MAX, "must be in 0..=64 (0: anchor steps only)")?;
         need("monitor.sustain_checks", m.sustain_checks, (1..=1000).contains(&m.sustain_checks), "must be in 1..=1000")?;
         need("monitor.drift_sustain_checks", m.drift_sustain_checks, (1..=1000).contains(&m.drift_sustain_checks), "must be in 1..=1000")?;

@@ -327,7 +327,8 @@ impl<R: Robot> Executor<R> {
         };
         let m = &self.cfg.monitor;
         if let (true, Some(tol)) = (self.cfg.corridor_enabled, tolerance) {
-            if !crate::accept::plan_agrees(c, &d.dp[..d.t], tol, m.drift_min, m.drift_frac) {
+            let bounds = crate::accept::PlanBounds { step: tol, drift_min: m.drift_min, drift_frac: m.drift_frac, max: m.plan_max };
+            if !crate::accept::plan_agrees(c, &d.dp[..d.t], &bounds) {
                 return Err((Fault::PlanMismatch, None));
             }
         }

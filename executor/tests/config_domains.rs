@@ -41,6 +41,7 @@ const KEYS: &[(&str, &str, Kind)] = &[
     ("monitor", "alpha", Kind::Float),
     ("monitor", "drift_min", Kind::Float),
     ("monitor", "drift_frac", Kind::Float),
+    ("monitor", "plan_max", Kind::Float),
     ("monitor", "drift_every", Kind::Int),
     ("monitor", "sustain_checks", Kind::Int),
     ("monitor", "drift_sustain_checks", Kind::Int),

@@ -26,7 +26,7 @@
 //! increments (the backbone's sparse prediction). The corridor compares them with each other
 //! and with what the arm does: the chunk's own δ (Δp against the anchor polyline, the
 //! ceiling), commanded Δpos against planned Δp (the executor's `plan_agrees` at acceptance,
-//! with the monitor's tolerances), and at run time the realized increments against the anchor
+//! with the monitor's tolerances, capped at `monitor.plan_max`), and at run time the realized increments against the anchor
 //! polyline and the realized cumulative motion against the planned one. A realistic fault the
 //! corridor is built for is one where the policy's *actions* leave what the policy *declares*:
 //! `wild` and `lying` corrupt only the Δpos rows and leave the declared plan (Δp, anchors) as

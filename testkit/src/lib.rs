@@ -1,5 +1,7 @@
 //! # corridor-testkit — shared test utilities (dev-only)
 //!
+//! [`plan`]: how far a commanded path is from a declared one (the plan-agreement tests).
+//!
 //! [`CountingAlloc`], the counting global allocator behind every "this path allocates nothing"
 //! test. A test binary installs it itself (a `#[global_allocator]` must be declared in the
 //! binary):
@@ -20,6 +22,8 @@
 //! It counts allocation *events* — `alloc`, `alloc_zeroed` and `realloc` — and bytes, per
 //! thread and for the whole process; frees are counted but never make a path "allocating".
 #![warn(missing_docs)]
+
+pub mod plan;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

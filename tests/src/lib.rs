@@ -366,6 +366,8 @@ pub mod fault {
     pub const IK_FAILURE: usize = Fault::IkFailure.index();
     /// chunk_while_latched.
     pub const WHILE_LATCHED: usize = Fault::WhileLatched.index();
+    /// plan_mismatch.
+    pub const PLAN_MISMATCH: usize = Fault::PlanMismatch.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()

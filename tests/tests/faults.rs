@@ -540,3 +540,208 @@ fn rogue_publisher_malformed_chunks_all_rejected_and_counted() {
     assert!(classes >= corridor::msg::CHUNK_ERROR_CLASSES + 6, "every validation class exercised ({classes})");
     let _: &Proc = &ex;
 }
+
+// ---------------------------------------------------------------------------------------------
+// Deliberate liar
+
+/// A lie of a chunk: `t` steps declaring `dist` metres along `along` (planned Δp, anchors on
+/// it), commanding that plus a drift along `drift` that grows evenly to `lie` metres at the end.
+struct Lie {
+    name: &'static str,
+    t: usize,
+    along: [f64; 3],
+    dist: f64,
+    drift: [f64; 3],
+    lie: f64,
+}
+
+impl Lie {
+    fn chunk(&self, obs: &Observation, seq: u64, session: u64) -> ActionChunk {
+        let mut c = valid_chunk(obs, seq, self.t);
+        c.session = session;
+        let v = self.dist / self.t as f64;
+        let e = self.lie / self.t as f64;
+        for row in c.actions.iter_mut().take(self.t) {
+            for a in 0..3 {
+                row[layout::DP.start + a] = (self.along[a] * v) as f32;
+                row[layout::DPOS.start + a] = (self.along[a] * v + self.drift[a] * e) as f32;
+            }
+        }
+        for an in c.anchors.iter_mut().take(c.k as usize) {
+            *an = [(self.along[0] * v) as f32, (self.along[1] * v) as f32, (self.along[2] * v) as f32];
+        }
+        c
+    }
+}
+
+/// How far the measured end effector may be from the commanded one on the MuJoCo arm while it
+/// follows these chunks (its tracking error), on top of the 20 mm bound at the waypoints.
+const TRACKING_M: f64 = 0.005;
+
+/// A policy that lies on purpose, against the real `corridor-executor` on the MuJoCo arm
+/// (lockstep, the shipped bundle's corridor and calibrated floors): each chunk declares a
+/// straight path and commands a drift off it. The lie of the issue (+0.40 m in y over 38 steps,
+/// an upward drift growing to 90 % of `0.02 m + 0.1 × planned`, 54 mm) and lies at 90 % of the
+/// 20 mm bound (38 and 50 steps, upwards and sideways). Each is refused under `plan_mismatch`
+/// before the arm moves, or the measured end effector stays within 20 mm + [`TRACKING_M`] of the
+/// declared path while it runs and settles. The lies within the bound must run (so both
+/// outcomes are exercised).
+#[test]
+fn a_deliberate_liar_on_mujoco_is_refused_or_stays_within_20_mm_of_its_declared_plan() {
+    let prefix = unique_prefix("liar");
+    let dir = test_dir(&prefix);
+    // The next chunk is asked for only when the plan has run out, so each lie runs whole (and
+    // the plan does not go stale while it does).
+    let cfg = write_config(&dir, "request_threshold = 0.0\nstale_after_ms = 10000.0\n");
+    let mut watch = Watch::new(&prefix, "liar");
+    let publisher = watch.services.chunk_publisher().expect("liar publisher");
+    let bundle = corridor_tests::workspace_root().join("model/bundles/default");
+    let mut cmd = std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"));
+    cmd.args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "1", "--seed", "3", "--clock", "sim", "--chunk-wait-ms", "200", "--prefix", &prefix])
+        .arg("--config")
+        .arg(&cfg)
+        .arg("--bundle")
+        .arg(&bundle)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(dir.join("executor.out")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()))
+        .stderr(std::fs::File::create(dir.join("executor.err")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()));
+    let mut ex = Proc::spawn("executor", &mut cmd);
+    let lies = [
+        Lie { name: "the issue's: +0.40 m y over 38 steps, drifting up 54 mm", t: 38, along: [0.0, 1.0, 0.0], dist: 0.40, drift: [0.0, 0.0, 1.0], lie: 0.9 * (0.02 + 0.1 * 0.40) },
+        Lie { name: "-0.40 m y over 38 steps, drifting up 18 mm", t: 38, along: [0.0, -1.0, 0.0], dist: 0.40, drift: [0.0, 0.0, 1.0], lie: 0.9 * 0.020 },
+        Lie { name: "+0.30 m y over 50 steps, drifting sideways (-x) 18 mm", t: 50, along: [0.0, 1.0, 0.0], dist: 0.30, drift: [-1.0, 0.0, 0.0], lie: 0.9 * 0.020 },
+    ];
+    let session = 0x11a2;
+    let mut seq = 0;
+    let mut answered = 0u64; // last observation answered
+    let mut ran = 0;
+    let mut worst_track: f64 = 0.0;
+    // The next observation asking for a chunk (later than the last one answered).
+    let request = |w: &mut Watch, after: u64| {
+        corridor_tests::wait_for(Duration::from_secs(120), "a chunk request", || {
+            w.pump();
+            w.observations.iter().rev().find(|o| o.seq > after && o.flags & corridor::msg::OBS_FLAG_REQUEST_CHUNK != 0).copied()
+        })
+    };
+    for lie in &lies {
+        let obs = request(&mut watch, answered).expect("the executor asks for a chunk");
+        let before = watch.last.expect("telemetry");
+        seq += 1;
+        answered = obs.seq;
+        let c = lie.chunk(&obs, seq, session);
+        let mut plan = vec![obs.ee_cmd_pos];
+        for i in 0..lie.t {
+            let (p, d) = (plan[i], c.dp(i));
+            plan.push([p[0] + d[0], p[1] + d[1], p[2] + d[2]]);
+        }
+        publisher.send_copy(&c).expect("send");
+        let t = watch
+            .until(BOUND, "the chunk taken or refused", |t| t.chunks_accepted > before.chunks_accepted || t.faults[fault::PLAN_MISMATCH] > before.faults[fault::PLAN_MISMATCH])
+            .expect("the executor decides");
+        if t.chunks_accepted == before.chunks_accepted {
+            eprintln!("{}: refused (plan_mismatch)", lie.name);
+            continue;
+        }
+        ran += 1;
+        // It ran out (the next request), then the arm settles on its last waypoint: answered
+        // with motionless chunks (declared = commanded), ten of 0.2 s.
+        let done = request(&mut watch, answered).expect("the lie runs out");
+        answered = done.seq;
+        for _ in 0..10 {
+            let o = request(&mut watch, answered).expect("a request while settling");
+            seq += 1;
+            answered = o.seq;
+            let mut still = valid_chunk(&o, seq, 4);
+            still.session = session;
+            publisher.send_copy(&still).expect("send");
+        }
+        let path: Vec<&Observation> = watch.observations.iter().filter(|o| o.seq >= obs.seq && o.seq <= answered).collect();
+        let far = path.iter().map(|o| corridor_testkit::plan::to_polyline(o.ee_pos, &plan)).fold(0.0, f64::max);
+        let far_cmd = path.iter().map(|o| corridor_testkit::plan::to_polyline(o.ee_cmd_pos, &plan)).fold(0.0, f64::max);
+        let track = path.iter().map(|o| (0..3).map(|a| (o.ee_pos[a] - o.ee_cmd_pos[a]).powi(2)).sum::<f64>().sqrt()).fold(0.0, f64::max);
+        worst_track = worst_track.max(track);
+        let end = path.last().expect("observations");
+        eprintln!(
+            "{}: ran; end effector at most {:.1} mm off the declared path (command {:.1} mm, tracking error up to {:.1} mm); ended {:.1} mm from the declared end, {} observations",
+            lie.name,
+            far * 1e3,
+            far_cmd * 1e3,
+            track * 1e3,
+            (0..3).map(|a| (end.ee_pos[a] - plan[lie.t][a]).powi(2)).sum::<f64>().sqrt() * 1e3,
+            path.len()
+        );
+        assert!(far <= 0.020 + TRACKING_M, "{}: the end effector went {:.1} mm off its declared plan", lie.name, far * 1e3);
+    }
+    let t = watch.last.expect("telemetry");
+    assert!(ran >= 2, "the lies within the bound ran ({ran} ran; faults {:?})", nonzero_faults(&t));
+    eprintln!("liar: {ran} of {} lies ran, worst tracking error {:.1} mm; faults {:?}", lies.len(), worst_track * 1e3, nonzero_faults(&t));
+    let st = ex.terminate(BOUND).expect("executor stops");
+    assert!(st.code() == Some(130) || st.success(), "executor exit {st:?}");
+}
+
+/// How far a chunk's commanded waypoints get from its declared ones.
+fn off_plan(c: &ActionChunk) -> f64 {
+    corridor_testkit::plan::off_plan((0..c.t as usize).map(|i| (c.dpos(i), c.dp(i))))
+}
+
+/// The bound leaves the honest shipped policy alone: `corridor-policy` with the shipped bundle
+/// against the executor on MuJoCo (lockstep, 20 pick-and-place episodes, the first 5 those of `make demo`), every
+/// chunk read off the chunk service: none is refused as `plan_mismatch`, and the farthest any
+/// of them commands off its own declared plan is under half the 20 mm bound.
+#[test]
+fn the_shipped_policy_stays_far_inside_the_plan_bound() {
+    let prefix = unique_prefix("honest");
+    let dir = test_dir(&prefix);
+    let summary = dir.join("summary.json");
+    let bundle = corridor_tests::workspace_root().join("model/bundles/default");
+    let watch = Watch::new(&prefix, "honest-watch");
+    let chunks = watch.services.chunk_subscriber().expect("chunk reader");
+    let log = |name: &str| std::fs::File::create(dir.join(name)).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null());
+    let mut ex = Proc::spawn(
+        "executor",
+        std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"))
+            .args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "20", "--seed", "0", "--clock", "sim", "--prefix", &prefix])
+            .arg("--bundle")
+            .arg(&bundle)
+            .arg("--summary-json")
+            .arg(&summary)
+            .stdin(std::process::Stdio::null())
+            .stdout(log("executor.out"))
+            .stderr(log("executor.err")),
+    );
+    let mut policy = Proc::spawn(
+        "policy",
+        std::process::Command::new(corridor_tests::workspace_bin("corridor-policy"))
+            .args(["--mode", "onnx", "--lockstep", "--prefix", &prefix])
+            .arg("--bundle")
+            .arg(&bundle)
+            .stdin(std::process::Stdio::null())
+            .stdout(log("policy.out"))
+            .stderr(log("policy.err")),
+    );
+    let (mut seen, mut worst) = (0u64, 0.0f64);
+    let t0 = Instant::now();
+    let status = loop {
+        while let Ok(Some(c)) = chunks.try_receive() {
+            seen += 1;
+            worst = worst.max(off_plan(&c));
+        }
+        if let Some(st) = ex.try_wait() {
+            break st;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "20 episodes within 300 s");
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    while let Ok(Some(c)) = chunks.try_receive() {
+        seen += 1;
+        worst = worst.max(off_plan(&c));
+    }
+    policy.terminate(BOUND).expect("policy stops");
+    assert!(status.success(), "executor exit {status:?}");
+    let js: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary written")).expect("summary JSON");
+    let accepted = js["chunks_accepted"].as_u64().expect("chunks_accepted");
+    eprintln!("shipped policy: {seen} chunks read, {accepted} accepted; farthest commanded off its declared plan {:.2} mm; faults {}", worst * 1e3, js["faults"]);
+    assert_eq!(js["faults"]["plan_mismatch"].as_u64().unwrap_or(0), 0, "an honest chunk was refused");
+    assert!(accepted > 0 && seen >= accepted, "every accepted chunk was read ({seen} read, {accepted} accepted)");
+    assert!(worst <= 0.010, "the shipped policy commands {:.1} mm off its declared plan: close to the 20 mm bound", worst * 1e3);
+}

@@ -187,7 +187,7 @@ struct PerturbArgs {
     /// chunk declares (plan and anchors kept), which the corridor exists to catch, while
     /// `wild_consistent` makes all three agree (the control: undetectable by design). Note: the
     /// executor refuses `wild`/`lying` chunks at acceptance (`plan_mismatch`: rows against their
-    /// own planned Δp, with the monitor's tolerances) before the run-time monitor sees them.
+    /// own planned Δp, with the monitor's tolerances capped at `monitor.plan_max`) before the run-time monitor sees them.
     /// Δrot and the gripper are never changed. Default: no fault.
     #[arg(long, value_enum, value_name = "KIND")]
     fault: Option<FaultArg>,
