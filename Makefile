@@ -61,6 +61,8 @@ test-nostd:
 test-rust:
 	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
 	$(CARGO) test --workspace --features sim_bridge/dataset
+	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
+	CORRIDOR_LIMIT_TICKS=1000000 $(CARGO) test --release -p corridor-executor --test joint_limits
 
 RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 

@@ -3,18 +3,25 @@
 
 use corridor::{ActionChunk, AnchorError, AnchorSelector, Observation, SelectionMode, T_MAX};
 
-/// A chunk answering `obs`: `t` steps of `step_ns`, step `i` moving at `vel(i)` (m/s, world
-/// frame), gripper open, planned Δp = commanded Δpos, K = 3 anchors (RDP ε = 1 mm).
-pub fn velocity_chunk(obs: &Observation, seq: u64, step_ns: u64, t: usize, vel: impl Fn(usize) -> [f64; 3], sel: &mut AnchorSelector) -> Result<ActionChunk, AnchorError> {
-    let t = t.min(T_MAX);
+/// An empty chunk answering `obs` (its sequence, the observation it answers, `t` steps of
+/// `step_ns`, the full action width), for a caller to fill in the actions and anchors.
+pub fn answering(obs: &Observation, seq: u64, step_ns: u64, t: usize) -> ActionChunk {
     let mut c = ActionChunk::zeroed();
     c.seq = seq;
     c.obs_seq = obs.seq;
     c.obs_time_ns = obs.time_ns;
     c.send_time_ns = obs.time_ns;
     c.step_period_ns = step_ns;
-    c.t = t as u32;
+    c.t = t.min(T_MAX) as u32;
     c.d = 10;
+    c
+}
+
+/// A chunk answering `obs`: `t` steps of `step_ns`, step `i` moving at `vel(i)` (m/s, world
+/// frame), gripper open, planned Δp = commanded Δpos, K = 3 anchors (RDP ε = 1 mm).
+pub fn velocity_chunk(obs: &Observation, seq: u64, step_ns: u64, t: usize, vel: impl Fn(usize) -> [f64; 3], sel: &mut AnchorSelector) -> Result<ActionChunk, AnchorError> {
+    let t = t.min(T_MAX);
+    let mut c = answering(obs, seq, step_ns, t);
     c.k = 3;
     let dt = step_ns as f64 * 1e-9;
     let mut dp = [[0.0; 3]; T_MAX];

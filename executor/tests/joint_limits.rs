@@ -9,8 +9,9 @@
 //! accepted command stream, by finite differences at the command period, stay within the
 //! arm's limits at every tick, every transition (stop, hold, resume, latch, reset) included.
 //!
-//! The default run is ~0.25 M ticks per arm; `CORRIDOR_LIMIT_TICKS=N` sets the ticks per arm
-//! (the figure in docs/reliability.md is from N = 1,000,000 in release).
+//! The default run (debug, in `cargo test --workspace`) is 50,000 ticks per arm;
+//! `CORRIDOR_LIMIT_TICKS=N` sets the ticks per arm, and `make test` runs it again in release
+//! with N = 1,000,000 (docs/limits.md has that run's figures).
 #![allow(clippy::unwrap_used)]
 
 use corridor::{ActionChunk, AnchorSelector, ChunkLimits, Observation, SelectionMode, T_MAX};
@@ -229,16 +230,8 @@ fn into_nearest_limit(kin: &mut PandaDh, q: &[f64; ARM_DOF], limits: &ArmLimits)
 /// the last step (`k` ≤ 2), or `k` where the monitor's selection puts them.
 #[allow(clippy::too_many_arguments)]
 fn reversing_chunk(obs: &Observation, seq: u64, t: usize, k: usize, step_ns: u64, speed: f64, from: [f64; 3], to: [f64; 3], grip: f32) -> ActionChunk {
-    let mut c = ActionChunk::zeroed();
-    c.seq = seq;
+    let mut c = corridor_executor::scripted::answering(obs, seq, step_ns, t);
     c.session = 0x5eed;
-    c.obs_seq = obs.seq;
-    c.obs_time_ns = obs.time_ns;
-    c.send_time_ns = obs.time_ns;
-    c.step_period_ns = step_ns;
-    c.t = t as u32;
-    c.d = 10;
-    c.k = 2;
     for i in 0..t {
         let s = if t > 1 { i as f64 / (t - 1) as f64 } else { 0.0 };
         let mut d = [0.0; 3];
@@ -361,7 +354,7 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
 }
 
 fn ticks_per_arm() -> usize {
-    std::env::var("CORRIDOR_LIMIT_TICKS").ok().and_then(|s| s.parse().ok()).unwrap_or(250_000)
+    std::env::var("CORRIDOR_LIMIT_TICKS").ok().and_then(|s| s.parse().ok()).unwrap_or(50_000)
 }
 
 fn run(name: &str, limits: ArmLimits, seed0: u64) {
