@@ -344,10 +344,10 @@ impl<R: Robot> Executor<R> {
         // bounded budget, since this runs inside a tick: an unreachable start rejects the chunk
         // before anything changes.
         let seed = self.motion.state().q;
-        // No joint may have to move faster than its velocity limit between waypoints.
+        // No joint may have to move faster than its velocity limit (its envelope, where the arm
+        // has one) between waypoints.
         let step_s = c.step_period_ns as f64 * 1e-9;
-        let qd_max = self.robot.limits().qd_max;
-        let max_step: [f64; ARM_DOF] = core::array::from_fn(|j| qd_max[j] * step_s);
+        let max_step = crate::plan::StepLimit::new(self.robot.limits(), step_s);
         d.solve_first(&mut self.ik, &mut self.kin, &seed, 3 * self.cfg.ik_iters_per_tick, &max_step).map_err(|f| (f, None))?;
         // Accepted: commit.
         let ramp_ns = (self.cfg.start_ramp_ms * 1e6) as u64;

@@ -3,17 +3,41 @@
 //! nothing here allocates.
 
 use corridor::{ActionChunk, K_MAX, T_MAX, V3};
-use corridor_arm::{pose::rot_exp, Ik, IkStatus, Kinematics, Pose, ARM_DOF};
+use corridor_arm::{pose::rot_exp, ArmLimits, Ik, IkStatus, Kinematics, Pose, ARM_DOF};
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::events::Fault;
 
-/// Whether the joint waypoint `b` follows `a` within one chunk step: no joint moves more than
-/// `max_step[j]` (its velocity limit times the step period). A larger jump is an IK branch
-/// flip or a motion the joints cannot follow; either would reach the motion generator as a
-/// dash at the limits (or a Ruckig error near a joint limit).
-pub fn continuous(a: &[f64; ARM_DOF], b: &[f64; ARM_DOF], max_step: &[f64; ARM_DOF]) -> bool {
-    (0..ARM_DOF).all(|j| (b[j] - a[j]).abs() <= max_step[j])
+/// How far each joint may move between consecutive waypoints: its velocity limit times the
+/// chunk step, where the arm has a velocity envelope the envelope's speed at the end of the
+/// move nearer the limit it moves toward (the slowest point of the move).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepLimit {
+    limits: ArmLimits,
+    step_s: f64,
+}
+
+impl StepLimit {
+    /// `step_s` seconds of motion within `limits`.
+    pub fn new(limits: &ArmLimits, step_s: f64) -> Self {
+        Self { limits: *limits, step_s }
+    }
+
+    /// The same limits over `steps` chunk steps.
+    pub fn times(&self, steps: f64) -> Self {
+        Self { step_s: self.step_s * steps, ..*self }
+    }
+
+    /// Whether the joint waypoint `b` follows `a` within the limit. A larger jump is an IK
+    /// branch flip or a motion the joints cannot follow; either would reach the motion
+    /// generator as a dash at the limits (or a stop at a joint limit).
+    pub fn allows(&self, a: &[f64; ARM_DOF], b: &[f64; ARM_DOF]) -> bool {
+        (0..ARM_DOF).all(|j| {
+            let d = b[j] - a[j];
+            let speed = if d >= 0.0 { self.limits.qd_bounds_at(j, a[j].max(b[j])).1 } else { -self.limits.qd_bounds_at(j, a[j].min(b[j])).0 };
+            d.abs() <= speed * self.step_s
+        })
+    }
 }
 
 /// A chunk about to replace the plan: waypoints integrated and the first joint targets solved,
@@ -83,8 +107,8 @@ impl Draft {
     /// IK for the first one or two waypoints from `skip`, warm-started at `seed`, within
     /// `budget` iterations each. A start that needs more iterations is kept as progressing (its
     /// target is set when it converges); an unreachable one refuses the chunk.
-    /// `max_step`: the largest joint change per chunk step ([`continuous`]).
-    pub fn solve_first<K: Kinematics + ?Sized>(&mut self, ik: &mut Ik, kin: &mut K, seed: &[f64; ARM_DOF], budget: usize, max_step: &[f64; ARM_DOF]) -> Result<(), Fault> {
+    /// `max_step`: the largest joint change per chunk step.
+    pub fn solve_first<K: Kinematics + ?Sized>(&mut self, ik: &mut Ik, kin: &mut K, seed: &[f64; ARM_DOF], budget: usize, max_step: &StepLimit) -> Result<(), Fault> {
         self.n_first = if self.skip + 1 < self.t { 2 } else { 1 };
         // Only converged solutions are waypoints to compare (a partial one is on its way).
         let mut base_converged = true; // the seed: the command in force
@@ -100,8 +124,7 @@ impl Draft {
             // since the observation the chunk was integrated from: allow the steps in between
             // (the ones dropped as past, plus the one in progress).
             let steps = if j == 0 { (self.skip + 2) as f64 } else { 1.0 };
-            let bound: [f64; ARM_DOF] = core::array::from_fn(|i| max_step[i] * steps);
-            if converged && base_converged && !continuous(&s, &self.q_first[j], &bound) {
+            if converged && base_converged && !max_step.times(steps).allows(&s, &self.q_first[j]) {
                 return Err(Fault::IkDiscontinuity);
             }
             base_converged = converged;
@@ -159,8 +182,8 @@ pub struct Plan {
     pub monitor_from: usize,
     /// δ_chunk (m).
     pub delta: f64,
-    /// Largest joint change between consecutive waypoints ([`continuous`]).
-    max_step: [f64; ARM_DOF],
+    /// Largest joint change between consecutive waypoints.
+    max_step: StepLimit,
 }
 
 /// A motion target for the step in progress.
@@ -203,7 +226,7 @@ impl Plan {
             monitor_loaded: false,
             monitor_from: 0,
             delta: 0.0,
-            max_step: [0.0; ARM_DOF],
+            max_step: StepLimit::new(&ArmLimits::panda(), 0.0),
         }
     }
 
@@ -245,7 +268,7 @@ impl Plan {
     /// Replace the plan with `d` (accepted chunk `c`). `q_before`: the command at the splice;
     /// `ramp_ns`: the speed ramp from standstill; `grace`: steps not checked after it.
     #[allow(clippy::too_many_arguments)]
-    pub fn load(&mut self, c: &ActionChunk, d: &Draft, now_ns: u64, q_before: &[f64; ARM_DOF], ramp_ns: u64, grace: usize, delta: f64, max_step: &[f64; ARM_DOF]) {
+    pub fn load(&mut self, c: &ActionChunk, d: &Draft, now_ns: u64, q_before: &[f64; ARM_DOF], ramp_ns: u64, grace: usize, delta: f64, max_step: &StepLimit) {
         self.max_step = *max_step;
         let (t, skip) = (d.t, d.skip);
         self.active = true;
@@ -327,7 +350,7 @@ impl Plan {
             Ok(rep) => match rep.status {
                 IkStatus::Converged => {
                     let prev = if i > self.first { self.q[i - 1] } else { self.q_before };
-                    if !continuous(&prev, &out, &self.max_step) {
+                    if !self.max_step.allows(&prev, &out) {
                         // The plan ends at the last waypoint the joints can follow: it has no
                         // successor, so the arm comes to rest there (or the next chunk takes
                         // over) instead of dashing at its limits.
@@ -353,5 +376,39 @@ impl Plan {
 impl Default for Plan {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_step_limit_follows_the_velocity_envelope() {
+        let panda = StepLimit::new(&ArmLimits::panda(), 0.05);
+        let fr3 = StepLimit::new(&ArmLimits::fr3(), 0.05);
+        let a = [0.0, 0.0, 0.0, -1.5, 0.0, 2.0, 0.0];
+        let mut b = a;
+        // Far from the limits: the constant limits (Panda 2.175, FR3 2.62 rad/s on joint 1).
+        b[0] = 0.1;
+        assert!(panda.allows(&a, &b) && fr3.allows(&a, &b));
+        b[0] = 0.12;
+        assert!(!panda.allows(&a, &b) && fr3.allows(&a, &b));
+        assert!(panda.times(2.0).allows(&a, &b));
+        // Into the FR3's joint 5 limit: at 2.70 rad its envelope allows about 1.58 rad/s.
+        let (mut c, mut d) = (a, a);
+        c[4] = 2.62;
+        d[4] = 2.70;
+        let speed = ArmLimits::fr3().qd_bounds_at(4, 2.70).1;
+        assert!(speed < 0.08 / 0.05 && speed > 0.06 / 0.05, "{speed}");
+        assert!(!fr3.allows(&c, &d), "0.08 rad in 50 ms toward the limit");
+        assert!(fr3.allows(&d, &c), "the same move away from it");
+        d[4] = 2.68;
+        assert!(fr3.allows(&c, &d));
+        // Where the envelope has closed, no move toward the limit at all.
+        let e = ArmLimits::fr3().envelope.unwrap()[4];
+        d[4] = e.upper - 0.5 * e.offset * e.offset / (2.0 * e.deceleration);
+        c[4] = d[4] - 1e-4;
+        assert!(!fr3.allows(&c, &d) && fr3.allows(&d, &c));
     }
 }
