@@ -85,7 +85,8 @@ pub struct ProcessArgs {
     pub output: Output,
     /// The policy bundle being served: the corridor monitor enforces the corridor it was
     /// trained with (its manifest's `[corridor]` section: anchor selection, ε, σ); a corridor
-    /// the monitor cannot honour is refused at start.
+    /// the monitor cannot honour, and a bundle the policy process would refuse (its manifest
+    /// or graph files), are refused at start.
     #[arg(long)]
     pub bundle: Option<PathBuf>,
     /// Override one `[monitor]` key of the configuration, after the file and the bundle's
@@ -108,6 +109,10 @@ pub enum AppError {
     /// The policy bundle's corridor.
     #[error(transparent)]
     Bundle(#[from] crate::config::BundleCorridorError),
+    /// The policy bundle itself (its manifest or graph files), checked as the policy process
+    /// checks it.
+    #[error("policy bundle: {0}")]
+    PolicyBundle(#[from] corridor_bundle::BundleError),
     /// The iceoryx2 services.
     #[error("iceoryx2: {0}")]
     Ipc(#[from] corridor_ipc::IpcError),
@@ -296,6 +301,9 @@ impl ProcessArgs {
                 }
                 None => tracing::info!("the policy bundle has no calibrated [monitor] tolerances: the configuration's are used"),
             }
+            // The whole bundle, as the policy process checks it before loading its graphs: an
+            // executor does not start for a policy that cannot.
+            corridor_bundle::Bundle::open(dir)?;
         }
         if !self.monitor.is_empty() {
             apply_monitor_overrides(&mut cfg.monitor, &self.monitor)?;

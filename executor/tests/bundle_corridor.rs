@@ -16,10 +16,18 @@ fn args(bundle: &Path) -> ProcessArgs {
     ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, policy_wait_s: 0, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()), monitor: Vec::new() }
 }
 
+/// A whole bundle (the shipped one's manifest and graphs) whose `[corridor]` and `[monitor]`
+/// sections are replaced by `corridor`.
 fn bundle_with(tag: &str, corridor: &str) -> PathBuf {
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/bundles/default");
     let dir = std::env::temp_dir().join(format!("corridor-bundle-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    std::fs::write(dir.join("manifest.toml"), format!("format = \"corridor-policy-bundle/v1\"\nname = \"t\"\n\n[chunk]\nt = 50\nd = 10\nk = 3\n\n{corridor}")).expect("manifest");
+    let manifest = std::fs::read_to_string(shipped.join("manifest.toml")).expect("shipped manifest");
+    let head = &manifest[..manifest.find("[corridor]").expect("the shipped manifest has a [corridor] section")];
+    std::fs::write(dir.join("manifest.toml"), format!("{head}{corridor}")).expect("manifest");
+    for f in ["encoder.onnx", "expert.onnx"] {
+        std::fs::copy(shipped.join(f), dir.join(f)).expect("graph");
+    }
     dir
 }
 
@@ -97,5 +105,38 @@ fn a_bad_monitor_section_is_refused_naming_the_key() {
             Err(AppError::Bundle(e)) => assert!(e.to_string().contains(key), "{tag}: {e}"),
             other => panic!("{tag}: expected a refusal, got {other:?}"),
         }
+    }
+}
+
+/// The executor refuses, with one line, every bundle the policy process refuses on its manifest
+/// or files: the same validation (`corridor_bundle::Bundle::open`), not a second reading of it.
+#[test]
+fn a_bundle_the_policy_process_refuses_is_refused_by_the_executor_too() {
+    let good = bundle_with("whole", CORRIDOR);
+    assert!(args(&good).load_config().is_ok(), "a whole bundle starts");
+    let manifest = std::fs::read_to_string(good.join("manifest.toml")).unwrap();
+    let cases: [(&str, String, &str); 5] = [
+        ("t", manifest.replace("t = 50", "t = 100000"), "chunk.t"),
+        ("k", manifest.replace("k = 3\nstep_period_ms", "k = 99\nstep_period_ms"), "chunk.k"),
+        ("d", manifest.replace("d = 10", "d = 3"), "chunk.d"),
+        ("std", manifest.replacen("std = [0.140139118", "std = [nan", 1), "state.std"),
+        ("onnx", manifest.clone(), "expert.onnx"),
+    ];
+    for (tag, text, names) in cases {
+        let dir = bundle_with(&format!("refused-{tag}"), CORRIDOR);
+        std::fs::write(dir.join("manifest.toml"), text).unwrap();
+        if tag == "onnx" {
+            let b = std::fs::read(dir.join("expert.onnx")).unwrap();
+            std::fs::write(dir.join("expert.onnx"), &b[..b.len() / 2]).unwrap();
+        }
+        match args(&dir).load_config() {
+            Err(AppError::PolicyBundle(e)) => {
+                let line = e.to_string();
+                assert!(line.contains(names) && !line.contains('\n'), "{tag}: {line}");
+            }
+            other => panic!("{tag}: expected a refusal, got {other:?}"),
+        }
+        // The policy process's own check says the same.
+        assert!(corridor_bundle::Bundle::open(&dir).is_err(), "{tag}");
     }
 }

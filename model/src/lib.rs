@@ -20,7 +20,9 @@
 #![warn(missing_docs)]
 
 pub mod bench;
-pub mod bundle;
+/// The bundle's manifest and files, checked without ONNX Runtime (its own crate, so that the
+/// executor validates a bundle exactly as the policy process does).
+pub use corridor_bundle as bundle;
 pub mod clock;
 pub mod expert;
 pub mod noise;

@@ -8,7 +8,7 @@ use corridor::msg::layout;
 use corridor::{D_MAX, T_MAX};
 
 /// Largest kernel width accepted [steps].
-pub const SIGMA_MAX: f64 = 10.0;
+pub const SIGMA_MAX: f64 = corridor_bundle::SMOOTH_SIGMA_MAX;
 
 /// The columns filtered.
 const COLS: [usize; 9] = [0, 1, 2, 3, 4, 5, layout::DP.start, layout::DP.start + 1, layout::DP.start + 2];

@@ -1,8 +1,12 @@
-//! The policy bundle: a folder with `encoder.onnx`, `expert.onnx` and `manifest.toml`.
+//! # corridor-bundle — the policy bundle, checked without ONNX Runtime
 //!
-//! This module reads and checks the manifest on its own (internal consistency); the checks of
-//! the manifest against the graphs' declared inputs and outputs live in [`crate::onnx`].
-//! The format is the I/O contract documented in `model/README.md`.
+//! A bundle is a folder with `encoder.onnx`, `expert.onnx` and `manifest.toml`. This crate
+//! reads and checks the manifest on its own (internal consistency) and checks that both graph
+//! files are whole ONNX files ([`Bundle::open`]). The policy process (`corridor-model`) then
+//! checks the manifest against the graphs' declared inputs and outputs with ONNX Runtime; the
+//! executor, which links no ONNX Runtime, refuses with the same checks every bundle the policy
+//! process would refuse on these grounds. The format is the I/O contract documented in
+//! `model/README.md`.
 
 use std::path::{Path, PathBuf};
 
@@ -12,6 +16,9 @@ use serde::Deserialize;
 
 /// The `format` string this version reads.
 pub const BUNDLE_FORMAT: &str = "corridor-policy-bundle/v1";
+/// The widest Gaussian the sampler smooths a chunk with (steps); `[flow] smooth_sigma` must
+/// lie in `[0, SMOOTH_SIGMA_MAX]`.
+pub const SMOOTH_SIGMA_MAX: f64 = 10.0;
 /// File names inside a bundle folder.
 pub const MANIFEST_FILE: &str = "manifest.toml";
 /// Encoder graph file.
@@ -46,6 +53,14 @@ pub enum BundleError {
         /// Dotted field name, e.g. `state.std`.
         field: String,
         /// What is wrong.
+        problem: String,
+    },
+    /// A graph file is not a whole ONNX model (truncated, padded, or another kind of file).
+    #[error("{file}: not a whole ONNX model: {problem}")]
+    NotOnnx {
+        /// The graph file.
+        file: PathBuf,
+        /// Where its framing breaks.
         problem: String,
     },
     /// ONNX Runtime refused to load a graph (corrupt or unsupported file).
@@ -376,8 +391,8 @@ impl Manifest {
         if !(raw.flow.noise_scale.is_finite() && (0.0..=1.0).contains(&raw.flow.noise_scale)) {
             return Err(manifest_err("flow.noise_scale", format!("{} not in [0, 1]", raw.flow.noise_scale)));
         }
-        if !(raw.flow.smooth_sigma.is_finite() && (0.0..=crate::smooth::SIGMA_MAX).contains(&raw.flow.smooth_sigma)) {
-            return Err(manifest_err("flow.smooth_sigma", format!("{} not in [0, {}] steps", raw.flow.smooth_sigma, crate::smooth::SIGMA_MAX)));
+        if !(raw.flow.smooth_sigma.is_finite() && (0.0..=SMOOTH_SIGMA_MAX).contains(&raw.flow.smooth_sigma)) {
+            return Err(manifest_err("flow.smooth_sigma", format!("{} not in [0, {}] steps", raw.flow.smooth_sigma, SMOOTH_SIGMA_MAX)));
         }
         let n_joints = raw.state.n_joints;
         if n_joints == 0 || n_joints > JOINTS_MAX {
@@ -484,9 +499,59 @@ impl Bundle {
         let encoder = dir.join(ENCODER_FILE);
         let expert = dir.join(EXPERT_FILE);
         for p in [&encoder, &expert] {
-            std::fs::File::open(p).map_err(|source| BundleError::Io { path: p.clone(), source })?;
+            let bytes = std::fs::read(p).map_err(|source| BundleError::Io { path: p.clone(), source })?;
+            onnx_framing(&bytes).map_err(|problem| BundleError::NotOnnx { file: p.clone(), problem })?;
         }
         Ok(Self { dir: dir.to_path_buf(), manifest, encoder, expert })
+    }
+}
+
+/// Whether `bytes` is a whole ONNX `ModelProto` at its top level: a protobuf message whose
+/// every field (tag, wire type, length) fits exactly within the file, with an `ir_version`
+/// (field 1) and a graph (field 7). A truncated, padded or foreign file fails; the graph's
+/// contents are ONNX Runtime's to check.
+pub fn onnx_framing(bytes: &[u8]) -> Result<(), String> {
+    fn varint(b: &[u8], at: &mut usize) -> Result<u64, String> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let byte = *b.get(*at).ok_or_else(|| format!("a varint runs past the end at byte {at}"))?;
+            *at += 1;
+            v |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                return Ok(v);
+            }
+        }
+        Err(format!("a varint longer than 10 bytes ends at byte {at}"))
+    }
+    let (mut at, mut ir_version, mut graph) = (0usize, false, false);
+    if bytes.is_empty() {
+        return Err("the file is empty".into());
+    }
+    while at < bytes.len() {
+        let start = at;
+        let tag = varint(bytes, &mut at)?;
+        let (field, wire) = (tag >> 3, tag & 7);
+        let skip = match wire {
+            0 => {
+                varint(bytes, &mut at)?;
+                0
+            }
+            1 => 8,
+            2 => usize::try_from(varint(bytes, &mut at)?).map_err(|_| format!("field {field} at byte {start}: length does not fit"))?,
+            5 => 4,
+            w => return Err(format!("field {field} at byte {start} has wire type {w}, which a ModelProto does not use")),
+        };
+        if field == 0 {
+            return Err(format!("field number 0 at byte {start}"));
+        }
+        at = at.checked_add(skip).filter(|&end| end <= bytes.len()).ok_or_else(|| format!("field {field} at byte {start} runs past the end of the file ({} bytes)", bytes.len()))?;
+        ir_version |= field == 1 && wire == 0;
+        graph |= field == 7 && wire == 2;
+    }
+    match (ir_version, graph) {
+        (true, true) => Ok(()),
+        (false, _) => Err("no ir_version".into()),
+        (_, false) => Err("no graph".into()),
     }
 }
 
@@ -494,6 +559,23 @@ impl Bundle {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn the_shipped_graphs_are_whole_onnx_files_and_cut_ones_are_not() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/bundles/default");
+        for f in [ENCODER_FILE, EXPERT_FILE] {
+            let b = std::fs::read(dir.join(f)).unwrap();
+            assert_eq!(onnx_framing(&b), Ok(()), "{f}");
+            for cut in [1, 100, b.len() / 2, b.len() - 1] {
+                assert!(onnx_framing(&b[..cut]).is_err(), "{f} cut to {cut} bytes accepted");
+            }
+            let mut padded = b.clone();
+            padded.extend_from_slice(&[0xff; 3]);
+            assert!(onnx_framing(&padded).is_err(), "{f} with trailing bytes accepted");
+        }
+        assert!(onnx_framing(b"").is_err());
+        assert!(onnx_framing(b"format = \"not onnx\"\n").is_err());
+    }
 
     const CORRIDOR: &str = "[corridor]\nselection = \"rdp\"\nrdp_epsilon = 0.001\nspace = \"increment\"\nsigma = 1.0\nk = 3\n";
 
