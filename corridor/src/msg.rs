@@ -468,7 +468,7 @@ pub const EXECUTOR_STATES: usize = 8;
 
 /// What the executor publishes about itself.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Telemetry/v2"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Telemetry/v3"))]
 #[repr(C)]
 pub struct Telemetry {
     /// Telemetry sequence number.
@@ -506,11 +506,26 @@ pub struct Telemetry {
     pub faults: [u64; FAULT_COUNTERS],
     /// Transitions into each executor state, indexed by [`ExecutorState`] value.
     pub transitions_into: [u64; EXECUTOR_STATES],
+    /// The joint command last written to the arm (rad; joints past `n_joints` 0), so that an
+    /// outside reader can check the command stream against the arm's limits.
+    pub q_cmd: [f64; JOINTS_MAX],
+    /// The commanded joint velocity at that command (rad/s).
+    pub qd_cmd: [f64; JOINTS_MAX],
+    /// Per joint, the largest |velocity| of the command stream since the previous record, as a
+    /// fraction of the joint's velocity limit at its position (the arm's velocity envelope where
+    /// it has one): finite differences of consecutive commands at the control period.
+    pub qd_use: [f32; JOINTS_MAX],
+    /// The same for |acceleration| (second differences), against the acceleration limit.
+    pub qdd_use: [f32; JOINTS_MAX],
+    /// The same for |jerk| (third differences), against the jerk limit.
+    pub qddd_use: [f32; JOINTS_MAX],
+    /// Reserved (0): keeps the message free of padding.
+    pub reserved: u32,
 }
 
 impl Telemetry {
     /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
-    pub const TYPE_NAME: &'static str = "corridor::Telemetry/v2";
+    pub const TYPE_NAME: &'static str = "corridor::Telemetry/v3";
 
     /// All zeros.
     pub const fn zeroed() -> Self {
@@ -532,6 +547,12 @@ impl Telemetry {
             drift: 0.0,
             faults: [0; FAULT_COUNTERS],
             transitions_into: [0; EXECUTOR_STATES],
+            q_cmd: [0.0; JOINTS_MAX],
+            qd_cmd: [0.0; JOINTS_MAX],
+            qd_use: [0.0; JOINTS_MAX],
+            qdd_use: [0.0; JOINTS_MAX],
+            qddd_use: [0.0; JOINTS_MAX],
+            reserved: 0,
         }
     }
 }

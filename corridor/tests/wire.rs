@@ -17,7 +17,7 @@ use corridor::{ActionChunk, ChunkError, Observation, Telemetry, D_MAX, JOINTS_MA
 const PINNED: [(&str, u64); 5] = [
     ("corridor::ActionChunk/v2", 0x546c_98ce_e856_8426),
     ("corridor::Observation/v2", 0x31fc_428f_19fe_755a),
-    ("corridor::Telemetry/v2", 0x7dcf_0c42_78a6_12e7),
+    ("corridor::Telemetry/v3", 0xcf65_bdcc_6a48_8c28),
     ("corridor::SceneState/v1", 0x6067_1528_a1de_6a1a),
     ("corridor::ImageFrame/v1", 0x4e59_2849_ecc1_495a),
 ];

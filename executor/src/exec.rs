@@ -92,7 +92,67 @@ pub struct Executor<R: Robot> {
     events: Deque<Event, EVENTS>,
     events_dropped: u64,
     telemetry: Telemetry,
+    usage: LimitUse,
     ticks: u64,
+}
+
+/// The command stream's use of the arm's limits since the last telemetry record: the last three
+/// commands written and the largest velocity, acceleration and jerk fractions seen (finite
+/// differences at the control period, as an outside reader of the stream computes them).
+#[derive(Debug, Clone, Copy)]
+struct LimitUse {
+    dt: f64,
+    /// Written commands, newest first; `n` of them valid.
+    last: [[f64; ARM_DOF]; 3],
+    n: usize,
+    /// Largest fractions of the velocity, acceleration and jerk limits, per joint.
+    max: [[f64; ARM_DOF]; 3],
+}
+
+impl LimitUse {
+    fn new(dt: f64) -> Self {
+        Self { dt, last: [[0.0; ARM_DOF]; 3], n: 0, max: [[0.0; ARM_DOF]; 3] }
+    }
+
+    /// A command was written (and accepted).
+    fn written(&mut self, q: &[f64; ARM_DOF], limits: &corridor_arm::ArmLimits) {
+        let [p1, p2, p3] = self.last;
+        let dt = self.dt;
+        for j in 0..ARM_DOF {
+            if self.n >= 1 {
+                let v = (q[j] - p1[j]) / dt;
+                let (lo, hi) = limits.qd_bounds_at(j, 0.5 * (q[j] + p1[j]));
+                let bound = if v >= 0.0 { hi } else { -lo };
+                let f = if v == 0.0 { 0.0 } else if bound > 0.0 { v.abs() / bound } else { f64::INFINITY };
+                self.max[0][j] = self.max[0][j].max(f);
+            }
+            if self.n >= 2 {
+                let a = (q[j] - 2.0 * p1[j] + p2[j]) / (dt * dt);
+                self.max[1][j] = self.max[1][j].max(a.abs() / limits.qdd_max[j]);
+            }
+            if self.n >= 3 {
+                let jk = (q[j] - 3.0 * p1[j] + 3.0 * p2[j] - p3[j]) / (dt * dt * dt);
+                self.max[2][j] = self.max[2][j].max(jk.abs() / limits.qddd_max[j]);
+            }
+        }
+        self.last = [*q, p1, p2];
+        self.n = (self.n + 1).min(3);
+    }
+
+    /// The stream was broken from outside (the arm moved or was reset): start afresh.
+    fn restart(&mut self) {
+        self.n = 0;
+    }
+
+    /// Report into `t` and start a new window.
+    fn report(&mut self, t: &mut Telemetry) {
+        for j in 0..ARM_DOF {
+            t.qd_use[j] = self.max[0][j] as f32;
+            t.qdd_use[j] = self.max[1][j] as f32;
+            t.qddd_use[j] = self.max[2][j] as f32;
+        }
+        self.max = [[0.0; ARM_DOF]; 3];
+    }
 }
 
 impl<R: Robot> core::fmt::Debug for Executor<R> {
@@ -150,10 +210,13 @@ impl<R: Robot> Executor<R> {
             events: Deque::new(),
             events_dropped: 0,
             telemetry: Telemetry::zeroed(),
+            usage: LimitUse::new(period_s),
             ticks: 0,
         };
         let q = ex.arm.q;
         ex.robot.write_joint_targets(&q)?;
+        let limits = *ex.robot.limits();
+        ex.usage.written(&q, &limits);
         Ok(ex)
     }
 
@@ -260,6 +323,7 @@ impl<R: Robot> Executor<R> {
         self.robot.read(&mut self.arm);
         let q = self.arm.q;
         self.motion.reset(&q);
+        self.usage.restart();
         self.monitor.reset();
         self.plan.active = false;
         self.accept.forget_sequence();
@@ -537,7 +601,12 @@ impl<R: Robot> Executor<R> {
             self.transition(t, now_ns);
         }
         let q = self.motion.state().q;
-        if self.robot.write_joint_targets(&q).is_err() {
+        let written = self.robot.write_joint_targets(&q);
+        if written.is_ok() {
+            let Self { usage, robot, .. } = self;
+            usage.written(&q, robot.limits());
+        }
+        if written.is_err() {
             // The arm keeps its last accepted command: so does the motion, from rest there,
             // so that whatever follows (the brake, a hold, a resume) continues from what the
             // arm was actually commanded.
@@ -639,6 +708,10 @@ impl<R: Robot> Executor<R> {
         }
         t.faults[..FAULT_CLASSES].copy_from_slice(&self.faults);
         t.transitions_into.copy_from_slice(self.fsm.transitions());
+        let m = self.motion.state();
+        t.q_cmd[..ARM_DOF].copy_from_slice(&self.usage.last[0]);
+        t.qd_cmd[..ARM_DOF].copy_from_slice(&m.qd);
+        self.usage.report(t);
         &self.telemetry
     }
 }

@@ -133,6 +133,14 @@ struct Worst {
 }
 
 impl Worst {
+    /// The largest fractions a telemetry record reports.
+    fn fold(&mut self, t: &corridor::Telemetry) {
+        let max = |a: &[f32]| a.iter().fold(0.0f64, |m, &x| m.max(x as f64));
+        self.velocity = self.velocity.max(max(&t.qd_use));
+        self.acceleration = self.acceleration.max(max(&t.qdd_use));
+        self.jerk = self.jerk.max(max(&t.qddd_use));
+    }
+
     fn merge(&mut self, o: &Worst) {
         self.velocity = self.velocity.max(o.velocity);
         self.acceleration = self.acceleration.max(o.acceleration);
@@ -299,6 +307,7 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
     let push = rng.random_bool(0.5);
     let mut kin = PandaDh::default();
     let mut out = Outcome::default();
+    let mut telemetry = Worst::default();
     for _ in 0..ticks {
         if let Some((at, c)) = pending {
             if now >= at {
@@ -331,6 +340,9 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
             seq += 1;
             pending = Some((now + rng.random_range(1..=5) * 1_000_000, c));
         }
+        if info.observation_due {
+            telemetry.fold(ex.telemetry(now));
+        }
         match (info.state, reset_at) {
             (State::Latched, None) => reset_at = Some(now + 100_000_000),
             (State::Latched, Some(at)) if now >= at => {
@@ -342,11 +354,16 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
         }
         now += period;
     }
+    telemetry.fold(ex.telemetry(now));
     out.stops = ex.transitions()[State::Stopping as usize];
     out.guarded = ex.fault_count(Fault::JointLimit);
     out.faults = *ex.faults();
     let arm = ex.robot();
     out.worst = measure(&arm.stream, &limits);
+    // The executor's own account of the stream, as its telemetry publishes it, is the same.
+    for (what, mine, theirs) in [("velocity", out.worst.velocity, telemetry.velocity), ("acceleration", out.worst.acceleration, telemetry.acceleration), ("jerk", out.worst.jerk, telemetry.jerk)] {
+        assert!((mine - theirs).abs() <= 1e-6 * mine.max(1.0), "seed {seed}: telemetry says {what} {theirs}, the stream {mine}");
+    }
     out.refused = arm.refused;
     out.first_refusal = arm.first_refusal.as_ref().map(|(k, e)| (*k, e.to_string()));
     assert!(ex.fault_count(Fault::Plant) >= arm.refused, "every refused write is counted");

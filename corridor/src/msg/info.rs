@@ -291,7 +291,13 @@ impl Telemetry {
             increment_distance,
             drift,
             faults,
-            transitions_into
+            transitions_into,
+            q_cmd,
+            qd_cmd,
+            qd_use,
+            qdd_use,
+            qddd_use,
+            reserved
         ]
     );
     /// [`MessageInfo::layout_hash`] of [`Telemetry::INFO`].

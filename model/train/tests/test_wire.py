@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[3]
 TYPE_NAMES = {
     "ActionChunk": "corridor::ActionChunk/v2",
     "Observation": "corridor::Observation/v2",
-    "Telemetry": "corridor::Telemetry/v2",
+    "Telemetry": "corridor::Telemetry/v3",
     "SceneState": "corridor::SceneState/v1",
     "ImageFrame": "corridor::ImageFrame/v1",
 }
