@@ -232,10 +232,13 @@ pub fn init_logging() {
         .init();
 }
 
-struct IpcSource(Subscriber<ActionChunk>, u64, usize);
+/// The chunk subscriber, its receive errors, its depth, and whether the last poll drained a
+/// full queue.
+struct IpcSource(Subscriber<ActionChunk>, u64, usize, bool);
 impl ChunkSource for IpcSource {
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
         // Drain the queue (bounded by its depth, `self.2`), each chunk read in place.
+        self.3 = false;
         for _ in 0..self.2 {
             match self.0.try_receive() {
                 Ok(Some(c)) => f(&c),
@@ -246,6 +249,11 @@ impl ChunkSource for IpcSource {
                 }
             }
         }
+        // As many as the queue holds: more may have arrived, and the oldest been dropped.
+        self.3 = true;
+    }
+    fn overflowed(&self) -> bool {
+        self.3
     }
 }
 
@@ -348,7 +356,7 @@ impl<R: Robot> Process<R> {
     pub fn start(args: &ProcessArgs, cfg: ExecutorConfig, robot: R, node_name: &str) -> Result<Self, AppError> {
         install_signals();
         let services = Services::builder().prefix(cfg.services.prefix.clone()).node_name(node_name).open()?;
-        let source = IpcSource(services.chunk_subscriber()?, 0, services.config().subscriber_buffer.max(1));
+        let source = IpcSource(services.chunk_subscriber()?, 0, services.config().subscriber_buffer.max(1), false);
         let sink = IpcSink(services.observation_publisher()?, services.telemetry_publisher()?, 0);
         let (log, log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| AppError::Other(format!("cannot start the logger thread: {e}")))?;
         let rt = cfg.rt;

@@ -31,6 +31,10 @@ pub struct ExecutorConfig {
     pub prefetch_ticks: u32,
     /// Check realized motion against the corridor (off only for comparisons).
     pub corridor_enabled: bool,
+    /// A flood: the chunk queue found full (chunks beyond its depth were dropped, valid ones
+    /// among them) at this many of the last 128 ticks. The arm is brought to rest and every
+    /// chunk is refused (`chunk_flood`) until the queue has not been full for 128 ticks.
+    pub flood_ticks: u32,
     /// After a start from standstill, chunk steps not checked while the arm accelerates to
     /// the plan's speed (a splice while moving only skips the partial step).
     pub start_grace_steps: usize,
@@ -61,6 +65,7 @@ impl Default for ExecutorConfig {
             request_threshold: 0.5,
             prefetch_ticks: 5,
             corridor_enabled: true,
+            flood_ticks: 20,
             start_grace_steps: 2,
             start_ramp_ms: 200.0,
             chunk: ChunkBounds::default(),
@@ -357,6 +362,7 @@ impl ExecutorConfig {
         need("stale_after_ms", self.stale_after_ms, within(self.stale_after_ms, period_ms, 600_000.0), "must be in [one control period, 600000] ms")?;
         need("ik_iters_per_tick", self.ik_iters_per_tick, (1..=1000).contains(&self.ik_iters_per_tick), "must be in 1..=1000")?;
         need("prefetch_ticks", self.prefetch_ticks, self.prefetch_ticks <= 1000, "must be in 0..=1000")?;
+        need("flood_ticks", self.flood_ticks, (1..=128).contains(&self.flood_ticks), "must be in 1..=128")?;
         need("request_threshold", self.request_threshold, within(self.request_threshold, 0.0, 1.0), "must be in [0, 1]")?;
         need("start_grace_steps", self.start_grace_steps, self.start_grace_steps <= corridor::T_MAX, "must be in 0..=64 (T_MAX)")?;
         need("start_ramp_ms", self.start_ramp_ms, within(self.start_ramp_ms, 0.0, 10_000.0), "must be in [0, 10000] ms")?;

@@ -49,6 +49,8 @@ pub enum Fault {
     IkDiscontinuity,
     /// The motion would have left a joint no room to brake within its limits: braked.
     JointLimit,
+    /// A flood overflowed the chunk queue: brought to rest, chunks refused while it lasts.
+    ChunkFlood,
 }
 
 impl Fault {
@@ -72,6 +74,7 @@ impl Fault {
             Self::PlanMismatch => FaultClass::PlanMismatch,
             Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
             Self::JointLimit => FaultClass::JointLimit,
+            Self::ChunkFlood => FaultClass::ChunkFlood,
         })
     }
 
@@ -93,7 +96,7 @@ impl Fault {
 
     /// Whether this fault stops the arm (the others only reject a chunk).
     pub const fn stops(self) -> bool {
-        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit)
+        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit | Self::ChunkFlood)
     }
 }
 
@@ -161,6 +164,7 @@ mod tests {
             Fault::PlanMismatch,
             Fault::IkDiscontinuity,
             Fault::JointLimit,
+            Fault::ChunkFlood,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

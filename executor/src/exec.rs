@@ -93,7 +93,16 @@ pub struct Executor<R: Robot> {
     events_dropped: u64,
     telemetry: Telemetry,
     usage: LimitUse,
+    flood: Flood,
     ticks: u64,
+}
+
+/// Flood detection: which of the last 128 ticks found the chunk queue full (bit 0 this one).
+#[derive(Debug, Clone, Copy, Default)]
+struct Flood {
+    full_now: bool,
+    window: u128,
+    on: bool,
 }
 
 /// The command stream's use of the arm's limits since the last telemetry record: the last three
@@ -211,6 +220,7 @@ impl<R: Robot> Executor<R> {
             events_dropped: 0,
             telemetry: Telemetry::zeroed(),
             usage: LimitUse::new(period_s),
+            flood: Flood::default(),
             ticks: 0,
         };
         let q = ex.arm.q;
@@ -372,7 +382,40 @@ impl<R: Robot> Executor<R> {
         }
     }
 
+    /// What the chunk source saw this tick: whether it found its queue full (chunks beyond
+    /// its depth may have been dropped). Call once per tick, before [`Executor::tick`].
+    pub fn chunk_queue(&mut self, full: bool) {
+        self.flood.full_now = full;
+    }
+
+    /// A flood of chunks is being refused.
+    pub fn flooded(&self) -> bool {
+        self.flood.on
+    }
+
+    /// Declare a flood when the queue was found full at `flood_ticks` of the last 128 ticks
+    /// (valid chunks are being lost among the others: stop rather than run on whatever gets
+    /// through; a policy that keeps up never fills it), and end it once the queue has not been
+    /// full for 128 ticks.
+    fn watch_flood(&mut self, now_ns: u64) {
+        let f = &mut self.flood;
+        f.window = (f.window << 1) | u128::from(core::mem::take(&mut f.full_now));
+        let full = f.window.count_ones();
+        if !f.on && full >= self.cfg.flood_ticks {
+            f.on = true;
+            match self.fsm.state() {
+                State::Latched => self.count(Fault::ChunkFlood),
+                _ => self.fallback(Fault::ChunkFlood, now_ns),
+            }
+        } else if f.on && full == 0 {
+            f.on = false;
+        }
+    }
+
     fn try_accept(&mut self, c: &ActionChunk, now_ns: u64) -> Result<usize, Rejection> {
+        if self.flood.on {
+            return Err((Fault::ChunkFlood, None));
+        }
         match self.fsm.state() {
             State::Latched => return Err((Fault::WhileLatched, None)),
             State::Stopping => return Err((Fault::WhileStopping, None)),
@@ -570,6 +613,7 @@ impl<R: Robot> Executor<R> {
     pub fn tick(&mut self, now_ns: u64) -> TickInfo {
         self.ticks += 1;
         self.robot.read(&mut self.arm);
+        self.watch_flood(now_ns);
 
         if self.fsm.state() == State::Nominal {
             if now_ns.saturating_sub(self.last_accept_ns) as f64 > self.cfg.stale_after_ms * 1e6 {

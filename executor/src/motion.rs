@@ -402,11 +402,9 @@ fn set_track(
         }
     }
     if envelope.is_some() {
+        let mins = input.min_velocity.get_or_insert(DataArrayOrVec::Stack([0.0; ARM_DOF]));
         for i in 0..ARM_DOF {
             input.max_velocity[i] = up[i];
-        }
-        let mins = input.min_velocity.get_or_insert_with(|| DataArrayOrVec::Stack([0.0; ARM_DOF]));
-        for i in 0..ARM_DOF {
             mins[i] = -down[i];
         }
     }

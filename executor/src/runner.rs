@@ -22,6 +22,11 @@ pub trait ChunkSource {
     /// invalid chunks is rejected and counted while a valid one among them is still taken: no
     /// flood of one class can starve the policy by pushing it out one chunk per tick.
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk));
+    /// The last poll found the queue at its capacity: chunks beyond it may have been dropped
+    /// (the executor declares a flood when this lasts, see `ExecutorConfig::flood_ticks`).
+    fn overflowed(&self) -> bool {
+        false
+    }
 }
 
 /// Where observations and telemetry go. Must not block or allocate.
@@ -212,6 +217,7 @@ fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats
     io.source.poll(&mut |c| {
         let _ = ex.offer_chunk(c, now);
     });
+    ex.chunk_queue(io.source.overflowed());
     let info = ex.tick(now);
     let mut asked = false;
     let publish = |ex: &mut Executor<R>, io: &mut Io<'_, R>| {

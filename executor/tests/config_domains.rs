@@ -30,6 +30,7 @@ const KEYS: &[(&str, &str, Kind)] = &[
     ("", "ik_iters_per_tick", Kind::Int),
     ("", "request_threshold", Kind::Float),
     ("", "corridor_enabled", Kind::Bool),
+    ("", "flood_ticks", Kind::Int),
     ("", "start_grace_steps", Kind::Int),
     ("", "start_ramp_ms", Kind::Float),
     ("chunk", "max_step_translation", Kind::Float),

@@ -18,13 +18,19 @@ use corridor_executor::runner::{self, ChunkSource, Io, LoopStats, Sink, Stop, Un
 use corridor_executor::{Executor, ExecutorConfig, State};
 use rand::{Rng, SeedableRng};
 
+/// Invalid chunks per tick: 50 (50,000 chunks/s) or, for the overflow test, 538 (the rate a
+/// sole publisher reached across processes).
 const FLOOD_PER_TICK: usize = 50;
+const OVERFLOW_PER_TICK: usize = 538;
 
 struct World {
     now: u64,
     /// Queue depth; and whether the source drains it every tick (else one chunk per tick).
     depth: usize,
     drain_all: bool,
+    per_tick: usize,
+    /// Chunks were dropped since the last poll (the queue overflowed).
+    overflowed: bool,
     queue: VecDeque<ActionChunk>,
     /// The policy's answer in flight: (delivery time, chunk).
     pending: Option<(u64, ActionChunk)>,
@@ -41,6 +47,7 @@ impl World {
         if self.queue.len() == self.depth {
             self.queue.pop_front();
             self.dropped += 1;
+            self.overflowed = true;
         }
         self.queue.push_back(c);
     }
@@ -53,8 +60,10 @@ impl ChunkSource for Shared {
         let mut w = self.0.borrow_mut();
         w.now += 1_000_000; // one tick of the SimClock-driven loop
         // The flood arrives spread over the tick, the policy's chunk somewhere among it.
-        let legit_at = w.rng.random_range(0..FLOOD_PER_TICK);
-        for i in 0..FLOOD_PER_TICK {
+        w.overflowed = false;
+        let per_tick = w.per_tick;
+        let legit_at = w.rng.random_range(0..per_tick);
+        for i in 0..per_tick {
             if i == legit_at {
                 if let Some((t, c)) = w.pending {
                     if t <= w.now {
@@ -75,6 +84,9 @@ impl ChunkSource for Shared {
                 break;
             }
         }
+    }
+    fn overflowed(&self) -> bool {
+        self.0.borrow().overflowed
     }
 }
 
@@ -103,14 +115,25 @@ struct Outcome {
     accepted: u64,
     nominal_fraction: f64,
     final_state: State,
+    flood_counted: u64,
+    /// Chunks accepted after the first flood was declared.
+    accepted_in_flood: u64,
+    /// The arm's largest joint speed once the flood was declared and the brake had 0.5 s.
+    speed_after: f64,
 }
 
 fn flood(depth: usize, drain_all: bool) -> Outcome {
+    flood_at(depth, drain_all, FLOOD_PER_TICK)
+}
+
+fn flood_at(depth: usize, drain_all: bool, per_tick: usize) -> Outcome {
     let t0 = 1_000_000_000;
     let world = Rc::new(RefCell::new(World {
         now: t0 - 1_000_000, // the source adds one period per poll, before the executor's tick
         depth,
         drain_all,
+        per_tick,
+        overflowed: false,
         queue: VecDeque::with_capacity(depth + 1),
         pending: None,
         seq: 1,
@@ -124,11 +147,19 @@ fn flood(depth: usize, drain_all: bool) -> Outcome {
     let mut source = Shared(Rc::clone(&world));
     let mut sink = Shared(Rc::clone(&world));
     let (mut nominal_ticks, mut after_start) = (0u64, 0u64);
+    let (mut declared_at, mut accepted_at_flood, mut speed_after) = (None::<u64>, 0u64, 0.0f64);
     let end = t0 + 4_000_000_000;
     let mut until = Until(|ex: &mut Executor<KinematicArm>, now: u64| {
         if ex.chunks_accepted() > 0 {
             after_start += 1;
             nominal_ticks += u64::from(ex.state() == State::Nominal);
+        }
+        if declared_at.is_none() && ex.flooded() {
+            declared_at = Some(now);
+            accepted_at_flood = ex.chunks_accepted();
+        }
+        if declared_at.is_some_and(|t| now >= t + 500_000_000) {
+            speed_after = ex.command().qd.iter().fold(speed_after, |m, v| m.max(v.abs()));
         }
         if now >= end {
             Stop::Stop
@@ -148,6 +179,9 @@ fn flood(depth: usize, drain_all: bool) -> Outcome {
         accepted: ex.chunks_accepted(),
         nominal_fraction: nominal_ticks as f64 / after_start.max(1) as f64,
         final_state: ex.state(),
+        flood_counted: ex.fault_count(corridor_executor::Fault::ChunkFlood),
+        accepted_in_flood: declared_at.map_or(0, |_| ex.chunks_accepted() - accepted_at_flood),
+        speed_after,
     }
 }
 
@@ -161,10 +195,26 @@ fn a_flood_of_invalid_chunks_does_not_starve_the_policy() {
     assert!(o.accepted >= 3, "the policy's chunks were taken: {}", o.accepted);
     assert!(o.nominal_fraction >= 0.99, "Nominal {:.3} of the time", o.nominal_fraction);
     assert_eq!(o.final_state, State::Nominal);
+    assert_eq!(o.flood_counted, 0, "a queue that keeps up is no flood");
     // Non-vacuity: one chunk per tick from the old 4-deep queue (what the executor did) loses
     // the policy's chunks in the same flood.
     let old = flood(4, false);
     assert!(old.accepted < o.accepted && old.nominal_fraction < 0.9, "the old way starves: {} accepted, Nominal {:.3}", old.accepted, old.nominal_fraction);
+}
+
+/// A flood the queue cannot hold (538 invalid chunks per tick into iceoryx2's 4-deep queue):
+/// valid chunks are lost among the invalid ones, so the executor does not run on whatever gets
+/// through. After `flood_ticks` (20) full polls within 128 ticks it declares a flood (`chunk_flood`),
+/// brakes the arm to rest and refuses every chunk while the flood lasts.
+#[test]
+fn a_flood_that_overflows_the_queue_brings_the_arm_to_rest_under_its_own_counter() {
+    let o = flood_at(4, true, OVERFLOW_PER_TICK);
+    assert!(o.flooded >= 4 * OVERFLOW_PER_TICK as u64 * 990, "the flood ran: {}", o.flooded);
+    assert!(o.dropped > 0, "the queue overflowed");
+    assert!(o.flood_counted > 0, "the flood is declared and counted");
+    assert_eq!(o.accepted_in_flood, 0, "no chunk is taken while the flood lasts");
+    assert!(matches!(o.final_state, State::Holding | State::Latched), "the arm is at rest: {:?}", o.final_state);
+    assert!(o.speed_after < 1e-3, "and stays there: joint speed {} rad/s", o.speed_after);
 }
 
 /// In lockstep the loop waits (wall time) for the policy's answer to a request; that wait is

@@ -368,6 +368,8 @@ pub mod fault {
     pub const WHILE_LATCHED: usize = Fault::WhileLatched.index();
     /// plan_mismatch.
     pub const PLAN_MISMATCH: usize = Fault::PlanMismatch.index();
+    /// chunk_flood.
+    pub const CHUNK_FLOOD: usize = Fault::ChunkFlood.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()
@@ -437,8 +439,13 @@ pub fn nonzero_faults(t: &Telemetry) -> Vec<(String, u64)> {
 /// Start `corridor-executor` on the kinematic mock plant with wall clock, many episodes (so it
 /// runs until terminated), a config file and a prefix; stdout/stderr to `log_dir`.
 pub fn spawn_executor(prefix: &str, config: &Path, log_dir: &Path, tag: &str, summary: Option<&Path>) -> Proc {
+    spawn_executor_on("mock", prefix, config, log_dir, tag, summary)
+}
+
+/// [`spawn_executor`] on another plant (`mock` or `mujoco`).
+pub fn spawn_executor_on(plant: &str, prefix: &str, config: &Path, log_dir: &Path, tag: &str, summary: Option<&Path>) -> Proc {
     let mut cmd = Command::new(workspace_bin("corridor-executor"));
-    cmd.args(["--plant", "mock", "--task", "pick_place", "--episodes", "100000", "--clock", "wall", "--prefix", prefix])
+    cmd.args(["--plant", plant, "--task", "pick_place", "--episodes", "100000", "--clock", "wall", "--prefix", prefix])
         .arg("--config")
         .arg(config)
         .stdin(Stdio::null())

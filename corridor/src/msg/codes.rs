@@ -88,11 +88,15 @@ pub enum FaultClass {
     /// The motion would have left a joint no room to brake within its limits (position, or
     /// the arm's velocity envelope): the arm braked from the last command instead.
     JointLimit,
+    /// A flood of chunks overflowed the executor's queue (valid chunks among them were lost):
+    /// the arm was brought to rest, and every chunk offered while the flood lasts is refused.
+    /// Counts the floods declared and the chunks refused during them.
+    ChunkFlood,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 16;
+    pub const COUNT: usize = 17;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -111,6 +115,7 @@ impl FaultClass {
         Self::PlanMismatch,
         Self::IkDiscontinuity,
         Self::JointLimit,
+        Self::ChunkFlood,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -130,6 +135,7 @@ impl FaultClass {
         "plan_mismatch",
         "ik_discontinuity",
         "joint_limit",
+        "chunk_flood",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).

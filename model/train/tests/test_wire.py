@@ -128,7 +128,7 @@ def test_contract_constants():
     assert tuple(tel["transitions_into"]["shape"]) == (_corridor.EXECUTOR_STATES,)
     assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 15 <= wire.FAULT_COUNTERS
     assert wire.FAULT_NAMES[0] == "bad_steps" and wire.FAULT_NAMES[wire.CHUNK_ERROR_CLASSES] == "seq_duplicate"
-    assert wire.FAULT_NAMES[-1] == "joint_limit" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
+    assert wire.FAULT_NAMES[-1] == "chunk_flood" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
     assert wire.TASKS == {"reach": 0, "push": 1, "pick_place": 2}
     assert wire.state_field_widths(7) == {"q": 7, "qd": 7, "ee_pos": 3, "ee_quat": 4, "gripper": 1, "object": 3, "goal": 3}
     assert set(wire.STATE_FIELD_NAMES) == set(wire.state_field_widths(1))
