@@ -201,7 +201,7 @@ fn a_cut_link_stops_the_arm_and_a_restarted_bridge_resumes_it() {
         let t = watch
             .until(BOUND, "nominal with chunks over the bridge", |t| t.state == state::NOMINAL && t.chunks_accepted >= base + 3)
             .unwrap_or_else(|e| panic!("attempt {attempt}: {e}; logs in {logs}"));
-        let (stale0, stop0, idle0) = (t.faults[fault::STALE], t.transitions_into[state::STOPPING as usize], t.transitions_into[state::IDLE as usize]);
+        let (stale0, gone0, stop0, idle0) = (t.faults[fault::STALE], t.faults[fault::POLICY_GONE], t.transitions_into[state::STOPPING as usize], t.transitions_into[state::IDLE as usize]);
         // First cut: the policy host's bridge freezes (SIGSTOP: its TCP connection stays
         // open, nothing crosses). Second cut: the robot's bridge dies (SIGKILL) and restarts.
         let freeze = stalls == 0;
@@ -211,8 +211,10 @@ fn a_cut_link_stops_the_arm_and_a_restarted_bridge_resumes_it() {
             rig.robot_bridge.0.signal(libc::SIGKILL);
             rig.robot_bridge.0.wait_timeout(BOUND).expect("killed bridge reaped");
         }
-        let r = watch.until(BOUND, "stale_chunk → stopping → holding", |t| {
-            t.transitions_into[state::IDLE as usize] > idle0 || (t.faults[fault::STALE] > stale0 && t.state == state::HOLDING)
+        // A frozen link goes stale; a killed robot bridge is the executor's chunk publisher, so
+        // its death is noticed at once (policy_gone).
+        let r = watch.until(BOUND, "stale_chunk / policy_gone → stopping → holding", |t| {
+            t.transitions_into[state::IDLE as usize] > idle0 || ((t.faults[fault::STALE] > stale0 || t.faults[fault::POLICY_GONE] > gone0) && t.state == state::HOLDING)
         });
         let t = r.unwrap_or_else(|e| panic!("the executor did not stop the arm after the link was cut: {e}; logs in {logs}"));
         let restore = |rig: &mut Rig| {
@@ -227,7 +229,8 @@ fn a_cut_link_stops_the_arm_and_a_restarted_bridge_resumes_it() {
             restore(&mut rig);
             continue;
         }
-        assert_eq!(t.faults[fault::STALE], stale0 + 1, "one stale_chunk fault per cut");
+        let stop_faults = if freeze { (gone0, stale0 + 1) } else { (gone0 + 1, stale0) };
+        assert_eq!((t.faults[fault::POLICY_GONE], t.faults[fault::STALE]), stop_faults, "one stopping fault per cut: stale_chunk (frozen) or policy_gone (killed)");
         assert_eq!(t.transitions_into[state::STOPPING as usize], stop0 + 1, "went through stopping");
         // The arm is at rest while held (the link still cut).
         let n = watch.observations.len();

@@ -199,7 +199,7 @@ fn the_readme_counts_the_fault_classes_the_contract_has() {
 
 #[test]
 fn fault_classes_follow_the_chunk_checks() {
-    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 16);
+    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 17);
     assert_eq!(FAULT_COUNTERS, 32);
     assert_eq!(&FAULT_NAMES[..CHUNK_ERROR_CLASSES], &ChunkError::CLASS_NAMES[..]);
     for (j, f) in FaultClass::ALL.iter().enumerate() {

@@ -12,7 +12,8 @@
 //! ```
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 use clap::ValueEnum;
@@ -23,7 +24,7 @@ use corridor_ipc::{Publisher, Services, Subscriber};
 use crate::clock::{monotonic_ns, Clock, SimClock, WallClock};
 use crate::config::ExecutorConfig;
 use crate::exec::Executor;
-use crate::runner::{self, ChunkSource, EventLog, Io, LoopStats, Sink, Stop, Supervisor};
+use crate::runner::{self, ChunkSource, EventLog, Io, LoopStats, PolicyLink, RunEnd, Sink, Stop, Supervisor};
 use crate::summary::{EpisodeResult, RunEvent, RunSummary};
 
 /// Which clock drives the loop.
@@ -44,6 +45,28 @@ impl ClockKind {
         }
     }
 }
+
+/// Lockstep: what a lost policy ends in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyLostAction {
+    /// Bring the arm to rest and end the run with exit code 3 (and, at start, exit with an
+    /// error when no policy connects within `--policy-wait-s`).
+    Exit,
+    /// Bring the arm to rest and hold simulated time until a new policy connects (at start:
+    /// wait for one without a limit).
+    Wait,
+}
+
+/// Exit code of a lockstep run ended because its policy was lost (`--policy-lost exit`).
+pub const EXIT_POLICY_LOST: u8 = 3;
+
+/// Lockstep: chunk requests in a row left unanswered for `--chunk-wait-ms` after which a
+/// policy whose process is still there counts as lost (a dead or departed one is noticed
+/// within the liveness period, without waiting for requests).
+pub const LOST_AFTER_MISSES: u32 = 5;
+
+/// How often the policy's liveness is checked, off the control thread.
+pub const LIVENESS_PERIOD: Duration = Duration::from_millis(50);
 
 /// How results are printed on stdout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -77,6 +100,13 @@ pub struct ProcessArgs {
     /// not change the first episode. 0: do not wait.
     #[arg(long, default_value_t = 120)]
     pub policy_wait_s: u64,
+    /// Lockstep: when the policy is lost (its process died or left, noticed within 50 ms, or
+    /// 5 chunk requests in a row went unanswered) the arm is brought to rest; then `exit` ends
+    /// the run with exit code 3, `wait` holds simulated time until a new policy connects. At
+    /// start, `exit` also ends the run (an error) when no policy connects within
+    /// `--policy-wait-s`; `wait` waits without a limit.
+    #[arg(long, value_enum, default_value = "exit")]
+    pub policy_lost: PolicyLostAction,
     /// Write the run summary (JSON) here.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
@@ -167,6 +197,7 @@ pub fn apply_monitor_overrides(m: &mut crate::config::MonitorSettings, overrides
 
 static SHUTDOWN: AtomicBool = AtomicBool::new(false);
 static LOG_STOP: AtomicBool = AtomicBool::new(false);
+static LIVENESS_STOP: AtomicBool = AtomicBool::new(false);
 static RESET: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(sig: libc::c_int) {
@@ -190,25 +221,96 @@ pub fn install_signals() {
 /// A lockstep episode is reproducible only if the policy answers its first request: its wait
 /// for a chunk (`--chunk-wait-ms`) is sized for inference, not for a policy process still
 /// loading its model, and an observation published before the policy subscribed is lost.
-fn wait_for_policy(services: &Services, limit: Duration) {
-    use corridor_ipc::Channel;
-    let connected = || services.participants(Channel::Chunk).publishers >= 1 && services.participants(Channel::Observation).subscribers >= 1;
+/// A chunk publisher left registered by a dead process does not count. No policy within the
+/// limit: an error with `PolicyLostAction::Exit`; `Wait` has no limit.
+fn wait_for_policy(services: &Services, limit: Duration, on_lost: PolicyLostAction) -> Result<(), AppError> {
+    use corridor_ipc::{Channel, PublisherState};
+    let connected = || services.chunk_publisher_state() == PublisherState::Alive && services.participants(Channel::Observation).subscribers >= 1;
     if limit.is_zero() || connected() {
-        return;
+        return Ok(());
     }
-    tracing::info!(limit_s = limit.as_secs(), "lockstep: waiting for a policy to connect");
+    let chunk = services.service_name::<ActionChunk>();
+    match on_lost {
+        PolicyLostAction::Exit => tracing::info!(limit_s = limit.as_secs(), service = %chunk, "lockstep: waiting for a policy to connect (--policy-wait-s)"),
+        PolicyLostAction::Wait => tracing::info!(service = %chunk, "lockstep: waiting for a policy to connect, without a limit (--policy-lost wait)"),
+    }
     let until = std::time::Instant::now() + limit;
     while !connected() {
         if shutdown_requested() {
-            return;
+            return Ok(());
         }
-        if std::time::Instant::now() >= until {
-            tracing::warn!(waited_s = limit.as_secs(), "lockstep: no policy connected; starting anyway (episodes wait --chunk-wait-ms per request)");
-            return;
+        if on_lost == PolicyLostAction::Exit && std::time::Instant::now() >= until {
+            return Err(AppError::Other(format!(
+                "lockstep: no policy connected to {chunk} within {} s (--policy-wait-s); start the policy first, or pass --policy-lost wait to wait for it",
+                limit.as_secs()
+            )));
         }
         std::thread::sleep(Duration::from_millis(10));
     }
     tracing::info!("lockstep: policy connected");
+    Ok(())
+}
+
+/// What the liveness thread found, for the control thread to read without a lock.
+#[derive(Debug, Default)]
+struct LinkState {
+    /// A `PolicyLink` as u8 (0 unknown, 1 connected, 2 gone).
+    link: AtomicU8,
+    /// Policies lost so far (each connected → gone).
+    losses: AtomicU64,
+}
+
+impl LinkState {
+    fn link(&self) -> PolicyLink {
+        match self.link.load(Ordering::Acquire) {
+            1 => PolicyLink::Connected,
+            2 => PolicyLink::Gone,
+            _ => PolicyLink::Unknown,
+        }
+    }
+}
+
+/// The thread that watches the policy: every [`LIVENESS_PERIOD`] it asks iceoryx2 whether the
+/// chunk service's publisher is there and its process alive. It runs on its own iceoryx2 node
+/// (ports and nodes of this flavour are single-threaded, and the check reads node files and
+/// allocates: nothing for the control thread). A policy seen alive whose publisher is then
+/// dead (SIGKILL, a crash) or gone (it exited) is one loss, logged here and counted in
+/// `LinkState::losses`; the control loop hands it to the executor.
+fn spawn_liveness(prefix: String, state: Arc<LinkState>, stop: &'static AtomicBool) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new().name("executor-alive".into()).spawn(move || {
+        use corridor_ipc::PublisherState;
+        let services = match Services::builder().prefix(prefix).node_name("corridor-executor-liveness").open() {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot watch the policy's liveness: a dead policy is noticed only by stale_after_ms (and in lockstep by unanswered requests)");
+                return;
+            }
+        };
+        let mut off = crate::rt::OffControlCpu::new();
+        let mut alive = false;
+        while !stop.load(Ordering::Relaxed) {
+            off.check();
+            let now = services.chunk_publisher_state();
+            match now {
+                PublisherState::Alive => {
+                    if !alive {
+                        tracing::info!("policy connected: its chunk publisher is alive");
+                    }
+                    alive = true;
+                    state.link.store(1, Ordering::Release);
+                }
+                PublisherState::Dead | PublisherState::Absent if alive => {
+                    alive = false;
+                    let how = if now == PublisherState::Dead { "its process died" } else { "it closed its chunk publisher" };
+                    tracing::warn!(fault = "policy_gone", "policy gone: {how}");
+                    state.link.store(2, Ordering::Release);
+                    state.losses.fetch_add(1, Ordering::AcqRel);
+                }
+                _ => {}
+            }
+            std::thread::sleep(LIVENESS_PERIOD);
+        }
+    })
 }
 
 /// Whether SIGINT/SIGTERM arrived.
@@ -227,20 +329,39 @@ pub fn init_logging() {
         .init();
 }
 
-struct IpcSource(Subscriber<ActionChunk>, u64, usize);
+struct IpcSource {
+    sub: Subscriber<ActionChunk>,
+    /// Receive errors.
+    errors: u64,
+    /// Queue depth: the most chunks one poll drains.
+    depth: usize,
+    /// The liveness thread's findings.
+    link: Arc<LinkState>,
+    /// Losses already handed to the loop.
+    losses_seen: u64,
+}
 impl ChunkSource for IpcSource {
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk)) {
-        // Drain the queue (bounded by its depth, `self.2`), each chunk read in place.
-        for _ in 0..self.2 {
-            match self.0.try_receive() {
+        // Drain the queue (bounded by its depth), each chunk read in place.
+        for _ in 0..self.depth {
+            match self.sub.try_receive() {
                 Ok(Some(c)) => f(&c),
                 Ok(None) => return,
                 Err(_) => {
-                    self.1 += 1;
+                    self.errors += 1;
                     return;
                 }
             }
         }
+    }
+    fn link(&self) -> PolicyLink {
+        self.link.link()
+    }
+    fn take_lost(&mut self) -> bool {
+        let n = self.link.losses.load(Ordering::Acquire);
+        let lost = n != self.losses_seen;
+        self.losses_seen = n;
+        lost
     }
 }
 
@@ -317,6 +438,8 @@ pub struct Process<R: Robot> {
     sink: IpcSink,
     log: EventLog,
     log_thread: Option<std::thread::JoinHandle<()>>,
+    liveness_thread: Option<std::thread::JoinHandle<()>>,
+    policy_lost: bool,
     stats: LoopStats,
     args: ProcessArgs,
     sim_clock: SimClock,
@@ -340,9 +463,11 @@ impl<R: Robot> Process<R> {
     pub fn start(args: &ProcessArgs, cfg: ExecutorConfig, robot: R, node_name: &str) -> Result<Self, AppError> {
         install_signals();
         let services = Services::builder().prefix(cfg.services.prefix.clone()).node_name(node_name).open()?;
-        let source = IpcSource(services.chunk_subscriber()?, 0, services.config().subscriber_buffer.max(1));
+        let link = Arc::new(LinkState::default());
+        let source = IpcSource { sub: services.chunk_subscriber()?, errors: 0, depth: services.config().subscriber_buffer.max(1), link: link.clone(), losses_seen: 0 };
         let sink = IpcSink(services.observation_publisher()?, services.telemetry_publisher()?, 0);
         let (log, log_thread) = runner::spawn_logger(&LOG_STOP).map_err(|e| AppError::Other(format!("cannot start the logger thread: {e}")))?;
+        let liveness_thread = spawn_liveness(services.config().prefix.clone(), link, &LIVENESS_STOP).map_err(|e| AppError::Other(format!("cannot start the liveness thread: {e}")))?;
         let rt = cfg.rt;
         let wall = args.clock == ClockKind::Wall;
         let now0 = if wall { monotonic_ns() } else { SIM_T0_NS };
@@ -358,7 +483,7 @@ impl<R: Robot> Process<R> {
             tracing::info!(?applied, "real-time settings");
         }
         if !wall {
-            wait_for_policy(&services, Duration::from_secs(args.policy_wait_s));
+            wait_for_policy(&services, Duration::from_secs(args.policy_wait_s), args.policy_lost)?;
         }
         tracing::info!(prefix = %services.config().prefix, clock = args.clock.name(), "executor up; waiting for chunks");
         Ok(Self {
@@ -367,6 +492,8 @@ impl<R: Robot> Process<R> {
             sink,
             log,
             log_thread: Some(log_thread),
+            liveness_thread: Some(liveness_thread),
+            policy_lost: false,
             stats: LoopStats::default(),
             args: args.clone(),
             sim_clock: SimClock::new(SIM_T0_NS),
@@ -399,14 +526,30 @@ impl<R: Robot> Process<R> {
         &self.stats
     }
 
-    /// Run the loop until `sup` says stop or a shutdown signal arrives.
+    /// Run the loop until `sup` says stop or a shutdown signal arrives (or, lockstep with
+    /// `--policy-lost exit`, the policy is lost: [`Process::policy_lost`]).
     pub fn run(&mut self, sup: &mut dyn Supervisor<R>) {
         let mut op = Operator(sup);
         let mut io = Io { source: &mut self.source, sink: &mut self.sink, log: &mut self.log, supervisor: &mut op, shutdown: &SHUTDOWN };
         match self.args.clock {
             ClockKind::Wall => runner::run(&mut self.ex, &mut self.wall_clock, &mut io, &mut self.stats),
-            ClockKind::Sim => runner::run_lockstep(&mut self.ex, &mut self.sim_clock, &mut io, &mut self.stats, Duration::from_millis(self.args.chunk_wait_ms)),
+            ClockKind::Sim => {
+                let on_lost = match self.args.policy_lost {
+                    PolicyLostAction::Exit => runner::OnLost::End,
+                    PolicyLostAction::Wait => runner::OnLost::WaitForNew,
+                };
+                let opts = runner::Lockstep { wait: Duration::from_millis(self.args.chunk_wait_ms), lost_after_misses: LOST_AFTER_MISSES, on_lost };
+                if runner::run_lockstep_with(&mut self.ex, &mut self.sim_clock, &mut io, &mut self.stats, opts) == RunEnd::PolicyLost {
+                    self.policy_lost = true;
+                }
+            }
         }
+    }
+
+    /// Lockstep with `--policy-lost exit`: the policy was lost and the run ends (run no more
+    /// episodes; [`Process::finish`] exits with [`EXIT_POLICY_LOST`]).
+    pub fn policy_lost(&self) -> bool {
+        self.policy_lost
     }
 
     /// Record and print an episode's outcome.
@@ -420,8 +563,13 @@ impl<R: Robot> Process<R> {
     }
 
     /// Stop the logger, print the summary, write `--summary-json`; the summary and the exit
-    /// code (0, or 130 after SIGINT/SIGTERM).
+    /// code (0; 130 after SIGINT/SIGTERM; [`EXIT_POLICY_LOST`] when a lockstep run ended
+    /// because its policy was lost).
     pub fn finish(mut self, task: &str) -> Result<(RunSummary, std::process::ExitCode), AppError> {
+        LIVENESS_STOP.store(true, Ordering::Relaxed);
+        if let Some(h) = self.liveness_thread.take() {
+            let _ = h.join();
+        }
         LOG_STOP.store(true, Ordering::Relaxed);
         if let Some(h) = self.log_thread.take() {
             let _ = h.join();
@@ -435,7 +583,7 @@ impl<R: Robot> Process<R> {
             self.ex.faults(),
             self.ex.transitions(),
             &self.stats,
-            self.source.1 + self.sink.2,
+            self.source.errors + self.sink.2,
             self.log.dropped + self.ex.events_dropped(),
         );
         if self.args.clock == ClockKind::Wall {
@@ -449,7 +597,13 @@ impl<R: Robot> Process<R> {
             let text = serde_json::to_string_pretty(&s).map_err(|e| AppError::Other(e.to_string()))?;
             std::fs::write(path, text).map_err(|source| AppError::Io { what: "cannot write", path: path.display().to_string(), source })?;
         }
-        let code = if shutdown_requested() { std::process::ExitCode::from(130) } else { std::process::ExitCode::SUCCESS };
+        let code = if shutdown_requested() {
+            std::process::ExitCode::from(130)
+        } else if self.policy_lost {
+            std::process::ExitCode::from(EXIT_POLICY_LOST)
+        } else {
+            std::process::ExitCode::SUCCESS
+        };
         Ok((s, code))
     }
 }

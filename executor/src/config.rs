@@ -19,6 +19,15 @@ pub struct ExecutorConfig {
     /// No valid chunk accepted for this long while moving: the policy is stale or gone, stop
     /// (ms). Must exceed the policy's refresh interval plus its latency.
     pub stale_after_ms: f64,
+    /// What the arm does when the policy is known gone: its chunk publisher's process died or
+    /// left (iceoryx2's node liveness, checked every 50 ms off the control thread), noticed
+    /// long before `stale_after_ms`. `stop` (default): brake to rest at once, counted as
+    /// `policy_gone`. `finish_chunk`: keep executing the accepted plan to its last waypoint
+    /// (at rest) and hold there; counted the same. Risk of `finish_chunk`: nothing will correct
+    /// that plan any more, so the arm travels its whole remaining length (up to
+    /// `stale_after_ms` of motion) on what the dead policy last saw, with no policy to react to
+    /// what changed since; use it only where stopping mid-plan is the greater hazard.
+    pub on_policy_lost: OnPolicyLost,
     /// IK iterations per tick for the upcoming waypoints (the first two of a chunk are solved
     /// fully when it is accepted).
     pub ik_iters_per_tick: usize,
@@ -57,6 +66,7 @@ impl Default for ExecutorConfig {
             limit_scale: 0.9,
             max_obs_age_ms: 500.0,
             stale_after_ms: 2000.0,
+            on_policy_lost: OnPolicyLost::Stop,
             ik_iters_per_tick: 10,
             request_threshold: 0.5,
             prefetch_ticks: 5,
@@ -70,6 +80,17 @@ impl Default for ExecutorConfig {
             rt: RtSettings::default(),
         }
     }
+}
+
+/// `on_policy_lost`: what a known-dead policy leaves the arm doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnPolicyLost {
+    /// Brake to rest at once.
+    #[default]
+    Stop,
+    /// Finish the accepted plan (it ends at rest), then hold.
+    FinishChunk,
 }
 
 /// Per-step bounds of a chunk (see `corridor::ChunkLimits`).

@@ -49,6 +49,9 @@ pub enum Fault {
     IkDiscontinuity,
     /// The motion would have left a joint no room to brake within its limits: braked.
     JointLimit,
+    /// The policy is known gone (its process died or left, or lockstep requests went
+    /// unanswered): the arm is brought to rest, or finishes its plan (`on_policy_lost`).
+    PolicyGone,
 }
 
 impl Fault {
@@ -72,6 +75,7 @@ impl Fault {
             Self::PlanMismatch => FaultClass::PlanMismatch,
             Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
             Self::JointLimit => FaultClass::JointLimit,
+            Self::PolicyGone => FaultClass::PolicyGone,
         })
     }
 
@@ -93,7 +97,7 @@ impl Fault {
 
     /// Whether this fault stops the arm (the others only reject a chunk).
     pub const fn stops(self) -> bool {
-        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit)
+        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit | Self::PolicyGone)
     }
 }
 
@@ -126,6 +130,14 @@ pub enum Event {
         seq: u64,
         /// The corridor check that fired, for corridor violations.
         check: Option<corridor::StepCheck>,
+    },
+    /// The policy is known gone while the arm was not braked for it: at rest already, or
+    /// finishing its plan (`on_policy_lost = "finish_chunk"`). (Braked: a [`Event::Fault`].)
+    PolicyGone {
+        /// The chunk being executed (0: none).
+        seq: u64,
+        /// Whether the arm goes on to the end of that chunk's plan.
+        finishing: bool,
     },
     /// The state machine moved.
     Transition {
@@ -161,6 +173,7 @@ mod tests {
             Fault::PlanMismatch,
             Fault::IkDiscontinuity,
             Fault::JointLimit,
+            Fault::PolicyGone,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

@@ -389,6 +389,23 @@ impl<R: Robot> Executor<R> {
         self.transition(t, now_ns);
     }
 
+    /// The policy is known gone (its chunk publisher's process died or left; in lockstep, also
+    /// requests left unanswered): call once per loss, between ticks. Counted as `policy_gone`
+    /// in every state. Moving: with `on_policy_lost = "stop"` the arm brakes now, as for any
+    /// stopping fault, instead of running on for `stale_after_ms`; with `"finish_chunk"` it
+    /// completes the accepted plan, whose last waypoint is at rest, and holds there (the stale
+    /// limit still stops it if the plan outlasts it). Allocates nothing.
+    pub fn policy_lost(&mut self, now_ns: u64) {
+        let moving = self.fsm.state() == State::Nominal;
+        if moving && self.cfg.on_policy_lost == crate::config::OnPolicyLost::Stop {
+            self.fallback(Fault::PolicyGone, now_ns);
+            return;
+        }
+        self.count(Fault::PolicyGone);
+        let seq = if self.plan.active { self.plan.seq } else { 0 };
+        self.event(Event::PolicyGone { seq, finishing: moving });
+    }
+
     /// Chunk-step boundaries that have passed: check the corridor, move the target on.
     fn advance_plan(&mut self, now_ns: u64) -> Option<StepCheck> {
         let mut check = None;

@@ -15,13 +15,34 @@ use crate::events::{Event, Fault};
 use crate::exec::Executor;
 use crate::stats::Histogram;
 
-/// Where chunks come from. `poll` must not block or allocate.
+/// What a chunk source knows of the policy behind it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PolicyLink {
+    /// Not known (no policy seen yet, or a source that cannot tell).
+    Unknown,
+    /// A policy is publishing: its process is alive.
+    Connected,
+    /// The policy that was there is gone (its process died or it left) and no other came.
+    Gone,
+}
+
+/// Where chunks come from. `poll`, `link` and `take_lost` must not block or allocate.
 pub trait ChunkSource {
     /// Offer every chunk that arrived since the last poll to `f`, oldest first (at most the
     /// queue's capacity: bounded work). Each is offered to the executor in turn, so a flood of
     /// invalid chunks is rejected and counted while a valid one among them is still taken: no
     /// flood of one class can starve the policy by pushing it out one chunk per tick.
     fn poll(&mut self, f: &mut dyn FnMut(&ActionChunk));
+    /// The policy's state now. Default: [`PolicyLink::Unknown`] (a source that cannot tell;
+    /// then only `stale_after_ms`, and in lockstep unanswered requests, notice a dead one).
+    fn link(&self) -> PolicyLink {
+        PolicyLink::Unknown
+    }
+    /// Whether a policy was lost since the last call: true once per loss, so a loss is handed
+    /// to the executor once however many runs (episodes) the source outlives. Default: never.
+    fn take_lost(&mut self) -> bool {
+        false
+    }
 }
 
 /// Where observations and telemetry go. Must not block or allocate.
@@ -163,6 +184,8 @@ pub fn log_event(e: &Event) {
             "fault: stopping the arm"
         ),
         Event::Fault { fault, seq, check: None } => tracing::warn!(chunk = seq, fault = Fault::name_of(fault.index()), "fault: stopping the arm"),
+        Event::PolicyGone { seq, finishing: true } => tracing::warn!(chunk = seq, fault = "policy_gone", "no policy: finishing the accepted plan, then holding (on_policy_lost = finish_chunk)"),
+        Event::PolicyGone { finishing: false, .. } => tracing::warn!(fault = "policy_gone", "no policy: the arm stays at rest"),
         Event::Transition { from, to, time_ns } => tracing::info!(from = from.name(), to = to.name(), t_s = time_ns as f64 * 1e-9, "state"),
     }
 }
@@ -260,6 +283,12 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
         let wake = clock.now_ns();
         let start = monotonic_ns();
         stats.lateness.record(wake.saturating_sub(deadline));
+        // A policy known dead stops the arm now (within the source's detection period) rather
+        // than after `stale_after_ms` of executing a plan nobody will correct. One atomic
+        // load per tick; whoever watches the policy does the slow part on its own thread.
+        if io.source.take_lost() {
+            ex.policy_lost(deadline);
+        }
         iterate(ex, io, stats, deadline, Some(&mut telemetry_due));
         stats.compute.record(monotonic_ns().saturating_sub(start));
         io.log.forward(ex);
@@ -275,24 +304,80 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
     }
 }
 
+/// What a lockstep run does about its policy ([`run_lockstep_with`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Lockstep {
+    /// Wall time to wait for each requested chunk.
+    pub wait: std::time::Duration,
+    /// After this many requests in a row went unanswered for `wait`, the policy counts as lost
+    /// (a live process that stopped answering); 0: never. A policy whose process died or left
+    /// is lost as soon as the source says so ([`ChunkSource::link`]), whatever this is.
+    pub lost_after_misses: u32,
+    /// What a lost policy leads to, once the arm is at rest.
+    pub on_lost: OnLost,
+}
+
+/// What a lockstep run does once its policy is lost and the arm is at rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnLost {
+    /// End the run ([`RunEnd::PolicyLost`]).
+    End,
+    /// Hold simulated time until a policy is back (a new one connects, or a chunk arrives),
+    /// then go on.
+    WaitForNew,
+}
+
+/// Why a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunEnd {
+    /// The supervisor said stop, or `shutdown` was set.
+    Finished,
+    /// The policy was lost and the arm brought to rest ([`OnLost::End`]).
+    PolicyLost,
+}
+
+fn publish_telemetry<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64) {
+    let mut t = *ex.telemetry(now);
+    stats.fill(&mut t);
+    io.sink.telemetry(&t);
+}
+
 /// Lockstep in simulated time: like [`run`], but when an observation asks for a chunk the
 /// clock stands still until one arrives (or `wait` of wall time passes), so evaluation is
 /// deterministic given the policy's answers and as fast as the compute allows. Lateness is
-/// zero by construction; compute excludes the wait for the policy.
-pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, wait: std::time::Duration) {
+/// zero by construction; compute excludes the wait for the policy. A policy the source reports
+/// gone ends the run once the arm is at rest ([`run_lockstep_with`] for the other options).
+pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, wait: std::time::Duration) -> RunEnd {
+    run_lockstep_with(ex, clock, io, stats, Lockstep { wait, lost_after_misses: 0, on_lost: OnLost::End })
+}
+
+/// [`run_lockstep`] with its policy options. A lost policy (the source reports it gone, or
+/// `lost_after_misses` requests in a row went unanswered) is handed to the executor once
+/// ([`Executor::policy_lost`]: the arm brakes, or finishes its plan); no request waits for a
+/// dead policy, so simulated time runs on until the arm is at rest; then the run ends or holds
+/// for a new policy (`on_lost`). Not a real-time loop: it logs from this thread.
+pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, opts: Lockstep) -> RunEnd {
+    use crate::events::State;
     let period = ex.period_ns();
+    // A loss reported in an earlier run (episode) still holds until a policy is back.
+    let mut lost = io.source.link() == PolicyLink::Gone;
+    let mut misses = 0u32;
     loop {
         let now = clock.now_ns();
         let start = monotonic_ns();
+        if io.source.take_lost() {
+            ex.policy_lost(now);
+            lost = true;
+        }
         let asked = iterate(ex, io, stats, now, None);
         let mut spent = monotonic_ns().saturating_sub(start);
         stats.lateness.record(0);
-        if asked {
+        if asked && !lost {
             // Wait (wall time) for the answer before simulated time moves on, so the chunk is
             // spliced at the time of the observation it was computed from.
-            let until_wall = std::time::Instant::now() + wait;
+            let until_wall = std::time::Instant::now() + opts.wait;
             let mut got = false;
-            while !got && std::time::Instant::now() < until_wall && !io.shutdown.load(Ordering::Relaxed) {
+            while !got && std::time::Instant::now() < until_wall && !io.shutdown.load(Ordering::Relaxed) && io.source.link() != PolicyLink::Gone {
                 io.source.poll(&mut |c| {
                     got = true;
                     let t = monotonic_ns();
@@ -303,12 +388,68 @@ pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::Si
                     std::thread::sleep(std::time::Duration::from_micros(100));
                 }
             }
+            if got {
+                misses = 0;
+            } else if io.source.link() != PolicyLink::Gone && !io.shutdown.load(Ordering::Relaxed) {
+                misses += 1;
+                let wait_ms = opts.wait.as_millis() as u64;
+                if opts.lost_after_misses > 0 && misses >= opts.lost_after_misses {
+                    tracing::warn!(misses, wait_ms, "lockstep: the policy left {misses} chunk requests in a row unanswered: lost");
+                    ex.policy_lost(now);
+                    lost = true;
+                } else {
+                    tracing::warn!(misses, of = opts.lost_after_misses, wait_ms, "lockstep: no chunk within the wait (--chunk-wait-ms); asking again");
+                }
+            }
         }
         stats.compute.record(spent);
         io.log.forward(ex);
         clock.sleep_until(now + period);
-        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, now) == Stop::Stop {
+        if io.shutdown.load(Ordering::Relaxed) {
+            break;
+        }
+        if lost && !matches!(ex.state(), State::Nominal | State::Stopping) {
+            // Telemetry goes out with observations only; whoever watches sees the arm at rest.
+            publish_telemetry(ex, io, stats, now);
+            match opts.on_lost {
+                OnLost::End => {
+                    tracing::error!(state = ex.state().name(), "lockstep: the policy is lost and the arm is at rest: ending the run");
+                    return RunEnd::PolicyLost;
+                }
+                OnLost::WaitForNew => {
+                    tracing::warn!(state = ex.state().name(), "lockstep: the policy is lost and the arm is at rest: holding simulated time until a policy connects");
+                    let mut seen_gone = io.source.link() == PolicyLink::Gone;
+                    let mut chunk = false;
+                    let mut last_tel = std::time::Instant::now();
+                    while !io.shutdown.load(Ordering::Relaxed) && !chunk {
+                        if last_tel.elapsed() >= std::time::Duration::from_millis(100) {
+                            // Still here, still holding: for whoever watches the telemetry.
+                            publish_telemetry(ex, io, stats, now);
+                            last_tel = std::time::Instant::now();
+                        }
+                        let l = io.source.link();
+                        seen_gone |= l == PolicyLink::Gone;
+                        if seen_gone && l == PolicyLink::Connected {
+                            break;
+                        }
+                        io.source.poll(&mut |c| {
+                            chunk = true;
+                            let _ = ex.offer_chunk(c, now);
+                        });
+                        io.log.forward(ex);
+                        std::thread::sleep(std::time::Duration::from_millis(1));
+                    }
+                    // The loss was handed over already; a later one is a new loss.
+                    let _ = io.source.take_lost();
+                    tracing::info!("lockstep: a policy is back; going on");
+                    lost = false;
+                    misses = 0;
+                }
+            }
+        }
+        if io.supervisor.after_tick(ex, now) == Stop::Stop {
             break;
         }
     }
+    RunEnd::Finished
 }

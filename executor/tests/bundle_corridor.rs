@@ -13,7 +13,7 @@ use corridor_executor::config::BundleCorridorError;
 use corridor_executor::{ExecutorConfig, State};
 
 fn args(bundle: &Path) -> ProcessArgs {
-    ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, policy_wait_s: 0, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()), monitor: Vec::new() }
+    ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, policy_wait_s: 0, policy_lost: corridor_executor::app::PolicyLostAction::Exit, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()), monitor: Vec::new() }
 }
 
 fn bundle_with(tag: &str, corridor: &str) -> PathBuf {

@@ -27,6 +27,7 @@ const KEYS: &[(&str, &str, Kind)] = &[
     ("", "limit_scale", Kind::Float),
     ("", "max_obs_age_ms", Kind::Float),
     ("", "stale_after_ms", Kind::Float),
+    ("", "on_policy_lost", Kind::Text),
     ("", "ik_iters_per_tick", Kind::Int),
     ("", "request_threshold", Kind::Float),
     ("", "corridor_enabled", Kind::Bool),
@@ -62,7 +63,7 @@ const KEYS: &[(&str, &str, Kind)] = &[
 fn value(kind: Kind, r: &mut ChaCha8Rng) -> String {
     const FLOATS: &[&str] = &["nan", "inf", "-inf", "0.0", "-0.0", "-1.0", "1e-300", "1e30", "1e308", "0.5", "1.0", "50.0", "1000.0"];
     const INTS: &[&str] = &["0", "1", "-1", "3", "64", "65", "1000", "1001", "4294967295", "9223372036854775807"];
-    const TEXT: &[&str] = &["\"rdp\"", "\"uniform\"", "\"\"", "\"a b\"", "\"corridor-x\"", "\"../../etc\"", "\"ünïcode\"", "3"];
+    const TEXT: &[&str] = &["\"rdp\"", "\"uniform\"", "\"\"", "\"a b\"", "\"corridor-x\"", "\"../../etc\"", "\"ünïcode\"", "3", "\"finish_chunk\""];
     match kind {
         Kind::Float => {
             if r.random_bool(0.5) {

@@ -505,6 +505,39 @@ impl Services {
         }
     }
 
+    /// Whether the chunk service's publisher (the policy) is there, and whether its process
+    /// lives: iceoryx2's node liveness for the node that registered the publisher port. A
+    /// SIGKILLed policy leaves its port registered until someone removes its dead node, so a
+    /// port count alone would call it present; its node is `Dead` from the moment the process
+    /// is gone. Reads node files and allocates: call it at a low rate, off a control tick.
+    pub fn chunk_publisher_state(&self) -> PublisherState {
+        let mut ids = [None; CHUNK_PUBLISHERS];
+        let mut n = 0;
+        self.chunk.dynamic_config().list_publishers(|p| {
+            if n < ids.len() {
+                ids[n] = Some(p.node_id);
+            }
+            n += 1;
+            CallbackProgression::Continue
+        });
+        if n == 0 {
+            return PublisherState::Absent;
+        }
+        let mut state = PublisherState::Alive;
+        let listed = self.chunk.nodes(|node| {
+            if ids.iter().flatten().any(|id| id == node.node_id()) {
+                if let iceoryx2::node::NodeState::Dead(_) = node {
+                    state = PublisherState::Dead;
+                    return CallbackProgression::Stop;
+                }
+            }
+            CallbackProgression::Continue
+        });
+        // A node list that cannot be read says nothing about the policy: not a death.
+        let _ = listed;
+        state
+    }
+
     /// `pid N[, pid M]` of the nodes holding chunk publishers, as iceoryx2 records them.
     fn chunk_publisher_holders(&self) -> String {
         let mut pids = Vec::new();
@@ -605,6 +638,18 @@ pub enum Channel {
     Observation,
     /// `{prefix}/telemetry`.
     Telemetry,
+}
+
+/// The chunk publisher as [`Services::chunk_publisher_state`] sees it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PublisherState {
+    /// No publisher port registered (no policy yet, or it left cleanly, or its dead node was
+    /// removed).
+    Absent,
+    /// A publisher whose process is alive.
+    Alive,
+    /// A publisher registered by a process that died without removing it (SIGKILL, a crash).
+    Dead,
 }
 
 /// Ports attached to a service.

@@ -145,12 +145,13 @@ fn sigkill_policy_mid_motion_20_times_stop_hold_resume_no_shm_left() {
                  (the executor keeps the dead policy's last sequence number)"
             );
         }
-        let (stale0, stop0, hold0, idle0) = (t.faults[fault::STALE], t.transitions_into[state::STOPPING as usize], t.transitions_into[state::HOLDING as usize], t.transitions_into[state::IDLE as usize]);
+        let (stale0, gone0, stop0, hold0, idle0) = (t.faults[fault::STALE], t.faults[fault::POLICY_GONE], t.transitions_into[state::STOPPING as usize], t.transitions_into[state::HOLDING as usize], t.transitions_into[state::IDLE as usize]);
         let kill_ns = t.time_ns;
         policy.signal(libc::SIGKILL);
         policy.wait_timeout(BOUND).expect("killed policy reaped");
-        let r = watch.until(BOUND, "stale_chunk → stopping → holding", |t| {
-            t.transitions_into[state::IDLE as usize] > idle0 || (t.faults[fault::STALE] > stale0 && t.state == state::HOLDING)
+        // The executor notices the dead process (policy_gone) well before the chunks go stale.
+        let r = watch.until(BOUND, "policy_gone → stopping → holding", |t| {
+            t.transitions_into[state::IDLE as usize] > idle0 || ((t.faults[fault::STALE] > stale0 || t.faults[fault::POLICY_GONE] > gone0) && t.state == state::HOLDING)
         });
         let t = r.expect("executor stops and holds after the policy died");
         if t.transitions_into[state::IDLE as usize] > idle0 {
@@ -159,7 +160,7 @@ fn sigkill_policy_mid_motion_20_times_stop_hold_resume_no_shm_left() {
             policy = spawn_policy(&prefix, &dir, &format!("policy-{attempts}"));
             continue;
         }
-        assert_eq!(t.faults[fault::STALE], stale0 + 1, "one stale_chunk fault per kill");
+        assert_eq!((t.faults[fault::POLICY_GONE], t.faults[fault::STALE]), (gone0 + 1, stale0), "one policy_gone fault per kill, before the chunks went stale");
         assert_eq!(t.transitions_into[state::STOPPING as usize], stop0 + 1, "went through stopping");
         assert!(t.transitions_into[state::HOLDING as usize] > hold0);
         // At rest while holding: two more observations, both still.
@@ -184,7 +185,7 @@ fn sigkill_policy_mid_motion_20_times_stop_hold_resume_no_shm_left() {
     let t = watch.last.expect("telemetry");
     assert_eq!((t.faults[fault::SEQ_REGRESSION], t.faults[fault::SEQ_DUPLICATE]), seq_faults, "resume after the 20th kill refused chunks by sequence number");
     eprintln!("20 kills in {attempts} attempts, {:.1} s; faults {:?}, transitions {:?}", t_start.elapsed().as_secs_f64(), nonzero_faults(&t), t.transitions_into);
-    assert!(t.faults[fault::STALE] >= 20);
+    assert!(t.faults[fault::POLICY_GONE] >= 20);
     assert_eq!(t.state, state::NOMINAL);
     assert_ne!(t.state, state::LATCHED);
 

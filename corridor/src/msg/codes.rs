@@ -88,11 +88,14 @@ pub enum FaultClass {
     /// The motion would have left a joint no room to brake within its limits (position, or
     /// the arm's velocity envelope): the arm braked from the last command instead.
     JointLimit,
+    /// The policy is known gone: its chunk publisher's process died or left, or (lockstep) it
+    /// left several chunk requests in a row unanswered. The arm is brought to rest.
+    PolicyGone,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 16;
+    pub const COUNT: usize = 17;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -111,6 +114,7 @@ impl FaultClass {
         Self::PlanMismatch,
         Self::IkDiscontinuity,
         Self::JointLimit,
+        Self::PolicyGone,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -130,6 +134,7 @@ impl FaultClass {
         "plan_mismatch",
         "ik_discontinuity",
         "joint_limit",
+        "policy_gone",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).

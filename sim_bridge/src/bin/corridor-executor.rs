@@ -235,7 +235,7 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
     let mut scene_failed = 0u64;
     tracing::info!(task = %task, episodes = cli.episodes, "running episodes; waiting for chunks from the policy");
     for ep in 0..cli.episodes {
-        if app::shutdown_requested() {
+        if app::shutdown_requested() || p.policy_lost() {
             break;
         }
         let seed = cli.seed + u64::from(ep);
