@@ -51,6 +51,9 @@ pub enum Fault {
     JointLimit,
     /// A flood overflowed the chunk queue: brought to rest, chunks refused while it lasts.
     ChunkFlood,
+    /// The policy is known gone (its process died or left, or lockstep requests went
+    /// unanswered): the arm is brought to rest, or finishes its plan (`on_policy_lost`).
+    PolicyGone,
 }
 
 impl Fault {
@@ -75,6 +78,7 @@ impl Fault {
             Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
             Self::JointLimit => FaultClass::JointLimit,
             Self::ChunkFlood => FaultClass::ChunkFlood,
+            Self::PolicyGone => FaultClass::PolicyGone,
         })
     }
 
@@ -96,7 +100,7 @@ impl Fault {
 
     /// Whether this fault stops the arm (the others only reject a chunk).
     pub const fn stops(self) -> bool {
-        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit | Self::ChunkFlood)
+        matches!(self, Self::CorridorViolation | Self::Stale | Self::IkFailure | Self::Motion | Self::Plant | Self::JointLimit | Self::ChunkFlood | Self::PolicyGone)
     }
 }
 
@@ -129,6 +133,14 @@ pub enum Event {
         seq: u64,
         /// The corridor check that fired, for corridor violations.
         check: Option<corridor::StepCheck>,
+    },
+    /// The policy is known gone while the arm was not braked for it: at rest already, or
+    /// finishing its plan (`on_policy_lost = "finish_chunk"`). (Braked: a [`Event::Fault`].)
+    PolicyGone {
+        /// The chunk being executed (0: none).
+        seq: u64,
+        /// Whether the arm goes on to the end of that chunk's plan.
+        finishing: bool,
     },
     /// The state machine moved.
     Transition {
@@ -165,6 +177,7 @@ mod tests {
             Fault::IkDiscontinuity,
             Fault::JointLimit,
             Fault::ChunkFlood,
+            Fault::PolicyGone,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

@@ -370,6 +370,8 @@ pub mod fault {
     pub const PLAN_MISMATCH: usize = Fault::PlanMismatch.index();
     /// chunk_flood.
     pub const CHUNK_FLOOD: usize = Fault::ChunkFlood.index();
+    /// policy_gone.
+    pub const POLICY_GONE: usize = Fault::PolicyGone.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()

@@ -92,11 +92,14 @@ pub enum FaultClass {
     /// the arm was brought to rest, and every chunk offered while the flood lasts is refused.
     /// Counts the floods declared and the chunks refused during them.
     ChunkFlood,
+    /// The policy is known gone: its chunk publisher's process died or left, or (lockstep) it
+    /// left several chunk requests in a row unanswered. The arm is brought to rest.
+    PolicyGone,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 17;
+    pub const COUNT: usize = 18;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -116,6 +119,7 @@ impl FaultClass {
         Self::IkDiscontinuity,
         Self::JointLimit,
         Self::ChunkFlood,
+        Self::PolicyGone,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -136,6 +140,7 @@ impl FaultClass {
         "ik_discontinuity",
         "joint_limit",
         "chunk_flood",
+        "policy_gone",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).
