@@ -169,7 +169,7 @@ def _sdk_handoff_policy(a) -> int:
         t0 = time.monotonic_ns()
 
         def fill(c, i=i, t0=t0):
-            sdk.write_chunk(c, pc, seq=i + 1, session=0xBE0C4B, obs_seq=0, obs_time_ns=0)
+            sdk.write_chunk(c, pc, seq=i + 1, session=0xBE0C4B, obs_seq=0, obs_time_ns=0, obs_digest=0)
             c.send_time_ns = t0  # from before the loan: the in-place write is in the figure
 
         conn.send(fill)

@@ -240,8 +240,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         };
         cseq += 1;
         chunk.seq = cseq;
-        chunk.obs_seq = o.seq;
-        chunk.obs_time_ns = o.time_ns;
+        chunk.answer(&o);
         chunk.send_time_ns = monotonic_ns();
         chunk_pub.send_copy(&chunk)?;
         let got = poll(timeout, stop, || take(&chunk_sub, |c| c.obs_seq == want).map(|c| monotonic_ns().saturating_sub(c.obs_time_ns)));

@@ -51,7 +51,7 @@ pub mod layout {
 
 /// An action chunk with its predicted anchors, as the policy publishes it.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v2"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v3"))]
 #[repr(C)]
 pub struct ActionChunk {
     /// Chunk sequence number, strictly increasing per policy run.
@@ -63,6 +63,11 @@ pub struct ActionChunk {
     pub obs_seq: u64,
     /// Time stamp of that observation (ns, the executor's clock).
     pub obs_time_ns: u64,
+    /// [`Observation::digest`] of that observation, as the policy received it. `obs_seq` and
+    /// `obs_time_ns` only name an observation, and anyone who reads one can copy them onto
+    /// different content; the digest says which content the chunk was computed from, so the
+    /// executor refuses a chunk answering content it did not publish.
+    pub obs_digest: u64,
     /// When the policy sent the chunk (ns, CLOCK_MONOTONIC of the policy host).
     pub send_time_ns: u64,
     /// Duration of one chunk step (ns); 50 ms for a 20 Hz policy.
@@ -83,7 +88,7 @@ pub struct ActionChunk {
 
 impl ActionChunk {
     /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
-    pub const TYPE_NAME: &'static str = "corridor::ActionChunk/v2";
+    pub const TYPE_NAME: &'static str = "corridor::ActionChunk/v3";
 
     /// An all-zero chunk (T = D = K = 0, so it does not validate until filled in).
     pub const fn zeroed() -> Self {
@@ -92,6 +97,7 @@ impl ActionChunk {
             session: 0,
             obs_seq: 0,
             obs_time_ns: 0,
+            obs_digest: 0,
             send_time_ns: 0,
             step_period_ns: 0,
             t: 0,
@@ -101,6 +107,14 @@ impl ActionChunk {
             actions: [[0.0; D_MAX]; T_MAX],
             anchors: [[0.0; 3]; K_MAX],
         }
+    }
+
+    /// Stamp the observation this chunk answers: its `seq`, `time_ns` and
+    /// [`Observation::digest`].
+    pub fn answer(&mut self, obs: &Observation) {
+        self.obs_seq = obs.seq;
+        self.obs_time_ns = obs.time_ns;
+        self.obs_digest = obs.digest();
     }
 
     /// The planned Δp of step `i` as f64.
@@ -419,6 +433,16 @@ impl Observation {
         }
     }
 
+    /// FNV-1a 64 over the observation's bytes as they travel ([`Observation::as_bytes`]: every
+    /// field in declaration order, little-endian, no padding): offset basis
+    /// `0xcbf29ce484222325`, prime `0x100000001b3`, per byte `h = (h ^ b) · prime mod 2⁶⁴`.
+    /// A chunk echoes it (`ActionChunk::obs_digest`). Not a secret and not a MAC: it binds a
+    /// chunk to the content it answers; who may publish that content is the single-publisher
+    /// rule's job. See [`observation_digest`] for the same over raw bytes.
+    pub fn digest(&self) -> u64 {
+        observation_digest(self.as_bytes())
+    }
+
     /// Joint count in range and every used number finite.
     pub fn validate(&self) -> Result<(), ObservationError> {
         let n = self.n_joints as usize;
@@ -433,6 +457,12 @@ impl Observation {
         }
         Ok(())
     }
+}
+
+/// [`Observation::digest`] of an observation's bytes (`size_of::<Observation>()` of them, as
+/// received), for a process that holds them as bytes (the Python SDK, a bridge).
+pub const fn observation_digest(bytes: &[u8]) -> u64 {
+    info::fnv1a64(bytes)
 }
 
 /// Why an observation is unusable.

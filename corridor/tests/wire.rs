@@ -15,7 +15,7 @@ use corridor::{ActionChunk, ChunkError, Observation, Telemetry, D_MAX, JOINTS_MA
 /// layout, so bump the version in the type name (the `TYPE_NAME` const *and* the derive's
 /// `type_name(...)`), then pin the new hash here.
 const PINNED: [(&str, u64); 5] = [
-    ("corridor::ActionChunk/v2", 0x546c_98ce_e856_8426),
+    ("corridor::ActionChunk/v3", 0xc8fc_5e5e_1bc1_eb48),
     ("corridor::Observation/v2", 0x31fc_428f_19fe_755a),
     ("corridor::Telemetry/v2", 0x7dcf_0c42_78a6_12e7),
     ("corridor::SceneState/v1", 0x6067_1528_a1de_6a1a),
@@ -166,13 +166,13 @@ fn the_layout_hash_sees_every_part_of_the_table() {
     let base = ActionChunk::INFO;
     let h = base.layout_hash();
     let mut fields = base.fields.to_vec();
-    fields.swap(7, 8); // d, k: same kind and size, only the order differs
+    fields.swap(8, 9); // d, k: same kind and size, only the order differs
     let swapped = MessageInfo { fields: Box::leak(fields.into_boxed_slice()), ..base };
     assert_ne!(swapped.layout_hash(), h);
     let mut fields = base.fields.to_vec();
     fields[1].offset += 8;
     assert_ne!(MessageInfo { fields: Box::leak(fields.into_boxed_slice()), ..base }.layout_hash(), h);
-    assert_ne!(MessageInfo { type_name: "corridor::ActionChunk/v3", ..base }.layout_hash(), h);
+    assert_ne!(MessageInfo { type_name: "corridor::ActionChunk/v4", ..base }.layout_hash(), h);
     assert_ne!(MessageInfo { size: base.size + 8, ..base }.layout_hash(), h);
 }
 
@@ -199,7 +199,7 @@ fn the_readme_counts_the_fault_classes_the_contract_has() {
 
 #[test]
 fn fault_classes_follow_the_chunk_checks() {
-    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 16);
+    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 17);
     assert_eq!(FAULT_COUNTERS, 32);
     assert_eq!(&FAULT_NAMES[..CHUNK_ERROR_CLASSES], &ChunkError::CLASS_NAMES[..]);
     for (j, f) in FaultClass::ALL.iter().enumerate() {
@@ -216,6 +216,7 @@ fn fault_classes_follow_the_chunk_checks() {
     assert_eq!((FaultClass::SeqDuplicate.index(), FaultClass::SeqDuplicate.name()), (12, "seq_duplicate"));
     assert_eq!((FaultClass::StaleChunk.index(), FaultClass::StaleChunk.name()), (19, "stale_chunk"));
     assert_eq!((FaultClass::ChunkWhileLatched.index(), FaultClass::ChunkWhileLatched.name()), (23, "chunk_while_latched"));
+    assert_eq!((FaultClass::ObsDigest.index(), FaultClass::ObsDigest.name()), (28, "obs_digest"));
     let mut names = FAULT_NAMES.to_vec();
     names.sort_unstable();
     names.dedup();
@@ -270,4 +271,30 @@ fn state_fields() {
     assert!(StateField::Qd.per_joint() && !StateField::Goal.per_joint());
     assert_eq!(StateField::Qd.width(9), 9);
     assert!(!StateError::BadJointCount { n: 0 }.to_string().is_empty());
+}
+
+/// The observation digest is FNV-1a 64 over the message's bytes, as documented: the Python SDK
+/// and any other language compute it from the same bytes with the same few lines.
+#[test]
+fn the_observation_digest_is_fnv1a_64_over_its_bytes() {
+    fn fnv(b: &[u8]) -> u64 {
+        b.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &x| (h ^ u64::from(x)).wrapping_mul(0x0100_0000_01b3))
+    }
+    let mut o = Observation::zeroed();
+    o.seq = 41;
+    o.time_ns = 2_050_000_000;
+    o.n_joints = 7;
+    o.object = [0.5, 0.0, 0.02];
+    assert_eq!(o.digest(), fnv(o.as_bytes()));
+    assert_eq!(o.digest(), corridor::msg::observation_digest(o.as_bytes()));
+    // The FNV-1a 64 reference vectors: "" and "a".
+    assert_eq!(corridor::msg::observation_digest(b""), 0xcbf2_9ce4_8422_2325);
+    assert_eq!(corridor::msg::observation_digest(b"a"), 0xaf63_dc4c_8601_ec8c);
+    // The same seq and time with the cube moved is other content.
+    let mut forged = o;
+    forged.object[1] += 0.15;
+    assert_ne!(forged.digest(), o.digest());
+    let mut c = ActionChunk::zeroed();
+    c.answer(&o);
+    assert_eq!((c.obs_seq, c.obs_time_ns, c.obs_digest), (41, 2_050_000_000, o.digest()));
 }

@@ -80,8 +80,7 @@ fn run(cli: &Cli) -> Result<u64, Box<dyn std::error::Error>> {
         seq += 1;
         chunks.publish_with(|c| {
             c.seq = seq;
-            c.obs_seq = obs.seq;
-            c.obs_time_ns = obs.time_ns;
+            c.answer(&obs);
             c.send_time_ns = corridor_ipc::time::monotonic_ns();
             c.step_period_ns = STEP_NS;
             c.t = T as u32;

@@ -12,6 +12,17 @@
 //! regressions. Session 0 ("none", a policy that does not stamp one) is a session like any
 //! other: its restart needs [`Acceptance::forget_sequence`] (a new episode, or the stale-chunk
 //! fallback), as before sessions existed.
+//!
+//! ## A chunk names the content it answers
+//! `obs_seq` and `obs_time_ns` only name an observation: any reader learns them, and a process
+//! that put other content under the same names (the scene changed, the request flag set) would
+//! get chunks that pass every check by name. So a chunk also carries the
+//! [`Observation::digest`](corridor::Observation::digest) of the observation it was computed
+//! from, and the one the executor published under that `obs_seq`/`obs_time_ns` must have that
+//! digest (else `obs_digest`). The executor fills in an observation's task fields after it is
+//! recorded here, so the latest observation's digest is not known when it is recorded: it is
+//! [sealed](Acceptance::seal) when the next one replaces it, and until then the caller supplies
+//! it.
 
 use corridor::{ActionChunk, ChunkError, ChunkLimits};
 use corridor_arm::Pose;
@@ -32,6 +43,9 @@ pub struct ObsRecord {
     /// a chunk's deltas are integrated from it, so a splice continues the reference the arm is
     /// tracking instead of jumping back by the tracking lag.
     pub pose: Pose,
+    /// [`Observation::digest`](corridor::Observation::digest) of what was published, once
+    /// [sealed](Acceptance::seal); `None` while its content may still be filled in.
+    pub digest: Option<u64>,
 }
 
 /// Why a chunk was refused: its counter class and, for the stateless checks, the detail.
@@ -66,15 +80,25 @@ pub struct Acceptance {
 impl Acceptance {
     /// No observation published yet; any first sequence number accepted.
     pub fn new(limits: ChunkLimits, max_obs_age_ns: u64) -> Self {
-        Self { limits, max_obs_age_ns, sessions: [None; SESSIONS], published: 0, history: [ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity() }; OBS_HISTORY] }
+        Self { limits, max_obs_age_ns, sessions: [None; SESSIONS], published: 0, history: [ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity(), digest: None }; OBS_HISTORY] }
     }
 
-    /// Record a published observation; returns its sequence number.
+    /// Record a published observation; returns its sequence number. Its digest is not known
+    /// yet ([`Acceptance::seal`]).
     pub fn publish(&mut self, time_ns: u64, pose: Pose) -> u64 {
         let seq = self.published;
-        self.history[(seq % OBS_HISTORY as u64) as usize] = ObsRecord { seq, time_ns, pose };
+        self.history[(seq % OBS_HISTORY as u64) as usize] = ObsRecord { seq, time_ns, pose, digest: None };
         self.published += 1;
         seq
+    }
+
+    /// The observation `seq` was published with content of digest `digest`: from now on only
+    /// chunks echoing it answer it. Does nothing for an observation no longer remembered.
+    pub fn seal(&mut self, seq: u64, digest: u64) {
+        let rec = &mut self.history[(seq % OBS_HISTORY as u64) as usize];
+        if rec.seq == seq {
+            rec.digest = Some(digest);
+        }
     }
 
     /// Sequence number the next published observation gets.
@@ -110,8 +134,10 @@ impl Acceptance {
     }
 
     /// Stateless bounds, sequence and observation checks at `now_ns`; on success, the
-    /// observation record the chunk was computed from.
-    pub fn check(&self, c: &ActionChunk, now_ns: u64) -> Result<ObsRecord, Rejection> {
+    /// observation record the chunk was computed from. `unsealed` gives the digest of the
+    /// observation whose record is not sealed yet (the latest), and is called only when the
+    /// chunk answers that one.
+    pub fn check(&self, c: &ActionChunk, now_ns: u64, unsealed: impl FnOnce() -> u64) -> Result<ObsRecord, Rejection> {
         c.validate(&self.limits).map_err(|e| (Fault::Invalid(e.class() as u8), Some(e)))?;
         // Only against its own session: another session's numbers say nothing about this one.
         if let Some(last) = self.last_seq_of(c.session) {
@@ -128,6 +154,9 @@ impl Acceptance {
         let rec = self.history[(c.obs_seq % OBS_HISTORY as u64) as usize];
         if rec.seq != c.obs_seq || rec.time_ns != c.obs_time_ns {
             return Err((Fault::ObsUnknown, None));
+        }
+        if c.obs_digest != rec.digest.unwrap_or_else(unsealed) {
+            return Err((Fault::ObsDigest, None));
         }
         if now_ns.saturating_sub(rec.time_ns) > self.max_obs_age_ns {
             return Err((Fault::ObsTooOld, None));
@@ -185,11 +214,15 @@ pub fn plan_agrees(c: &ActionChunk, dp: &[corridor::V3], b: &PlanBounds) -> bool
 mod tests {
     use super::*;
 
+    /// The digest the tests' observations have: a stand-in, since acceptance only compares it.
+    const DIGEST: u64 = 0x5eed;
+
     fn chunk(seq: u64, obs: &ObsRecord) -> ActionChunk {
         let mut c = ActionChunk::zeroed();
         c.seq = seq;
         c.obs_seq = obs.seq;
         c.obs_time_ns = obs.time_ns;
+        c.obs_digest = DIGEST;
         c.step_period_ns = 50_000_000;
         c.t = 4;
         c.d = 10;
@@ -201,20 +234,20 @@ mod tests {
     fn sequence_and_observation_rules() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
         let s0 = a.publish(1_000, Pose::identity());
-        let rec = ObsRecord { seq: s0, time_ns: 1_000, pose: Pose::identity() };
+        let rec = ObsRecord { seq: s0, time_ns: 1_000, pose: Pose::identity(), digest: None };
         let c5 = chunk(5, &rec);
-        assert!(a.check(&c5, 2_000).is_ok());
+        assert!(a.check(&c5, 2_000, || DIGEST).is_ok());
         a.commit(&c5);
-        assert_eq!(a.check(&chunk(5, &rec), 2_000).map(|_| ()), Err((Fault::SeqDuplicate, None)));
-        assert_eq!(a.check(&chunk(4, &rec), 2_000).map(|_| ()), Err((Fault::SeqRegression, None)));
+        assert_eq!(a.check(&chunk(5, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::SeqDuplicate, None)));
+        assert_eq!(a.check(&chunk(4, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::SeqRegression, None)));
         a.forget_sequence();
-        assert!(a.check(&chunk(1, &rec), 2_000).is_ok());
+        assert!(a.check(&chunk(1, &rec), 2_000, || DIGEST).is_ok());
         // from the future, unknown (wrong time stamp), too old
         let future = ObsRecord { seq: 7, ..rec };
-        assert_eq!(a.check(&chunk(6, &future), 2_000).map(|_| ()), Err((Fault::ObsFromFuture, None)));
+        assert_eq!(a.check(&chunk(6, &future), 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsFromFuture, None)));
         let wrong_time = ObsRecord { time_ns: 999, ..rec };
-        assert_eq!(a.check(&chunk(6, &wrong_time), 2_000).map(|_| ()), Err((Fault::ObsUnknown, None)));
-        assert_eq!(a.check(&chunk(6, &rec), 1_000 + 600_000_000).map(|_| ()), Err((Fault::ObsTooOld, None)));
+        assert_eq!(a.check(&chunk(6, &wrong_time), 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsUnknown, None)));
+        assert_eq!(a.check(&chunk(6, &rec), 1_000 + 600_000_000, || DIGEST).map(|_| ()), Err((Fault::ObsTooOld, None)));
     }
 
     fn in_session(session: u64, seq: u64, obs: &ObsRecord) -> ActionChunk {
@@ -223,7 +256,7 @@ mod tests {
 
     /// Check, and commit if accepted (what the executor does when the rest passes too).
     fn offer(a: &mut Acceptance, c: &ActionChunk) -> Result<(), Fault> {
-        a.check(c, 2_000).map_err(|(f, _)| f)?;
+        a.check(c, 2_000, || DIGEST).map_err(|(f, _)| f)?;
         a.commit(c);
         Ok(())
     }
@@ -231,7 +264,7 @@ mod tests {
     #[test]
     fn a_new_session_starts_a_fresh_sequence_so_no_chunk_locks_a_later_one_out() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
         let (legit, rogue, successor) = (0x1111, 0x2222, 0x3333);
         assert_eq!(offer(&mut a, &in_session(legit, 10, &rec)), Ok(()));
         // A chunk from another session with the largest sequence number there is…
@@ -249,7 +282,7 @@ mod tests {
     #[test]
     fn within_a_session_duplicates_and_regressions_are_refused_as_before() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
         for session in [0u64, 7] {
             assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Ok(()));
             assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Err(Fault::SeqDuplicate));
@@ -263,7 +296,7 @@ mod tests {
     #[test]
     fn a_superseded_session_keeps_its_mark_until_forgotten() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
         assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Ok(()));
         assert_eq!(offer(&mut a, &in_session(2, 1, &rec)), Ok(()));
         // A late (or replayed) chunk of the session that was taken over is still a regression.
@@ -288,7 +321,7 @@ mod tests {
     #[test]
     fn commit_keeps_the_most_recent_sessions_in_order() {
         let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity() };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
         for (s, q) in [(1, 1), (2, 1), (3, 1), (2, 2), (4, 1), (5, 1)] {
             a.commit(&in_session(s, q, &rec));
         }
@@ -328,12 +361,33 @@ mod tests {
     }
 
     #[test]
+    fn a_chunk_answering_other_content_under_a_real_seq_and_time_is_refused() {
+        let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
+        let first = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        // The latest observation: its digest comes from the caller, only when it is needed.
+        assert!(a.check(&chunk(1, &first), 2_000, || DIGEST).is_ok());
+        let forged = ActionChunk { obs_digest: DIGEST ^ 1, ..chunk(1, &first) };
+        assert_eq!(a.check(&forged, 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsDigest, None)));
+        // Not asked for a chunk that fails by name first.
+        let unknown = ObsRecord { time_ns: 999, ..first };
+        assert_eq!(a.check(&chunk(1, &unknown), 2_000, || unreachable!()).map(|_| ()), Err((Fault::ObsUnknown, None)));
+        // Sealed when the next observation replaces it: the caller's digest is then the new one's.
+        a.seal(first.seq, DIGEST);
+        a.publish(1_050, Pose::identity());
+        assert!(a.check(&chunk(1, &first), 2_000, || unreachable!()).is_ok());
+        assert_eq!(a.check(&forged, 2_000, || unreachable!()).map(|_| ()), Err((Fault::ObsDigest, None)));
+        // Sealing a forgotten observation changes nothing.
+        a.seal(first.seq + OBS_HISTORY as u64, 7);
+        assert!(a.check(&chunk(1, &first), 2_000, || unreachable!()).is_ok());
+    }
+
+    #[test]
     fn evicted_observations_are_unknown() {
         let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
-        let first = ObsRecord { seq: a.publish(10, Pose::identity()), time_ns: 10, pose: Pose::identity() };
+        let first = ObsRecord { seq: a.publish(10, Pose::identity()), time_ns: 10, pose: Pose::identity(), digest: None };
         for i in 0..OBS_HISTORY as u64 {
             a.publish(20 + i, Pose::identity());
         }
-        assert_eq!(a.check(&chunk(1, &first), 1_000).map(|_| ()), Err((Fault::ObsUnknown, None)));
+        assert_eq!(a.check(&chunk(1, &first), 1_000, || DIGEST).map(|_| ()), Err((Fault::ObsUnknown, None)));
     }
 }

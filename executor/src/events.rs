@@ -49,6 +49,9 @@ pub enum Fault {
     IkDiscontinuity,
     /// The motion would have left a joint no room to brake within its limits: braked.
     JointLimit,
+    /// The chunk's observation digest is not that of the observation published with its
+    /// `obs_seq`/`obs_time_ns`: it answers content this executor did not publish.
+    ObsDigest,
 }
 
 impl Fault {
@@ -72,6 +75,7 @@ impl Fault {
             Self::PlanMismatch => FaultClass::PlanMismatch,
             Self::IkDiscontinuity => FaultClass::IkDiscontinuity,
             Self::JointLimit => FaultClass::JointLimit,
+            Self::ObsDigest => FaultClass::ObsDigest,
         })
     }
 
@@ -161,6 +165,7 @@ mod tests {
             Fault::PlanMismatch,
             Fault::IkDiscontinuity,
             Fault::JointLimit,
+            Fault::ObsDigest,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

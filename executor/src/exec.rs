@@ -84,6 +84,9 @@ pub struct Executor<R: Robot> {
     last_accept_obs_ns: u64,
     last_accept_ns: u64,
     obs: Observation,
+    /// `obs.digest()` once computed; `None` while `obs` may still change (it is refilled, or
+    /// the driver holds it through `observation_mut`).
+    obs_digest: Option<u64>,
     next_obs_ns: u64,
     episode_start: bool,
     faults: [u64; FAULT_CLASSES],
@@ -142,6 +145,7 @@ impl<R: Robot> Executor<R> {
             last_accept_obs_ns: now_ns,
             last_accept_ns: now_ns,
             obs: Observation::zeroed(),
+            obs_digest: None,
             next_obs_ns: now_ns,
             episode_start: true,
             faults: [0; FAULT_CLASSES],
@@ -314,7 +318,10 @@ impl<R: Robot> Executor<R> {
             State::Stopping => return Err((Fault::WhileStopping, None)),
             _ => {}
         }
-        let rec = self.accept.check(c, now_ns)?;
+        // The latest observation's digest is computed here, once, when a chunk answers it: its
+        // task fields are filled in by the driver after the tick that made it.
+        let (obs, cached) = (&self.obs, &mut self.obs_digest);
+        let rec = self.accept.check(c, now_ns, || *cached.get_or_insert_with(|| obs.digest()))?;
         // The chunk's own corridor (its planned Δp against its anchors): the monitor's ceiling.
         let d = &mut self.draft;
         d.integrate(c, &rec.pose);
@@ -573,6 +580,13 @@ impl<R: Robot> Executor<R> {
     /// Fill the arm's part of the observation; the task fields (`task_id`, `goal`, `object`)
     /// are left as they were, for the driver to fill ([`Executor::observation_mut`]).
     fn make_observation(&mut self, now_ns: u64) {
+        // The previous observation is final now (published as it is): seal its digest before
+        // its content is overwritten, so chunks answering it are held to what was published.
+        if self.accept.next_obs_seq() > 0 {
+            let d = self.obs_digest.take().unwrap_or_else(|| self.obs.digest());
+            self.accept.seal(self.obs.seq, d);
+        }
+        self.obs_digest = None;
         self.robot.read(&mut self.arm);
         let wants = self.wants_chunk();
         let a = &self.arm;
@@ -612,6 +626,7 @@ impl<R: Robot> Executor<R> {
     /// the executor knows none of them) before it is published; with the robot, whose
     /// world a simulation reads them from.
     pub fn observation_mut(&mut self) -> (&R, &mut Observation) {
+        self.obs_digest = None;
         (&self.robot, &mut self.obs)
     }
 

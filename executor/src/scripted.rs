@@ -8,8 +8,7 @@ use corridor::{ActionChunk, AnchorError, AnchorSelector, Observation, SelectionM
 pub fn answering(obs: &Observation, seq: u64, step_ns: u64, t: usize) -> ActionChunk {
     let mut c = ActionChunk::zeroed();
     c.seq = seq;
-    c.obs_seq = obs.seq;
-    c.obs_time_ns = obs.time_ns;
+    c.answer(obs);
     c.send_time_ns = obs.time_ns;
     c.step_period_ns = step_ns;
     c.t = t.min(T_MAX) as u32;

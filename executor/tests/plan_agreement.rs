@@ -67,8 +67,7 @@ impl Candidate {
     fn chunk(&self, obs: &Observation, seq: u64) -> ActionChunk {
         let mut c = ActionChunk::zeroed();
         c.seq = seq;
-        c.obs_seq = obs.seq;
-        c.obs_time_ns = obs.time_ns;
+        c.answer(&obs);
         c.step_period_ns = STEP_NS;
         c.t = self.dp.len() as u32;
         c.d = layout::D_MIN as u32;

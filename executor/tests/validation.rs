@@ -13,7 +13,7 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     let obs = *s.ex.observation();
     let good = line_chunk(&obs, 5, [0.05, 0.0, 0.0]);
     type Mutate = fn(&mut corridor::ActionChunk);
-    let cases: [(Mutate, Fault); 19] = [
+    let cases: [(Mutate, Fault); 20] = [
         (|c| c.t = 0, Fault::Invalid(0)),
         (|c| c.d = 3, Fault::Invalid(1)),
         (|c| c.k = 9, Fault::Invalid(2)),
@@ -28,6 +28,8 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
         (|c| c.flags = 1, Fault::Invalid(11)),
         (|c| c.obs_seq += 1000, Fault::ObsFromFuture),
         (|c| c.obs_time_ns += 1, Fault::ObsUnknown),
+        // the right seq and time, computed from other content
+        (|c| c.obs_digest ^= 1, Fault::ObsDigest),
         // a chunk that leaves its own anchors: the planned Δp swings 3 cm sideways
         (|c| c.actions[20][8] = 0.03, Fault::CorridorCeiling),
         (|c| c.actions[25][8] = -0.03, Fault::CorridorCeiling),
@@ -67,9 +69,62 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
     for (_, f) in &cases {
         names.insert(Fault::name_of(f.index()));
     }
-    assert_eq!(names.len(), 18, "distinct counters: {names:?}");
+    assert_eq!(names.len(), 19, "distinct counters: {names:?}");
     s.run(10);
     assert_ne!(s.ex.state(), State::Stopping);
+}
+
+/// A chunk carrying a real observation's seq and time but computed from other content (the
+/// cube 0.15 m away, as a forger would have published it) is refused as `obs_digest` and moves
+/// nothing, before and after that observation is replaced by the next; the chunk computed from
+/// what was published (task fields filled in by the driver after the tick, as the runner and
+/// the simulation do) is accepted.
+#[test]
+fn a_chunk_answering_forged_content_under_a_real_seq_and_time_is_refused_as_obs_digest() {
+    let mut s = mock_sim(ExecutorConfig::default());
+    s.policy_vel = None;
+    // Tick until an observation is due and fill its task fields, as a driver does.
+    let real = loop {
+        let info = s.ex.tick(s.now);
+        s.now += s.ex.period_ns();
+        if info.observation_due {
+            let (_, o) = s.ex.observation_mut();
+            o.task_id = corridor::msg::task::PICK_PLACE;
+            o.object = [0.55, 0.05, 0.02];
+            o.goal = [0.45, -0.15, 0.02];
+            break *s.ex.observation();
+        }
+    };
+    let mut forged = real;
+    forged.object[1] += 0.15;
+    forged.flags |= corridor::msg::OBS_FLAG_REQUEST_CHUNK;
+    let q = s.ex.command().q;
+    for round in 0..2u64 {
+        let c = line_chunk(&forged, 1 + round, [0.0, 0.05, 0.0]);
+        assert_eq!((c.obs_seq, c.obs_time_ns), (real.seq, real.time_ns));
+        assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::ObsDigest), "round {round}");
+        assert_eq!(s.ex.fault_count(Fault::ObsDigest), 1 + round, "round {round}: counted");
+        assert_eq!(s.ex.command().q, q, "round {round}: nothing moved");
+        assert_eq!(s.ex.state(), State::Idle);
+        if round == 0 {
+            // The next observation replaces it: its record is sealed with what was published.
+            loop {
+                let due = s.ex.tick(s.now).observation_due;
+                s.now += s.ex.period_ns();
+                if due {
+                    break;
+                }
+            }
+            assert_eq!(s.ex.observation().seq, real.seq + 1);
+        }
+    }
+    // The chunk computed from what was published is accepted, and moves the arm.
+    let c = line_chunk(&real, 10, [0.0, 0.05, 0.0]);
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Ok(()));
+    s.run(200);
+    assert_eq!(s.ex.state(), State::Nominal);
+    assert_ne!(s.ex.command().q, q);
+    assert_eq!(s.ex.fault_count(Fault::ObsDigest), 2);
 }
 
 #[test]

@@ -27,10 +27,10 @@
 //! as minimum requirements; both processes should use the same [`ServicesConfig`] (the
 //! defaults, in practice).
 //!
-//! ## One commanding publisher per arm
+//! ## One commanding publisher per arm, one executor per arm
 //! `{prefix}/chunk` admits a single publisher ([`CHUNK_PUBLISHERS`]), whatever
-//! [`ServicesConfig::max_publishers`] says (that applies to the observation and telemetry
-//! services): a second process that tries to command the arm gets
+//! [`ServicesConfig::max_publishers`] says (that applies to the camera services): a second
+//! process that tries to command the arm gets
 //! [`IpcError::ChunkPublisherTaken`] from [`Services::chunk_publisher`], while subscribers (the
 //! executor, a recorder, telemetry readers) connect as before. A chunk service found with
 //! another limit (created by a program with other settings) is refused
@@ -38,6 +38,12 @@
 //! SIGKILLed leaves its publisher registered until its dead node is cleaned up;
 //! [`Services::chunk_publisher`] does that and retries for a bounded time
 //! ([`ServicesBuilder::chunk_takeover_timeout`]), so its successor takes over.
+//!
+//! `{prefix}/observation` and `{prefix}/telemetry` admit a single publisher too
+//! ([`EXECUTOR_PUBLISHERS`]), the executor (or, on a bus that reaches the executor only
+//! over a network, the bridge that relays its messages): what a policy decides from must come
+//! from the process that will check the chunk against it. A second publisher gets
+//! [`IpcError::ExecutorPublisherTaken`] naming the holder, after the same dead-node take-over.
 //!
 //! ## Permissions
 //! All files are owner-only (iceoryx2's defaults; see [`security`] for what iceoryx2 0.10 does
@@ -91,6 +97,10 @@ pub use security::{cleanup_dead_nodes, iceoryx2_config, DeadNodeCleanup};
 /// Publishers the chunk service admits: one commanding process per arm.
 pub const CHUNK_PUBLISHERS: usize = 1;
 
+/// Publishers the observation and telemetry services admit: the executor (or the bridge that
+/// relays its messages).
+pub const EXECUTOR_PUBLISHERS: usize = 1;
+
 /// How long [`Services::chunk_publisher`] keeps trying to take the chunk-publisher slot by
 /// default (cleaning up dead nodes in between) before it reports the slot taken.
 pub const CHUNK_TAKEOVER_TIMEOUT: Duration = Duration::from_secs(1);
@@ -115,7 +125,8 @@ mod sealed {
 pub trait Message: sealed::Sealed + ZeroCopySend + Debug + Copy + 'static {
     /// Last segment of the service name (`{prefix}/{SERVICE}`).
     const SERVICE: &'static str;
-    /// Whether the service admits one publisher only ([`CHUNK_PUBLISHERS`]).
+    /// Whether the service admits one publisher only ([`CHUNK_PUBLISHERS`],
+    /// [`EXECUTOR_PUBLISHERS`]).
     const EXCLUSIVE: bool;
     /// An all-zero value, used to initialise a loaned sample in place before it is filled.
     const ZEROED: Self;
@@ -129,13 +140,13 @@ impl Message for ActionChunk {
 
 impl Message for Observation {
     const SERVICE: &'static str = "observation";
-    const EXCLUSIVE: bool = false;
+    const EXCLUSIVE: bool = true;
     const ZEROED: Self = Observation::zeroed();
 }
 
 impl Message for Telemetry {
     const SERVICE: &'static str = "telemetry";
-    const EXCLUSIVE: bool = false;
+    const EXCLUSIVE: bool = true;
     const ZEROED: Self = Telemetry::zeroed();
 }
 
@@ -194,9 +205,19 @@ pub enum IpcError {
         /// Who holds it (`pid N`, as iceoryx2 reports the publisher's node).
         holders: String,
     },
-    /// The chunk service exists with a publisher limit other than [`CHUNK_PUBLISHERS`]
-    /// (created by a program with other settings); using it would let a second process
-    /// command the arm.
+    /// Another process holds the single publisher slot of `{prefix}/observation` or
+    /// `{prefix}/telemetry` (and kept it for the whole take-over timeout): another executor, or
+    /// a process posing as one.
+    #[error("another executor is already publishing on {service} (held by {holders}); one executor per arm: stop it first")]
+    ExecutorPublisherTaken {
+        /// Full service name.
+        service: String,
+        /// Who holds it (`pid N`, as iceoryx2 reports the publisher's node).
+        holders: String,
+    },
+    /// A single-publisher service (chunk, observation, telemetry) exists with another
+    /// publisher limit (created by a program with other settings); using it would let a
+    /// second process command the arm or speak for the executor.
     #[error("service `{name}` admits {max_publishers} publishers, not {CHUNK_PUBLISHERS}: it was created by a program with other settings; stop it (or use another prefix)")]
     ChunkServiceShared {
         /// Service name.
@@ -262,8 +283,9 @@ pub struct ServicesConfig {
     pub subscriber_buffer: usize,
     /// Samples a subscriber may hold at once (≥ 1). Default 2.
     pub subscriber_max_borrowed: usize,
-    /// Publishers per observation and telemetry service (≥ 1). Default 2. The chunk service
-    /// always admits [`CHUNK_PUBLISHERS`] (one commanding process per arm).
+    /// Publishers per camera service (scene, image; ≥ 1). Default 2. The chunk service
+    /// always admits [`CHUNK_PUBLISHERS`] (one commanding process per arm), the observation
+    /// and telemetry services [`EXECUTOR_PUBLISHERS`] (one executor per arm).
     pub max_publishers: usize,
     /// Subscribers per service (≥ 1). Default 4 (executor, recorder, tools).
     pub max_subscribers: usize,
@@ -321,7 +343,7 @@ impl ServicesBuilder {
         self.config.subscriber_buffer = n;
         self
     }
-    /// Publishers per observation/telemetry service (default 2; the chunk service: always 1).
+    /// Publishers per camera service (default 2; chunk, observation, telemetry: always 1).
     pub fn max_publishers(mut self, n: usize) -> Self {
         self.config.max_publishers = n;
         self
@@ -406,6 +428,7 @@ pub fn quiet_iceoryx2_logs() {
 fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Result<PortFactory<ServiceKind, T, ()>, IpcError> {
     let name = format!("{}/{}", c.prefix, T::SERVICE);
     let service_name = ServiceName::new(&name).map_err(|_| IpcError::ServiceName { name: name.clone() })?;
+    // CHUNK_PUBLISHERS and EXECUTOR_PUBLISHERS are both 1 (asserted below).
     let publishers = if T::EXCLUSIVE { CHUNK_PUBLISHERS } else { c.max_publishers };
     let factory = node
         .service_builder(&service_name)
@@ -419,14 +442,16 @@ fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Res
         .max_nodes(c.max_nodes)
         .open_or_create()
         .map_err(|source| IpcError::Service { name: name.clone(), source })?;
-    // On open, iceoryx2 takes `max_publishers` as a minimum: an existing chunk service that
-    // admits more would be accepted, so check the limit it was created with.
+    // On open, iceoryx2 takes `max_publishers` as a minimum: an existing single-publisher
+    // service that admits more would be accepted, so check the limit it was created with.
     let max_publishers = factory.static_config().max_publishers();
     if T::EXCLUSIVE && max_publishers != CHUNK_PUBLISHERS {
         return Err(IpcError::ChunkServiceShared { name, max_publishers });
     }
     Ok(factory)
 }
+
+const _: () = assert!(CHUNK_PUBLISHERS == 1 && EXECUTOR_PUBLISHERS == 1);
 
 /// The node and the three services. Create ports from it at start-up; it must outlive them
 /// (ports keep the node's resources referenced, so dropping it early is safe but pointless).
@@ -486,57 +511,48 @@ impl Services {
     /// then) and the creation retried until the take-over timeout; then
     /// [`IpcError::ChunkPublisherTaken`], naming the holder.
     pub fn chunk_publisher(&self) -> Result<Publisher<ActionChunk>, IpcError> {
+        self.exclusive_publisher(&self.chunk, |service, holders| IpcError::ChunkPublisherTaken { service, holders })
+    }
+
+    /// The single publisher slot of `factory`'s service: if it is held, dead nodes are
+    /// cleaned up and the creation retried until the take-over timeout; then `taken`.
+    fn exclusive_publisher<T: Message>(&self, factory: &PortFactory<ServiceKind, T, ()>, taken: fn(String, String) -> IpcError) -> Result<Publisher<T>, IpcError> {
         let deadline = Instant::now() + self.takeover;
         loop {
-            match self.chunk.publisher_builder().create() {
+            match factory.publisher_builder().create() {
                 Ok(inner) => return Ok(Publisher::new(inner)),
                 Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {}
-                Err(source) => return Err(IpcError::Publisher { service: ActionChunk::SERVICE, source }),
+                Err(source) => return Err(IpcError::Publisher { service: T::SERVICE, source }),
             }
             if Instant::now() >= deadline {
-                return Err(IpcError::ChunkPublisherTaken { service: self.service_name::<ActionChunk>(), holders: self.chunk_publisher_holders() });
+                return Err(taken(self.service_name::<T>(), publisher_holders(factory)));
             }
             // Only the nodes attached to this service; waits (bounded) for a removal that
             // another process is doing at the same time instead of skipping it.
-            let r = self.chunk.blocking_cleanup_dead_nodes(Duration::from_millis(100));
+            let r = factory.blocking_cleanup_dead_nodes(Duration::from_millis(100));
             if r.cleanups == 0 {
                 std::thread::sleep(Duration::from_millis(10));
             }
         }
     }
 
-    /// `pid N[, pid M]` of the nodes holding chunk publishers, as iceoryx2 records them.
-    fn chunk_publisher_holders(&self) -> String {
-        let mut pids = Vec::new();
-        self.chunk.dynamic_config().list_publishers(|p| {
-            match p.node_id.pid::<ServiceKind>() {
-                Ok(pid) => pids.push(format!("pid {pid}")),
-                Err(_) => pids.push("a process of unknown pid".to_owned()),
-            }
-            CallbackProgression::Continue
-        });
-        if pids.is_empty() {
-            // Released between the attempt and this look: the next start will get it.
-            "a process that just released it".to_owned()
-        } else {
-            pids.join(", ")
-        }
-    }
     /// Subscriber of action chunks (the executor).
     pub fn chunk_subscriber(&self) -> Result<Subscriber<ActionChunk>, IpcError> {
         make_subscriber(&self.chunk, self.config.subscriber_buffer)
     }
-    /// Publisher of observations (the executor).
+    /// Publisher of observations (the executor): the service's single publisher slot, taken
+    /// over from a dead holder like [`Services::chunk_publisher`]; held by a live process:
+    /// [`IpcError::ExecutorPublisherTaken`].
     pub fn observation_publisher(&self) -> Result<Publisher<Observation>, IpcError> {
-        make_publisher(&self.observation)
+        self.exclusive_publisher(&self.observation, |service, holders| IpcError::ExecutorPublisherTaken { service, holders })
     }
     /// Subscriber of observations (the policy).
     pub fn observation_subscriber(&self) -> Result<Subscriber<Observation>, IpcError> {
         make_subscriber(&self.observation, self.config.subscriber_buffer)
     }
-    /// Publisher of telemetry (the executor).
+    /// Publisher of telemetry (the executor): single, as [`Services::observation_publisher`].
     pub fn telemetry_publisher(&self) -> Result<Publisher<Telemetry>, IpcError> {
-        make_publisher(&self.telemetry)
+        self.exclusive_publisher(&self.telemetry, |service, holders| IpcError::ExecutorPublisherTaken { service, holders })
     }
     /// Subscriber of telemetry (tools).
     pub fn telemetry_subscriber(&self) -> Result<Subscriber<Telemetry>, IpcError> {
@@ -593,6 +609,25 @@ impl CameraServices {
     /// Publishers attached to the image service (all processes): a policy can wait for its camera.
     pub fn image_publishers(&self) -> usize {
         self.image.dynamic_config().number_of_publishers()
+    }
+}
+
+/// `pid N[, pid M]` of the nodes holding publishers of `factory`'s service, as iceoryx2 records
+/// them.
+fn publisher_holders<T: Message>(factory: &PortFactory<ServiceKind, T, ()>) -> String {
+    let mut pids = Vec::new();
+    factory.dynamic_config().list_publishers(|p| {
+        match p.node_id.pid::<ServiceKind>() {
+            Ok(pid) => pids.push(format!("pid {pid}")),
+            Err(_) => pids.push("a process of unknown pid".to_owned()),
+        }
+        CallbackProgression::Continue
+    });
+    if pids.is_empty() {
+        // Released between the attempt and this look: the next start will get it.
+        "a process that just released it".to_owned()
+    } else {
+        pids.join(", ")
     }
 }
 

@@ -1,14 +1,15 @@
 //! One commanding publisher per arm: `{prefix}/chunk` admits a single publisher, in this
 //! process or another, while subscribers still connect; a chunk service created with another
 //! limit is refused; a SIGKILLed publisher's successor takes the slot over within a bounded
-//! time.
+//! time. `{prefix}/observation` and `{prefix}/telemetry` admit one publisher the same way: the
+//! executor's.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use corridor::msg::ActionChunk;
-use corridor_ipc::{Channel, IpcError, Services, CHUNK_PUBLISHERS, CHUNK_TAKEOVER_TIMEOUT};
+use corridor::msg::{ActionChunk, Observation, Telemetry, OBS_FLAG_REQUEST_CHUNK};
+use corridor_ipc::{Channel, IpcError, Services, CHUNK_PUBLISHERS, CHUNK_TAKEOVER_TIMEOUT, EXECUTOR_PUBLISHERS};
 
 fn unique_prefix(tag: &str) -> String {
     let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
@@ -131,15 +132,60 @@ fn chunk_service_admits_one_publisher_and_any_subscribers() -> Result<(), IpcErr
     }
     assert_eq!(policy.participants(Channel::Chunk), corridor_ipc::Participants { publishers: CHUNK_PUBLISHERS, subscribers: 3 });
 
-    // The other services keep their limits (default 2 publishers).
-    let _o = (policy.observation_publisher()?, intruder.observation_publisher()?);
-    let _t = (policy.telemetry_publisher()?, intruder.telemetry_publisher()?);
-
     // Released: the next one gets it at once.
     drop(publisher);
     let t0 = Instant::now();
     let _taken = intruder.chunk_publisher()?;
     assert!(t0.elapsed() < Duration::from_millis(500), "a free slot is taken without waiting: {:?}", t0.elapsed());
+    Ok(())
+}
+
+/// A forger that read the executor's last observation and re-sends it with the cube moved and
+/// the request flag set (its real seq and time, so the executor would know them) cannot: the
+/// observation and telemetry services admit one publisher, the executor's, and the refusal
+/// names it. Readers (the policy, tools) connect as before.
+#[test]
+fn observation_and_telemetry_admit_one_publisher_the_executors() -> Result<(), IpcError> {
+    let prefix = unique_prefix("oneexec");
+    let executor = Services::builder().prefix(&prefix).node_name("executor").open()?;
+    let forger = Services::builder().prefix(&prefix).node_name("forger").chunk_takeover_timeout(Duration::from_millis(200)).open()?;
+    let (obs_tx, tel_tx) = (executor.observation_publisher()?, executor.telemetry_publisher()?);
+    let (policy_rx, forger_rx) = (executor.observation_subscriber()?, forger.observation_subscriber()?);
+    let _tools = forger.telemetry_subscriber()?;
+    let mut real = Observation::zeroed();
+    (real.seq, real.time_ns, real.n_joints, real.object) = (41, 2_050_000_000, 7, [0.5, 0.0, 0.02]);
+    assert_eq!(obs_tx.send_copy(&real)?, 2);
+    let mut forged = *forger_rx.try_receive()?.expect("the forger reads the real observation");
+    assert_eq!(forged, real);
+    forged.object[1] += 0.15;
+    forged.flags |= OBS_FLAG_REQUEST_CHUNK;
+    let t0 = Instant::now();
+    match forger.observation_publisher() {
+        Err(e @ IpcError::ExecutorPublisherTaken { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.contains(&format!("another executor is already publishing on {prefix}/observation")), "{msg}");
+            assert!(msg.contains(&format!("pid {}", std::process::id())), "names the holder: {msg}");
+            assert!(!msg.contains('\n'), "one line: {msg}");
+        }
+        other => panic!("a second observation publisher must be refused, got {other:?}"),
+    }
+    match forger.telemetry_publisher() {
+        Err(e @ IpcError::ExecutorPublisherTaken { .. }) => assert!(e.to_string().contains(&format!("{prefix}/telemetry")), "{e}"),
+        other => panic!("a second telemetry publisher must be refused, got {other:?}"),
+    }
+    // The same node cannot open a second one either.
+    assert!(matches!(executor.observation_publisher(), Err(IpcError::ExecutorPublisherTaken { .. })));
+    assert!(t0.elapsed() < CHUNK_TAKEOVER_TIMEOUT + Duration::from_secs(2), "refused within the take-over timeouts: {:?}", t0.elapsed());
+    assert_eq!(executor.participants(Channel::Observation), corridor_ipc::Participants { publishers: EXECUTOR_PUBLISHERS, subscribers: 2 });
+    assert_eq!(executor.participants(Channel::Telemetry).publishers, EXECUTOR_PUBLISHERS);
+    assert_ne!(forged.digest(), real.digest(), "what the forger would have sent is other content under the same seq and time");
+    // The policy saw only the real observation.
+    assert_eq!(policy_rx.try_receive()?.map(|o| *o), Some(real));
+    assert!(policy_rx.try_receive()?.is_none());
+    assert_eq!(tel_tx.send_copy(&Telemetry::zeroed())?, 1);
+    // Released (the executor stopped): the next one takes the slot at once.
+    drop((obs_tx, tel_tx));
+    let _next = (forger.observation_publisher()?, forger.telemetry_publisher()?);
     Ok(())
 }
 

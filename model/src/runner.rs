@@ -67,7 +67,13 @@ pub struct Counters {
     pub frames_missing: u64,
     /// Frames refused because they are not the policy's cameras or resolution.
     pub frames_wrong_cameras: u64,
+    /// Observations not answered because one with the same `seq` and digest was answered
+    /// already (a replay: the executor publishes each observation once).
+    pub replayed_observations: u64,
 }
+
+/// Observations answered that a [`Runner`] remembers, to refuse replays of them.
+pub const ANSWERED_KEPT: usize = 16;
 
 /// A vision policy's frames: the image subscriber and the newest frame received, copied out of
 /// shared memory so that the sample goes back to the camera at once (sized at start-up).
@@ -162,6 +168,9 @@ pub struct Runner<P: Policy> {
     pending_flags: u32,
     counters: Counters,
     frames: Option<FrameGate>,
+    /// `(seq, digest)` of the last [`ANSWERED_KEPT`] observations answered (ring).
+    answered: [Option<(u64, u64)>; ANSWERED_KEPT],
+    answered_next: usize,
 }
 
 impl<P: Policy> Runner<P> {
@@ -178,7 +187,15 @@ impl<P: Policy> Runner<P> {
         // rand's thread RNG is seeded from the OS: two runs (two processes) draw independent
         // ids; a collision has probability ~2⁻⁶⁴.
         let session = cfg.session.unwrap_or_else(rand::random::<NonZeroU64>).get();
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default(), frames: None }
+        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default(), frames: None, answered: [None; ANSWERED_KEPT], answered_next: 0 }
+    }
+
+    /// Whether the observation `seq` with content `digest` was answered already. The executor
+    /// publishes each observation once, so a second copy is another process's replay: answering
+    /// it again (its request flag set, say) would let that process make the policy command from
+    /// a state the arm has left.
+    fn replayed(&self, seq: u64, digest: u64) -> bool {
+        self.answered.contains(&Some((seq, digest)))
     }
 
     /// The session id stamped on every chunk (never 0).
@@ -214,6 +231,11 @@ impl<P: Policy> Runner<P> {
                 tracing::warn!(seq = obs.seq, error = %e, "observation skipped");
                 continue;
             }
+            if self.replayed(obs.seq, obs.digest()) {
+                self.counters.replayed_observations += 1;
+                tracing::warn!(seq = obs.seq, "observation already answered: a replay, skipped");
+                continue;
+            }
             self.pending_flags |= obs.flags;
             if latest.replace(obs).is_some() {
                 self.counters.superseded_observations += 1;
@@ -227,6 +249,12 @@ impl<P: Policy> Runner<P> {
 
     /// Decide for `obs` (with the flags accumulated so far) and send a chunk if one is due.
     pub fn answer(&mut self, obs: &Observation, chunks: &Publisher<ActionChunk>) -> StepOutcome {
+        let digest = obs.digest();
+        if self.replayed(obs.seq, digest) {
+            self.counters.replayed_observations += 1;
+            tracing::warn!(seq = obs.seq, "observation already answered: a replay, not answered");
+            return StepOutcome::Waiting;
+        }
         let flags = self.pending_flags | obs.flags;
         let Some(reason) = self.trigger.decide(obs.seq, flags) else {
             return StepOutcome::Waiting;
@@ -262,8 +290,7 @@ impl<P: Policy> Runner<P> {
             policy.infer(obs, c).map_err(Refusal::Infer)?;
             c.seq = seq;
             c.session = session;
-            c.obs_seq = obs.seq;
-            c.obs_time_ns = obs.time_ns;
+            c.answer(obs);
             c.validate(limits).map_err(Refusal::Invalid)?;
             // Last: the send time is as close to the send as the API allows.
             c.send_time_ns = monotonic_ns();
@@ -274,6 +301,8 @@ impl<P: Policy> Runner<P> {
                 self.seq = seq;
                 self.trigger.sent(obs.seq);
                 self.counters.chunks_sent += 1;
+                self.answered[self.answered_next] = Some((obs.seq, digest));
+                self.answered_next = (self.answered_next + 1) % ANSWERED_KEPT;
                 if reached == 0 {
                     self.counters.chunks_unheard += 1;
                 }

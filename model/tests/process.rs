@@ -40,6 +40,38 @@ fn nan_observation_is_skipped_and_counted_then_a_good_one_is_answered() {
     assert!(c.validate(&corridor::ChunkLimits::default()).is_ok());
 }
 
+/// A copy of an observation already answered (same seq and digest; its request flag set) is a
+/// replay: not answered, counted. Other content under the same seq is answered — it carries its
+/// own digest, which the executor refuses unless it published that content.
+#[test]
+fn a_replayed_observation_is_not_answered_and_is_counted() {
+    let sv = services("replay");
+    let (obs_tx, obs_rx) = (sv.observation_publisher().expect("pub"), sv.observation_subscriber().expect("sub"));
+    let (chunk_tx, chunk_rx) = (sv.chunk_publisher().expect("pub"), sv.chunk_subscriber().expect("sub"));
+    let mut runner = Runner::new(ScriptedExpert::new(ChunkConfig::default()), &RunnerConfig::default());
+    let mut o = observation(7, 0);
+    o.flags = OBS_FLAG_REQUEST_CHUNK;
+    obs_tx.send_copy(&o).expect("send");
+    assert!(matches!(runner.step(&obs_rx, &chunk_tx).expect("step"), StepOutcome::Sent { obs_seq: 7, .. }));
+    let c = chunk_rx.try_receive().expect("rx").expect("a chunk");
+    assert_eq!((c.obs_seq, c.obs_time_ns, c.obs_digest), (o.seq, o.time_ns, o.digest()));
+    for _ in 0..3 {
+        obs_tx.send_copy(&o).expect("send");
+        assert_eq!(runner.step(&obs_rx, &chunk_tx).expect("step"), StepOutcome::Idle);
+        assert!(runner.answer(&o, &chunk_tx) == StepOutcome::Waiting, "answer() refuses it too");
+    }
+    assert_eq!(runner.counters().replayed_observations, 6);
+    assert!(chunk_rx.try_receive().expect("rx").is_none(), "no chunk for a replay");
+    let mut moved = o;
+    moved.object[1] += 0.15;
+    obs_tx.send_copy(&moved).expect("send");
+    assert!(matches!(runner.step(&obs_rx, &chunk_tx).expect("step"), StepOutcome::Sent { obs_seq: 7, .. }));
+    let c = chunk_rx.try_receive().expect("rx").expect("a chunk");
+    assert_eq!(c.obs_digest, moved.digest());
+    assert_ne!(c.obs_digest, o.digest());
+    assert_eq!(runner.counters().replayed_observations, 6);
+}
+
 #[test]
 fn nan_model_output_is_never_published() {
     let dir = make_bundle("nan-runner", &["--kind", "nan"]);
@@ -215,15 +247,14 @@ fn lockstep_matches_replica<P: Policy>(args: &[&str], prefix: &str, mut replica:
         }
         replica.infer(&o, &mut want).expect("replica infer");
         want.seq = seq;
-        want.obs_seq = o.seq;
-        want.obs_time_ns = o.time_ns;
+        want.answer(&o);
         assert!(got.send_time_ns >= before && got.send_time_ns <= after, "send time {} outside [{before}, {after}]", got.send_time_ns);
         want.send_time_ns = got.send_time_ns;
         // The process draws its own random session id: non-zero, the same on every chunk.
         assert_ne!(got.session, 0, "chunk {seq} carries a session id");
         assert_eq!(got.session, *session.get_or_insert(got.session), "one session per policy run");
         want.session = got.session;
-        assert_eq!((got.seq, got.obs_seq, got.obs_time_ns), (want.seq, want.obs_seq, want.obs_time_ns), "stamps of chunk {seq}");
+        assert_eq!((got.seq, got.obs_seq, got.obs_time_ns, got.obs_digest), (want.seq, want.obs_seq, want.obs_time_ns, want.obs_digest), "stamps of chunk {seq}");
         assert_eq!((got.t, got.d, got.k, got.step_period_ns, got.flags), (want.t, want.d, want.k, want.step_period_ns, want.flags));
         for tau in 0..corridor::T_MAX {
             for c in 0..corridor::D_MAX {

@@ -240,8 +240,7 @@ impl<P: Plant> ExecutorRecorder<P> {
         self.seq += 1;
         c.seq = self.seq;
         c.session = 1;
-        c.obs_seq = obs.seq;
-        c.obs_time_ns = obs.time_ns;
+        c.answer(obs);
         c.send_time_ns = self.now_ns;
         if self.sent.len() == SENT_KEPT {
             self.sent.remove(0);

@@ -445,8 +445,7 @@ fn expert_episode(ex: &mut Executor<Perturbed<MujocoPlant>>, now: &mut u64, task
                     seq += 1;
                     chunk.seq = seq;
                     chunk.session = 1;
-                    chunk.obs_seq = obs.seq;
-                    chunk.obs_time_ns = obs.time_ns;
+                    chunk.answer(&obs);
                     chunk.send_time_ns = t;
                     let (_, n) = count(|| ex.offer_chunk(&chunk, t));
                     allocs += n.events();

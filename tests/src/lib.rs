@@ -368,6 +368,8 @@ pub mod fault {
     pub const WHILE_LATCHED: usize = Fault::WhileLatched.index();
     /// plan_mismatch.
     pub const PLAN_MISMATCH: usize = Fault::PlanMismatch.index();
+    /// obs_digest.
+    pub const OBS_DIGEST: usize = Fault::ObsDigest.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()

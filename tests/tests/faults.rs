@@ -291,8 +291,7 @@ fn stalled_policy_stop_hold_then_resume() {
 fn valid_chunk(obs: &Observation, seq: u64, t: usize) -> ActionChunk {
     let mut c = ActionChunk::zeroed();
     c.seq = seq;
-    c.obs_seq = obs.seq;
-    c.obs_time_ns = obs.time_ns;
+    c.answer(obs);
     c.step_period_ns = 50_000_000;
     c.t = t as u32;
     c.d = layout::D_MIN as u32;
@@ -586,6 +585,105 @@ const TRACKING_M: f64 = 0.005;
 /// before the arm moves, or the measured end effector stays within 20 mm + [`TRACKING_M`] of the
 /// declared path while it runs and settles. The lies within the bound must run (so both
 /// outcomes are exercised).
+/// `corridor-executor` on MuJoCo (pick and place, seed 3, lockstep simulated time, the shipped
+/// bundle's corridor), logging into `dir`.
+fn spawn_mujoco_executor(prefix: &str, dir: &std::path::Path, cfg: &std::path::Path) -> Proc {
+    let bundle = corridor_tests::workspace_root().join("model/bundles/default");
+    let mut cmd = std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"));
+    cmd.args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "1", "--seed", "3", "--clock", "sim", "--chunk-wait-ms", "200", "--prefix", prefix])
+        .arg("--config")
+        .arg(cfg)
+        .arg("--bundle")
+        .arg(&bundle)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::fs::File::create(dir.join("executor.out")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()))
+        .stderr(std::fs::File::create(dir.join("executor.err")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()));
+    Proc::spawn("executor", &mut cmd)
+}
+
+/// The next observation asking for a chunk, later than `after`.
+fn next_request(w: &mut Watch, after: u64) -> Result<Observation, String> {
+    corridor_tests::wait_for(Duration::from_secs(120), "a chunk request", || {
+        w.pump();
+        w.observations.iter().rev().find(|o| o.seq > after && o.flags & corridor::msg::OBS_FLAG_REQUEST_CHUNK != 0).copied()
+    })
+}
+
+/// The forged-observation attack against the real executor on MuJoCo. A forger that read the
+/// executor's latest observation re-sends it (its real seq and time) with the cube moved
+/// 0.15 m and the request flag set: it cannot, since `{prefix}/observation` (and
+/// `{prefix}/telemetry`) admit one publisher, the executor, and a second executor on the same
+/// prefix exits at start with one line naming the holder. A chunk computed from that forged
+/// content (the real seq and time, the forged content's digest) is refused as `obs_digest` and
+/// moves nothing; the same chunk answering the content the executor published is taken.
+#[test]
+fn a_forged_observation_on_mujoco_is_refused_at_creation_and_a_chunk_answering_it_as_obs_digest() {
+    let prefix = unique_prefix("forger");
+    let dir = test_dir(&prefix);
+    let cfg = write_config(&dir, "stale_after_ms = 10000.0\n");
+    let mut watch = Watch::new(&prefix, "policy");
+    let publisher = watch.services.chunk_publisher().expect("policy publisher");
+    let mut ex = spawn_mujoco_executor(&prefix, &dir, &cfg);
+    let real = next_request(&mut watch, 0).expect("the executor asks for a chunk");
+    let mut forged = real;
+    forged.object[1] += 0.15;
+    forged.flags |= corridor::msg::OBS_FLAG_REQUEST_CHUNK;
+    assert_ne!(forged.digest(), real.digest());
+
+    // The forger, another process's node on the same prefix: refused at creation.
+    let forger = corridor_ipc::Services::builder().prefix(&prefix).node_name("forger").chunk_takeover_timeout(Duration::from_millis(200)).open().expect("forger node");
+    for (what, r) in [("observation", forger.observation_publisher().map(|_| ())), ("telemetry", forger.telemetry_publisher().map(|_| ()))] {
+        match r {
+            Err(e @ corridor_ipc::IpcError::ExecutorPublisherTaken { .. }) => {
+                let msg = e.to_string();
+                eprintln!("forger: {msg}");
+                assert!(msg.contains(&format!("another executor is already publishing on {prefix}/{what} (held by pid {})", ex.pid())), "{msg}");
+            }
+            other => panic!("a second {what} publisher must be refused while the executor lives, got {other:?}"),
+        }
+    }
+    drop(forger);
+
+    // A chunk computed from the forged content, under the real observation's seq and time.
+    let before = watch.until(BOUND, "telemetry", |_| true).expect("telemetry");
+    let session = 0xf0f6e;
+    let mut c = valid_chunk(&forged, 1, 4);
+    c.session = session;
+    assert_eq!((c.obs_seq, c.obs_time_ns), (real.seq, real.time_ns));
+    publisher.send_copy(&c).expect("send");
+    let t = watch.until(BOUND, "the forged chunk refused", |t| t.faults[fault::OBS_DIGEST] > before.faults[fault::OBS_DIGEST]).expect("refused as obs_digest");
+    assert_eq!(t.faults[fault::OBS_DIGEST], 1);
+    assert_eq!(t.chunks_accepted, before.chunks_accepted, "the forged chunk was not taken");
+
+    // The chunk answering what the executor published is taken.
+    let o = watch.observations.iter().rev().find(|o| o.flags & corridor::msg::OBS_FLAG_REQUEST_CHUNK != 0).copied().expect("a request");
+    let mut ok = valid_chunk(&o, 2, 4);
+    ok.session = session;
+    publisher.send_copy(&ok).expect("send");
+    let t = watch.until(BOUND, "the real chunk taken", |t| t.chunks_accepted > before.chunks_accepted).expect("accepted");
+    let faults = nonzero_faults(&t);
+    eprintln!("forger: {} chunk(s) accepted, faults {faults:?}", t.chunks_accepted);
+    assert_eq!(t.faults[fault::OBS_DIGEST], 1, "only the forged chunk: {faults:?}");
+
+    // A second executor on this prefix: one line naming the holder, non-zero exit.
+    let mut cmd = std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"));
+    cmd.args(["--plant", "mock", "--task", "pick_place", "--episodes", "1", "--clock", "wall", "--prefix", &prefix])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(dir.join("second.err")).map(std::process::Stdio::from).expect("log file"));
+    let mut second = Proc::spawn("second executor", &mut cmd);
+    let st = second.wait_timeout(BOUND).expect("the second executor exits");
+    assert!(!st.success(), "the second executor must fail: {st:?}");
+    let err = std::fs::read_to_string(dir.join("second.err")).unwrap_or_default();
+    eprintln!("second executor: {}", err.trim());
+    let line = err.lines().find(|l| l.contains("another executor is already publishing on")).unwrap_or_else(|| panic!("no line naming the holder in {err:?}"));
+    assert!(line.contains(&format!("{prefix}/observation (held by pid {})", ex.pid())), "{line}");
+    assert!(ex.try_wait().is_none(), "the first executor still runs");
+
+    let st = ex.terminate(BOUND).expect("executor stops");
+    assert!(st.code() == Some(130) || st.success(), "executor exit {st:?}");
+}
+
 #[test]
 fn a_deliberate_liar_on_mujoco_is_refused_or_stays_within_20_mm_of_its_declared_plan() {
     let prefix = unique_prefix("liar");
@@ -595,17 +693,7 @@ fn a_deliberate_liar_on_mujoco_is_refused_or_stays_within_20_mm_of_its_declared_
     let cfg = write_config(&dir, "request_threshold = 0.0\nstale_after_ms = 10000.0\n");
     let mut watch = Watch::new(&prefix, "liar");
     let publisher = watch.services.chunk_publisher().expect("liar publisher");
-    let bundle = corridor_tests::workspace_root().join("model/bundles/default");
-    let mut cmd = std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"));
-    cmd.args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "1", "--seed", "3", "--clock", "sim", "--chunk-wait-ms", "200", "--prefix", &prefix])
-        .arg("--config")
-        .arg(&cfg)
-        .arg("--bundle")
-        .arg(&bundle)
-        .stdin(std::process::Stdio::null())
-        .stdout(std::fs::File::create(dir.join("executor.out")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()))
-        .stderr(std::fs::File::create(dir.join("executor.err")).map(std::process::Stdio::from).unwrap_or_else(|_| std::process::Stdio::null()));
-    let mut ex = Proc::spawn("executor", &mut cmd);
+    let mut ex = spawn_mujoco_executor(&prefix, &dir, &cfg);
     let lies = [
         Lie { name: "the issue's: +0.40 m y over 38 steps, drifting up 54 mm", t: 38, along: [0.0, 1.0, 0.0], dist: 0.40, drift: [0.0, 0.0, 1.0], lie: 0.9 * (0.02 + 0.1 * 0.40) },
         Lie { name: "-0.40 m y over 38 steps, drifting up 18 mm", t: 38, along: [0.0, -1.0, 0.0], dist: 0.40, drift: [0.0, 0.0, 1.0], lie: 0.9 * 0.020 },
@@ -617,12 +705,7 @@ fn a_deliberate_liar_on_mujoco_is_refused_or_stays_within_20_mm_of_its_declared_
     let mut ran = 0;
     let mut worst_track: f64 = 0.0;
     // The next observation asking for a chunk (later than the last one answered).
-    let request = |w: &mut Watch, after: u64| {
-        corridor_tests::wait_for(Duration::from_secs(120), "a chunk request", || {
-            w.pump();
-            w.observations.iter().rev().find(|o| o.seq > after && o.flags & corridor::msg::OBS_FLAG_REQUEST_CHUNK != 0).copied()
-        })
-    };
+    let request = next_request;
     for lie in &lies {
         let obs = request(&mut watch, answered).expect("the executor asks for a chunk");
         let before = watch.last.expect("telemetry");

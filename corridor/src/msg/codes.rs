@@ -88,11 +88,15 @@ pub enum FaultClass {
     /// The motion would have left a joint no room to brake within its limits (position, or
     /// the arm's velocity envelope): the arm braked from the last command instead.
     JointLimit,
+    /// The chunk's `obs_digest` is not the digest of the observation the executor published
+    /// with that `obs_seq`/`obs_time_ns`: it was computed from other content (a forged or
+    /// altered observation carrying a real one's sequence number and time).
+    ObsDigest,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 16;
+    pub const COUNT: usize = 17;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -111,6 +115,7 @@ impl FaultClass {
         Self::PlanMismatch,
         Self::IkDiscontinuity,
         Self::JointLimit,
+        Self::ObsDigest,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -130,6 +135,7 @@ impl FaultClass {
         "plan_mismatch",
         "ik_discontinuity",
         "joint_limit",
+        "obs_digest",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).

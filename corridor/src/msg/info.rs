@@ -134,7 +134,7 @@ impl FieldInfo {
 pub struct MessageInfo {
     /// The Rust type's name (`ActionChunk`).
     pub name: &'static str,
-    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v2`).
+    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v3`).
     pub type_name: &'static str,
     /// `size_of`.
     pub size: usize,
@@ -155,6 +155,11 @@ const fn fnv_bytes(mut h: u64, b: &[u8]) -> u64 {
         i += 1;
     }
     h
+}
+
+/// FNV-1a 64 of `b` from the offset basis.
+pub(crate) const fn fnv1a64(b: &[u8]) -> u64 {
+    fnv_bytes(FNV_OFFSET, b)
 }
 
 const fn fnv_u64(h: u64, v: u64) -> u64 {
@@ -237,7 +242,7 @@ impl ActionChunk {
     /// The layout table.
     pub const INFO: MessageInfo = message_info!(
         ActionChunk,
-        [seq, session, obs_seq, obs_time_ns, send_time_ns, step_period_ns, t, d, k, flags, actions, anchors]
+        [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, actions, anchors]
     );
     /// [`MessageInfo::layout_hash`] of [`ActionChunk::INFO`].
     pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();

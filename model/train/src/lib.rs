@@ -1134,7 +1134,7 @@ fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyByte
     let bytes = match name {
         "ActionChunk" => {
             let mut c = ActionChunk::zeroed();
-            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, send_time_ns, step_period_ns, t, d, k, flags], [], [actions, anchors]);
+            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags], [], [actions, anchors]);
             c.as_bytes().to_vec()
         }
         "Observation" => {
@@ -1182,6 +1182,17 @@ fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyByte
 fn cameras_hash(names: Vec<String>) -> u64 {
     let refs: Vec<&str> = names.iter().map(String::as_str).collect();
     rust_cameras_hash(&refs)
+}
+
+/// `corridor::msg::observation_digest` of an observation's bytes (`size_of::<Observation>()` of
+/// them): for holding the SDK's Python digest (`corridor_vla.wire.observation_digest`) to the
+/// Rust one.
+#[pyfunction]
+fn observation_digest(data: &[u8]) -> PyResult<u64> {
+    if data.len() != core::mem::size_of::<Observation>() {
+        return Err(value_err(format!("an Observation has {} bytes, got {}", core::mem::size_of::<Observation>(), data.len())));
+    }
+    Ok(corridor::msg::observation_digest(data))
 }
 
 /// `ImageFrame::check_for`: whether the frame (its bytes) may answer the observation (its bytes)
@@ -1281,6 +1292,7 @@ fn add_contract(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("IMAGE_CHANNELS", IMAGE_CHANNELS)?;
     m.add_function(wrap_pyfunction!(cameras_hash, m)?)?;
     m.add_function(wrap_pyfunction!(frame_check, m)?)?;
+    m.add_function(wrap_pyfunction!(observation_digest, m)?)?;
     Ok(())
 }
 

@@ -171,10 +171,10 @@ def test_write_chunk_writes_in_place_with_the_stamps():
     acts = _steps(12)
     pc = sdk.prepare_chunk(acts)
     before = time.monotonic_ns()
-    sdk.write_chunk(c, pc, seq=7, session=0x1234, obs_seq=41, obs_time_ns=2_050_000_000)
+    sdk.write_chunk(c, pc, seq=7, session=0x1234, obs_seq=41, obs_time_ns=2_050_000_000, obs_digest=0xD16E57)
     after = time.monotonic_ns()
     m = wire.ActionChunk.from_buffer_copy(bytes(buf))  # read back the bytes, not the object
-    assert (m.seq, m.session, m.obs_seq, m.obs_time_ns) == (7, 0x1234, 41, 2_050_000_000)
+    assert (m.seq, m.session, m.obs_seq, m.obs_time_ns, m.obs_digest) == (7, 0x1234, 41, 2_050_000_000, 0xD16E57)
     assert (m.t, m.d, m.k, m.flags, m.step_period_ns) == (12, 10, pc.k, 0, 50_000_000)
     assert before <= m.send_time_ns <= after
     a = np.ctypeslib.as_array(m.actions)
@@ -357,7 +357,7 @@ def test_a_mirror_that_disagrees_with_the_exports_is_refused_at_start(monkeypatc
         MESSAGES = {**sdk._corridor.MESSAGES, "ActionChunk": info}
 
     monkeypatch.setattr(sdk, "_corridor", Fake)
-    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v2 \(4256 bytes\), the Rust "
+    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v3 \(4264 bytes\), the Rust "
                                                 r"extension exports corridor::ActionChunk/v1"):
         sdk.serve(sdk.HoldPolicy(), prefix=_prefix("contract"), connect_timeout_s=0.2)
 

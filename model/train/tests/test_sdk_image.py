@@ -299,3 +299,43 @@ def test_a_python_vision_policy_reads_the_real_cameras_frames(tmp_path):
           f"{s.chunks_sent} chunks, each with its own rendered frame (pixel std {min(x for _, x in pol.frames):.1f}.."
           f"{max(x for _, x in pol.frames):.1f}), act p50 {s.act_ms_p50} ms")
     assert rep["success_rate"] == 1.0, rep["episodes"]
+
+
+def test_serve_does_not_answer_a_replayed_observation():
+    # The same seq and digest twice (the copy with the request flag) is a replay: not answered,
+    # counted. Other content under that seq is answered, with its own digest in the chunk.
+    _iceoryx2()
+    from corridor_vla.loopback import ExecutorEnd
+
+    prefix = _prefix("replay")
+    end = ExecutorEnd(prefix, create=True)
+    result = {}
+
+    def act(obs):
+        a = np.zeros((10, 7))
+        a[:, 6] = -1.0
+        return a
+
+    th = threading.Thread(target=lambda: result.update(s=sdk.serve(act, prefix=prefix, mode="lockstep", max_chunks=2,
+                                                                    connect_timeout_s=10, idle_timeout_s=3)))
+    th.start()
+    try:
+        end.wait_policy(10)
+        o = _obs(7, 350_000_000, flags=OBS_FLAG_REQUEST_CHUNK | OBS_FLAG_EPISODE_START)
+        end.publish(o)
+        c = end.chunk_for(7, timeout_s=10)
+        assert (c.obs_seq, c.obs_time_ns, c.obs_digest) == (7, 350_000_000, wire.observation_digest(o))
+        for _ in range(3):
+            end.publish(o)
+        time.sleep(0.5)
+        assert end.receive() is None, "no chunk for a replay"
+        moved = wire.Observation.from_buffer_copy(o)
+        moved.object[1] += 0.15
+        end.publish(moved)
+        c = end.chunk_for(7, timeout_s=10)
+        assert c.obs_digest == wire.observation_digest(moved) != wire.observation_digest(o)
+        th.join(timeout=20)
+    finally:
+        end.close()
+    s = result["s"]
+    assert s.replayed_observations == 3 and s.chunks_sent == 2, s.to_dict()

@@ -18,7 +18,7 @@ REPO = Path(__file__).resolve().parents[3]
 # Every message of the contract with its versioned type name: a message added on the Rust side
 # fails test_every_message_is_covered until it is listed here (and so read by the tests below).
 TYPE_NAMES = {
-    "ActionChunk": "corridor::ActionChunk/v2",
+    "ActionChunk": "corridor::ActionChunk/v3",
     "Observation": "corridor::Observation/v2",
     "Telemetry": "corridor::Telemetry/v2",
     "SceneState": "corridor::SceneState/v1",
@@ -77,7 +77,7 @@ def test_a_moved_field_is_detected():
     def swap_order(fs):  # k declared before d: every offset as Rust has it, ctypes lays it out otherwise
         fs[i], fs[j] = fs[j], fs[i]
 
-    with pytest.raises(wire.WireLayoutError, match=r"field 7 .*'k', 52.*Rust has \('k', 56"):
+    with pytest.raises(wire.WireLayoutError, match=r"field 8 .*'k', 60.*Rust has \('k', 64"):
         wire.build_mirror(_altered(info, swap_order))
 
     def swap_names(fs):  # same offsets, kinds and shapes: only the hash can tell
@@ -108,7 +108,7 @@ def test_a_hand_written_mirror_with_a_moved_field_is_refused():
 
         @staticmethod
         def type_name():
-            return "corridor::ActionChunk/v2"
+            return "corridor::ActionChunk/v3"
 
     with pytest.raises(wire.WireLayoutError, match="size"):
         wire.check_mirror(Old, _corridor.MESSAGES["ActionChunk"])
@@ -126,9 +126,9 @@ def test_contract_constants():
     tel = {f["name"]: f for f in _corridor.MESSAGES["Telemetry"]["fields"]}
     assert tuple(tel["faults"]["shape"]) == (wire.FAULT_COUNTERS,) and wire.FAULT_COUNTERS == 32
     assert tuple(tel["transitions_into"]["shape"]) == (_corridor.EXECUTOR_STATES,)
-    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 15 <= wire.FAULT_COUNTERS
+    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 17 <= wire.FAULT_COUNTERS
     assert wire.FAULT_NAMES[0] == "bad_steps" and wire.FAULT_NAMES[wire.CHUNK_ERROR_CLASSES] == "seq_duplicate"
-    assert wire.FAULT_NAMES[-1] == "joint_limit" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
+    assert wire.FAULT_NAMES[-1] == "obs_digest" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
     assert wire.TASKS == {"reach": 0, "push": 1, "pick_place": 2}
     assert wire.state_field_widths(7) == {"q": 7, "qd": 7, "ee_pos": 3, "ee_quat": 4, "gripper": 1, "object": 3, "goal": 3}
     assert set(wire.STATE_FIELD_NAMES) == set(wire.state_field_widths(1))
@@ -195,3 +195,16 @@ def test_image_frame_capacity_and_cameras_hash():
     for names in (["front", "side"], ["side", "front"], ["front"], []):
         assert wire.cameras_hash(names) == fnv(names)
     assert wire.cameras_hash(["front", "side"]) != wire.cameras_hash(["side", "front"])
+
+
+def test_the_observation_digest_is_the_rust_one():
+    # corridor::msg::Observation::digest: FNV-1a 64 over the bytes; the SDK's Python port must agree.
+    o = wire.Observation()
+    ctypes.memmove(ctypes.addressof(o), _corridor.example_bytes("Observation"), ctypes.sizeof(o))
+    raw = ctypes.string_at(ctypes.addressof(o), ctypes.sizeof(o))
+    assert wire.observation_digest(o) == _corridor.observation_digest(raw)
+    assert wire.fnv1a64(b"") == 0xCBF29CE484222325 and wire.fnv1a64(b"a") == 0xAF63DC4C8601EC8C
+    moved = wire.Observation.from_buffer_copy(raw)
+    moved.object[1] += 0.15
+    assert wire.observation_digest(moved) != wire.observation_digest(o)
+    assert wire.observation_digest(moved) == _corridor.observation_digest(bytes(moved))

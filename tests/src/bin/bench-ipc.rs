@@ -9,7 +9,7 @@
 //! CPU 0 and the echo to CPU 1 (`--no-pin`: wherever the scheduler puts them). Ping-pong, one
 //! message in flight, both sides busy-polling:
 //!
-//! * **send**: stamp `CLOCK_MONOTONIC` (`t0`), build the whole 4,256-byte `ActionChunk` from a
+//! * **send**: stamp `CLOCK_MONOTONIC` (`t0`), build the whole 4,264-byte `ActionChunk` from a
 //!   template and hand it off. iceoryx2: the policy's call, [`corridor_ipc::Publisher::publish_with`]:
 //!   its closure copies the template straight into the sample in shared memory and sets the
 //!   sequence number and `t0`, then the sample is sent (the publisher loaned and zeroed that

@@ -37,8 +37,8 @@ class ExecutorEnd:
     """``{prefix}/observation`` publisher and ``{prefix}/chunk`` subscriber.
 
     ``create=True``: open or create both with corridor-ipc's settings (safe overflow, no
-    history, queues of 4, 2 borrowed samples, 2 observation publishers and exactly 1 chunk
-    publisher, 4 subscribers, 8 nodes). ``create=False``: wait up to ``timeout_s`` for a policy
+    history, queues of 4, 2 borrowed samples, exactly 1 observation publisher (this end,
+    standing in for the executor) and 1 chunk publisher, 4 subscribers, 8 nodes). ``create=False``: wait up to ``timeout_s`` for a policy
     process that creates them itself (``corridor-policy``), calling ``alive()`` meanwhile (it
     raises when that process died).
     """
@@ -53,7 +53,7 @@ class ExecutorEnd:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                self.obs_srv = self._service(iox2, "observation", Observation, 2, create)
+                self.obs_srv = self._service(iox2, "observation", Observation, 1, create)
                 self.chunk_srv = self._service(iox2, "chunk", ActionChunk, 1, create)
                 break
             except iox2.PublishSubscribeOpenError as e:  # not created yet by the policy process

@@ -377,13 +377,15 @@ def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSI
 
 
 def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, obs_seq: int, obs_time_ns: int,
-                step_period_ns: int = STEP_PERIOD_NS) -> None:
+                obs_digest: int, step_period_ns: int = STEP_PERIOD_NS) -> None:
     """Write ``pc`` into the chunk ``c`` where it lies (the loaned shared memory): numpy views
-    over its ``actions``/``anchors`` arrays, no intermediate chunk. ``send_time_ns`` is stamped
-    last (CLOCK_MONOTONIC, ``time.monotonic_ns()``)."""
+    over its ``actions``/``anchors`` arrays, no intermediate chunk. ``obs_digest`` is
+    :func:`corridor_vla.wire.observation_digest` of the observation answered (the executor
+    refuses a chunk without the digest of what it published). ``send_time_ns`` is stamped last
+    (CLOCK_MONOTONIC, ``time.monotonic_ns()``)."""
     ctypes.memset(ctypes.addressof(c), 0, ctypes.sizeof(c))  # loaned memory holds an old sample
     t, k = pc.t, pc.k
-    c.seq, c.session, c.obs_seq, c.obs_time_ns = seq, session, obs_seq, obs_time_ns
+    c.seq, c.session, c.obs_seq, c.obs_time_ns, c.obs_digest = seq, session, obs_seq, obs_time_ns, obs_digest
     c.step_period_ns = step_period_ns
     c.t, c.d, c.k, c.flags = t, D_SENT, k, 0
     acts = np.ctypeslib.as_array(c.actions)  # (T_MAX, D_MAX) float32 view of the payload
@@ -800,6 +802,10 @@ class ImageSubscriber:
 
 # ---------------------------------------------------------------------------------------------
 # The serve loop
+#: Observations answered that :func:`serve` remembers, to refuse replays of them (as the Rust runner).
+ANSWERED_KEPT = 16
+
+
 @dataclass
 class ServeSummary:
     prefix: str
@@ -813,6 +819,7 @@ class ServeSummary:
     chunks_unheard: int = 0
     invalid_chunks: int = 0  # answers refused by prepare_chunk and not sent (skip_invalid only)
     frames_missing: int = 0  # chunk requests left unanswered for want of a usable camera frame (frames= only)
+    replayed_observations: int = 0  # observations not answered: the same seq and digest was answered already
     first_seq: Optional[int] = None
     last_seq: Optional[int] = None
     episodes_started: int = 0
@@ -909,6 +916,11 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     except ValueError:  # not the main thread
         prev_sigterm = None
     buf = Observation()
+    # (seq, digest) of the observations answered lately. The executor publishes each
+    # observation once: a second copy is a replay by another process, and answering it (its
+    # request flag set, say) would command from a state the arm has left.
+    answered: Deque[Tuple[int, int]] = deque(maxlen=ANSWERED_KEPT)
+    latest_digest = 0
     try:
         while True:
             now = time.monotonic()
@@ -923,6 +935,12 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                     summ.bad_observations += 1
                     log.warning("observation %d skipped: %s", o.seq, bad)
                     continue
+                digest = wire.observation_digest(o)
+                if (int(o.seq), digest) in answered:
+                    summ.replayed_observations += 1
+                    log.warning("observation %d already answered: a replay, skipped", o.seq)
+                    continue
+                latest_digest = digest
                 pending |= int(o.flags)
                 if latest is not None:
                     summ.superseded_observations += 1
@@ -979,8 +997,10 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 log.warning("chunk for observation %d not sent: %s", latest.seq, e)
                 continue
             reached = conn.send(lambda c: write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq),
-                                                      obs_time_ns=int(latest.time_ns), step_period_ns=step_period_ns))
+                                                      obs_time_ns=int(latest.time_ns), obs_digest=latest_digest,
+                                                      step_period_ns=step_period_ns))
             seq += 1
+            answered.append((int(latest.seq), latest_digest))
             trig.sent(int(latest.seq), pc.t)
             if summ.first_seq is None:
                 summ.first_seq = seq

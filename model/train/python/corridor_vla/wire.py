@@ -141,6 +141,22 @@ def layout_hash(table: Mapping[str, Any]) -> int:
     return h
 
 
+def fnv1a64(data: bytes) -> int:
+    """FNV-1a 64 of ``data`` from the offset basis."""
+    h = _FNV_OFFSET
+    for b in data:
+        h = ((h ^ b) * _FNV_PRIME) & _M64
+    return h
+
+
+def observation_digest(obs: ctypes.Structure) -> int:
+    """``corridor::msg::Observation::digest``: FNV-1a 64 over the observation's bytes as they
+    travel (every field, little-endian, no padding). A chunk echoes it (``obs_digest``) so the
+    executor can tell that the chunk answers the content it published, not only its seq and
+    time."""
+    return fnv1a64(ctypes.string_at(ctypes.addressof(obs), ctypes.sizeof(obs)))
+
+
 def check_mirror(cls: Type[ctypes.Structure], info: Mapping[str, Any]) -> None:
     """Raise :class:`WireLayoutError` unless ``cls`` lays out exactly as the Rust table ``info``."""
     got = mirror_table(cls)
