@@ -54,6 +54,9 @@ pub enum Fault {
     /// The policy is known gone (its process died or left, or lockstep requests went
     /// unanswered): the arm is brought to rest, or finishes its plan (`on_policy_lost`).
     PolicyGone,
+    /// The chunk's observation digest is not that of the observation published with its
+    /// `obs_seq`/`obs_time_ns`: it answers content this executor did not publish.
+    ObsDigest,
 }
 
 impl Fault {
@@ -79,6 +82,7 @@ impl Fault {
             Self::JointLimit => FaultClass::JointLimit,
             Self::ChunkFlood => FaultClass::ChunkFlood,
             Self::PolicyGone => FaultClass::PolicyGone,
+            Self::ObsDigest => FaultClass::ObsDigest,
         })
     }
 
@@ -178,6 +182,7 @@ mod tests {
             Fault::JointLimit,
             Fault::ChunkFlood,
             Fault::PolicyGone,
+            Fault::ObsDigest,
         ];
         let mut seen = [false; FAULT_CLASSES];
         for c in 0..corridor::msg::CHUNK_ERROR_CLASSES {

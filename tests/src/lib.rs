@@ -372,6 +372,8 @@ pub mod fault {
     pub const CHUNK_FLOOD: usize = Fault::ChunkFlood.index();
     /// policy_gone.
     pub const POLICY_GONE: usize = Fault::PolicyGone.index();
+    /// obs_digest.
+    pub const OBS_DIGEST: usize = Fault::ObsDigest.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()

@@ -95,11 +95,15 @@ pub enum FaultClass {
     /// The policy is known gone: its chunk publisher's process died or left, or (lockstep) it
     /// left several chunk requests in a row unanswered. The arm is brought to rest.
     PolicyGone,
+    /// The chunk's `obs_digest` is not the digest of the observation the executor published
+    /// with that `obs_seq`/`obs_time_ns`: it was computed from other content (a forged or
+    /// altered observation carrying a real one's sequence number and time).
+    ObsDigest,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 18;
+    pub const COUNT: usize = 19;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -120,6 +124,7 @@ impl FaultClass {
         Self::JointLimit,
         Self::ChunkFlood,
         Self::PolicyGone,
+        Self::ObsDigest,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -141,6 +146,7 @@ impl FaultClass {
         "joint_limit",
         "chunk_flood",
         "policy_gone",
+        "obs_digest",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).
