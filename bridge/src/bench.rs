@@ -23,25 +23,25 @@ use std::time::{Duration, Instant};
 use corridor::{ActionChunk, Observation};
 use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::time::monotonic_ns;
-use corridor_ipc::{Services, Subscriber};
+use corridor_ipc::{flags, Services, Subscriber};
 
 use crate::BridgeError;
 
 /// Options of `corridor bridge bench`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchArgs {
-    /// Measured samples per figure.
-    #[arg(long, default_value_t = 2000)]
+    /// Measured samples per figure [range: 1 <= x <= 10000000]
+    #[arg(long, default_value_t = 2000, value_parser = flags::int::<u32>(1, 10_000_000))]
     pub iters: u32,
-    /// Unmeasured samples first.
-    #[arg(long, default_value_t = 200)]
+    /// Unmeasured samples first [range: 0 <= x <= 10000000]
+    #[arg(long, default_value_t = 200, value_parser = flags::int::<u32>(0, 10_000_000))]
     pub warmup: u32,
     /// Pause between samples (µs), so the bridges are asleep in their poll when a message
-    /// comes, as between a robot's chunks.
-    #[arg(long, default_value_t = 1000)]
+    /// comes, as between a robot's chunks [range: 0 <= x <= 1000000]
+    #[arg(long, default_value_t = 1000, value_parser = flags::int::<u64>(0, 1_000_000))]
     pub gap_us: u64,
-    /// The bridges' --poll-us.
-    #[arg(long, default_value_t = 100)]
+    /// The bridges' --poll-us [range: 1 <= x <= 1000000]
+    #[arg(long, default_value_t = 100, value_parser = flags::int::<u64>(1, 1_000_000))]
     pub poll_us: u64,
     /// Measure raw Zenoh instead, for scale: the round trip of the same bytes between two Zenoh
     /// sessions of this process over loopback TCP (an echo callback answers), no iceoryx2, no

@@ -37,6 +37,9 @@ pub enum BridgeCmd {
     Bench(crate::bench::BenchArgs),
 }
 
+/// The longest `--report-s` (a day); far beyond, `Duration::from_secs_f64` would panic.
+const REPORT_S_MAX: f64 = 86_400.0;
+
 /// Options of one side.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SideArgs {
@@ -51,11 +54,13 @@ pub struct SideArgs {
     #[command(flatten)]
     pub zenoh: ZenohArgs,
     /// How often the local iceoryx2 subscribers are polled (µs). Smaller: lower latency, more
-    /// wake-ups. Messages from Zenoh are forwarded as they arrive, whatever this is.
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    /// wake-ups. Messages from Zenoh are forwarded as they arrive, whatever this is
+    /// [range: 1 <= x <= 1000000]
+    #[arg(long, default_value_t = 100, value_parser = corridor_ipc::flags::int::<u64>(1, 1_000_000))]
     pub poll_us: u64,
-    /// Log a summary line (forwarded/dropped/refused per channel) this often (s; 0: only at exit).
-    #[arg(long, default_value_t = 10.0)]
+    /// Log a summary line (forwarded/dropped/refused per channel) this often (s; 0: only at exit)
+    /// [range: 0 <= x <= 86400]
+    #[arg(long, default_value_t = 10.0, value_parser = corridor_ipc::flags::real(0.0, REPORT_S_MAX))]
     pub report_s: f64,
     /// Write the final summary as JSON here.
     #[arg(long, value_name = "FILE")]
@@ -69,7 +74,7 @@ pub struct SideArgs {
 impl SideArgs {
     /// The run configuration of `role`.
     pub fn config(&self, role: Role) -> Result<BridgeConfig, crate::BridgeError> {
-        if !self.report_s.is_finite() || self.report_s < 0.0 {
+        if !(self.report_s.is_finite() && (0.0..=REPORT_S_MAX).contains(&self.report_s)) {
             return Err(crate::BridgeError::ZenohConfig { what: "--report-s".into(), msg: format!("{} is not a duration in seconds", self.report_s) });
         }
         Ok(BridgeConfig {

@@ -23,8 +23,9 @@ pub struct EvalArgs {
     /// trained variant and every evaluation is cached here: an interrupted study continues.
     #[arg(long)]
     work: Option<PathBuf>,
-    /// Jobs at a time (a training uses one torch thread, an evaluation about one core).
-    #[arg(long, default_value_t = 2)]
+    /// Jobs at a time (a training uses one torch thread, an evaluation about one core)
+    /// [range: 1 <= x <= 256]
+    #[arg(long, default_value_t = 2, value_parser = corridor_ipc::flags::int::<u32>(1, 256))]
     jobs: u32,
     /// Aggregate what is cached and draw the plots; run nothing.
     #[arg(long)]

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
 use corridor_executor::RunEvent;
-use corridor_ipc::Services;
+use corridor_ipc::{flags, Services};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// CorridorVLA-RT: run a VLA policy's action chunks safely on a (simulated) robot arm.
@@ -62,11 +62,11 @@ struct RunArgs {
     /// Task: reach, push or pick_place.
     #[arg(long, default_value = "pick_place")]
     task: String,
-    /// Episodes.
-    #[arg(long, default_value_t = 5)]
+    /// Episodes [range: 1 <= x <= 1000000]
+    #[arg(long, default_value_t = 5, value_parser = flags::int::<u32>(1, 1_000_000))]
     episodes: u32,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the first episode [range: 0 <= x <= 2^64-1]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
     seed: u64,
     /// Policy.
     #[arg(long, value_enum, default_value = "expert")]
@@ -87,8 +87,8 @@ struct RunArgs {
     #[arg(long)]
     verbose: bool,
     /// End the run with an error when the policy has sent no chunk this long after the start
-    /// (s): it is not running on these services, or hangs.
-    #[arg(long, default_value_t = 30.0, value_parser = seconds)]
+    /// (s): it is not running on these services, or hangs [range: 0 <= x <= 86400]
+    #[arg(long, default_value_t = 30.0, value_parser = flags::real(0.0, 86_400.0))]
     connect_timeout_s: f64,
     /// One more argument for `corridor-executor` (repeatable, in order), e.g. the harder
     /// conditions and injected faults of an evaluation: `--executor-arg=--fault=push`.
@@ -97,16 +97,6 @@ struct RunArgs {
     /// One more argument for `corridor-policy` (repeatable, in order).
     #[arg(long = "policy-arg", value_name = "ARG", allow_hyphen_values = true)]
     policy_args: Vec<String>,
-}
-
-/// A duration flag in seconds: a finite number ≥ 0 (NaN and ∞ would make the timeout never or
-/// always fire).
-fn seconds(s: &str) -> Result<f64, String> {
-    match s.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        Ok(_) => Err(format!("{s} is not a finite number of seconds >= 0")),
-        Err(e) => Err(format!("{s}: {e}")),
-    }
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -454,5 +444,10 @@ mod tests {
         for good in ["0", "0.0", "30", "1e3"] {
             assert!(Cli::try_parse_from(["corridor", "run", "--connect-timeout-s", good]).is_ok(), "{good}");
         }
+    }
+
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<Cli>();
     }
 }

@@ -87,8 +87,8 @@ impl Robot for MyArm {
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,
-    /// Stop after this long (s); 0: until Ctrl-C.
-    #[arg(long, default_value_t = 0.0)]
+    /// Stop after this long (s); 0: until Ctrl-C [range: 0 <= x <= 86400]
+    #[arg(long, default_value_t = 0.0, value_parser = corridor_ipc::flags::real(0.0, 86_400.0))]
     seconds: f64,
 }
 
@@ -110,5 +110,13 @@ fn main() -> ExitCode {
             eprintln!("01_own_arm: error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
     }
 }

@@ -25,11 +25,11 @@ struct Cli {
     /// iceoryx2 service-name prefix (the executor's `--prefix`).
     #[arg(long, default_value = "corridor")]
     prefix: String,
-    /// Stop after this long (s).
-    #[arg(long, default_value_t = 30.0)]
+    /// Stop after this long (s) [range: 0 <= x <= 86400]
+    #[arg(long, default_value_t = 30.0, value_parser = corridor_ipc::flags::real(0.0, 86_400.0))]
     seconds: f64,
-    /// EE speed (m/s).
-    #[arg(long, default_value_t = 0.05)]
+    /// EE speed (m/s) [range: 0 <= x <= 1]
+    #[arg(long, default_value_t = 0.05, value_parser = corridor_ipc::flags::real(0.0, 1.0))]
     speed: f64,
 }
 
@@ -103,4 +103,12 @@ fn run(cli: &Cli) -> Result<u64, Box<dyn std::error::Error>> {
         })?;
     }
     Ok(seq)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }

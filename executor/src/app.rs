@@ -69,13 +69,14 @@ pub struct ProcessArgs {
     /// iceoryx2 service-name prefix (overrides the config).
     #[arg(long)]
     pub prefix: Option<String>,
-    /// Lockstep: wall time to wait for a requested chunk before moving on (ms).
-    #[arg(long, default_value_t = 2000)]
+    /// Lockstep: wall time to wait for a requested chunk before moving on (ms)
+    /// [range: 0 <= x <= 3600000]
+    #[arg(long, default_value_t = 2000, value_parser = corridor_ipc::flags::int::<u64>(0, 3_600_000))]
     pub chunk_wait_ms: u64,
     /// Lockstep: before the first episode, wait up to this long (s) for a policy to connect
     /// (a chunk publisher and an observation subscriber), so that a slow policy start does
-    /// not change the first episode. 0: do not wait.
-    #[arg(long, default_value_t = 120)]
+    /// not change the first episode. 0: do not wait [range: 0 <= x <= 86400]
+    #[arg(long, default_value_t = 120, value_parser = corridor_ipc::flags::int::<u64>(0, 86_400))]
     pub policy_wait_s: u64,
     /// Write the run summary (JSON) here.
     #[arg(long)]

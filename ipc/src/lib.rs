@@ -82,6 +82,7 @@ use iceoryx2::service::port_factory::PortFactory as _;
 
 pub use corridor::msg::{ActionChunk, ImageFrame, Observation, SceneState, Telemetry};
 
+pub mod flags;
 pub mod security;
 pub mod stats;
 pub mod time;

@@ -2,6 +2,9 @@
 //!
 //! [`plan`]: how far a commanded path is from a declared one (the plan-agreement tests).
 //!
+//! [`flags`]: the property test every binary runs over its numeric command-line flags (each
+//! refuses exactly what lies outside the range its help states).
+//!
 //! [`CountingAlloc`], the counting global allocator behind every "this path allocates nothing"
 //! test. A test binary installs it itself (a `#[global_allocator]` must be declared in the
 //! binary):
@@ -23,6 +26,7 @@
 //! thread and for the whole process; frees are counted but never make a path "allocating".
 #![warn(missing_docs)]
 
+pub mod flags;
 pub mod plan;
 
 use std::alloc::{GlobalAlloc, Layout, System};

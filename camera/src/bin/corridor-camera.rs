@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use corridor_camera::{dataset, serve, CameraError, CameraRig, DEFAULT_CAMERAS, DEFAULT_SIZE};
 use corridor_executor::app;
-use corridor_ipc::{Services, DEFAULT_PREFIX};
+use corridor_ipc::{flags, Services, DEFAULT_PREFIX};
 
 #[derive(Parser, Debug)]
 #[command(name = "corridor-camera", version, about = "Render the simulated arm's fixed cameras headless (MuJoCo offscreen rendering on EGL; Mesa's software rasterizer without a GPU)")]
@@ -23,11 +23,11 @@ struct RigArgs {
     /// Cameras of the bundled scene, in view order (at most 2).
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_CAMERAS.map(String::from))]
     cameras: Vec<String>,
-    /// Width of each view (pixels; width × height ≤ 96 × 96).
-    #[arg(long, default_value_t = DEFAULT_SIZE)]
+    /// Width of each view (pixels; width × height ≤ 96 × 96) [range: 1 <= x <= 9216]
+    #[arg(long, default_value_t = DEFAULT_SIZE, value_parser = flags::int::<u32>(1, corridor::msg::IMAGE_PIXELS_MAX as u32))]
     width: u32,
-    /// Height of each view (pixels).
-    #[arg(long, default_value_t = DEFAULT_SIZE)]
+    /// Height of each view (pixels) [range: 1 <= x <= 9216]
+    #[arg(long, default_value_t = DEFAULT_SIZE, value_parser = flags::int::<u32>(1, corridor::msg::IMAGE_PIXELS_MAX as u32))]
     height: u32,
 }
 
@@ -49,8 +49,8 @@ enum Cmd {
         /// iceoryx2 service-name prefix (as the executor's and the policy's).
         #[arg(long, default_value = DEFAULT_PREFIX)]
         prefix: String,
-        /// Stop after this many frames (tests).
-        #[arg(long)]
+        /// Stop after this many frames (tests) [range: 1 <= x <= 2^64-1]
+        #[arg(long, value_parser = flags::int::<u64>(1, u64::MAX))]
         max_frames: Option<u64>,
         /// Write the run's statistics (frames, render time percentiles) here as JSON.
         #[arg(long)]
@@ -75,8 +75,8 @@ enum Cmd {
         /// Task (reach, push, pick_place).
         #[arg(long, default_value = "pick_place")]
         task: String,
-        /// Scene seed.
-        #[arg(long, default_value_t = 0)]
+        /// Scene seed [range: 0 <= x <= 2^64-1]
+        #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
         seed: u64,
         /// Output directory.
         #[arg(long, default_value = "runs/camera")]
@@ -149,5 +149,13 @@ fn run(cli: Cli) -> Result<ExitCode, CameraError> {
             }
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
     }
 }

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use corridor_ipc::Services;
+use corridor_ipc::{flags, Services};
 use corridor_model::bench::run_bench;
 use corridor_model::perturb::{FaultConfig, FaultKind, PerturbConfig, Perturbed};
 use corridor_model::{FrameGate, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
@@ -93,17 +93,17 @@ struct PolicyArgs {
     /// ONNX Runtime library (default: $ORT_DYLIB_PATH, else the one `make setup` installed).
     #[arg(long, value_name = "FILE")]
     ort_lib: Option<PathBuf>,
-    /// Intra-op threads per ONNX session.
-    #[arg(long, default_value_t = 1)]
+    /// Intra-op threads per ONNX session [range: 1 <= x <= 256]
+    #[arg(long, default_value_t = 1, value_parser = flags::int::<usize>(1, 256))]
     threads: usize,
-    /// Seed of the sampler's noise.
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the sampler's noise [range: 0 <= x <= 2^64-1]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
     seed: u64,
-    /// Chunk length T of the scripted expert (1..=64).
-    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=corridor::T_MAX as i64))]
+    /// Chunk length T of the scripted expert [range: 1 <= x <= 64]
+    #[arg(long, default_value_t = 50, value_parser = flags::int::<u32>(1, corridor::T_MAX as u32))]
     expert_t: u32,
-    /// Anchors K of the scripted expert (1..=8, at most T).
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=corridor::K_MAX as i64))]
+    /// Anchors K of the scripted expert (at most T) [range: 1 <= x <= 8]
+    #[arg(long, default_value_t = 3, value_parser = flags::int::<u32>(1, corridor::K_MAX as u32))]
     expert_k: u32,
 }
 
@@ -114,25 +114,26 @@ struct RunArgs {
     /// iceoryx2 service-name prefix ({prefix}/chunk, {prefix}/observation).
     #[arg(long, default_value = corridor_ipc::DEFAULT_PREFIX)]
     prefix: String,
-    /// Infer when at most this fraction of the last chunk's T steps remains (0..=1), like
-    /// LeRobot's chunk_size_threshold.
-    #[arg(long, default_value_t = 0.5, value_parser = fraction)]
+    /// Infer when at most this fraction of the last chunk's T steps remains, like LeRobot's
+    /// chunk_size_threshold [range: 0 <= x <= 1]
+    #[arg(long, default_value_t = 0.5, value_parser = flags::real(0.0, 1.0))]
     threshold: f64,
     /// Only infer on OBS_FLAG_REQUEST_CHUNK / OBS_FLAG_EPISODE_START (and before the first chunk).
     #[arg(long)]
     lockstep: bool,
-    /// Sleep between polls when no observation is pending (µs).
-    #[arg(long, default_value_t = 500)]
+    /// Sleep between polls when no observation is pending (µs) [range: 1 <= x <= 1000000]
+    #[arg(long, default_value_t = 500, value_parser = flags::int::<u64>(1, 1_000_000))]
     poll_us: u64,
     /// Sequence number of the first chunk (default: the monotonic clock in ns, so a restarted
-    /// policy always numbers above its predecessor).
-    #[arg(long)]
+    /// policy always numbers above its predecessor; 0 is no sequence number)
+    /// [range: 1 <= x <= 2^64-1]
+    #[arg(long, value_parser = flags::int::<u64>(1, u64::MAX))]
     first_seq: Option<u64>,
     /// A vision bundle: how long an inference waits for a usable frame from `{prefix}/image`
     /// (the camera node, `corridor-camera serve`) before it gives up and sends no chunk (ms).
     /// In lockstep only the observation's own frame is used; on the wall clock the newest one
-    /// within the bundle's `[image] max_age_ms`.
-    #[arg(long, default_value_t = 2000)]
+    /// within the bundle's `[image] max_age_ms` [range: 0 <= x <= 3600000]
+    #[arg(long, default_value_t = 2000, value_parser = flags::int::<u64>(0, 3_600_000))]
     frame_wait_ms: u64,
     #[command(flatten)]
     perturb: PerturbArgs,
@@ -173,13 +174,13 @@ impl From<FaultArg> for FaultKind {
 struct PerturbArgs {
     /// Observation noise: std in metres (per coordinate) of Gaussian noise added to the EE
     /// position, object and goal the policy reads, before inference (both modes; the joint
-    /// state and the commanded pose are left exact). Default: off.
-    #[arg(long, value_name = "M")]
+    /// state and the commanded pose are left exact). Default: off [range: 0 <= x <= 1]
+    #[arg(long, value_name = "M", value_parser = flags::real(0.0, 1.0))]
     obs_noise: Option<f64>,
     /// Base seed of the perturbation streams; each episode's noise and fault streams are seeded
     /// from it and the observation's episode counter (reproducible in lockstep, independent of
-    /// earlier episodes' draws).
-    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    /// earlier episodes' draws) [range: 0 <= x <= 2^64-1]
+    #[arg(long, value_name = "SEED", default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
     perturb_seed: u64,
     /// Inject a faulty policy: from --fault-at-s on, corrupt every chunk after inference. The
     /// corridor compares a chunk's commanded Δpos rows, its planned Δp and its anchors with each
@@ -192,15 +193,16 @@ struct PerturbArgs {
     #[arg(long, value_enum, value_name = "KIND")]
     fault: Option<FaultArg>,
     /// Fault onset, seconds after the episode's first answered observation (observation time
-    /// stamps: simulated time in lockstep).
-    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "fault")]
+    /// stamps: simulated time in lockstep) [range: 0 <= x <= 86400]
+    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "fault", value_parser = flags::real(0.0, 86_400.0))]
     fault_at_s: f64,
-    /// `wild*`: ‖Δpos‖ of every corrupted row, metres per chunk step, in (0, 0.05] (the
-    /// executor's default [chunk] max_step_translation, so the chunk passes acceptance bounds).
-    #[arg(long, value_name = "X", default_value_t = 0.01, requires = "fault")]
+    /// `wild*`: ‖Δpos‖ of every corrupted row, metres per chunk step, at most the executor's
+    /// default [chunk] max_step_translation, so the chunk passes acceptance bounds
+    /// [range: 0 < x <= 0.05]
+    #[arg(long, value_name = "X", default_value_t = 0.01, requires = "fault", value_parser = flags::above(0.0, 0.05))]
     fault_magnitude: f64,
-    /// `lying*`: rotation of the horizontal motion about world z, degrees.
-    #[arg(long, value_name = "DEG", default_value_t = 180.0, allow_negative_numbers = true, requires = "fault")]
+    /// `lying*`: rotation of the horizontal motion about world z, degrees [range: -360 <= x <= 360]
+    #[arg(long, value_name = "DEG", default_value_t = 180.0, allow_negative_numbers = true, requires = "fault", value_parser = flags::real(-360.0, 360.0))]
     fault_angle_deg: f64,
 }
 
@@ -220,22 +222,12 @@ impl PerturbArgs {
 struct BenchArgs {
     #[command(flatten)]
     policy: PolicyArgs,
-    /// Measured chunks.
-    #[arg(long, default_value_t = 1000)]
+    /// Measured chunks [range: 1 <= x <= 10000000]
+    #[arg(long, default_value_t = 1000, value_parser = flags::int::<usize>(1, 10_000_000))]
     iters: usize,
-    /// Unmeasured chunks first.
-    #[arg(long, default_value_t = 20)]
+    /// Unmeasured chunks first [range: 0 <= x <= 10000000]
+    #[arg(long, default_value_t = 20, value_parser = flags::int::<usize>(0, 10_000_000))]
     warmup: usize,
-}
-
-/// A number in [0, 1] (clap value parser).
-fn fraction(s: &str) -> Result<f64, String> {
-    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
-    if (0.0..=1.0).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("{v} is not in [0, 1]"))
-    }
 }
 
 fn main() -> ExitCode {
@@ -427,4 +419,12 @@ fn bench(args: BenchArgs) -> Result<(), String> {
     let line = serde_json::to_string(&report).map_err(|e| e.to_string())?;
     println!("{line}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }

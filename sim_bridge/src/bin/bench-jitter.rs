@@ -35,47 +35,51 @@ use corridor_executor::scripted::velocity_chunk;
 use corridor_arm::{ArmLimits, ArmState, CommandError, Kinematics, Robot, ARM_DOF};
 use corridor_executor::stats::Histogram;
 use corridor_executor::{Executor, ExecutorConfig};
+use corridor_ipc::flags;
 use sim_bridge::MujocoPlant;
 
 /// The executor's fixed-rate loop against two baseline loops on the MuJoCo arm.
 #[derive(Debug, Parser)]
 #[command(name = "bench-jitter", version, about, long_about)]
 struct Args {
-    /// Duration of each loop (s).
-    #[arg(long, default_value_t = 10.0)]
+    /// Duration of each loop (s) [range: 0 < x <= 3600]
+    #[arg(long, default_value_t = 10.0, value_parser = flags::above(0.0, 3600.0))]
     seconds: f64,
-    /// Control rate (Hz).
-    #[arg(long, default_value_t = 1000.0)]
+    /// Control rate (Hz; the executor's `rate_hz` domain) [range: 10 <= x <= 20000]
+    #[arg(long, default_value_t = 1000.0, value_parser = flags::real(10.0, 20_000.0))]
     rate_hz: f64,
     /// Smallest busy-wait window before each deadline of the executor loop (µs); the window
-    /// follows the sleep's overshoot up to --spin-max-us (the executor's `rt.spin_min_us`).
-    #[arg(long, default_value_t = RtSettings::default().spin_min_us)]
+    /// follows the sleep's overshoot up to --spin-max-us (the executor's `rt.spin_min_us`)
+    /// [range: 0 <= x <= 100000]
+    #[arg(long, default_value_t = RtSettings::default().spin_min_us, value_parser = flags::int::<u64>(0, 100_000))]
     spin_min_us: u64,
     /// Largest busy-wait window of the executor loop (µs); equal to --spin-min-us: a fixed
-    /// window (the executor's `rt.spin_max_us`).
-    #[arg(long, default_value_t = RtSettings::default().spin_max_us)]
+    /// window (the executor's `rt.spin_max_us`, below one control period) [range: 0 <= x <= 100000]
+    #[arg(long, default_value_t = RtSettings::default().spin_max_us, value_parser = flags::int::<u64>(0, 100_000))]
     spin_max_us: u64,
-    /// Simulated policy latency: a requested chunk arrives this long after its observation (ms).
-    #[arg(long, default_value_t = 30.0)]
+    /// Simulated policy latency: a requested chunk arrives this long after its observation (ms)
+    /// [range: 0 <= x <= 10000]
+    #[arg(long, default_value_t = 30.0, value_parser = flags::real(0.0, 10_000.0))]
     latency_ms: f64,
-    /// End-effector speed of the scripted policy (m/s).
-    #[arg(long, default_value_t = 0.04)]
+    /// End-effector speed of the scripted policy (m/s) [range: 0 <= x <= 2]
+    #[arg(long, default_value_t = 0.04, value_parser = flags::real(0.0, 2.0))]
     speed: f64,
-    /// Period of the policy's slow turn in the horizontal plane (s).
-    #[arg(long, default_value_t = 10.0)]
+    /// Period of the policy's slow turn in the horizontal plane (s) [range: 0 < x <= 1e6]
+    #[arg(long, default_value_t = 10.0, value_parser = flags::above(0.0, 1e6))]
     turn_period_s: f64,
-    /// SCHED_FIFO priority (when permitted); 0: normal scheduling.
-    #[arg(long, default_value_t = 80)]
+    /// SCHED_FIFO priority (when permitted); 0: normal scheduling [range: 0 <= x <= 99]
+    #[arg(long, default_value_t = 80, value_parser = flags::int::<i32>(0, 99))]
     fifo_priority: i32,
-    /// Pin to this CPU (default: the last allowed CPU).
-    #[arg(long)]
+    /// Pin to this CPU (default: the last allowed CPU) [range: 0 <= x <= 1023]
+    #[arg(long, value_parser = flags::int::<usize>(0, 1023))]
     cpu: Option<usize>,
     /// Skip SCHED_FIFO, mlockall and affinity.
     #[arg(long)]
     no_rt: bool,
     /// Ticks ahead the next waypoint's trajectory is calculated on the executor's helper
-    /// thread (0: at the switch, on the control thread; the default is the executor's).
-    #[arg(long)]
+    /// thread (0: at the switch, on the control thread; the default is the executor's)
+    /// [range: 0 <= x <= 1000]
+    #[arg(long, value_parser = flags::int::<u32>(0, 1000))]
     prefetch_ticks: Option<u32>,
     /// Loops to run, in this order (default all three).
     #[arg(long, value_enum, value_delimiter = ',')]
@@ -535,4 +539,12 @@ fn main() {
     out["ratio_abs_sleep_p99_over_executor_p99"] = ratio(p99(Mode::AbsSleep), p99(Mode::Executor));
     out["ratio_drift_p99_over_executor_p99"] = ratio(p99(Mode::Drift), p99(Mode::Executor));
     println!("{out}");
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Args>();
+    }
 }

@@ -10,7 +10,7 @@ use corridor::msg::SceneState;
 use corridor::Observation;
 use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::{Executor, ExecutorConfig};
-use corridor_ipc::Publisher;
+use corridor_ipc::{flags, Publisher};
 use sim_bridge::drive::{begin_episode, episode_result, LatchAtEpisode};
 use sim_bridge::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox, DEFAULT_CONTACT_FORCE_BOUND_N};
 use sim_bridge::perturb::{DEFAULT_FAULT_AT_S, PUSH_DURATION_S};
@@ -81,42 +81,45 @@ struct Cli {
     /// Task: reach, push or pick_place.
     #[arg(long, default_value = "pick_place")]
     task: String,
-    /// Episodes to run (each ends on success or at the task's time limit).
-    #[arg(long, default_value_t = 1)]
+    /// Episodes to run (each ends on success or at the task's time limit)
+    /// [range: 1 <= x <= 1000000]
+    #[arg(long, default_value_t = 1, value_parser = flags::int::<u32>(1, 1_000_000))]
     episodes: u32,
-    /// Seed of the first episode's scene (episode i uses seed + i).
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the first episode's scene (episode i uses seed + i) [range: 0 <= x <= 2^64-1]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
     seed: u64,
     /// Reset a latch at each new episode, acting as the operator (for evaluation, so episodes
     /// are independent). Without it a latch outlives episodes until SIGUSR1, as on an arm.
     #[arg(long)]
     reset_latch_each_episode: bool,
     /// Harder conditions: std (rad) of Gaussian noise added to each initial joint position of
-    /// the scene (kept 0.01 rad inside the limits; drawn from the scene seed). Default 0: none.
-    #[arg(long, value_name = "RAD", default_value_t = 0.0)]
+    /// the scene (kept 0.01 rad inside the limits; drawn from the scene seed); 0: none
+    /// [range: 0 <= x <= 0.5]
+    #[arg(long, value_name = "RAD", default_value_t = 0.0, value_parser = flags::real(0.0, 0.5))]
     init_noise: f64,
     /// Harder conditions: move the task object (the cube; the target for reach) by M metres
     /// horizontally in a direction drawn from the scene seed, kept on the reachable table top
-    /// and clear of the goal/bin (at most 0.3). Default 0: none.
-    #[arg(long, value_name = "M", default_value_t = 0.0)]
+    /// and clear of the goal/bin; 0: none [range: 0 <= x <= 0.3]
+    #[arg(long, value_name = "M", default_value_t = 0.0, value_parser = flags::real(0.0, 0.3))]
     object_shift: f64,
     /// Harder conditions: joint targets reach the actuators MS milliseconds after they are
-    /// written (rounded to whole physics steps, at most 1000). Default 0: none.
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    /// written (rounded to whole physics steps); 0: none [range: 0 <= x <= 1000]
+    #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = flags::real(0.0, 1000.0))]
     actuator_lag_ms: f64,
     /// Inject one fault per episode at `--fault-at-s` (episode-relative simulated time).
     #[arg(long, value_enum)]
     fault: Option<FaultArg>,
-    /// Episode-relative simulated time (s) at which `--fault` starts.
-    #[arg(long, value_name = "T", default_value_t = DEFAULT_FAULT_AT_S, requires = "fault")]
+    /// Episode-relative simulated time (s) at which `--fault` starts [range: 0 <= x <= 86400]
+    #[arg(long, value_name = "T", default_value_t = DEFAULT_FAULT_AT_S, requires = "fault", value_parser = flags::real(0.0, 86_400.0))]
     fault_at_s: f64,
-    /// Size of `--fault`: push N (default 80), block N/m (default 20000), slow fraction in (0, 1]
-    /// (default 0.3); unused by policy.
-    #[arg(long, value_name = "X", requires = "fault")]
+    /// Size of `--fault`: push N in [0, 1000] (default 80), block N/m in (0, 1e6] (default
+    /// 20000), slow fraction in (0, 1] (default 0.3); unused by policy [range: 0 <= x <= 1e6]
+    #[arg(long, value_name = "X", requires = "fault", value_parser = flags::real(0.0, 1e6))]
     fault_magnitude: Option<f64>,
     /// An episode is `unsafe` when a contact force on the arm exceeds this (N), or the
-    /// end-effector leaves the safe box (x 0.15–0.85, |y| ≤ 0.45, z 0–0.70 m).
-    #[arg(long, value_name = "N", default_value_t = DEFAULT_CONTACT_FORCE_BOUND_N)]
+    /// end-effector leaves the safe box (x 0.15–0.85, |y| ≤ 0.45, z 0–0.70 m)
+    /// [range: 0 < x <= 1e6]
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_CONTACT_FORCE_BOUND_N, value_parser = flags::above(0.0, 1e6))]
     contact_force_bound: f64,
     /// Publish the simulated scene (joint positions, object and mocap poses) with every
     /// observation on `{prefix}/scene`, stamped with the observation's sequence number: what the
@@ -260,4 +263,12 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
     }
     let (_, code) = p.finish(task.name())?;
     Ok(code)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }

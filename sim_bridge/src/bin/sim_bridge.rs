@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use corridor_ipc::flags;
 use indicatif::{ProgressBar, ProgressStyle};
 use sim_bridge::dataset::DatasetWriter;
 use sim_bridge::episode::{episode_seed, EpisodeConfig, Frame, Runner};
@@ -31,29 +32,31 @@ struct Cli {
 
 #[derive(clap::Args, Debug, Clone)]
 struct Common {
-    /// Episodes per task.
-    #[arg(short = 'n', long, default_value_t = 100)]
+    /// Episodes per task [range: 0 <= x <= 1000000]
+    #[arg(short = 'n', long, default_value_t = 100, value_parser = flags::int::<u64>(0, 1_000_000))]
     episodes: u64,
     /// Tasks (comma separated): reach, push, pick_place.
     #[arg(long, value_delimiter = ',', default_value = "reach,push,pick_place")]
     tasks: Vec<String>,
-    /// Base seed; episode seeds derive from it, the task and the episode number.
-    #[arg(long, default_value_t = 0)]
+    /// Base seed; episode seeds derive from it, the task and the episode number
+    /// [range: 0 <= x <= 2^64-1]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
     seed: u64,
-    /// Std of the expert's translation noise per action axis [m].
-    #[arg(long, default_value_t = 0.001)]
+    /// Std of the expert's translation noise per action axis (m) [range: 0 <= x <= 0.05]
+    #[arg(long, default_value_t = 0.001, value_parser = flags::real(0.0, 0.05))]
     noise_pos: f64,
-    /// Std of the expert's rotation noise per action axis [rad].
-    #[arg(long, default_value_t = 0.005)]
+    /// Std of the expert's rotation noise per action axis (rad) [range: 0 <= x <= 1]
+    #[arg(long, default_value_t = 0.005, value_parser = flags::real(0.0, 1.0))]
     noise_rot: f64,
-    /// Std of a per-chunk constant velocity bias on the chunk's Δpos [m/step] (`--via
-    /// executor` only): smooth excursions the expert recovers from at the next splice.
-    #[arg(long, default_value_t = 0.0)]
+    /// Std of a per-chunk constant velocity bias on the chunk's Δpos (m/step; `--via
+    /// executor` only): smooth excursions the expert recovers from at the next splice
+    /// [range: 0 <= x <= 0.05]
+    #[arg(long, default_value_t = 0.0, value_parser = flags::real(0.0, 0.05))]
     noise_drift: f64,
     /// Seconds an episode goes on after it first succeeds (`--via executor` only): the expert
     /// keeps converging, so frames near the success radius are labelled with motion that crosses
-    /// it rather than a stop at its edge. 0 ends each episode on success.
-    #[arg(long, default_value_t = 0.0, value_name = "S")]
+    /// it rather than a stop at its edge. 0 ends each episode on success [range: 0 <= x <= 60]
+    #[arg(long, default_value_t = 0.0, value_name = "S", value_parser = flags::real(0.0, 60.0))]
     settle_s: f64,
     /// Takeover episodes (DAgger-style): this policy bundle drives the first part of each of
     /// `--takeover-episodes` more episodes per task, the expert the rest; only the expert's
@@ -61,19 +64,20 @@ struct Common {
     /// expert recovers from them (docs/method.md, "Takeover demonstrations").
     #[arg(long, value_name = "DIR", requires = "takeover_episodes")]
     takeover_bundle: Option<PathBuf>,
-    /// Takeover episodes per task (after the `-n` plain ones, with seeds of their own).
-    #[arg(long, value_name = "N", default_value_t = 0, requires = "takeover_bundle")]
+    /// Takeover episodes per task (after the `-n` plain ones, with seeds of their own)
+    /// [range: 0 <= x <= 1000000]
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "takeover_bundle", value_parser = flags::int::<u64>(0, 1_000_000))]
     takeover_episodes: u64,
     /// The hand-over time of a takeover episode, drawn uniformly in [0.1, this] × the task's
-    /// time limit (seeded by the episode).
-    #[arg(long, value_name = "FRACTION", default_value_t = 0.6)]
+    /// time limit (seeded by the episode) [range: 0.1 < x <= 1]
+    #[arg(long, value_name = "FRACTION", default_value_t = 0.6, value_parser = flags::above(0.1, 1.0))]
     takeover_until: f64,
     /// Executor configuration (TOML, as `corridor-executor --config`) for `--via executor`.
     #[arg(long)]
     executor_config: Option<PathBuf>,
     /// Factor on the q0.99 of the per-episode worst corridor checks of the expert that sets the calibrated
-    /// tolerance floors written to `<out>/corridor_calibration.json`.
-    #[arg(long, default_value_t = 1.25)]
+    /// tolerance floors written to `<out>/corridor_calibration.json` [range: 0 < x <= 100]
+    #[arg(long, default_value_t = 1.25, value_parser = flags::above(0.0, 100.0))]
     calibration_margin: f64,
     /// How the expert drives the arm (see `--help`).
     #[arg(long, value_enum, default_value = "executor")]
@@ -601,5 +605,13 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
     }
 }

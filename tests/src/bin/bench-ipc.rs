@@ -46,17 +46,45 @@ use std::time::{Duration, Instant};
 use corridor::ActionChunk;
 use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::time::monotonic_ns;
-use corridor_ipc::{Publisher, Services, Subscriber};
+use corridor_ipc::{flags, Publisher, Services, Subscriber};
 
 const SIZE: usize = core::mem::size_of::<ActionChunk>();
 const STOP: u64 = u64::MAX;
 
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
-}
-
-fn flag(args: &[String], name: &str) -> bool {
-    args.iter().any(|a| a == name)
+/// Action-chunk hand-off latency: iceoryx2 beside a Unix-domain socket, between two processes.
+#[derive(Debug, clap::Parser)]
+#[command(name = "bench-ipc")]
+struct Cli {
+    /// Measured round trips per phase [range: 1 <= x <= 10000000]
+    #[arg(long, default_value_t = 20_000, value_parser = flags::int::<usize>(1, 10_000_000))]
+    iters: usize,
+    /// Unmeasured round trips first [range: 0 <= x <= 10000000]
+    #[arg(long, default_value_t = 2_000, value_parser = flags::int::<usize>(0, 10_000_000))]
+    warmup: usize,
+    /// Leave both processes wherever the scheduler puts them.
+    #[arg(long)]
+    no_pin: bool,
+    /// Busy wait before each ping (µs) [range: 0 <= x <= 1000000]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, 1_000_000))]
+    gap_us: u64,
+    /// Phases, comma separated: iox, iox-header, uds, uds-blocking.
+    #[arg(long, default_value = "iox,iox-header,uds,uds-blocking")]
+    phases: String,
+    /// Time the steps of the iceoryx2 and polled-socket send paths.
+    #[arg(long)]
+    breakdown: bool,
+    /// `echo`: the echo peer the bench spawns.
+    #[arg(long, hide = true)]
+    role: Option<String>,
+    /// The echo's service prefix.
+    #[arg(long, hide = true)]
+    prefix: Option<String>,
+    /// The echo's socket.
+    #[arg(long, hide = true)]
+    socket: Option<String>,
+    /// The echo's CPU [range: 0 <= x <= 1023]
+    #[arg(long, hide = true, value_parser = flags::int::<usize>(0, 1023))]
+    cpu: Option<usize>,
 }
 
 fn pin(cpu: usize) -> bool {
@@ -147,14 +175,14 @@ impl Phase {
     }
 }
 
-fn phases(args: &[String]) -> Result<Vec<Phase>, String> {
-    arg(args, "--phases").unwrap_or_else(|| "iox,iox-header,uds,uds-blocking".into()).split(',').map(Phase::parse).collect()
+fn phases(cli: &Cli) -> Result<Vec<Phase>, String> {
+    cli.phases.split(',').map(Phase::parse).collect()
 }
 
 fn main() {
     assert_eq!(SIZE % 8, 0);
-    let args: Vec<String> = std::env::args().collect();
-    let r = if arg(&args, "--role").as_deref() == Some("echo") { echo(&args) } else { bench(&args) };
+    let cli = <Cli as clap::Parser>::parse();
+    let r = if cli.role.as_deref() == Some("echo") { echo(&cli) } else { bench(&cli) };
     if let Err(e) = r {
         eprintln!("bench-ipc: error: {e}");
         std::process::exit(2);
@@ -237,10 +265,10 @@ fn check_body(sum: u64, want: u64, what: &str, seq: u64) -> Result<(), String> {
     }
 }
 
-fn echo(args: &[String]) -> Result<(), String> {
-    let prefix = arg(args, "--prefix").ok_or("--prefix")?;
-    let sock = arg(args, "--socket").ok_or("--socket")?;
-    if let Some(cpu) = arg(args, "--cpu").and_then(|s| s.parse().ok()) {
+fn echo(cli: &Cli) -> Result<(), String> {
+    let prefix = cli.prefix.clone().ok_or("--prefix")?;
+    let sock = cli.socket.clone().ok_or("--socket")?;
+    if let Some(cpu) = cli.cpu {
         if !pin(cpu) {
             return Err(format!("cannot pin the echo to CPU {cpu}"));
         }
@@ -254,7 +282,7 @@ fn echo(args: &[String]) -> Result<(), String> {
     let mut out = tpl.as_bytes().to_vec();
     // Pong fields: `obs_time_ns` = one-way latency (after reading the body), `session` = time
     // to receipt (before reading it), `obs_seq` = time to release the received sample.
-    for phase in phases(args)? {
+    for phase in phases(cli)? {
         match phase {
             Phase::Iox | Phase::IoxHeader => loop {
                 let Some(s) = io.rx.try_receive().map_err(|e| e.to_string())? else {
@@ -324,14 +352,13 @@ struct Lat {
 
 const STEPS: [&str; 6] = ["sample ready / template copied", "chunk written", "send returned", "receive returned", "body read (= one way)", "receiver: sample released (own time)"];
 
-fn bench(args: &[String]) -> Result<(), String> {
-    let iters: usize = arg(args, "--iters").and_then(|s| s.parse().ok()).unwrap_or(20_000);
-    let warmup: usize = arg(args, "--warmup").and_then(|s| s.parse().ok()).unwrap_or(2_000);
+fn bench(cli: &Cli) -> Result<(), String> {
+    let (iters, warmup) = (cli.iters, cli.warmup);
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
-    let pinned = !flag(args, "--no-pin") && cpus >= 2 && pin(0);
-    let breakdown = flag(args, "--breakdown");
-    let gap_ns: u64 = arg(args, "--gap-us").and_then(|s| s.parse().ok()).unwrap_or(0) * 1000;
-    let phase_list = phases(args)?;
+    let pinned = !cli.no_pin && cpus >= 2 && pin(0);
+    let breakdown = cli.breakdown;
+    let gap_ns: u64 = cli.gap_us * 1000;
+    let phase_list = phases(cli)?;
     let prefix = format!("bench_ipc_{}", std::process::id());
     let sock = std::env::temp_dir().join(format!("bench_ipc_{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&sock);
@@ -341,7 +368,7 @@ fn bench(args: &[String]) -> Result<(), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut cmd = Command::new(exe);
     cmd.args(["--role", "echo", "--prefix", &prefix, "--socket"]).arg(&sock).stdout(Stdio::piped()).stdin(Stdio::null());
-    cmd.args(["--phases", &arg(args, "--phases").unwrap_or_else(|| "iox,iox-header,uds,uds-blocking".into())]);
+    cmd.args(["--phases", &cli.phases]);
     if pinned {
         cmd.args(["--cpu", "1"]);
     }
@@ -500,4 +527,12 @@ fn bench(args: &[String]) -> Result<(), String> {
     });
     println!("{js}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }

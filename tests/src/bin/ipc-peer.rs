@@ -20,15 +20,33 @@ use std::io::BufRead;
 use std::time::{Duration, Instant};
 
 use corridor::ActionChunk;
-use corridor_ipc::{Channel, Services, ServicesConfig};
+use corridor_ipc::{flags, Channel, Services, ServicesConfig};
 use corridor_testkit::{AllocScope, CountingAlloc};
 use corridor_tests::{fill_pattern, find_mapping, read_maps};
 
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc::new();
 
-fn arg(args: &[String], name: &str) -> Option<String> {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).cloned()
+/// The publishing side of the cross-process zero-copy tests.
+#[derive(Debug, clap::Parser)]
+#[command(name = "ipc-peer")]
+struct Cli {
+    /// iceoryx2 service-name prefix.
+    #[arg(long)]
+    prefix: String,
+    /// Subscriber queue depth of the services [range: 1 <= x <= 1024]
+    #[arg(long, default_value_t = 4, value_parser = flags::int::<usize>(1, 1024))]
+    buffer: usize,
+    /// Chunks at most ahead of the subscriber's acknowledgement; 0: no limit
+    /// [range: 0 <= x <= 1000000000]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, 1_000_000_000))]
+    window: u64,
+    /// Print `LOAN seq path offset` for this many first chunks [range: 0 <= x <= 1000000]
+    #[arg(long = "report-loans", default_value_t = 0, value_parser = flags::int::<usize>(0, 1_000_000))]
+    report: usize,
+    /// Chunks of each phase, comma separated [range: 1 <= x <= 100000000]
+    #[arg(long, value_delimiter = ',', default_value = "1000", value_parser = flags::int::<u64>(1, 100_000_000))]
+    phases: Vec<u64>,
 }
 
 fn main() {
@@ -39,12 +57,7 @@ fn main() {
 }
 
 fn run() -> Result<(), String> {
-    let args: Vec<String> = std::env::args().collect();
-    let prefix = arg(&args, "--prefix").ok_or("--prefix needed")?;
-    let buffer: usize = arg(&args, "--buffer").map(|s| s.parse().map_err(|_| "bad --buffer")).transpose()?.unwrap_or(4);
-    let window: u64 = arg(&args, "--window").map(|s| s.parse().map_err(|_| "bad --window")).transpose()?.unwrap_or(0);
-    let report: usize = arg(&args, "--report-loans").map(|s| s.parse().map_err(|_| "bad --report-loans")).transpose()?.unwrap_or(0);
-    let phases: Vec<u64> = arg(&args, "--phases").unwrap_or_else(|| "1000".into()).split(',').map(|s| s.parse().map_err(|_| "bad --phases")).collect::<Result<_, _>>()?;
+    let Cli { prefix, buffer, window, report, phases } = <Cli as clap::Parser>::parse();
 
     let cfg = ServicesConfig { prefix, subscriber_buffer: buffer, ..ServicesConfig::default() };
     let services = Services::builder().config(cfg).node_name("ipc-peer").open().map_err(|e| e.to_string())?;
@@ -117,4 +130,12 @@ fn run() -> Result<(), String> {
         let _ = stdin.lock().read_line(&mut line); // go on (or exit) when told / on EOF
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }
