@@ -216,7 +216,7 @@ fn fault_classes_follow_the_chunk_checks() {
     assert_eq!((FaultClass::SeqDuplicate.index(), FaultClass::SeqDuplicate.name()), (12, "seq_duplicate"));
     assert_eq!((FaultClass::StaleChunk.index(), FaultClass::StaleChunk.name()), (19, "stale_chunk"));
     assert_eq!((FaultClass::ChunkWhileLatched.index(), FaultClass::ChunkWhileLatched.name()), (23, "chunk_while_latched"));
-    assert_eq!((FaultClass::ObsDigest.index(), FaultClass::ObsDigest.name()), (28, "obs_digest"));
+    assert_eq!((FaultClass::ObsDigest.index(), FaultClass::ObsDigest.name()), (30, "obs_digest"));
     let mut names = FAULT_NAMES.to_vec();
     names.sort_unstable();
     names.dedup();
