@@ -34,7 +34,9 @@ fn examples_01_02_03_drive_an_out_of_tree_arm() {
     );
     std::thread::sleep(Duration::from_millis(300));
     let mut reader = Proc::spawn("03_read_telemetry", Command::new(example("03_read_telemetry")).args(["--prefix", &prefix, "--seconds", "5"]).stdout(Stdio::piped()));
-    let mut policy = Proc::spawn("02_publish_chunks", Command::new(example("02_publish_chunks")).args(["--prefix", &prefix, "--seconds", "5"]).stdout(Stdio::null()));
+    // The policy outlives the executor's run: a policy that leaves while the executor runs is
+    // noticed and counted (`policy_gone`), which this run is not about.
+    let mut policy = Proc::spawn("02_publish_chunks", Command::new(example("02_publish_chunks")).args(["--prefix", &prefix, "--seconds", "7"]).stdout(Stdio::null()));
     assert!(policy.wait_timeout(Duration::from_secs(20)).expect("policy exits").success());
     assert!(arm.wait_timeout(Duration::from_secs(20)).expect("executor exits").success());
     let out = reader.take_stdout().expect("reader stdout");
