@@ -486,9 +486,26 @@ pub struct Bundle {
     pub expert: PathBuf,
 }
 
+/// Which graph files a check requires.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Graphs {
+    /// Both must be present and whole (the policy process, which runs them).
+    Required,
+    /// Those present must be whole; a manifest-only folder passes (the executor, which runs no
+    /// graph: e.g. the manifest a PyTorch checkpoint's server writes for it).
+    IfPresent,
+}
+
 impl Bundle {
-    /// Read the manifest and check that both graph files are present and readable.
+    /// Read the manifest and check that both graph files are present and whole ONNX models.
     pub fn open(dir: &Path) -> Result<Self, BundleError> {
+        let manifest = Self::check(dir, Graphs::Required)?;
+        Ok(Self { dir: dir.to_path_buf(), manifest, encoder: dir.join(ENCODER_FILE), expert: dir.join(EXPERT_FILE) })
+    }
+
+    /// The one validation of a bundle folder: the manifest, and the graph files as `graphs`
+    /// says. Returns the checked manifest.
+    pub fn check(dir: &Path, graphs: Graphs) -> Result<Manifest, BundleError> {
         if !dir.is_dir() {
             return Err(BundleError::Io {
                 path: dir.to_path_buf(),
@@ -496,13 +513,14 @@ impl Bundle {
             });
         }
         let manifest = Manifest::load(dir)?;
-        let encoder = dir.join(ENCODER_FILE);
-        let expert = dir.join(EXPERT_FILE);
-        for p in [&encoder, &expert] {
-            let bytes = std::fs::read(p).map_err(|source| BundleError::Io { path: p.clone(), source })?;
+        for p in [dir.join(ENCODER_FILE), dir.join(EXPERT_FILE)] {
+            if graphs == Graphs::IfPresent && !p.exists() {
+                continue;
+            }
+            let bytes = std::fs::read(&p).map_err(|source| BundleError::Io { path: p.clone(), source })?;
             onnx_framing(&bytes).map_err(|problem| BundleError::NotOnnx { file: p.clone(), problem })?;
         }
-        Ok(Self { dir: dir.to_path_buf(), manifest, encoder, expert })
+        Ok(manifest)
     }
 }
 

@@ -432,9 +432,10 @@ impl ProcessArgs {
                 }
                 None => tracing::info!("the policy bundle has no calibrated [monitor] tolerances: the configuration's are used"),
             }
-            // The whole bundle, as the policy process checks it before loading its graphs: an
-            // executor does not start for a policy that cannot.
-            corridor_bundle::Bundle::open(dir)?;
+            // The bundle, as the policy process checks it before loading its graphs: an executor
+            // does not start for a policy that cannot. A manifest-only folder (what a server of a
+            // PyTorch checkpoint writes for the executor) has no graphs to check.
+            corridor_bundle::Bundle::check(dir, corridor_bundle::Graphs::IfPresent)?;
         }
         if !self.monitor.is_empty() {
             apply_monitor_overrides(&mut cfg.monitor, &self.monitor)?;

@@ -139,4 +139,12 @@ fn a_bundle_the_policy_process_refuses_is_refused_by_the_executor_too() {
         // The policy process's own check says the same.
         assert!(corridor_bundle::Bundle::open(&dir).is_err(), "{tag}");
     }
+    // A manifest-only folder (no graphs: what `corridor_vla.serve --manifest-out` writes for
+    // the executor) starts the executor, though the policy process could not run it.
+    let manifest_only = bundle_with("manifest-only", CORRIDOR);
+    for f in ["encoder.onnx", "expert.onnx"] {
+        std::fs::remove_file(manifest_only.join(f)).unwrap();
+    }
+    assert!(args(&manifest_only).load_config().is_ok(), "a manifest-only folder starts");
+    assert!(corridor_bundle::Bundle::open(&manifest_only).is_err());
 }

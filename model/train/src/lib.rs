@@ -1151,8 +1151,8 @@ fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyByte
             let mut t = Telemetry::zeroed();
             fill_example!(
                 t: Telemetry,
-                [seq, time_ns, ticks, overruns, chunk_seq, chunk_age_ns, chunks_accepted, state, consecutive_outside, delta_chunk, tolerance, increment_distance, drift],
-                [lateness_ns, compute_ns, faults, transitions_into],
+                [seq, time_ns, ticks, overruns, chunk_seq, chunk_age_ns, chunks_accepted, state, consecutive_outside, delta_chunk, tolerance, increment_distance, drift, reserved],
+                [lateness_ns, compute_ns, faults, transitions_into, q_cmd, qd_cmd, qd_use, qdd_use, qddd_use],
                 []
             );
             t.as_bytes().to_vec()

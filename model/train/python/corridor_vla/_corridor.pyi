@@ -58,6 +58,10 @@ def example_bytes(name: str) -> bytes:
     """Bytes of an example message filled by Rust: element j of the i-th field is (i + 1) * 4096 + j
     (modulo 251 in a u8 field)."""
 
+def observation_digest(data: bytes) -> int:
+    """``corridor::msg::observation_digest``: FNV-1a 64 of an Observation's bytes (exactly
+    ``size_of`` of them), the ``obs_digest`` a chunk answering it carries."""
+
 def cameras_hash(names: list[str]) -> int:
     """``corridor::msg::cameras_hash``: FNV-1a 64 of the camera names in view order (each name's
     UTF-8 bytes and a 0 byte), the ``cameras_hash`` of an ImageFrame with these views."""
