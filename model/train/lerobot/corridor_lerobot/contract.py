@@ -40,7 +40,7 @@ SDK_PATH = REPO / "model" / "train" / "python"
 _CONSTANTS = ["T_MAX", "K_MAX", "D_MAX", "JOINTS_MAX", "LAYOUT", "OBS_FLAG_REQUEST_CHUNK", "OBS_FLAG_EPISODE_START",
               "EXECUTOR_STATE_NAMES", "EXECUTOR_STATES", "FAULT_NAMES", "CHUNK_ERROR_CLASSES", "FAULT_COUNTERS",
               "TASK_NAMES", "STATE_FIELD_NAMES", "SELECTION_NAMES", "SPACE_NAMES", "CORRIDOR_KEYS", "MESSAGES",
-              "__version__"]
+              "VIEWS_MAX", "IMAGE_CHANNELS", "IMAGE_PIXELS_MAX", "__version__"]
 
 
 class StaleContractError(RuntimeError):
@@ -120,9 +120,18 @@ def stand_in(contract: Dict[str, Any]) -> types.ModuleType:
         idx, err = ref.select_anchors(a, int(k), mode, float(epsilon))
         return np.asarray(idx, dtype=np.int64), np.asarray(err, dtype=np.float64)
 
+    def cameras_hash(names) -> int:
+        # corridor::msg::cameras_hash: FNV-1a 64 of each name's UTF-8 bytes and a 0 byte, in order
+        h = 0xCBF29CE484222325
+        for b in b"".join(str(n).encode() + b"\0" for n in names):
+            h = ((h ^ b) * 0x100000001B3) & ((1 << 64) - 1)
+        return h
+
     m.state_field_widths = state_field_widths
     m.select_anchors = select_anchors
-    for name in ("corridor_width", "corridor_loss", "anchor_loss", "corridor_section", "example_bytes"):
+    m.cameras_hash = cameras_hash
+    for name in ("corridor_width", "corridor_loss", "anchor_loss", "corridor_section", "example_bytes", "frame_check",
+                 "observation_digest"):
         setattr(m, name, _unavailable(name))
     m.STAND_IN = True
     return m
