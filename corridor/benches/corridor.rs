@@ -1,7 +1,7 @@
 //! Criterion micro-benchmarks of the corridor core (not tests):
 //!   cargo bench -p corridor --bench corridor
-//! Goals: anchor selection ≥ 100,000 chunks/s on one core (issue 2); loss forward + backward
-//! for B = 256, T = 50, K = 3 in ≤ 100 µs on one core (issue 15). The loss group also runs the
+//! Goals (the README's performance table): anchor selection ≥ 100,000 chunks/s on one core;
+//! loss forward + backward for B = 256, T = 50, K = 3 in ≤ 100 µs on one core. The loss group also runs the
 //! scalar reference kernel (`…_scalar_reference`) on the same batch, the baseline to read the
 //! dispatched kernel against within one run.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]

@@ -1,4 +1,4 @@
-"""The vision policy (issue 16, Python side): the state without the cube and the goal, camera
+"""The vision policy, Python side: the state without the cube and the goal, camera
 frames through a conv stem per view, trained from a dataset's frames dir and exported as a
 bundle whose encoder takes the frames as uint8 [1, V, H, W, 3] and whose manifest names them.
 
