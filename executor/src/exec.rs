@@ -229,8 +229,7 @@ impl<R: Robot> Executor<R> {
         };
         let q = ex.arm.q;
         ex.robot.write_joint_targets(&q)?;
-        let limits = *ex.robot.limits();
-        ex.usage.written(&q, &limits);
+        ex.usage.written(&q, ex.robot.limits());
         Ok(ex)
     }
 
@@ -669,12 +668,10 @@ impl<R: Robot> Executor<R> {
             self.transition(t, now_ns);
         }
         let q = self.motion.state().q;
-        let written = self.robot.write_joint_targets(&q);
-        if written.is_ok() {
+        if self.robot.write_joint_targets(&q).is_ok() {
             let Self { usage, robot, .. } = self;
             usage.written(&q, robot.limits());
-        }
-        if written.is_err() {
+        } else {
             // The arm keeps its last accepted command: so does the motion, from rest there,
             // so that whatever follows (the brake, a hold, a resume) continues from what the
             // arm was actually commanded.
