@@ -1,7 +1,6 @@
 #!/usr/bin/env bash
-# Re-measure the performance rows of the README's "Measured figures" table in one go, one
-# command after the other, so that every figure comes from the same session on the same
-# machine. Each command's output goes to its own file under OUT (default runs/bench/<UTC date>),
+# Re-measure the performance rows of docs/performance.md in one go, one command after the
+# other, so that every figure comes from the same run on the same machine. Each command's output goes to its own file under OUT (default runs/bench/<UTC date>),
 # with the load average before and after it in `load.txt`. Nothing here is a test: it asserts
 # nothing and never fails on a figure.
 #

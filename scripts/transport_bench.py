@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Side-by-side transport bench (the README's "Transports side by side"): the same payload, the same machine, two processes.
+"""Side-by-side transport bench (docs/sdk.md, "Transports side by side"): the same payload, the same machine, two processes.
 
     .venv/bin/python scripts/transport_bench.py [--iters 2000] [--warmup 200] [--gap-us 1000] \\
         [--json runs/transport_bench.json] [--md runs/transport_bench.md] [--only sdk,zenoh,lerobot,ws]

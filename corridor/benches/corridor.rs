@@ -1,6 +1,6 @@
 //! Criterion micro-benchmarks of the corridor core (not tests):
 //!   cargo bench -p corridor --bench corridor
-//! Goals (the README's performance table): anchor selection ≥ 100,000 chunks/s on one core;
+//! Goals (docs/performance.md): anchor selection ≥ 100,000 chunks/s on one core;
 //! loss forward + backward for B = 256, T = 50, K = 3 in ≤ 100 µs on one core. The loss group also runs the
 //! scalar reference kernel (`…_scalar_reference`) on the same batch, the baseline to read the
 //! dispatched kernel against within one run.

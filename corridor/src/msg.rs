@@ -1,4 +1,4 @@
-//! The wire contract between the processes, in one place: the messages of the README's I/O contract
+//! The wire contract between the processes, in one place: the messages of the I/O contract (docs/contract.md)
 //! (`#[repr(C)]`, self-contained, fixed capacity, so they live in iceoryx2 shared memory as they
 //! are; with the `ipc` feature they derive `ZeroCopySend`), their [layout tables](MessageInfo),
 //! the extended-action columns ([`layout`]), the task ids ([`task`]), the executor states and

@@ -189,12 +189,13 @@ fn executor_states() {
     assert_eq!(ExecutorState::NAMES, ["idle", "nominal", "stopping", "holding", "latched"]);
 }
 
-/// The README says how many fault classes are in use; that number comes from here.
+/// The README and docs/contract.md say how many fault classes are in use; that number comes from here.
 #[test]
 fn the_readme_counts_the_fault_classes_the_contract_has() {
-    let readme = include_str!("../../README.md");
     let said = format!("({FAULT_CLASSES} classes in use, named by `corridor::msg::FAULT_NAMES`)");
-    assert!(readme.contains(&said), "README.md must say {said:?}: update its telemetry paragraph to the contract's FAULT_CLASSES");
+    for (name, text) in [("README.md", include_str!("../../README.md")), ("docs/contract.md", include_str!("../../docs/contract.md"))] {
+        assert!(text.contains(&said), "{name} must say {said:?}: update its telemetry paragraph to the contract's FAULT_CLASSES");
+    }
 }
 
 #[test]

@@ -192,7 +192,7 @@ mod tests {
 
     #[test]
     fn latch_after_larger_than_any_fixed_cap_works() {
-        // The ring is sized by the configuration: no hidden cap (it used to be 16).
+        // The ring is sized by the configuration: no hidden cap below `latch_after`.
         let mut f = fsm(40);
         for i in 0..39 {
             f.accepted();

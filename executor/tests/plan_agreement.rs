@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// The goal: at most this far off the declared plan (m), for any accepted chunk.
 const GOAL_M: f64 = 0.020;
-/// Chunk lengths searched: 1, short, the issue's 38, the shipped 50, T_MAX.
+/// Chunk lengths searched: 1, short, the reference liar's 38, the shipped 50, T_MAX.
 const LENGTHS: [usize; 6] = [1, 8, 20, 38, 50, corridor::T_MAX];
 
 /// A candidate: the declared plan (per-step Δp, anchors) and the lie (commanded − declared).
@@ -212,8 +212,8 @@ fn search(j: &mut Judge, t: usize, r: &mut ChaCha8Rng, seeds: &[Candidate]) -> (
     best.expect("the honest version of a straight plan is accepted")
 }
 
-/// The chunk of the issue: +0.40 m in y over 38 steps, declared; commanded with an upward
-/// drift that grows to 90 % of the length-relative allowance `0.02 + 0.1·planned` (54 mm at
+/// The reference liar: +0.40 m in y over 38 steps, declared; commanded with an upward
+/// drift that grows to 90 % of a length-relative allowance `0.02 + 0.1·planned` (54 mm at
 /// the end), spread evenly so no single step stands out.
 fn the_issue_liar() -> Candidate {
     let t = 38;

@@ -39,7 +39,7 @@
 //! confidently and coherently wrong).
 //!
 //! Where each is caught, with the executor's corridor on (`corridor run --policy expert --task
-//! pick_place`, defaults, 2026-12-15): `wild` and `lying` pass the bounds and the ceiling but
+//! pick_place`, defaults): `wild` and `lying` pass the bounds and the ceiling but
 //! are refused at acceptance as `plan_mismatch` (their rows leave their own Δp by more than the
 //! monitor's tolerances), before the arm moves; the plan runs dry and the arm stops on
 //! `stale_chunk`. They reach the run-time monitor only if that check is off (the unit tests feed

@@ -1,7 +1,7 @@
 //! Every command line of the workspace is covered by `corridor_testkit::flags::check`: each
 //! `#[derive(Parser)]` (a binary's or an example's root) calls it in its own tests, and nothing
-//! reads the arguments around clap (where no domain would be enforced). The README's figure of
-//! binaries is this count.
+//! reads the arguments around clap (where no domain would be enforced). The README's and
+//! docs/reliability.md's figure of binaries is this count.
 use std::path::{Path, PathBuf};
 
 fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -49,7 +49,9 @@ fn every_parser_runs_the_numeric_flag_check_and_nothing_bypasses_clap() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     parsers.sort();
     println!("{} command lines checked: {}", parsers.len(), parsers.join(", "));
-    let readme = std::fs::read_to_string(root.join("README.md")).expect("README.md");
     let claim = format!("{} binaries", parsers.len());
-    assert!(readme.contains(&claim), "README.md should say `{claim}` (the command lines the numeric-flag check covers)");
+    for name in ["README.md", "docs/reliability.md"] {
+        let text = std::fs::read_to_string(root.join(name)).expect(name);
+        assert!(text.contains(&claim), "{name} should say `{claim}` (the command lines the numeric-flag check covers)");
+    }
 }

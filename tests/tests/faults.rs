@@ -580,7 +580,7 @@ const TRACKING_M: f64 = 0.005;
 
 /// A policy that lies on purpose, against the real `corridor-executor` on the MuJoCo arm
 /// (lockstep, the shipped bundle's corridor and calibrated floors): each chunk declares a
-/// straight path and commands a drift off it. The lie of the issue (+0.40 m in y over 38 steps,
+/// straight path and commands a drift off it. The reference lie (+0.40 m in y over 38 steps,
 /// an upward drift growing to 90 % of `0.02 m + 0.1 × planned`, 54 mm) and lies at 90 % of the
 /// 20 mm bound (38 and 50 steps, upwards and sideways). Each is refused under `plan_mismatch`
 /// before the arm moves, or the measured end effector stays within 20 mm + [`TRACKING_M`] of the

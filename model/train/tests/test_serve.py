@@ -12,8 +12,8 @@
   exit 0 and their summaries agree (success is not required of a checkpoint trained for seconds).
 * Clear errors: a missing checkpoint, a directory, a file that is no checkpoint, a checkpoint of
   something else: exit 2 with one line; no executor: exit 3.
-* The README's "bring your own policy" example (model/train/examples/byop_example.py) is quoted
-  there as it is and drives the executor through reach episodes; the README's transport bench
+* The "bring your own policy" example (model/train/examples/byop_example.py) is quoted in
+  docs/sdk.md as it is and drives the executor through reach episodes; docs/sdk.md's transport bench
   (scripts/transport_bench.py) measures its SDK and websocket rows (briefly).
 
 The checkpoint is trained here (3 recorded demonstrations, a tiny model, 400 steps, ~8 s). Needs
@@ -276,7 +276,7 @@ def test_clear_errors_exit_2_one_line_and_no_executor_exit_3(checkpoint, tmp_pat
 def test_the_readme_example_drives_the_executor(tmp_path):
     text = EXAMPLE.read_text()
     assert len(text.splitlines()) <= 20
-    assert f"```python\n{text.rstrip()}\n```" in (REPO / "README.md").read_text(), "README.md quotes byop_example.py as it is"
+    assert f"```python\n{text.rstrip()}\n```" in (REPO / "docs" / "sdk.md").read_text(), "docs/sdk.md quotes byop_example.py as it is"
     _iceoryx2()
     prefix = _prefix("byop")
     proc, summary = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock", "sim",
@@ -298,7 +298,7 @@ def test_the_readme_example_drives_the_executor(tmp_path):
 
 
 def test_the_transport_bench_measures_the_sdk_and_websocket_rows(tmp_path):
-    """scripts/transport_bench.py (the README's side-by-side table), its two Python-only rows, briefly."""
+    """scripts/transport_bench.py (docs/sdk.md's side-by-side table), its two Python-only rows, briefly."""
     _iceoryx2()
     for mod in ("websockets", "msgpack"):
         try:

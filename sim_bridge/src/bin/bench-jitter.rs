@@ -413,7 +413,7 @@ fn summary(r: &Run) -> serde_json::Value {
     })
 }
 
-/// The overhead's p99 over the plant step's p50 (the goal: ≤ 0.5).
+/// The overhead's p99 over the plant step's p50 (the goal: ≤ 0.5).
 fn overhead_ratio(r: &Run) -> serde_json::Value {
     match r.plant.quantile(0.5) {
         0 => serde_json::Value::Null,

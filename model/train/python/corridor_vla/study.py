@@ -18,7 +18,7 @@ a job whose command changed is redone):
    corridor's tolerances against false stops on unperturbed episodes.
 
 Outputs in ``--work``: ``results.json`` (every aggregate), ``episodes.csv`` (every episode),
-``tables.md`` (the README's tables). ``corridor eval`` renders the plots from ``results.json``.
+``tables.md`` (the tables of docs/eval.md). ``corridor eval`` renders the plots from ``results.json``.
 """
 from __future__ import annotations
 
