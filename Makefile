@@ -21,7 +21,7 @@ help:
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
 	@echo "make bench       criterion micro-benchmarks of the corridor core"
-	@echo "make bench-table every performance row of the README's table, one after the other (~10 min)"
+	@echo "make bench-table every performance row of docs/performance.md, one after the other (~10 min)"
 
 $(NATIVE_STAMP) $(VENV_STAMP): scripts/setup.sh scripts/requirements-runtime.txt
 	bash scripts/setup.sh runtime
