@@ -85,12 +85,12 @@ fn dp_with_zero_epsilon_equals_brute_force_over_all_subsets() {
 }
 
 /// ε = 0 is the global optimum also when points lie exactly on a chord (piecewise-constant
-/// velocity: straight runs), which RDP's `distance > ε` test used to drop as candidates.
+/// velocity: straight runs), which a strict `distance > ε` test in RDP would drop as candidates.
 #[test]
 fn zero_epsilon_is_the_global_optimum_on_piecewise_constant_velocity_chunks() {
     let mut sel = AnchorSelector::new();
-    // The reproducer: K = 2 used to give [3, 4] (1-based) with error 1.491; the optimum is
-    // [2, 4] with 0.943.
+    // With those points dropped, K = 2 would give [3, 4] (1-based) with error 1.491; the optimum
+    // is [2, 4] with 0.943.
     let dp: Vec<V3> = vec![[0.0, 2.0, -1.0], [-1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 2.0, -2.0]];
     let s = sel.select(&dp, 2, SelectionMode::Rdp { epsilon: 0.0 }).unwrap();
     let (opt, _) = brute_force(&dp, &[0, 1, 2, 3], 2);
