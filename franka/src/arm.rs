@@ -1,0 +1,244 @@
+//! [`FrankaArm`]: a Franka behind [`corridor_arm::Robot`], the robot's state packets as the
+//! clock.
+use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, PandaDh, Pose, Robot, ARM_DOF};
+
+use crate::error::FrankaError;
+use crate::robot::{Config, FrankaRobot, LoopStats};
+use crate::wire::{CollisionBehavior, RobotMode, RobotState, DEFAULT_JOINT_IMPEDANCE};
+
+/// libfranka's examples' home posture for the FR3 and the Panda.
+pub const FRANKA_HOME: [f64; ARM_DOF] =
+    [0.0, -core::f64::consts::FRAC_PI_4, 0.0, -3.0 * core::f64::consts::FRAC_PI_4, 0.0, core::f64::consts::FRAC_PI_2, core::f64::consts::FRAC_PI_4];
+
+/// What [`FrankaArm::connect`] sends before the motion starts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmConfig {
+    /// Timeouts and port.
+    pub robot: Config,
+    /// Collision thresholds (`None`: leave the robot's).
+    pub collision: Option<CollisionBehavior>,
+    /// Joint stiffness [N m/rad] (`None`: leave the robot's).
+    pub joint_impedance: Option<[f64; ARM_DOF]>,
+    /// The arm's limits that commands are checked against.
+    pub limits: ArmLimits,
+}
+
+impl Default for ArmConfig {
+    fn default() -> Self {
+        Self {
+            robot: Config::default(),
+            collision: Some(CollisionBehavior::default()),
+            joint_impedance: Some(DEFAULT_JOINT_IMPEDANCE),
+            limits: ArmLimits::fr3(),
+        }
+    }
+}
+
+/// A Franka arm driven through [`Robot`].
+///
+/// The robot's packets are the clock: [`Robot::step`] answers the state the executor just
+/// read with the targets written since (one 371-byte command, within the cycle), then waits
+/// for the robot's next state. Cycles the robot ran without a command from us are counted
+/// ([`FrankaArm::stats`]).
+///
+/// An error (a reflex or the user stop reported in the state, the link lost) is kept as
+/// [`FrankaArm::fault`]: from then on [`Robot::write_joint_targets`] refuses with
+/// [`CommandError::Refused`], nothing is sent, and `step` keeps reading states while the link
+/// lives. Nothing recovers on its own: [`FrankaArm::recover`] is the operator's call.
+///
+/// Joint-position commands go to the robot as written: nothing here filters or rate-limits
+/// them (libfranka's client-side low-pass filter and rate limiter are not reproduced), so the
+/// executor must send a stream inside the robot's velocity, acceleration and jerk limits.
+///
+/// The gripper is not driven through [`Robot::write_gripper`] (its commands block for the
+/// whole finger motion, which has no place in a 1 ms cycle): the command is recorded, and
+/// [`crate::Gripper`] drives the hand from another thread.
+#[derive(Debug)]
+pub struct FrankaArm {
+    robot: FrankaRobot,
+    cfg: ArmConfig,
+    target: [f64; ARM_DOF],
+    gripper_cmd: f64,
+    out: ArmState,
+    fault: Option<FrankaError>,
+    link_lost: bool,
+}
+
+impl FrankaArm {
+    /// Connects to the robot at `host`, sends the collision and impedance settings, and starts
+    /// the joint-position motion holding the current position.
+    pub fn connect(host: &str, cfg: ArmConfig) -> Result<Self, FrankaError> {
+        let robot = FrankaRobot::connect(host, cfg.robot)?;
+        let mut me = Self { robot, cfg, target: [0.0; ARM_DOF], gripper_cmd: -1.0, out: ArmState::default(), fault: None, link_lost: false };
+        me.ensure_not_faulted()?;
+        if let Some(c) = &cfg.collision {
+            me.robot.set_collision_behavior(c)?;
+        }
+        if let Some(k) = &cfg.joint_impedance {
+            me.robot.set_joint_impedance(k)?;
+        }
+        me.start()?;
+        Ok(me)
+    }
+
+    fn ensure_not_faulted(&self) -> Result<(), FrankaError> {
+        let s = self.robot.state();
+        if matches!(s.robot_mode, RobotMode::Reflex | RobotMode::UserStopped | RobotMode::Other) || !s.errors.is_empty() {
+            return Err(FrankaError::Faulted { robot_mode: s.robot_mode, errors: s.errors });
+        }
+        Ok(())
+    }
+
+    fn start(&mut self) -> Result<(), FrankaError> {
+        let s = self.robot.start_joint_position_motion()?;
+        // The first command must be the robot's desired position (its start-pose check).
+        self.target = s.q_d;
+        self.update();
+        Ok(())
+    }
+
+    fn update(&mut self) {
+        let s = self.robot.state();
+        self.out = to_arm_state(s, &self.target, self.gripper_cmd, self.out.gripper_width);
+    }
+
+    /// One cycle: answer the current state with the target, then wait for the next state.
+    /// Allocates nothing unless it fails.
+    pub fn try_step(&mut self) -> Result<(), FrankaError> {
+        if let Some(f) = &self.fault {
+            if self.link_lost {
+                return Err(FrankaError::Usage("the link to the robot is lost: reconnect"));
+            }
+            let _ = f;
+            // Faulted but connected: the robot is still the clock.
+            let r = self.robot.read_state().map(|_| ());
+            self.update();
+            return r;
+        }
+        let r = self.robot.send_joint_command(&self.target, false).and_then(|()| self.robot.read_state().map(|_| ()));
+        self.update();
+        r
+    }
+
+    /// The error that stopped the arm, if any.
+    pub fn fault(&self) -> Option<&FrankaError> {
+        self.fault.as_ref()
+    }
+
+    /// Counters of the exchange (states, missed cycles, commands).
+    pub fn stats(&self) -> LoopStats {
+        self.robot.stats()
+    }
+
+    /// The newest raw robot state.
+    pub fn robot_state(&self) -> &RobotState {
+        self.robot.state()
+    }
+
+    /// The underlying connection (setters, raw motion calls).
+    pub fn robot_mut(&mut self) -> &mut FrankaRobot {
+        &mut self.robot
+    }
+
+    /// Records the gripper's measured opening [m] (from a [`crate::Gripper`] on another
+    /// thread), reported by [`Robot::read`].
+    pub fn set_gripper_width(&mut self, width: f64) {
+        self.out.gripper_width = width;
+    }
+
+    /// Clears a reflex and starts a new motion at the current position: AutomaticErrorRecovery
+    /// (the cause must be gone, a user stop released), then Move. The operator's call; never
+    /// made by this crate on its own.
+    pub fn recover(&mut self) -> Result<(), FrankaError> {
+        if self.link_lost {
+            return Err(FrankaError::Usage("the link to the robot is lost: reconnect"));
+        }
+        if self.robot.in_motion() {
+            self.robot.stop_motion()?;
+        }
+        self.robot.automatic_error_recovery()?;
+        self.robot.read_state()?;
+        self.ensure_not_faulted()?;
+        self.start()?;
+        self.fault = None;
+        Ok(())
+    }
+
+    /// Ends the motion holding the current target (`motion_generation_finished`), leaving the
+    /// robot idle. Call it with the trajectory at rest.
+    pub fn finish(&mut self) -> Result<(), FrankaError> {
+        if self.fault.is_some() || !self.robot.in_motion() {
+            return Ok(());
+        }
+        self.robot.finish_motion(&self.target)
+    }
+}
+
+impl Drop for FrankaArm {
+    fn drop(&mut self) {
+        if self.fault.is_none() && self.robot.in_motion() {
+            if let Err(e) = self.robot.finish_motion(&self.target) {
+                tracing::warn!(error = %e, "ending the Franka motion on drop");
+            }
+        }
+    }
+}
+
+/// The [`ArmState`] of a robot state: time from the robot's millisecond counter, the EE pose
+/// from `O_T_EE` (the robot's own kinematics).
+fn to_arm_state(s: &RobotState, target: &[f64; ARM_DOF], gripper_cmd: f64, gripper_width: f64) -> ArmState {
+    let t = &s.o_t_ee;
+    // Column-major 4×4 to a row-major 3×3.
+    let rot = [t[0], t[4], t[8], t[1], t[5], t[9], t[2], t[6], t[10]];
+    ArmState {
+        time: s.message_id as f64 * 1e-3,
+        q: s.q,
+        qd: s.dq,
+        q_cmd: *target,
+        gripper_cmd,
+        gripper_width,
+        ee: Pose::from_pos_mat(&[t[12], t[13], t[14]], &rot),
+    }
+}
+
+impl Robot for FrankaArm {
+    fn timestep(&self) -> f64 {
+        0.001
+    }
+    fn limits(&self) -> &ArmLimits {
+        &self.cfg.limits
+    }
+    fn home(&self) -> [f64; ARM_DOF] {
+        FRANKA_HOME
+    }
+    fn read(&self, out: &mut ArmState) {
+        *out = self.out;
+    }
+    fn write_joint_targets(&mut self, q: &[f64]) -> Result<(), CommandError> {
+        if self.fault.is_some() {
+            return Err(CommandError::Refused("the Franka stopped with an error (FrankaArm::fault); recover explicitly"));
+        }
+        self.target = check_joint_targets(q, &self.cfg.limits)?;
+        self.out.q_cmd = self.target;
+        Ok(())
+    }
+    fn write_gripper(&mut self, cmd: f64) -> Result<(), CommandError> {
+        self.gripper_cmd = check_gripper(cmd)?;
+        self.out.gripper_cmd = self.gripper_cmd;
+        Ok(())
+    }
+    fn step(&mut self) {
+        if let Err(e) = self.try_step() {
+            if self.fault.is_none() {
+                self.link_lost = e.is_connection_lost();
+                tracing::error!(error = %e, "Franka arm stopped");
+                self.fault = Some(e);
+            }
+        }
+    }
+    fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {
+        // The FR3 and the Panda share their DH parameters up to the flange; the TCP here is
+        // the Franka Hand's (0.1034 m), as the robot's default `F_T_EE`.
+        Box::new(PandaDh::default())
+    }
+}
