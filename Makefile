@@ -4,10 +4,11 @@ CARGO ?= cargo
 NATIVE_STAMP := .native/.stamp-3.17.0-1.31.1
 VENV_STAMP := .venv/.stamp-runtime
 
+FRANKA_STAMP := .venv-franka/.stamp-franka
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
+.PHONY: setup setup-train setup-franka test-franka ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -20,6 +21,8 @@ help:
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
+	@echo "make setup-franka  franky-sim 1.0.4 (and pylibfranka) into .venv-franka, for the Franka client's tests"
+	@echo "make test-franka   the Franka client's tests against franky-sim (docs/franka.md)"
 	@echo "make bench       criterion micro-benchmarks of the corridor core"
 	@echo "make bench-table every performance row of the README's table, one after the other (~10 min)"
 
@@ -31,6 +34,17 @@ setup: $(NATIVE_STAMP) $(VENV_STAMP)
 setup-train: setup
 	bash scripts/setup.sh train
 
+# franky-sim (a simulator of the Franka's network protocol) in a venv of its own; the franka
+# crate's integration tests run it as a separate process and fail without it.
+$(FRANKA_STAMP): scripts/setup_franka.sh scripts/requirements-franka.txt
+	bash scripts/setup_franka.sh
+
+setup-franka: $(FRANKA_STAMP)
+
+# One test at a time: each starts a franky-sim (a 1 kHz Python loop) on its own loopback address.
+test-franka: setup-franka
+	$(CARGO) test -p corridor-franka -- --test-threads 1
+
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
 $(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml model/train/src/lib.rs $(wildcard corridor/src/*.rs corridor/src/msg/*.rs)
 	bash model/train/build.sh
@@ -38,7 +52,7 @@ $(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/tr
 
 ext: $(EXT_STAMP)
 
-test: setup test-nostd test-rust test-py
+test: setup setup-franka test-nostd test-rust test-py
 
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
 # the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy

@@ -36,6 +36,23 @@ pub(crate) fn wait_fd(fd: RawFd, timeout: Duration, write: bool) -> io::Result<b
     Ok(r > 0)
 }
 
+/// Waits until the state socket `udp` or the command socket `tcp` is readable or `timeout`
+/// passes: `(udp readable, tcp readable)`. Watching TCP too makes a server that hangs up (its
+/// process stopped) an error at once instead of after the state timeout.
+pub(crate) fn wait_state_or_tcp(udp: RawFd, tcp: RawFd, timeout: Duration) -> io::Result<(bool, bool)> {
+    let mut p = [libc::pollfd { fd: udp, events: libc::POLLIN, revents: 0 }, libc::pollfd { fd: tcp, events: libc::POLLIN, revents: 0 }];
+    let ms = i32::try_from(timeout.as_micros().div_ceil(1000)).unwrap_or(i32::MAX);
+    // SAFETY: `p` is a valid, exclusively borrowed array of 2 pollfds for the duration of the
+    // call, and nfds = 2 matches it.
+    let r = unsafe { libc::poll(p.as_mut_ptr(), 2, ms) };
+    if r < 0 {
+        let e = io::Error::last_os_error();
+        return if e.kind() == io::ErrorKind::Interrupted { Ok((false, false)) } else { Err(e) };
+    }
+    let ready = |q: &libc::pollfd| q.revents & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0;
+    Ok((ready(&p[0]), ready(&p[1])))
+}
+
 /// One response: the header's command and id, and the first bytes of its payload.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Response {
@@ -85,6 +102,10 @@ impl Tcp {
             }
         }
         Err(err(last))
+    }
+
+    pub(crate) fn fd(&self) -> RawFd {
+        self.stream.as_raw_fd()
     }
 
     pub(crate) fn peer(&self) -> Result<SocketAddr, FrankaError> {

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use corridor_arm::ARM_DOF;
 
 use crate::error::FrankaError;
-use crate::net::{bind_udp, wait_fd, Tcp};
+use crate::net::{bind_udp, wait_state_or_tcp, Tcp};
 use crate::wire::{
     decode_robot_connect, encode_connect, encode_joint_command, encode_joint_impedance, CollisionBehavior, Command, ConnectStatus,
     ControllerMode, Framing, MotionGeneratorMode, MoveControllerMode, MoveMotionGeneratorMode, MoveRequest, MoveStatus, RecoveryStatus,
@@ -187,8 +187,16 @@ impl FrankaRobot {
                 break;
             }
             let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() || !wait_fd(self.udp.as_raw_fd(), left, false).map_err(FrankaError::io("poll UDP"))? {
-                // Say why when the robot closed the connection (it stopped or restarted).
+            let (udp_ready, tcp_ready) = if left.is_zero() {
+                (false, false)
+            } else {
+                wait_state_or_tcp(self.udp.as_raw_fd(), self.tcp.fd(), left).map_err(FrankaError::io("poll"))?
+            };
+            if tcp_ready {
+                // A response, or the robot hanging up (ConnectionClosed).
+                self.tcp.poll()?;
+            }
+            if !udp_ready && Instant::now() >= deadline {
                 self.tcp.poll()?;
                 return Err(FrankaError::StateTimeout { waited: timeout, last_id: self.state.message_id });
             }
