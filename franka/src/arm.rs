@@ -130,6 +130,12 @@ impl FrankaArm {
         self.robot.stats()
     }
 
+    /// How long after the newest state's arrival the last command left (this side's share of
+    /// the cycle).
+    pub fn last_latency(&self) -> std::time::Duration {
+        self.robot.last_latency()
+    }
+
     /// The newest raw robot state.
     pub fn robot_state(&self) -> &RobotState {
         self.robot.state()

@@ -134,7 +134,7 @@ impl FrankaError {
 
     pub(crate) fn incompatible(server: &'static str, server_version: u16) -> Self {
         let (client_version, libfranka) =
-            if server == "robot" { (ROBOT_VERSION, "0.18.0 to 0.21.x") } else { (GRIPPER_VERSION, "0.18.0 to 0.21.x") };
+            if server == "robot" { (ROBOT_VERSION, "0.18.0 to 0.21.x") } else { (GRIPPER_VERSION, "0.18.0 to 0.21.x, among others") };
         Self::IncompatibleVersion { server, server_version, client_version, libfranka }
     }
 

@@ -215,10 +215,12 @@ impl Tcp {
             if let Some(r) = self.take(command, id) {
                 return Ok(r);
             }
-            self.poll()?;
+            // A response that came just before the server hung up is still an answer.
+            let polled = self.poll();
             if let Some(r) = self.take(command, id) {
                 return Ok(r);
             }
+            polled?;
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Err(FrankaError::ResponseTimeout { command: name, waited: timeout });

@@ -94,6 +94,9 @@ pub struct FrankaRobot {
     phase: Phase,
     cfg: Config,
     stats: LoopStats,
+    /// When the newest state arrived, and how long after its arrival the last command left.
+    received_at: Instant,
+    latency: Duration,
     rx: [u8; ROBOT_STATE_SIZE + 1],
     tx: [u8; ROBOT_COMMAND_SIZE],
 }
@@ -119,6 +122,8 @@ impl FrankaRobot {
             phase: Phase::Idle,
             cfg,
             stats: LoopStats::default(),
+            received_at: Instant::now(),
+            latency: Duration::ZERO,
             rx: [0; ROBOT_STATE_SIZE + 1],
             tx: [0; ROBOT_COMMAND_SIZE],
         };
@@ -144,6 +149,12 @@ impl FrankaRobot {
         self.stats
     }
 
+    /// How long after the newest state's arrival the last command was sent: the client's
+    /// share of the cycle (decoding, the caller's computation, encoding).
+    pub fn last_latency(&self) -> Duration {
+        self.latency
+    }
+
     /// Whether a motion runs.
     pub fn in_motion(&self) -> bool {
         self.phase != Phase::Idle
@@ -164,6 +175,7 @@ impl FrankaRobot {
             loop {
                 match self.udp.recv_from(&mut self.rx) {
                     Ok((n, from)) => {
+                        let arrived = Instant::now();
                         let s = RobotState::decode(&self.rx[..n])?;
                         let newer = match (got, last) {
                             (true, _) => s.message_id > self.state.message_id,
@@ -172,6 +184,7 @@ impl FrankaRobot {
                         };
                         if newer {
                             self.state = s;
+                            self.received_at = arrived;
                             self.robot_addr = Some(from);
                             got = true;
                         }
@@ -357,6 +370,7 @@ impl FrankaRobot {
         encode_joint_command(&mut self.tx, self.state.message_id, q_c, finished);
         match self.udp.send_to(&self.tx, to) {
             Ok(_) => {
+                self.latency = self.received_at.elapsed();
                 self.stats.commands += 1;
                 Ok(())
             }
