@@ -75,6 +75,7 @@ fn main() -> ExitCode {
     }
     let wall = wall.elapsed().as_secs_f64();
     let s = arm.stats();
+    let (excess, peaks) = (arm.stream_excess(), arm.stream_peaks());
     if let Err(e) = arm.finish() {
         eprintln!("error: finishing the motion: {e}");
         return ExitCode::FAILURE;
@@ -91,6 +92,10 @@ fn main() -> ExitCode {
         pct(0.5),
         pct(0.99),
         lat.last().copied().unwrap_or_default()
+    );
+    println!(
+        "command stream vs the FR3's limits: excess {excess:?}; peaks velocity {:.3}, acceleration {:.3}, jerk {:.4} of the limits",
+        peaks.velocity, peaks.acceleration, peaks.jerk
     );
     ExitCode::SUCCESS
 }

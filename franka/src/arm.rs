@@ -4,6 +4,7 @@ use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, Comm
 
 use crate::error::FrankaError;
 use crate::robot::{Config, FrankaRobot, LoopStats};
+use crate::stream::{StreamCheck, StreamExcess, StreamPeaks};
 use crate::wire::{CollisionBehavior, RobotMode, RobotState, DEFAULT_JOINT_IMPEDANCE};
 
 /// libfranka's examples' home posture for the FR3 and the Panda.
@@ -49,6 +50,7 @@ impl Default for ArmConfig {
 /// Joint-position commands go to the robot as written: nothing here filters or rate-limits
 /// them (libfranka's client-side low-pass filter and rate limiter are not reproduced), so the
 /// executor must send a stream inside the robot's velocity, acceleration and jerk limits.
+/// Each command is checked against them on the way out ([`FrankaArm::stream_excess`]).
 ///
 /// The gripper is not driven through [`Robot::write_gripper`] (its commands block for the
 /// whole finger motion, which has no place in a 1 ms cycle): the command is recorded, and
@@ -62,14 +64,26 @@ pub struct FrankaArm {
     out: ArmState,
     fault: Option<FrankaError>,
     link_lost: bool,
+    check: StreamCheck,
 }
 
 impl FrankaArm {
     /// Connects to the robot at `host`, sends the collision and impedance settings, and starts
-    /// the joint-position motion holding the current position.
+    /// the joint-position motion holding the current position. A robot already in an error
+    /// state is refused ([`FrankaError::Faulted`]): clear it first (the robot's Desk, or
+    /// [`FrankaRobot::automatic_error_recovery`]).
     pub fn connect(host: &str, cfg: ArmConfig) -> Result<Self, FrankaError> {
         let robot = FrankaRobot::connect(host, cfg.robot)?;
-        let mut me = Self { robot, cfg, target: [0.0; ARM_DOF], gripper_cmd: -1.0, out: ArmState::default(), fault: None, link_lost: false };
+        let mut me = Self {
+            robot,
+            cfg,
+            target: [0.0; ARM_DOF],
+            gripper_cmd: -1.0,
+            out: ArmState::default(),
+            fault: None,
+            link_lost: false,
+            check: StreamCheck::new(cfg.limits),
+        };
         me.ensure_not_faulted()?;
         if let Some(c) = &cfg.collision {
             me.robot.set_collision_behavior(c)?;
@@ -93,6 +107,7 @@ impl FrankaArm {
         let s = self.robot.start_joint_position_motion()?;
         // The first command must be the robot's desired position (its start-pose check).
         self.target = s.q_d;
+        self.check.start(&s.q_d);
         self.update();
         Ok(())
     }
@@ -105,19 +120,32 @@ impl FrankaArm {
     /// One cycle: answer the current state with the target, then wait for the next state.
     /// Allocates nothing unless it fails.
     pub fn try_step(&mut self) -> Result<(), FrankaError> {
-        if let Some(f) = &self.fault {
+        if self.fault.is_some() {
             if self.link_lost {
                 return Err(FrankaError::Usage("the link to the robot is lost: reconnect"));
             }
-            let _ = f;
             // Faulted but connected: the robot is still the clock.
             let r = self.robot.read_state().map(|_| ());
             self.update();
             return r;
         }
+        self.check.push(&self.target);
         let r = self.robot.send_joint_command(&self.target, false).and_then(|()| self.robot.read_state().map(|_| ()));
         self.update();
         r
+    }
+
+    /// Commands of the current motion that a real robot's joint-position checks would have
+    /// refused (position, velocity, acceleration, jerk; see [`StreamCheck`]). Counted, not
+    /// blocked: franky-sim does not check, and a real robot stops with a reflex.
+    pub fn stream_excess(&self) -> StreamExcess {
+        self.check.excess
+    }
+
+    /// The command stream's peak velocity, acceleration and jerk in the current motion, as
+    /// fractions of the limits.
+    pub fn stream_peaks(&self) -> StreamPeaks {
+        self.check.peaks
     }
 
     /// The error that stopped the arm, if any.

@@ -118,7 +118,7 @@ pub enum FrankaError {
     #[error("invalid command: {0}")]
     InvalidCommand(#[from] corridor_arm::CommandError),
     /// The robot is in an error state: call `recover` (after fixing the cause).
-    #[error("the robot is in an error state ({robot_mode}, errors: {errors}); recover explicitly")]
+    #[error("the robot is in an error state (mode {robot_mode}, errors: {errors}); recover explicitly (FrankaArm::recover or FrankaRobot::automatic_error_recovery)")]
     Faulted {
         /// Robot mode.
         robot_mode: RobotMode,

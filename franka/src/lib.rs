@@ -10,7 +10,8 @@
 //!   AutomaticErrorRecovery, SetCollisionBehavior, SetJointImpedance, each status a typed
 //!   error) and the 1 kHz UDP state/command exchange (message ids echoed,
 //!   `motion_generation_finished`, robot mode and error flags decoded);
-//! * [`FrankaArm`]: [`corridor_arm::Robot`] on top, the robot's packets as the clock;
+//! * [`FrankaArm`]: [`corridor_arm::Robot`] on top, the robot's packets as the clock, each
+//!   command checked against the limits the real robot's reflexes enforce ([`StreamCheck`]);
 //! * [`Gripper`]: the Franka Hand (homing, move, grasp, stop).
 //!
 //! No simulator and no libfranka are linked: the dependencies are corridor-arm, thiserror,
@@ -46,10 +47,12 @@ pub mod error;
 pub mod gripper;
 mod net;
 pub mod robot;
+pub mod stream;
 pub mod wire;
 
 pub use arm::{ArmConfig, FrankaArm, FRANKA_HOME};
 pub use error::FrankaError;
 pub use gripper::Gripper;
 pub use robot::{Config, FrankaRobot, LoopStats};
+pub use stream::{StreamCheck, StreamExcess, StreamPeaks};
 pub use wire::{CollisionBehavior, ErrorFlags, MoveRequest, MoveStatus, RobotMode, RobotState};

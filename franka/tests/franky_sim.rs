@@ -86,17 +86,22 @@ fn a_short_joint_motion_at_1khz() {
     let wall = t0.elapsed().as_secs_f64();
     let stats = arm.stats();
     let rate_robot = arm.robot_state().control_command_success_rate;
+    let (excess, peaks) = (arm.stream_excess(), arm.stream_peaks());
     arm.finish().unwrap();
     let moved = q_end[0] - q_start[0];
     eprintln!(
-        "joint 0 moved {moved:.4} rad in {} cycles ({wall:.2} s wall, {:.0} states/s); commands {}, missed {}, our success rate {:.4}, robot's control_command_success_rate {rate_robot:.3}",
+        "joint 0 moved {moved:.4} rad in {} cycles ({wall:.2} s wall, {:.0} states/s); commands {}, missed {}, our success rate {:.4}, robot's control_command_success_rate {rate_robot:.3}; peaks of the limits: velocity {:.3}, acceleration {:.3}, jerk {:.4}",
         ms + hold,
         (ms + hold) as f64 / wall,
         stats.commands,
         stats.missed,
-        stats.success_rate()
+        stats.success_rate(),
+        peaks.velocity,
+        peaks.acceleration,
+        peaks.jerk
     );
     assert!((moved - 0.1).abs() < 0.01, "joint 0 moved {moved} rad, commanded 0.1");
+    assert!(excess.is_clean(), "the stream exceeds the FR3's limits: {excess:?} (peaks {peaks:?})");
     for i in 1..ARM_DOF {
         assert!((q_end[i] - q_start[i]).abs() < 0.01, "joint {i} drifted {} rad", q_end[i] - q_start[i]);
     }
@@ -269,6 +274,7 @@ fn fk_matches_franky_sims_o_t_ee() {
         worst = worst.max(e).max(e_d);
         worst_rot = worst_rot.max(r).max(angle(&fk_d, &s.o_t_ee_d));
     }
+    assert!(arm.stream_excess().is_clean(), "{:?} (peaks {:?})", arm.stream_excess(), arm.stream_peaks());
     arm.finish().unwrap();
     // franky-sim's state is f32 (about 1e-7 m at 1 m): the goal 0.1 mm is far above it.
     assert!(worst < 1e-4, "FK vs O_T_EE: worst {:.4} mm", worst * 1e3);
