@@ -3,6 +3,7 @@
 use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, PandaDh, Pose, Robot, ARM_DOF};
 
 use crate::error::FrankaError;
+use crate::gripper::GripperWorker;
 use crate::robot::{Config, FrankaRobot, LoopStats};
 use crate::stream::{StreamCheck, StreamExcess, StreamPeaks};
 use crate::wire::{CollisionBehavior, RobotMode, RobotState, DEFAULT_JOINT_IMPEDANCE};
@@ -52,9 +53,11 @@ impl Default for ArmConfig {
 /// executor must send a stream inside the robot's velocity, acceleration and jerk limits.
 /// Each command is checked against them on the way out ([`FrankaArm::stream_excess`]).
 ///
-/// The gripper is not driven through [`Robot::write_gripper`] (its commands block for the
-/// whole finger motion, which has no place in a 1 ms cycle): the command is recorded, and
-/// [`crate::Gripper`] drives the hand from another thread.
+/// The gripper's commands block for the whole finger motion, which has no place in a 1 ms
+/// cycle: with a [`GripperWorker`] attached ([`FrankaArm::attach_gripper`]),
+/// [`Robot::write_gripper`] hands the command to the worker's thread and [`Robot::read`]
+/// reports the width it last measured, both lock-free; without one the command is only
+/// recorded.
 #[derive(Debug)]
 pub struct FrankaArm {
     robot: FrankaRobot,
@@ -65,6 +68,7 @@ pub struct FrankaArm {
     fault: Option<FrankaError>,
     link_lost: bool,
     check: StreamCheck,
+    gripper: Option<GripperWorker>,
 }
 
 impl FrankaArm {
@@ -83,6 +87,7 @@ impl FrankaArm {
             fault: None,
             link_lost: false,
             check: StreamCheck::new(cfg.limits),
+            gripper: None,
         };
         me.ensure_not_faulted()?;
         if let Some(c) = &cfg.collision {
@@ -113,8 +118,21 @@ impl FrankaArm {
     }
 
     fn update(&mut self) {
-        let s = self.robot.state();
-        self.out = to_arm_state(s, &self.target, self.gripper_cmd, self.out.gripper_width);
+        let width = self.gripper.as_ref().map_or(self.out.gripper_width, GripperWorker::width);
+        self.out = to_arm_state(self.robot.state(), &self.target, self.gripper_cmd, width);
+    }
+
+    /// Drives the gripper from now on through [`Robot::write_gripper`] (the worker's current
+    /// command becomes the arm's).
+    pub fn attach_gripper(&mut self, worker: GripperWorker) {
+        worker.command(self.gripper_cmd);
+        self.out.gripper_width = worker.width();
+        self.gripper = Some(worker);
+    }
+
+    /// The attached gripper worker, if any.
+    pub fn gripper(&self) -> Option<&GripperWorker> {
+        self.gripper.as_ref()
     }
 
     /// One cycle: answer the current state with the target, then wait for the next state.
@@ -172,12 +190,6 @@ impl FrankaArm {
     /// The underlying connection (setters, raw motion calls).
     pub fn robot_mut(&mut self) -> &mut FrankaRobot {
         &mut self.robot
-    }
-
-    /// Records the gripper's measured opening [m] (from a [`crate::Gripper`] on another
-    /// thread), reported by [`Robot::read`].
-    pub fn set_gripper_width(&mut self, width: f64) {
-        self.out.gripper_width = width;
     }
 
     /// Clears a reflex and starts a new motion at the current position: AutomaticErrorRecovery
@@ -259,6 +271,9 @@ impl Robot for FrankaArm {
     fn write_gripper(&mut self, cmd: f64) -> Result<(), CommandError> {
         self.gripper_cmd = check_gripper(cmd)?;
         self.out.gripper_cmd = self.gripper_cmd;
+        if let Some(g) = &self.gripper {
+            g.command(self.gripper_cmd);
+        }
         Ok(())
     }
     fn step(&mut self) {

@@ -1,8 +1,11 @@
 //! [`Gripper`]: the Franka Hand's own server (TCP 1338, protocol version 3). Every command
 //! blocks until the fingers stop; call it from a thread of its own, never from the control
-//! tick.
+//! tick. [`GripperWorker`] is that thread, for [`crate::FrankaArm`].
 use std::net::UdpSocket;
 use std::os::fd::AsRawFd;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::error::FrankaError;
@@ -111,5 +114,127 @@ impl Gripper {
     /// does not send one); its caller then times out.
     pub fn stop(&mut self) -> Result<(), FrankaError> {
         self.command(GripperCommand::Stop, &[])
+    }
+}
+
+/// What the worker shares with the control tick: plain atomics, so the tick neither locks nor
+/// waits.
+#[derive(Debug)]
+struct Shared {
+    /// The latest command in [-1, 1] (f64 bits).
+    cmd: AtomicU64,
+    /// The latest measured width [m] (f64 bits).
+    width: AtomicU64,
+    stop: AtomicBool,
+    /// The worker ended (the link to the gripper is lost).
+    gone: AtomicBool,
+}
+
+/// The Franka Hand driven from a thread of its own, for [`crate::FrankaArm`]: the control tick
+/// stores the latest command ([`GripperWorker::command`]) and reads the latest width, both
+/// lock-free; the worker turns a changed command into one blocking gripper call.
+///
+/// Mapping of the command (LIBERO's convention, −1 open, +1 closed): at or above 0.9 a grasp
+/// (close until blocked, with `force`); otherwise a move to `(1 − cmd)/2 · max_width`. A command
+/// is sent when it differs from the last one sent by more than 0.05.
+#[derive(Debug)]
+pub struct GripperWorker {
+    shared: Arc<Shared>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// How the worker moves the fingers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripperDrive {
+    /// Finger speed [m/s].
+    pub speed: f64,
+    /// Grasp force [N].
+    pub force: f64,
+}
+
+impl Default for GripperDrive {
+    fn default() -> Self {
+        Self { speed: 0.1, force: 20.0 }
+    }
+}
+
+impl GripperWorker {
+    /// Starts the worker on a connected gripper; `initial` is the command it assumes in force.
+    /// Moves use the gripper's `max_width`, which homing measures: home the gripper once
+    /// ([`Gripper::homing`]) before, if it has not been.
+    pub fn spawn(mut gripper: Gripper, drive: GripperDrive, initial: f64) -> Self {
+        let shared = Arc::new(Shared {
+            cmd: AtomicU64::new(initial.to_bits()),
+            width: AtomicU64::new(gripper.state().width.to_bits()),
+            stop: AtomicBool::new(false),
+            gone: AtomicBool::new(false),
+        });
+        let sh = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("franka-gripper".into())
+            .spawn(move || {
+                let mut sent = initial;
+                while !sh.stop.load(Ordering::Relaxed) {
+                    match gripper.read_state(Duration::from_millis(200)) {
+                        Ok(s) => sh.width.store(s.width.to_bits(), Ordering::Relaxed),
+                        Err(e) => {
+                            tracing::error!(error = %e, "Franka gripper link lost");
+                            break;
+                        }
+                    }
+                    let cmd = f64::from_bits(sh.cmd.load(Ordering::Relaxed));
+                    if (cmd - sent).abs() <= 0.05 {
+                        continue;
+                    }
+                    sent = cmd;
+                    let r = if cmd >= 0.9 {
+                        // Width 0 and a wide outer epsilon: close until blocked, and count any stop
+                        // as done. (epsilon_inner = speed and epsilon_outer = force also make
+                        // franky-sim, which reads the fields in another order, do the same.)
+                        gripper.grasp(0.0, drive.speed, drive.force, drive.speed, drive.force)
+                    } else {
+                        let max = gripper.state().max_width;
+                        gripper.move_to((1.0 - cmd) / 2.0 * max, drive.speed)
+                    };
+                    match r {
+                        Ok(()) => {}
+                        Err(e) if e.is_connection_lost() => {
+                            tracing::error!(error = %e, "Franka gripper link lost");
+                            break;
+                        }
+                        Err(e) => tracing::warn!(error = %e, cmd, "Franka gripper command"),
+                    }
+                }
+                sh.gone.store(true, Ordering::Relaxed);
+            })
+            .ok();
+        if thread.is_none() {
+            shared.gone.store(true, Ordering::Relaxed);
+        }
+        Self { shared, thread }
+    }
+
+    /// Sets the command in [-1, 1] (validated by the caller). Lock-free, allocates nothing.
+    pub fn command(&self, cmd: f64) {
+        self.shared.cmd.store(cmd.to_bits(), Ordering::Relaxed);
+    }
+
+    /// The latest measured opening [m]. Lock-free.
+    pub fn width(&self) -> f64 {
+        f64::from_bits(self.shared.width.load(Ordering::Relaxed))
+    }
+
+    /// Whether the worker has stopped (the gripper's link is lost).
+    pub fn is_gone(&self) -> bool {
+        self.shared.gone.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for GripperWorker {
+    fn drop(&mut self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }

@@ -12,7 +12,8 @@
 //!   `motion_generation_finished`, robot mode and error flags decoded);
 //! * [`FrankaArm`]: [`corridor_arm::Robot`] on top, the robot's packets as the clock, each
 //!   command checked against the limits the real robot's reflexes enforce ([`StreamCheck`]);
-//! * [`Gripper`]: the Franka Hand (homing, move, grasp, stop).
+//! * [`Gripper`]: the Franka Hand (homing, move, grasp, stop), and [`GripperWorker`], the
+//!   thread that drives it for [`FrankaArm`]'s `write_gripper`.
 //!
 //! No simulator and no libfranka are linked: the dependencies are corridor-arm, thiserror,
 //! tracing and libc (`poll(2)`).
@@ -52,7 +53,7 @@ pub mod wire;
 
 pub use arm::{ArmConfig, FrankaArm, FRANKA_HOME};
 pub use error::FrankaError;
-pub use gripper::Gripper;
+pub use gripper::{Gripper, GripperDrive, GripperWorker};
 pub use robot::{Config, FrankaRobot, LoopStats};
 pub use stream::{StreamCheck, StreamExcess, StreamPeaks};
 pub use wire::{CollisionBehavior, ErrorFlags, MoveRequest, MoveStatus, RobotMode, RobotState};

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use common::{host, min_jerk, serial, FrankySim};
 use corridor_arm::{ArmState, Kinematics, PandaDh, Robot, ARM_DOF};
 use corridor_franka::wire::{ControllerMode, MotionGeneratorMode, MoveControllerMode, MoveMotionGeneratorMode, MoveRequest, DEFAULT_DEVIATION};
-use corridor_franka::{ArmConfig, Config, FrankaArm, FrankaError, FrankaRobot, Gripper, MoveStatus, RobotMode};
+use corridor_franka::{ArmConfig, Config, FrankaArm, FrankaError, FrankaRobot, Gripper, GripperDrive, GripperWorker, MoveStatus, RobotMode};
 
 /// The default timeouts but a longer state timeout: franky-sim is a Python loop on a shared
 /// 2-core machine and can pause for more than the 100 ms default under a parallel build.
@@ -279,4 +279,38 @@ fn fk_matches_franky_sims_o_t_ee() {
     // franky-sim's state is f32 (about 1e-7 m at 1 m): the goal 0.1 mm is far above it.
     assert!(worst < 1e-4, "FK vs O_T_EE: worst {:.4} mm", worst * 1e3);
     assert!(worst_rot < 1e-5, "FK vs O_T_EE rotation: worst {worst_rot:.2e} rad");
+}
+
+#[test]
+fn the_gripper_follows_write_gripper_without_holding_up_the_tick() {
+    let _g = serial();
+    let sim = FrankySim::start(&host(9));
+    let mut arm = FrankaArm::connect(&sim.host, arm_cfg()).unwrap();
+    let g = Gripper::connect(&sim.host, Duration::from_secs(2)).unwrap();
+    let w0 = g.state().width;
+    arm.attach_gripper(GripperWorker::spawn(g, GripperDrive::default(), -1.0));
+    let mut st = ArmState::default();
+    arm.read(&mut st);
+    let q = st.q_cmd;
+    let run = |arm: &mut FrankaArm, cmd: f64, cycles: usize| {
+        arm.write_gripper(cmd).unwrap();
+        for _ in 0..cycles {
+            arm.write_joint_targets(&q).unwrap();
+            arm.step();
+            assert!(arm.fault().is_none());
+        }
+        let mut st = ArmState::default();
+        arm.read(&mut st);
+        st.gripper_width
+    };
+    // Closed: a grasp of nothing closes fully. Open: a move to the homed width.
+    let closed = run(&mut arm, 1.0, 1500);
+    let opened = run(&mut arm, -1.0, 1500);
+    let missed = arm.stats().missed;
+    eprintln!("gripper width: start {w0:.4}, closed {closed:.4}, opened {opened:.4} m; arm cycles missed meanwhile {missed} of 3000");
+    assert!(closed < 0.005, "closed to {closed}");
+    assert!(opened > 0.07, "opened to {opened}");
+    assert!(!arm.gripper().unwrap().is_gone());
+    assert!(missed < 300, "the gripper held up the tick: {missed} missed");
+    arm.finish().unwrap();
 }
