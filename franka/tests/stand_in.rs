@@ -1,8 +1,9 @@
 //! What franky-sim cannot show, against a stand-in robot (a thread speaking the v10 protocol
 //! with libfranka's own Connect layout): a reflex reported in the state surfaces as a typed
-//! error with its reason and nothing recovers until `recover` is called; a robot of another
-//! protocol version is refused with both versions named; and the control tick (read, write,
-//! step) allocates nothing.
+//! error with its reason and nothing recovers until `recover` is called; states that stop
+//! coming while the connection stays open are an error after the state timeout; a robot of
+//! another protocol version is refused with both versions named; and the control tick (read,
+//! write, step) allocates nothing.
 #![allow(clippy::unwrap_used)]
 
 use std::io::{Read, Write};
@@ -35,6 +36,12 @@ struct StandIn {
 /// and AutomaticErrorRecovery, and sends a state every millisecond. After `reflex_after`
 /// commands of a motion it raises a velocity-discontinuity reflex, as a real robot would.
 fn stand_in(version: u16, reflex_after: Option<u32>) -> StandIn {
+    stand_in_with(version, reflex_after, None)
+}
+
+/// The same, falling silent (no more states, the TCP connection kept open, as when the network
+/// fails) after `silent_after` commands of a motion.
+fn stand_in_with(version: u16, reflex_after: Option<u32>, silent_after: Option<u32>) -> StandIn {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let port = listener.local_addr().unwrap().port();
     let recoveries = Arc::new(AtomicU32::new(0));
@@ -129,7 +136,9 @@ fn stand_in(version: u16, reflex_after: Option<u32>) -> StandIn {
             }
             s.message_id += 1;
             s.encode(&mut out);
-            let _ = udp.send_to(&out, to);
+            if silent_after.is_none_or(|n| commands < n) {
+                let _ = udp.send_to(&out, to);
+            }
             std::thread::sleep(Duration::from_millis(1));
         }
     });
@@ -215,4 +224,36 @@ fn the_control_tick_allocates_nothing() {
     arm.finish().unwrap();
     drop(arm);
     robot.thread.join().unwrap();
+}
+
+#[test]
+fn states_that_stop_coming_are_an_error_after_the_state_timeout() {
+    let robot = stand_in_with(10, None, Some(100));
+    let mut arm = FrankaArm::connect("127.0.0.1", cfg(robot.port)).unwrap();
+    let mut st = ArmState::default();
+    arm.read(&mut st);
+    let q = st.q_cmd;
+    let mut t_last = std::time::Instant::now();
+    while arm.fault().is_none() {
+        t_last = std::time::Instant::now();
+        arm.write_joint_targets(&q).unwrap();
+        arm.step();
+    }
+    let waited = t_last.elapsed();
+    let f = arm.fault().unwrap();
+    eprintln!("{f} after {waited:?}");
+    assert!(matches!(f, FrankaError::StateTimeout { .. }), "{f:?}");
+    assert!(f.is_connection_lost());
+    // The default timeout is 100 ms; allow for a loaded machine.
+    assert!(waited >= Duration::from_millis(100) && waited < Duration::from_millis(400), "{waited:?}");
+    drop(arm);
+    robot.thread.join().unwrap();
+}
+
+#[test]
+fn the_arm_can_move_to_another_thread() {
+    fn send<T: Send>() {}
+    send::<FrankaArm>();
+    send::<corridor_franka::Gripper>();
+    send::<FrankaError>();
 }
