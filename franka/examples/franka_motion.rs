@@ -5,14 +5,20 @@
 //! ```sh
 //! cargo run --release -p corridor-franka --example franka_motion -- HOST [SECONDS] [AMPLITUDE_RAD]
 //! ```
-//! The motion: joint 0 swings by ±AMPLITUDE (default 0.05 rad) around its start with a smooth
-//! (1 - cos) profile, period 2 s, starting and ending at rest. Use a free workspace on a real
-//! robot, user stop at hand.
+//! The motion: joint 0 swings to +AMPLITUDE, back, to −AMPLITUDE and back (default 0.05 rad),
+//! each leg a 1 s minimum-jerk profile (zero velocity and acceleration at both ends), repeated
+//! for whole 4 s periods. Use a free workspace on a real robot, user stop at hand.
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use corridor_arm::{ArmState, Robot};
 use corridor_franka::{ArmConfig, FrankaArm};
+
+/// 0 → 1 over s in [0, 1] with zero velocity and acceleration at both ends.
+fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -50,8 +56,9 @@ fn main() -> ExitCode {
     let cycles = (seconds * 1000.0) as usize;
     let mut lat: Vec<Duration> = Vec::with_capacity(cycles + 10);
     let wall = Instant::now();
-    // Whole periods of 2 s, so the swing ends at rest where it started.
-    let end = (seconds / 2.0).ceil().max(1.0) * 2.0;
+    // Whole periods of 4 s, so the swing ends at rest where it started.
+    let end = (seconds / 4.0).ceil().max(1.0) * 4.0;
+    let legs = [0.0, amp, 0.0, -amp, 0.0];
     loop {
         arm.read(&mut st);
         let t = st.time - t0;
@@ -59,9 +66,8 @@ fn main() -> ExitCode {
             break;
         }
         let mut q = q0;
-        // (1 - cos) in one period: zero velocity at both ends; a sine with zero mean offset.
-        let ph = 2.0 * std::f64::consts::PI * t / 2.0;
-        q[0] += amp * (1.0 - ph.cos()) * if (t / 2.0) as u64 % 2 == 0 { 1.0 } else { -1.0 } / 2.0;
+        let leg = (t as usize) % 4;
+        q[0] += legs[leg] + (legs[leg + 1] - legs[leg]) * min_jerk(t.fract());
         if let Err(e) = arm.write_joint_targets(&q) {
             eprintln!("error: {e}");
             return ExitCode::FAILURE;

@@ -112,7 +112,7 @@ impl FrankaArm {
         let s = self.robot.start_joint_position_motion()?;
         // The first command must be the robot's desired position (its start-pose check).
         self.target = s.q_d;
-        self.check.start(&s.q_d);
+        self.check.start(&s.q_d, s.message_id);
         self.update();
         Ok(())
     }
@@ -147,7 +147,7 @@ impl FrankaArm {
             self.update();
             return r;
         }
-        self.check.push(&self.target);
+        self.check.push(&self.target, self.robot.state().message_id);
         let r = self.robot.send_joint_command(&self.target, false).and_then(|()| self.robot.read_state().map(|_| ()));
         self.update();
         r

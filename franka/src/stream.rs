@@ -4,11 +4,16 @@
 //! with a reflex when the position, velocity, acceleration ("velocity_discontinuity") or jerk
 //! ("acceleration_discontinuity") leaves the interface limits. franky-sim checks none of this,
 //! so the client checks its own stream: every command is counted against the limits before it
-//! is sent. The check assumes each command follows the previous one by 1 ms, which is what the
-//! robot sees while no cycle is lost (after a lost cycle the robot extrapolates on its own).
+//! is sent. Each command names the robot cycle it answers (the state's `message_id`); for the
+//! cycles in between that got no command, the robot extrapolates with constant acceleration
+//! (libfranka's documentation), and so does this check before it differentiates the next
+//! command.
 use corridor_arm::{ArmLimits, ARM_DOF};
 
 const DT: f64 = 1e-3;
+/// Missing cycles extrapolated at most (the robot gives up after 20 with
+/// `communication_constraints_violation`).
+const MAX_EXTRAPOLATED: u64 = 100;
 /// Round-off allowed above a limit (the limits are the robot's, not a margin).
 const TOL: f64 = 1e-9;
 
@@ -50,6 +55,8 @@ pub struct StreamCheck {
     q: [f64; ARM_DOF],
     v: [f64; ARM_DOF],
     a: [f64; ARM_DOF],
+    /// The cycle the last command answered.
+    id: u64,
     /// Counts since the last [`StreamCheck::start`].
     pub excess: StreamExcess,
     /// Peaks since the last [`StreamCheck::start`].
@@ -59,21 +66,31 @@ pub struct StreamCheck {
 impl StreamCheck {
     /// A check against `limits`, at rest at the origin until [`StreamCheck::start`].
     pub fn new(limits: ArmLimits) -> Self {
-        Self { limits, q: [0.0; ARM_DOF], v: [0.0; ARM_DOF], a: [0.0; ARM_DOF], excess: StreamExcess::default(), peaks: StreamPeaks::default() }
+        Self { limits, q: [0.0; ARM_DOF], v: [0.0; ARM_DOF], a: [0.0; ARM_DOF], id: 0, excess: StreamExcess::default(), peaks: StreamPeaks::default() }
     }
 
-    /// A motion starts at rest at `q` (the robot's desired position): clears the counts.
-    pub fn start(&mut self, q: &[f64; ARM_DOF]) {
+    /// A motion starts at rest at `q` (the robot's desired position) in cycle `id` (the state
+    /// whose answer will be the first command): clears the counts.
+    pub fn start(&mut self, q: &[f64; ARM_DOF], id: u64) {
         self.q = *q;
+        self.id = id.saturating_sub(1);
         self.v = [0.0; ARM_DOF];
         self.a = [0.0; ARM_DOF];
         self.excess = StreamExcess::default();
         self.peaks = StreamPeaks::default();
     }
 
-    /// Checks the next command, 1 ms after the previous one; `true` when it is inside every
-    /// limit. Allocates nothing.
-    pub fn push(&mut self, q_c: &[f64; ARM_DOF]) -> bool {
+    /// Checks the command answering cycle `id` (after the previous command's cycle); `true`
+    /// when it is inside every limit. Allocates nothing.
+    pub fn push(&mut self, q_c: &[f64; ARM_DOF], id: u64) -> bool {
+        let missing = id.saturating_sub(self.id).saturating_sub(1).min(MAX_EXTRAPOLATED);
+        self.id = id;
+        for _ in 0..missing {
+            for i in 0..ARM_DOF {
+                self.v[i] += self.a[i] * DT;
+                self.q[i] += self.v[i] * DT;
+            }
+        }
         let l = &self.limits;
         let (mut pos, mut vel, mut acc, mut jerk) = (false, false, false, false);
         for i in 0..ARM_DOF {
@@ -116,12 +133,12 @@ mod tests {
     #[test]
     fn a_smooth_motion_is_clean_and_its_peaks_are_its_derivatives() {
         let mut c = StreamCheck::new(ArmLimits::fr3());
-        c.start(&Q0);
+        c.start(&Q0, 1);
         // 0.1 rad in 1 s: peak velocity 0.1875 rad/s, acceleration 0.577 rad/s², jerk 6 rad/s³.
         for k in 0..=1200 {
             let mut q = Q0;
             q[0] += 0.1 * min_jerk(k as f64 / 1000.0);
-            assert!(c.push(&q), "tick {k}");
+            assert!(c.push(&q, 1 + k), "tick {k}");
         }
         assert!(c.excess.is_clean());
         assert!((c.peaks.velocity - 0.1875 / 2.62).abs() < 1e-3, "{:?}", c.peaks);
@@ -132,15 +149,33 @@ mod tests {
     #[test]
     fn a_step_is_an_acceleration_and_jerk_excess() {
         let mut c = StreamCheck::new(ArmLimits::fr3());
-        c.start(&Q0);
+        c.start(&Q0, 1);
         let mut q = Q0;
         // 1 mrad in one tick: 1 rad/s (allowed), but 1000 rad/s² and 1e6 rad/s³ from rest.
         q[1] += 1e-3;
-        assert!(!c.push(&q));
+        assert!(!c.push(&q, 1));
         assert_eq!(c.excess, StreamExcess { position: 0, velocity: 0, acceleration: 1, jerk: 1 });
         // Holding it stops as abruptly: the same excess again.
-        assert!(!c.push(&q));
+        assert!(!c.push(&q, 2));
         assert_eq!(c.excess.acceleration, 2);
+    }
+
+    #[test]
+    fn skipped_cycles_are_extrapolated_as_the_robot_does() {
+        // The same smooth motion sampled at the robot's time, with every 7th cycle skipped (no
+        // command): against a 1 ms-per-command model the skips would be velocity jumps; with
+        // the robot's extrapolation they stay far inside the limits.
+        let mut c = StreamCheck::new(ArmLimits::fr3());
+        c.start(&Q0, 1);
+        for k in 0..=1200u64 {
+            if k % 7 == 3 {
+                continue;
+            }
+            let mut q = Q0;
+            q[0] += 0.1 * min_jerk(k as f64 / 1000.0);
+            assert!(c.push(&q, 1 + k), "tick {k}: {:?}", c.peaks);
+        }
+        assert!(c.peaks.acceleration < 0.2 && c.peaks.jerk < 0.2, "{:?}", c.peaks);
     }
 
     #[test]
@@ -150,12 +185,12 @@ mod tests {
         // Joint 4 a hair below its upper limit, moving up at 0.5 rad/s (reached gently).
         let mut q = Q0;
         q[3] = l.q_max[3] - 0.001;
-        c.start(&q);
+        c.start(&q, 1);
         c.v[3] = 0.5;
         c.a[3] = 0.0;
         q[3] += 0.5 * DT;
         c.q[3] = q[3] - 0.5 * DT;
-        assert!(!c.push(&q));
+        assert!(!c.push(&q, 1));
         assert!(c.excess.velocity == 1 && c.excess.position == 0 && c.excess.acceleration == 0, "{:?}", c.excess);
         assert!(c.peaks.velocity > 1.0);
     }
