@@ -27,19 +27,25 @@ fn arm_cfg() -> ArmConfig {
 }
 
 /// Drives joint 0 by `delta` rad with a minimum-jerk profile over `ms` robot cycles, then
-/// holds for `hold` cycles; returns the measured q at the end.
+/// holds for `hold` cycles; returns the measured q at the end. The trajectory is a function of
+/// the robot's time, not of our step count: after a cycle we missed, the robot has extrapolated,
+/// and a trajectory that fell a cycle behind would be a velocity discontinuity to it.
 fn move_joint0(arm: &mut FrankaArm, delta: f64, ms: usize, hold: usize) -> [f64; ARM_DOF] {
     let mut st = ArmState::default();
     arm.read(&mut st);
-    let q0 = st.q_cmd;
-    for k in 1..=ms + hold {
+    let (q0, t0) = (st.q_cmd, st.time);
+    loop {
+        arm.read(&mut st);
+        let k = ((st.time - t0) * 1000.0).round() as usize;
+        if k >= ms + hold {
+            break;
+        }
         let mut q = q0;
         q[0] += delta * min_jerk(k as f64 / ms as f64);
         arm.write_joint_targets(&q).unwrap();
         arm.step();
         assert!(arm.fault().is_none(), "fault at cycle {k}: {}", arm.fault().unwrap());
     }
-    arm.read(&mut st);
     st.q
 }
 
@@ -248,11 +254,17 @@ fn fk_matches_franky_sims_o_t_ee() {
             // A random configuration within ±0.4 rad of the start, reached smoothly in 0.5 s.
             let mut st = ArmState::default();
             arm.read(&mut st);
-            let q0 = st.q_cmd;
+            let (q0, t0) = (st.q_cmd, st.time);
             let dq: [f64; ARM_DOF] = core::array::from_fn(|_| rng.random_range(-0.4..0.4));
-            let n = 500;
-            for k in 1..=n + 100 {
-                let s = min_jerk(k as f64 / n as f64);
+            let n = 500.0;
+            // By the robot's time (see move_joint0).
+            loop {
+                arm.read(&mut st);
+                let k = ((st.time - t0) * 1000.0).round();
+                if k >= n + 100.0 {
+                    break;
+                }
+                let s = min_jerk(k / n);
                 let q: [f64; ARM_DOF] = core::array::from_fn(|i| q0[i] + dq[i] * s);
                 arm.write_joint_targets(&q).unwrap();
                 arm.step();
