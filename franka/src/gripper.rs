@@ -31,7 +31,7 @@ impl Gripper {
     /// Connects to the gripper on `host` (the robot's address) and reads its first state.
     pub fn connect(host: &str, timeout: Duration) -> Result<Self, FrankaError> {
         let mut tcp = Tcp::connect(host, GRIPPER_PORT, Framing::Gripper, "gripper", timeout)?;
-        let (udp, port) = bind_udp()?;
+        let (udp, port) = bind_udp(tcp.peer()?)?;
         let id = tcp.request(GripperCommand::Connect as u32, &encode_connect(GRIPPER_VERSION, port), timeout)?;
         let r = tcp.wait(GripperCommand::Connect as u32, id, "gripper Connect", timeout)?;
         let (status, version) = decode_gripper_connect(r.payload())?;

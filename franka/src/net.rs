@@ -230,9 +230,11 @@ impl Tcp {
     }
 }
 
-/// A non-blocking UDP socket bound to an ephemeral port on all interfaces.
-pub(crate) fn bind_udp() -> Result<(UdpSocket, u16), FrankaError> {
-    let s = UdpSocket::bind(("0.0.0.0", 0)).map_err(FrankaError::io("binding the UDP state socket"))?;
+/// A non-blocking UDP socket bound to an ephemeral port on all interfaces of the peer's
+/// address family.
+pub(crate) fn bind_udp(peer: SocketAddr) -> Result<(UdpSocket, u16), FrankaError> {
+    let any: SocketAddr = if peer.is_ipv6() { (std::net::Ipv6Addr::UNSPECIFIED, 0).into() } else { (std::net::Ipv4Addr::UNSPECIFIED, 0).into() };
+    let s = UdpSocket::bind(any).map_err(FrankaError::io("binding the UDP state socket"))?;
     s.set_nonblocking(true).map_err(FrankaError::io("non-blocking UDP"))?;
     let port = s.local_addr().map_err(FrankaError::io("UDP local address"))?.port();
     Ok((s, port))

@@ -105,7 +105,7 @@ impl FrankaRobot {
     /// Connects to the robot at `host`: TCP handshake (version check), then the first state.
     pub fn connect(host: &str, cfg: Config) -> Result<Self, FrankaError> {
         let mut tcp = Tcp::connect(host, cfg.port, Framing::Robot, "robot", cfg.connect_timeout)?;
-        let (udp, udp_port) = bind_udp()?;
+        let (udp, udp_port) = bind_udp(tcp.peer()?)?;
         let id = tcp.request(Command::Connect as u32, &encode_connect(ROBOT_VERSION, udp_port), cfg.response_timeout)?;
         let r = tcp.wait(Command::Connect as u32, id, "Connect", cfg.response_timeout)?;
         let (status, version) = decode_robot_connect(r.payload())?;
