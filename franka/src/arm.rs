@@ -291,3 +291,36 @@ impl Robot for FrankaArm {
         Box::new(PandaDh::default())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use corridor_arm::pose::rot_error;
+
+    #[test]
+    fn the_home_posture_is_inside_the_fr3_limits() {
+        assert!(ArmLimits::fr3().contains(&FRANKA_HOME, 0.0));
+        assert!(ArmLimits::panda().contains(&FRANKA_HOME, 0.0));
+    }
+
+    #[test]
+    fn the_ee_pose_is_o_t_ee_read_column_major() {
+        let mut kin = PandaDh::default();
+        let q = [0.3, -0.5, 0.2, -2.0, 0.4, 1.8, 0.1];
+        let p = kin.ee_pose(&q);
+        let r = p.rot.to_rotation_matrix();
+        let mut s = RobotState::default();
+        for c in 0..3 {
+            for row in 0..3 {
+                s.o_t_ee[4 * c + row] = r[(row, c)];
+            }
+            s.o_t_ee[12 + c] = p.pos[c];
+        }
+        s.message_id = 1500;
+        let a = to_arm_state(&s, &q, -1.0, 0.03);
+        assert!((a.ee.pos - p.pos).norm() < 1e-12);
+        assert!(rot_error(&a.ee.rot, &p.rot).norm() < 1e-9);
+        assert_eq!(a.time, 1.5);
+        assert_eq!((a.q_cmd, a.gripper_width), (q, 0.03));
+    }
+}
