@@ -32,7 +32,7 @@ setup-train: setup
 	bash scripts/setup.sh train
 
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
-$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml model/train/src/lib.rs $(wildcard corridor/src/*.rs corridor/src/msg/*.rs)
+$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml $(wildcard model/train/src/*.rs corridor/src/*.rs corridor/src/msg/*.rs)
 	bash model/train/build.sh
 	touch $@
 
