@@ -61,6 +61,8 @@ test-nostd:
 test-rust:
 	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
 	$(CARGO) test --workspace --features sim_bridge/dataset
+	# That ran the doc examples too; check that the four library crates still have theirs.
+	CARGO="$(CARGO)" bash scripts/check_doctests.sh
 	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
 	CORRIDOR_LIMIT_TICKS=1000000 $(CARGO) test --release -p corridor-executor --test joint_limits
 

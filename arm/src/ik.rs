@@ -122,6 +122,29 @@ pub enum IkError {
 }
 
 /// DLS IK solver with its working buffers (all fixed-size, created once).
+///
+/// # Example
+/// ```rust
+/// use corridor_arm::{Ik, IkStatus, Kinematics, PandaDh, UnreachableReason, ARM_DOF, PANDA_HOME};
+///
+/// let mut kin = PandaDh::default();
+/// let mut ik = Ik::panda(); // buffers sized once; `solve` allocates nothing
+/// // 5 cm below home, same orientation.
+/// let mut target = kin.ee_pose(&PANDA_HOME);
+/// target.pos.z -= 0.05;
+/// let mut q = [0.0; ARM_DOF];
+/// let report = ik.solve(&mut kin, &target, &PANDA_HOME, &mut q)?;
+/// assert!(report.converged(), "{report:?}");
+/// assert!((kin.ee_pose(&q).pos - target.pos).norm() < 1e-4);
+/// assert!(ik.limits().contains(&q, 0.0));
+///
+/// // A target out of reach is reported before any iteration.
+/// target.pos.x += 2.0;
+/// let report = ik.solve(&mut kin, &target, &PANDA_HOME, &mut q)?;
+/// assert_eq!(report.status, IkStatus::Unreachable(UnreachableReason::OutOfReach));
+/// assert_eq!(report.iterations, 0);
+/// # Ok::<(), corridor_arm::IkError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct Ik {
     /// Parameters.

@@ -48,6 +48,22 @@ const PANDA_DH: [(f64, f64, f64); ARM_DOF] = [
 /// Analytic Panda kinematics: flange 0.107 m after joint 7, hand rotated −45° about the flange
 /// z axis, TCP `tcp_offset` (default 0.1034 m) along the hand z axis. Matches the bundled MJCF's
 /// `ee_site` (tested).
+///
+/// # Example
+/// ```rust
+/// use corridor_arm::{Jacobian, Kinematics, PandaDh, PANDA_HOME};
+/// use nalgebra::Vector3;
+///
+/// let mut kin = PandaDh::default();
+/// let mut jac = Jacobian::zeros();
+/// let ee = kin.ee_pose_and_jacobian(&PANDA_HOME, &mut jac);
+/// // At home the TCP is at about (0.447, 0, 0.326) m, pointing down.
+/// assert!((ee.pos - Vector3::new(0.447, 0.0, 0.326)).norm() < 2e-3);
+/// assert!((ee.rot * Vector3::z()).z < -0.99);
+/// // Joint 1 turns about the vertical axis: it moves the TCP sideways at its 0.447 m radius,
+/// // neither up nor down.
+/// assert!((jac[(1, 0)] - ee.pos.x).abs() < 1e-9 && jac[(2, 0)].abs() < 1e-9);
+/// ```
 #[derive(Debug, Clone)]
 pub struct PandaDh {
     /// World pose of the arm base.

@@ -29,6 +29,27 @@ impl BrakingEnvelope {
 }
 
 /// Position, velocity, acceleration, jerk and torque limits per joint.
+///
+/// # Example
+/// ```rust
+/// use corridor_arm::{ArmLimits, PANDA_HOME};
+///
+/// let lim = ArmLimits::panda();
+/// assert!(lim.contains(&PANDA_HOME, 0.0));
+/// // The Panda's elbow (joint 4) never straightens: its upper limit is −0.0698 rad.
+/// let mut q = PANDA_HOME;
+/// q[3] = 0.0;
+/// assert!(!lim.contains(&q, 0.0));
+/// lim.clamp(&mut q, 0.01);
+/// assert!((q[3] - (-0.0798)).abs() < 1e-12 && lim.contains(&q, 0.0));
+///
+/// // Without a braking envelope a joint's velocity range is its constant limit; the FR3's
+/// // envelope narrows it near a position limit.
+/// assert_eq!(lim.qd_bounds_at(0, 0.0), (-2.175, 2.175));
+/// let fr3 = ArmLimits::fr3();
+/// let (_, toward_upper) = fr3.qd_bounds_at(0, 2.74);
+/// assert!(toward_upper < 0.1 * fr3.qd_max[0]);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 pub struct ArmLimits {
     /// Lower position limit [rad].

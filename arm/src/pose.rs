@@ -2,6 +2,20 @@
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
 /// A rigid pose in the world frame.
+///
+/// # Example
+/// ```rust
+/// use corridor_arm::Pose;
+/// use nalgebra::Vector3;
+///
+/// // Pointing down: half a turn about x, as MuJoCo writes it (w, x, y, z).
+/// let p = Pose::from_pos_quat(&[0.4, 0.0, 0.3], &[0.0, 1.0, 0.0, 0.0]);
+/// assert_eq!(p.pos, Vector3::new(0.4, 0.0, 0.3));
+/// assert_eq!(p.quat_wxyz(), [0.0, 1.0, 0.0, 0.0]);
+/// assert!((p.axis_angle() - Vector3::new(std::f64::consts::PI, 0.0, 0.0)).norm() < 1e-12);
+/// assert!((p.rot * Vector3::z()).z < -0.999); // the tool axis points at the table
+/// assert!(p.is_finite());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
     /// Position [m].

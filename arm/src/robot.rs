@@ -45,6 +45,40 @@ impl Default for ArmState {
 /// A rejected command (wrong length, NaN/inf, outside the joint limits) returns a
 /// [`CommandError`] and changes nothing: the previous command stays in force. Use
 /// [`check_joint_targets`] and [`check_gripper`] to validate the same way every arm does.
+///
+/// # Example
+/// Code written against the trait runs on any arm; here on [`KinematicArm`](crate::KinematicArm),
+/// the physics-free mock:
+/// ```rust
+/// use corridor_arm::{ArmState, CommandError, KinematicArm, Robot};
+///
+/// /// Command `q` and let the arm track it for `seconds`.
+/// fn move_to<R: Robot>(arm: &mut R, q: &[f64], seconds: f64) -> Result<ArmState, CommandError> {
+///     arm.write_joint_targets(q)?;
+///     for _ in 0..(seconds / arm.timestep()).round() as usize {
+///         arm.step();
+///     }
+///     let mut s = ArmState::default();
+///     arm.read(&mut s);
+///     Ok(s)
+/// }
+///
+/// let mut arm = KinematicArm::new(0.001); // 1 kHz, at home, gripper open
+/// let mut q = arm.home();
+/// q[0] += 0.01;
+/// let s = move_to(&mut arm, &q, 0.1)?;
+/// assert!((s.q[0] - q[0]).abs() < 1e-6 && (s.time - 0.1).abs() < 1e-9);
+///
+/// // A rejected command changes nothing: the previous target stays in force.
+/// let mut bad = q;
+/// bad[2] = f64::NAN;
+/// assert_eq!(arm.write_joint_targets(&bad), Err(CommandError::NonFinite { what: "q", index: 2 }));
+/// assert!(arm.write_gripper(1.5).is_err());
+/// let mut s = ArmState::default();
+/// arm.read(&mut s);
+/// assert_eq!((s.q_cmd, s.gripper_cmd), (q, -1.0));
+/// # Ok::<(), CommandError>(())
+/// ```
 pub trait Robot {
     /// Command period [s]: one [`Robot::step`] advances the arm by this much. The executor's
     /// control period must be a whole multiple of it.

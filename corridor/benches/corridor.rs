@@ -70,7 +70,7 @@ fn bench(c: &mut Criterion) {
     });
     eprintln!("corridor_fwd_bwd_B256_T50_K3 runs Kernel::{:?}", Kernel::best());
     // The same batch split over the machine's two cores with scoped threads spawned per call
-    // (the pyo3 extension instead keeps helper threads between calls, model/train/src/lib.rs).
+    // (the pyo3 extension instead keeps helper threads between calls, model/train/src/pool.rs).
     g.bench_function("corridor_fwd_bwd_B256_T50_K3_2threads", |bch| {
         bch.iter(|| {
             let h = b / 2;

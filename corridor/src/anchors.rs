@@ -124,6 +124,22 @@ impl AnchorSelection {
 
 /// Reusable workspace for anchor selection (≈ 40 KB, sized for `T_MAX`/`K_MAX` at construction,
 /// allocation-free afterwards). Keep one per thread.
+///
+/// # Example
+/// ```rust
+/// use corridor::{AnchorSelector, SelectionMode, V3};
+///
+/// // A chunk of 50 steps: 30 forward at 8 mm/step, then 20 down at 4 mm/step.
+/// let dp: Vec<V3> = (0..50).map(|i| if i < 30 { [0.008, 0.0, 0.0] } else { [0.0, 0.0, -0.004] }).collect();
+/// let mut sel = AnchorSelector::new(); // at start-up; `select` allocates nothing
+/// let s = sel.select(&dp, 2, SelectionMode::Rdp { epsilon: 1e-3 })?;
+/// // The corner and the end: the polyline through them is the path itself.
+/// assert_eq!(s.indices(), &[29, 49]);
+/// assert!(s.max_error < 1e-9);
+/// // K > T is an error, not a padded selection.
+/// assert!(sel.select(&dp[..2], 3, SelectionMode::Uniform).is_err());
+/// # Ok::<(), corridor::AnchorError>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct AnchorSelector {
     pts: [V3; T_MAX + 1],

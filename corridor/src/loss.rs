@@ -81,6 +81,30 @@ pub fn cons_weight(i: usize, t: usize) -> f64 {
 /// `pred`, `gt`: T×3 predicted and ground-truth Δp; `anchors`: the ground-truth anchor step
 /// indices (0-based, strictly increasing). `grad_buf` / `grad_cons` (T×3 each, optional)
 /// receive `∂L_buf/∂pred` and `∂L_cons/∂pred` (overwritten; zero for a term that is off).
+///
+/// # Example
+/// ```rust
+/// use corridor::{corridor_loss, LossConfig, V3};
+///
+/// // Ground truth: 20 steps along x, then 10 up; its anchors at the corner and the end.
+/// let gt: Vec<V3> = (0..30).map(|i| if i < 20 { [0.01, 0.0, 0.0] } else { [0.0, 0.0, 0.01] }).collect();
+/// let anchors = [19u16, 29];
+/// let cfg = LossConfig::default();
+///
+/// // A prediction equal to the ground truth costs nothing.
+/// let l = corridor_loss(&gt, &gt, &anchors, &cfg, None, None)?;
+/// assert_eq!((l.l_buf, l.l_cons), (0.0, 0.0));
+///
+/// // One that wobbles 4 mm sideways at step 5 is wider than the ground truth's corridor;
+/// // descending the gradient of L_buf takes the wobble out.
+/// let mut pred = gt.clone();
+/// pred[5][1] = 0.004;
+/// let mut grad = vec![[0.0; 3]; 30];
+/// let l = corridor_loss(&pred, &gt, &anchors, &cfg, Some(&mut grad), None)?;
+/// assert!(l.delta_pred > l.delta_gt && l.l_buf > 0.0 && l.l_cons > 0.0);
+/// assert!(grad[5][1] > 0.0);
+/// # Ok::<(), corridor::CorridorError>(())
+/// ```
 pub fn corridor_loss(
     pred: &[V3],
     gt: &[V3],
@@ -165,6 +189,20 @@ pub fn corridor_loss(
 
 /// `L_Δp` of one sample: predicted anchor increments against their targets `Δp_{τ_k}` (K×3
 /// each). `grad` (K×3, optional) receives `∂L_Δp/∂pred` (overwritten).
+///
+/// # Example
+/// ```rust
+/// use corridor::{anchor_loss, Penalty};
+///
+/// let target = [[0.01, 0.0, 0.0], [0.0, 0.0, 0.01]];
+/// let pred = [[0.01, 0.0, 0.0], [0.0, 0.0, 0.04]]; // the second anchor 3 cm off
+/// let mut grad = [[0.0; 3]; 2];
+/// let l = anchor_loss(&pred, &target, Penalty::Huber { beta: 0.01 }, Some(&mut grad))?;
+/// // Beyond β, SmoothL1 is linear: (r − β/2), averaged over K = 2.
+/// assert!((l - (0.03 - 0.005) / 2.0).abs() < 1e-12);
+/// assert!(grad[1][2] > 0.0 && grad[0] == [0.0; 3]);
+/// # Ok::<(), corridor::CorridorError>(())
+/// ```
 pub fn anchor_loss(pred: &[V3], target: &[V3], penalty: Penalty, grad: Option<&mut [V3]>) -> Result<f64, CorridorError> {
     let k = pred.len();
     if k == 0 || k > K_MAX {

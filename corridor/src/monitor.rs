@@ -160,6 +160,35 @@ pub struct StepCheck {
 
 /// The run-time corridor monitor. `new`/`load` do all the work that sizes things; `observe` is
 /// O(K) and allocation-free.
+///
+/// # Example
+/// ```rust
+/// use corridor::{CorridorMonitor, MonitorConfig, Verdict, V3};
+///
+/// // A chunk's planned Δp (10 steps of 5 mm along x) and the anchor increments the policy
+/// // predicted for it.
+/// let planned: Vec<V3> = vec![[0.005, 0.0, 0.0]; 10];
+/// let anchors: Vec<V3> = vec![[0.005, 0.0, 0.0]; 2];
+/// let mut mon = CorridorMonitor::new(MonitorConfig::default())?;
+/// let mut p = [0.4, 0.0, 0.3]; // the EE where the chunk starts
+/// let a = mon.load(&planned, &anchors, 0, p)?;
+/// assert!(a.delta < 1e-9); // a straight chunk lies on its own anchor polyline
+///
+/// // The arm follows the plan: every check is inside.
+/// for d in &planned[..5] {
+///     p = [p[0] + d[0], p[1] + d[1], p[2] + d[2]];
+///     assert_eq!(mon.observe(p)?.verdict, Verdict::Inside);
+/// }
+/// // Then something pushes it 3 cm sideways per step: three checks in a row outside the
+/// // tolerance (`sustain_checks`) make a sustained violation, and the executor falls back.
+/// let mut last = Verdict::Inside;
+/// for _ in 0..3 {
+///     p = [p[0] + 0.005, p[1] + 0.03, p[2]];
+///     last = mon.observe(p)?.verdict;
+/// }
+/// assert_eq!(last, Verdict::Sustained);
+/// # Ok::<(), corridor::MonitorError>(())
+/// ```
 #[derive(Clone, Debug)]
 pub struct CorridorMonitor {
     cfg: MonitorConfig,

@@ -50,6 +50,33 @@ pub mod layout {
 }
 
 /// An action chunk with its predicted anchors, as the policy publishes it.
+///
+/// # Example
+/// ```rust
+/// use corridor::msg::{layout, ActionChunk, ChunkError, ChunkLimits, Observation};
+///
+/// let mut obs = Observation::zeroed();
+/// (obs.seq, obs.time_ns) = (7, 1_000_000_000);
+///
+/// // 10 steps of 5 mm along x at 20 Hz, gripper open, two anchors.
+/// let mut c = ActionChunk::zeroed();
+/// c.seq = 1;
+/// c.answer(&obs); // obs_seq, obs_time_ns and obs_digest
+/// (c.t, c.d, c.k) = (10, layout::D_MIN as u32, 2);
+/// c.step_period_ns = 50_000_000;
+/// for row in &mut c.actions[..10] {
+///     row[layout::DPOS.start] = 0.005;
+///     row[layout::GRIPPER] = -1.0;
+///     row[layout::DP.start] = 0.005;
+/// }
+/// c.anchors[..2].fill([0.005, 0.0, 0.0]);
+/// assert_eq!(c.validate(&ChunkLimits::default()), Ok(()));
+/// assert_eq!((c.obs_seq, c.obs_digest), (7, obs.digest()));
+///
+/// // A NaN is refused with its step and column.
+/// c.actions[3][layout::GRIPPER] = f32::NAN;
+/// assert_eq!(c.validate(&ChunkLimits::default()), Err(ChunkError::NonFiniteAction { step: 3, col: 6 }));
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v3"))]
 #[repr(C)]

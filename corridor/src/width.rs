@@ -184,6 +184,19 @@ pub(crate) fn all_finite(v: &[V3]) -> bool {
 
 /// δ of `dp` against the anchor polyline of `gt` at `anchors` (`δ(Ã)` when `dp` is the
 /// prediction, `δ(A)` when `dp` is `gt` itself), scaled by `sigma`.
+///
+/// # Example
+/// ```rust
+/// use corridor::{corridor_width, CorridorSpace};
+///
+/// let gt = [[0.01, 0.0, 0.0]; 4];
+/// let mut dp = gt;
+/// dp[2] = [0.01, 0.002, 0.0]; // 2 mm off the ground truth's increments at step 2
+/// let w = corridor_width(&dp, &gt, &[3], CorridorSpace::Increment, 1.0)?;
+/// assert!((w.delta - 0.002).abs() < 1e-12);
+/// assert_eq!(w.argmax, 2);
+/// # Ok::<(), corridor::CorridorError>(())
+/// ```
 pub fn corridor_width(dp: &[V3], gt: &[V3], anchors: &[u16], space: CorridorSpace, sigma: f64) -> Result<Width, CorridorError> {
     if dp.len() != gt.len() {
         return Err(CorridorError::LengthMismatch);

@@ -10,6 +10,25 @@
 //! leaves the limits; a tracking step that would leave the viable set is refused and the
 //! brake starts from the last viable state instead ([`crate::motion::MotionError::NoRoom`]).
 //! `tests` checks the closed form against rsruckig's own brake.
+//!
+//! # Example
+//! ```rust
+//! use corridor_executor::brake::{profile, reach, viable, JointBounds, Violation};
+//!
+//! // A joint at 1 rad/s with 10 rad/s² and 5000 rad/s³ to brake with: 2 ms of jerk into the
+//! // deceleration, 98 ms at it, 2 ms out.
+//! let phases = profile(1.0, 0.0, 10.0, 5000.0);
+//! let durations: Vec<f64> = phases.iter().map(|p| p.duration).collect();
+//! assert!((durations[0] - 0.002).abs() < 1e-12 && (durations[1] - 0.098).abs() < 1e-12 && (durations[2] - 0.002).abs() < 1e-12);
+//! // A symmetric deceleration stops it after half its speed times the braking time.
+//! let (lo, hi, stop) = reach(0.0, 1.0, 0.0, 10.0, 5000.0);
+//! assert!(lo == 0.0 && (hi - 0.051).abs() < 1e-9 && (stop - 0.051).abs() < 1e-9);
+//!
+//! // Viable: that brake fits inside the position limits.
+//! let b = JointBounds { q_min: -1.0, q_max: 1.0, amax: 10.0, jmax: 5000.0, envelope: None };
+//! assert_eq!(viable(0.9, 1.0, 0.0, &b), Ok(()));
+//! assert_eq!(viable(0.97, 1.0, 0.0, &b), Err(Violation::Position)); // it would stop at 1.021
+//! ```
 
 use corridor_arm::BrakingEnvelope;
 

@@ -5,6 +5,22 @@ use corridor::{ChunkLimits, CorridorSpace, CorridorSpec, MonitorConfig, Selectio
 use serde::{Deserialize, Serialize};
 
 /// Top-level configuration.
+///
+/// # Example
+/// ```rust
+/// use corridor_executor::ExecutorConfig;
+///
+/// // What a file leaves out keeps its default.
+/// let cfg = ExecutorConfig::from_toml_str("rate_hz = 2000.0\nobs_period_ms = 40.0\n", "example.toml")?;
+/// assert_eq!((cfg.rate_hz, cfg.obs_period_ms), (2000.0, 40.0));
+/// assert_eq!(cfg.limit_scale, ExecutorConfig::default().limit_scale);
+/// assert!(cfg.check().is_ok());
+///
+/// // A misspelt key and a value outside its domain are errors, not silent defaults.
+/// assert!(ExecutorConfig::from_toml_str("rate_hx = 2000.0\n", "example.toml").is_err());
+/// assert!(ExecutorConfig::from_toml_str("limit_scale = 1.5\n", "example.toml").is_err());
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExecutorConfig {

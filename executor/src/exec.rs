@@ -67,6 +67,48 @@ pub struct TickInfo {
 }
 
 /// The fixed-rate action-chunk executor over a [`Robot`].
+///
+/// # Example
+/// The executor on the mock arm, ticked by hand in simulated time (the [`runner`](crate::runner)
+/// loop does this at a fixed rate and publishes what is due):
+/// ```rust
+/// use corridor::msg::{layout, ActionChunk};
+/// use corridor_arm::KinematicArm;
+/// use corridor_executor::{Executor, ExecutorConfig, State};
+///
+/// let t0 = 1_000_000_000; // ns
+/// let mut ex = Executor::new(ExecutorConfig::default(), KinematicArm::new(0.001), t0)?;
+/// let period = ex.period_ns(); // 1 ms at the default 1 kHz
+/// // The first tick has an observation to publish; with no plan the arm stays idle.
+/// let info = ex.tick(t0);
+/// assert!(info.observation_due);
+/// assert_eq!(info.state, State::Idle);
+///
+/// // The policy's answer to that observation: 20 steps of 2 mm along x, 50 ms each.
+/// let mut c = ActionChunk::zeroed();
+/// c.seq = 1;
+/// c.answer(ex.observation());
+/// (c.t, c.d, c.k) = (20, layout::D_MIN as u32, 2);
+/// c.step_period_ns = 50_000_000;
+/// for row in &mut c.actions[..20] {
+///     row[layout::DPOS.start] = 0.002;
+///     row[layout::GRIPPER] = -1.0;
+///     row[layout::DP.start] = 0.002;
+/// }
+/// c.anchors[..2].fill([0.002, 0.0, 0.0]);
+/// let x0 = ex.arm_state().ee.pos.x;
+/// assert!(ex.offer_chunk(&c, t0 + period).is_ok());
+///
+/// // Half a second of ticks: the arm executes the chunk along x.
+/// for i in 1..=500 {
+///     ex.tick(t0 + i * period);
+/// }
+/// assert_eq!(ex.chunks_accepted(), 1);
+/// assert!(ex.arm_state().ee.pos.x > x0 + 0.005);
+/// // A chunk must answer an observation the executor published: a replay is refused.
+/// assert!(ex.offer_chunk(&c, t0 + 501 * period).is_err());
+/// # Ok::<(), corridor_executor::ExecError>(())
+/// ```
 pub struct Executor<R: Robot> {
     cfg: ExecutorConfig,
     robot: R,

@@ -278,6 +278,34 @@ fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats
 /// at the instant it woke (wake − deadline is the lateness, recorded). Its motion generator
 /// advances one period per tick whatever the wake jitter, so waypoint arrival times are on
 /// the same grid, and the tick a waypoint switches on is known ahead (trajectory prefetch).
+///
+/// # Example
+/// Half a second of the fixed-rate loop on the mock arm in simulated time, without a policy:
+/// ```rust
+/// use std::sync::atomic::AtomicBool;
+///
+/// use corridor_arm::KinematicArm;
+/// use corridor_executor::clock::SimClock;
+/// use corridor_executor::runner::{self, Io, LoopStats, NoChunks, NullSink, Stop, Until};
+/// use corridor_executor::{Executor, ExecutorConfig, State};
+///
+/// static LOGGER_STOP: AtomicBool = AtomicBool::new(false);
+///
+/// let t0 = 1_000_000_000;
+/// let mut ex = Executor::new(ExecutorConfig::default(), KinematicArm::new(0.001), t0)?;
+/// let (mut log, _logger) = runner::spawn_logger(&LOGGER_STOP)?;
+/// let end = t0 + 500_000_000;
+/// let mut until = Until(|_: &mut Executor<KinematicArm>, now: u64| if now >= end { Stop::Stop } else { Stop::Continue });
+/// let shutdown = AtomicBool::new(false);
+/// let mut io = Io { source: &mut NoChunks, sink: &mut NullSink, log: &mut log, supervisor: &mut until, shutdown: &shutdown };
+/// let mut stats = LoopStats::default();
+/// runner::run(&mut ex, &mut SimClock::new(t0), &mut io, &mut stats);
+///
+/// assert_eq!(ex.ticks(), 501); // t0, t0 + 1 ms, …, t0 + 500 ms
+/// assert_eq!(ex.state(), State::Idle); // no chunk: the arm never moved
+/// assert_eq!(stats.overruns, 0); // simulated time waits for the compute
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<'_, R>, stats: &mut LoopStats) {
     let period = ex.period_ns();
     let t0 = clock.now_ns();

@@ -10,6 +10,28 @@ use crate::{iceoryx2_config, security, ActionChunk, IpcError, Observation, Servi
 use crate::{CHUNK_TAKEOVER_TIMEOUT, DEFAULT_PREFIX};
 
 /// Start-up sizing of the three services (see the crate docs for the overflow behaviour).
+///
+/// # Example
+/// Safe overflow: a subscriber that falls behind finds the newest samples, never blocks the
+/// publisher.
+/// ```rust
+/// use corridor_ipc::{Observation, Services};
+///
+/// let prefix = format!("doc-overflow-{}-{}", std::process::id(), corridor_ipc::time::monotonic_ns());
+/// let services = Services::builder().prefix(prefix).subscriber_buffer(2).open()?;
+/// assert_eq!(services.config().subscriber_buffer, 2);
+/// let publisher = services.observation_publisher()?;
+/// let subscriber = services.observation_subscriber()?;
+/// let mut obs = Observation::zeroed();
+/// for seq in 1..=5 {
+///     obs.seq = seq;
+///     publisher.send_copy(&obs)?;
+/// }
+/// // 1, 2 and 3 were overwritten; of the two kept, the older is skipped.
+/// let (latest, skipped) = subscriber.try_receive_latest()?;
+/// assert_eq!((latest.map(|o| o.seq), skipped), (Some(5), 1));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ServicesConfig {
     /// Service-name prefix (`{prefix}/chunk`, …).
@@ -46,6 +68,15 @@ impl Default for ServicesConfig {
 }
 
 /// Builds [`Services`]: `Services::builder().prefix("test-42").node_name("policy").open()?`.
+///
+/// # Example
+/// The sizing is checked before anything is created:
+/// ```rust
+/// use corridor_ipc::{IpcError, Services};
+///
+/// let r = Services::builder().prefix("doc-unused").subscriber_buffer(0).open();
+/// assert!(matches!(r, Err(IpcError::Config { what: "subscriber_buffer" })));
+/// ```
 #[derive(Clone, Debug)]
 pub struct ServicesBuilder {
     config: ServicesConfig,

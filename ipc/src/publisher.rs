@@ -37,6 +37,29 @@ pub enum PublishError<E> {
 /// Together, on the project's 2-core VM (`bench-ipc`, a receiver that reads the whole chunk):
 /// chunk hand-off p50 about 2.0 → 1.2 µs. The price is paid after the send: `publish_with`
 /// returns about 1 µs later than it did (the next loan and its zeroing), off the hand-off path.
+///
+/// # Example
+/// ```rust
+/// use corridor_ipc::{Observation, PublishError, Services};
+///
+/// let prefix = format!("doc-publisher-{}-{}", std::process::id(), corridor_ipc::time::monotonic_ns());
+/// let services = Services::builder().prefix(prefix).open()?;
+/// let publisher = services.observation_publisher()?;
+/// let subscriber = services.observation_subscriber()?;
+///
+/// // A fill that fails sends nothing: no half-written message reaches a subscriber.
+/// let r = publisher.publish_with(|_: &mut Observation| Err("inference failed"));
+/// assert!(matches!(r, Err(PublishError::Rejected("inference failed"))));
+/// assert!(subscriber.try_receive()?.is_none());
+///
+/// // `send_copy` sends a whole message at once.
+/// let mut obs = Observation::zeroed();
+/// obs.seq = 1;
+/// assert_eq!(publisher.send_copy(&obs)?, 1);
+/// let received = subscriber.try_receive()?.ok_or("nothing received")?;
+/// assert_eq!(received.seq, 1); // read in place: `Received` derefs to the message
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 pub struct Publisher<T: Message> {
     /// The next sample: loaned, zero-initialised, not sent. `None` only when loaning ahead
     /// failed (then the next publish loans, and reports the error if it fails again).

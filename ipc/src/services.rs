@@ -41,6 +41,36 @@ const _: () = assert!(CHUNK_PUBLISHERS == 1 && EXECUTOR_PUBLISHERS == 1);
 
 /// The node and the three services. Create ports from it at start-up; it must outlive them
 /// (ports keep the node's resources referenced, so dropping it early is safe but pointless).
+///
+/// # Example
+/// A policy's chunk publisher and an executor's chunk subscriber (in one process here; in a
+/// deployment each opens its own `Services` on the same prefix):
+/// ```rust
+/// use std::convert::Infallible;
+/// use std::time::Duration;
+///
+/// use corridor_ipc::{ActionChunk, Channel, IpcError, Services};
+///
+/// // A prefix of its own, so runs in parallel do not see each other's samples.
+/// let prefix = format!("doc-services-{}-{}", std::process::id(), corridor_ipc::time::monotonic_ns());
+/// let services = Services::builder().prefix(prefix).node_name("doc").chunk_takeover_timeout(Duration::from_millis(50)).open()?;
+/// let publisher = services.chunk_publisher()?;
+/// let subscriber = services.chunk_subscriber()?;
+/// assert_eq!(services.participants(Channel::Chunk), corridor_ipc::Participants { publishers: 1, subscribers: 1 });
+///
+/// // Written in place in shared memory, sent only when the closure returns Ok.
+/// let reached = publisher.publish_with(|c: &mut ActionChunk| {
+///     c.seq = 42;
+///     Ok::<(), Infallible>(())
+/// })?;
+/// assert_eq!(reached, 1);
+/// let (latest, skipped) = subscriber.try_receive_latest()?;
+/// assert_eq!((latest.map(|c| c.seq), skipped), (Some(42), 0));
+///
+/// // One commanding process per arm: a second chunk publisher is refused, naming the holder.
+/// assert!(matches!(services.chunk_publisher(), Err(IpcError::ChunkPublisherTaken { .. })));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
 #[derive(Debug)]
 pub struct Services {
     pub(crate) node: Node<ServiceKind>,

@@ -26,6 +26,22 @@ pub const SIGNIFICANT_DIGITS: u8 = 2;
 /// A histogram of `u64` nanoseconds with quantiles, exact max, exact mean and count.
 ///
 /// About 250 KB of counters, allocated once at construction.
+///
+/// # Example
+/// ```rust
+/// use corridor_ipc::stats::LatencyHistogram;
+///
+/// let mut h = LatencyHistogram::new(); // allocates here, never afterwards
+/// for v in 1..=1000 {
+///     h.record(v * 1_000); // 1 µs … 1 ms
+/// }
+/// assert_eq!(h.count(), 1000);
+/// assert_eq!(h.max(), 1_000_000);
+/// let p50 = h.quantile(0.5);
+/// assert!((500_000..=504_000).contains(&p50), "{p50}"); // within the bucket's 0.8 %
+/// let [_p50, p99, _p999, max] = h.summary();
+/// assert!(p99 <= max);
+/// ```
 #[derive(Clone)]
 pub struct LatencyHistogram {
     h: Hdr<u64>,

@@ -6,6 +6,16 @@
 ///
 /// Cannot fail on Linux; were `clock_gettime` ever to fail this returns 0 rather than panic,
 /// because it is called from the control loop.
+///
+/// # Example
+/// ```rust
+/// use corridor_ipc::time::monotonic_ns;
+///
+/// let sent = monotonic_ns(); // what a policy stamps into `ActionChunk::send_time_ns`
+/// std::thread::sleep(std::time::Duration::from_millis(1));
+/// let age_ns = monotonic_ns() - sent; // what the executor computes on receipt
+/// assert!(age_ns >= 1_000_000);
+/// ```
 #[inline]
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };

@@ -1,4 +1,4 @@
-"""Type stubs for the compiled extension ``corridor_vla._corridor`` (model/train/src/lib.rs)."""
+"""Type stubs for the compiled extension ``corridor_vla._corridor`` (model/train/src/)."""
 
 from typing import Any, Literal
 

@@ -5,7 +5,7 @@ For checks and benchmarks that drive a policy process (``corridor-policy``, an S
 without the real executor: the export parity check, ``tests/test_serve.py`` and
 ``scripts/transport_bench.py``. :class:`ExecutorEnd` opens ``{prefix}/observation`` (as
 its publisher) and ``{prefix}/chunk`` (as a subscriber) with the sizing of
-``corridor_ipc::ServicesConfig::default()`` (ipc/src/lib.rs), creating them when ``create`` is
+``corridor_ipc::ServicesConfig::default()`` (ipc/src/config.rs), creating them when ``create`` is
 set -- the SDK only opens services, as an executor creates them.
 """
 
