@@ -167,4 +167,3 @@ impl<T: Message> Publisher<T> {
         self.send_sample(sample)
     }
 }
-

@@ -325,4 +325,3 @@ fn make_subscriber<T: Message>(f: &PortFactory<ServiceKind, T, ()>, buffer: usiz
         .map_err(|source| IpcError::Subscriber { service: T::SERVICE, source })?;
     Ok(Subscriber::new(inner))
 }
-

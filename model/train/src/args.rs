@@ -36,7 +36,6 @@ impl Float for f64 {
 pub(crate) trait Index: AnchorIndex + Element + Into<i128> + Send + Sync + 'static {}
 impl<T: AnchorIndex + Element + Into<i128> + Send + Sync + 'static> Index for T {}
 
-
 /// `obj` as a numpy array, or a TypeError naming `name`.
 pub(crate) fn ndarray<'a, 'py>(name: &str, obj: &'a Bound<'py, PyAny>) -> PyResult<&'a Bound<'py, PyUntypedArray>> {
     obj.cast::<PyUntypedArray>().map_err(|_| {
@@ -154,6 +153,7 @@ pub(crate) fn out3<S: Float>(py: Python<'_>, v: Vec<S>, dims: (usize, usize, usi
         .into_pyarray(py)
         .into_any())
 }
+
 /// Validated shapes of a (chunk, ground truth, anchors) triple.
 pub(crate) struct Triple<'a, 'py> {
     pub(crate) first: &'a Bound<'py, PyUntypedArray>,
@@ -201,6 +201,7 @@ pub(crate) fn triple<'a, 'py>(
         k,
     })
 }
+
 /// Call `$body` with the anchors borrowed as their integer type `$I`.
 macro_rules! with_index {
     ($arr:expr, $I:ident, $body:expr) => {{
@@ -228,6 +229,7 @@ macro_rules! with_index {
         }
     }};
 }
+
 pub(crate) use with_index;
 
 pub(crate) fn indices<'py, I: Index>(a: &Bound<'py, PyUntypedArray>) -> PyResult<PyReadonlyArrayDyn<'py, I>> {
@@ -236,6 +238,7 @@ pub(crate) fn indices<'py, I: Index>(a: &Bound<'py, PyUntypedArray>) -> PyResult
         .map_err(|_| type_err(format!("anchors has an unexpected dtype {}", dtype_str(a))))?;
     typed.try_readonly().map_err(|e| value_err(format!("anchors: {e}")))
 }
+
 /// Borrow `a` as a writable, C-contiguous `S` array (an output buffer the caller allocated).
 pub(crate) fn out_floats<'py, S: Float>(
     name: &str,

@@ -4,7 +4,7 @@
 //! only marshals: it validates shapes, dtypes and parameters with errors that name the Python
 //! argument, borrows C-contiguous arrays without copying, releases the GIL and splits the batch
 //! into contiguous sub-batches, claimed by the calling thread and by helper threads kept between
-//! calls ([`pool`]), each calling the `corridor::batch` entry points.
+//! calls (`pool`), each calling the `corridor::batch` entry points.
 //! Samples are independent, so the result does not depend on the thread count.
 //!
 //! Conventions are the core's: 0-based anchor step indices, PyTorch's SmoothL1 Huber (`beta`),
@@ -14,8 +14,9 @@
 //! layout tables, executor states, fault classes, task ids, state fields) and the bundle's
 //! `[corridor]` section, so the Python side never keeps copies of them (`corridor_vla.wire`).
 //!
-//! Modules: [`args`] (argument checks and conversions), [`errors`] (the Python exceptions),
-//! [`pool`] (threads), [`kernels`] (the batch functions), [`contract`] (the exports).
+//! Modules: `args` (argument checks and conversions), `errors` (the Python exceptions), `pool`
+//! (threads), `kernels` (the batch functions), `contract` (the exports). A new Python function
+//! is registered in `_corridor` below, one line each.
 
 mod args;
 mod contract;

@@ -200,6 +200,7 @@ pub(crate) fn run_claimed<J: Send, E: Send>(
         None => Ok(()),
     }
 }
+
 /// Offset a sub-batch's error to the sample index in the whole batch.
 pub(crate) fn offset<E>(start: usize) -> impl Fn(BatchError<E>) -> BatchError<E> {
     move |e| BatchError {
