@@ -13,6 +13,24 @@ pub const FINGER_OPEN: f64 = 0.04;
 const FINGER_SPEED: f64 = 0.2;
 
 /// The mock arm.
+///
+/// # Example
+/// Closing the gripper on a 4 cm object:
+/// ```rust
+/// use corridor_arm::{ArmState, KinematicArm, Robot};
+///
+/// let mut arm = KinematicArm::new(0.001);
+/// arm.set_finger_stop(0.02); // half the object's width: the fingers stop there
+/// arm.write_gripper(1.0)?; // close
+/// for _ in 0..300 {
+///     arm.step();
+/// }
+/// assert!((arm.finger_opening() - 0.02).abs() < 1e-12);
+/// let mut s = ArmState::default();
+/// arm.read(&mut s);
+/// assert!((s.gripper_width - 0.04).abs() < 1e-12 && s.gripper_cmd == 1.0);
+/// # Ok::<(), corridor_arm::CommandError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct KinematicArm {
     dt: f64,
