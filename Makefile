@@ -46,7 +46,7 @@ test-franka: setup-franka
 	$(CARGO) test -p corridor-franka -- --test-threads 1
 
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
-$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml model/train/src/lib.rs $(wildcard corridor/src/*.rs corridor/src/msg/*.rs)
+$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml $(wildcard model/train/src/*.rs corridor/src/*.rs corridor/src/msg/*.rs)
 	bash model/train/build.sh
 	touch $@
 
@@ -75,6 +75,8 @@ test-nostd:
 test-rust:
 	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
 	$(CARGO) test --workspace --features sim_bridge/dataset
+	# That ran the doc examples too; check that the four library crates still have theirs.
+	CARGO="$(CARGO)" bash scripts/check_doctests.sh
 	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
 	CORRIDOR_LIMIT_TICKS=1000000 $(CARGO) test --release -p corridor-executor --test joint_limits
 
