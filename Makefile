@@ -44,7 +44,7 @@ test: setup test-nostd test-rust test-py
 # the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
 # corridor and corridor-bridge (`corridor bridge robot`) binaries.
 test-py: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge
+	$(CARGO) build --release -q -p corridor-record --bin sim-bridge -p corridor-executor-app --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge
 	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
 
 bench-py: setup-train ext
@@ -58,13 +58,14 @@ test-nostd:
 	$(CARGO) build -p corridor --no-default-features --features ipc
 
 # The cross-process tests (tests/) drive the debug binaries, so build them first.
+# corridor-camera with its `dataset` feature: render-dataset and its tests.
 test-rust:
-	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
-	$(CARGO) test --workspace --features sim_bridge/dataset
+	$(CARGO) build --workspace --features corridor-camera/dataset --bins --examples
+	$(CARGO) test --workspace --features corridor-camera/dataset
 	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
 	CORRIDOR_LIMIT_TICKS=1000000 $(CARGO) test --release -p corridor-executor --test joint_limits
 
-RELEASE_BINS := -p corridor-cli -p sim_bridge -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
+RELEASE_BINS := -p corridor-cli -p corridor-executor-app -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy
 
 # The main job: corridor-policy (the shipped model) and corridor-executor as separate processes
 # on the MuJoCo arm.
@@ -93,7 +94,7 @@ RECORD := ./target/release/sim-bridge record --noise-pos 0 --noise-rot 0 --noise
 ROUND0 ?= model/bundles/takeover-r0
 ROUND1 ?= model/bundles/takeover-r1
 train: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
+	$(CARGO) build --release -q -p corridor-record --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
 	$(RECORD) -n 300 --seed 0 --takeover-bundle $(ROUND0) --takeover-episodes 300 --out data/demos-default
 	$(RECORD) -n 0 --seed 1 --tasks push --takeover-bundle $(ROUND1) --takeover-episodes 500 --out data/demos-default-r2-push
@@ -109,7 +110,7 @@ train: setup-train ext
 # trained under torch 2.15, so a retrain here gives round policies of their recipe, not their bytes.
 ROUND_RECIPE := --set 'model.relative=[]'
 train-rounds: setup-train ext
-	$(CARGO) build --release -q -p sim_bridge --features dataset --bin sim-bridge
+	$(CARGO) build --release -q -p corridor-record --bin sim-bridge
 	$(CARGO) build --release -q -p corridor-model --bin corridor-policy
 	$(RECORD) -n 300 --seed 0 --out data/demos-r0
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/default.toml $(ROUND_RECIPE) --data data/demos-r0 --out runs/train-r0
@@ -126,7 +127,7 @@ train-rounds: setup-train ext
 VISION_DATA := data/demos-default data/demos-default-r2-push data/demos-default-r2
 train-vision: setup-train ext
 	@for d in $(VISION_DATA); do test -f $$d/data.parquet || { echo "$$d/data.parquet is missing: make train records it"; exit 1; }; done
-	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge -p corridor-camera --bin corridor-camera
+	$(CARGO) build --release -q -p corridor-record --bin sim-bridge -p corridor-camera --features corridor-camera/dataset --bin corridor-camera
 	for d in $(VISION_DATA); do ./target/release/corridor-camera render-dataset $$d || exit 1; done
 	.venv/bin/python -m corridor_vla.train --config model/train/configs/vision.toml --data $(VISION_DATA) --out runs/train-vision
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-vision/checkpoint.pt --out model/bundles/vision --calibration data/demos-default/corridor_calibration.json --require-rust
@@ -134,7 +135,7 @@ train-vision: setup-train ext
 	.venv/bin/python -m corridor_vla.export --checkpoint runs/train-vision/checkpoint.pt --out model/bundles/vision --calibration data/calibration-vision/corridor_calibration.json --require-rust
 
 # The corridor study (docs/eval.md): cached under runs/eval, an interrupted run continues.
-STUDY_BINS := -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge
+STUDY_BINS := -p corridor-cli -p corridor-executor-app -p corridor-model -p corridor-record --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge
 eval: setup-train ext
 	$(CARGO) build --release -q $(STUDY_BINS)
 	./target/release/corridor eval --work runs/eval
@@ -162,5 +163,5 @@ lerobot-setup:
 
 # The converter, the gRPC bench and the end-to-end test (a tiny LeRobot policy through the SDK).
 test-lerobot: lerobot-setup
-	$(CARGO) build --release -q -p sim_bridge --features sim_bridge/dataset --bin sim-bridge --bin corridor-executor
+	$(CARGO) build --release -q -p corridor-record --bin sim-bridge -p corridor-executor-app --bin corridor-executor
 	cd model/train/lerobot && ../../../.venv-lerobot/bin/python -m pytest -q -rs tests

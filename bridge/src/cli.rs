@@ -3,7 +3,6 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use crate::relay::{self, BridgeConfig, Role};
@@ -43,9 +42,9 @@ const REPORT_S_MAX: f64 = 86_400.0;
 /// Options of one side.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SideArgs {
-    /// iceoryx2 service-name prefix on this host (the executor's or the policy's --prefix).
-    #[arg(long, default_value = corridor_ipc::DEFAULT_PREFIX)]
-    pub prefix: String,
+    /// The iceoryx2 prefix on this host: the executor's or the policy's --prefix.
+    #[command(flatten)]
+    pub services: corridor_process::PrefixArgs,
     /// Zenoh key prefix (`{key_prefix}/chunk`, `/observation`, `/telemetry`); the same on both
     /// sides. One per arm when several share a Zenoh network.
     #[arg(long, default_value = "corridor")]
@@ -79,7 +78,7 @@ impl SideArgs {
         }
         Ok(BridgeConfig {
             role,
-            prefix: self.prefix.clone(),
+            prefix: self.services.prefix.clone(),
             key_prefix: self.key_prefix.clone(),
             zenoh: self.zenoh.to_config()?,
             poll: Duration::from_micros(self.poll_us),
@@ -90,35 +89,23 @@ impl SideArgs {
     }
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
-
-/// SIGINT/SIGTERM end the run cleanly (the loop sees the flag within one poll).
-pub fn install_signal_handlers() -> &'static AtomicBool {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic (async-signal-safe); the cast is the
-        // sighandler_t representation of a C function pointer.
-        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
-    }
-    &STOP
-}
-
 /// Logs to stderr: `RUST_LOG` if set, else the bridge's info lines and everyone's warnings
 /// (Zenoh's own info lines are many). Colour only on a terminal.
 pub fn init_logging() {
-    use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,corridor_bridge=info".into());
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_ansi(std::io::stderr().is_terminal()).with_writer(std::io::stderr).try_init();
+    corridor_process::init_logging("warn,corridor_bridge=info");
 }
 
 /// Run `corridor bridge …` (the `corridor-bridge` binary); `exe` is the program to start
 /// bridges with for the bench (`exe robot …`). Errors are one line on stderr, exit code 2.
 pub fn main(args: BridgeArgs, exe: PathBuf) -> ExitCode {
     init_logging();
-    let stop = install_signal_handlers();
+    let stop = match corridor_process::install_stop_handlers() {
+        Ok(stop) => stop,
+        Err(e) => {
+            eprintln!("corridor bridge: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let r = match &args.cmd {
         BridgeCmd::Robot(a) => a.config(Role::Robot).and_then(|c| relay::run(c, stop)).map(|_| ()),
         BridgeCmd::Policy(a) => a.config(Role::Policy).and_then(|c| relay::run(c, stop)).map(|_| ()),

@@ -1,5 +1,5 @@
 //! Frames for a recorded dataset, rendered after the fact from the scene each row records (arm
-//! joints, fingers, cube pose, goal: sim_bridge's dataset columns), so that recording stays as
+//! joints, fingers, cube pose, goal: corridor-record's dataset columns), so that recording stays as
 //! fast as it is and the frames come from the same [`CameraRig`] as the live camera's.
 //!
 //! Output, next to the dataset's `data.parquet` (read by the training code, docs/vision.md):
@@ -17,9 +17,82 @@ use arrow_array::types::{Float32Type, Int64Type};
 use arrow_array::{Array, RecordBatch};
 use corridor::msg::SceneState;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use sim_bridge::{MujocoPlant, Plant, Pose, Robot, Scene, Task};
+use corridor_sim::{MujocoPlant, Plant, Pose, Robot, Scene, Task};
 
 use crate::{CameraError, CameraRig};
+
+/// A dataset that cannot be rendered.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// A column is missing or not what the recorder writes.
+    #[error("`{name}` {problem}")]
+    Column {
+        /// The column.
+        name: String,
+        /// What is wrong with it.
+        problem: ColumnProblem,
+    },
+    /// Reading the parquet file.
+    #[error("{path}: {source}")]
+    Parquet {
+        /// The file.
+        path: String,
+        /// The reader's error.
+        #[source]
+        source: parquet::errors::ParquetError,
+    },
+    /// Reading a record batch.
+    #[error(transparent)]
+    Arrow(#[from] arrow_schema::ArrowError),
+    /// A row whose task index names no task.
+    #[error("row {row}: task_index {task_index}")]
+    RowTask {
+        /// The row.
+        row: usize,
+        /// Its task index.
+        task_index: i64,
+    },
+    /// Fewer or more rows than the file's metadata says.
+    #[error("read {done} rows, the file says {rows}")]
+    RowCount {
+        /// Rows read.
+        done: usize,
+        /// Rows in the metadata.
+        rows: usize,
+    },
+    /// The plant gave no scene state to render.
+    #[error("the plant has no scene state")]
+    NoSceneState,
+    /// A row's scene was refused.
+    #[error("row scene: {0}")]
+    RowScene(#[from] corridor_sim::SceneError),
+}
+
+/// What is wrong with a dataset column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ColumnProblem {
+    /// Not in the file.
+    #[error("is missing")]
+    Missing,
+    /// Not a fixed-size list.
+    #[error("is not a fixed-size list")]
+    NotFixedSizeList,
+    /// Another width.
+    #[error("has width {got}, expected {want}")]
+    Width {
+        /// The column's.
+        got: usize,
+        /// The recorder's.
+        want: usize,
+    },
+    /// Another element type.
+    #[error("is not {0}")]
+    Type(&'static str),
+}
+
+fn column(name: &str, problem: ColumnProblem) -> CameraError {
+    DatasetError::Column { name: name.to_owned(), problem }.into()
+}
 
 /// What a render-dataset run wrote.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -47,7 +120,7 @@ pub struct DatasetFrames {
 /// FNV-1a 64 of the bundled scene's MJCF text ([`corridor::msg::cameras_hash`] of that one
 /// string): what the camera renders, for telling frames of another scene apart.
 pub fn scene_hash() -> u64 {
-    corridor::msg::cameras_hash(&[sim_bridge::mujoco_plant::BUNDLED_MJCF])
+    corridor::msg::cameras_hash(&[corridor_sim::mujoco_plant::BUNDLED_MJCF])
 }
 
 impl DatasetFrames {
@@ -81,16 +154,17 @@ pub fn npy_header(shape: &[usize]) -> Vec<u8> {
 }
 
 fn io_err<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> CameraError + 'a {
-    move |source| CameraError::Io { what, path: path.display().to_string(), source }
+    let f = corridor_process::ProcessError::io(what, path);
+    move |source| CameraError::Process(f(source))
 }
 
 fn f32_column<'a>(batch: &'a RecordBatch, name: &str, width: usize) -> Result<&'a [f32], CameraError> {
-    let col = batch.column_by_name(name).ok_or_else(|| CameraError::Dataset(format!("no column `{name}`")))?;
-    let list = col.as_fixed_size_list_opt().ok_or_else(|| CameraError::Dataset(format!("`{name}` is not a fixed-size list")))?;
+    let col = batch.column_by_name(name).ok_or_else(|| column(name, ColumnProblem::Missing))?;
+    let list = col.as_fixed_size_list_opt().ok_or_else(|| column(name, ColumnProblem::NotFixedSizeList))?;
     if list.value_length() as usize != width {
-        return Err(CameraError::Dataset(format!("`{name}` has width {}, expected {width}", list.value_length())));
+        return Err(column(name, ColumnProblem::Width { got: list.value_length() as usize, want: width }));
     }
-    let values = list.values().as_primitive_opt::<Float32Type>().ok_or_else(|| CameraError::Dataset(format!("`{name}` is not f32")))?;
+    let values = list.values().as_primitive_opt::<Float32Type>().ok_or_else(|| column(name, ColumnProblem::Type("f32")))?;
     let off = list.offset() * width;
     Ok(&values.values()[off..off + list.len() * width])
 }
@@ -103,12 +177,12 @@ fn row_scene(plant: &mut MujocoPlant, task: Task, q: &[f32], state: &[f32], env:
     let goal = nalgebra::Vector3::new(env[7], env[8], env[9]);
     // The task's mocap bodies (goal marker, bin) come from reset_to; the posture from the row.
     let scene = Scene { task, seed: 0, q0: plant.home(), object, goal };
-    plant.reset_to(&scene).map_err(|e| CameraError::Dataset(format!("row scene: {e}")))?;
-    let mut qa = [0.0; sim_bridge::ARM_DOF];
-    qa.copy_from_slice(&q[..sim_bridge::ARM_DOF]);
+    plant.reset_to(&scene).map_err(DatasetError::RowScene)?;
+    let mut qa = [0.0; corridor_sim::ARM_DOF];
+    qa.copy_from_slice(&q[..corridor_sim::ARM_DOF]);
     plant.pose(&qa, [state[6], state[7]], &object);
     if !plant.scene_state(out) {
-        return Err(CameraError::Dataset("the plant has no scene state".into()));
+        return Err(DatasetError::NoSceneState.into());
     }
     Ok(())
 }
@@ -118,9 +192,10 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
     let t0 = Instant::now();
     let data = dir.join("data.parquet");
     let file = File::open(&data).map_err(io_err("cannot open", &data))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| CameraError::Dataset(format!("{}: {e}", data.display())))?;
+    let parquet = |source| DatasetError::Parquet { path: data.display().to_string(), source };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
     let rows = builder.metadata().file_metadata().num_rows() as usize;
-    let reader = builder.with_batch_size(4096).build().map_err(|e| CameraError::Dataset(e.to_string()))?;
+    let reader = builder.with_batch_size(4096).build().map_err(parquet)?;
     let out_dir = dir.join("frames");
     std::fs::create_dir_all(&out_dir).map_err(io_err("cannot create", &out_dir))?;
     // Written under a temporary name and renamed at the end: a killed run leaves no frames file
@@ -129,20 +204,20 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
     let mut w = BufWriter::with_capacity(1 << 20, File::create(&tmp).map_err(io_err("cannot create", &tmp))?);
     let shape = [rows, rig.views(), rig.height() as usize, rig.width() as usize, 3];
     w.write_all(&npy_header(&shape)).map_err(io_err("cannot write", &tmp))?;
-    let mut plant = MujocoPlant::bundled().map_err(|e| CameraError::Model(e.to_string()))?;
+    let mut plant = MujocoPlant::bundled()?;
     let mut state = SceneState::zeroed();
     let mut buf = vec![0u8; rig.frame_bytes()];
     let bar = if progress { indicatif::ProgressBar::new(rows as u64) } else { indicatif::ProgressBar::hidden() };
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} rows, {per_sec}, eta {eta}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
     let mut done = 0usize;
     for batch in reader {
-        let batch = batch.map_err(|e| CameraError::Dataset(e.to_string()))?;
+        let batch = batch.map_err(DatasetError::Arrow)?;
         let q = f32_column(&batch, "observation.joint_pos", 7)?;
         let st = f32_column(&batch, "observation.state", 8)?;
         let env = f32_column(&batch, "observation.environment_state", 10)?;
-        let task = batch.column_by_name("task_index").and_then(|c| c.as_primitive_opt::<Int64Type>()).ok_or_else(|| CameraError::Dataset("no i64 column `task_index`".into()))?;
+        let task = batch.column_by_name("task_index").and_then(|c| c.as_primitive_opt::<Int64Type>()).ok_or_else(|| column("task_index", ColumnProblem::Type("i64")))?;
         for i in 0..batch.num_rows() {
-            let t = Task::from_task_id(task.value(i) as u32).ok_or_else(|| CameraError::Dataset(format!("row {}: task_index {}", done + i, task.value(i))))?;
+            let t = Task::from_task_id(task.value(i) as u32).ok_or(DatasetError::RowTask { row: done + i, task_index: task.value(i) })?;
             row_scene(&mut plant, t, &q[i * 7..i * 7 + 7], &st[i * 8..i * 8 + 8], &env[i * 10..i * 10 + 10], &mut state)?;
             rig.render(&state, &mut buf)?;
             w.write_all(&buf).map_err(io_err("cannot write", &tmp))?;
@@ -152,7 +227,7 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
     }
     bar.finish_and_clear();
     if done != rows {
-        return Err(CameraError::Dataset(format!("read {done} rows, the file says {rows}")));
+        return Err(DatasetError::RowCount { done, rows }.into());
     }
     w.flush().map_err(io_err("cannot write", &tmp))?;
     drop(w);
@@ -169,8 +244,7 @@ pub fn render_dataset(dir: &Path, rig: &mut CameraRig, progress: bool) -> Result
         renderer: "corridor-camera (MuJoCo offscreen, EGL)".into(),
     };
     let mp = out_dir.join("meta.json");
-    let text = serde_json::to_string_pretty(&meta).map_err(|e| CameraError::Dataset(e.to_string()))?;
-    std::fs::write(&mp, text + "\n").map_err(io_err("cannot write", &mp))?;
+    corridor_process::write_json(&mp, &meta, true)?;
     Ok(meta)
 }
 
@@ -194,6 +268,6 @@ mod tests {
         assert_eq!(pre.scene_hash, 0);
         assert!(pre.matches(&names, 64, 64).is_err());
         // The hash is of the scene text: any edit changes it.
-        assert_ne!(scene_hash(), corridor::msg::cameras_hash(&[&sim_bridge::mujoco_plant::BUNDLED_MJCF.replace("goal", "gaol")]));
+        assert_ne!(scene_hash(), corridor::msg::cameras_hash(&[&corridor_sim::mujoco_plant::BUNDLED_MJCF.replace("goal", "gaol")]));
     }
 }

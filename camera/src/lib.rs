@@ -9,8 +9,8 @@
 //! * `corridor-camera serve`: subscribes to `{prefix}/scene` (the executor's `--publish-scene`),
 //!   renders the newest scene state whenever one is pending, and publishes the frame on
 //!   `{prefix}/image`, stamped with the observation the state belongs to ([`serve`]);
-//! * `corridor-camera render-dataset`: poses the scene of every row of a recorded dataset and
-//!   writes the frames next to it ([`dataset`]).
+//! * `corridor-camera render-dataset` (feature `dataset`): poses the scene of every row of a
+//!   recorded dataset and writes the frames next to it (`dataset`).
 #![warn(missing_docs)]
 
 use std::sync::Arc;
@@ -19,6 +19,7 @@ use corridor::msg::{cameras_hash, ImageFrame, SceneState, IMAGE_BYTES_MAX, IMAGE
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
 
+#[cfg(feature = "dataset")]
 pub mod dataset;
 pub mod serve;
 
@@ -59,27 +60,36 @@ pub enum CameraError {
     #[error("bad scene state: {0}")]
     BadScene(#[from] corridor::msg::SceneError),
     /// The model did not compile.
+    #[error("cannot load the scene model: {0:?}")]
+    Model(MjModelError),
+    /// The simulated arm (the scene a snapshot or a dataset row is posed on).
     #[error("cannot load the scene model: {0}")]
-    Model(String),
+    Sim(#[from] corridor_sim::SimError),
+    /// The scene of a snapshot or a dataset row was refused.
+    #[error("scene: {0}")]
+    Scene(#[from] corridor_sim::SceneError),
+    /// A task name that is not one of the tasks.
+    #[error("unknown task `{0}` (reach, push, pick_place)")]
+    UnknownTask(String),
     /// The OpenGL/EGL renderer failed (no EGL library, no display driver, …).
     #[error("offscreen renderer: {0:?} (headless rendering needs libEGL and Mesa's drivers: apt install libegl1 libegl-mesa0 libgl1-mesa-dri)")]
     Renderer(RendererError),
     /// iceoryx2.
     #[error(transparent)]
     Ipc(#[from] corridor_ipc::IpcError),
-    /// Reading or writing a file.
-    #[error("{what} {path}: {source}")]
-    Io {
-        /// What was being done.
-        what: &'static str,
-        /// The file.
-        path: String,
-        /// The cause.
-        source: std::io::Error,
-    },
+    /// Reading or writing a file (frames, statistics, snapshots).
+    #[error(transparent)]
+    Process(#[from] corridor_process::ProcessError),
     /// A dataset that cannot be rendered (missing column, wrong width, …).
+    #[cfg(feature = "dataset")]
     #[error("dataset: {0}")]
-    Dataset(String),
+    Dataset(#[from] dataset::DatasetError),
+    /// The renderer was built without its RGB buffer.
+    #[error("renderer has no RGB buffer")]
+    NoRgbBuffer,
+    /// `render-dataset` in a build without the `dataset` feature.
+    #[error("this corridor-camera was built without the `dataset` feature (cargo build -p corridor-camera --features dataset)")]
+    NoDatasetSupport,
 }
 
 /// Renders named fixed cameras of a model from scene states. Sizes are fixed at construction;
@@ -101,9 +111,9 @@ impl core::fmt::Debug for CameraRig {
 }
 
 impl CameraRig {
-    /// A rig on the bundled scene ([`sim_bridge::BUNDLED_MJCF`]).
+    /// A rig on the bundled scene ([`corridor_sim::BUNDLED_MJCF`]).
     pub fn bundled(cameras: &[&str], width: u32, height: u32) -> Result<Self, CameraError> {
-        let model = MjModel::from_xml_string(sim_bridge::BUNDLED_MJCF).map_err(|e| CameraError::Model(format!("{e:?}")))?;
+        let model = MjModel::from_xml_string(corridor_sim::BUNDLED_MJCF).map_err(CameraError::Model)?;
         Self::new(Arc::new(model), cameras, width, height)
     }
 
@@ -167,7 +177,7 @@ impl CameraRig {
             self.renderer.set_camera(MjvCamera::new_fixed(*cam));
             self.renderer.sync_data(&mut self.data).map_err(CameraError::Renderer)?;
             self.renderer.render().map_err(CameraError::Renderer)?;
-            let rgb = self.renderer.rgb_flat().ok_or_else(|| CameraError::Dataset("renderer has no RGB buffer".into()))?;
+            let rgb = self.renderer.rgb_flat().ok_or_else(|| CameraError::NoRgbBuffer)?;
             out[v * n..(v + 1) * n].copy_from_slice(&rgb[..n]);
         }
         Ok(())

@@ -14,7 +14,7 @@ use corridor::msg::{cameras_hash, FrameError, FrameSpec, ImageFrame, SceneState}
 use corridor::Observation;
 use corridor_camera::{CameraRig, DEFAULT_CAMERAS};
 use corridor_ipc::Services;
-use sim_bridge::{MujocoPlant, Plant, Task};
+use corridor_sim::{MujocoPlant, Plant, Task};
 
 struct Kill(Child);
 impl Drop for Kill {

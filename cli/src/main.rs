@@ -8,11 +8,11 @@ mod report;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand, ValueEnum};
-use corridor_executor::RunEvent;
+use corridor_process::RunEvent;
 use corridor_ipc::{flags, Services};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -99,12 +99,6 @@ struct RunArgs {
     policy_args: Vec<String>,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
@@ -183,10 +177,7 @@ fn stop_child(mut child: Child, name: &str) {
 }
 
 fn run(a: RunArgs) -> Result<ExitCode, String> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic.
-        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
-    }
+    let stop = corridor_process::install_stop_handlers().map_err(|e| e.to_string())?;
     if a.policy == PolicyKind::Onnx && a.bundle.is_none() {
         return Err("--policy onnx needs --bundle DIR".into());
     }
@@ -292,7 +283,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     let camera_note = camera.as_ref().map(|c| format!(", camera pid {}", c.id())).unwrap_or_default();
     println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {}, executor pid {}{camera_note}; services {prefix}/*", a.episodes, a.task, a.policy, a.clock, policy.id(), exec.id());
 
-    // Executor stdout (JSON lines, `corridor_executor::RunEvent`) → progress bar, episode lines
+    // Executor stdout (JSON lines, `corridor_process::RunEvent`) → progress bar, episode lines
     // and the run summary (a thread: reading blocks).
     let bar = ProgressBar::new(a.episodes as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} episodes {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
@@ -352,7 +343,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
                 signal(&exec, libc::SIGINT);
             }
         }
-        if STOP.load(Ordering::Relaxed) {
+        if stop.load(Ordering::Relaxed) {
             signal(&exec, libc::SIGINT);
         }
         // A policy that exits ends the run: the executor would only wait for chunks.
@@ -425,7 +416,7 @@ fn run(a: RunArgs) -> Result<ExitCode, String> {
     std::fs::write(&sp, serde_json::to_string_pretty(&run).map_err(|e| e.to_string())?).map_err(|e| format!("cannot write {}: {e}", sp.display()))?;
     let pngs: Vec<&String> = files.iter().filter(|f| f.ends_with(".png")).collect();
     println!("report: {} ({} files; plots: {})", sp.display(), files.len() + 1, if pngs.is_empty() { "none".to_string() } else { pngs.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ") });
-    if STOP.load(Ordering::Relaxed) {
+    if stop.load(Ordering::Relaxed) {
         return Ok(ExitCode::from(130));
     }
     Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })

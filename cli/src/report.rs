@@ -409,7 +409,7 @@ fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> R
 }
 
 /// Write the data (CSV) and the plots into `dir`; returns the file names.
-pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_executor::RunSummary>) -> Result<Vec<String>, String> {
+pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_process::RunSummary>) -> Result<Vec<String>, String> {
     let mut files = Vec::new();
     files.push(write_csv(
         &dir.join("ee_path.csv"),

@@ -7,11 +7,11 @@
 //! * [`exec`]: the composition and its hot-path contract; its steps: [`accept`] (checks,
 //!   sequence, observation), [`plan`] (stitching, waypoints, IK scheduling), [`motion`]
 //!   (Ruckig), [`fallback`] (the state machine);
-//! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger;
-//! * [`app`]: the executor process around a robot (config, iceoryx2, signals, RT, summary);
-//! * [`summary`]: the typed run summary shared with `corridor run`.
+//! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger.
+//!
+//! The executor process around a robot (flags, iceoryx2 wiring, signals, real-time settings,
+//! the run summary) is the `corridor-executor-app` crate's.
 pub mod accept;
-pub mod app;
 pub mod brake;
 pub mod clock;
 pub mod config;
@@ -24,9 +24,7 @@ pub mod rt;
 pub mod runner;
 pub mod scripted;
 pub mod stats;
-pub mod summary;
 
 pub use config::ExecutorConfig;
 pub use events::{Event, Fault, State};
 pub use exec::{ExecError, Executor, TickInfo};
-pub use summary::{EpisodeResult, RunEvent, RunSummary};

@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 
 use common::*;
 use corridor::SelectionMode;
-use corridor_executor::app::{AppError, ClockKind, Output, ProcessArgs};
+use corridor_executor_app::{AppError, ClockKind, Output, ProcessArgs};
 use corridor_executor::config::BundleCorridorError;
 use corridor_executor::{ExecutorConfig, State};
 
 fn args(bundle: &Path) -> ProcessArgs {
-    ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, policy_wait_s: 0, policy_lost: corridor_executor::app::PolicyLostAction::Exit, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()), monitor: Vec::new() }
+    ProcessArgs { config: None, print_config: false, clock: ClockKind::Sim, prefix: None, chunk_wait_ms: 100, policy_wait_s: 0, policy_lost: corridor_executor_app::PolicyLostAction::Exit, summary_json: None, output: Output::Human, bundle: Some(bundle.to_path_buf()), monitor: Vec::new() }
 }
 
 /// A whole bundle (the shipped one's manifest and graphs) whose `[corridor]` and `[monitor]`

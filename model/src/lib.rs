@@ -27,7 +27,7 @@ pub mod clock;
 pub mod expert;
 pub mod noise;
 pub mod onnx;
-pub mod perturb;
+pub mod chunk_faults;
 pub mod policy;
 pub mod runner;
 pub mod smooth;

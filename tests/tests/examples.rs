@@ -12,7 +12,7 @@ fn example(name: &str) -> std::path::PathBuf {
     let bin = workspace_bin("corridor-executor");
     let dir = bin.parent().map(|d| d.join("examples")).unwrap_or_default();
     let p = dir.join(name);
-    assert!(p.is_file(), "example {name} not built in {} (cargo build -p corridor-executor --examples)", dir.display());
+    assert!(p.is_file(), "example {name} not built in {} (cargo build -p corridor-executor-app --examples)", dir.display());
     p
 }
 
@@ -44,7 +44,7 @@ fn examples_01_02_03_drive_an_out_of_tree_arm() {
     let text = std::io::read_to_string(out).expect("reader output");
     assert!(text.contains("state nominal"), "the telemetry reader saw the arm execute chunks:\n{text}");
 
-    let s: corridor_executor::RunSummary = serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary written")).expect("typed summary");
+    let s: corridor_process::RunSummary = serde_json::from_str(&std::fs::read_to_string(&summary).expect("summary written")).expect("typed summary");
     assert!(s.chunks_accepted >= 5, "chunks executed: {}", s.chunks_accepted);
     assert!(s.faults.is_empty(), "no rejection or fault: {:?}", s.faults);
     assert_eq!(s.transitions_into.get("nominal"), Some(&1), "one continuous motion: {:?}", s.transitions_into);

@@ -7,9 +7,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use corridor_camera::{dataset, serve, CameraError, CameraRig, DEFAULT_CAMERAS, DEFAULT_SIZE};
-use corridor_executor::app;
-use corridor_ipc::{flags, Services, DEFAULT_PREFIX};
+use corridor_camera::{serve, CameraError, CameraRig, DEFAULT_CAMERAS, DEFAULT_SIZE};
+use corridor_ipc::{flags, Services};
+use corridor_process::ProcessError;
 
 #[derive(Parser, Debug)]
 #[command(name = "corridor-camera", version, about = "Render the simulated arm's fixed cameras headless (MuJoCo offscreen rendering on EGL; Mesa's software rasterizer without a GPU)")]
@@ -46,9 +46,8 @@ enum Cmd {
     Serve {
         #[command(flatten)]
         rig: RigArgs,
-        /// iceoryx2 service-name prefix (as the executor's and the policy's).
-        #[arg(long, default_value = DEFAULT_PREFIX)]
-        prefix: String,
+        #[command(flatten)]
+        services: corridor_process::PrefixArgs,
         /// Stop after this many frames (tests) [range: 1 <= x <= 2^64-1]
         #[arg(long, value_parser = flags::int::<u64>(1, u64::MAX))]
         max_frames: Option<u64>,
@@ -57,7 +56,8 @@ enum Cmd {
         stats_json: Option<PathBuf>,
     },
     /// Render the frames of a recorded dataset (`sim-bridge record` output: data.parquet) into
-    /// `DIR/frames/` (frames.npy, meta.json), for training a vision policy.
+    /// `DIR/frames/` (frames.npy, meta.json), for training a vision policy (needs a build with
+    /// the `dataset` feature).
     RenderDataset {
         /// The dataset directory.
         dir: PathBuf,
@@ -86,7 +86,7 @@ enum Cmd {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    app::init_logging();
+    corridor_process::init_logging("info");
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
@@ -98,58 +98,67 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<ExitCode, CameraError> {
     match cli.cmd {
-        Cmd::Serve { rig, prefix, max_frames, stats_json } => {
-            app::install_signals();
+        Cmd::Serve { rig, services: corridor_process::PrefixArgs { prefix }, max_frames, stats_json } => {
+            corridor_process::install_stop_handlers()?;
             let mut r = rig.rig()?;
             let services = Services::builder().prefix(prefix.clone()).node_name("corridor-camera").open()?;
             tracing::info!(prefix = %prefix, cameras = ?r.names(), width = r.width(), height = r.height(), "camera up; rendering scene states into frames");
-            let stats = serve::serve(&mut r, &services, max_frames, &app::shutdown_requested)?;
+            let stats = serve::serve(&mut r, &services, max_frames, &corridor_process::stop_requested)?;
             tracing::info!(frames = stats.frames, skipped = stats.skipped, refused = stats.refused, render_p50_ms = stats.render_ms[0], render_p99_ms = stats.render_ms[1], "camera stopped");
             if let Some(p) = stats_json {
-                let text = serde_json::to_string_pretty(&stats).map_err(|e| CameraError::Dataset(e.to_string()))?;
-                std::fs::write(&p, text + "\n").map_err(|source| CameraError::Io { what: "cannot write", path: p.display().to_string(), source })?;
+                corridor_process::write_json(&p, &stats, true)?;
             }
-            Ok(if app::shutdown_requested() { ExitCode::from(130) } else { ExitCode::SUCCESS })
+            Ok(if corridor_process::stop_requested() { ExitCode::from(130) } else { ExitCode::SUCCESS })
         }
-        Cmd::RenderDataset { dir, rig, force } => {
-            let meta = dir.join("frames").join("meta.json");
-            let mut r = rig.rig()?;
-            if meta.exists() && !force {
-                let old = std::fs::read_to_string(&meta).ok().and_then(|t| serde_json::from_str::<dataset::DatasetFrames>(&t).ok());
-                match old.map(|m| m.matches(r.names(), r.width(), r.height())) {
-                    Some(Ok(())) => {
-                        eprintln!("{} is up to date (same cameras, size and scene); --force renders again", meta.display());
-                        return Ok(ExitCode::SUCCESS);
-                    }
-                    Some(Err(why)) => eprintln!("the frames in {} are stale: {why}; rendering again", meta.display()),
-                    None => eprintln!("{} is unreadable; rendering again", meta.display()),
-                }
-            }
-            let out = dataset::render_dataset(&dir, &mut r, true)?;
-            println!("rendered {} rows × {} views of {}x{} in {:.0} s into {}", out.rows, out.cameras.len(), out.width, out.height, out.seconds, dir.join("frames").display());
-            Ok(ExitCode::SUCCESS)
-        }
+        Cmd::RenderDataset { dir, rig, force } => render_dataset(&dir, &rig, force),
         Cmd::Snapshot { rig, task, seed, out } => {
-            let task = sim_bridge::Task::from_name(&task).ok_or_else(|| CameraError::Dataset(format!("unknown task `{task}` (reach, push, pick_place)")))?;
+            let task = corridor_sim::Task::from_name(&task).ok_or(CameraError::UnknownTask(task))?;
             let mut r = rig.rig()?;
-            let mut plant = sim_bridge::MujocoPlant::bundled().map_err(|e| CameraError::Model(e.to_string()))?;
-            sim_bridge::Plant::reset(&mut plant, task, seed).map_err(|e| CameraError::Dataset(e.to_string()))?;
+            let mut plant = corridor_sim::MujocoPlant::bundled()?;
+            corridor_sim::Plant::reset(&mut plant, task, seed)?;
             let mut state = corridor::msg::SceneState::zeroed();
-            sim_bridge::Plant::scene_state(&plant, &mut state);
+            corridor_sim::Plant::scene_state(&plant, &mut state);
             let mut buf = vec![0u8; r.frame_bytes()];
             r.render(&state, &mut buf)?;
-            std::fs::create_dir_all(&out).map_err(|source| CameraError::Io { what: "cannot create", path: out.display().to_string(), source })?;
+            std::fs::create_dir_all(&out).map_err(ProcessError::io("cannot create", &out))?;
             let n = r.width() as usize * r.height() as usize * 3;
             for (v, name) in r.names().iter().enumerate() {
                 let p = out.join(format!("{}_{}_{seed}.ppm", task.name(), name));
                 let mut bytes = format!("P6\n{} {}\n255\n", r.width(), r.height()).into_bytes();
                 bytes.extend_from_slice(&buf[v * n..(v + 1) * n]);
-                std::fs::write(&p, bytes).map_err(|source| CameraError::Io { what: "cannot write", path: p.display().to_string(), source })?;
+                std::fs::write(&p, bytes).map_err(ProcessError::io("cannot write", &p))?;
                 println!("{}", p.display());
             }
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `render-dataset`: the frames of a recorded dataset, unless those there are up to date.
+#[cfg(feature = "dataset")]
+fn render_dataset(dir: &std::path::Path, rig: &RigArgs, force: bool) -> Result<ExitCode, CameraError> {
+    use corridor_camera::dataset;
+    let meta = dir.join("frames").join("meta.json");
+    let mut r = rig.rig()?;
+    if meta.exists() && !force {
+        let old = std::fs::read_to_string(&meta).ok().and_then(|t| serde_json::from_str::<dataset::DatasetFrames>(&t).ok());
+        match old.map(|m| m.matches(r.names(), r.width(), r.height())) {
+            Some(Ok(())) => {
+                eprintln!("{} is up to date (same cameras, size and scene); --force renders again", meta.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            Some(Err(why)) => eprintln!("the frames in {} are stale: {why}; rendering again", meta.display()),
+            None => eprintln!("{} is unreadable; rendering again", meta.display()),
+        }
+    }
+    let out = dataset::render_dataset(dir, &mut r, true)?;
+    println!("rendered {} rows × {} views of {}x{} in {:.0} s into {}", out.rows, out.cameras.len(), out.width, out.height, out.seconds, dir.join("frames").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "dataset"))]
+fn render_dataset(_dir: &std::path::Path, _rig: &RigArgs, _force: bool) -> Result<ExitCode, CameraError> {
+    Err(CameraError::NoDatasetSupport)
 }
 
 #[cfg(test)]

@@ -6,38 +6,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use corridor_ipc::{flags, Services};
-use corridor_model::bench::run_bench;
-use corridor_model::perturb::{FaultConfig, FaultKind, PerturbConfig, Perturbed};
-use corridor_model::{FrameGate, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_ipc::{flags, IpcError, Services};
+use corridor_process::ProcessError;
+use corridor_model::bench::{run_bench, BenchError};
+use corridor_model::chunk_faults::{FaultConfig, FaultKind, PerturbConfig, PerturbError, Perturbed};
+use corridor_model::{BundleError, FrameGate, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
-
-/// Set by the SIGINT/SIGTERM handler; polled by the loop.
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_sig: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(true, Ordering::Relaxed);
-}
-
-fn install_signal_handlers() -> Result<(), String> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: `on_signal` is an `extern "C" fn(c_int)` that only performs an atomic store,
-        // which is async-signal-safe; `sa` is fully initialised (zeroed, then the handler and
-        // an empty mask set) before `sigaction` reads it.
-        let rc = unsafe {
-            let mut sa: libc::sigaction = std::mem::zeroed();
-            sa.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
-            libc::sigemptyset(&mut sa.sa_mask);
-            sa.sa_flags = libc::SA_RESTART;
-            libc::sigaction(sig, &sa, std::ptr::null_mut())
-        };
-        if rc != 0 {
-            return Err(format!("cannot install the handler for signal {sig}"));
-        }
-    }
-    Ok(())
-}
 
 #[derive(Parser, Debug)]
 #[command(
@@ -54,7 +28,7 @@ A chunk that is not finite or fails ActionChunk::validate is never sent, only co
 Modes: `--mode onnx --bundle DIR` runs a policy bundle (encoder.onnx, expert.onnx, manifest.toml; \
 see model/README.md) with the flow-matching Euler sampler; `--mode expert` runs the built-in scripted \
 reach/push/pick-place expert.\n\n\
-Evaluation perturbations (off by default; see model/src/perturb.rs): `--obs-noise M` adds \
+Evaluation perturbations (off by default; see model/src/chunk_faults.rs): `--obs-noise M` adds \
 Gaussian noise to the observed positions, `--fault KIND` corrupts every chunk from `--fault-at-s` \
 on; the counts are logged at exit (`perturbation stopped`).\n\n\
 `corridor-policy bench --bundle DIR` prints chunk latency p50/p99 as one JSON line.\n\n\
@@ -111,9 +85,8 @@ struct PolicyArgs {
 struct RunArgs {
     #[command(flatten)]
     policy: PolicyArgs,
-    /// iceoryx2 service-name prefix ({prefix}/chunk, {prefix}/observation).
-    #[arg(long, default_value = corridor_ipc::DEFAULT_PREFIX)]
-    prefix: String,
+    #[command(flatten)]
+    services: corridor_process::PrefixArgs,
     /// Infer when at most this fraction of the last chunk's T steps remains, like LeRobot's
     /// chunk_size_threshold [range: 0 <= x <= 1]
     #[arg(long, default_value_t = 0.5, value_parser = flags::real(0.0, 1.0))]
@@ -168,7 +141,7 @@ impl From<FaultArg> for FaultKind {
     }
 }
 
-/// Policy-side perturbations for evaluations (model/src/perturb.rs). None given: the policy
+/// Policy-side perturbations for evaluations (model/src/chunk_faults.rs). None given: the policy
 /// runs unwrapped, exactly as without these flags.
 #[derive(Args, Debug)]
 struct PerturbArgs {
@@ -232,12 +205,7 @@ struct BenchArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    use std::io::IsTerminal;
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::stderr().is_terminal())
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")))
-        .init();
+    corridor_process::logging::init_logging_with_targets("info");
     let result = match cli.command {
         Some(Command::Bench(b)) => bench(b),
         None => run(cli.run),
@@ -252,10 +220,29 @@ fn main() -> ExitCode {
     }
 }
 
-fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, String> {
-    let dir = p.bundle.as_ref().ok_or("--mode onnx needs --bundle DIR")?;
+/// What stops the policy process, one line for the operator.
+#[derive(Debug, thiserror::Error)]
+enum CliError {
+    #[error("--mode onnx needs --bundle DIR")]
+    NoBundle,
+    #[error(transparent)]
+    Perturb(#[from] PerturbError),
+    #[error(transparent)]
+    Bundle(#[from] BundleError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Bench(#[from] BenchError),
+    #[error(transparent)]
+    Process(#[from] ProcessError),
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, CliError> {
+    let dir = p.bundle.as_ref().ok_or(CliError::NoBundle)?;
     let opts = OnnxOptions { ort_lib: p.ort_lib.clone(), intra_threads: p.threads, seed: p.seed };
-    OnnxPolicy::load(dir, &opts).map_err(|e| e.to_string())
+    Ok(OnnxPolicy::load(dir, &opts)?)
 }
 
 fn expert_policy(p: &PolicyArgs) -> ScriptedExpert {
@@ -268,27 +255,27 @@ fn expert_policy(p: &PolicyArgs) -> ScriptedExpert {
     ScriptedExpert::new(ChunkConfig { t, k: k.min(t), ..ChunkConfig::default() })
 }
 
-fn run(args: RunArgs) -> Result<(), String> {
+fn run(args: RunArgs) -> Result<(), CliError> {
     // Refuse bad perturbation settings before anything is opened or loaded.
     let perturb = args.perturb.config();
-    perturb.validate().map_err(|e| e.to_string())?;
-    install_signal_handlers()?;
+    perturb.validate()?;
+    let stop = corridor_process::install_stop_handlers()?;
     match args.policy.mode {
-        Mode::Onnx => serve_loaded(onnx_policy(&args.policy)?, &args, &perturb),
-        Mode::Expert => serve_loaded(expert_policy(&args.policy), &args, &perturb),
+        Mode::Onnx => serve_loaded(onnx_policy(&args.policy)?, &args, &perturb, stop),
+        Mode::Expert => serve_loaded(expert_policy(&args.policy), &args, &perturb, stop),
     }
 }
 
 /// Open the services and serve `policy`. Only now, with the model loaded: a connected chunk
 /// publisher then means a policy able to answer, which a lockstep executor waits for before
 /// its first episode (a cold ONNX Runtime start can take longer than its wait for a chunk).
-fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig) -> Result<(), String> {
-    let services = Services::builder().prefix(&args.prefix).node_name("corridor-policy").open().map_err(|e| e.to_string())?;
-    let observations = services.observation_subscriber().map_err(|e| e.to_string())?;
-    let chunks = services.chunk_publisher().map_err(|e| e.to_string())?;
+fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig, stop: &'static AtomicBool) -> Result<(), CliError> {
+    let services = Services::builder().prefix(&args.services.prefix).node_name("corridor-policy").open()?;
+    let observations = services.observation_subscriber()?;
+    let chunks = services.chunk_publisher()?;
     let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
     let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
-    let waits = Waits { poll: Duration::from_micros(args.poll_us.max(1)), frame: Duration::from_millis(args.frame_wait_ms) };
+    let waits = Waits { poll: Duration::from_micros(args.poll_us.max(1)), frame: Duration::from_millis(args.frame_wait_ms), stop };
     if !perturb.is_active() {
         // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
         return serve(policy, &cfg, &services, &observations, &chunks, waits);
@@ -301,13 +288,15 @@ fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig) -
 struct Waits {
     poll: Duration,
     frame: Duration,
+    /// SIGINT/SIGTERM's flag: the loop ends when it is set.
+    stop: &'static AtomicBool,
 }
 
 /// A vision policy's frames (`None` for a state policy).
-fn frame_gate<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services, wait: Duration) -> Result<Option<FrameGate>, String> {
+fn frame_gate<P: Policy>(policy: &P, cfg: &RunnerConfig, services: &Services, wait: Duration) -> Result<Option<FrameGate>, CliError> {
     let Some(spec) = policy.image_spec() else { return Ok(None) };
-    let cam = services.camera_services().map_err(|e| e.to_string())?;
-    let sub = cam.image_subscriber().map_err(|e| e.to_string())?;
+    let cam = services.camera_services()?;
+    let sub = cam.image_subscriber()?;
     tracing::info!(
         image = %format!("{}/image", services.config().prefix),
         views = spec.views, width = spec.width, height = spec.height,
@@ -337,15 +326,15 @@ fn serve<P: Policy>(
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
     waits: Waits,
-) -> Result<(), String> {
-    let Waits { poll, frame: frame_wait } = waits;
+) -> Result<(), CliError> {
+    let Waits { poll, frame: frame_wait, stop } = waits;
     log_ready(&policy, cfg, services);
     let frames = frame_gate(&policy, cfg, services, frame_wait)?;
     let mut runner = Runner::new(policy, cfg);
     if let Some(g) = frames {
         runner = runner.with_frames(g);
     }
-    runner.run(observations, chunks, &STOP, poll).map_err(|e| e.to_string())?;
+    runner.run(observations, chunks, stop, poll)?;
     let c = runner.counters();
     tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
     Ok(())
@@ -361,9 +350,9 @@ fn serve_perturbed<P: Policy>(
     observations: &corridor_ipc::Subscriber<corridor_ipc::Observation>,
     chunks: &corridor_ipc::Publisher<corridor_ipc::ActionChunk>,
     waits: Waits,
-) -> Result<(), String> {
-    let Waits { poll, frame: frame_wait } = waits;
-    let policy = Perturbed::new(policy, perturb).map_err(|e| e.to_string())?;
+) -> Result<(), CliError> {
+    let Waits { poll, frame: frame_wait, stop } = waits;
+    let policy = Perturbed::new(policy, perturb)?;
     let f = perturb.fault.as_ref();
     log_ready(&policy, cfg, services);
     let frames = frame_gate(&policy, cfg, services, frame_wait)?;
@@ -382,8 +371,8 @@ fn serve_perturbed<P: Policy>(
     }
     tracing::info!(session = format_args!("{:016x}", runner.session()), first_seq = cfg.first_seq, "policy session");
     let mut last_report = Instant::now();
-    while !STOP.load(Ordering::Relaxed) {
-        let outcome = runner.step(observations, chunks).map_err(|e| e.to_string())?;
+    while !stop.load(Ordering::Relaxed) {
+        let outcome = runner.step(observations, chunks)?;
         let corrupted = runner.policy().last_corrupted();
         runner.policy_mut().note(&outcome);
         match outcome {
@@ -410,13 +399,12 @@ fn serve_perturbed<P: Policy>(
     Ok(())
 }
 
-fn bench(args: BenchArgs) -> Result<(), String> {
+fn bench(args: BenchArgs) -> Result<(), CliError> {
     let report = match args.policy.mode {
         Mode::Onnx => run_bench(onnx_policy(&args.policy)?, args.iters, args.warmup),
         Mode::Expert => run_bench(expert_policy(&args.policy), args.iters, args.warmup),
-    }
-    .map_err(|e| e.to_string())?;
-    let line = serde_json::to_string(&report).map_err(|e| e.to_string())?;
+    }?;
+    let line = serde_json::to_string(&report)?;
     println!("{line}");
     Ok(())
 }

@@ -1,0 +1,29 @@
+//! Flags several binaries share, to `#[command(flatten)]` into their own CLI (so each is
+//! spelled, defaulted and documented once).
+
+/// The iceoryx2 service-name prefix of a process that joins one arm's services.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PrefixArgs {
+    /// iceoryx2 service-name prefix (`{prefix}/chunk`, `/observation`, `/telemetry`, …): the
+    /// same in every process of one arm.
+    #[arg(long, default_value = corridor_ipc::DEFAULT_PREFIX)]
+    pub prefix: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        services: PrefixArgs,
+    }
+
+    #[test]
+    fn the_prefix_defaults_to_the_ipc_crates() {
+        assert_eq!(Cli::parse_from(["x"]).services.prefix, corridor_ipc::DEFAULT_PREFIX);
+        assert_eq!(Cli::parse_from(["x", "--prefix", "arm2"]).services.prefix, "arm2");
+    }
+}
