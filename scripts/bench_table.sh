@@ -21,11 +21,11 @@ PY=${PY:-.venv/bin/python}
 
 echo "building the release binaries and benches (not timed)"
 # With --bin given, cargo builds only the named binaries of the selected packages: name each.
-$CARGO build --release -q -p sim_bridge --bin bench-jitter -p corridor-tests --bin bench-ipc --bin ipc-peer \
+$CARGO build --release -q -p corridor-executor-app --bin bench-jitter -p corridor-tests --bin bench-ipc --bin ipc-peer \
   -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge -p corridor-model --bin corridor-policy \
   || { echo "bench_table: the release build failed" >&2; exit 1; }
 $CARGO bench -q -p corridor --bench corridor --no-run || { echo "bench_table: building the corridor benches failed" >&2; exit 1; }
-$CARGO bench -q -p sim_bridge --bench step_ik --no-run || { echo "bench_table: building the step_ik bench failed" >&2; exit 1; }
+$CARGO bench -q -p corridor-sim --bench step_ik --no-run || { echo "bench_table: building the step_ik bench failed" >&2; exit 1; }
 
 { echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) CPUs, SIMD: $(grep -o -m1 -w 'avx512f' /proc/cpuinfo || grep -o -m1 -w avx2 /proc/cpuinfo || echo baseline)"
   echo "git: $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (dirty)')"; } > "$OUT/load.txt"
@@ -40,7 +40,7 @@ step() { # step NAME COMMAND...: run COMMAND, its output in OUT/NAME.txt, the lo
 
 step criterion_anchor_selection $CARGO bench -p corridor --bench corridor -- anchor_selection
 step criterion_loss $CARGO bench -p corridor --bench corridor -- loss
-step step_ik $CARGO bench -p sim_bridge --bench step_ik
+step step_ik $CARGO bench -p corridor-sim --bench step_ik
 for i in 1 2 3; do
   step "jitter_$i" ./target/release/bench-jitter --seconds 10 --only executor,abs-sleep
 done

@@ -6,7 +6,7 @@ that still succeeded), and the plans' smoothness, written to <out>/results.json.
     python3 scripts/heldout_eval.py --policy onnx --bundle model/bundles/default --episodes 100
     python3 scripts/heldout_eval.py --policy expert --episodes 100
 
-Stdlib only; needs the release binaries (`cargo build --release -p corridor-cli -p sim_bridge
+Stdlib only; needs the release binaries (`cargo build --release -p corridor-cli -p corridor-executor-app
 -p corridor-model --bin corridor --bin corridor-executor --bin corridor-policy`).
 """
 from __future__ import annotations

@@ -15,7 +15,7 @@ import statistics
 import sys
 from pathlib import Path
 
-# The bundled scene's `front` camera (sim_bridge/assets/panda_scene.xml): position.
+# The bundled scene's `front` camera (sim/assets/panda_scene.xml): position.
 FRONT_POS = (1.15, 0.0, 0.95)
 # Its optical axis: -(x_axis × y_axis) of xyaxes="0 1 0 -0.7627 0 0.6468".
 FRONT_AXIS = (-0.6468, 0.0, -0.7627)

@@ -2,7 +2,7 @@
 //!
 //! [`Kinematics`] is what the IK and the executor need from an arm model; [`PandaDh`] is the
 //! analytic Franka Panda (modified DH parameters). A simulator or a robot driver brings its own
-//! implementation (sim_bridge's runs MuJoCo's kinematics).
+//! implementation (corridor-sim's runs MuJoCo's kinematics).
 use nalgebra::{Matrix3, Matrix4, Rotation3, SMatrix, UnitQuaternion, Vector3};
 
 use crate::limits::ARM_DOF;

@@ -1,6 +1,6 @@
 //! [`KinematicArm`]: a physics-free Panda (analytic kinematics, first-order velocity-limited
 //! joint tracking, a rate-limited gripper). Fast and deterministic: what the executor's own
-//! tests drive, and the arm part of sim_bridge's kinematic plant.
+//! tests drive, and the arm part of corridor-sim's kinematic plant.
 use crate::error::CommandError;
 use crate::kinematics::{Kinematics, PandaDh};
 use crate::limits::{ArmLimits, ARM_DOF, PANDA_HOME};

@@ -1,6 +1,6 @@
 //! [`Robot`]: the slim interface the executor drives — read the state, command the joints and
 //! the gripper, advance one period. Nothing about scenes, objects or episodes: those belong to a
-//! simulation (sim_bridge) or to the application around a real arm.
+//! simulation (corridor-sim) or to the application around a real arm.
 use crate::error::CommandError;
 use crate::kinematics::Kinematics;
 use crate::limits::{ArmLimits, ARM_DOF};
@@ -39,7 +39,7 @@ impl Default for ArmState {
 /// [`Robot::write_joint_targets`], [`Robot::write_gripper`] and [`Robot::step`] allocate
 /// nothing and take no lock a slower thread holds: the executor calls them from its control
 /// tick. A real-arm implementation that talks to a driver thread does so through a lock-free
-/// hand-off (see `executor/examples/01_own_arm.rs`).
+/// hand-off (see `executor_app/examples/01_own_arm.rs`).
 ///
 /// # Errors leave the state untouched
 /// A rejected command (wrong length, NaN/inf, outside the joint limits) returns a

@@ -1,7 +1,7 @@
 //! The arm crate alone (no simulator): the analytic Panda's Jacobian against finite
 //! differences, the IK on reachable, unreachable and limit-bound targets, and the command
 //! checks every `Robot` applies (a rejected command changes nothing). The MJCF arm is checked
-//! against `PandaDh` in sim_bridge's tests.
+//! against `PandaDh` in corridor-sim's tests.
 use corridor_arm::pose::rot_error;
 use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Ik, IkError, IkStatus, Jacobian, KinematicArm, Kinematics, PandaDh, Pose, Robot, UnreachableReason, ARM_DOF, PANDA_HOME};
 use nalgebra::{UnitQuaternion, Vector3};

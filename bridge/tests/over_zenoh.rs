@@ -11,7 +11,7 @@
 //! robot host and the policy on the other bus.
 //!
 //! Binaries: `target/debug` (or `$CORRIDOR_BIN_DIR`, or `target/release`): build them with
-//! `cargo build -p corridor-cli -p sim_bridge -p corridor-model -p corridor-bridge -p
+//! `cargo build -p corridor-cli -p corridor-executor-app -p corridor-model -p corridor-bridge -p
 //! corridor-camera --bins`. A missing binary fails the test.
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -132,7 +132,7 @@ fn sibling(name: &str) -> Result<PathBuf, String> {
     if p.exists() {
         Ok(p)
     } else {
-        Err(format!("{} not found next to {} (build it: cargo build --release -p sim_bridge -p corridor-model --bin corridor-executor --bin corridor-policy)", name, exe.display()))
+        Err(format!("{} not found next to {} (build it: cargo build --release -p corridor-executor-app -p corridor-model --bin corridor-executor --bin corridor-policy)", name, exe.display()))
     }
 }
 

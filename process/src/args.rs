@@ -13,17 +13,16 @@ pub struct PrefixArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
+    use clap::{Args, FromArgMatches};
 
-    #[derive(Debug, Parser)]
-    struct Cli {
-        #[command(flatten)]
-        services: PrefixArgs,
+    fn parse(argv: &[&str]) -> PrefixArgs {
+        let m = PrefixArgs::augment_args(clap::Command::new("x")).get_matches_from(argv);
+        PrefixArgs::from_arg_matches(&m).expect("the prefix parses")
     }
 
     #[test]
     fn the_prefix_defaults_to_the_ipc_crates() {
-        assert_eq!(Cli::parse_from(["x"]).services.prefix, corridor_ipc::DEFAULT_PREFIX);
-        assert_eq!(Cli::parse_from(["x", "--prefix", "arm2"]).services.prefix, "arm2");
+        assert_eq!(parse(&["x"]).prefix, corridor_ipc::DEFAULT_PREFIX);
+        assert_eq!(parse(&["x", "--prefix", "arm2"]).prefix, "arm2");
     }
 }

@@ -1,7 +1,7 @@
 //! Expert success, episode determinism and the dataset round trip.
 //!
 //! The full 100-episodes-per-task figure comes from
-//! `cargo run --release -p sim_bridge --features dataset --bin sim-bridge -- eval -n 100` (see README); here a
+//! `cargo run --release -p corridor-record --bin sim-bridge -- eval -n 100` (see README); here a
 //! smaller seeded count keeps `cargo test` fast in debug builds.
 use corridor_record::dataset::DatasetWriter;
 use corridor_sim::episode::{episode_seed, EpisodeConfig, Frame, Runner};

@@ -4,7 +4,8 @@
 //! actions (relative to the measured pose, through a velocity-clamped tracker) do not.
 use corridor::msg::{layout, ActionChunk, Observation};
 use corridor_sim::episode::{EpisodeConfig, Frame, Runner};
-use corridor_sim::{ExecutorRecorder, MujocoPlant, RecordConfig, Task};
+use corridor_record::{ExecutorRecorder, RecordConfig};
+use corridor_sim::{MujocoPlant, Task};
 
 /// The executed row stream of a recording and, per frame, its position in it: consecutive
 /// frames executing the same chunk row (the speed ramp from standstill) are one row.

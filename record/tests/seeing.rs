@@ -7,7 +7,6 @@
 //!
 //! Needs `corridor-camera` next to `sim-bridge` (`cargo build -p corridor-camera`, as
 //! `cargo build --workspace --bins` does); a missing camera fails the test.
-#![cfg(feature = "dataset")]
 #![allow(clippy::unwrap_used)]
 
 use std::path::PathBuf;

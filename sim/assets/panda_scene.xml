@@ -7,7 +7,7 @@
   -45 deg about the flange z axis; TCP ("ee_site") 0.1034 m beyond the flange, between the pads.
   Joint limits: the Panda's published position limits. Link masses and diagonal inertias are
   approximations of the published identified values. Velocity/acceleration/jerk limits are not
-  MJCF concepts; they live in sim_bridge::ArmLimits::panda().
+  MJCF concepts; they live in corridor_arm::ArmLimits::panda().
 
   Actuation: one position servo per arm joint (kp/kv as in MuJoCo Menagerie's Panda, force ranges
   = the Panda's torque limits 87/12 N m), gravity compensated through body gravcomp (the real

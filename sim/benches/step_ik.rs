@@ -1,6 +1,6 @@
 //! Physics step and IK per control tick on the bundled arm.
 //!
-//! `cargo bench -p sim_bridge --bench step_ik`. First prints median/p99 over individually
+//! `cargo bench -p corridor-sim --bench step_ik`. First prints median/p99 over individually
 //! timed ticks (criterion reports means and confidence intervals, not tails), then runs the
 //! criterion benchmarks.
 use std::hint::black_box;

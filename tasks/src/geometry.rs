@@ -1,4 +1,4 @@
-//! The bundled scene's geometry, defined once. `sim_bridge/assets/panda_scene.xml` is built to
+//! The bundled scene's geometry, defined once. `sim/assets/panda_scene.xml` is built to
 //! these numbers; the scene sampler, the success predicates, the scripted expert and the mock
 //! plant all read them from here.
 use core::f64::consts::PI;

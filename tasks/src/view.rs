@@ -1,5 +1,5 @@
 //! [`WorldView`]: what the success predicates and the scripted expert read of the world. A
-//! simulator fills it from its ground truth (sim_bridge: `PlantState::view`), a policy process
+//! simulator fills it from its ground truth (corridor-sim: `PlantState::view`), a policy process
 //! from an [`Observation`].
 use corridor::msg::Observation;
 use corridor_arm::Pose;

@@ -1,6 +1,6 @@
 //! The task ids, the scene geometry and the rotation math have one definition, here: no other
 //! Rust source of the workspace defines them again (they were copied by hand between
-//! sim_bridge and the policy process, and the copies drifted).
+//! the simulator and the policy process, and the copies drifted).
 use std::path::{Path, PathBuf};
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {

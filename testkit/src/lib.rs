@@ -1,5 +1,7 @@
 //! # corridor-testkit — shared test utilities (dev-only)
 //!
+//! [`deps`]: the workspace's dependency graph from `cargo tree` (the layering tests).
+//!
 //! [`plan`]: how far a commanded path is from a declared one (the plan-agreement tests).
 //!
 //! [`flags`]: the property test every binary runs over its numeric command-line flags (each
@@ -26,6 +28,7 @@
 //! thread and for the whole process; frees are counted but never make a path "allocating".
 #![warn(missing_docs)]
 
+pub mod deps;
 pub mod flags;
 pub mod plan;
 

@@ -19,7 +19,7 @@ pub fn workspace_root() -> PathBuf {
 }
 
 /// The command that builds the binaries the fault tests drive.
-pub const BUILD_HINT: &str = "cargo build -p sim_bridge -p corridor-model --bin corridor-executor --bin corridor-policy";
+pub const BUILD_HINT: &str = "cargo build -p corridor-executor-app -p corridor-model --bin corridor-executor --bin corridor-policy";
 
 /// Path of a workspace binary (`corridor-executor`, `corridor-policy`): `$CORRIDOR_BIN_DIR` if
 /// set, else `target/debug` (what `make test` / `cargo test --workspace` builds), else
@@ -317,7 +317,7 @@ pub fn checksum_ok(c: &ActionChunk) -> bool {
 // ---------------------------------------------------------------------------------------------
 // Watching an executor from outside
 
-/// Panda joint velocity limits (rad/s), the arm the executor drives (sim_bridge `ArmLimits::panda`).
+/// Panda joint velocity limits (rad/s), the arm the executor drives (`corridor_arm::ArmLimits::panda`).
 pub const PANDA_QD_MAX: [f64; 7] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
 
 /// Executor state values of `Telemetry::state` (executor/src/events.rs `State`).

@@ -15,7 +15,7 @@ use corridor_tests::{dev_shm_entries, fault, nonzero_faults, shm_files_mapped_by
 use rand::{Rng, RngCore, SeedableRng};
 
 const BOUND: Duration = Duration::from_secs(20);
-/// Panda joint acceleration limits (rad/s²), sim_bridge `ArmLimits::panda`.
+/// Panda joint acceleration limits (rad/s²), `corridor_arm::ArmLimits::panda`.
 const PANDA_QDD_MAX: [f64; 7] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
 
 /// A short staleness limit so a dead policy is noticed quickly; no latching, so 20 faults in

@@ -76,7 +76,7 @@ struct Cli {
     /// Another MJCF arm instead of the bundled one (needs `--arm-config`).
     #[arg(long, requires = "arm_config")]
     mjcf: Option<PathBuf>,
-    /// Joint/actuator/site names of `--mjcf`, as TOML (see sim_bridge/assets/panda_arm.toml).
+    /// Joint/actuator/site names of `--mjcf`, as TOML (see sim/assets/panda_arm.toml).
     #[arg(long)]
     arm_config: Option<PathBuf>,
     /// Task: reach, push or pick_place.

@@ -38,7 +38,7 @@ def _missing(reason: str) -> None:
     pytest.skip(reason)
 
 
-def _bin(name: str, build: str = "cargo build --release -p corridor-cli -p sim_bridge --bin corridor --bin corridor-executor") -> Path:
+def _bin(name: str, build: str = "cargo build --release -p corridor-cli -p corridor-executor-app --bin corridor --bin corridor-executor") -> Path:
     """A built project binary: $CARGO_TARGET_DIR/{release,debug}, then target/{release,debug}."""
     roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
     roots.append(REPO / "target")
@@ -57,7 +57,7 @@ def _executor() -> Path:
         if not Path(env).exists():
             _missing(f"CORRIDOR_EXECUTOR={env} does not exist")
         return Path(env)
-    return _bin("corridor-executor", "cargo build --release -p sim_bridge --bin corridor-executor")
+    return _bin("corridor-executor", "cargo build --release -p corridor-executor-app --bin corridor-executor")
 
 
 def _iceoryx2() -> None:

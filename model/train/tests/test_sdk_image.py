@@ -266,7 +266,7 @@ def test_a_python_vision_policy_reads_the_real_cameras_frames(tmp_path):
     exe = _executor()
     cam_bin = _bin("corridor-camera", "cargo build --release -p corridor-camera --bin corridor-camera")
     if not _help_has(exe, [], "--publish-scene"):
-        _missing(f"{exe} has no --publish-scene (rebuild: cargo build --release -p sim_bridge --bin corridor-executor)")
+        _missing(f"{exe} has no --publish-scene (rebuild: cargo build --release -p corridor-executor-app --bin corridor-executor)")
     prefix = _prefix("realcam")
     summary = tmp_path / "exec.json"
     cam = subprocess.Popen([str(cam_bin), "serve", "--prefix", prefix, "--width", "32", "--height", "32"],

@@ -81,7 +81,7 @@ def test_aggregate_counts_false_stops_on_successful_unperturbed_episodes_only():
 
 
 def test_quick_study_end_to_end_and_resumed_from_the_cache(tmp_path):
-    corridor = _bin("corridor", "cargo build --release -p corridor-cli -p sim_bridge -p corridor-model --features sim_bridge/dataset "
+    corridor = _bin("corridor", "cargo build --release -p corridor-cli -p corridor-executor-app -p corridor-model -p corridor-record "
                                 "--bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge")
     for b in ("corridor-executor", "corridor-policy", "sim-bridge"):
         _bin(b)

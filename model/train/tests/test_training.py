@@ -50,7 +50,7 @@ def _binary(name: str) -> Path | None:
 def demos(tmp_path_factory) -> Path:
     sb = _binary("sim-bridge")
     if sb is None:
-        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
+        _missing("sim-bridge not built (cargo build --release -p corridor-record --bin sim-bridge)")
     out = tmp_path_factory.mktemp("demos")
     subprocess.run([str(sb), "record", "-n", "6", "--seed", "11", "--out", str(out)], check=True, capture_output=True, timeout=300)
     assert (out / "data.parquet").exists()
@@ -372,7 +372,7 @@ def test_takeover_episodes_give_states_from_the_policy_and_labels_from_the_exper
 
     sb = _binary("sim-bridge")
     if sb is None:
-        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
+        _missing("sim-bridge not built (cargo build --release -p corridor-record --bin sim-bridge)")
     out = tmp_path / "tk"
     cmd = [str(sb), "record", "-n", "1", "--tasks", "push", "--seed", "5", "--settle-s", "0.5",
            "--takeover-bundle", str(REPO / "model/bundles/default"), "--takeover-episodes", "4", "--out", str(out)]
@@ -407,7 +407,7 @@ def test_sim_bridge_calibrate_gives_the_policys_floors_and_combines_them_with_th
     calibration (each floor the larger); bad input is refused with a clear line."""
     sb = _binary("sim-bridge")
     if sb is None:
-        _missing("sim-bridge not built (cargo build --release -p sim_bridge --features dataset --bin sim-bridge)")
+        _missing("sim-bridge not built (cargo build --release -p corridor-record --bin sim-bridge)")
     out = tmp_path / "cal"
     cmd = [str(sb), "calibrate", "-n", "3", "--tasks", "reach", "--seed", "2", "--bundle", str(REPO / "model/bundles/default"),
            "--with", str(demos / "corridor_calibration.json"), "--out", str(out)]

@@ -1,4 +1,4 @@
-"""A tiny synthetic dataset in sim_bridge's format with a frames dir, for the vision tests.
+"""A tiny synthetic dataset in the recorder's format with a frames dir, for the vision tests.
 
 Episodes move the EE toward a goal in per-step rows (no chunk rows); the frames are V views of
 H x W pixels in which the goal and the cube are bright squares whose image position follows

@@ -49,7 +49,7 @@ def executor_path() -> Path:
         p = contract.REPO / "target" / prof / "corridor-executor"
         if p.exists():
             return p
-    raise FileNotFoundError("corridor-executor is not built (cargo build --release -p sim_bridge --bin corridor-executor)")
+    raise FileNotFoundError("corridor-executor is not built (cargo build --release -p corridor-executor-app --bin corridor-executor)")
 
 
 def training_seeds(data: Path, task: str) -> set:

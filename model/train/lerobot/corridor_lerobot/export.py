@@ -29,7 +29,7 @@ import numpy as np
 
 from .features import ACTION_NAMES, ENV_NAMES, ENV_PARTS, FPS, STATE_NAMES, STATE_PARTS, vector
 
-TASK_NAMES = ["reach", "push", "pick_place"]  # sim_bridge's task_index values (corridor::msg task ids)
+TASK_NAMES = ["reach", "push", "pick_place"]  # the recorder's task_index values (corridor::msg task ids)
 
 # (LeRobot feature, parquet column, width, dtype, names): our columns carried along unchanged.
 EXTRAS = [

@@ -27,7 +27,7 @@ STATE_PARTS: Tuple[Tuple[str, int], ...] = (("q", 7), ("gripper", 1), ("ee_pos",
 #: (Observation field, width) in ``observation.environment_state`` order.
 ENV_PARTS: Tuple[Tuple[str, int], ...] = (("object", 3), ("goal", 3))
 
-#: The action columns (sim_bridge's ``action``: the executed chunk row).
+#: The action columns (the recorder's ``action``: the executed chunk row).
 ACTION_NAMES: List[str] = ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"]
 
 FPS = 20  # one chunk step is 50 ms

@@ -55,7 +55,7 @@ def binary(name: str) -> Path:
             p = root / prof / name
             if p.exists():
                 return p
-    missing(f"{name} is not built (cargo build --release -p sim_bridge --features dataset --bin {name})")
+    missing(f"{name} is not built (cargo build --release -p corridor-record -p corridor-executor-app --bin {name})")
     raise AssertionError("unreachable")
 
 

@@ -1,4 +1,4 @@
-"""A small recording in the schema of ``sim-bridge record`` (sim_bridge/src/dataset.rs), written
+"""A small recording in the schema of ``sim-bridge record`` (record/src/dataset.rs), written
 with pyarrow, for converter tests that need no simulator."""
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""sim_bridge demonstrations -> CorridorVLA training samples.
+"""sim-bridge record demonstrations -> CorridorVLA training samples.
 
-``load_dataset`` reads ``data.parquet`` (LeRobot-style columns, see sim_bridge) and builds, for
+``load_dataset`` reads ``data.parquet`` (LeRobot-style columns, see record/src/dataset.rs) and builds, for
 every frame t of every episode:
 
 - the **state** the run-time policy will see, assembled from the same ``corridor::Observation``
@@ -38,7 +38,7 @@ from .wire import DP, DPOS, GRIPPER, TASKS, D_MIN, state_field_widths
 # Observation fields of the run-time state vector this model is trained on, in manifest order
 # (the names and widths of the fields are the Rust contract's, corridor_vla.wire).
 STATE_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
-# The state fields a sim_bridge dataset records (qd and ee_quat are Observation fields too, but
+# The state fields a recorded dataset records (qd and ee_quat are Observation fields too, but
 # not dataset columns).
 RECORDED_FIELDS: List[str] = ["q", "gripper", "ee_pos", "object", "goal"]
 N_JOINTS = 7  # the Panda arm
@@ -221,7 +221,7 @@ def load_dataset(
     ``extra_a = False`` (ablation): the chunk's dp columns carry the *commanded* dpos instead of
     the realized displacement (no extra supervision; the scripted expert's convention).
 
-    ``dpos_source``: "commanded" -- the dpos columns are the recorded actions (sim_bridge's
+    ``dpos_source``: "commanded" -- the dpos columns are the recorded actions (sim-bridge record's
     experts command ``measured pose + dpos`` every step, so under load, e.g. while pushing, the
     arm realizes less than it is told and the difference accumulates: 17 mm median over half a
     chunk for push); "realized" -- hindsight relabelling ``dpos := p_{t+1} - p_t``, the motion

@@ -464,8 +464,8 @@ class Runner:
     def run(self) -> Dict[str, Any]:
         for b in ("corridor", "corridor-executor", "corridor-policy", "sim-bridge"):
             if not (self.bin / b).exists():
-                raise StudyError(f"{self.bin / b} not built (cargo build --release -p corridor-cli -p sim_bridge -p corridor-model "
-                                 "--features sim_bridge/dataset --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge)")
+                raise StudyError(f"{self.bin / b} not built (cargo build --release -p corridor-cli -p corridor-executor-app -p corridor-model "
+                                 "-p corridor-record --bin corridor --bin corridor-executor --bin corridor-policy --bin sim-bridge)")
         t0 = time.time()
         self.record()
         s = self.s

@@ -1,4 +1,4 @@
-"""Train a CorridorVLA policy on sim_bridge demonstrations.
+"""Train a CorridorVLA policy on sim-bridge record demonstrations.
 
     python -m corridor_vla.train --config model/train/configs/default.toml \\
         --data /tmp/demos --out /tmp/train-default [--steps N] [--time-budget S] [--seed S]

@@ -2,6 +2,8 @@
 //! the monitor use the anchor selection, ε and σ of the bundle's `[corridor]` section, and a
 //! bundle whose corridor the monitor cannot honour (position space), or that does not say
 //! which corridor it was trained with, is refused at start with an error naming the problem.
+// The executor's own test harness (the kinematic mock in simulated time).
+#[path = "../../executor/tests/common/mod.rs"]
 mod common;
 
 use std::path::{Path, PathBuf};
