@@ -25,7 +25,7 @@ use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::time::monotonic_ns;
 use corridor_ipc::{flags, Services, Subscriber};
 
-use crate::BridgeError;
+use crate::{BenchError, BridgeError};
 
 /// Options of `corridor bridge bench`.
 #[derive(Debug, Clone, clap::Args)]
@@ -83,8 +83,8 @@ impl Drop for Kid {
 fn free_port() -> Result<u16, BridgeError> {
     // Bound and released at once: another process could take it meanwhile, which only makes
     // the robot bridge fail to listen, with a clear error.
-    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BridgeError::Bench(format!("no free port: {e}")))?;
-    l.local_addr().map(|a| a.port()).map_err(|e| BridgeError::Bench(format!("no free port: {e}")))
+    let l = std::net::TcpListener::bind("127.0.0.1:0").map_err(BenchError::NoFreePort)?;
+    Ok(l.local_addr().map(|a| a.port()).map_err(BenchError::NoFreePort)?)
 }
 
 fn chunk_template() -> ActionChunk {
@@ -133,7 +133,7 @@ fn tally(got: Option<u64>, measured: bool, h: &mut LatencyHistogram, lost: &mut 
     match got {
         Some(ns) if measured => h.record(ns),
         Some(_) => {}
-        None if stop.load(Ordering::Relaxed) => return Err(BridgeError::Bench("interrupted".into())),
+        None if stop.load(Ordering::Relaxed) => return Err(BenchError::Interrupted.into()),
         None => *lost += 1,
     }
     Ok(())
@@ -146,7 +146,7 @@ fn load_average() -> String {
 /// Run the benchmark; `exe` is the `corridor-bridge` program (`exe robot …`).
 pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeError> {
     if a.iters == 0 {
-        return Err(BridgeError::Bench("--iters must be at least 1".into()));
+        return Err(BenchError::NoIters.into());
     }
     if a.raw_zenoh {
         return raw_zenoh(a, stop);
@@ -168,7 +168,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         if !a.verbose {
             cmd.stderr(Stdio::null());
         }
-        cmd.spawn().map(|c| Kid(c, role)).map_err(|e| BridgeError::Bench(format!("cannot start {} {role}: {e}", exe.display())))
+        cmd.spawn().map(|c| Kid(c, role)).map_err(|source| BenchError::Spawn { exe: exe.to_path_buf(), role, source }.into())
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // The executor's side (A) and the policy's side (B), opened before the bridges so that
@@ -194,7 +194,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         take(&obs_sub, |_| true)
     });
     if connected.is_none() {
-        return Err(BridgeError::Bench("the two bridges did not connect within 20 s (run with --verbose to see their logs)".into()));
+        return Err(BenchError::BridgesApart.into());
     }
     // ... and chunks B → A (the robot bridge's chunk subscription may come a moment later).
     let mut chunk = chunk_template();
@@ -207,7 +207,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
         take(&chunk_sub, |_| true)
     });
     if ready.is_none() {
-        return Err(BridgeError::Bench("chunks did not cross the bridges within 20 s".into()));
+        return Err(BenchError::ChunksStuck.into());
     }
     let load_before = load_average();
     let gap = Duration::from_micros(a.gap_us);
@@ -278,8 +278,7 @@ pub fn run(a: &BenchArgs, exe: &Path, stop: &AtomicBool) -> Result<(), BridgeErr
 /// `--json FILE`: the result object, pretty-printed.
 fn write_json(a: &BenchArgs, j: &serde_json::Value) -> Result<(), BridgeError> {
     let Some(path) = &a.json else { return Ok(()) };
-    let text = serde_json::to_string_pretty(j).map_err(|e| BridgeError::Bench(format!("JSON: {e}")))?;
-    std::fs::write(path, text + "\n").map_err(|e| BridgeError::Bench(format!("cannot write {}: {e}", path.display())))
+    Ok(corridor_process::write_json(path, j, true).map_err(BenchError::Write)?)
 }
 
 /// `--raw-zenoh`: two sessions, one listening and echoing every sample from its callback, one
@@ -287,7 +286,7 @@ fn write_json(a: &BenchArgs, j: &serde_json::Value) -> Result<(), BridgeError> {
 fn raw_zenoh(a: &BenchArgs, stop: &AtomicBool) -> Result<(), BridgeError> {
     use zenoh::qos::CongestionControl;
     use zenoh::Wait;
-    let z = |what: &str, e: zenoh::Error| BridgeError::Bench(format!("{what}: {}", crate::zenoh_msg(&e)));
+    let z = |what: &str, e: zenoh::Error| BridgeError::Zenoh { what: what.to_owned(), msg: crate::zenoh_msg(&e) };
     let port = free_port()?;
     let key = format!("corridor-bench/raw{}", std::process::id());
     let echo = zenoh::open(crate::ZenohArgs::loopback(Some(port), None).to_config()?).wait().map_err(|e| z("echo session", e))?;
@@ -310,7 +309,7 @@ fn raw_zenoh(a: &BenchArgs, stop: &AtomicBool) -> Result<(), BridgeError> {
         rx.try_recv().ok().flatten()
     });
     if ready.is_none() {
-        return Err(BridgeError::Bench("the two Zenoh sessions did not connect within 20 s".into()));
+        return Err(BenchError::SessionsApart.into());
     }
     while let Ok(Some(_)) = rx.try_recv() {}
     let load_before = load_average();

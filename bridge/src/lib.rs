@@ -85,7 +85,44 @@ pub enum BridgeError {
     },
     /// The benchmark could not run.
     #[error("bench: {0}")]
-    Bench(String),
+    Bench(#[from] BenchError),
+}
+
+/// Why `corridor bridge bench` could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// `--iters 0`.
+    #[error("--iters must be at least 1")]
+    NoIters,
+    /// No loopback port to listen on.
+    #[error("no free port: {0}")]
+    NoFreePort(#[source] std::io::Error),
+    /// A bridge process did not start.
+    #[error("cannot start {} {role}: {source}", .exe.display())]
+    Spawn {
+        /// The `corridor-bridge` program.
+        exe: std::path::PathBuf,
+        /// `robot` or `policy`.
+        role: &'static str,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The two bridges found no path to each other.
+    #[error("the two bridges did not connect within 20 s (run with --verbose to see their logs)")]
+    BridgesApart,
+    /// Observations crossed, chunks did not.
+    #[error("chunks did not cross the bridges within 20 s")]
+    ChunksStuck,
+    /// `--raw-zenoh`: the two sessions found no path to each other.
+    #[error("the two Zenoh sessions did not connect within 20 s")]
+    SessionsApart,
+    /// SIGINT/SIGTERM during a wait.
+    #[error("interrupted")]
+    Interrupted,
+    /// `--json FILE` could not be written.
+    #[error(transparent)]
+    Write(#[from] corridor_process::ProcessError),
 }
 
 /// Zenoh's error text without the source locations it appends (`… at /path/file.rs:183.`):

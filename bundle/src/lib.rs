@@ -83,7 +83,31 @@ pub enum BundleError {
     },
     /// ONNX Runtime itself could not be loaded or initialised.
     #[error("ONNX Runtime: {0}")]
-    Runtime(String),
+    Runtime(#[from] RuntimeError),
+}
+
+/// Why ONNX Runtime could not be used (the policy process's; this crate links no ONNX Runtime,
+/// so its errors arrive boxed).
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    /// A thread panicked while it held the process's one ONNX Runtime environment.
+    #[error("environment lock poisoned")]
+    LockPoisoned,
+    /// The shared library is not where it was asked for.
+    #[error("library {} not found (run `make setup` or pass --ort-lib)", .0.display())]
+    LibraryMissing(PathBuf),
+    /// The shared library did not load.
+    #[error("cannot load {}: {source}", .library.display())]
+    Load {
+        /// The library.
+        library: PathBuf,
+        /// ONNX Runtime's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A call into ONNX Runtime failed (environment, run options, tensors).
+    #[error("{0}")]
+    Call(#[source] Box<dyn std::error::Error + Send + Sync>),
 }
 
 fn manifest_err(field: impl Into<String>, problem: impl Into<String>) -> BundleError {

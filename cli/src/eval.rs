@@ -8,6 +8,7 @@ use std::process::{Command, ExitCode};
 use plotters::prelude::*;
 use serde_json::Value;
 
+use crate::error::CliError;
 use crate::report::{both, DrawResult};
 
 /// Arguments of `corridor eval`.
@@ -36,7 +37,7 @@ pub struct EvalArgs {
     python: Option<PathBuf>,
 }
 
-fn find_python(explicit: Option<&Path>) -> Result<PathBuf, String> {
+fn find_python(explicit: Option<&Path>) -> Result<PathBuf, CliError> {
     if let Some(p) = explicit {
         return Ok(p.to_path_buf());
     }
@@ -54,10 +55,10 @@ fn find_python(explicit: Option<&Path>) -> Result<PathBuf, String> {
         .iter()
         .map(|r| r.join(".venv/bin/python"))
         .find(|p| p.exists())
-        .ok_or_else(|| "no .venv/bin/python with PyTorch found (run `make setup-train ext` in the repository, or pass --python)".into())
+        .ok_or(CliError::NoPython)
 }
 
-pub fn eval(a: EvalArgs) -> Result<ExitCode, String> {
+pub fn eval(a: EvalArgs) -> Result<ExitCode, CliError> {
     let py = find_python(a.python.as_deref())?;
     let work = a.work.clone().unwrap_or_else(|| PathBuf::from(if a.quick { "runs/eval-quick" } else { "runs/eval" }));
     let mut cmd = Command::new(&py);
@@ -71,14 +72,14 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode, String> {
     if a.report_only {
         cmd.arg("--report-only");
     }
-    let st = cmd.status().map_err(|e| format!("cannot start {}: {e}", py.display()))?;
+    let st = cmd.status().map_err(|source| CliError::Spawn { exe: py.clone(), source })?;
     if !st.success() {
         // The study printed its own one-line error.
         return Ok(ExitCode::from(st.code().map_or(1, |c| c.clamp(1, 255) as u8)));
     }
     let path = work.join("results.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let res: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(corridor_process::ProcessError::io("cannot read", &path))?;
+    let res: Value = serde_json::from_str(&text).map_err(|source| CliError::ParseResults { path: path.clone(), source })?;
     let files = plots(&work, &res)?;
     for f in files {
         eprintln!("corridor eval: wrote {f}");
@@ -191,7 +192,7 @@ where
     Ok(())
 }
 
-fn plots(work: &Path, res: &Value) -> Result<Vec<String>, String> {
+fn plots(work: &Path, res: &Value) -> Result<Vec<String>, CliError> {
     let mut files = Vec::new();
     let conds: Vec<String> = res["ablation"].as_object().map(|o| o.keys().cloned().collect()).unwrap_or_default();
     for c in conds {

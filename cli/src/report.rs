@@ -7,6 +7,8 @@ use std::path::Path;
 use corridor::{ActionChunk, AnchorSelector, SelectionMode};
 use plotters::prelude::*;
 
+use crate::error::CliError;
+
 /// One recorded chunk, resolved to world positions.
 #[derive(Debug, Clone)]
 pub struct ChunkRec {
@@ -191,7 +193,7 @@ fn font_ok() -> bool {
 pub(crate) type DrawResult = Result<(), Box<dyn std::error::Error>>;
 
 /// Draw `f` into `<stem>.svg`, and `<stem>.png` when a font is available. Returns the files.
-pub(crate) fn both(dir: &Path, stem: &str, size: (u32, u32), f: &dyn Fn(&DrawingArea<SVGBackend, plotters::coord::Shift>) -> DrawResult, g: &dyn Fn(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> DrawResult) -> Result<Vec<String>, String> {
+pub(crate) fn both(dir: &Path, stem: &str, size: (u32, u32), f: &dyn Fn(&DrawingArea<SVGBackend, plotters::coord::Shift>) -> DrawResult, g: &dyn Fn(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> DrawResult) -> Result<Vec<String>, CliError> {
     let mut files = Vec::new();
     if !font_ok() {
         // plotters lays text out with a TrueType font even for SVG; without one, the CSV data
@@ -201,16 +203,18 @@ pub(crate) fn both(dir: &Path, stem: &str, size: (u32, u32), f: &dyn Fn(&Drawing
     let svg = dir.join(format!("{stem}.svg"));
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
-        f(&root).map_err(|e| format!("{stem}.svg: {e}"))?;
-        root.present().map_err(|e| format!("{stem}.svg: {e}"))?;
+        let err = CliError::plot(format!("{stem}.svg"));
+        f(&root).map_err(&err)?;
+        root.present().map_err(|e| err(e.into()))?;
     }
     files.push(svg.display().to_string());
     {
         let png = dir.join(format!("{stem}.png"));
         {
             let root = BitMapBackend::new(&png, size).into_drawing_area();
-            g(&root).map_err(|e| format!("{stem}.png: {e}"))?;
-            root.present().map_err(|e| format!("{stem}.png: {e}"))?;
+            let err = CliError::plot(format!("{stem}.png"));
+            g(&root).map_err(&err)?;
+            root.present().map_err(|e| err(e.into()))?;
         }
         files.push(png.display().to_string());
     }
@@ -350,7 +354,7 @@ draw_fn!(draw_hist, |root, hist: &[(u64, u64)], title: &str| {
 
 /// An episode's camera views at each chunk's observation, beside its EE path (side view): what
 /// a vision policy saw when it planned. PNG only (an SVG of every pixel would be megabytes).
-fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<String>, String> {
+fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<String>, CliError> {
     const MAX_ROWS: usize = 8;
     const SCALE: u32 = 2;
     let shots: Vec<&FrameRec> = rec.chunks.iter().filter(|c| c.episode == episode).filter_map(|c| rec.frames.get(&c.obs_seq)).take(MAX_ROWS).collect();
@@ -364,7 +368,8 @@ fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<Stri
     let sheet_w = (views * cell_w + 10).max(240);
     let height = (shots.len() as u32 * cell_h + 40).max(520);
     let path = dir.join(format!("camera_episode{episode}.png"));
-    let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+    let plot = CliError::plot(path.display());
+    let err = |e: &dyn std::fmt::Display| plot(e.to_string().into());
     {
         let root = BitMapBackend::new(&path, (900 + sheet_w, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
@@ -397,19 +402,19 @@ fn camera_sheet(dir: &Path, rec: &Recording, episode: u32) -> Result<Option<Stri
     Ok(Some(path.display().to_string()))
 }
 
-fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> Result<String, String> {
+fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> Result<String, CliError> {
     let mut text = String::from(header);
     text.push('\n');
     for r in rows {
         text.push_str(&r);
         text.push('\n');
     }
-    std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    std::fs::write(path, text).map_err(corridor_process::ProcessError::io("cannot write", path))?;
     Ok(path.display().to_string())
 }
 
 /// Write the data (CSV) and the plots into `dir`; returns the file names.
-pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_process::RunSummary>) -> Result<Vec<String>, String> {
+pub fn write_plots(dir: &Path, rec: &Recording, summary: Option<&corridor_process::RunSummary>) -> Result<Vec<String>, CliError> {
     let mut files = Vec::new();
     files.push(write_csv(
         &dir.join("ee_path.csv"),

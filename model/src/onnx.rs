@@ -24,6 +24,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::bundle::{AnchorSource, Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
+use corridor_bundle::RuntimeError;
 use crate::noise::fill_standard_normal;
 use crate::policy::{ChunkShape, InferError, Policy};
 
@@ -57,23 +58,28 @@ pub fn default_ort_lib() -> PathBuf {
     }
 }
 
+/// A failed ONNX Runtime call as the bundle's error.
+fn ort_call(e: ort::Error) -> BundleError {
+    RuntimeError::Call(e.into()).into()
+}
+
 /// ONNX Runtime allows one environment per process; every policy in the process shares it.
 static ENV: Mutex<Option<Environment>> = Mutex::new(None);
 
 fn environment(lib: &Path) -> Result<Environment, BundleError> {
-    let mut guard = ENV.lock().map_err(|_| BundleError::Runtime("environment lock poisoned".into()))?;
+    let mut guard = ENV.lock().map_err(|_| BundleError::from(RuntimeError::LockPoisoned))?;
     if let Some(env) = guard.as_ref() {
         return Ok(env.clone());
     }
     if !lib.exists() && lib.components().count() > 1 {
-        return Err(BundleError::Runtime(format!("library {} not found (run `make setup` or pass --ort-lib)", lib.display())));
+        return Err(RuntimeError::LibraryMissing(lib.to_path_buf()).into());
     }
     let env = ort::init_from(lib)
-        .map_err(|e| BundleError::Runtime(format!("cannot load {}: {e}", lib.display())))?
+        .map_err(|e| RuntimeError::Load { library: lib.to_path_buf(), source: e.into() })?
         .with_name("corridor-policy")
         .with_telemetry(false)
         .build()
-        .map_err(|e| BundleError::Runtime(e.to_string()))?;
+        .map_err(ort_call)?;
     *guard = Some(env.clone());
     Ok(env)
 }
@@ -145,11 +151,11 @@ fn session(env: &Environment, path: &Path, threads: usize) -> Result<Session, Bu
 fn tensor_f32(shape: &[usize]) -> Result<Tensor<f32>, BundleError> {
     let n: usize = shape.iter().product();
     let dims: Vec<i64> = shape.iter().map(|&d| d as i64).collect();
-    Tensor::from_array((dims, vec![0.0f32; n])).map_err(|e| BundleError::Runtime(e.to_string()))
+    Tensor::from_array((dims, vec![0.0f32; n])).map_err(ort_call)
 }
 
 fn output_f32(shape: &[usize]) -> Result<Tensor<f32>, BundleError> {
-    Tensor::<f32>::new(&Allocator::default(), shape.to_vec()).map_err(|e| BundleError::Runtime(e.to_string()))
+    Tensor::<f32>::new(&Allocator::default(), shape.to_vec()).map_err(ort_call)
 }
 
 /// A loaded bundle ready to sample chunks.
@@ -289,7 +295,7 @@ impl OnnxPolicy {
 
         let context_shape: Vec<usize> = ctx_dims.iter().map(|&x| x as usize).collect();
         let (tu, du, ku) = (m.t, m.d, m.k);
-        let rt = |e: ort::Error| BundleError::Runtime(e.to_string());
+        let rt = ort_call;
         let encoder_run = RunOptions::new().map_err(rt)?.with_outputs(
             OutputSelector::no_default()
                 .with(n.context.clone())

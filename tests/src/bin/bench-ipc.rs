@@ -38,15 +38,17 @@
 //!
 //! Prints a table, then one JSON line last: p50/p99 per transport and the socket/iceoryx2
 //! ratios.
+use std::convert::Infallible;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::process::{Command, Stdio};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use corridor::ActionChunk;
 use corridor_ipc::stats::LatencyHistogram;
 use corridor_ipc::time::monotonic_ns;
-use corridor_ipc::{flags, Publisher, Services, Subscriber};
+use corridor_ipc::{flags, IpcError, PublishError, Publisher, Services, Subscriber};
 
 const SIZE: usize = core::mem::size_of::<ActionChunk>();
 const STOP: u64 = u64::MAX;
@@ -85,6 +87,33 @@ struct Cli {
     /// The echo's CPU [range: 0 <= x <= 1023]
     #[arg(long, hide = true, value_parser = flags::int::<usize>(0, 1023))]
     cpu: Option<usize>,
+}
+
+/// What ends a bench (or its echo), one line on stderr.
+#[derive(Debug, thiserror::Error)]
+enum BenchError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Publish(#[from] PublishError<Infallible>),
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    #[error("socket closed")]
+    SocketClosed,
+    #[error("unknown phase `{0}` (iox, iox-header, uds, uds-blocking)")]
+    UnknownPhase(String),
+    #[error("{what} {seq}: body sum {sum:#x}, template {want:#x}")]
+    Body { what: &'static str, seq: u64, sum: u64, want: u64 },
+    #[error("the echo needs {0}")]
+    EchoArg(&'static str),
+    #[error("cannot pin the echo to CPU {0}")]
+    Pin(usize),
+    #[error("echo did not subscribe")]
+    EchoAbsent,
+    #[error("the echo has no stdout")]
+    EchoStdout,
+    #[error("{transport} reply {got} for ping {want}")]
+    Reply { transport: &'static str, got: u64, want: u64 },
 }
 
 fn pin(cpu: usize) -> bool {
@@ -153,13 +182,13 @@ enum Phase {
 }
 
 impl Phase {
-    fn parse(s: &str) -> Result<Self, String> {
+    fn parse(s: &str) -> Result<Self, BenchError> {
         Ok(match s {
             "iox" => Self::Iox,
             "iox-header" => Self::IoxHeader,
             "uds" => Self::Uds,
             "uds-blocking" => Self::UdsBlocking,
-            _ => return Err(format!("unknown phase `{s}` (iox, iox-header, uds, uds-blocking)")),
+            _ => return Err(BenchError::UnknownPhase(s.to_owned())),
         })
     }
     fn label(self) -> &'static str {
@@ -175,7 +204,7 @@ impl Phase {
     }
 }
 
-fn phases(cli: &Cli) -> Result<Vec<Phase>, String> {
+fn phases(cli: &Cli) -> Result<Vec<Phase>, BenchError> {
     cli.phases.split(',').map(Phase::parse).collect()
 }
 
@@ -196,49 +225,47 @@ struct Iox {
     rx: Subscriber<ActionChunk>,
 }
 
-fn iox(prefix: &str, leader: bool) -> Result<Iox, String> {
-    let e = |e: corridor_ipc::IpcError| e.to_string();
-    let ping = Services::builder().prefix(format!("{prefix}_ping")).node_name("bench-ipc").open().map_err(e)?;
-    let pong = Services::builder().prefix(format!("{prefix}_pong")).node_name("bench-ipc").open().map_err(e)?;
-    let (tx, rx) = if leader { (ping.chunk_publisher().map_err(e)?, pong.chunk_subscriber().map_err(e)?) } else { (pong.chunk_publisher().map_err(e)?, ping.chunk_subscriber().map_err(e)?) };
+fn iox(prefix: &str, leader: bool) -> Result<Iox, BenchError> {
+    let ping = Services::builder().prefix(format!("{prefix}_ping")).node_name("bench-ipc").open()?;
+    let pong = Services::builder().prefix(format!("{prefix}_pong")).node_name("bench-ipc").open()?;
+    let (tx, rx) = if leader { (ping.chunk_publisher()?, pong.chunk_subscriber()?) } else { (pong.chunk_publisher()?, ping.chunk_subscriber()?) };
     Ok(Iox { _ping: ping, _pong: pong, tx, rx })
 }
 
 /// Sends one chunk: the template, copied into the sample, with `edit` applied.
-fn iox_send(tx: &Publisher<ActionChunk>, tpl: &ActionChunk, edit: impl FnOnce(&mut ActionChunk)) -> Result<(), String> {
+fn iox_send(tx: &Publisher<ActionChunk>, tpl: &ActionChunk, edit: impl FnOnce(&mut ActionChunk)) -> Result<(), BenchError> {
     tx.publish_with(|c| {
         *c = *tpl;
         edit(c);
-        Ok::<(), ()>(())
-    })
-    .map(|_| ())
-    .map_err(|e| format!("{e:?}"))
+        Ok::<(), Infallible>(())
+    })?;
+    Ok(())
 }
 
-fn read_full(s: &mut UnixStream, buf: &mut [u8], poll: bool) -> Result<(), String> {
+fn read_full(s: &mut UnixStream, buf: &mut [u8], poll: bool) -> Result<(), BenchError> {
     let mut got = 0;
     while got < buf.len() {
         match s.read(&mut buf[got..]) {
-            Ok(0) => return Err("socket closed".into()),
+            Ok(0) => return Err(BenchError::SocketClosed),
             Ok(n) => got += n,
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                 debug_assert!(poll);
                 std::hint::spin_loop();
             }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e.to_string()),
+            Err(e) => return Err(e.into()),
         }
     }
     Ok(())
 }
 
-fn write_full(s: &mut UnixStream, buf: &[u8]) -> Result<(), String> {
+fn write_full(s: &mut UnixStream, buf: &[u8]) -> Result<(), BenchError> {
     let mut put = 0;
     while put < buf.len() {
         match s.write(&buf[put..]) {
             Ok(n) => put += n,
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::Interrupted => std::hint::spin_loop(),
-            Err(e) => return Err(e.to_string()),
+            Err(e) => return Err(e.into()),
         }
     }
     Ok(())
@@ -257,20 +284,20 @@ fn idle(ns: u64) {
     }
 }
 
-fn check_body(sum: u64, want: u64, what: &str, seq: u64) -> Result<(), String> {
+fn check_body(sum: u64, want: u64, what: &'static str, seq: u64) -> Result<(), BenchError> {
     if sum == want {
         Ok(())
     } else {
-        Err(format!("{what} {seq}: body sum {sum:#x}, template {want:#x}"))
+        Err(BenchError::Body { what, seq, sum, want })
     }
 }
 
-fn echo(cli: &Cli) -> Result<(), String> {
-    let prefix = cli.prefix.clone().ok_or("--prefix")?;
-    let sock = cli.socket.clone().ok_or("--socket")?;
+fn echo(cli: &Cli) -> Result<(), BenchError> {
+    let prefix = cli.prefix.clone().ok_or(BenchError::EchoArg("--prefix"))?;
+    let sock = cli.socket.clone().ok_or(BenchError::EchoArg("--socket"))?;
     if let Some(cpu) = cli.cpu {
         if !pin(cpu) {
-            return Err(format!("cannot pin the echo to CPU {cpu}"));
+            return Err(BenchError::Pin(cpu));
         }
     }
     let tpl = template();
@@ -285,7 +312,7 @@ fn echo(cli: &Cli) -> Result<(), String> {
     for phase in phases(cli)? {
         match phase {
             Phase::Iox | Phase::IoxHeader => loop {
-                let Some(s) = io.rx.try_receive().map_err(|e| e.to_string())? else {
+                let Some(s) = io.rx.try_receive()? else {
                     std::hint::spin_loop();
                     continue;
                 };
@@ -309,12 +336,12 @@ fn echo(cli: &Cli) -> Result<(), String> {
                 }
             },
             Phase::Uds | Phase::UdsBlocking => {
-                if stream.is_none() {
-                    stream = Some(UnixStream::connect(&sock).map_err(|e| e.to_string())?);
-                }
-                let st = stream.as_mut().ok_or("socket")?;
+                let st = match &mut stream {
+                    Some(st) => st,
+                    None => stream.insert(UnixStream::connect(&sock)?),
+                };
                 let poll = phase == Phase::Uds;
-                st.set_nonblocking(poll).map_err(|e| e.to_string())?;
+                st.set_nonblocking(poll)?;
                 loop {
                     read_full(st, &mut buf, poll)?;
                     let tr = monotonic_ns();
@@ -352,169 +379,219 @@ struct Lat {
 
 const STEPS: [&str; 6] = ["sample ready / template copied", "chunk written", "send returned", "receive returned", "body read (= one way)", "receiver: sample released (own time)"];
 
-fn bench(cli: &Cli) -> Result<(), String> {
-    let (iters, warmup) = (cli.iters, cli.warmup);
-    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
-    let pinned = !cli.no_pin && cpus >= 2 && pin(0);
-    let breakdown = cli.breakdown;
-    let gap_ns: u64 = cli.gap_us * 1000;
-    let phase_list = phases(cli)?;
-    let prefix = format!("bench_ipc_{}", std::process::id());
-    let sock = std::env::temp_dir().join(format!("bench_ipc_{}.sock", std::process::id()));
-    let _ = std::fs::remove_file(&sock);
-    let listener = UnixListener::bind(&sock).map_err(|e| e.to_string())?;
-    let io = iox(&prefix, true)?;
+/// The bench side: this process, its echo child, both transports' ends, and the buffers the
+/// ping-pong loops use (allocated before them).
+struct Rig {
+    iters: usize,
+    warmup: usize,
+    gap_ns: u64,
+    breakdown: bool,
+    pinned: bool,
+    cpus: usize,
+    io: Iox,
+    listener: UnixListener,
+    stream: Option<UnixStream>,
+    sock: PathBuf,
+    echo: Child,
+    tpl: ActionChunk,
+    /// [`consume`] of the template: what every received body must sum to.
+    want: u64,
+    out: Vec<u8>,
+    buf: Vec<u8>,
+}
 
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+impl Rig {
+    /// Pins this process (with two or more CPUs, unless `--no-pin`), opens both transports and
+    /// starts the echo, returning once it is subscribed.
+    fn start(cli: &Cli) -> Result<Self, BenchError> {
+        let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0);
+        let pinned = !cli.no_pin && cpus >= 2 && pin(0);
+        let prefix = format!("bench_ipc_{}", std::process::id());
+        let sock = std::env::temp_dir().join(format!("bench_ipc_{}.sock", std::process::id()));
+        let _ = std::fs::remove_file(&sock);
+        let listener = UnixListener::bind(&sock)?;
+        let io = iox(&prefix, true)?;
+        let echo = spawn_echo(cli, &prefix, &sock, pinned)?;
+        let t0 = Instant::now();
+        while io._ping.participants(corridor_ipc::Channel::Chunk).subscribers == 0 {
+            if t0.elapsed() > Duration::from_secs(10) {
+                return Err(BenchError::EchoAbsent);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let tpl = template();
+        let want = consume(tpl.as_bytes());
+        let out = tpl.as_bytes().to_vec();
+        Ok(Self { iters: cli.iters, warmup: cli.warmup, gap_ns: cli.gap_us * 1000, breakdown: cli.breakdown, pinned, cpus, io, listener, stream: None, sock, echo, tpl, want, out, buf: vec![0u8; SIZE] })
+    }
+
+    /// Ping-pong over iceoryx2.
+    fn measure_iox(&mut self, phase: Phase) -> Result<Lat, BenchError> {
+        let mut lat = Lat::default();
+        let tpl = self.tpl;
+        for i in 0..(self.warmup + self.iters + 1) {
+            let seq = if i == self.warmup + self.iters { STOP } else { i as u64 };
+            let (mut ta, mut tb) = (0, 0);
+            idle(self.gap_ns);
+            let t0 = monotonic_ns();
+            if self.breakdown {
+                // The same call, with clock reads at the closure's entry and exit.
+                self.io.tx.publish_with(|c| {
+                    ta = monotonic_ns();
+                    *c = tpl;
+                    c.seq = seq;
+                    c.send_time_ns = t0;
+                    tb = monotonic_ns();
+                    Ok::<(), Infallible>(())
+                })?;
+            } else {
+                iox_send(&self.io.tx, &tpl, |c| {
+                    c.seq = seq;
+                    c.send_time_ns = t0;
+                })?;
+            }
+            let tc = if self.breakdown { monotonic_ns() } else { 0 };
+            let reply = loop {
+                if let Some(r) = self.io.rx.try_receive()? {
+                    break r;
+                }
+                std::hint::spin_loop();
+            };
+            if phase.reads_body() {
+                check_body(consume(reply.as_bytes()), self.want, "pong", reply.seq)?;
+            }
+            let t2 = monotonic_ns();
+            if reply.seq != seq {
+                return Err(BenchError::Reply { transport: "iceoryx2", got: reply.seq, want: seq });
+            }
+            if i >= self.warmup && seq != STOP {
+                lat.one_way.record(reply.obs_time_ns);
+                lat.rtt.record(t2 - t0);
+                if self.breakdown {
+                    for (h, v) in lat.steps.iter_mut().zip([ta - t0, tb - t0, tc - t0, reply.session, reply.obs_time_ns, reply.obs_seq]) {
+                        h.record(v);
+                    }
+                }
+            }
+        }
+        Ok(lat)
+    }
+
+    /// Ping-pong over the Unix-domain socket (polled, or blocking reads).
+    fn measure_uds(&mut self, phase: Phase) -> Result<Lat, BenchError> {
+        let mut lat = Lat::default();
+        let Rig { iters, warmup, gap_ns, breakdown, want, ref tpl, ref listener, ref mut stream, ref mut out, ref mut buf, .. } = *self;
+        let st = match stream {
+            Some(st) => st,
+            None => stream.insert(listener.accept()?.0),
+        };
+        let poll = phase == Phase::Uds;
+        st.set_nonblocking(poll)?;
+        for i in 0..(warmup + iters + 1) {
+            let seq = if i == warmup + iters { STOP } else { i as u64 };
+            idle(gap_ns);
+            let t0 = monotonic_ns();
+            out.copy_from_slice(tpl.as_bytes()); // build the bytes, like the chunk above
+            let ta = if breakdown { monotonic_ns() } else { 0 };
+            put(out, SEQ, seq);
+            put(out, SEND_TIME, t0);
+            write_full(st, out)?;
+            let tc = if breakdown { monotonic_ns() } else { 0 };
+            read_full(st, buf, poll)?;
+            let rseq = get(buf, SEQ);
+            check_body(consume(buf), want, "pong", rseq)?;
+            let t2 = monotonic_ns();
+            if rseq != seq {
+                return Err(BenchError::Reply { transport: "socket", got: rseq, want: seq });
+            }
+            if i >= warmup && seq != STOP {
+                lat.one_way.record(get(buf, OBS_TIME));
+                lat.rtt.record(t2 - t0);
+                if breakdown {
+                    for (h, v) in lat.steps.iter_mut().zip([ta - t0, ta - t0, tc - t0, get(buf, SESSION), get(buf, OBS_TIME), 0]) {
+                        h.record(v);
+                    }
+                }
+            }
+        }
+        Ok(lat)
+    }
+
+    /// Waits for the echo (it exits after each phase's stop ping) and removes the socket.
+    fn finish(mut self) -> Setup {
+        let _ = self.echo.wait();
+        let _ = std::fs::remove_file(&self.sock);
+        Setup { iters: self.iters, gap_ns: self.gap_ns, breakdown: self.breakdown, pinned: self.pinned, cpus: self.cpus }
+    }
+}
+
+/// The echo: this program again, `--role echo`, on the bench's prefix and socket; returns once
+/// it said READY.
+fn spawn_echo(cli: &Cli, prefix: &str, sock: &std::path::Path, pinned: bool) -> Result<Child, BenchError> {
+    let exe = std::env::current_exe()?;
     let mut cmd = Command::new(exe);
-    cmd.args(["--role", "echo", "--prefix", &prefix, "--socket"]).arg(&sock).stdout(Stdio::piped()).stdin(Stdio::null());
+    cmd.args(["--role", "echo", "--prefix", prefix, "--socket"]).arg(sock).stdout(Stdio::piped()).stdin(Stdio::null());
     cmd.args(["--phases", &cli.phases]);
     if pinned {
         cmd.args(["--cpu", "1"]);
     }
-    let mut child = cmd.spawn().map_err(|e| e.to_string())?;
+    let mut child = cmd.spawn()?;
     let mut ready = [0u8; 6];
-    child.stdout.as_mut().ok_or("stdout")?.read_exact(&mut ready).map_err(|e| e.to_string())?;
-    let t0 = Instant::now();
-    while io._ping.participants(corridor_ipc::Channel::Chunk).subscribers == 0 {
-        if t0.elapsed() > Duration::from_secs(10) {
-            return Err("echo did not subscribe".into());
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    let tpl = template();
-    let want = consume(tpl.as_bytes());
-    let mut out = tpl.as_bytes().to_vec();
-    let mut buf = vec![0u8; SIZE];
-    let mut stream: Option<UnixStream> = None;
-    let mut results: Vec<(Phase, Lat)> = Vec::new();
+    child.stdout.as_mut().ok_or(BenchError::EchoStdout)?.read_exact(&mut ready)?;
+    Ok(child)
+}
 
-    for &phase in &phase_list {
-        let mut lat = Lat::default();
-        match phase {
-            Phase::Iox | Phase::IoxHeader => {
-                for i in 0..(warmup + iters + 1) {
-                    let seq = if i == warmup + iters { STOP } else { i as u64 };
-                    let (mut ta, mut tb) = (0, 0);
-                    idle(gap_ns);
-                    let t0 = monotonic_ns();
-                    if breakdown {
-                        // The same call, with clock reads at the closure's entry and exit.
-                        io.tx
-                            .publish_with(|c| {
-                                ta = monotonic_ns();
-                                *c = tpl;
-                                c.seq = seq;
-                                c.send_time_ns = t0;
-                                tb = monotonic_ns();
-                                Ok::<(), ()>(())
-                            })
-                            .map_err(|e| format!("{e:?}"))?;
-                    } else {
-                        iox_send(&io.tx, &tpl, |c| {
-                            c.seq = seq;
-                            c.send_time_ns = t0;
-                        })?;
-                    }
-                    let tc = if breakdown { monotonic_ns() } else { 0 };
-                    let reply = loop {
-                        if let Some(r) = io.rx.try_receive().map_err(|e| e.to_string())? {
-                            break r;
-                        }
-                        std::hint::spin_loop();
-                    };
-                    if phase.reads_body() {
-                        check_body(consume(reply.as_bytes()), want, "pong", reply.seq)?;
-                    }
-                    let t2 = monotonic_ns();
-                    if reply.seq != seq {
-                        return Err(format!("iceoryx2 reply {} for ping {seq}", reply.seq));
-                    }
-                    if i >= warmup && seq != STOP {
-                        lat.one_way.record(reply.obs_time_ns);
-                        lat.rtt.record(t2 - t0);
-                        if breakdown {
-                            for (h, v) in lat.steps.iter_mut().zip([ta - t0, tb - t0, tc - t0, reply.session, reply.obs_time_ns, reply.obs_seq]) {
-                                h.record(v);
-                            }
-                        }
-                    }
-                }
-            }
-            Phase::Uds | Phase::UdsBlocking => {
-                if stream.is_none() {
-                    stream = Some(listener.accept().map_err(|e| e.to_string())?.0);
-                }
-                let st = stream.as_mut().ok_or("socket")?;
-                let poll = phase == Phase::Uds;
-                st.set_nonblocking(poll).map_err(|e| e.to_string())?;
-                for i in 0..(warmup + iters + 1) {
-                    let seq = if i == warmup + iters { STOP } else { i as u64 };
-                    idle(gap_ns);
-                    let t0 = monotonic_ns();
-                    out.copy_from_slice(tpl.as_bytes()); // build the bytes, like the chunk above
-                    let ta = if breakdown { monotonic_ns() } else { 0 };
-                    put(&mut out, SEQ, seq);
-                    put(&mut out, SEND_TIME, t0);
-                    write_full(st, &out)?;
-                    let tc = if breakdown { monotonic_ns() } else { 0 };
-                    read_full(st, &mut buf, poll)?;
-                    let rseq = get(&buf, SEQ);
-                    check_body(consume(&buf), want, "pong", rseq)?;
-                    let t2 = monotonic_ns();
-                    if rseq != seq {
-                        return Err(format!("socket reply {rseq} for ping {seq}"));
-                    }
-                    if i >= warmup && seq != STOP {
-                        lat.one_way.record(get(&buf, OBS_TIME));
-                        lat.rtt.record(t2 - t0);
-                        if breakdown {
-                            for (h, v) in lat.steps.iter_mut().zip([ta - t0, ta - t0, tc - t0, get(&buf, SESSION), get(&buf, OBS_TIME), 0]) {
-                                h.record(v);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        results.push((phase, lat));
-    }
-    let _ = child.wait();
-    let _ = std::fs::remove_file(&sock);
+/// How a bench ran, for its report.
+struct Setup {
+    iters: usize,
+    gap_ns: u64,
+    breakdown: bool,
+    pinned: bool,
+    cpus: usize,
+}
 
-    let stats = |p: Phase| -> [u64; 4] {
-        results.iter().find(|(q, _)| *q == p).map(|(_, l)| [l.one_way.quantile(0.5), l.one_way.quantile(0.99), l.rtt.quantile(0.5), l.rtt.quantile(0.99)]).unwrap_or([0; 4])
-    };
+/// One-way p50/p99 and round-trip p50/p99 (ns) of `phase`; zeros when it was not run.
+fn stats(results: &[(Phase, Lat)], p: Phase) -> [u64; 4] {
+    results.iter().find(|(q, _)| *q == p).map(|(_, l)| [l.one_way.quantile(0.5), l.one_way.quantile(0.99), l.rtt.quantile(0.5), l.rtt.quantile(0.99)]).unwrap_or([0; 4])
+}
+
+/// The table (and with `--breakdown` the send path's steps) for a person.
+fn print_table(setup: &Setup, results: &[(Phase, Lat)]) {
     println!(
-        "chunk hand-off, {SIZE} bytes, {iters} samples per transport, two processes{}; the receiver reads the whole chunk (except \"header only\")",
-        if pinned { " (pinned to CPU 0/1)" } else { "" }
+        "chunk hand-off, {SIZE} bytes, {} samples per transport, two processes{}; the receiver reads the whole chunk (except \"header only\")",
+        setup.iters,
+        if setup.pinned { " (pinned to CPU 0/1)" } else { "" }
     );
     println!("{:<24} {:>10} {:>10} {:>12} {:>12}", "transport", "p50 [µs]", "p99 [µs]", "rtt p50", "rtt p99");
-    for (phase, _) in &results {
-        let s = stats(*phase);
+    for (phase, _) in results {
+        let s = stats(results, *phase);
         println!("{:<24} {:>10.2} {:>10.2} {:>12.2} {:>12.2}", phase.label(), s[0] as f64 / 1e3, s[1] as f64 / 1e3, s[2] as f64 / 1e3, s[3] as f64 / 1e3);
     }
-    if breakdown {
+    if setup.breakdown {
         println!("breakdown (p50 of the time from the sender's stamp, µs; the clock reads add to each):");
         for (phase, l) in results.iter().filter(|(p, l)| matches!(p, Phase::Iox | Phase::IoxHeader | Phase::Uds) && l.steps[0].count() > 0) {
             let cells: Vec<String> = STEPS.iter().zip(&l.steps).map(|(n, h)| format!("{n} {:.3}", h.quantile(0.5) as f64 / 1e3)).collect();
             println!("  {:<22} {}", phase.label(), cells.join(" | "));
         }
     }
-    let i = stats(Phase::Iox);
-    let h = stats(Phase::IoxHeader);
-    let p = stats(Phase::Uds);
-    let b = stats(Phase::UdsBlocking);
+}
+
+/// The JSON line a script reads: p50/p99 per transport and the socket/iceoryx2 ratios.
+fn summary_json(setup: &Setup, results: &[(Phase, Lat)]) -> serde_json::Value {
+    let i = stats(results, Phase::Iox);
+    let h = stats(results, Phase::IoxHeader);
+    let p = stats(results, Phase::Uds);
+    let b = stats(results, Phase::UdsBlocking);
     let ratio = |a: u64, b: u64| if b == 0 || a == 0 { f64::NAN } else { a as f64 / b as f64 };
-    let js = serde_json::json!({
+    serde_json::json!({
         "bench": "ipc",
         "payload_bytes": SIZE,
-        "samples": iters,
+        "samples": setup.iters,
         "processes": 2,
-        "pinned": pinned,
-        "cpus": cpus,
+        "pinned": setup.pinned,
+        "cpus": setup.cpus,
         "receiver_reads": "whole chunk",
-        "gap_ns": gap_ns,
+        "gap_ns": setup.gap_ns,
         "iceoryx2_p50_ns": i[0], "iceoryx2_p99_ns": i[1],
         "iceoryx2_header_only_p50_ns": h[0], "iceoryx2_header_only_p99_ns": h[1],
         "uds_p50_ns": p[0], "uds_p99_ns": p[1],
@@ -524,8 +601,23 @@ fn bench(cli: &Cli) -> Result<(), String> {
         "rtt_ns": {"iceoryx2": [i[2], i[3]], "iceoryx2_header_only": [h[2], h[3]], "uds": [p[2], p[3]], "uds_blocking": [b[2], b[3]]},
         "goal_p50_le_1us": i[0] > 0 && i[0] <= 1000,
         "goal_ratio_ge_8": ratio(p[0], i[0]) >= 8.0,
-    });
-    println!("{js}");
+    })
+}
+
+fn bench(cli: &Cli) -> Result<(), BenchError> {
+    let phase_list = phases(cli)?;
+    let mut rig = Rig::start(cli)?;
+    let mut results: Vec<(Phase, Lat)> = Vec::new();
+    for &phase in &phase_list {
+        let lat = match phase {
+            Phase::Iox | Phase::IoxHeader => rig.measure_iox(phase)?,
+            Phase::Uds | Phase::UdsBlocking => rig.measure_uds(phase)?,
+        };
+        results.push((phase, lat));
+    }
+    let setup = rig.finish();
+    print_table(&setup, &results);
+    println!("{}", summary_json(&setup, &results));
     Ok(())
 }
 

@@ -56,23 +56,42 @@ fn main() {
     }
 }
 
-fn run() -> Result<(), String> {
+/// What ends the peer, one line on stderr.
+#[derive(Debug, thiserror::Error)]
+enum PeerError {
+    #[error(transparent)]
+    Ipc(#[from] corridor_ipc::IpcError),
+    #[error("no subscriber on the chunk service within 30 s")]
+    NoSubscriber,
+    #[error("{0}")]
+    Maps(#[source] std::io::Error),
+    #[error("no acknowledgement past {0} within 30 s")]
+    NoAck(u64),
+    #[error("publish {seq}: {source}")]
+    Publish {
+        seq: u64,
+        #[source]
+        source: corridor_ipc::PublishError<std::convert::Infallible>,
+    },
+}
+
+fn run() -> Result<(), PeerError> {
     let Cli { prefix, buffer, window, report, phases } = <Cli as clap::Parser>::parse();
 
     let cfg = ServicesConfig { prefix, subscriber_buffer: buffer, ..ServicesConfig::default() };
-    let services = Services::builder().config(cfg).node_name("ipc-peer").open().map_err(|e| e.to_string())?;
-    let publisher = services.chunk_publisher().map_err(|e| e.to_string())?;
-    let acks = services.observation_subscriber().map_err(|e| e.to_string())?;
+    let services = Services::builder().config(cfg).node_name("ipc-peer").open()?;
+    let publisher = services.chunk_publisher()?;
+    let acks = services.observation_subscriber()?;
     let t0 = Instant::now();
     while services.participants(Channel::Chunk).subscribers == 0 {
         if t0.elapsed() > Duration::from_secs(30) {
-            return Err("no subscriber on the chunk service within 30 s".into());
+            return Err(PeerError::NoSubscriber);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
     // The data segment holding every sample this publisher can loan is mapped when the
     // publisher is created; read the maps once, before the loops, so the loops allocate nothing.
-    let maps = read_maps(None).map_err(|e| e.to_string())?;
+    let maps = read_maps(None).map_err(PeerError::Maps)?;
     let mut loans: Vec<(u64, usize, u64)> = Vec::with_capacity(report);
     let stdin = std::io::stdin();
     let mut line = String::with_capacity(64);
@@ -93,7 +112,7 @@ fn run() -> Result<(), String> {
                         acked = acked.max(a.seq);
                     }
                     if wait.elapsed() > Duration::from_secs(30) {
-                        return Err(format!("no acknowledgement past {acked} within 30 s"));
+                        return Err(PeerError::NoAck(acked));
                     }
                     std::hint::spin_loop();
                 }
@@ -113,9 +132,9 @@ fn run() -> Result<(), String> {
                 let fill = AllocScope::start();
                 fill_pattern(c, s);
                 in_fill += fill.global().events();
-                Ok::<(), ()>(())
+                Ok::<(), std::convert::Infallible>(())
             });
-            r.map_err(|e| format!("publish {s}: {e:?}"))?;
+            r.map_err(|source| PeerError::Publish { seq: s, source })?;
         }
         let allocs = phase.global().events();
         for (s, idx, off) in loans.drain(..) {
