@@ -52,8 +52,9 @@ pub struct WallClock {
 }
 
 /// Why deadlines were missed by more than [`LateCounts::THRESHOLD_NS`], counted by the wall
-/// clock (two integers per sleep, no allocation): the attribution `bench-jitter` reports.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// clock (two integers per sleep, no allocation): the attribution `bench-jitter` reports, and
+/// the run summary's `late_ticks` (the executor process copies it there).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LateCounts {
     /// The spin began after the deadline: the sleep returned late (the spin window was too
     /// short for that wake-up, or the VM stalled during it), or the call itself came late (the

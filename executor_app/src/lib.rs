@@ -1,3 +1,5 @@
+//! # corridor-executor-app — the executor process
+//!
 //! The executor process around any [`Robot`]: configuration, the iceoryx2 services, signals,
 //! the logger thread, real-time settings, the clock, and the run summary. A binary for a
 //! particular arm is a few lines on top (`examples/01_own_arm.rs`; the simulated arm's
@@ -10,6 +12,10 @@
 //! p.run(&mut Until(|_, _| Stop::Continue));  // until SIGINT/SIGTERM
 //! p.finish("my-task")?;
 //! ```
+//!
+//! An out-of-tree arm depends on this crate with `default-features = false`: the `sim`
+//! feature (default) only builds the simulated arm's binaries, `corridor-executor` and
+//! `bench-jitter`.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
