@@ -100,6 +100,9 @@ fn run(cli: Cli) -> Result<ExitCode, CameraError> {
     match cli.cmd {
         Cmd::Serve { rig, services: corridor_process::PrefixArgs { prefix }, max_frames, stats_json } => {
             corridor_process::install_stop_handlers()?;
+            // SIGUSR1 is the operator's latch reset, meant for the executor: caught (and
+            // ignored) here, so that one sent to the whole run does not end the camera.
+            corridor_process::signals::install_reset_handler()?;
             let mut r = rig.rig()?;
             let services = Services::builder().prefix(prefix.clone()).node_name("corridor-camera").open()?;
             tracing::info!(prefix = %prefix, cameras = ?r.names(), width = r.width(), height = r.height(), "camera up; rendering scene states into frames");
