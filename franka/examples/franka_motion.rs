@@ -3,9 +3,9 @@
 //! client's latency from a state's arrival to the command's departure (p50/p99/max).
 //!
 //! ```sh
-//! cargo run --release -p corridor-franka --example franka_motion -- HOST [SECONDS] [AMPLITUDE_RAD]
+//! cargo run --release -p corridor-franka --example franka_motion -- HOST [--seconds S] [--amplitude-rad A]
 //! ```
-//! The motion: joint 0 swings to +AMPLITUDE, back, to −AMPLITUDE and back (default 0.05 rad),
+//! The motion: joint 0 swings to +A, back, to −A and back (default 0.05 rad),
 //! each leg a 1 s minimum-jerk profile (zero velocity and acceleration at both ends), repeated
 //! for whole 4 s periods. Use a free workspace on a real robot, user stop at hand.
 use std::process::ExitCode;
@@ -20,28 +20,23 @@ fn min_jerk(s: f64) -> f64 {
     s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 }
 
+/// Drives joint 0 of a Franka (or franky-sim) for a few seconds and prints the exchange's figures.
+#[derive(clap::Parser, Debug)]
+#[command(name = "franka_motion")]
+struct Cli {
+    /// The robot's address (a hostname or IP; franky-sim: the --hostname it was started with)
+    host: String,
+    /// Seconds of motion, rounded up to whole 4 s periods [range: 0 < x <= 60]
+    #[arg(long, default_value_t = 4.0, value_parser = corridor_ipc::flags::above(0.0, 60.0))]
+    seconds: f64,
+    /// Swing of joint 0 either side of its start (rad) [range: 0 <= x <= 0.3]
+    #[arg(long, default_value_t = 0.05, value_parser = corridor_ipc::flags::real(0.0, 0.3))]
+    amplitude_rad: f64,
+}
+
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let Some(host) = args.first() else {
-        eprintln!("usage: franka_motion HOST [SECONDS] [AMPLITUDE_RAD]");
-        return ExitCode::from(2);
-    };
-    let seconds: f64 = match args.get(1).map(|s| s.parse()) {
-        None => 4.0,
-        Some(Ok(v)) if v > 0.0 && v <= 60.0 => v,
-        Some(_) => {
-            eprintln!("error: SECONDS must be a number in (0, 60]");
-            return ExitCode::from(2);
-        }
-    };
-    let amp: f64 = match args.get(2).map(|s| s.parse()) {
-        None => 0.05,
-        Some(Ok(v)) if (0.0..=0.3).contains(&v) => v,
-        Some(_) => {
-            eprintln!("error: AMPLITUDE_RAD must be a number in [0, 0.3]");
-            return ExitCode::from(2);
-        }
-    };
+    let cli = <Cli as clap::Parser>::parse();
+    let (host, seconds, amp) = (cli.host.as_str(), cli.seconds, cli.amplitude_rad);
     let mut arm = match FrankaArm::connect(host, ArmConfig::default()) {
         Ok(a) => a,
         Err(e) => {
@@ -104,4 +99,12 @@ fn main() -> ExitCode {
         peaks.velocity, peaks.acceleration, peaks.jerk
     );
     ExitCode::SUCCESS
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_numeric_flag_has_a_domain() {
+        corridor_testkit::flags::check::<super::Cli>();
+    }
 }
