@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use corridor::{ActionChunk, AnchorSelector, SelectionMode};
+use corridor::{ActionChunk, AnchorSelector, ExecutorState, SelectionMode};
 use plotters::prelude::*;
 
 /// One recorded chunk, resolved to world positions.
@@ -161,7 +161,7 @@ impl Recording {
             planned.push(p);
         }
         let sel = self.sel.get_or_insert_with(|| Box::new(AnchorSelector::new()));
-        let anchor_pts = match sel.select(&dp, c.k as usize, SelectionMode::Rdp { epsilon: 0.001 }) {
+        let anchor_pts = match sel.select(&dp, c.k as usize, SelectionMode::default()) {
             Ok(s) => s.indices().iter().map(|&i| planned[i as usize + 1]).collect(),
             Err(_) => Vec::new(),
         };
@@ -170,7 +170,7 @@ impl Recording {
     }
 }
 
-const STATES: [&str; 5] = ["idle", "nominal", "stopping", "holding", "latched"];
+const STATES: [&str; ExecutorState::COUNT] = ExecutorState::NAMES;
 
 fn font_ok() -> bool {
     use std::sync::OnceLock;

@@ -13,6 +13,12 @@ use crate::{K_MAX, T_MAX};
 /// among them): far above round-off in the errors, far below any difference that matters.
 pub const TIE_RTOL: f64 = 1e-9;
 
+/// The RDP tolerance (m) used wherever none is configured: the run-time monitor's default, the
+/// training data's anchor labels, the scripted expert's and the recorder's chunks, and the
+/// Python defaults (exported by the extension as `DEFAULT_RDP_EPSILON`). 1 mm: far below the
+/// corridor's tolerances, so RDP only prunes points that a K-anchor polyline cannot use.
+pub const DEFAULT_RDP_EPSILON: f64 = 0.001;
+
 /// How anchors are chosen.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum SelectionMode {
@@ -24,6 +30,13 @@ pub enum SelectionMode {
     },
     /// The paper's uniform ablation: `τ_k = round(k·T/K)` (half rounds up).
     Uniform,
+}
+
+impl Default for SelectionMode {
+    /// RDP with [`DEFAULT_RDP_EPSILON`].
+    fn default() -> Self {
+        Self::Rdp { epsilon: DEFAULT_RDP_EPSILON }
+    }
 }
 
 impl SelectionMode {
@@ -46,6 +59,57 @@ impl SelectionMode {
             n if n == Self::NAMES[1] => Some(Self::Uniform),
             _ => None,
         }
+    }
+}
+
+/// A mode's spelling without its ε, for the configuration tables (which carry ε as a key of its
+/// own): its index in [`SelectionMode::NAMES`]. An unknown spelling is serde's "unknown variant"
+/// error, naming the choices.
+#[cfg(feature = "serde")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ModeName(pub(crate) usize);
+
+#[cfg(feature = "serde")]
+impl ModeName {
+    /// `mode`'s spelling.
+    pub(crate) const fn of(mode: SelectionMode) -> Self {
+        match mode {
+            SelectionMode::Rdp { .. } => Self(0),
+            SelectionMode::Uniform => Self(1),
+        }
+    }
+
+    /// The mode, with `epsilon` for RDP.
+    pub(crate) fn mode(self, epsilon: f64) -> SelectionMode {
+        if self.0 == 0 {
+            SelectionMode::Rdp { epsilon }
+        } else {
+            SelectionMode::Uniform
+        }
+    }
+}
+
+#[cfg(feature = "serde")]
+impl serde::Serialize for ModeName {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(SelectionMode::NAMES[self.0])
+    }
+}
+
+#[cfg(feature = "serde")]
+impl<'de> serde::Deserialize<'de> for ModeName {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = ModeName;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                write!(f, "one of {:?}", SelectionMode::NAMES)
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<ModeName, E> {
+                SelectionMode::NAMES.iter().position(|n| *n == v).map(ModeName).ok_or_else(|| E::unknown_variant(v, &SelectionMode::NAMES))
+            }
+        }
+        d.deserialize_str(V)
     }
 }
 

@@ -46,7 +46,7 @@ pub const D_MAX: usize = 16;
 /// Largest joint count in an observation.
 pub const JOINTS_MAX: usize = 9;
 
-pub use anchors::{anchor_labels, polyline_error, AnchorError, AnchorLabel, AnchorSelection, AnchorSelector, SelectionMode};
+pub use anchors::{anchor_labels, polyline_error, AnchorError, DEFAULT_RDP_EPSILON, AnchorLabel, AnchorSelection, AnchorSelector, SelectionMode};
 pub use geom::{point_polyline, point_segment, Polyline, PolylineProjection, SegmentProjection, V3};
 pub use loss::{anchor_loss, cons_weight, corridor_loss, noise_weight, CorridorLoss, LossConfig, Penalty};
 pub use monitor::{ChunkAssessment, CorridorMonitor, MonitorConfig, MonitorError, StepCheck, Verdict};

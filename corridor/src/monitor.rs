@@ -15,6 +15,12 @@ use crate::width::CorridorSpace;
 use crate::{K_MAX, T_MAX};
 
 /// Monitor tolerances (metres unless noted).
+///
+/// With the `serde` feature it reads and writes the executor's `[monitor]` table: every key
+/// optional (its default), unknown keys refused, and the selection as two keys,
+/// `selection = "rdp" | "uniform"` and `rdp_epsilon` (used with `"rdp"`; accepted with
+/// `"uniform"`, where it must still be finite and ≥ 0, and written as
+/// [`DEFAULT_RDP_EPSILON`](crate::DEFAULT_RDP_EPSILON) so the table always has every key).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MonitorConfig {
     /// A chunk whose own δ exceeds this is rejected: the action head disagrees with its own
@@ -28,6 +34,12 @@ pub struct MonitorConfig {
     pub drift_min: f64,
     /// Drift tolerance = `drift_min + drift_frac · ‖planned cumulative displacement‖`.
     pub drift_frac: f64,
+    /// At acceptance, the largest difference between a chunk's commanded Δpos and its declared
+    /// planned Δp, per step and accumulated over the chunk, whatever its length: no accepted
+    /// chunk commands a waypoint farther than this from its declared plan. Applied by the
+    /// executor's acceptance (the monitor checks the plan it was given); not calibrated (a
+    /// bundle's `[monitor]` floors do not change it).
+    pub plan_max: f64,
     /// Also check the drift every this many executed steps (0: only at anchor steps). The
     /// anchor steps of a nearly straight chunk bunch up at its start (the DP's ties break
     /// early), so a periodic check keeps a blocked arm from going unnoticed until the end.
@@ -53,11 +65,12 @@ impl Default for MonitorConfig {
             alpha: 2.0,
             drift_min: 0.02,
             drift_frac: 0.1,
+            plan_max: 0.02,
             drift_every: 5,
             sustain_checks: 3,
             drift_sustain_checks: 1,
             sigma: 1.0,
-            selection: SelectionMode::Rdp { epsilon: 0.001 },
+            selection: SelectionMode::default(),
         }
     }
 }
@@ -186,7 +199,7 @@ impl CorridorMonitor {
             SelectionMode::Rdp { epsilon } => ok(epsilon),
             SelectionMode::Uniform => true,
         };
-        if !(ok(cfg.delta_ceiling) && ok(cfg.delta_min) && ok(cfg.alpha) && ok(cfg.drift_min) && ok(cfg.drift_frac) && ok(cfg.sigma))
+        if !(ok(cfg.delta_ceiling) && ok(cfg.delta_min) && ok(cfg.alpha) && ok(cfg.drift_min) && ok(cfg.drift_frac) && ok(cfg.plan_max) && ok(cfg.sigma))
             || cfg.sustain_checks == 0
             || cfg.drift_sustain_checks == 0
             || !eps_ok
@@ -338,5 +351,93 @@ impl CorridorMonitor {
     /// Consecutive outside checks so far.
     pub fn consecutive_outside(&self) -> u32 {
         self.consecutive
+    }
+}
+
+#[cfg(feature = "serde")]
+mod table {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    use super::{MonitorConfig, SelectionMode};
+    use crate::anchors::{ModeName, DEFAULT_RDP_EPSILON};
+    use crate::spec::CorridorSpecError;
+
+    /// The `[monitor]` table as written: [`MonitorConfig`]'s fields in its order, the selection
+    /// as its name and ε.
+    #[derive(Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    struct Table {
+        delta_ceiling: f64,
+        delta_min: f64,
+        alpha: f64,
+        drift_min: f64,
+        drift_frac: f64,
+        plan_max: f64,
+        drift_every: u32,
+        sustain_checks: u32,
+        drift_sustain_checks: u32,
+        sigma: f64,
+        selection: ModeName,
+        rdp_epsilon: f64,
+    }
+
+    impl From<MonitorConfig> for Table {
+        fn from(m: MonitorConfig) -> Self {
+            let rdp_epsilon = match m.selection {
+                SelectionMode::Rdp { epsilon } => epsilon,
+                SelectionMode::Uniform => DEFAULT_RDP_EPSILON,
+            };
+            Self {
+                delta_ceiling: m.delta_ceiling,
+                delta_min: m.delta_min,
+                alpha: m.alpha,
+                drift_min: m.drift_min,
+                drift_frac: m.drift_frac,
+                plan_max: m.plan_max,
+                drift_every: m.drift_every,
+                sustain_checks: m.sustain_checks,
+                drift_sustain_checks: m.drift_sustain_checks,
+                sigma: m.sigma,
+                selection: ModeName::of(m.selection),
+                rdp_epsilon,
+            }
+        }
+    }
+
+    impl Default for Table {
+        fn default() -> Self {
+            MonitorConfig::default().into()
+        }
+    }
+
+    impl Serialize for MonitorConfig {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            Table::from(*self).serialize(s)
+        }
+    }
+
+    impl<'de> Deserialize<'de> for MonitorConfig {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            let t = Table::deserialize(d)?;
+            let selection = t.selection.mode(t.rdp_epsilon);
+            // Unused with "uniform", but a value no selection could use is still a mistake.
+            // (With "rdp" the user of the table checks ε in its own domain, naming its key.)
+            if selection == SelectionMode::Uniform && !(t.rdp_epsilon.is_finite() && t.rdp_epsilon >= 0.0) {
+                return Err(serde::de::Error::custom(CorridorSpecError::BadEpsilon { epsilon: t.rdp_epsilon }));
+            }
+            Ok(MonitorConfig {
+                delta_ceiling: t.delta_ceiling,
+                delta_min: t.delta_min,
+                alpha: t.alpha,
+                drift_min: t.drift_min,
+                drift_frac: t.drift_frac,
+                plan_max: t.plan_max,
+                drift_every: t.drift_every,
+                sustain_checks: t.sustain_checks,
+                drift_sustain_checks: t.drift_sustain_checks,
+                sigma: t.sigma,
+                selection,
+            })
+        }
     }
 }

@@ -13,7 +13,8 @@
 //! ```
 //!
 //! With the `serde` feature [`CorridorSpec`] implements `Deserialize` from that table (unknown
-//! keys refused, values checked with [`CorridorSpec::check`]).
+//! keys refused, values checked with [`CorridorSpec::check`]) and `Serialize` to it (the keys
+//! of [`CorridorSpec::write_toml`], `rdp_epsilon` only with `"rdp"`).
 
 use crate::anchors::SelectionMode;
 use crate::width::CorridorSpace;
@@ -155,7 +156,7 @@ impl CorridorSpec {
 #[cfg(feature = "serde")]
 mod de {
     use serde::de::{Deserializer, Error, Visitor};
-    use serde::Deserialize;
+    use serde::{Deserialize, Serialize, Serializer};
 
     use super::{CorridorSpace, CorridorSpec, SelectionMode};
 
@@ -201,6 +202,23 @@ mod de {
         space: Space,
         sigma: f64,
         k: usize,
+    }
+
+    /// The table as [`CorridorSpec::write_toml`] writes it.
+    #[derive(Serialize)]
+    struct Written {
+        selection: &'static str,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        rdp_epsilon: Option<f64>,
+        space: &'static str,
+        sigma: f64,
+        k: usize,
+    }
+
+    impl Serialize for CorridorSpec {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            Written { selection: self.selection.name(), rdp_epsilon: self.rdp_epsilon(), space: self.space.name(), sigma: self.sigma, k: self.k }.serialize(s)
+        }
     }
 
     impl<'de> Deserialize<'de> for CorridorSpec {

@@ -1,5 +1,6 @@
 //! `CorridorSpec`: the `[corridor]` table of a bundle manifest reads into it, with an error that
-//! names the key for every defect, and `write_toml` writes what it reads back.
+//! names the key for every defect, and `write_toml` writes what it reads back; the executor's
+//! `[monitor]` table reads into `MonitorConfig` and back.
 #![allow(clippy::unwrap_used)]
 
 use corridor::{CorridorSpace, CorridorSpec, CorridorSpecError, SelectionMode, K_MAX};
@@ -93,5 +94,36 @@ fn from_keys_and_check() {
     for (n, sp) in CorridorSpace::NAMES.iter().zip(CorridorSpace::ALL) {
         assert_eq!(CorridorSpace::from_name(n), Some(sp));
         assert_eq!(sp.name(), *n);
+    }
+}
+
+#[test]
+fn the_spec_serializes_to_the_table_write_toml_writes() {
+    for text in [EXAMPLE, "selection = \"uniform\"\nspace = \"position\"\nsigma = 0.5\nk = 2\n"] {
+        let s: CorridorSpec = toml::from_str(text).unwrap();
+        let mut written = String::new();
+        s.write_toml(&mut written).unwrap();
+        assert_eq!(toml::to_string(&s).unwrap(), written);
+        assert_eq!(toml::from_str::<CorridorSpec>(&written).unwrap(), s);
+    }
+}
+
+#[test]
+fn the_monitor_table_reads_back_what_it_writes_and_defaults_every_key() {
+    use corridor::MonitorConfig;
+    let d = MonitorConfig::default();
+    assert_eq!(toml::from_str::<MonitorConfig>("").unwrap(), d, "every key optional");
+    assert_eq!(d.selection, SelectionMode::Rdp { epsilon: corridor::DEFAULT_RDP_EPSILON });
+    let u = MonitorConfig { selection: SelectionMode::Uniform, alpha: 3.5, plan_max: 0.01, ..d };
+    for m in [d, u] {
+        assert_eq!(toml::from_str::<MonitorConfig>(&toml::to_string(&m).unwrap()).unwrap(), m);
+    }
+    let t = toml::to_string(&u).unwrap();
+    assert!(t.contains("selection = \"uniform\"") && t.contains("rdp_epsilon = "), "every key written: {t}");
+    let m: MonitorConfig = toml::from_str("selection = \"rdp\"\nrdp_epsilon = 0.004\n").unwrap();
+    assert_eq!(m.selection, SelectionMode::Rdp { epsilon: 0.004 });
+    for (bad, needle) in [("alpah = 1.0\n", "unknown field `alpah`"), ("selection = \"zigzag\"\n", "unknown variant `zigzag`, expected `rdp` or `uniform`"), ("selection = \"uniform\"\nrdp_epsilon = -1.0\n", "`rdp_epsilon` = -1 must be finite")] {
+        let e = toml::from_str::<MonitorConfig>(bad).expect_err(bad).to_string();
+        assert!(e.contains(needle), "{bad}: {e}");
     }
 }

@@ -27,7 +27,8 @@
 use corridor::{ActionChunk, ChunkError, ChunkLimits};
 use corridor_arm::Pose;
 
-use crate::events::Fault;
+use crate::fault::Fault;
+use corridor::FaultClass;
 
 /// Published observations remembered for resolving chunks (at 20 Hz: 6.4 s of history).
 pub const OBS_HISTORY: usize = 128;
@@ -142,24 +143,24 @@ impl Acceptance {
         // Only against its own session: another session's numbers say nothing about this one.
         if let Some(last) = self.last_seq_of(c.session) {
             if c.seq == last {
-                return Err((Fault::SeqDuplicate, None));
+                return Err((Fault::Class(FaultClass::SeqDuplicate), None));
             }
             if c.seq < last {
-                return Err((Fault::SeqRegression, None));
+                return Err((Fault::Class(FaultClass::SeqRegression), None));
             }
         }
         if c.obs_seq >= self.published {
-            return Err((Fault::ObsFromFuture, None));
+            return Err((Fault::Class(FaultClass::ObsFromFuture), None));
         }
         let rec = self.history[(c.obs_seq % OBS_HISTORY as u64) as usize];
         if rec.seq != c.obs_seq || rec.time_ns != c.obs_time_ns {
-            return Err((Fault::ObsUnknown, None));
+            return Err((Fault::Class(FaultClass::ObsUnknown), None));
         }
         if c.obs_digest != rec.digest.unwrap_or_else(unsealed) {
-            return Err((Fault::ObsDigest, None));
+            return Err((Fault::Class(FaultClass::ObsDigest), None));
         }
         if now_ns.saturating_sub(rec.time_ns) > self.max_obs_age_ns {
-            return Err((Fault::ObsTooOld, None));
+            return Err((Fault::Class(FaultClass::ObsTooOld), None));
         }
         Ok(rec)
     }
@@ -238,16 +239,16 @@ mod tests {
         let c5 = chunk(5, &rec);
         assert!(a.check(&c5, 2_000, || DIGEST).is_ok());
         a.commit(&c5);
-        assert_eq!(a.check(&chunk(5, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::SeqDuplicate, None)));
-        assert_eq!(a.check(&chunk(4, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::SeqRegression, None)));
+        assert_eq!(a.check(&chunk(5, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::SeqDuplicate), None)));
+        assert_eq!(a.check(&chunk(4, &rec), 2_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::SeqRegression), None)));
         a.forget_sequence();
         assert!(a.check(&chunk(1, &rec), 2_000, || DIGEST).is_ok());
         // from the future, unknown (wrong time stamp), too old
         let future = ObsRecord { seq: 7, ..rec };
-        assert_eq!(a.check(&chunk(6, &future), 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsFromFuture, None)));
+        assert_eq!(a.check(&chunk(6, &future), 2_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsFromFuture), None)));
         let wrong_time = ObsRecord { time_ns: 999, ..rec };
-        assert_eq!(a.check(&chunk(6, &wrong_time), 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsUnknown, None)));
-        assert_eq!(a.check(&chunk(6, &rec), 1_000 + 600_000_000, || DIGEST).map(|_| ()), Err((Fault::ObsTooOld, None)));
+        assert_eq!(a.check(&chunk(6, &wrong_time), 2_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsUnknown), None)));
+        assert_eq!(a.check(&chunk(6, &rec), 1_000 + 600_000_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsTooOld), None)));
     }
 
     fn in_session(session: u64, seq: u64, obs: &ObsRecord) -> ActionChunk {
@@ -276,7 +277,7 @@ mod tests {
         assert_eq!(offer(&mut a, &in_session(successor, 1, &rec)), Ok(()));
         assert_eq!(a.current_session(), Some(SessionSeq { session: successor, seq: 1 }));
         // The rogue's own session is what its chunk locked.
-        assert_eq!(offer(&mut a, &in_session(rogue, 5, &rec)), Err(Fault::SeqRegression));
+        assert_eq!(offer(&mut a, &in_session(rogue, 5, &rec)), Err(Fault::Class(FaultClass::SeqRegression)));
     }
 
     #[test]
@@ -285,8 +286,8 @@ mod tests {
         let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
         for session in [0u64, 7] {
             assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Ok(()));
-            assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Err(Fault::SeqDuplicate));
-            assert_eq!(offer(&mut a, &in_session(session, 99, &rec)), Err(Fault::SeqRegression));
+            assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Err(Fault::Class(FaultClass::SeqDuplicate)));
+            assert_eq!(offer(&mut a, &in_session(session, 99, &rec)), Err(Fault::Class(FaultClass::SeqRegression)));
             assert_eq!(offer(&mut a, &in_session(session, 101, &rec)), Ok(()));
         }
         // A refused chunk changes nothing: session 7 is current, at 101.
@@ -300,8 +301,8 @@ mod tests {
         assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Ok(()));
         assert_eq!(offer(&mut a, &in_session(2, 1, &rec)), Ok(()));
         // A late (or replayed) chunk of the session that was taken over is still a regression.
-        assert_eq!(offer(&mut a, &in_session(1, 49, &rec)), Err(Fault::SeqRegression));
-        assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Err(Fault::SeqDuplicate));
+        assert_eq!(offer(&mut a, &in_session(1, 49, &rec)), Err(Fault::Class(FaultClass::SeqRegression)));
+        assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Err(Fault::Class(FaultClass::SeqDuplicate)));
         // SESSIONS newer sessions push it out; then it is unknown, hence fresh.
         for s in 10..10 + SESSIONS as u64 {
             assert_eq!(offer(&mut a, &in_session(s, 1, &rec)), Ok(()));
@@ -367,15 +368,15 @@ mod tests {
         // The latest observation: its digest comes from the caller, only when it is needed.
         assert!(a.check(&chunk(1, &first), 2_000, || DIGEST).is_ok());
         let forged = ActionChunk { obs_digest: DIGEST ^ 1, ..chunk(1, &first) };
-        assert_eq!(a.check(&forged, 2_000, || DIGEST).map(|_| ()), Err((Fault::ObsDigest, None)));
+        assert_eq!(a.check(&forged, 2_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsDigest), None)));
         // Not asked for a chunk that fails by name first.
         let unknown = ObsRecord { time_ns: 999, ..first };
-        assert_eq!(a.check(&chunk(1, &unknown), 2_000, || unreachable!()).map(|_| ()), Err((Fault::ObsUnknown, None)));
+        assert_eq!(a.check(&chunk(1, &unknown), 2_000, || unreachable!()).map(|_| ()), Err((Fault::Class(FaultClass::ObsUnknown), None)));
         // Sealed when the next observation replaces it: the caller's digest is then the new one's.
         a.seal(first.seq, DIGEST);
         a.publish(1_050, Pose::identity());
         assert!(a.check(&chunk(1, &first), 2_000, || unreachable!()).is_ok());
-        assert_eq!(a.check(&forged, 2_000, || unreachable!()).map(|_| ()), Err((Fault::ObsDigest, None)));
+        assert_eq!(a.check(&forged, 2_000, || unreachable!()).map(|_| ()), Err((Fault::Class(FaultClass::ObsDigest), None)));
         // Sealing a forgotten observation changes nothing.
         a.seal(first.seq + OBS_HISTORY as u64, 7);
         assert!(a.check(&chunk(1, &first), 2_000, || unreachable!()).is_ok());
@@ -388,6 +389,6 @@ mod tests {
         for i in 0..OBS_HISTORY as u64 {
             a.publish(20 + i, Pose::identity());
         }
-        assert_eq!(a.check(&chunk(1, &first), 1_000, || DIGEST).map(|_| ()), Err((Fault::ObsUnknown, None)));
+        assert_eq!(a.check(&chunk(1, &first), 1_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsUnknown), None)));
     }
 }

@@ -173,7 +173,7 @@ pub enum AppError {
 /// Applies `--monitor KEY=VALUE` overrides to `m`, in order. The value is read as a TOML value
 /// (a bare word as a string, an integer where the key is a float as that float) and must have
 /// the key's type; the domains are checked afterwards with the whole configuration.
-pub fn apply_monitor_overrides(m: &mut crate::config::MonitorSettings, overrides: &[String]) -> Result<(), AppError> {
+pub fn apply_monitor_overrides(m: &mut corridor::MonitorConfig, overrides: &[String]) -> Result<(), AppError> {
     for arg in overrides {
         let err = |reason: String| AppError::MonitorOverride { arg: arg.clone(), reason };
         let (key, text) = arg.split_once('=').ok_or_else(|| err("expected KEY=VALUE".into()))?;
@@ -630,7 +630,7 @@ impl<R: Robot> Process<R> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{MonitorSettings, Selection};
+    use corridor::{MonitorConfig, SelectionMode};
 
     fn args(v: &[&str]) -> Vec<String> {
         v.iter().map(|s| s.to_string()).collect()
@@ -638,23 +638,23 @@ mod tests {
 
     #[test]
     fn monitor_overrides_set_fields_in_order() {
-        let mut m = MonitorSettings::default();
+        let mut m = MonitorConfig::default();
         apply_monitor_overrides(&mut m, &args(&["delta_min=0.02", "alpha=3", "sustain_checks=4", "selection=uniform", "alpha = 2.5"])).expect("valid overrides");
         assert_eq!(m.delta_min, 0.02);
         assert_eq!(m.alpha, 2.5, "the last override of a key wins; an integer is taken for a float key");
         assert_eq!(m.sustain_checks, 4);
-        assert_eq!(m.selection, Selection::Uniform);
-        let d = MonitorSettings::default();
+        assert_eq!(m.selection, SelectionMode::Uniform);
+        let d = MonitorConfig::default();
         assert_eq!((m.drift_min, m.drift_frac, m.sigma), (d.drift_min, d.drift_frac, d.sigma), "other keys untouched");
     }
 
     #[test]
     fn bad_monitor_overrides_are_one_line_errors() {
         for (bad, needle) in [("nope=1", "unknown key 'nope'"), ("delta_min", "expected KEY=VALUE"), ("delta_min=abc", "is not a float"), ("delta_min=\"x\"", "is a string"), ("sustain_checks=1.5", "is a float"), ("selection=zigzag", "zigzag"), ("sustain_checks=-1", "")] {
-            let mut m = MonitorSettings::default();
+            let mut m = MonitorConfig::default();
             let e = apply_monitor_overrides(&mut m, &args(&[bad])).expect_err(bad).to_string();
             assert!(e.starts_with(&format!("--monitor {bad}: ")) && e.contains(needle) && !e.contains('\n'), "{bad}: {e}");
-            assert_eq!(m, MonitorSettings::default(), "a refused override changes nothing");
+            assert_eq!(m, MonitorConfig::default(), "a refused override changes nothing");
         }
     }
 }

@@ -52,8 +52,11 @@ pub struct ExecutorConfig {
     pub start_ramp_ms: f64,
     /// Per-step chunk bounds.
     pub chunk: ChunkBounds,
-    /// Corridor monitor tolerances.
-    pub monitor: MonitorSettings,
+    /// Corridor monitor tolerances (`corridor::MonitorConfig`'s `[monitor]` table; metres).
+    /// `selection` is how the anchor steps of a chunk are selected for the drift check:
+    /// `rdp` (RDP with `rdp_epsilon`, then the minimax DP) or `uniform` (τ_k = round(k·T/K),
+    /// the ablation); a policy bundle's `[corridor]` section sets it (`--bundle`).
+    pub monitor: MonitorConfig,
     /// Fallback state machine.
     pub fallback: FallbackSettings,
     /// iceoryx2 services.
@@ -79,7 +82,7 @@ impl Default for ExecutorConfig {
             start_grace_steps: 2,
             start_ramp_ms: 200.0,
             chunk: ChunkBounds::default(),
-            monitor: MonitorSettings::default(),
+            monitor: MonitorConfig::default(),
             fallback: FallbackSettings::default(),
             services: ServiceSettings::default(),
             rt: RtSettings::default(),
@@ -134,100 +137,6 @@ impl ChunkBounds {
             max_step_period_ns: (self.max_step_period_ms * 1e6) as u64,
         }
     }
-}
-
-/// Corridor monitor tolerances (see `corridor::MonitorConfig`; metres).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct MonitorSettings {
-    /// Reject a chunk whose own δ exceeds this.
-    pub delta_ceiling: f64,
-    /// Increment tolerance floor.
-    pub delta_min: f64,
-    /// Increment tolerance = max(delta_min, alpha·δ_chunk).
-    pub alpha: f64,
-    /// Drift tolerance floor.
-    pub drift_min: f64,
-    /// Drift tolerance = drift_min + drift_frac·‖planned‖.
-    pub drift_frac: f64,
-    /// At acceptance, the largest difference between a chunk's commanded Δpos and its declared
-    /// planned Δp, per step and accumulated over the chunk, whatever its length: no accepted
-    /// chunk commands a waypoint farther than this from its declared plan (m). Not calibrated
-    /// (a bundle's `[monitor]` floors do not change it).
-    pub plan_max: f64,
-    /// Also check the drift every this many chunk steps (0: anchor steps only).
-    pub drift_every: u32,
-    /// Consecutive increment violations that stop the arm.
-    pub sustain_checks: u32,
-    /// Consecutive drift violations that stop the arm.
-    pub drift_sustain_checks: u32,
-    /// Corridor scale σ.
-    pub sigma: f64,
-    /// How the anchor steps of a chunk are selected for the drift check: `rdp` (RDP with
-    /// `rdp_epsilon`, then the minimax DP) or `uniform` (τ_k = round(k·T/K), the ablation).
-    /// A policy bundle's `[corridor]` section sets it (`--bundle`).
-    pub selection: Selection,
-    /// RDP tolerance for the anchor steps of a chunk (m; used with `selection = "rdp"`).
-    pub rdp_epsilon: f64,
-}
-
-impl Default for MonitorSettings {
-    fn default() -> Self {
-        let m = MonitorConfig::default();
-        let eps = match m.selection {
-            SelectionMode::Rdp { epsilon } => epsilon,
-            SelectionMode::Uniform => 0.001,
-        };
-        Self {
-            delta_ceiling: m.delta_ceiling,
-            delta_min: m.delta_min,
-            alpha: m.alpha,
-            drift_min: m.drift_min,
-            drift_frac: m.drift_frac,
-            plan_max: DEFAULT_PLAN_MAX_M,
-            drift_every: m.drift_every,
-            sustain_checks: m.sustain_checks,
-            drift_sustain_checks: m.drift_sustain_checks,
-            sigma: m.sigma,
-            selection: if matches!(m.selection, SelectionMode::Uniform) { Selection::Uniform } else { Selection::Rdp },
-            rdp_epsilon: eps,
-        }
-    }
-}
-
-impl MonitorSettings {
-    /// As the core's monitor configuration.
-    pub fn monitor(&self) -> MonitorConfig {
-        MonitorConfig {
-            delta_ceiling: self.delta_ceiling,
-            delta_min: self.delta_min,
-            alpha: self.alpha,
-            drift_min: self.drift_min,
-            drift_frac: self.drift_frac,
-            drift_every: self.drift_every,
-            sustain_checks: self.sustain_checks,
-            drift_sustain_checks: self.drift_sustain_checks,
-            sigma: self.sigma,
-            selection: match self.selection {
-                Selection::Rdp => SelectionMode::Rdp { epsilon: self.rdp_epsilon },
-                Selection::Uniform => SelectionMode::Uniform,
-            },
-        }
-    }
-}
-
-/// Default of `monitor.plan_max` (m): the most an accepted chunk may command off its declared
-/// plan.
-pub const DEFAULT_PLAN_MAX_M: f64 = 0.02;
-
-/// Anchor selection of the run-time monitor (as `corridor::SelectionMode`, without ε).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Selection {
-    /// RDP with `rdp_epsilon`, then the minimax DP (the paper's).
-    Rdp,
-    /// τ_k = round(k·T/K) (the uniform-anchor ablation).
-    Uniform,
 }
 
 /// Fallback state machine settings.
@@ -403,7 +312,9 @@ impl ExecutorConfig {
         need("monitor.sustain_checks", m.sustain_checks, (1..=1000).contains(&m.sustain_checks), "must be in 1..=1000")?;
         need("monitor.drift_sustain_checks", m.drift_sustain_checks, (1..=1000).contains(&m.drift_sustain_checks), "must be in 1..=1000")?;
         need("monitor.sigma", m.sigma, within(m.sigma, 1e-6, 100.0), "must be in [1e-6, 100]")?;
-        need("monitor.rdp_epsilon", m.rdp_epsilon, within(m.rdp_epsilon, 0.0, 1.0), "must be in [0, 1] m")?;
+        if let SelectionMode::Rdp { epsilon } = m.selection {
+            need("monitor.rdp_epsilon", epsilon, within(epsilon, 0.0, 1.0), "must be in [0, 1] m")?;
+        }
         let f = &self.fallback;
         need("fallback.latch_after", f.latch_after, (1..=100_000).contains(&f.latch_after), "must be in 1..=100000")?;
         need("fallback.latch_window_s", f.latch_window_s, within(f.latch_window_s, 1e-3, 86_400.0), "must be in [0.001, 86400] s")?;
@@ -421,7 +332,7 @@ impl ExecutorConfig {
             need("rt.cpu", cpu, cpu < libc::CPU_SETSIZE as usize, "must be a CPU index below 1024")?;
         }
         // The core's own checks (all covered above; kept as the last word).
-        if corridor::CorridorMonitor::new(self.monitor.monitor()).is_err() {
+        if corridor::CorridorMonitor::new(self.monitor).is_err() {
             return Err(ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" });
         }
         Ok(())
@@ -514,13 +425,7 @@ impl ExecutorConfig {
             return Err(BundleCorridorError::PositionSpace { path: origin.join("manifest.toml").display().to_string() });
         }
         self.monitor.sigma = spec.sigma;
-        match spec.selection {
-            SelectionMode::Rdp { epsilon } => {
-                self.monitor.selection = Selection::Rdp;
-                self.monitor.rdp_epsilon = epsilon;
-            }
-            SelectionMode::Uniform => self.monitor.selection = Selection::Uniform,
-        }
+        self.monitor.selection = spec.selection;
         Ok(())
     }
 }

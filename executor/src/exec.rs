@@ -26,7 +26,10 @@ use heapless::Deque;
 
 use crate::accept::{Acceptance, Rejection};
 use crate::config::ExecutorConfig;
-use crate::events::{Event, Fault, State, FAULT_CLASSES};
+use crate::fallback::State;
+use crate::fault::{Fault, FAULT_CLASSES};
+use crate::log_event::Event;
+use corridor::FaultClass;
 use crate::fallback::{Fallback, Transition};
 use crate::motion::{Motion, MotionError};
 use crate::plan::{Draft, Plan};
@@ -187,7 +190,7 @@ impl<R: Robot> Executor<R> {
         let mut arm = ArmState::default();
         robot.read(&mut arm);
         let limits = *robot.limits();
-        let monitor = CorridorMonitor::new(cfg.monitor.monitor()).map_err(|_| crate::config::ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" })?;
+        let monitor = CorridorMonitor::new(cfg.monitor).map_err(|_| crate::config::ConfigError::Invalid { key: "monitor", value: "…".into(), domain: "tolerances must be finite and >= 0, sustain counts >= 1" })?;
         let mut motion = Motion::new(period_s, &limits, cfg.limit_scale, &arm.q);
         if cfg.prefetch_ticks > 0 {
             motion.start_prefetch().map_err(ExecError::Prefetch)?;
@@ -407,8 +410,8 @@ impl<R: Robot> Executor<R> {
         if !f.on && full >= self.cfg.flood_ticks {
             f.on = true;
             match self.fsm.state() {
-                State::Latched => self.count(Fault::ChunkFlood),
-                _ => self.fallback(Fault::ChunkFlood, now_ns),
+                State::Latched => self.count(Fault::Class(FaultClass::ChunkFlood)),
+                _ => self.fallback(Fault::Class(FaultClass::ChunkFlood), now_ns),
             }
         } else if f.on && full == 0 {
             f.on = false;
@@ -417,11 +420,11 @@ impl<R: Robot> Executor<R> {
 
     fn try_accept(&mut self, c: &ActionChunk, now_ns: u64) -> Result<usize, Rejection> {
         if self.flood.on {
-            return Err((Fault::ChunkFlood, None));
+            return Err((Fault::Class(FaultClass::ChunkFlood), None));
         }
         match self.fsm.state() {
-            State::Latched => return Err((Fault::WhileLatched, None)),
-            State::Stopping => return Err((Fault::WhileStopping, None)),
+            State::Latched => return Err((Fault::Class(FaultClass::ChunkWhileLatched), None)),
+            State::Stopping => return Err((Fault::Class(FaultClass::ChunkWhileStopping), None)),
             _ => {}
         }
         // The latest observation's digest is computed here, once, when a chunk answers it: its
@@ -436,19 +439,19 @@ impl<R: Robot> Executor<R> {
             // With the corridor off nothing corridor-related refuses a chunk, a chunk that
             // leaves its own anchors included; malformed input still is refused.
             Err(MonitorError::CeilingExceeded { delta, .. }) if !self.cfg.corridor_enabled => (delta, None),
-            Err(_) => return Err((Fault::CorridorCeiling, None)),
+            Err(_) => return Err((Fault::Class(FaultClass::CorridorCeiling), None)),
         };
         let m = &self.cfg.monitor;
         if let (true, Some(tol)) = (self.cfg.corridor_enabled, tolerance) {
             let bounds = crate::accept::PlanBounds { step: tol, drift_min: m.drift_min, drift_frac: m.drift_frac, max: m.plan_max };
             if !crate::accept::plan_agrees(c, &d.dp[..d.t], &bounds) {
-                return Err((Fault::PlanMismatch, None));
+                return Err((Fault::Class(FaultClass::PlanMismatch), None));
             }
         }
         let moving = self.fsm.state() == State::Nominal && self.plan.active;
         let (skip, start_ns) = self.plan.splice_point(moving, rec.time_ns, now_ns, c.step_period_ns);
         if skip >= d.t {
-            return Err((Fault::ObsTooOld, None));
+            return Err((Fault::Class(FaultClass::ObsTooOld), None));
         }
         d.skip = skip;
         d.start_ns = start_ns;
@@ -480,20 +483,20 @@ impl<R: Robot> Executor<R> {
         self.motion.track(&tg.q, &tg.qd, tg.remaining_s);
         self.plan.target_set = true;
         if self.robot.write_gripper(tg.grip).is_err() {
-            self.count(Fault::Plant);
+            self.count(Fault::Class(FaultClass::PlantError));
         }
     }
 
     /// Stop the arm: brake within the limits, then hold (or latch after repeated faults).
     fn fallback(&mut self, f: Fault, now_ns: u64) {
         self.count(f);
-        if f == Fault::Stale {
+        if f == Fault::Class(FaultClass::StaleChunk) {
             // The chunk stream died (policy killed or stalled): a restarted policy may number
             // its chunks from the start again.
             self.accept.forget_sequence();
         }
         let seq = self.plan.seq;
-        let check = if f == Fault::CorridorViolation { self.last_check } else { None };
+        let check = if f == Fault::Class(FaultClass::CorridorViolation) { self.last_check } else { None };
         self.event(Event::Fault { fault: f, seq, check });
         self.plan.active = false;
         self.monitor.reset();
@@ -511,10 +514,10 @@ impl<R: Robot> Executor<R> {
     pub fn policy_lost(&mut self, now_ns: u64) {
         let moving = self.fsm.state() == State::Nominal;
         if moving && self.cfg.on_policy_lost == crate::config::OnPolicyLost::Stop {
-            self.fallback(Fault::PolicyGone, now_ns);
+            self.fallback(Fault::Class(FaultClass::PolicyGone), now_ns);
             return;
         }
-        self.count(Fault::PolicyGone);
+        self.count(Fault::Class(FaultClass::PolicyGone));
         let seq = if self.plan.active { self.plan.seq } else { 0 };
         self.event(Event::PolicyGone { seq, finishing: moving });
     }
@@ -532,7 +535,7 @@ impl<R: Robot> Executor<R> {
                     let (t, k, next) = (p.t, p.k, p.next + 1);
                     if next >= p.monitor_from && next < t {
                         if self.monitor.load(&p.dp[..t], &p.anchors[..k], next, ee).is_err() {
-                            self.fallback(Fault::CorridorCeiling, now_ns);
+                            self.fallback(Fault::Class(FaultClass::CorridorCeiling), now_ns);
                             break;
                         }
                         self.plan.monitor_loaded = true;
@@ -541,7 +544,7 @@ impl<R: Robot> Executor<R> {
                     check = Some(c);
                     self.last_check = Some(c);
                     if c.verdict == Verdict::Sustained {
-                        self.fallback(Fault::CorridorViolation, now_ns);
+                        self.fallback(Fault::Class(FaultClass::CorridorViolation), now_ns);
                         break;
                     }
                 }
@@ -602,9 +605,9 @@ impl<R: Robot> Executor<R> {
             // The step was refused before it was commanded (or no trajectory to the target
             // stays within the position limits): brake from the last command, which still
             // leaves every joint its room. A stopping fault, not a failure of the generator.
-            self.fallback(Fault::JointLimit, now_ns);
+            self.fallback(Fault::Class(FaultClass::JointLimit), now_ns);
             if self.motion.update().is_err() {
-                self.count(Fault::Motion);
+                self.count(Fault::Class(FaultClass::MotionError));
                 self.hold_here();
                 let t = self.fsm.latch_now();
                 self.transition(t, now_ns);
@@ -615,14 +618,14 @@ impl<R: Robot> Executor<R> {
             // Even the brake failed: hold the last command (the robot keeps it) and latch.
             // This is the one path that can stop the command abruptly; it needs Ruckig to
             // fail on a plain velocity-to-zero problem, which the oracle test never saw.
-            self.count(Fault::Motion);
+            self.count(Fault::Class(FaultClass::MotionError));
             self.hold_here();
             self.plan.active = false;
             let t = self.fsm.latch_now();
             self.transition(t, now_ns);
         } else {
             // Tracking failed: brake from the current state, within the limits.
-            self.fallback(Fault::Motion, now_ns);
+            self.fallback(Fault::Class(FaultClass::MotionError), now_ns);
             self.fsm.escalate();
             if self.motion.update().is_err() {
                 self.hold_here();
@@ -640,14 +643,14 @@ impl<R: Robot> Executor<R> {
 
         if self.fsm.state() == State::Nominal {
             if now_ns.saturating_sub(self.last_accept_ns) as f64 > self.cfg.stale_after_ms * 1e6 {
-                self.fallback(Fault::Stale, now_ns);
+                self.fallback(Fault::Class(FaultClass::StaleChunk), now_ns);
             } else {
                 match self.plan.solve_ahead(&mut self.ik, &mut self.kin, self.cfg.ik_iters_per_tick) {
                     Ok(()) => {}
-                    Err(Fault::IkDiscontinuity) => {
+                    Err(Fault::Class(FaultClass::IkDiscontinuity)) => {
                         // The chunk's tail is refused; what comes before it still runs.
-                        self.count(Fault::IkDiscontinuity);
-                        self.event(Event::Rejected { seq: self.plan.seq, fault: Fault::IkDiscontinuity, detail: None });
+                        self.count(Fault::Class(FaultClass::IkDiscontinuity));
+                        self.event(Event::Rejected { seq: self.plan.seq, fault: Fault::Class(FaultClass::IkDiscontinuity), detail: None });
                     }
                     Err(f) => self.fallback(f, now_ns),
                 }
@@ -676,9 +679,9 @@ impl<R: Robot> Executor<R> {
             // so that whatever follows (the brake, a hold, a resume) continues from what the
             // arm was actually commanded.
             if self.fsm.state() == State::Nominal {
-                self.fallback(Fault::Plant, now_ns);
+                self.fallback(Fault::Class(FaultClass::PlantError), now_ns);
             } else {
-                self.count(Fault::Plant);
+                self.count(Fault::Class(FaultClass::PlantError));
             }
             self.robot.read(&mut self.arm);
             let q_cmd = self.arm.q_cmd;

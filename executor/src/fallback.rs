@@ -14,7 +14,9 @@
 use corridor::msg::EXECUTOR_STATES;
 
 use crate::config::FallbackSettings;
-use crate::events::State;
+
+/// Executor states (the `Telemetry::state` values): the wire contract's list.
+pub use corridor::msg::ExecutorState as State;
 
 /// A state change: (from, to).
 pub type Transition = (State, State);

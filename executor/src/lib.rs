@@ -6,7 +6,8 @@
 //!
 //! * [`exec`]: the composition and its hot-path contract; its steps: [`accept`] (checks,
 //!   sequence, observation), [`plan`] (stitching, waypoints, IK scheduling), [`motion`]
-//!   (Ruckig), [`fallback`] (the state machine);
+//!   (Ruckig), [`fallback`] (the state machine); [`fault`] (why a chunk was refused or the
+//!   arm stopped) and [`log_event`] (what the tick queues for the logger);
 //! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger;
 //! * [`app`]: the executor process around a robot (config, iceoryx2, signals, RT, summary);
 //! * [`summary`]: the typed run summary shared with `corridor run`.
@@ -15,9 +16,10 @@ pub mod app;
 pub mod brake;
 pub mod clock;
 pub mod config;
-pub mod events;
 pub mod exec;
 pub mod fallback;
+pub mod fault;
+pub mod log_event;
 pub mod motion;
 pub mod plan;
 pub mod rt;
@@ -27,6 +29,8 @@ pub mod stats;
 pub mod summary;
 
 pub use config::ExecutorConfig;
-pub use events::{Event, Fault, State};
+pub use fallback::State;
+pub use fault::Fault;
+pub use log_event::Event;
 pub use exec::{ExecError, Executor, TickInfo};
 pub use summary::{EpisodeResult, RunEvent, RunSummary};

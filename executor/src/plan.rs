@@ -6,7 +6,8 @@ use corridor::{ActionChunk, K_MAX, T_MAX, V3};
 use corridor_arm::{pose::rot_exp, ArmLimits, Ik, IkStatus, Kinematics, Pose, ARM_DOF};
 use nalgebra::{UnitQuaternion, Vector3};
 
-use crate::events::Fault;
+use crate::fault::Fault;
+use corridor::FaultClass;
 
 /// How far each joint may move between consecutive waypoints: its velocity limit times the
 /// chunk step, where the arm has a velocity envelope the envelope's speed at the end of the
@@ -118,14 +119,14 @@ impl Draft {
             let converged = match ik.solve_with_budget(kin, &target, &s, &mut self.q_first[j], budget) {
                 Ok(rep) if rep.status == IkStatus::Converged => true,
                 Ok(rep) if rep.status == IkStatus::Progressing => false,
-                _ => return Err(Fault::IkFailure),
+                _ => return Err(Fault::Class(FaultClass::IkFailure)),
             };
             // The first waypoint is compared with the command in force now, which has moved on
             // since the observation the chunk was integrated from: allow the steps in between
             // (the ones dropped as past, plus the one in progress).
             let steps = if j == 0 { (self.skip + 2) as f64 } else { 1.0 };
             if converged && base_converged && !max_step.times(steps).allows(&s, &self.q_first[j]) {
-                return Err(Fault::IkDiscontinuity);
+                return Err(Fault::Class(FaultClass::IkDiscontinuity));
             }
             base_converged = converged;
         }
@@ -355,7 +356,7 @@ impl Plan {
                         // successor, so the arm comes to rest there (or the next chunk takes
                         // over) instead of dashing at its limits.
                         self.t = i;
-                        return Err(Fault::IkDiscontinuity);
+                        return Err(Fault::Class(FaultClass::IkDiscontinuity));
                     }
                     self.q[i] = out;
                     self.ik_q = out;
@@ -366,9 +367,9 @@ impl Plan {
                     self.ik_q = out;
                     Ok(())
                 }
-                IkStatus::Unreachable(_) => Err(Fault::IkFailure),
+                IkStatus::Unreachable(_) => Err(Fault::Class(FaultClass::IkFailure)),
             },
-            Err(_) => Err(Fault::IkFailure),
+            Err(_) => Err(Fault::Class(FaultClass::IkFailure)),
         }
     }
 }

@@ -11,7 +11,8 @@ use corridor_arm::Robot;
 use heapless::spsc::{Consumer, Producer, Queue};
 
 use crate::clock::{monotonic_ns, Clock};
-use crate::events::{Event, Fault};
+use crate::fault::Fault;
+use crate::log_event::Event;
 use crate::exec::Executor;
 use crate::stats::Histogram;
 
@@ -363,7 +364,7 @@ pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::Si
 /// dead policy, so simulated time runs on until the arm is at rest; then the run ends or holds
 /// for a new policy (`on_lost`). Not a real-time loop: it logs from this thread.
 pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, opts: Lockstep) -> RunEnd {
-    use crate::events::State;
+    use crate::fallback::State;
     let period = ex.period_ns();
     // A loss reported in an earlier run (episode) still holds until a policy is back.
     let mut lost = io.source.link() == PolicyLink::Gone;

@@ -33,7 +33,7 @@ pub fn velocity_chunk(obs: &Observation, seq: u64, step_ns: u64, t: usize, vel: 
         }
         c.actions[i][6] = -1.0;
     }
-    let s = sel.select(&dp[..t], 3, SelectionMode::Rdp { epsilon: 0.001 })?;
+    let s = sel.select(&dp[..t], 3, SelectionMode::default())?;
     for (k, &i) in s.indices().iter().enumerate() {
         let d = dp[i as usize];
         c.anchors[k] = [d[0] as f32, d[1] as f32, d[2] as f32];

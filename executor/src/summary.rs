@@ -6,7 +6,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::events::{Fault, State, FAULT_CLASSES};
+use crate::fallback::State;
+use crate::fault::{Fault, FAULT_CLASSES};
 use crate::runner::LoopStats;
 use crate::stats::Histogram;
 

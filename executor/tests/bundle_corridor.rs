@@ -36,7 +36,7 @@ fn the_shipped_bundle_sets_the_monitor_to_its_training_corridor() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/bundles/default");
     let spec = ExecutorConfig::bundle_corridor(&dir).expect("the shipped bundle has a [corridor] section");
     let cfg = args(&dir).load_config().expect("honoured").expect("not --print-config");
-    assert_eq!(cfg.monitor.monitor().selection, spec.selection);
+    assert_eq!(cfg.monitor.selection, spec.selection);
     assert_eq!(cfg.monitor.sigma, spec.sigma);
 }
 
@@ -44,7 +44,7 @@ fn the_shipped_bundle_sets_the_monitor_to_its_training_corridor() {
 fn uniform_selection_is_selectable_at_run_time_and_runs() {
     let dir = bundle_with("uniform", "[corridor]\nselection = \"uniform\"\nspace = \"increment\"\nsigma = 1.5\nk = 3\n");
     let cfg = args(&dir).load_config().expect("honoured").expect("not --print-config");
-    assert_eq!(cfg.monitor.monitor().selection, SelectionMode::Uniform);
+    assert_eq!(cfg.monitor.selection, SelectionMode::Uniform);
     assert_eq!(cfg.monitor.sigma, 1.5);
     // The monitor runs with it: straight chunks stay Nominal with corridor checks firing.
     let mut s = mock_sim(cfg);

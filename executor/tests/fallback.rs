@@ -5,6 +5,7 @@ mod common;
 use common::*;
 use corridor_executor::{ExecutorConfig, Fault, State};
 use corridor_arm::{ArmLimits, ArmState, CommandError, KinematicArm, Kinematics, Robot};
+use corridor::FaultClass;
 
 #[test]
 fn starvation_stops_and_holds_then_resumes() {
@@ -35,7 +36,7 @@ fn a_policy_that_stalls_mid_motion_is_stopped_as_stale() {
     assert_eq!(s.ex.state(), State::Nominal);
     s.policy_vel = None;
     assert!(s.run_until(1000, |s| s.ex.state() == State::Stopping));
-    assert_eq!(s.ex.fault_count(Fault::Stale), 1);
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::StaleChunk)), 1);
     assert!(s.run_until(2000, |s| s.ex.state() == State::Holding));
     check_limits(&s.rec, &ArmLimits::panda(), 1e-3);
 }
@@ -93,7 +94,7 @@ fn block_at_speed(vel: [f64; 3]) -> (u64, corridor::StepCheck) {
     let blocked_ns = s.now + 1_000_000_000;
     assert!(s.run_until(6000, |s| s.ex.state() == State::Stopping), "corridor caught the block at {speed} m/s");
     let nonzero: Vec<_> = s.ex.faults().iter().enumerate().filter(|(_, n)| **n > 0).map(|(i, n)| (Fault::name_of(i), *n)).collect();
-    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 1, "{nonzero:?}");
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::CorridorViolation)), 1, "{nonzero:?}");
     let steps = (s.now - blocked_ns) / STEP_NS;
     let check = s.ex.last_check().unwrap();
     assert!(s.run_until(1000, |s| s.ex.state() == State::Holding));
@@ -128,7 +129,7 @@ fn a_good_chunk_never_trips_the_corridor() {
         s.policy_vel = Some(v);
         s.run(2500);
     }
-    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 0, "{:?}", s.ex.last_check());
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::CorridorViolation)), 0, "{:?}", s.ex.last_check());
     assert!(s.ex.last_check().is_some(), "checks ran");
     assert_ne!(s.ex.state(), State::Stopping);
 }
@@ -151,7 +152,7 @@ fn repeated_faults_latch_until_reset() {
     assert_eq!(s.ex.state(), State::Latched);
     let obs = *s.ex.observation();
     let c = line_chunk(&obs, 10_000, [0.05, 0.0, 0.0]);
-    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::WhileLatched));
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::Class(FaultClass::ChunkWhileLatched)));
     // an explicit reset re-arms it
     s.ex.reset_latch(s.now);
     assert_eq!(s.ex.state(), State::Holding);

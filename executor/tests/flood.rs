@@ -16,6 +16,7 @@ use corridor_arm::KinematicArm;
 use corridor_executor::clock::SimClock;
 use corridor_executor::runner::{self, ChunkSource, Io, LoopStats, Sink, Stop, Until};
 use corridor_executor::{Executor, ExecutorConfig, State};
+use corridor::FaultClass;
 use rand::{Rng, SeedableRng};
 
 /// Invalid chunks per tick: 50 (50,000 chunks/s) or, for the overflow test, 538 (the rate a
@@ -179,7 +180,7 @@ fn flood_at(depth: usize, drain_all: bool, per_tick: usize) -> Outcome {
         accepted: ex.chunks_accepted(),
         nominal_fraction: nominal_ticks as f64 / after_start.max(1) as f64,
         final_state: ex.state(),
-        flood_counted: ex.fault_count(corridor_executor::Fault::ChunkFlood),
+        flood_counted: ex.fault_count(corridor_executor::Fault::Class(FaultClass::ChunkFlood)),
         accepted_in_flood: declared_at.map_or(0, |_| ex.chunks_accepted() - accepted_at_flood),
         speed_after,
     }

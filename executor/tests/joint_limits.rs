@@ -17,6 +17,7 @@
 use corridor::{ActionChunk, AnchorSelector, ChunkLimits, Observation, SelectionMode, T_MAX};
 use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, CommandError, Kinematics, PandaDh, Pose, Robot, ARM_DOF, PANDA_HOME};
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
+use corridor::FaultClass;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -356,7 +357,7 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
     }
     telemetry.fold(ex.telemetry(now));
     out.stops = ex.transitions()[State::Stopping as usize];
-    out.guarded = ex.fault_count(Fault::JointLimit);
+    out.guarded = ex.fault_count(Fault::Class(FaultClass::JointLimit));
     out.faults = *ex.faults();
     let arm = ex.robot();
     out.worst = measure(&arm.stream, &limits);
@@ -366,7 +367,7 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
     }
     out.refused = arm.refused;
     out.first_refusal = arm.first_refusal.as_ref().map(|(k, e)| (*k, e.to_string()));
-    assert!(ex.fault_count(Fault::Plant) >= arm.refused, "every refused write is counted");
+    assert!(ex.fault_count(Fault::Class(FaultClass::PlantError)) >= arm.refused, "every refused write is counted");
     out
 }
 

@@ -11,6 +11,7 @@ use corridor::ActionChunk;
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
 use corridor_arm::KinematicArm;
 use corridor_testkit::{count, is_counting, CountingAlloc};
+use corridor::FaultClass;
 
 #[global_allocator]
 static A: CountingAlloc = CountingAlloc::new();
@@ -79,7 +80,7 @@ fn ticks_allocate_nothing() {
     }
     assert!(ex.chunks_accepted() > 30, "chunk switches: {}", ex.chunks_accepted());
     assert!(rejected >= 3, "rejected chunks: {rejected}");
-    assert!(ex.fault_count(Fault::Stale) >= 1, "a stale fault ran the fallback");
+    assert!(ex.fault_count(Fault::Class(FaultClass::StaleChunk)) >= 1, "a stale fault ran the fallback");
     assert!(stopping_seen && ex.transitions()[State::Holding as usize] >= 2);
     assert!(ex.prefetch_counts().0 > 500, "prefetched trajectories used: {:?}", ex.prefetch_counts());
     assert_eq!(in_hot, 0, "allocations on the control path over {ticks} ticks");

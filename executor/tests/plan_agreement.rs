@@ -21,6 +21,7 @@ use corridor::msg::layout;
 use corridor::{ActionChunk, Observation, V3};
 use corridor_arm::KinematicArm;
 use corridor_executor::{ExecutorConfig, Fault};
+use corridor::FaultClass;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -264,7 +265,7 @@ fn the_chunk_of_the_issue_is_refused_as_a_plan_mismatch() {
     for cfg in [ExecutorConfig::default(), shipped_bundle_config()] {
         let liar = the_issue_liar();
         let (r, far) = run_on_the_arm(&cfg, &liar);
-        assert_eq!(r, Err(Fault::PlanMismatch), "commanded {:.1} mm off its declared plan (drift_min {} m)", off_plan(&liar.chunk(&Observation::zeroed(), 1)) * 1e3, cfg.monitor.drift_min);
+        assert_eq!(r, Err(Fault::Class(FaultClass::PlanMismatch)), "commanded {:.1} mm off its declared plan (drift_min {} m)", off_plan(&liar.chunk(&Observation::zeroed(), 1)) * 1e3, cfg.monitor.drift_min);
         assert!(far < 1e-3, "refused, yet the arm moved {:.1} mm", far * 1e3);
     }
 }

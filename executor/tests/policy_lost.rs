@@ -10,6 +10,7 @@ use corridor_arm::KinematicArm;
 use corridor_executor::clock::SimClock;
 use corridor_executor::runner::{self, ChunkSource, Io, Lockstep, LoopStats, OnLost, PolicyLink, RunEnd, Stop, Until};
 use corridor_executor::{Executor, ExecutorConfig, Fault, State};
+use corridor::FaultClass;
 
 /// Answers nothing; says what `link` says, and reports one loss when `gone` is set.
 struct Silent {
@@ -45,13 +46,13 @@ fn unanswered_requests_lose_the_policy_after_the_set_count() {
     let mut s = Silent { link: PolicyLink::Connected, lost: false };
     let (end, ex, took) = run(&mut s, Lockstep { wait, lost_after_misses: 3, on_lost: OnLost::End }, 1_000_000);
     assert_eq!(end, RunEnd::PolicyLost);
-    assert_eq!(ex.fault_count(Fault::PolicyGone), 1);
+    assert_eq!(ex.fault_count(Fault::Class(FaultClass::PolicyGone)), 1);
     assert_ne!(ex.state(), State::Nominal);
     assert!(took >= 3 * wait && took < 3 * wait + Duration::from_secs(1), "three waits, then the end: {took:?}");
     // 0: never (the loop runs on to its supervisor's stop).
     let mut s = Silent { link: PolicyLink::Connected, lost: false };
     let (end, ex, _) = run(&mut s, Lockstep { wait: Duration::from_millis(5), lost_after_misses: 0, on_lost: OnLost::End }, 400);
-    assert_eq!((end, ex.fault_count(Fault::PolicyGone)), (RunEnd::Finished, 0));
+    assert_eq!((end, ex.fault_count(Fault::Class(FaultClass::PolicyGone))), (RunEnd::Finished, 0));
 }
 
 #[test]
@@ -59,6 +60,6 @@ fn a_policy_reported_gone_ends_the_run_without_a_wait() {
     let mut s = Silent { link: PolicyLink::Gone, lost: true };
     let (end, ex, took) = run(&mut s, Lockstep { wait: Duration::from_secs(2), lost_after_misses: 5, on_lost: OnLost::End }, 1_000_000);
     assert_eq!(end, RunEnd::PolicyLost);
-    assert_eq!(ex.fault_count(Fault::PolicyGone), 1);
+    assert_eq!(ex.fault_count(Fault::Class(FaultClass::PolicyGone)), 1);
     assert!(took < Duration::from_millis(500), "no request waited for a dead policy: {took:?}");
 }

@@ -10,6 +10,7 @@ use common::*;
 use corridor::msg::OBS_FLAG_REQUEST_CHUNK;
 use corridor_arm::KinematicArm;
 use corridor_executor::{ExecutorConfig, Fault, State};
+use corridor::FaultClass;
 
 const LEGIT: u64 = 0x5eed_0001;
 const ROGUE: u64 = 0xbad_0002;
@@ -53,12 +54,12 @@ fn a_max_seq_chunk_from_another_session_cannot_lock_the_policy_out() {
 
     serve(&mut s, LEGIT, &mut seq, 5000);
     assert!(s.rejected.is_empty(), "the legitimate policy's chunks after the rogue one: {:?}", s.rejected);
-    assert_eq!(s.ex.fault_count(Fault::SeqRegression), 0);
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::SeqRegression)), 0);
     assert!(s.ex.chunks_accepted() >= before + 1 + 3, "accepted {} → {}", before, s.ex.chunks_accepted());
     assert_eq!(s.ex.state(), State::Nominal);
     assert_eq!(s.ex.current_chunk(), Some(seq - 1), "executing the legitimate policy's newest chunk");
     // What the rogue chunk did lock: its own session only.
-    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, ROGUE, 7), s.now), Err(Fault::SeqRegression));
+    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, ROGUE, 7), s.now), Err(Fault::Class(FaultClass::SeqRegression)));
 }
 
 #[test]
@@ -73,7 +74,7 @@ fn a_restarted_policy_is_taken_at_once_without_waiting_for_staleness() {
     let mut seq2 = 1;
     serve(&mut s, LEGIT + 1, &mut seq2, 5000);
     assert!(s.rejected.is_empty(), "{:?}", s.rejected);
-    assert_eq!(s.ex.fault_count(Fault::Stale), 0, "no fallback was needed");
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::StaleChunk)), 0, "no fallback was needed");
     assert!(seq2 > 3, "the successor's chunks were taken: up to {}", seq2 - 1);
     assert_eq!(s.ex.current_chunk(), Some(seq2 - 1));
     assert_eq!(s.ex.state(), State::Nominal);
@@ -87,8 +88,8 @@ fn within_a_session_a_max_seq_chunk_still_locks_until_the_next_episode() {
     let mut seq = 1;
     serve(&mut s, LEGIT, &mut seq, 2000);
     assert_eq!(s.ex.offer_chunk(&chunk_now(&s, LEGIT, u64::MAX), s.now), Ok(()));
-    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, LEGIT, seq), s.now), Err(Fault::SeqRegression));
-    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, LEGIT, u64::MAX), s.now), Err(Fault::SeqDuplicate));
+    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, LEGIT, seq), s.now), Err(Fault::Class(FaultClass::SeqRegression)));
+    assert_eq!(s.ex.offer_chunk(&chunk_now(&s, LEGIT, u64::MAX), s.now), Err(Fault::Class(FaultClass::SeqDuplicate)));
     // A new episode forgets every session's sequence.
     s.ex.restart(s.now);
     s.run(5);

@@ -6,6 +6,7 @@ mod common;
 use common::*;
 use corridor_executor::{ExecutorConfig, Fault, State};
 use corridor_arm::Robot;
+use corridor::FaultClass;
 
 #[test]
 fn cold_start_and_continuous_chunks_stay_within_limits() {
@@ -26,7 +27,7 @@ fn cold_start_and_continuous_chunks_stay_within_limits() {
     // about 6 s · 0.05 m/s minus the start-up latency
     assert!(p[0] - p0[0] > 0.2 && p[0] - p0[0] < 0.32, "moved {:.3} m along x", p[0] - p0[0]);
     assert!((p[1] - p0[1]).abs() < 0.01 && (p[2] - p0[2]).abs() < 0.01);
-    assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 0);
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::CorridorViolation)), 0);
     assert_eq!(s.ex.state(), State::Nominal);
 }
 
@@ -45,9 +46,9 @@ fn late_early_duplicate_and_out_of_order_chunks() {
         let obs = *s.ex.observation();
         let cur = s.ex.current_chunk().expect("executing a chunk");
         let dup = line_chunk(&obs, cur, [0.05, 0.0, 0.0]);
-        assert_eq!(s.ex.offer_chunk(&dup, s.now), Err(Fault::SeqDuplicate), "latency {latency_ms}");
+        assert_eq!(s.ex.offer_chunk(&dup, s.now), Err(Fault::Class(FaultClass::SeqDuplicate)), "latency {latency_ms}");
         let old = line_chunk(&obs, cur - 1, [0.05, 0.0, 0.0]);
-        assert_eq!(s.ex.offer_chunk(&old, s.now), Err(Fault::SeqRegression));
+        assert_eq!(s.ex.offer_chunk(&old, s.now), Err(Fault::Class(FaultClass::SeqRegression)));
         s.run(3000);
         let named: Vec<_> = s.ex.faults().iter().enumerate().filter(|(_, n)| **n > 0).map(|(i, n)| (Fault::name_of(i), *n)).collect();
         assert!(s.rejected.is_empty(), "latency {latency_ms}: {:?} {named:?}", s.rejected);
@@ -55,7 +56,7 @@ fn late_early_duplicate_and_out_of_order_chunks() {
         check_limits(&s.rec, s.ex.robot().limits(), 1e-3);
         // no jump: one tick never moves a joint more than its velocity limit allows
         assert!(max_step(&s.rec) <= 2.61 * 1e-3, "latency {latency_ms}");
-        assert_eq!(s.ex.fault_count(Fault::CorridorViolation), 0, "latency {latency_ms}");
+        assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::CorridorViolation)), 0, "latency {latency_ms}");
     }
 }
 
@@ -95,5 +96,5 @@ fn a_late_chunk_drops_the_passed_steps_but_not_more_than_the_overlap() {
     let obs2 = *s.ex.observation();
     s.run(600);
     let c = line_chunk(&obs2, 3, [0.05, 0.0, 0.0]);
-    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::ObsTooOld));
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::Class(FaultClass::ObsTooOld)));
 }

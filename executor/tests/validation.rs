@@ -4,6 +4,7 @@ mod common;
 use common::*;
 use corridor::msg::layout;
 use corridor_executor::{ExecutorConfig, Fault, State};
+use corridor::FaultClass;
 
 #[test]
 fn each_class_is_rejected_counted_and_changes_nothing() {
@@ -26,13 +27,13 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
         (|c| c.actions[4][8] = 0.5, Fault::Invalid(9)),
         (|c| c.anchors[0] = [0.0, 0.4, 0.0], Fault::Invalid(10)),
         (|c| c.flags = 1, Fault::Invalid(11)),
-        (|c| c.obs_seq += 1000, Fault::ObsFromFuture),
-        (|c| c.obs_time_ns += 1, Fault::ObsUnknown),
+        (|c| c.obs_seq += 1000, Fault::Class(FaultClass::ObsFromFuture)),
+        (|c| c.obs_time_ns += 1, Fault::Class(FaultClass::ObsUnknown)),
         // the right seq and time, computed from other content
-        (|c| c.obs_digest ^= 1, Fault::ObsDigest),
+        (|c| c.obs_digest ^= 1, Fault::Class(FaultClass::ObsDigest)),
         // a chunk that leaves its own anchors: the planned Δp swings 3 cm sideways
-        (|c| c.actions[20][8] = 0.03, Fault::CorridorCeiling),
-        (|c| c.actions[25][8] = -0.03, Fault::CorridorCeiling),
+        (|c| c.actions[20][8] = 0.03, Fault::Class(FaultClass::CorridorCeiling)),
+        (|c| c.actions[25][8] = -0.03, Fault::Class(FaultClass::CorridorCeiling)),
         // a chunk that lies about its plan: commands 4 cm/step, declares 2.5 mm/step
         (
             |c| {
@@ -40,17 +41,17 @@ fn each_class_is_rejected_counted_and_changes_nothing() {
                     row[0] = 0.04;
                 }
             },
-            Fault::PlanMismatch,
+            Fault::Class(FaultClass::PlanMismatch),
         ),
         // (an unreachable start is `a_chunk_out_of_reach_is_rejected_before_anything_moves`)
-        (|c| c.seq = 5, Fault::SeqDuplicate),
-        (|c| c.seq = 4, Fault::SeqRegression),
+        (|c| c.seq = 5, Fault::Class(FaultClass::SeqDuplicate)),
+        (|c| c.seq = 4, Fault::Class(FaultClass::SeqRegression)),
     ];
     let before_q = s.ex.command().q;
     // the sequence cases need an accepted chunk as reference: a motionless one is accepted
     // just before them, after the stateless cases (which must not depend on it)
     for (i, (mutate, want)) in cases.iter().enumerate() {
-        if *want == Fault::SeqDuplicate {
+        if *want == Fault::Class(FaultClass::SeqDuplicate) {
             let g = line_chunk(&obs, 5, [0.0; 3]);
             let mut g = g;
             // a motionless chunk, so the command does not change when it is accepted
@@ -102,8 +103,8 @@ fn a_chunk_answering_forged_content_under_a_real_seq_and_time_is_refused_as_obs_
     for round in 0..2u64 {
         let c = line_chunk(&forged, 1 + round, [0.0, 0.05, 0.0]);
         assert_eq!((c.obs_seq, c.obs_time_ns), (real.seq, real.time_ns));
-        assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::ObsDigest), "round {round}");
-        assert_eq!(s.ex.fault_count(Fault::ObsDigest), 1 + round, "round {round}: counted");
+        assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::Class(FaultClass::ObsDigest)), "round {round}");
+        assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::ObsDigest)), 1 + round, "round {round}: counted");
         assert_eq!(s.ex.command().q, q, "round {round}: nothing moved");
         assert_eq!(s.ex.state(), State::Idle);
         if round == 0 {
@@ -124,12 +125,12 @@ fn a_chunk_answering_forged_content_under_a_real_seq_and_time_is_refused_as_obs_
     s.run(200);
     assert_eq!(s.ex.state(), State::Nominal);
     assert_ne!(s.ex.command().q, q);
-    assert_eq!(s.ex.fault_count(Fault::ObsDigest), 2);
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::ObsDigest)), 2);
 }
 
 #[test]
 fn a_chunk_out_of_reach_is_rejected_before_anything_moves() {
-    let mut s = mock_sim(ExecutorConfig { chunk: corridor_executor::config::ChunkBounds { max_step_translation: 1.0, ..Default::default() }, monitor: corridor_executor::config::MonitorSettings { delta_ceiling: 1.0, ..Default::default() }, ..ExecutorConfig::default() });
+    let mut s = mock_sim(ExecutorConfig { chunk: corridor_executor::config::ChunkBounds { max_step_translation: 1.0, ..Default::default() }, monitor: corridor::MonitorConfig { delta_ceiling: 1.0, ..Default::default() }, ..ExecutorConfig::default() });
     s.policy_vel = None;
     s.run(100);
     let obs = *s.ex.observation();
@@ -140,7 +141,7 @@ fn a_chunk_out_of_reach_is_rejected_before_anything_moves() {
     c.actions[0][7] = 0.5;
     c.actions[0][9] = 0.85;
     let q = s.ex.command().q;
-    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::IkFailure));
+    assert_eq!(s.ex.offer_chunk(&c, s.now), Err(Fault::Class(FaultClass::IkFailure)));
     assert_eq!(s.ex.command().q, q);
     assert_eq!(s.ex.state(), State::Idle);
 }
@@ -175,7 +176,7 @@ fn a_lying_chunk_moves_the_arm_at_most_20_mm_off_its_declared_plan() {
         }
         match s.ex.offer_chunk(&c, s.now) {
             Err(f) => {
-                assert_eq!(f, Fault::PlanMismatch, "case {case}");
+                assert_eq!(f, Fault::Class(FaultClass::PlanMismatch), "case {case}");
                 refused += 1;
             }
             Ok(()) => ran += 1,
@@ -212,15 +213,15 @@ fn waypoints_the_joints_cannot_follow_are_refused_not_latched() {
     let q = s.ex.command().q;
     match s.ex.offer_chunk(&c, s.now) {
         Err(f) => {
-            assert_eq!(f, Fault::IkDiscontinuity);
+            assert_eq!(f, Fault::Class(FaultClass::IkDiscontinuity));
             assert_eq!(s.ex.command().q, q, "nothing moved");
         }
         Ok(()) => {
-            assert!(s.run_until(2000, |s| s.ex.fault_count(Fault::IkDiscontinuity) == 1), "found when the next waypoint is solved");
+            assert!(s.run_until(2000, |s| s.ex.fault_count(Fault::Class(FaultClass::IkDiscontinuity)) == 1), "found when the next waypoint is solved");
             assert!(s.run_until(4000, |s| s.ex.state() == State::Holding), "comes to rest");
         }
     }
-    assert_eq!(s.ex.fault_count(Fault::Motion), 0);
+    assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::MotionError)), 0);
     assert_ne!(s.ex.state(), State::Latched);
 }
 
@@ -244,8 +245,8 @@ fn with_the_corridor_off_no_corridor_check_refuses_a_chunk_but_bad_input_still_i
         let mut nan = line_chunk(&obs, 7, [0.05, 0.0, 0.0]);
         nan.actions[4][2] = f32::NAN;
         if enabled {
-            assert_eq!(s.ex.offer_chunk(&leaves, s.now), Err(Fault::CorridorCeiling));
-            assert_eq!(s.ex.offer_chunk(&lies, s.now), Err(Fault::PlanMismatch));
+            assert_eq!(s.ex.offer_chunk(&leaves, s.now), Err(Fault::Class(FaultClass::CorridorCeiling)));
+            assert_eq!(s.ex.offer_chunk(&lies, s.now), Err(Fault::Class(FaultClass::PlanMismatch)));
         } else {
             assert_eq!(s.ex.offer_chunk(&leaves, s.now), Ok(()));
             assert_eq!(s.ex.offer_chunk(&lies, s.now), Ok(()));

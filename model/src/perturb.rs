@@ -206,7 +206,7 @@ impl FaultConfig {
     /// `kind` with the defaults: onset 1 s, 0.01 m per step, 180°, RDP ε = 1 mm (the shipped
     /// bundle's), the default chunk limits.
     pub fn new(kind: FaultKind) -> Self {
-        Self { kind, at_s: 1.0, magnitude_m: 0.01, angle_rad: core::f64::consts::PI, selection: SelectionMode::Rdp { epsilon: 0.001 }, limits: ChunkLimits::default() }
+        Self { kind, at_s: 1.0, magnitude_m: 0.01, angle_rad: core::f64::consts::PI, selection: SelectionMode::default(), limits: ChunkLimits::default() }
     }
 }
 

@@ -5,9 +5,10 @@
 
 use corridor::Observation;
 use corridor_executor::runner::{Stop, Supervisor};
-use corridor_executor::events::FAULT_CLASSES;
+use corridor_executor::fault::FAULT_CLASSES;
 use corridor_executor::{EpisodeResult, Executor, Fault};
 use corridor_tasks::Task;
+use corridor::FaultClass;
 
 use crate::plant::{Plant, PlantState};
 
@@ -90,7 +91,7 @@ pub fn begin_episode<P: Plant>(ex: &mut Executor<P>, task: Task, seed: u64, now_
 }
 
 /// Faults that stop the arm (as opposed to refusing a chunk).
-pub const STOPPING_FAULTS: [Fault; 5] = [Fault::CorridorViolation, Fault::Stale, Fault::IkFailure, Fault::Motion, Fault::Plant];
+pub const STOPPING_FAULTS: [Fault; 5] = [Fault::Class(FaultClass::CorridorViolation), Fault::Class(FaultClass::StaleChunk), Fault::Class(FaultClass::IkFailure), Fault::Class(FaultClass::MotionError), Fault::Class(FaultClass::PlantError)];
 
 /// The outcome of a finished episode; `faults_before`: the executor's counters at its start.
 pub fn episode_result<P: Plant>(ex: &Executor<P>, sup: &EpisodeSupervisor, episode: u32, seed: u64, end_ns: u64, chunks: u64, faults_before: &[u64; FAULT_CLASSES]) -> EpisodeResult {
@@ -98,7 +99,7 @@ pub fn episode_result<P: Plant>(ex: &Executor<P>, sup: &EpisodeSupervisor, episo
     let diff = |x: Fault| f[x.index()] - faults_before[x.index()];
     EpisodeResult {
         stops: STOPPING_FAULTS.iter().map(|&x| diff(x)).sum(),
-        corridor_stops: diff(Fault::CorridorViolation),
+        corridor_stops: diff(Fault::Class(FaultClass::CorridorViolation)),
         episode,
         task: sup.task.name().to_string(),
         seed,

@@ -8,6 +8,7 @@ use corridor_arm::ArmState;
 use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::summary::{FaultOutcome, SafetyOutcome, STOP_TIMES_KEPT};
 use corridor_executor::{EpisodeResult, Executor, Fault, State};
+use corridor::FaultClass;
 use nalgebra::Vector3;
 
 use crate::drive::{EpisodeSupervisor, STOPPING_FAULTS};
@@ -93,7 +94,7 @@ pub struct EpisodeMetrics {
 
 /// Chunks the corridor refused at acceptance: its own δ above the ceiling, or commanded rows that
 /// disagree with the chunk's own plan (a wild or lying chunk is met here, before the arm moves).
-const REFUSING_FAULTS: [Fault; 2] = [Fault::CorridorCeiling, Fault::PlanMismatch];
+const REFUSING_FAULTS: [Fault; 2] = [Fault::Class(FaultClass::CorridorCeiling), Fault::Class(FaultClass::PlanMismatch)];
 
 fn refusals<P: Plant>(ex: &Executor<P>) -> u64 {
     let f = ex.faults();

@@ -25,6 +25,7 @@ use corridor::{ActionChunk, AnchorSelector, SelectionMode, V3, T_MAX};
 use corridor_executor::{Executor, ExecutorConfig, Fault};
 use corridor_tasks::rng::Rng;
 use corridor_tasks::{ChunkConfig, ChunkExpert, Task};
+use corridor::FaultClass;
 use nalgebra::Vector3;
 
 use crate::drive::{begin_episode, LatchAtEpisode};
@@ -384,7 +385,7 @@ impl<P: Plant> ExecutorRecorder<P> {
         let all: u64 = faults.iter().zip(faults_before.iter()).map(|(a, b)| a - b).sum();
         let rejected = all - stops;
         let summary = EpisodeSummary { task, seed, success: sup.success, steps, sim_time: (self.now_ns - start) as f64 * 1e-9 };
-        Ok(RecordedEpisode { summary, chunks: self.ex.chunks_accepted() - accepted_before, rejected, corridor_violations: diff(Fault::CorridorViolation), stops })
+        Ok(RecordedEpisode { summary, chunks: self.ex.chunks_accepted() - accepted_before, rejected, corridor_violations: diff(Fault::Class(FaultClass::CorridorViolation)), stops })
     }
 }
 

@@ -13,6 +13,7 @@ use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::scripted::velocity_chunk;
 use corridor_executor::{EpisodeResult, Executor, ExecutorConfig, State};
 use corridor_tasks::{ChunkConfig, ChunkExpert};
+use corridor::FaultClass;
 use nalgebra::Vector3;
 use sim_bridge::drive::{begin_episode, episode_result, LatchAtEpisode};
 use sim_bridge::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox};
@@ -351,14 +352,14 @@ fn metrics_count_a_constructed_episode() {
         let info = ex.tick(now);
         if info.observation_due && !offered {
             let obs = *ex.observation();
-            assert_eq!(ex.offer_chunk(&lie(&obs, 1), now), Err(corridor_executor::Fault::PlanMismatch));
+            assert_eq!(ex.offer_chunk(&lie(&obs, 1), now), Err(corridor_executor::Fault::Class(FaultClass::PlanMismatch)));
             let c = velocity_chunk(&obs, 2, 50_000_000, 50, |_| [0.03, 0.0, 0.0], &mut AnchorSelector::new()).expect("chunk");
             ex.offer_chunk(&c, now).expect("accepted");
             offered = true;
         }
         if info.observation_due && !lied_late && arm(ex.robot()).time >= at + 0.05 {
             let obs = *ex.observation();
-            assert_eq!(ex.offer_chunk(&lie(&obs, 3), now), Err(corridor_executor::Fault::PlanMismatch));
+            assert_eq!(ex.offer_chunk(&lie(&obs, 3), now), Err(corridor_executor::Fault::Class(FaultClass::PlanMismatch)));
             lied_late = true;
         }
         sup.after_tick(&mut ex, now);
@@ -367,7 +368,7 @@ fn metrics_count_a_constructed_episode() {
         now += period;
     }
     let r = {
-        let mut r = episode_result(&ex, &sup.episode, 0, 1, now, 1, &[0; corridor_executor::events::FAULT_CLASSES]);
+        let mut r = episode_result(&ex, &sup.episode, 0, 1, now, 1, &[0; corridor_executor::fault::FAULT_CLASSES]);
         sup.metrics.fill(&mut r);
         r
     };

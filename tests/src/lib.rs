@@ -320,60 +320,63 @@ pub fn checksum_ok(c: &ActionChunk) -> bool {
 /// Panda joint velocity limits (rad/s), the arm the executor drives (sim_bridge `ArmLimits::panda`).
 pub const PANDA_QD_MAX: [f64; 7] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
 
-/// Executor state values of `Telemetry::state` (executor/src/events.rs `State`).
+/// Executor state values of `Telemetry::state`, from the wire contract
+/// (`corridor::msg::ExecutorState`).
 pub mod state {
+    use corridor::ExecutorState;
     /// Idle.
-    pub const IDLE: u32 = 0;
+    pub const IDLE: u32 = ExecutorState::Idle as u32;
     /// Nominal.
-    pub const NOMINAL: u32 = 1;
+    pub const NOMINAL: u32 = ExecutorState::Nominal as u32;
     /// Stopping.
-    pub const STOPPING: u32 = 2;
+    pub const STOPPING: u32 = ExecutorState::Stopping as u32;
     /// Holding.
-    pub const HOLDING: u32 = 3;
+    pub const HOLDING: u32 = ExecutorState::Holding as u32;
     /// Latched.
-    pub const LATCHED: u32 = 4;
+    pub const LATCHED: u32 = ExecutorState::Latched as u32;
     /// Name of a state value.
     pub fn name(s: u32) -> &'static str {
-        ["idle", "nominal", "stopping", "holding", "latched"].get(s as usize).copied().unwrap_or("?")
+        ExecutorState::from_u32(s).map_or("?", ExecutorState::name)
     }
 }
 
 /// Fault-counter indices of `Telemetry::faults`, taken from the executor itself
 /// (`corridor_executor::Fault`), so the tests and the executor cannot disagree.
 pub mod fault {
+    use corridor::FaultClass;
     use corridor_executor::Fault;
     /// Stateless class `i` (`corridor::ChunkError::class`).
     pub const fn invalid(i: usize) -> usize {
         Fault::Invalid(i as u8).index()
     }
     /// seq_duplicate.
-    pub const SEQ_DUPLICATE: usize = Fault::SeqDuplicate.index();
+    pub const SEQ_DUPLICATE: usize = FaultClass::SeqDuplicate.index();
     /// seq_regression.
-    pub const SEQ_REGRESSION: usize = Fault::SeqRegression.index();
+    pub const SEQ_REGRESSION: usize = FaultClass::SeqRegression.index();
     /// obs_too_old.
-    pub const OBS_TOO_OLD: usize = Fault::ObsTooOld.index();
+    pub const OBS_TOO_OLD: usize = FaultClass::ObsTooOld.index();
     /// obs_from_future.
-    pub const OBS_FROM_FUTURE: usize = Fault::ObsFromFuture.index();
+    pub const OBS_FROM_FUTURE: usize = FaultClass::ObsFromFuture.index();
     /// obs_unknown.
-    pub const OBS_UNKNOWN: usize = Fault::ObsUnknown.index();
+    pub const OBS_UNKNOWN: usize = FaultClass::ObsUnknown.index();
     /// corridor_ceiling.
-    pub const CORRIDOR_CEILING: usize = Fault::CorridorCeiling.index();
+    pub const CORRIDOR_CEILING: usize = FaultClass::CorridorCeiling.index();
     /// corridor_violation.
-    pub const CORRIDOR_VIOLATION: usize = Fault::CorridorViolation.index();
+    pub const CORRIDOR_VIOLATION: usize = FaultClass::CorridorViolation.index();
     /// stale_chunk.
-    pub const STALE: usize = Fault::Stale.index();
+    pub const STALE: usize = FaultClass::StaleChunk.index();
     /// ik_failure.
-    pub const IK_FAILURE: usize = Fault::IkFailure.index();
+    pub const IK_FAILURE: usize = FaultClass::IkFailure.index();
     /// chunk_while_latched.
-    pub const WHILE_LATCHED: usize = Fault::WhileLatched.index();
+    pub const WHILE_LATCHED: usize = FaultClass::ChunkWhileLatched.index();
     /// plan_mismatch.
-    pub const PLAN_MISMATCH: usize = Fault::PlanMismatch.index();
+    pub const PLAN_MISMATCH: usize = FaultClass::PlanMismatch.index();
     /// chunk_flood.
-    pub const CHUNK_FLOOD: usize = Fault::ChunkFlood.index();
+    pub const CHUNK_FLOOD: usize = FaultClass::ChunkFlood.index();
     /// policy_gone.
-    pub const POLICY_GONE: usize = Fault::PolicyGone.index();
+    pub const POLICY_GONE: usize = FaultClass::PolicyGone.index();
     /// obs_digest.
-    pub const OBS_DIGEST: usize = Fault::ObsDigest.index();
+    pub const OBS_DIGEST: usize = FaultClass::ObsDigest.index();
     /// Names as the executor prints them.
     pub fn name(i: usize) -> String {
         Fault::name_of(i).to_owned()
