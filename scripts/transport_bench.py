@@ -65,7 +65,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-T, D, K = 50, 10, 3
+T, K = 50, 3  # steps and anchors of the payload; its width D is the contract's D_MIN (wire())
 PCTS = (50, 90, 99)
 
 
@@ -107,13 +107,22 @@ def _finish(p: subprocess.Popen, what: str, timeout: float = 20.0) -> None:
         raise RuntimeError(f"{what}: the child exited {p.returncode}: {err.strip()[-1500:]}")
 
 
+def wire():
+    """``corridor_vla.wire`` (the contract's column layout and mirrors), imported on first use:
+    the parent puts the package on its path only after parsing its arguments."""
+    from corridor_vla import wire as w
+
+    return w
+
+
 def fixed_chunk():
     """The chunk every policy here sends: T = 50 rows of a 2 mm/step straight line, the plan
     equal to the command, K = 3 anchors (first, middle, last step), gripper open."""
-    acts = np.zeros((T, 7), dtype=np.float32)
-    acts[:, 0] = 0.002
-    acts[:, 6] = -1.0
-    return acts, acts[:, 0:3].copy(), acts[[0, T // 2, T - 1], 0:3].copy()
+    w = wire()
+    acts = np.zeros((T, w.DP.start), dtype=np.float32)  # the actions [dpos, drot, gripper], without the plan
+    acts[:, w.DPOS.start] = 0.002
+    acts[:, w.GRIPPER] = w.GRIPPER_RANGE[0]
+    return acts, acts[:, w.DPOS].copy(), acts[[0, T // 2, T - 1], w.DPOS].copy()
 
 
 def observation(seq: int, flags: int):
@@ -389,11 +398,12 @@ def _as_dict(msg) -> Dict[str, Any]:
 
 def chunk_dict(seq: int, obs_seq: int) -> Dict[str, Any]:
     acts, plan, anchors = fixed_chunk()
-    a10 = np.zeros((T, D), dtype=np.float32)
-    a10[:, :7] = acts
-    a10[:, 7:10] = plan
+    w = wire()
+    a10 = np.zeros((T, w.D_MIN), dtype=np.float32)
+    a10[:, :acts.shape[1]] = acts
+    a10[:, w.DP] = plan
     return {"seq": seq, "session": 0xBE0C4B, "obs_seq": obs_seq, "obs_time_ns": 0, "send_time_ns": 0, "step_period_ns": 50_000_000,
-            "t": T, "d": D, "k": K, "actions": a10, "anchors": anchors}
+            "t": T, "d": w.D_MIN, "k": K, "actions": a10, "anchors": anchors}
 
 
 def _ws_server(a) -> int:
@@ -403,7 +413,7 @@ def _ws_server(a) -> int:
     done: Optional[asyncio.Event] = None  # created inside the loop
 
     async def handler(ws):
-        await ws.send(_packb({"policy": "fixed-chunk", "t": T, "d": D, "k": K}))  # openpi sends metadata first
+        await ws.send(_packb({"policy": "fixed-chunk", "t": T, "d": wire().D_MIN, "k": K}))  # openpi sends metadata first
         async for raw in ws:
             msg = _unpackb(raw)
             if msg.get("cmd") == "handoff":  # push n chunks, one in flight: each after the client's ack
@@ -469,7 +479,7 @@ def bench_ws(a) -> Dict[str, Any]:
                 now = time.monotonic_ns()
                 if c["seq"] > a.warmup:
                     lat.append(now - int(c["send_time_ns"]))
-                assert c["actions"].shape == (T, D) and c["anchors"].shape == (K, 3)
+                assert c["actions"].shape == (T, wire().D_MIN) and c["anchors"].shape == (K, 3)
                 ws.send(_packb({"ack": c["seq"]}))
             # round trip: observation dict -> chunk dict
             rtt: List[int] = []
@@ -597,7 +607,7 @@ def main(argv=None) -> int:
     bad = [w for w in which if w not in BENCHES]
     if bad:
         ap.error(f"--only: unknown {bad} (known: {sorted(BENCHES)})")
-    rep: Dict[str, Any] = {"iters": a.iters, "warmup": a.warmup, "gap_us": a.gap_us, "payload": {"t": T, "d": D, "k": K},
+    rep: Dict[str, Any] = {"iters": a.iters, "warmup": a.warmup, "gap_us": a.gap_us, "payload": {"t": T, "d": wire().D_MIN, "k": K},
                            "machine": {"cpus": os.cpu_count(), "cpu": _cpu_name(), "nice": os.nice(0)},
                            "load_start": load1(), "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "rows": {}}
     for w in which:

@@ -88,18 +88,7 @@ fn free_port() -> Result<u16, BridgeError> {
 }
 
 fn chunk_template() -> ActionChunk {
-    let mut c = ActionChunk::zeroed();
-    c.t = 50;
-    c.d = 10;
-    c.k = 3;
-    c.session = 0x00be_0c4b;
-    c.step_period_ns = 50_000_000;
-    for (i, row) in c.actions.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (i * 16 + j) as f32 * 1e-4;
-        }
-    }
-    c
+    ActionChunk { session: 0x00be_0c4b, ..ActionChunk::example() }
 }
 
 /// Poll until `f` returns `Some`, yielding in between; `None` after `timeout` or on `stop`.

@@ -328,12 +328,7 @@ mod tests {
     use super::*;
 
     fn chunk() -> ActionChunk {
-        let mut c = ActionChunk::zeroed();
-        c.seq = 42;
-        c.session = 0xdead_beef;
-        c.t = 50;
-        c.d = 10;
-        c.k = 3;
+        let mut c = ActionChunk { seq: 42, session: 0xdead_beef, ..ActionChunk::example() };
         c.actions[49][9] = -0.25;
         c.actions[0][0] = f32::from_bits(0x7fc0_0001); // NaN payloads travel bit for bit
         c.anchors[2] = [1.0, 2.0, 3.0];

@@ -109,6 +109,37 @@ impl ActionChunk {
         }
     }
 
+    /// The sample chunk of the tests, benches and examples: T = 50, D = [`layout::D_MIN`],
+    /// K = 3, 50 ms steps, sequence 1, no session, no observation. Every cell of the buffer,
+    /// used or not, holds a value of its own (`actions[i][j] = (16·i + j)·1e-5`,
+    /// `anchors[k] = [k·1e-3, −2e-3, 3e-3]`), so a copy that drops or moves bytes shows; the
+    /// values are small enough that it validates under [`ChunkLimits::default`]. Not a plan
+    /// for an arm to follow.
+    ///
+    /// ```
+    /// use corridor::{ActionChunk, ChunkLimits};
+    /// let c = ActionChunk::example();
+    /// assert_eq!((c.t, c.d, c.k), (50, 10, 3));
+    /// assert_eq!(c.validate(&ChunkLimits::default()), Ok(()));
+    /// ```
+    pub fn example() -> Self {
+        let mut c = Self::zeroed();
+        c.seq = 1;
+        c.t = 50;
+        c.d = layout::D_MIN as u32;
+        c.k = 3;
+        c.step_period_ns = 50_000_000;
+        for (i, row) in c.actions.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (i * D_MAX + j) as f32 * 1e-5;
+            }
+        }
+        for (k, a) in c.anchors.iter_mut().enumerate() {
+            *a = [k as f32 * 1e-3, -2e-3, 3e-3];
+        }
+        c
+    }
+
     /// Stamp the observation this chunk answers: its `seq`, `time_ns` and
     /// [`Observation::digest`].
     pub fn answer(&mut self, obs: &Observation) {

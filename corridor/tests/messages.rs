@@ -8,22 +8,9 @@ use corridor::msg::{layout, CHUNK_ERROR_CLASSES};
 use corridor::{ActionChunk, ChunkError, ChunkLimits, Observation, ObservationError};
 use rand::Rng;
 
+/// The contract's sample chunk, which validates.
 fn valid() -> ActionChunk {
-    let mut c = ActionChunk::zeroed();
-    c.seq = 1;
-    c.t = 50;
-    c.d = 10;
-    c.k = 3;
-    c.step_period_ns = 50_000_000;
-    for i in 0..50 {
-        c.actions[i][0] = 0.005;
-        c.actions[i][layout::GRIPPER] = 1.0;
-        c.actions[i][layout::DP.start] = 0.005;
-    }
-    for k in 0..3 {
-        c.anchors[k] = [0.005, 0.0, 0.0];
-    }
-    c
+    ActionChunk::example()
 }
 
 #[test]

@@ -98,20 +98,7 @@ fn pin(cpu: usize) -> bool {
 }
 
 fn template() -> ActionChunk {
-    let mut c = ActionChunk::zeroed();
-    c.t = 50;
-    c.d = 10;
-    c.k = 3;
-    c.step_period_ns = 50_000_000;
-    for (i, row) in c.actions.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (i * 16 + j) as f32 * 1e-4;
-        }
-    }
-    for (i, a) in c.anchors.iter_mut().enumerate() {
-        *a = [i as f32 * 0.01, -0.02, 0.03];
-    }
-    c
+    ActionChunk::example()
 }
 
 /// Byte offsets of the fields the socket path writes and reads, from the wire contract.

@@ -79,6 +79,8 @@ def make(path: Path, steps: Optional[int] = None, device: str = "cpu"):
     import torch
 
     S = sdk()
+    from corridor_vla.wire import DPOS, DROT, GRIPPER, GRIPPER_RANGE  # the columns, from the contract
+
     policy, pre, post, cfg = load_policy(path, device)
     n_out = int(getattr(cfg, "n_action_steps", None) or getattr(cfg, "chunk_size", None) or getattr(cfg, "horizon"))
     t = int(steps or n_out)
@@ -109,17 +111,17 @@ def make(path: Path, steps: Optional[int] = None, device: str = "cpu"):
             rows = [self.post(chunk[:, i, :]) for i in range(min(self.t, chunk.shape[1]))]
             a = torch.stack(rows, dim=1)[0].to("cpu", torch.float64).numpy()
             a = np.asarray(a, dtype=np.float64).copy()
-            n = np.linalg.norm(a[:, 0:3], axis=1)
+            n = np.linalg.norm(a[:, DPOS], axis=1)
             over = n > limits.max_step_translation * 0.999
-            a[over, 0:3] *= (limits.max_step_translation * 0.999 / n[over])[:, None]
-            r = np.linalg.norm(a[:, 3:6], axis=1)
+            a[over, DPOS] *= (limits.max_step_translation * 0.999 / n[over])[:, None]
+            r = np.linalg.norm(a[:, DROT], axis=1)
             rover = r > limits.max_step_rotation * 0.999
-            a[rover, 3:6] *= (limits.max_step_rotation * 0.999 / r[rover])[:, None]
-            g = np.clip(a[:, 6], -1.0, 1.0)
+            a[rover, DROT] *= (limits.max_step_rotation * 0.999 / r[rover])[:, None]
+            g = np.clip(a[:, GRIPPER], *GRIPPER_RANGE)
             self.rows_limited += int(np.count_nonzero(over | rover))
-            self.gripper_clamped += int(np.count_nonzero(g != a[:, 6]))
+            self.gripper_clamped += int(np.count_nonzero(g != a[:, GRIPPER]))
             self.rows += len(a)
-            a[:, 6] = g
+            a[:, GRIPPER] = g
             self.chunks += 1
             self.infer_ms.append((time.perf_counter() - t0) * 1e3)
             return a
