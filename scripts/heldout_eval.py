@@ -20,7 +20,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-TASKS = ["reach", "push", "pick_place"]
+# The task names as the Rust contract exports them (the extension's dump that the LeRobot tools
+# read, checked against the extension by model/train/tests/test_lerobot_contract.py): this
+# script runs on the system Python, without the extension.
+TASKS = json.loads((ROOT / "model/train/lerobot/corridor_lerobot/wire_contract.json").read_text())["TASK_NAMES"]
 
 
 def _load_wilson():

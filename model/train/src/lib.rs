@@ -518,7 +518,7 @@ fn select_impl<'py, S: Float>(
 
 /// Select K anchors per chunk: returns (indices int64 (B, K), max_error (B,)).
 #[pyfunction]
-#[pyo3(signature = (dp, k, mode = "rdp", epsilon = 1e-3, threads = None))]
+#[pyo3(signature = (dp, k, mode = "rdp", epsilon = corridor::DEFAULT_RDP_EPSILON, threads = None))]
 fn select_anchors<'py>(
     py: Python<'py>,
     dp: &Bound<'py, PyAny>,
@@ -1277,6 +1277,7 @@ fn add_contract(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("TASK_NAMES", task::NAMES.to_vec())?;
     m.add("STATE_FIELD_NAMES", StateField::NAMES.to_vec())?;
     m.add("SELECTION_NAMES", SelectionMode::NAMES.to_vec())?;
+    m.add("DEFAULT_RDP_EPSILON", corridor::DEFAULT_RDP_EPSILON)?;
     m.add("SPACE_NAMES", CorridorSpace::NAMES.to_vec())?;
     m.add("CORRIDOR_KEYS", CorridorSpec::KEYS.to_vec())?;
     let msgs = PyDict::new(py);

@@ -39,7 +39,7 @@ SDK_PATH = REPO / "model" / "train" / "python"
 # The names of the extension's contract exports (corridor_vla.wire and corridor_vla.sdk read these).
 _CONSTANTS = ["T_MAX", "K_MAX", "D_MAX", "JOINTS_MAX", "LAYOUT", "OBS_FLAG_REQUEST_CHUNK", "OBS_FLAG_EPISODE_START",
               "EXECUTOR_STATE_NAMES", "EXECUTOR_STATES", "FAULT_NAMES", "CHUNK_ERROR_CLASSES", "FAULT_COUNTERS",
-              "TASK_NAMES", "STATE_FIELD_NAMES", "SELECTION_NAMES", "SPACE_NAMES", "CORRIDOR_KEYS", "MESSAGES",
+              "TASK_NAMES", "STATE_FIELD_NAMES", "SELECTION_NAMES", "DEFAULT_RDP_EPSILON", "SPACE_NAMES", "CORRIDOR_KEYS", "MESSAGES",
               "VIEWS_MAX", "IMAGE_CHANNELS", "IMAGE_PIXELS_MAX", "__version__"]
 
 
@@ -106,12 +106,12 @@ def stand_in(contract: Dict[str, Any]) -> types.ModuleType:
             raise ValueError(f"n_joints = {n_joints} is not in 1..={contract['JOINTS_MAX']}")
         return dict(widths[str(n_joints)])
 
-    def select_anchors(dp, k, mode="rdp", epsilon=1e-3, threads=None):
+    def select_anchors(dp, k, mode="rdp", epsilon=contract["DEFAULT_RDP_EPSILON"], threads=None):
         import numpy as np
 
         # corridor_vla.reference is pure numpy; imported from its file so that the package
         # corridor_vla (whose __init__ imports this module) is not needed for it
-        ref = _reference()
+        ref = sdk_file("reference")
         a = np.asarray(dp, dtype=np.float64)
         if a.ndim != 3 or a.shape[2] != 3:
             raise ValueError(f"dp must have shape (B, T, 3), got {a.shape}")
@@ -137,19 +137,26 @@ def stand_in(contract: Dict[str, Any]) -> types.ModuleType:
     return m
 
 
-_REF = None
+_FILES: Dict[str, types.ModuleType] = {}
 
 
-def _reference():
-    global _REF
-    if _REF is None:
+def sdk_file(name: str) -> types.ModuleType:
+    """``corridor_vla/<name>.py`` loaded from its file, for the package's numpy- or stdlib-only
+    modules (``reference``, ``stats``): the package ``corridor_vla`` (whose ``__init__`` imports the
+    extension) is not needed for them."""
+    if name not in _FILES:
         import importlib.util
 
-        spec = importlib.util.spec_from_file_location("corridor_lerobot._reference", SDK_PATH / "corridor_vla" / "reference.py")
+        spec = importlib.util.spec_from_file_location(f"corridor_lerobot._{name}", SDK_PATH / "corridor_vla" / f"{name}.py")
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)
-        _REF = mod
-    return _REF
+        _FILES[name] = mod
+    return _FILES[name]
+
+
+def task_names() -> tuple:
+    """The task names by ``Observation.task_id`` (``corridor::msg`` task ids), from the snapshot."""
+    return tuple(load_snapshot()["TASK_NAMES"])
 
 
 def _real_extension_importable() -> bool:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import subprocess
 import sys
@@ -27,18 +26,9 @@ from typing import Optional, Sequence
 
 from . import contract
 
-TASK_IDS = {"reach": 0, "push": 1, "pick_place": 2}
+TASK_IDS = {n: i for i, n in enumerate(contract.task_names())}  # Observation.task_id of each task
 
-
-def wilson(k: int, n: int, z: float = 1.959963984540054):
-    """Wilson score interval of k successes in n trials."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, c - h), min(1.0, c + h))
+wilson = contract.sdk_file("stats").wilson  # corridor_vla.stats.wilson, the project's one Wilson interval
 
 
 def executor_path() -> Path:

@@ -27,9 +27,10 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from . import contract
 from .features import ACTION_NAMES, ENV_NAMES, ENV_PARTS, FPS, STATE_NAMES, STATE_PARTS, vector
 
-TASK_NAMES = ["reach", "push", "pick_place"]  # sim_bridge's task_index values (corridor::msg task ids)
+TASK_NAMES = list(contract.task_names())  # by task_index, the recordings' Observation.task_id
 
 # (LeRobot feature, parquet column, width, dtype, names): our columns carried along unchanged.
 EXTRAS = [

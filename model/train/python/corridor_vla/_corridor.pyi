@@ -40,6 +40,8 @@ TASK_NAMES: list[str]
 STATE_FIELD_NAMES: list[str]
 """Manifest state fields (each the name of the Observation field it reads)."""
 SELECTION_NAMES: list[str]
+#: The RDP tolerance (m) used wherever none is configured (corridor::DEFAULT_RDP_EPSILON).
+DEFAULT_RDP_EPSILON: float
 SPACE_NAMES: list[str]
 CORRIDOR_KEYS: list[str]
 """Keys of a bundle manifest's ``[corridor]`` table."""
@@ -81,7 +83,7 @@ def select_anchors(
     dp: _FloatArray,
     k: int,
     mode: Literal["rdp", "uniform"] = "rdp",
-    epsilon: float = 1e-3,
+    epsilon: float = ...,
     threads: int | None = None,
 ) -> tuple[npt.NDArray[np.int64], _FloatArray]:
     """Ground-truth anchors of each chunk.

@@ -33,7 +33,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .wire import DP, DPOS, GRIPPER, TASKS, D_MIN, state_field_widths
+from .wire import DEFAULT_RDP_EPSILON, DP, DPOS, GRIPPER, TASKS, D_MIN, state_field_widths
 
 # Observation fields of the run-time state vector this model is trained on, in manifest order
 # (the names and widths of the fields are the Rust contract's, corridor_vla.wire).
@@ -200,7 +200,7 @@ def load_dataset(
     t: int = 50,
     k: int = 3,
     anchor_mode: str = "rdp",
-    epsilon: float = 1e-3,
+    epsilon: float = DEFAULT_RDP_EPSILON,
     extra_a: bool = True,
     backend: str = "auto",
     tasks: Optional[List[str]] = None,

@@ -99,7 +99,7 @@ STEP_PERIOD_NS: int = 50_000_000
 #: The anchor selection the SDK derives anchors with: the executor monitor's default
 #: (``[monitor] selection = "rdp"``, ``rdp_epsilon = 0.001``) and K = 3.
 DEFAULT_K: int = 3
-DEFAULT_EPSILON: float = 1e-3
+DEFAULT_EPSILON: float = wire.DEFAULT_RDP_EPSILON
 
 _COL_NAMES = ["dpos x", "dpos y", "dpos z", "drot x", "drot y", "drot z", "gripper"]
 

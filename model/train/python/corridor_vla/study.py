@@ -43,8 +43,9 @@ from typing import Any, Callable, Dict, List, Optional, Sequence
 import numpy as np
 
 from .stats import wilson  # noqa: F401  (also this module's API: corridor_vla.study.wilson)
+from .wire import TASK_NAMES
 
-TASKS = ("reach", "push", "pick_place")
+TASKS = TASK_NAMES  # the tasks a study may run, by Observation.task_id (corridor::msg)
 
 
 def repo_root() -> Path:

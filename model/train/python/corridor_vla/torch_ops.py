@@ -342,7 +342,7 @@ def select_anchors(
     dp: torch.Tensor,
     k: int,
     mode: Literal["rdp", "uniform"] = "rdp",
-    epsilon: float = 1e-3,
+    epsilon: float = _corridor.DEFAULT_RDP_EPSILON,
     threads: Optional[int] = None,
 ) -> Tuple[torch.Tensor, torch.Tensor]:
     """Ground-truth anchors of ``dp`` (B, T, 3): ``(indices (B, K) int64, max_error (B,))`` on dp's device."""

@@ -31,9 +31,10 @@ import torch
 
 from .data import STATE_FIELDS, FramesMissingError, check_state_fields, compute_stats, field_widths, load_dataset, random_shift
 from .policy import CorridorVLA, ImageConfig, LossConfig, ModelConfig, count_params
+from .wire import DEFAULT_RDP_EPSILON
 
 DEFAULTS: Dict[str, Dict[str, Any]] = {
-    "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": 1e-3, "extra_a": True, "val_fraction": 0.05,
+    "data": {"t": 50, "k": 3, "anchor_mode": "rdp", "epsilon": DEFAULT_RDP_EPSILON, "extra_a": True, "val_fraction": 0.05,
              "dpos_source": "commanded"},
     "train": {
         "seed": 0,

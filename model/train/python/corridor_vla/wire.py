@@ -61,6 +61,9 @@ def state_field_widths(n_joints: int) -> Dict[str, int]:
 # ---------------------------------------------------------------------------------------------
 # The bundle's [corridor] section (corridor::CorridorSpec)
 SELECTION_NAMES: Tuple[str, ...] = tuple(_corridor.SELECTION_NAMES)
+#: The RDP tolerance (m) wherever none is configured (``corridor::DEFAULT_RDP_EPSILON``): the
+#: executor monitor's, the training data's anchor labels, the SDK's derived anchors.
+DEFAULT_RDP_EPSILON: float = _corridor.DEFAULT_RDP_EPSILON
 SPACE_NAMES: Tuple[str, ...] = tuple(_corridor.SPACE_NAMES)
 CORRIDOR_KEYS: Tuple[str, ...] = tuple(_corridor.CORRIDOR_KEYS)
 
