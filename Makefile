@@ -32,7 +32,9 @@ setup-train: setup
 	bash scripts/setup.sh train
 
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
-$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml model/train/src/lib.rs $(wildcard corridor/src/*.rs corridor/src/msg/*.rs)
+# Its inputs: the crate itself and every source of the contract it exports (corridor/src and
+# corridor/src/msg, and any folder added below them), so a contract edit rebuilds it.
+$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml corridor/Cargo.toml $(wildcard model/train/src/*.rs model/train/src/*/*.rs corridor/src/*.rs corridor/src/*/*.rs corridor/src/*/*/*.rs)
 	bash model/train/build.sh
 	touch $@
 

@@ -77,3 +77,14 @@ def test_one_wilson_interval_with_the_exact_normal_quantile():
     assert evaluate.wilson(37, 100) == stats.wilson(37, 100)
     assert _script("heldout_eval").wilson(37, 100) == stats.wilson(37, 100)
     assert stats.wilson(0, 50)[0] == 0.0 and stats.wilson(50, 50)[1] == 1.0
+
+
+def test_the_extension_rule_covers_every_contract_source():
+    """make ext rebuilds the extension when any file it is compiled from changes."""
+    import subprocess
+
+    r = subprocess.run(["make", "-np", "-C", str(REPO)], capture_output=True, text=True, timeout=60)
+    rule = next(line for line in r.stdout.splitlines() if line.startswith(".venv/.stamp-corridor-vla:"))
+    deps = set(rule.split(":", 1)[1].split())
+    sources = {str(p.relative_to(REPO)) for d in ("corridor/src", "model/train/src") for p in (REPO / d).rglob("*.rs")}
+    assert sources and sources <= deps, sorted(sources - deps)
