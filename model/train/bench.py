@@ -28,6 +28,7 @@ import torch
 
 import corridor_vla as cv
 from corridor_vla import reference as ref
+from corridor_vla import wire
 
 
 def synthetic_chunks(rng: np.random.Generator, b: int, t: int, scale: float = 1e-3) -> np.ndarray:
@@ -176,7 +177,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--anchors", type=int, default=3)
     ap.add_argument("--chunks", type=int, default=20000)
-    ap.add_argument("--epsilon", type=float, default=1e-3)
+    ap.add_argument("--epsilon", type=float, default=wire.DEFAULT_RDP_EPSILON)
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--iters", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
