@@ -4,10 +4,11 @@ CARGO ?= cargo
 NATIVE_STAMP := .native/.stamp-3.17.0-1.31.1
 VENV_STAMP := .venv/.stamp-runtime
 
+FRANKA_STAMP := .venv-franka/.stamp-franka
 EXT_STAMP := .venv/.stamp-corridor-vla
 TRAIN_STAMP := .venv/.stamp-train
 
-.PHONY: setup setup-train ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
+.PHONY: setup setup-train setup-franka test-franka ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
 
 help:
 	@echo "make demo        run the main job (see README.md)"
@@ -20,8 +21,10 @@ help:
 	@echo "make test        every test suite of the project (runs setup when needed)"
 	@echo "make setup       project-local .venv and .native/ (MuJoCo, ONNX Runtime); idempotent"
 	@echo "make setup-train PyTorch into .venv (large; only training needs it)"
+	@echo "make setup-franka  franky-sim 1.0.4 (and pylibfranka) into .venv-franka, for the Franka client's tests"
+	@echo "make test-franka   the Franka client's tests against franky-sim (docs/franka.md)"
 	@echo "make bench       criterion micro-benchmarks of the corridor core"
-	@echo "make bench-table every performance row of the README's table, one after the other (~10 min)"
+	@echo "make bench-table every performance row of docs/performance.md, one after the other (~10 min)"
 
 $(NATIVE_STAMP) $(VENV_STAMP): scripts/setup.sh scripts/requirements-runtime.txt
 	bash scripts/setup.sh runtime
@@ -30,6 +33,17 @@ setup: $(NATIVE_STAMP) $(VENV_STAMP)
 
 setup-train: setup
 	bash scripts/setup.sh train
+
+# franky-sim (a simulator of the Franka's network protocol) in a venv of its own; the franka
+# crate's integration tests run it as a separate process and fail without it.
+$(FRANKA_STAMP): scripts/setup_franka.sh scripts/requirements-franka.txt
+	bash scripts/setup_franka.sh
+
+setup-franka: $(FRANKA_STAMP)
+
+# One test at a time: each starts a franky-sim (a 1 kHz Python loop) on its own loopback address.
+test-franka: setup-franka
+	$(CARGO) test -p corridor-franka -- --test-threads 1
 
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
 # Its inputs: the crate itself and every source of the contract it exports (corridor/src and
@@ -40,7 +54,7 @@ $(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/tr
 
 ext: $(EXT_STAMP)
 
-test: setup test-nostd test-rust test-py
+test: setup setup-franka test-nostd test-rust test-py
 
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
 # the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
@@ -63,6 +77,8 @@ test-nostd:
 test-rust:
 	$(CARGO) build --workspace --features sim_bridge/dataset --bins --examples
 	$(CARGO) test --workspace --features sim_bridge/dataset
+	# That ran the doc examples too; check that the four library crates still have theirs.
+	CARGO="$(CARGO)" bash scripts/check_doctests.sh
 	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
 	CORRIDOR_LIMIT_TICKS=1000000 $(CARGO) test --release -p corridor-executor --test joint_limits
 

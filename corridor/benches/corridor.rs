@@ -1,6 +1,6 @@
 //! Criterion micro-benchmarks of the corridor core (not tests):
 //!   cargo bench -p corridor --bench corridor
-//! Goals (the README's performance table): anchor selection ≥ 100,000 chunks/s on one core;
+//! Goals (docs/performance.md): anchor selection ≥ 100,000 chunks/s on one core;
 //! loss forward + backward for B = 256, T = 50, K = 3 in ≤ 100 µs on one core. The loss group also runs the
 //! scalar reference kernel (`…_scalar_reference`) on the same batch, the baseline to read the
 //! dispatched kernel against within one run.
@@ -70,7 +70,7 @@ fn bench(c: &mut Criterion) {
     });
     eprintln!("corridor_fwd_bwd_B256_T50_K3 runs Kernel::{:?}", Kernel::best());
     // The same batch split over the machine's two cores with scoped threads spawned per call
-    // (the pyo3 extension instead keeps helper threads between calls, model/train/src/lib.rs).
+    // (the pyo3 extension instead keeps helper threads between calls, model/train/src/pool.rs).
     g.bench_function("corridor_fwd_bwd_B256_T50_K3_2threads", |bch| {
         bch.iter(|| {
             let h = b / 2;
