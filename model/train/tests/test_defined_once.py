@@ -83,8 +83,12 @@ def test_the_extension_rule_covers_every_contract_source():
     """make ext rebuilds the extension when any file it is compiled from changes."""
     import subprocess
 
-    r = subprocess.run(["make", "-np", "-C", str(REPO)], capture_output=True, text=True, timeout=60)
-    rule = next(line for line in r.stdout.splitlines() if line.startswith(".venv/.stamp-corridor-vla:"))
+    # -n -p: print make's database (the rule with its wildcards expanded) and run nothing.
+    r = subprocess.run(["make", "-np", "--no-print-directory", "-C", str(REPO), "help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    rules = [line for line in r.stdout.splitlines() if line.startswith(".venv/.stamp-corridor-vla:")]
+    assert rules, f"no rule for the extension's stamp in make's database ({len(r.stdout)} characters; stderr {r.stderr[-500:]!r})"
+    rule = rules[0]
     deps = set(rule.split(":", 1)[1].split())
     sources = {str(p.relative_to(REPO)) for d in ("corridor/src", "model/train/src") for p in (REPO / d).rglob("*.rs")}
     assert sources and sources <= deps, sorted(sources - deps)
