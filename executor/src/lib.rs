@@ -8,11 +8,11 @@
 //!   sequence, observation), [`plan`] (stitching, waypoints, IK scheduling), [`motion`]
 //!   (Ruckig), [`fallback`] (the state machine); [`fault`] (why a chunk was refused or the
 //!   arm stopped) and [`log_event`] (what the tick queues for the logger);
-//! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger;
-//! * [`app`]: the executor process around a robot (config, iceoryx2, signals, RT, summary);
-//! * [`summary`]: the typed run summary shared with `corridor run`.
+//! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger.
+//!
+//! The executor process around a robot (flags, iceoryx2 wiring, signals, real-time settings,
+//! the run summary) is the `corridor-executor-app` crate's.
 pub mod accept;
-pub mod app;
 pub mod brake;
 pub mod clock;
 pub mod config;
@@ -26,11 +26,9 @@ pub mod rt;
 pub mod runner;
 pub mod scripted;
 pub mod stats;
-pub mod summary;
 
 pub use config::ExecutorConfig;
 pub use fallback::State;
 pub use fault::Fault;
 pub use log_event::Event;
 pub use exec::{ExecError, Executor, TickInfo};
-pub use summary::{EpisodeResult, RunEvent, RunSummary};
