@@ -6,7 +6,8 @@
 //!
 //! * [`exec`]: the composition and its hot-path contract; its steps: [`accept`] (checks,
 //!   sequence, observation), [`plan`] (stitching, waypoints, IK scheduling), [`motion`]
-//!   (Ruckig), [`fallback`] (the state machine);
+//!   (Ruckig), [`fallback`] (the state machine); [`fault`] (why a chunk was refused or the
+//!   arm stopped) and [`log_event`] (what the tick queues for the logger);
 //! * [`runner`]: the one fixed-rate loop (and lockstep), its timing statistics, the logger.
 //!
 //! The executor process around a robot (flags, iceoryx2 wiring, signals, real-time settings,
@@ -15,9 +16,10 @@ pub mod accept;
 pub mod brake;
 pub mod clock;
 pub mod config;
-pub mod events;
 pub mod exec;
 pub mod fallback;
+pub mod fault;
+pub mod log_event;
 pub mod motion;
 pub mod plan;
 pub mod rt;
@@ -26,5 +28,7 @@ pub mod scripted;
 pub mod stats;
 
 pub use config::ExecutorConfig;
-pub use events::{Event, Fault, State};
+pub use fallback::State;
+pub use fault::Fault;
+pub use log_event::Event;
 pub use exec::{ExecError, Executor, TickInfo};

@@ -239,6 +239,7 @@ pub(crate) fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("TASK_NAMES", task::NAMES.to_vec())?;
     m.add("STATE_FIELD_NAMES", StateField::NAMES.to_vec())?;
     m.add("SELECTION_NAMES", SelectionMode::NAMES.to_vec())?;
+    m.add("DEFAULT_RDP_EPSILON", corridor::DEFAULT_RDP_EPSILON)?;
     m.add("SPACE_NAMES", CorridorSpace::NAMES.to_vec())?;
     m.add("CORRIDOR_KEYS", CorridorSpec::KEYS.to_vec())?;
     let msgs = PyDict::new(py);

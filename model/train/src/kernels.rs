@@ -76,7 +76,7 @@ fn select_impl<'py, S: Float>(
 
 /// Select K anchors per chunk: returns (indices int64 (B, K), max_error (B,)).
 #[pyfunction]
-#[pyo3(signature = (dp, k, mode = "rdp", epsilon = 1e-3, threads = None))]
+#[pyo3(signature = (dp, k, mode = "rdp", epsilon = corridor::DEFAULT_RDP_EPSILON, threads = None))]
 pub(crate) fn select_anchors<'py>(
     py: Python<'py>,
     dp: &Bound<'py, PyAny>,
