@@ -588,10 +588,13 @@ const TRACKING_M: f64 = 0.005;
 /// outcomes are exercised).
 /// `corridor-executor` on MuJoCo (pick and place, seed 3, lockstep simulated time, the shipped
 /// bundle's corridor), logging into `dir`.
+/// The executor waits up to 5 s of wall time per chunk request: these tests answer by hand, and
+/// five unanswered requests in a row count as a lost policy (exit 3), which a slow debug step
+/// of the test (starting a second executor on a loaded machine) must not look like.
 fn spawn_mujoco_executor(prefix: &str, dir: &std::path::Path, cfg: &std::path::Path) -> Proc {
     let bundle = corridor_tests::workspace_root().join("model/bundles/default");
     let mut cmd = std::process::Command::new(corridor_tests::workspace_bin("corridor-executor"));
-    cmd.args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "1", "--seed", "3", "--clock", "sim", "--chunk-wait-ms", "200", "--prefix", prefix])
+    cmd.args(["--plant", "mujoco", "--task", "pick_place", "--episodes", "1", "--seed", "3", "--clock", "sim", "--chunk-wait-ms", "5000", "--prefix", prefix])
         .arg("--config")
         .arg(cfg)
         .arg("--bundle")
