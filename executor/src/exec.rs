@@ -377,7 +377,22 @@ impl<R: Robot> Executor<R> {
     pub fn restart(&mut self, now_ns: u64) {
         self.robot.read(&mut self.arm);
         let q = self.arm.q;
-        self.motion.reset(&q);
+        self.restart_at(&q, now_ns);
+    }
+
+    /// [`Executor::restart`], holding the arm's last accepted command (`ArmState::q_cmd`)
+    /// instead of its measured posture: for a real arm the application moved itself (to an
+    /// episode's start posture), whose joint controller still lags its command. Holding the
+    /// measured posture would step the command by that tracking error, which a real robot
+    /// refuses as a velocity discontinuity.
+    pub fn restart_holding_command(&mut self, now_ns: u64) {
+        self.robot.read(&mut self.arm);
+        let q = self.arm.q_cmd;
+        self.restart_at(&q, now_ns);
+    }
+
+    fn restart_at(&mut self, q: &[f64; ARM_DOF], now_ns: u64) {
+        self.motion.reset(q);
         self.usage.restart();
         self.monitor.reset();
         self.plan.active = false;
@@ -542,6 +557,30 @@ impl<R: Robot> Executor<R> {
         self.motion.brake();
         let t = self.fsm.fault(now_ns);
         self.transition(t, now_ns);
+    }
+
+    /// A robot that paces the loop ran `periods` cycles without a command from us (it
+    /// extrapolated the last one): advance the motion as many periods without writing, so
+    /// that the next command is the one for the robot's time rather than steps behind it
+    /// (a step back in time is a velocity discontinuity to the robot). Call between ticks.
+    /// Allocates nothing.
+    pub fn advance_motion(&mut self, periods: u64, now_ns: u64) {
+        for _ in 0..periods {
+            self.update_motion(now_ns);
+        }
+    }
+
+    /// The robot reported an error of its own (a reflex, a user stop) and takes no commands
+    /// until it is recovered: a stopping fault counted as `plant_error` that latches once the
+    /// arm is at rest, whatever the fault count, since only the operator may clear a robot's
+    /// error ([`Executor::reset_latch`], then the robot's own recovery). Call once per error,
+    /// between ticks; nothing while latched. Allocates nothing.
+    pub fn robot_error(&mut self, now_ns: u64) {
+        if self.fsm.state() == State::Latched {
+            return;
+        }
+        self.fallback(Fault::Plant, now_ns);
+        self.fsm.escalate();
     }
 
     /// The policy is known gone (its chunk publisher's process died or left; in lockstep, also

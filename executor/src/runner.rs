@@ -338,6 +338,40 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
     }
 }
 
+/// The robot paces the loop: a real arm whose state packets are the clock (its
+/// [`Robot::step`] sends the command and waits for the next state). `clock` reads the robot's
+/// time (it never sleeps), and each tick runs at that time, so trajectories are sampled at the
+/// robot's time: after a cycle the robot ran without us, the next command is the one for the
+/// robot's new time, not a step behind ([`Executor::advance_motion`]). Lateness records how far
+/// the robot's time ran past the next cycle (missed cycles × period); overruns count the ticks
+/// that missed one. Compute includes the wait for the robot's next state.
+pub fn run_paced<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<'_, R>, stats: &mut LoopStats) {
+    let period = ex.period_ns();
+    let mut expected = clock.now_ns();
+    let mut telemetry_due = false;
+    loop {
+        let now = clock.now_ns();
+        let start = monotonic_ns();
+        stats.lateness.record(now.saturating_sub(expected));
+        if now > expected {
+            stats.overruns += 1;
+            // The robot extrapolated those cycles: the motion catches up with its time (a
+            // second's worth at most; beyond that the robot has long stopped itself).
+            ex.advance_motion(((now - expected) / period).min(1000), now);
+        }
+        if io.source.take_lost() {
+            ex.policy_lost(now);
+        }
+        iterate(ex, io, stats, now, Some(&mut telemetry_due));
+        stats.compute.record(monotonic_ns().saturating_sub(start));
+        io.log.forward(ex);
+        expected = now + period;
+        if io.shutdown.load(Ordering::Relaxed) || io.supervisor.after_tick(ex, now) == Stop::Stop {
+            break;
+        }
+    }
+}
+
 /// What a lockstep run does about its policy ([`run_lockstep_with`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Lockstep {

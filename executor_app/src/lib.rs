@@ -31,8 +31,11 @@ use corridor_executor::clock::{monotonic_ns, Clock, SimClock, WallClock};
 use corridor_executor::config::ExecutorConfig;
 use corridor_executor::exec::Executor;
 use corridor_executor::runner::{self, ChunkSource, EventLog, Io, LoopStats, PolicyLink, RunEnd, Sink, Stop, Supervisor};
-use corridor_process::summary::{EpisodeResult, LateTicks, RunEvent, RunSummary, Timing};
+use corridor_process::summary::{EpisodeResult, LateTicks, RobotLink, RunEvent, RunSummary, Timing};
 use corridor_process::{signals, ProcessError};
+
+#[cfg(feature = "franka")]
+pub mod franka;
 
 /// Which clock drives the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -452,6 +455,7 @@ pub struct Process<R: Robot> {
     episodes: Vec<EpisodeResult>,
     /// SIGINT/SIGTERM's flag.
     shutdown: &'static AtomicBool,
+    robot_link: Option<RobotLink>,
     _services: Services,
 }
 
@@ -507,6 +511,7 @@ impl<R: Robot> Process<R> {
             wall_clock: rt.wall_clock(),
             episodes: Vec::new(),
             shutdown,
+            robot_link: None,
             _services: services,
         })
     }
@@ -554,6 +559,20 @@ impl<R: Robot> Process<R> {
         }
     }
 
+    /// Run the loop paced by the robot (its state packets are the clock; `clock` reads the
+    /// robot's time) until `sup` says stop or a shutdown signal arrives: see
+    /// [`runner::run_paced`]. For a wall-clock process only.
+    pub fn run_paced<C: Clock>(&mut self, sup: &mut dyn Supervisor<R>, clock: &mut C) {
+        let mut op = Operator(sup);
+        let mut io = Io { source: &mut self.source, sink: &mut self.sink, log: &mut self.log, supervisor: &mut op, shutdown: self.shutdown };
+        runner::run_paced(&mut self.ex, clock, &mut io, &mut self.stats);
+    }
+
+    /// The robot link's figures, for the run summary ([`Process::finish`]).
+    pub fn set_robot_link(&mut self, link: RobotLink) {
+        self.robot_link = Some(link);
+    }
+
     /// Lockstep with `--policy-lost exit`: the policy was lost and the run ends (run no more
     /// episodes; [`Process::finish`] exits with [`EXIT_POLICY_LOST`]).
     pub fn policy_lost(&self) -> bool {
@@ -598,6 +617,7 @@ impl<R: Robot> Process<R> {
             let c = self.wall_clock.late_counts();
             s.late_ticks = Some(LateTicks { woke_late: c.woke_late, lost_cpu_spinning: c.lost_cpu_spinning });
         }
+        s.robot_link = self.robot_link.take();
         match self.args.output {
             Output::Human => println!("{}", s.human()),
             Output::Jsonl => println!("{}", serde_json::to_string(&RunEvent::Summary(Box::new(s.clone()))).map_err(ProcessError::from)?),

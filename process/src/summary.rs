@@ -165,6 +165,28 @@ pub struct RunSummary {
     /// counts them).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub late_ticks: Option<LateTicks>,
+    /// A robot whose state packets are the clock (a Franka): its side of the exchange.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_link: Option<RobotLink>,
+}
+
+/// The exchange with a robot whose state packets are the clock, over the whole run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RobotLink {
+    /// States received.
+    pub states: u64,
+    /// Commands sent (one answers each state we ticked on).
+    pub commands: u64,
+    /// Cycles the robot ran without a command from us.
+    pub missed: u64,
+    /// commands / (commands + missed): what libfranka calls the command success rate.
+    pub command_success_rate: f64,
+    /// From a state's arrival to the command answering it leaving (this side's share of the
+    /// cycle: the executor's whole tick).
+    pub state_to_command_ns: Percentiles,
+    /// Commands a real robot would have refused, by the limit they exceeded, checked on the
+    /// stream sent (position, velocity, acceleration, jerk).
+    pub stream_excess: [u64; 4],
 }
 
 /// A wall-clock run's ticks late by more than 2 µs, by cause.
@@ -212,6 +234,7 @@ impl RunSummary {
             ipc_errors,
             events_dropped,
             late_ticks: None,
+            robot_link: None,
         }
     }
 
@@ -241,6 +264,24 @@ impl RunSummary {
             us(c.max),
             self.overruns
         ) + &self.late_ticks.map(|t| format!("; late > 2 µs: {} woke late, {} lost the CPU while spinning", t.woke_late, t.lost_cpu_spinning)).unwrap_or_default()
+            + &self
+                .robot_link
+                .map(|r| {
+                    let p = r.state_to_command_ns;
+                    let [pos, vel, acc, jerk] = r.stream_excess;
+                    format!(
+                        "\nrobot link: {} states, {} commands, {} missed (command success rate {:.4}); state in -> command out p50/p99/p99.9/max {:.1}/{:.1}/{:.1}/{:.1} µs; commands over the limits: position {pos}, velocity {vel}, acceleration {acc}, jerk {jerk}",
+                        r.states,
+                        r.commands,
+                        r.missed,
+                        r.command_success_rate,
+                        us(p.p50),
+                        us(p.p99),
+                        us(p.p999),
+                        us(p.max)
+                    )
+                })
+                .unwrap_or_default()
     }
 }
 

@@ -12,7 +12,7 @@ use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::{Executor, ExecutorConfig};
 use corridor_ipc::{flags, Publisher};
 use corridor_process::ProcessError;
-use corridor_sim::drive::{begin_episode, episode_result, LatchAtEpisode};
+use corridor_sim::drive::{begin_episode, episode_result, LatchAtEpisode, STOPPING_FAULTS};
 use corridor_sim::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox, DEFAULT_CONTACT_FORCE_BOUND_N};
 use corridor_sim::plant_faults::{DEFAULT_FAULT_AT_S, PUSH_DURATION_S};
 use corridor_sim::{ArmConfig, FaultKind, FaultSpec, KinematicPlant, MujocoPlant, PerturbConfig, Perturbed, Plant, Task};
@@ -45,7 +45,16 @@ impl FaultArg {
     }
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum RobotKind {
+    /// The simulated arm (`--plant`).
+    Mujoco,
+    /// A Franka (FR3/Panda) at `--franka-host` over the libfranka network protocol: the robot's
+    /// state packets are the clock; episodes run on the task's virtual scene (reach).
+    Franka,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum PlantKind {
     /// The bundled headless MuJoCo arm (or `--mjcf`).
     Mujoco,
@@ -70,7 +79,16 @@ enum PlantKind {
 struct Cli {
     #[command(flatten)]
     process: ProcessArgs,
-    /// Plant to drive.
+    /// Arm to drive: the simulated one, or a Franka.
+    #[arg(long, value_enum, default_value = "mujoco")]
+    robot: RobotKind,
+    /// `--robot franka`: the robot's address (its FCI address, or franky-sim's `--hostname`).
+    #[arg(long, value_name = "HOST")]
+    franka_host: Option<String>,
+    /// `--robot franka`: no robot state for this long is an error (ms) [range: 1 <= x <= 10000]
+    #[arg(long, value_name = "MS", default_value_t = 100, value_parser = flags::int::<u64>(1, 10_000))]
+    franka_state_timeout_ms: u64,
+    /// Plant to drive (`--robot mujoco`).
     #[arg(long, value_enum, default_value = "mujoco")]
     plant: PlantKind,
     /// Another MJCF arm instead of the bundled one (needs `--arm-config`).
@@ -203,6 +221,22 @@ enum CliError {
     NeedsArmConfig,
     #[error("--contact-force-bound {0}: must be a positive force in N")]
     ContactForceBound(f64),
+    #[error("--robot franka needs --franka-host HOST")]
+    NeedsFrankaHost,
+    #[error("--robot franka runs on the robot's clock (its state packets): --clock sim (lockstep) is for the simulated arm")]
+    FrankaLockstep,
+    #[error("--robot franka: {0} (the simulated arm's option)")]
+    FrankaUnsupported(&'static str),
+    #[error("Franka: {0}")]
+    Franka(#[from] corridor_franka::FrankaError),
+    #[error("episode {episode}: {source}")]
+    MoveToStart {
+        episode: u32,
+        #[source]
+        source: app::franka::MoveToError,
+    },
+    #[error("episode {episode}: the link to the Franka was lost: {error}")]
+    FrankaLost { episode: u32, error: String },
     #[error("episode {episode}: {source}")]
     Episode {
         episode: u32,
@@ -214,6 +248,9 @@ enum CliError {
 fn run(cli: Cli) -> Result<ExitCode, CliError> {
     let Some(cfg) = cli.process.load_config()? else { return Ok(ExitCode::SUCCESS) };
     let task = Task::from_name(&cli.task).ok_or_else(|| CliError::UnknownTask(cli.task.clone()))?;
+    if cli.robot == RobotKind::Franka {
+        return franka_episodes(&cli, cfg, task);
+    }
     match cli.plant {
         PlantKind::Mock => episodes(&cli, cfg, task, KinematicPlant::new(0.001)),
         PlantKind::Mujoco => {
@@ -288,6 +325,89 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
     }
     if scene_failed > 0 {
         tracing::warn!(failed = scene_failed, "scene states not published (iceoryx2 loan or send failed)");
+    }
+    let (_, code) = p.finish(task.name())?;
+    Ok(code)
+}
+
+/// Episodes on a Franka: each samples the task's scene for its seed, moves the arm to the
+/// scene's start posture (a smooth motion of its own: a real arm cannot be teleported), then
+/// runs the policy's chunks paced by the robot until success (judged from the FK of the measured
+/// joints against the virtual goal) or the time limit.
+fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCode, CliError> {
+    use app::franka::{move_to, FrankaEpisode, PacedFranka};
+    use corridor_executor::clock::Clock;
+    use corridor_franka::{ArmConfig, Config, FrankaArm};
+    let host = cli.franka_host.as_deref().ok_or(CliError::NeedsFrankaHost)?;
+    if cli.process.clock == app::ClockKind::Sim {
+        return Err(CliError::FrankaLockstep);
+    }
+    let unsupported = [
+        (cli.plant != PlantKind::Mujoco || cli.mjcf.is_some(), "--plant/--mjcf"),
+        (!cli.perturb().is_nominal(), "--init-noise/--object-shift/--actuator-lag-ms/--fault"),
+        (cli.publish_scene, "--publish-scene"),
+    ];
+    if let Some((_, what)) = unsupported.iter().find(|(on, _)| *on) {
+        return Err(CliError::FrankaUnsupported(what));
+    }
+    let robot = Config { state_timeout: std::time::Duration::from_millis(cli.franka_state_timeout_ms), ..Config::default() };
+    let arm = FrankaArm::connect(host, ArmConfig { robot, ..ArmConfig::default() })?;
+    tracing::info!(host, "Franka connected; its state packets are the clock");
+    let robot = PacedFranka::new(arm);
+    let mut clock = robot.clock();
+    let mut p = Process::start(&cli.process, cfg, robot, "corridor-executor")?;
+    p.executor().robot_mut().hold_desired().map_err(|e| CliError::MoveToStart { episode: 0, source: e.into() })?;
+    p.executor().restart_holding_command(clock.now_ns());
+    tracing::info!(task = %task, episodes = cli.episodes, "running episodes on the Franka; waiting for chunks from the policy");
+    for ep in 0..cli.episodes {
+        if app::shutdown_requested() {
+            break;
+        }
+        let seed = cli.seed + u64::from(ep);
+        // The scene the simulated arm would sample for this seed (the same home posture).
+        let scene = task.sample_scene(seed, &corridor_arm::PANDA_HOME);
+        if cli.reset_latch_each_episode && p.executor().state() == corridor_executor::State::Latched {
+            // The harness as the operator: the latch, then the robot's own error.
+            let now = clock.now_ns();
+            p.executor().reset_latch(now);
+            if p.executor().robot().arm().fault().is_some() {
+                p.executor().robot_mut().arm_mut().recover()?;
+            }
+        }
+        move_to(p.executor(), &scene.q0, 0.3, app::shutdown_requested).map_err(|source| CliError::MoveToStart { episode: ep, source })?;
+        let now = clock.now_ns();
+        let accepted_before = p.executor().chunks_accepted();
+        let faults_before = *p.executor().faults();
+        p.executor().restart_holding_command(now);
+        let mut sup = FrankaEpisode::new(scene, now);
+        p.run_paced(&mut sup, &mut clock);
+        if let Some(error) = sup.link_lost() {
+            return Err(CliError::FrankaLost { episode: ep, error: error.to_string() });
+        }
+        let end = clock.now_ns();
+        let ex = p.executor();
+        let f = ex.faults();
+        let diff = |x: corridor_executor::Fault| f[x.index()] - faults_before[x.index()];
+        let r = corridor_process::EpisodeResult {
+            stops: STOPPING_FAULTS.iter().map(|&x| diff(x)).sum(),
+            corridor_stops: diff(corridor_executor::Fault::CorridorViolation),
+            episode: ep,
+            task: task.name().to_string(),
+            seed,
+            success: sup.success,
+            duration_s: end.saturating_sub(sup.start_ns) as f64 * 1e-9,
+            chunks: ex.chunks_accepted() - accepted_before,
+            state: ex.state().name().to_string(),
+            stop_times_s: Vec::new(),
+            fault: None,
+            safety: None,
+        };
+        p.report_episode(r)?;
+    }
+    let link = p.executor().robot().link();
+    p.set_robot_link(link);
+    if !p.executor().robot().arm().stream_excess().is_clean() {
+        tracing::warn!(excess = ?link.stream_excess, "commands a real Franka would refuse (position, velocity, acceleration, jerk)");
     }
     let (_, code) = p.finish(task.name())?;
     Ok(code)
