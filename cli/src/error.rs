@@ -5,6 +5,12 @@ use std::process::ExitStatus;
 /// Errors of `corridor run`, `corridor eval` and `corridor bridge`.
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
+    /// `--robot franka` without an address.
+    #[error("--robot franka needs --franka-host HOST")]
+    FrankaNeedsHost,
+    /// `--robot franka --clock sim`.
+    #[error("--robot franka runs on the robot's clock: --clock sim (lockstep) is for the simulated arm")]
+    FrankaLockstep,
     /// `--policy onnx` without a bundle.
     #[error("--policy onnx needs --bundle DIR")]
     OnnxNeedsBundle,

@@ -95,7 +95,7 @@ fn spawn_camera(plan: &Plan) -> Result<Child, CliError> {
 fn policy_command(a: &RunArgs, plan: &Plan) -> Command {
     let mut pcmd = Command::new(&plan.policy_bin);
     pcmd.arg("--prefix").arg(&plan.prefix).env("RUST_LOG", plan.log_env);
-    if a.clock == ClockKind::Sim {
+    if a.clock() == ClockKind::Sim {
         // Infer only when the executor asks: the noise stream is then consumed in the same order
         // every run, so a lockstep run is reproducible.
         pcmd.arg("--lockstep");
@@ -112,7 +112,8 @@ fn executor_command(a: &RunArgs, plan: &Plan) -> Command {
     let mut ecmd = Command::new(&plan.exec_bin);
     ecmd.args(["--task", &a.task, "--episodes", &a.episodes.to_string(), "--seed", &a.seed.to_string(), "--prefix", &plan.prefix])
         .arg("--clock")
-        .arg(if a.clock == ClockKind::Sim { "sim" } else { "wall" })
+        .arg(if a.clock() == ClockKind::Sim { "sim" } else { "wall" })
+        .args(["--robot", a.robot.name()])
         .arg("--summary-json")
         .arg(plan.out.join("executor_summary.json"))
         .args(["--output", "jsonl"])
@@ -120,6 +121,9 @@ fn executor_command(a: &RunArgs, plan: &Plan) -> Command {
         .arg("--reset-latch-each-episode")
         .env("RUST_LOG", plan.log_env)
         .stdout(Stdio::piped());
+    if let Some(h) = &a.franka_host {
+        ecmd.arg("--franka-host").arg(h);
+    }
     if let Some(c) = &a.executor_config {
         ecmd.arg("--config").arg(c);
     }

@@ -34,6 +34,24 @@ pub enum ClockKind {
     Wall,
 }
 
+#[derive(Debug, Clone, Copy, clap::ValueEnum, PartialEq, Eq)]
+pub enum RobotKind {
+    /// The simulated arm (MuJoCo).
+    Mujoco,
+    /// A Franka (FR3/Panda) over the libfranka network protocol.
+    Franka,
+}
+
+impl RobotKind {
+    /// The name `corridor-executor --robot` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mujoco => "mujoco",
+            Self::Franka => "franka",
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     /// Task: reach, push or pick_place.
@@ -51,9 +69,16 @@ pub struct RunArgs {
     /// Policy bundle folder (with `--policy onnx`).
     #[arg(long)]
     pub bundle: Option<PathBuf>,
-    /// Clock of the executor.
-    #[arg(long, value_enum, default_value = "sim")]
-    pub clock: ClockKind,
+    /// Clock of the executor [default: sim; with `--robot franka` the robot's, wall]
+    #[arg(long, value_enum)]
+    pub clock: Option<ClockKind>,
+    /// Arm the executor drives: the simulated one, or a Franka at `--franka-host` (the robot's
+    /// state packets are the clock; reach on a virtual goal).
+    #[arg(long, value_enum, default_value = "mujoco")]
+    pub robot: RobotKind,
+    /// `--robot franka`: the robot's address (its FCI address, or franky-sim's `--hostname`).
+    #[arg(long, value_name = "HOST")]
+    pub franka_host: Option<String>,
     /// Executor configuration (TOML; `corridor-executor --print-config` shows every key).
     #[arg(long)]
     pub executor_config: Option<PathBuf>,
@@ -74,6 +99,14 @@ pub struct RunArgs {
     /// One more argument for `corridor-policy` (repeatable, in order).
     #[arg(long = "policy-arg", value_name = "ARG", allow_hyphen_values = true)]
     pub policy_args: Vec<String>,
+}
+
+impl RunArgs {
+    /// The executor's clock: as given, else lockstep on the simulated arm and the robot's own
+    /// (wall) on a Franka.
+    pub fn clock(&self) -> ClockKind {
+        self.clock.unwrap_or(if self.robot == RobotKind::Franka { ClockKind::Wall } else { ClockKind::Sim })
+    }
 }
 
 /// The cameras a vision bundle was trained on (its manifest's `[image]`); `None` for a state
@@ -109,6 +142,14 @@ struct Plan {
 }
 
 fn plan(a: &RunArgs) -> Result<Plan, CliError> {
+    if a.robot == RobotKind::Franka {
+        if a.franka_host.is_none() {
+            return Err(CliError::FrankaNeedsHost);
+        }
+        if a.clock() == ClockKind::Sim {
+            return Err(CliError::FrankaLockstep);
+        }
+    }
     if a.policy == PolicyKind::Onnx && a.bundle.is_none() {
         return Err(CliError::OnnxNeedsBundle);
     }
@@ -139,7 +180,7 @@ pub fn run(a: RunArgs) -> Result<ExitCode, CliError> {
     let mut kids = Children::start(&a, &plan)?;
     let camera_note = kids.camera.as_ref().map(|c| format!(", camera pid {}", c.id())).unwrap_or_default();
     let (policy_pid, exec_pid) = (kids.policy.as_ref().map_or(0, |p| p.id()), kids.exec.id());
-    println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {policy_pid}, executor pid {exec_pid}{camera_note}; services {}/*", a.episodes, a.task, a.policy, a.clock, plan.prefix);
+    println!("corridor run: {} × {} with the {:?} policy, {:?} clock; policy pid {policy_pid}, executor pid {exec_pid}{camera_note}; services {}/*", a.episodes, a.task, a.policy, a.clock(), plan.prefix);
 
     let stdout = kids.exec.stdout.take().ok_or(CliError::NoExecutorStdout)?;
     let bar = output::progress(a.episodes);
