@@ -147,14 +147,17 @@ pub enum MoveToError {
     /// The robot stopped with an error, or the link was lost.
     #[error("moving to the start posture: {0}")]
     Stopped(String),
+    /// No quintic from the arm's motion to the goal stays inside the limits.
+    #[error("moving to the start posture: no smooth path from the current motion within the arm's limits")]
+    NoPath,
     /// The goal is outside the arm's limits.
     #[error("moving to the start posture: {0}")]
     Goal(#[from] CommandError),
 }
 
 /// A quintic per joint from the current command (its velocity and acceleration) to `goal` at
-/// rest, at the robot's time; its duration is the shortest of 1 s × 1.25^k whose velocity,
-/// acceleration and jerk stay within half the arm's limits.
+/// rest, at the robot's time; its duration is the shortest of 0.1 s × 1.1^k whose positions
+/// stay within the limits and whose velocity, acceleration and jerk stay within half of them.
 #[derive(Debug, Clone, Copy)]
 struct Quintic {
     c: [[f64; 6]; ARM_DOF],
@@ -162,16 +165,17 @@ struct Quintic {
 }
 
 impl Quintic {
-    fn new(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], limits: &ArmLimits) -> Self {
-        let mut duration = 1.0;
-        for _ in 0..40 {
+    fn new(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], limits: &ArmLimits) -> Option<Self> {
+        // Shortest first: with a starting velocity a longer path overshoots further.
+        let mut duration = 0.1;
+        for _ in 0..100 {
             let me = Self::with_duration(q0, v0, a0, q1, duration);
-            if me.within(limits, 0.5) {
-                return me;
+            if me.within(limits, 0.5, v0, a0) {
+                return Some(me);
             }
-            duration *= 1.25;
+            duration *= 1.1;
         }
-        Self::with_duration(q0, v0, a0, q1, duration)
+        None
     }
 
     fn with_duration(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], t: f64) -> Self {
@@ -201,13 +205,18 @@ impl Quintic {
         [p, v, a, j]
     }
 
-    fn within(&self, l: &ArmLimits, fraction: f64) -> bool {
+    /// Positions inside the limits; velocity and acceleration within `fraction` of theirs, or
+    /// of what the path starts with where that is more; jerk within `fraction` of its limit.
+    fn within(&self, l: &ArmLimits, fraction: f64, v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF]) -> bool {
         let n = 400;
         (0..=n).all(|k| {
             let t = self.duration * k as f64 / n as f64;
             (0..ARM_DOF).all(|i| {
                 let [p, v, a, j] = self.eval(i, t);
-                (l.q_min[i]..=l.q_max[i]).contains(&p) && v.abs() <= fraction * l.qd_max[i] && a.abs() <= fraction * l.qdd_max[i] && j.abs() <= fraction * l.qddd_max[i]
+                (l.q_min[i]..=l.q_max[i]).contains(&p)
+                    && v.abs() <= (fraction * l.qd_max[i]).max(v0[i].abs() + 1e-9)
+                    && a.abs() <= (fraction * l.qdd_max[i]).max(a0[i].abs() + 1e-9)
+                    && j.abs() <= fraction * l.qddd_max[i]
             })
         })
     }
@@ -233,7 +242,7 @@ pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: 
     // The executor's motion state is what it last wrote, unless a refused write left it behind.
     let same = (0..ARM_DOF).all(|i| (cmd.q[i] - st.q_cmd[i]).abs() < 1e-9);
     let (v0, a0) = if same { (cmd.qd, cmd.qdd) } else { ([0.0; ARM_DOF], [0.0; ARM_DOF]) };
-    let path = Quintic::new(&st.q_cmd, &v0, &a0, &goal, robot.arm.limits());
+    let path = Quintic::new(&st.q_cmd, &v0, &a0, &goal, robot.arm.limits()).ok_or(MoveToError::NoPath)?;
     // The command in force answered the previous state: the path starts there, so that its
     // first point is one cycle on (a repeated command would be a step in velocity).
     let t0 = st.time - robot.arm.timestep();
@@ -350,13 +359,18 @@ mod tests {
         let v0 = [0.05, -0.02, 0.0, 0.03, 0.0, 0.0, -0.01];
         let a0 = [0.1, 0.0, -0.1, 0.0, 0.0, 0.2, 0.0];
         let q1 = [0.2, 0.1, -0.3, -1.9, 0.1, 1.8, 0.5];
-        let p = Quintic::new(&q0, &v0, &a0, &q1, &l);
-        assert!(p.within(&l, 0.5), "{}", p.duration);
+        let p = Quintic::new(&q0, &v0, &a0, &q1, &l).expect("a path");
+        assert!(p.within(&l, 0.5, &v0, &a0), "{}", p.duration);
         for i in 0..ARM_DOF {
             let [x, v, a, _] = p.eval(i, 0.0);
             assert!((x - q0[i]).abs() < 1e-12 && (v - v0[i]).abs() < 1e-12 && (a - a0[i]).abs() < 1e-12);
             let [x, v, a, _] = p.eval(i, p.duration);
             assert!((x - q1[i]).abs() < 1e-9 && v.abs() < 1e-9 && a.abs() < 1e-9, "joint {i}: {x} {v} {a}");
         }
+        // Starting fast (the executor stopped mid-motion) is still a path within the limits.
+        let fast = [0.0, 0.3, -0.1, -0.1, 0.2, 0.45, -0.3];
+        let hard = [0.0, 0.0, 0.0, 0.0, 9.0, 0.0, 0.0];
+        let p = Quintic::new(&q0, &fast, &hard, &q1, &l).expect("a path from a fast start");
+        assert!(p.within(&l, 1.0, &[0.0; ARM_DOF], &[0.0; ARM_DOF]), "{}", p.duration);
     }
 }

@@ -1,0 +1,89 @@
+//! The executor on a Franka end to end: the real `corridor-executor --robot franka` against
+//! franky-sim (a simulator of the libfranka protocol, from `.venv-franka`: `make setup-franka`)
+//! on a loopback address of its own, with `corridor-policy --mode expert`.
+//!
+//! * reach episodes (the task library's scenes for seeds 1000…, the arm moved to each start
+//!   posture, success from the FK of the measured joints) all succeed, and the summary reports
+//!   the robot link;
+//! * franky-sim SIGKILLed mid-episode: the executor stops with one clear error line and a
+//!   non-zero exit.
+//!
+//! One at a time: franky-sim is a 1 kHz Python loop on a shared machine.
+#![allow(clippy::unwrap_used, dead_code)]
+
+#[path = "../../franka/tests/common/mod.rs"]
+mod franky;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use corridor_tests::{line_reader, spawn_policy, test_dir, unique_prefix, workspace_bin, Proc};
+use franky::{host, serial, FrankySim};
+
+fn executor(sim_host: &str, prefix: &str, dir: &Path, episodes: u32) -> Proc {
+    let mut cmd = Command::new(workspace_bin("corridor-executor"));
+    cmd.args(["--robot", "franka", "--franka-host", sim_host, "--franka-state-timeout-ms", "500", "--task", "reach", "--seed", "1000", "--prefix", prefix])
+        .args(["--episodes", &episodes.to_string()])
+        .arg("--summary-json")
+        .arg(dir.join("summary.json"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap_or_else(|_| Stdio::null()));
+    Proc::spawn("executor", &mut cmd)
+}
+
+#[test]
+fn reach_episodes_on_franky_sim_succeed() {
+    let _g = serial();
+    let sim = FrankySim::start(&host(1));
+    let prefix = unique_prefix("franka_reach");
+    let dir = test_dir(&prefix);
+    let _policy = spawn_policy(&prefix, &dir, "policy");
+    let mut ex = executor(&sim.host, &prefix, &dir, 3);
+    let lines = line_reader(ex.take_stdout().unwrap());
+    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
+    let out: Vec<String> = lines.try_iter().collect();
+    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    assert!(status.success(), "executor failed ({status}):\n{}\n{err}", out.join("\n"));
+    let episodes: Vec<&String> = out.iter().filter(|l| l.starts_with("episode ")).collect();
+    eprintln!("{}", out.join("\n"));
+    assert_eq!(episodes.len(), 3, "{out:?}");
+    assert!(episodes.iter().all(|l| l.contains("SUCCESS")), "{episodes:?}");
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["success_rate"], 1.0);
+    let link = &s["robot_link"];
+    let rate = link["command_success_rate"].as_f64().unwrap();
+    // Loose bound: franky-sim and this test share 2 cores with other builds.
+    assert!(rate > 0.9, "command success rate {rate}");
+    let excess = link["stream_excess"].as_array().unwrap();
+    assert_eq!((excess[0].as_u64(), excess[1].as_u64()), (Some(0), Some(0)), "position/velocity excess in the command stream: {link}");
+}
+
+#[test]
+fn franky_sim_killed_mid_episode_stops_the_executor_with_a_clear_error() {
+    let _g = serial();
+    let mut sim = FrankySim::start(&host(2));
+    let prefix = unique_prefix("franka_kill");
+    let dir = test_dir(&prefix);
+    let _policy = spawn_policy(&prefix, &dir, "policy");
+    let mut ex = executor(&sim.host, &prefix, &dir, 50);
+    let lines = line_reader(ex.take_stdout().unwrap());
+    // The first episode done, then 2 s on: the next one's chunks (after its ~1.5 s move to the
+    // start posture) on a quiet machine, its move on a loaded one. Kill the robot there.
+    let first = lines.recv_timeout(Duration::from_secs(60)).expect("a first episode");
+    assert!(first.starts_with("episode 0"), "{first}");
+    std::thread::sleep(Duration::from_millis(2000));
+    sim.kill();
+    let t0 = Instant::now();
+    let status = ex.wait_timeout(Duration::from_secs(10)).unwrap();
+    let dt = t0.elapsed();
+    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    let last = err.lines().last().unwrap_or_default();
+    eprintln!("after the kill: exit {status} in {dt:?}: {last}");
+    assert!(!status.success() && status.code() == Some(2), "exit {status}");
+    assert!(last.starts_with("corridor-executor: error: episode 1: "), "{err}");
+    assert!(last.contains("the link to the Franka was lost") || last.contains("moving to the start posture"), "{last}");
+    assert!(last.contains("the robot closed the connection") || last.contains("no robot state"), "{last}");
+    assert!(dt < Duration::from_secs(3), "{dt:?}");
+}
