@@ -559,15 +559,13 @@ impl<R: Robot> Executor<R> {
         self.transition(t, now_ns);
     }
 
-    /// A robot that paces the loop ran `periods` cycles without a command from us (it
-    /// extrapolated the last one): advance the motion as many periods without writing, so
-    /// that the next command is the one for the robot's time rather than steps behind it
-    /// (a step back in time is a velocity discontinuity to the robot). Call between ticks.
-    /// Allocates nothing.
-    pub fn advance_motion(&mut self, periods: u64, now_ns: u64) {
-        for _ in 0..periods {
-            self.update_motion(now_ns);
-        }
+    /// A robot that paces the loop ran `periods` cycles without a command from us: it
+    /// extrapolated the last one at constant acceleration. The motion continues from there
+    /// ([`Motion::extrapolate`]), so that the next command follows on from what the robot did
+    /// rather than steps behind its time (a step back is a velocity discontinuity to the
+    /// robot) or on a profile it did not follow. Call between ticks. Allocates nothing.
+    pub fn advance_motion(&mut self, periods: u64) {
+        self.motion.extrapolate(periods);
     }
 
     /// The robot reported an error of its own (a reflex, a user stop) and takes no commands

@@ -342,6 +342,23 @@ impl Motion {
         Ok(&self.state)
     }
 
+    /// The robot ran `periods` cycles without a command: it extrapolated the last one at
+    /// constant acceleration. Continue from where that put it (the next update plans afresh
+    /// from this state), so that the next command continues the robot's own motion instead of
+    /// a profile it did not follow. Allocates nothing.
+    pub fn extrapolate(&mut self, periods: u64) {
+        let t = self.dt * periods as f64;
+        for i in 0..ARM_DOF {
+            let (q, v, a) = (self.state.q[i], self.state.qd[i], self.state.qdd[i]);
+            self.state.q[i] = q + v * t + 0.5 * a * t * t;
+            self.state.qd[i] = v + a * t;
+            self.state.qddd[i] = 0.0;
+            self.input.current_position[i] = self.state.q[i];
+            self.input.current_velocity[i] = self.state.qd[i];
+            self.input.current_acceleration[i] = a;
+        }
+    }
+
     /// Last commanded state.
     pub fn state(&self) -> &JointState {
         &self.state

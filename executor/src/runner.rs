@@ -355,9 +355,9 @@ pub fn run_paced<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &m
         stats.lateness.record(now.saturating_sub(expected));
         if now > expected {
             stats.overruns += 1;
-            // The robot extrapolated those cycles: the motion catches up with its time (a
-            // second's worth at most; beyond that the robot has long stopped itself).
-            ex.advance_motion(((now - expected) / period).min(1000), now);
+            // The robot extrapolated those cycles: the motion continues from where that put it
+            // (a second's worth at most; beyond that the robot has long stopped itself).
+            ex.advance_motion(((now - expected) / period).min(1000));
         }
         if io.source.take_lost() {
             ex.policy_lost(now);

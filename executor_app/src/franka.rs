@@ -144,7 +144,7 @@ impl Clock for RobotClock {
 /// Why [`move_to`] did not arrive.
 #[derive(Debug, thiserror::Error)]
 pub enum MoveToError {
-    /// The robot stopped with an error, or the link was lost.
+    /// The link to the robot was lost.
     #[error("moving to the start posture: {0}")]
     Stopped(String),
     /// No quintic from the arm's motion to the goal stays inside the limits.
@@ -225,8 +225,9 @@ impl Quintic {
 /// Between episodes, with the executor not ticking: move the arm from its current command
 /// (and the executor's velocity and acceleration there) to `goal` with a smooth quintic at the
 /// robot's time, then hold it for `settle_s`. Follow with
-/// [`Executor::restart_holding_command`]. An arm that is faulted but connected is left where
-/// it is (its latch is the operator's); `stop` (SIGINT/SIGTERM) ends the motion early.
+/// [`Executor::restart_holding_command`]. An arm that is (or becomes) faulted but connected is
+/// left where it is: the episode latches the executor, and the rest is the operator's. `stop`
+/// (SIGINT/SIGTERM) ends the motion early.
 pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: f64, stop: impl Fn() -> bool) -> Result<(), MoveToError> {
     let cmd = *ex.command();
     let robot = ex.robot_mut();
@@ -258,8 +259,11 @@ pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: 
         }
         robot.write_joint_targets(&q)?;
         robot.step();
-        if let Some(f) = robot.arm.fault() {
-            return Err(MoveToError::Stopped(f.to_string()));
+        match robot.arm.fault() {
+            Some(f) if f.is_connection_lost() => return Err(MoveToError::Stopped(f.to_string())),
+            // A reflex: the episode's first tick hands it to the executor, which latches.
+            Some(_) => return Ok(()),
+            None => {}
         }
     }
 }

@@ -15,7 +15,8 @@
 //!
 //! An out-of-tree arm depends on this crate with `default-features = false`: the `sim`
 //! feature (default) only builds the simulated arm's binaries, `corridor-executor` and
-//! `bench-jitter`.
+//! `bench-jitter`; the `franka` feature (default) adds [`franka`], a Franka as the robot
+//! (`corridor-executor --robot franka`).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};

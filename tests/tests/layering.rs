@@ -21,7 +21,7 @@ const MAY_DEPEND_ON: &[(&str, &[&str], &[&str])] = &[
     ("corridor-process", &[], &["corridor", "corridor-ipc"]),
     ("corridor-executor", &[], &["corridor", "corridor-arm", "corridor-ipc", "corridor-bundle"]),
     ("corridor-executor-app", &["--no-default-features"], &["corridor", "corridor-arm", "corridor-executor", "corridor-ipc", "corridor-bundle", "corridor-process"]),
-    ("corridor-executor-app", &[], &["corridor", "corridor-arm", "corridor-executor", "corridor-ipc", "corridor-bundle", "corridor-process", "corridor-sim"]),
+    ("corridor-executor-app", &[], &["corridor", "corridor-arm", "corridor-executor", "corridor-ipc", "corridor-bundle", "corridor-process", "corridor-sim", "corridor-franka", "corridor-tasks"]),
     ("corridor-model", &[], &["corridor", "corridor-ipc", "corridor-tasks", "corridor-bundle", "corridor-process"]),
     ("corridor-sim", &[], &["corridor", "corridor-arm", "corridor-tasks", "corridor-executor", "corridor-process"]),
     ("corridor-record", &[], &["corridor", "corridor-arm", "corridor-tasks", "corridor-sim", "corridor-executor", "corridor-ipc", "corridor-process", "corridor-model"]),

@@ -1,5 +1,5 @@
 //! `corridor-executor`: the executor process on the headless MuJoCo arm (or the kinematic
-//! mock), running episodes of a task. The executor itself (corridor-executor, the library) is
+//! mock, or a Franka: `--robot franka`), running episodes of a task. The executor itself (corridor-executor, the library) is
 //! arm-agnostic; this binary adds the simulated arm and the episodes around it.
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -71,7 +71,8 @@ enum PlantKind {
 /// faults) when it leaves it or the policy goes stale. Publishes observations
 /// (`{prefix}/observation`) at the chunk-step rate and telemetry (`{prefix}/telemetry`). Runs
 /// episodes of a task on the headless MuJoCo arm: the scene's ground truth (cube, goal) goes
-/// into the observation; success ends an episode.
+/// into the observation; success ends an episode. With `--robot franka` it drives a Franka
+/// instead, paced by the robot's state packets (reach on a virtual goal; docs/franka.md).
 ///
 /// SIGINT/SIGTERM stop cleanly (summary printed, exit 130); SIGUSR1 resets a latched executor.
 #[derive(Debug, Parser)]
