@@ -580,7 +580,7 @@ impl<R: Robot> Executor<R> {
         if self.fsm.state() == State::Latched {
             return;
         }
-        self.fallback(Fault::Plant, now_ns);
+        self.fallback(Fault::Class(FaultClass::PlantError), now_ns);
         self.fsm.escalate();
     }
 

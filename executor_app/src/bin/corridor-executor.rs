@@ -391,7 +391,7 @@ fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCod
         let diff = |x: corridor_executor::Fault| f[x.index()] - faults_before[x.index()];
         let r = corridor_process::EpisodeResult {
             stops: STOPPING_FAULTS.iter().map(|&x| diff(x)).sum(),
-            corridor_stops: diff(corridor_executor::Fault::CorridorViolation),
+            corridor_stops: diff(corridor_executor::Fault::Class(corridor::FaultClass::CorridorViolation)),
             episode: ep,
             task: task.name().to_string(),
             seed,
