@@ -54,7 +54,7 @@ $(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/tr
 
 ext: $(EXT_STAMP)
 
-test: setup setup-franka test-nostd test-rust test-py
+test: setup setup-franka test-nostd test-rust test-franka test-py
 
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
 # the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
@@ -77,7 +77,8 @@ test-nostd:
 # corridor-camera with its `dataset` feature: render-dataset and its tests.
 test-rust:
 	$(CARGO) build --workspace --features corridor-camera/dataset --bins --examples
-	$(CARGO) test --workspace --features corridor-camera/dataset
+	# The Franka client's suite runs on its own (test-franka: its franky-sim tests one at a time).
+	$(CARGO) test --workspace --exclude corridor-franka --features corridor-camera/dataset
 	# That ran the doc examples too; check that the four library crates still have theirs.
 	CARGO="$(CARGO)" bash scripts/check_doctests.sh
 	# The adversarial joint-limit test at its full length (1,000,000 ticks per arm), in release.
