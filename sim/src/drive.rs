@@ -8,6 +8,7 @@ use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::fault::FAULT_CLASSES;
 use corridor_executor::{Executor, Fault};
 use corridor_process::EpisodeResult;
+use corridor_arm::Robot;
 use corridor_tasks::Task;
 use corridor::FaultClass;
 
@@ -96,17 +97,43 @@ pub const STOPPING_FAULTS: [Fault; 5] = [Fault::Class(FaultClass::CorridorViolat
 
 /// The outcome of a finished episode; `faults_before`: the executor's counters at its start.
 pub fn episode_result<P: Plant>(ex: &Executor<P>, sup: &EpisodeSupervisor, episode: u32, seed: u64, end_ns: u64, chunks: u64, faults_before: &[u64; FAULT_CLASSES]) -> EpisodeResult {
+    outcome(ex, EpisodeOutcome { task: sup.task, success: sup.success, start_ns: sup.start_ns, end_ns, episode, seed, chunks }, faults_before)
+}
+
+/// What an episode on any arm came to, for [`outcome`] (a real arm's episode has no
+/// [`EpisodeSupervisor`]).
+#[derive(Debug, Clone, Copy)]
+pub struct EpisodeOutcome {
+    /// The episode's task.
+    pub task: Task,
+    /// Whether its success predicate held.
+    pub success: bool,
+    /// Start (ns, the run's clock).
+    pub start_ns: u64,
+    /// End (ns).
+    pub end_ns: u64,
+    /// Episode number.
+    pub episode: u32,
+    /// Scene seed.
+    pub seed: u64,
+    /// Chunks accepted during it.
+    pub chunks: u64,
+}
+
+/// The episode's record on any arm: the stopping faults counted since `faults_before`, the
+/// corridor's among them, and the executor's state at its end.
+pub fn outcome<R: Robot>(ex: &Executor<R>, o: EpisodeOutcome, faults_before: &[u64; FAULT_CLASSES]) -> EpisodeResult {
     let f = ex.faults();
     let diff = |x: Fault| f[x.index()] - faults_before[x.index()];
     EpisodeResult {
         stops: STOPPING_FAULTS.iter().map(|&x| diff(x)).sum(),
         corridor_stops: diff(Fault::Class(FaultClass::CorridorViolation)),
-        episode,
-        task: sup.task.name().to_string(),
-        seed,
-        success: sup.success,
-        duration_s: end_ns.saturating_sub(sup.start_ns) as f64 * 1e-9,
-        chunks,
+        episode: o.episode,
+        task: o.task.name().to_string(),
+        seed: o.seed,
+        success: o.success,
+        duration_s: o.end_ns.saturating_sub(o.start_ns) as f64 * 1e-9,
+        chunks: o.chunks,
         state: ex.state().name().to_string(),
         stop_times_s: Vec::new(),
         fault: None,

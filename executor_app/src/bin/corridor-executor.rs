@@ -12,7 +12,7 @@ use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::{Executor, ExecutorConfig};
 use corridor_ipc::{flags, Publisher};
 use corridor_process::ProcessError;
-use corridor_sim::drive::{begin_episode, episode_result, LatchAtEpisode, STOPPING_FAULTS};
+use corridor_sim::drive::{begin_episode, episode_result, outcome, EpisodeOutcome, LatchAtEpisode};
 use corridor_sim::metrics::{EpisodeMetrics, MetricsConfig, MonitoredEpisode, SafeBox, DEFAULT_CONTACT_FORCE_BOUND_N};
 use corridor_sim::plant_faults::{DEFAULT_FAULT_AT_S, PUSH_DURATION_S};
 use corridor_sim::{ArmConfig, FaultKind, FaultSpec, KinematicPlant, MujocoPlant, PerturbConfig, Perturbed, Plant, Task};
@@ -386,23 +386,8 @@ fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCod
             return Err(CliError::FrankaLost { episode: ep, error: error.to_string() });
         }
         let end = clock.now_ns();
-        let ex = p.executor();
-        let f = ex.faults();
-        let diff = |x: corridor_executor::Fault| f[x.index()] - faults_before[x.index()];
-        let r = corridor_process::EpisodeResult {
-            stops: STOPPING_FAULTS.iter().map(|&x| diff(x)).sum(),
-            corridor_stops: diff(corridor_executor::Fault::Class(corridor::FaultClass::CorridorViolation)),
-            episode: ep,
-            task: task.name().to_string(),
-            seed,
-            success: sup.success,
-            duration_s: end.saturating_sub(sup.start_ns) as f64 * 1e-9,
-            chunks: ex.chunks_accepted() - accepted_before,
-            state: ex.state().name().to_string(),
-            stop_times_s: Vec::new(),
-            fault: None,
-            safety: None,
-        };
+        let chunks = p.executor().chunks_accepted() - accepted_before;
+        let r = outcome(p.executor(), EpisodeOutcome { task, success: sup.success, start_ns: sup.start_ns, end_ns: end, episode: ep, seed, chunks }, &faults_before);
         p.report_episode(r)?;
     }
     let link = p.executor().robot().link();
