@@ -78,7 +78,7 @@ pub mod layout {
 /// assert_eq!(c.validate(&ChunkLimits::default()), Err(ChunkError::NonFiniteAction { step: 3, col: 6 }));
 /// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v3"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::ActionChunk/v4"))]
 #[repr(C)]
 pub struct ActionChunk {
     /// Chunk sequence number, strictly increasing per policy run.
@@ -95,7 +95,10 @@ pub struct ActionChunk {
     /// different content; the digest says which content the chunk was computed from, so the
     /// executor refuses a chunk answering content it did not publish.
     pub obs_digest: u64,
-    /// When the policy sent the chunk (ns, CLOCK_MONOTONIC of the policy host).
+    /// When the policy sent the chunk (ns, CLOCK_MONOTONIC of the policy host). Answering an
+    /// observation that carries [`OBS_FLAG_SIM_CLOCK`] (lockstep simulated time), it is in that
+    /// clock instead: the simulated time at which the answer is ready, the observation's
+    /// `time_ns` plus the policy's inference latency (the executor holds the chunk until then).
     pub send_time_ns: u64,
     /// Duration of one chunk step (ns); 50 ms for a 20 Hz policy.
     pub step_period_ns: u64,
@@ -107,6 +110,14 @@ pub struct ActionChunk {
     pub k: u32,
     /// Reserved, zero.
     pub flags: u32,
+    /// Real-time chunking: the first `frozen` steps are copies of the plan the observation
+    /// reported (`Observation::plan`, its first `frozen` rows, columns `..layout::D_MIN`), which
+    /// the executor will have executed by the time the chunk takes effect; the executor checks
+    /// them against the plan in force and splices at the step after them. 0: none (the
+    /// executor drops the steps that have passed instead).
+    pub frozen: u32,
+    /// Reserved, zero (keeps the message free of padding).
+    pub reserved: u32,
     /// `actions[τ][..D]`, the extended actions (see [`layout`]).
     pub actions: [[f32; D_MAX]; T_MAX],
     /// `anchors[k]`: the predicted anchor increments Δp̃ (metres).
@@ -115,7 +126,7 @@ pub struct ActionChunk {
 
 impl ActionChunk {
     /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
-    pub const TYPE_NAME: &'static str = "corridor::ActionChunk/v3";
+    pub const TYPE_NAME: &'static str = "corridor::ActionChunk/v4";
 
     /// An all-zero chunk (T = D = K = 0, so it does not validate until filled in).
     pub const fn zeroed() -> Self {
@@ -131,6 +142,8 @@ impl ActionChunk {
             d: 0,
             k: 0,
             flags: 0,
+            frozen: 0,
+            reserved: 0,
             actions: [[0.0; D_MAX]; T_MAX],
             anchors: [[0.0; 3]; K_MAX],
         }
@@ -220,8 +233,8 @@ impl ActionChunk {
     /// corridor ceiling need state and live in the executor and the monitor.
     pub fn validate(&self, lim: &ChunkLimits) -> Result<(), ChunkError> {
         let (t, d, k) = (self.t as usize, self.d as usize, self.k as usize);
-        if self.flags != 0 {
-            return Err(ChunkError::ReservedFlags { flags: self.flags });
+        if self.flags != 0 || self.reserved != 0 {
+            return Err(ChunkError::ReservedFlags { flags: self.flags | self.reserved });
         }
         if t == 0 || t > T_MAX {
             return Err(ChunkError::BadSteps { t: self.t });
@@ -352,7 +365,8 @@ pub enum ChunkError {
         /// Anchor.
         k: u16,
     },
-    /// The reserved `flags` field is not zero (a sender built for another contract version).
+    /// The reserved `flags` (or `reserved`) field is not zero (a sender built for another
+    /// contract version).
     ReservedFlags {
         /// As sent.
         flags: u32,
@@ -424,10 +438,16 @@ impl std::error::Error for ChunkError {}
 pub const OBS_FLAG_REQUEST_CHUNK: u32 = 1;
 /// `Observation::flags` bit: a new episode starts with this observation.
 pub const OBS_FLAG_EPISODE_START: u32 = 2;
+/// `Observation::flags` bit: `time_ns` is simulated time in lockstep with the policy. A chunk
+/// answering it stamps `send_time_ns` in that clock (the observation's time plus the policy's
+/// latency), and the executor keeps executing until simulated time reaches it.
+pub const OBS_FLAG_SIM_CLOCK: u32 = 4;
+/// Columns of a row of `Observation::plan`: the action and the planned Δp ([`layout::D_MIN`]).
+pub const PLAN_COLS: usize = layout::D_MIN;
 
 /// What the executor publishes at the chunk-step rate.
 #[derive(Clone, Copy, Debug, PartialEq)]
-#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Observation/v2"))]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("corridor::Observation/v3"))]
 #[repr(C)]
 pub struct Observation {
     /// Observation sequence number.
@@ -463,11 +483,23 @@ pub struct Observation {
     pub goal: [f64; 3],
     /// Task object position (m); the goal again for tasks without an object.
     pub object: [f64; 3],
+    /// Sequence number of the chunk being executed (0: none; then `plan_steps` is 0).
+    pub plan_seq: u64,
+    /// Rows of `plan` in use: the steps of that chunk still to run after this observation's time.
+    pub plan_steps: u32,
+    /// The executor's estimate of the delay between an observation and the chunk answering it
+    /// taking effect, in chunk steps rounded up: the largest of the last few measured (0 before
+    /// any). A real-time-chunking policy freezes that many steps of `plan`.
+    pub delay_steps: u32,
+    /// The rest of the plan in force, in the chunk's own action frame: `plan[i]` is step
+    /// `i` after this observation's time (the chunk's rows as it sent them, columns
+    /// `..PLAN_COLS`), so row 0 starts where a chunk computed from this observation starts.
+    pub plan: [[f32; PLAN_COLS]; T_MAX],
 }
 
 impl Observation {
     /// The iceoryx2 type name (what the `ZeroCopySend` derive reports; tested equal).
-    pub const TYPE_NAME: &'static str = "corridor::Observation/v2";
+    pub const TYPE_NAME: &'static str = "corridor::Observation/v3";
 
     /// All zeros.
     pub const fn zeroed() -> Self {
@@ -488,6 +520,10 @@ impl Observation {
             gripper_width: 0.0,
             goal: [0.0; 3],
             object: [0.0; 3],
+            plan_seq: 0,
+            plan_steps: 0,
+            delay_steps: 0,
+            plan: [[0.0; PLAN_COLS]; T_MAX],
         }
     }
 
@@ -513,6 +549,13 @@ impl Observation {
         if !finite {
             return Err(ObservationError::NonFinite);
         }
+        let steps = self.plan_steps as usize;
+        if steps > T_MAX {
+            return Err(ObservationError::BadPlanSteps { n: self.plan_steps });
+        }
+        if !self.plan[..steps].iter().flatten().all(|x| x.is_finite()) {
+            return Err(ObservationError::NonFinite);
+        }
         Ok(())
     }
 }
@@ -533,6 +576,11 @@ pub enum ObservationError {
     },
     /// A NaN or infinity.
     NonFinite,
+    /// `plan_steps` > T_MAX.
+    BadPlanSteps {
+        /// As sent.
+        n: u32,
+    },
 }
 
 impl core::fmt::Display for ObservationError {
@@ -540,6 +588,7 @@ impl core::fmt::Display for ObservationError {
         match *self {
             Self::BadJointCount { n } => write!(f, "n_joints = {n} not in 1..={JOINTS_MAX}"),
             Self::NonFinite => write!(f, "non-finite value in observation"),
+            Self::BadPlanSteps { n } => write!(f, "plan_steps = {n} not in 0..={T_MAX}"),
         }
     }
 }

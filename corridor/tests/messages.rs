@@ -90,6 +90,6 @@ fn observation_validation() {
 #[test]
 fn message_sizes_are_fixed() {
     // the chunk is the big one; its size is part of the IPC contract (docs/contract.md)
-    assert_eq!(std::mem::size_of::<ActionChunk>(), 7 * 8 + 4 * 4 + 64 * 16 * 4 + 8 * 3 * 4);
+    assert_eq!(std::mem::size_of::<ActionChunk>(), 7 * 8 + 6 * 4 + 64 * 16 * 4 + 8 * 3 * 4);
     assert!(std::mem::size_of::<corridor::Telemetry>() < 1024);
 }

@@ -15,8 +15,8 @@ use corridor::{ActionChunk, ChunkError, Observation, Telemetry, D_MAX, JOINTS_MA
 /// layout, so bump the version in the type name (the `TYPE_NAME` const *and* the derive's
 /// `type_name(...)`), then pin the new hash here.
 const PINNED: [(&str, u64); 5] = [
-    ("corridor::ActionChunk/v3", 0xc8fc_5e5e_1bc1_eb48),
-    ("corridor::Observation/v2", 0x31fc_428f_19fe_755a),
+    ("corridor::ActionChunk/v4", 0x01e8_a31e_d492_7729),
+    ("corridor::Observation/v3", 0x81a8_5a74_f018_4b85),
     ("corridor::Telemetry/v3", 0xcf65_bdcc_6a48_8c28),
     ("corridor::SceneState/v1", 0x6067_1528_a1de_6a1a),
     ("corridor::ImageFrame/v1", 0x4e59_2849_ecc1_495a),
@@ -172,7 +172,7 @@ fn the_layout_hash_sees_every_part_of_the_table() {
     let mut fields = base.fields.to_vec();
     fields[1].offset += 8;
     assert_ne!(MessageInfo { fields: Box::leak(fields.into_boxed_slice()), ..base }.layout_hash(), h);
-    assert_ne!(MessageInfo { type_name: "corridor::ActionChunk/v4", ..base }.layout_hash(), h);
+    assert_ne!(MessageInfo { type_name: "corridor::ActionChunk/v5", ..base }.layout_hash(), h);
     assert_ne!(MessageInfo { size: base.size + 8, ..base }.layout_hash(), h);
 }
 
@@ -200,7 +200,7 @@ fn the_readme_counts_the_fault_classes_the_contract_has() {
 
 #[test]
 fn fault_classes_follow_the_chunk_checks() {
-    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 19);
+    assert_eq!(FAULT_CLASSES, CHUNK_ERROR_CLASSES + 20);
     assert_eq!(FAULT_COUNTERS, 32);
     assert_eq!(&FAULT_NAMES[..CHUNK_ERROR_CLASSES], &ChunkError::CLASS_NAMES[..]);
     for (j, f) in FaultClass::ALL.iter().enumerate() {

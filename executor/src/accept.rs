@@ -47,6 +47,68 @@ pub struct ObsRecord {
     /// [`Observation::digest`](corridor::Observation::digest) of what was published, once
     /// [sealed](Acceptance::seal); `None` while its content may still be filled in.
     pub digest: Option<u64>,
+    /// The plan the observation reported (`Observation::plan_seq`, `plan_steps`).
+    pub plan: PlanRef,
+}
+
+/// The plan an observation reported: which chunk, from which of its steps, how many steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlanRef {
+    /// The chunk's sequence number (0: no plan).
+    pub seq: u64,
+    /// Its step in progress at the observation's time: `Observation::plan` row 0.
+    pub first: usize,
+    /// Rows reported.
+    pub steps: usize,
+}
+
+impl PlanRef {
+    /// No plan in force.
+    pub const NONE: Self = Self { seq: 0, first: 0, steps: 0 };
+}
+
+/// The observation-age limit: a floor, following the measured delay up to a cap
+/// (`ExecutorConfig::max_obs_age_ms`, `max_obs_age_follow`, `max_obs_age_cap_ms`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgeLimit {
+    /// Never below (ns).
+    pub floor_ns: u64,
+    /// Times the largest recent delay (0: fixed at the floor).
+    pub follow: f64,
+    /// Never above (ns).
+    pub cap_ns: u64,
+}
+
+/// Delays kept for the estimate (the largest of them counts).
+pub const DELAYS_KEPT: usize = 4;
+
+/// The delay between an observation and the chunk answering it reaching the executor, measured
+/// on every chunk that names a published observation: the largest of the last [`DELAYS_KEPT`],
+/// so a policy whose latency jitters is planned for at its slow end.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct DelayEstimate {
+    ns: [u64; DELAYS_KEPT],
+    steps: [u32; DELAYS_KEPT],
+    next: usize,
+}
+
+impl DelayEstimate {
+    /// A chunk with steps of `step_ns` arrived `delay_ns` after its observation.
+    pub fn record(&mut self, delay_ns: u64, step_ns: u64) {
+        self.ns[self.next] = delay_ns;
+        self.steps[self.next] = u32::try_from(delay_ns.div_ceil(step_ns.max(1))).unwrap_or(u32::MAX);
+        self.next = (self.next + 1) % DELAYS_KEPT;
+    }
+
+    /// The estimate in chunk steps, rounded up (0 before any measurement).
+    pub fn steps(&self) -> u32 {
+        self.steps.iter().copied().max().unwrap_or(0)
+    }
+
+    /// The estimate (ns).
+    pub fn ns(&self) -> u64 {
+        self.ns.iter().copied().max().unwrap_or(0)
+    }
 }
 
 /// Why a chunk was refused: its counter class and, for the stateless checks, the detail.
@@ -70,7 +132,8 @@ pub struct SessionSeq {
 #[derive(Debug, Clone)]
 pub struct Acceptance {
     limits: ChunkLimits,
-    max_obs_age_ns: u64,
+    age: AgeLimit,
+    delay: DelayEstimate,
     /// `sessions[0]` is the session of the last accepted chunk; `None` entries are unused and
     /// always after the used ones.
     sessions: [Option<SessionSeq>; SESSIONS],
@@ -79,18 +142,36 @@ pub struct Acceptance {
 }
 
 impl Acceptance {
-    /// No observation published yet; any first sequence number accepted.
+    /// No observation published yet; any first sequence number accepted. A fixed age limit
+    /// (`AgeLimit { floor_ns: max_obs_age_ns, follow: 0.0, .. }`) is [`Acceptance::with_age`].
     pub fn new(limits: ChunkLimits, max_obs_age_ns: u64) -> Self {
-        Self { limits, max_obs_age_ns, sessions: [None; SESSIONS], published: 0, history: [ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity(), digest: None }; OBS_HISTORY] }
+        Self::with_age(limits, AgeLimit { floor_ns: max_obs_age_ns, follow: 0.0, cap_ns: max_obs_age_ns })
     }
 
-    /// Record a published observation; returns its sequence number. Its digest is not known
-    /// yet ([`Acceptance::seal`]).
-    pub fn publish(&mut self, time_ns: u64, pose: Pose) -> u64 {
+    /// [`Acceptance::new`] with an age limit that follows the measured delay.
+    pub fn with_age(limits: ChunkLimits, age: AgeLimit) -> Self {
+        let empty = ObsRecord { seq: u64::MAX, time_ns: 0, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
+        Self { limits, age, delay: DelayEstimate::default(), sessions: [None; SESSIONS], published: 0, history: [empty; OBS_HISTORY] }
+    }
+
+    /// Record a published observation that reported `plan`; returns its sequence number. Its
+    /// digest is not known yet ([`Acceptance::seal`]).
+    pub fn publish(&mut self, time_ns: u64, pose: Pose, plan: PlanRef) -> u64 {
         let seq = self.published;
-        self.history[(seq % OBS_HISTORY as u64) as usize] = ObsRecord { seq, time_ns, pose, digest: None };
+        self.history[(seq % OBS_HISTORY as u64) as usize] = ObsRecord { seq, time_ns, pose, digest: None, plan };
         self.published += 1;
         seq
+    }
+
+    /// The measured delay.
+    pub fn delay(&self) -> &DelayEstimate {
+        &self.delay
+    }
+
+    /// The age limit in force (ns): the floor, or the followed delay, within the cap.
+    pub fn max_obs_age_ns(&self) -> u64 {
+        let followed = (self.delay.ns() as f64 * self.age.follow).min(self.age.cap_ns as f64) as u64;
+        self.age.floor_ns.max(followed)
     }
 
     /// The observation `seq` was published with content of digest `digest`: from now on only
@@ -138,7 +219,9 @@ impl Acceptance {
     /// observation record the chunk was computed from. `unsealed` gives the digest of the
     /// observation whose record is not sealed yet (the latest), and is called only when the
     /// chunk answers that one.
-    pub fn check(&self, c: &ActionChunk, now_ns: u64, unsealed: impl FnOnce() -> u64) -> Result<ObsRecord, Rejection> {
+    /// A chunk that names a published observation (whatever happens to it after) is a delay
+    /// measurement: the age limit follows it ([`AgeLimit`]).
+    pub fn check(&mut self, c: &ActionChunk, now_ns: u64, unsealed: impl FnOnce() -> u64) -> Result<ObsRecord, Rejection> {
         c.validate(&self.limits).map_err(|e| (Fault::Invalid(e.class() as u8), Some(e)))?;
         // Only against its own session: another session's numbers say nothing about this one.
         if let Some(last) = self.last_seq_of(c.session) {
@@ -159,7 +242,11 @@ impl Acceptance {
         if c.obs_digest != rec.digest.unwrap_or_else(unsealed) {
             return Err((Fault::Class(FaultClass::ObsDigest), None));
         }
-        if now_ns.saturating_sub(rec.time_ns) > self.max_obs_age_ns {
+        // Judged by the limit before this measurement, which then counts for later chunks.
+        let age = now_ns.saturating_sub(rec.time_ns);
+        let limit = self.max_obs_age_ns();
+        self.delay.record(age, c.step_period_ns);
+        if age > limit {
             return Err((Fault::Class(FaultClass::ObsTooOld), None));
         }
         Ok(rec)
@@ -234,8 +321,8 @@ mod tests {
     #[test]
     fn sequence_and_observation_rules() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let s0 = a.publish(1_000, Pose::identity());
-        let rec = ObsRecord { seq: s0, time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let s0 = a.publish(1_000, Pose::identity(), PlanRef::NONE);
+        let rec = ObsRecord { seq: s0, time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         let c5 = chunk(5, &rec);
         assert!(a.check(&c5, 2_000, || DIGEST).is_ok());
         a.commit(&c5);
@@ -265,7 +352,7 @@ mod tests {
     #[test]
     fn a_new_session_starts_a_fresh_sequence_so_no_chunk_locks_a_later_one_out() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity(), PlanRef::NONE), time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         let (legit, rogue, successor) = (0x1111, 0x2222, 0x3333);
         assert_eq!(offer(&mut a, &in_session(legit, 10, &rec)), Ok(()));
         // A chunk from another session with the largest sequence number there is…
@@ -283,7 +370,7 @@ mod tests {
     #[test]
     fn within_a_session_duplicates_and_regressions_are_refused_as_before() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity(), PlanRef::NONE), time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         for session in [0u64, 7] {
             assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Ok(()));
             assert_eq!(offer(&mut a, &in_session(session, 100, &rec)), Err(Fault::Class(FaultClass::SeqDuplicate)));
@@ -297,7 +384,7 @@ mod tests {
     #[test]
     fn a_superseded_session_keeps_its_mark_until_forgotten() {
         let mut a = Acceptance::new(ChunkLimits::default(), 500_000_000);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity(), PlanRef::NONE), time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         assert_eq!(offer(&mut a, &in_session(1, 50, &rec)), Ok(()));
         assert_eq!(offer(&mut a, &in_session(2, 1, &rec)), Ok(()));
         // A late (or replayed) chunk of the session that was taken over is still a regression.
@@ -322,7 +409,7 @@ mod tests {
     #[test]
     fn commit_keeps_the_most_recent_sessions_in_order() {
         let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
-        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let rec = ObsRecord { seq: a.publish(1_000, Pose::identity(), PlanRef::NONE), time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         for (s, q) in [(1, 1), (2, 1), (3, 1), (2, 2), (4, 1), (5, 1)] {
             a.commit(&in_session(s, q, &rec));
         }
@@ -364,7 +451,7 @@ mod tests {
     #[test]
     fn a_chunk_answering_other_content_under_a_real_seq_and_time_is_refused() {
         let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
-        let first = ObsRecord { seq: a.publish(1_000, Pose::identity()), time_ns: 1_000, pose: Pose::identity(), digest: None };
+        let first = ObsRecord { seq: a.publish(1_000, Pose::identity(), PlanRef::NONE), time_ns: 1_000, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         // The latest observation: its digest comes from the caller, only when it is needed.
         assert!(a.check(&chunk(1, &first), 2_000, || DIGEST).is_ok());
         let forged = ActionChunk { obs_digest: DIGEST ^ 1, ..chunk(1, &first) };
@@ -374,7 +461,7 @@ mod tests {
         assert_eq!(a.check(&chunk(1, &unknown), 2_000, || unreachable!()).map(|_| ()), Err((Fault::Class(FaultClass::ObsUnknown), None)));
         // Sealed when the next observation replaces it: the caller's digest is then the new one's.
         a.seal(first.seq, DIGEST);
-        a.publish(1_050, Pose::identity());
+        a.publish(1_050, Pose::identity(), PlanRef::NONE);
         assert!(a.check(&chunk(1, &first), 2_000, || unreachable!()).is_ok());
         assert_eq!(a.check(&forged, 2_000, || unreachable!()).map(|_| ()), Err((Fault::Class(FaultClass::ObsDigest), None)));
         // Sealing a forgotten observation changes nothing.
@@ -385,9 +472,9 @@ mod tests {
     #[test]
     fn evicted_observations_are_unknown() {
         let mut a = Acceptance::new(ChunkLimits::default(), u64::MAX);
-        let first = ObsRecord { seq: a.publish(10, Pose::identity()), time_ns: 10, pose: Pose::identity(), digest: None };
+        let first = ObsRecord { seq: a.publish(10, Pose::identity(), PlanRef::NONE), time_ns: 10, pose: Pose::identity(), digest: None, plan: PlanRef::NONE };
         for i in 0..OBS_HISTORY as u64 {
-            a.publish(20 + i, Pose::identity());
+            a.publish(20 + i, Pose::identity(), PlanRef::NONE);
         }
         assert_eq!(a.check(&chunk(1, &first), 1_000, || DIGEST).map(|_| ()), Err((Fault::Class(FaultClass::ObsUnknown), None)));
     }

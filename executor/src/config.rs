@@ -30,8 +30,17 @@ pub struct ExecutorConfig {
     pub obs_period_ms: f64,
     /// Fraction of the arm's velocity/acceleration/jerk limits the motion generator may use.
     pub limit_scale: f64,
-    /// A chunk computed from an observation older than this is rejected (ms).
+    /// A chunk computed from an observation older than this is rejected (ms): the floor of
+    /// the age limit, which follows the policy's measured delay (`max_obs_age_follow`).
     pub max_obs_age_ms: f64,
+    /// The age limit follows the policy: it is this many times the largest of the last few
+    /// measured delays (observation to chunk arrival), never below `max_obs_age_ms` and never
+    /// above `max_obs_age_cap_ms`, so that a slow policy is not refused for a delay it has
+    /// shown, while no policy can get a chunk older than the cap accepted. 0: fixed at
+    /// `max_obs_age_ms`.
+    pub max_obs_age_follow: f64,
+    /// The bound on the followed age limit (ms).
+    pub max_obs_age_cap_ms: f64,
     /// No valid chunk accepted for this long while moving: the policy is stale or gone, stop
     /// (ms). Must exceed the policy's refresh interval plus its latency.
     pub stale_after_ms: f64,
@@ -88,6 +97,8 @@ impl Default for ExecutorConfig {
             obs_period_ms: 50.0,
             limit_scale: 0.9,
             max_obs_age_ms: 500.0,
+            max_obs_age_follow: 2.0,
+            max_obs_age_cap_ms: 1000.0,
             stale_after_ms: 2000.0,
             on_policy_lost: OnPolicyLost::Stop,
             ik_iters_per_tick: 10,
@@ -279,6 +290,11 @@ fn within(v: f64, lo: f64, hi: f64) -> bool {
 }
 
 impl ExecutorConfig {
+    /// The observation-age limit as [`crate::accept::Acceptance`] applies it.
+    pub fn age_limit(&self) -> crate::accept::AgeLimit {
+        crate::accept::AgeLimit { floor_ns: (self.max_obs_age_ms * 1e6) as u64, follow: self.max_obs_age_follow, cap_ns: (self.max_obs_age_cap_ms * 1e6) as u64 }
+    }
+
     /// Load from a TOML file.
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
@@ -305,6 +321,8 @@ impl ExecutorConfig {
         need("obs_period_ms", self.obs_period_ms, within(self.obs_period_ms, period_ms, 10_000.0), "must be in [one control period, 10000] ms")?;
         need("limit_scale", self.limit_scale, self.limit_scale.is_finite() && self.limit_scale > 0.0 && self.limit_scale <= 1.0, "must be in (0, 1]")?;
         need("max_obs_age_ms", self.max_obs_age_ms, within(self.max_obs_age_ms, period_ms, 60_000.0), "must be in [one control period, 60000] ms")?;
+        need("max_obs_age_follow", self.max_obs_age_follow, within(self.max_obs_age_follow, 0.0, 10.0), "must be in [0, 10] (0: the limit is fixed)")?;
+        need("max_obs_age_cap_ms", self.max_obs_age_cap_ms, within(self.max_obs_age_cap_ms, self.max_obs_age_ms, 60_000.0), "must be in [max_obs_age_ms, 60000] ms")?;
         need("stale_after_ms", self.stale_after_ms, within(self.stale_after_ms, period_ms, 600_000.0), "must be in [one control period, 600000] ms")?;
         need("ik_iters_per_tick", self.ik_iters_per_tick, (1..=1000).contains(&self.ik_iters_per_tick), "must be in 1..=1000")?;
         need("prefetch_ticks", self.prefetch_ticks, self.prefetch_ticks <= 1000, "must be in 0..=1000")?;

@@ -19,12 +19,12 @@
 //! fixed queue a logger drains off the hot path ([`Executor::drain_events`]).
 //! `tests/no_alloc.rs` proves it over 100,000+ ticks.
 
-use corridor::msg::{EXECUTOR_STATES, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK};
+use corridor::msg::{EXECUTOR_STATES, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_SIM_CLOCK, PLAN_COLS};
 use corridor::{ActionChunk, CorridorMonitor, MonitorError, Observation, StepCheck, Telemetry, Verdict};
 use corridor_arm::{ArmState, Ik, IkConfig, Kinematics, Robot, ARM_DOF};
 use heapless::Deque;
 
-use crate::accept::{Acceptance, Rejection};
+use crate::accept::{Acceptance, PlanRef, Rejection};
 use crate::config::ExecutorConfig;
 use crate::fallback::State;
 use crate::fault::{Fault, FAULT_CLASSES};
@@ -134,6 +134,12 @@ pub struct Executor<R: Robot> {
     obs_digest: Option<u64>,
     next_obs_ns: u64,
     episode_start: bool,
+    /// The observation that asked for a chunk (`seq`, `time_ns`) and is not answered yet: no
+    /// other asks while it is, so a slow policy is not asked again for every observation that
+    /// arrives while it computes.
+    request: Option<(u64, u64)>,
+    /// Observations are stamped in simulated time ([`OBS_FLAG_SIM_CLOCK`]).
+    sim_clock: bool,
     faults: [u64; FAULT_CLASSES],
     chunks_accepted: u64,
     last_check: Option<StepCheck>,
@@ -143,6 +149,17 @@ pub struct Executor<R: Robot> {
     usage: LimitUse,
     flood: Flood,
     ticks: u64,
+}
+
+/// Where a chunk with frozen steps joins the plan ([`Executor::frozen_splice`]).
+#[derive(Debug, Clone, Copy)]
+struct FrozenSplice {
+    /// The plan's step the chunk's step 0 is.
+    first: usize,
+    /// Chunk steps already begun.
+    skip: usize,
+    /// The chunk's time base.
+    start_ns: u64,
 }
 
 /// Flood detection: which of the last 128 ticks found the chunk queue full (bit 0 this one).
@@ -243,7 +260,7 @@ impl<R: Robot> Executor<R> {
         // Warm-started minimum-norm steps keep the posture continuous instead.
         let ik = Ik::new(IkConfig { nullspace_gain: 0.0, ..IkConfig::default() }, limits, robot.home());
         let mut ex = Self {
-            accept: Acceptance::new(cfg.chunk.limits(), (cfg.max_obs_age_ms * 1e6) as u64),
+            accept: Acceptance::with_age(cfg.chunk.limits(), cfg.age_limit()),
             fsm: Fallback::new(&cfg.fallback),
             cfg,
             robot,
@@ -262,6 +279,8 @@ impl<R: Robot> Executor<R> {
             obs_digest: None,
             next_obs_ns: now_ns,
             episode_start: true,
+            request: None,
+            sim_clock: false,
             faults: [0; FAULT_CLASSES],
             chunks_accepted: 0,
             last_check: None,
@@ -400,6 +419,7 @@ impl<R: Robot> Executor<R> {
         self.monitor.reset();
         self.plan.active = false;
         self.accept.forget_sequence();
+        self.request = None;
         self.episode_start = true;
         self.last_accept_obs_ns = now_ns;
         self.last_accept_ns = now_ns;
@@ -428,8 +448,34 @@ impl<R: Robot> Executor<R> {
         }
     }
 
+    /// Observations are stamped in simulated time (lockstep): they carry
+    /// [`OBS_FLAG_SIM_CLOCK`], and a chunk's `send_time_ns` is in that clock.
+    pub fn set_simulated_clock(&mut self, on: bool) {
+        self.sim_clock = on;
+    }
+
+    /// The outstanding chunk request went unanswered (a lockstep wait ran out): the next
+    /// observation asks again.
+    pub fn request_unanswered(&mut self) {
+        self.request = None;
+    }
+
+    /// The delay measured between observations and the chunks answering them.
+    pub fn delay(&self) -> &crate::accept::DelayEstimate {
+        self.accept.delay()
+    }
+
+    /// The observation-age limit in force (ns), which follows the measured delay.
+    pub fn max_obs_age_ns(&self) -> u64 {
+        self.accept.max_obs_age_ns()
+    }
+
     /// Offer a chunk (at most one per tick). A rejected chunk changes nothing but its counter.
     pub fn offer_chunk(&mut self, c: &ActionChunk, now_ns: u64) -> Result<(), Fault> {
+        // Any answer to the outstanding request (or a later observation) ends it, taken or not.
+        if self.request.is_some_and(|(seq, _)| c.obs_seq >= seq) {
+            self.request = None;
+        }
         match self.try_accept(c, now_ns) {
             Ok(skipped) => {
                 self.chunks_accepted += 1;
@@ -488,9 +534,13 @@ impl<R: Robot> Executor<R> {
         // task fields are filled in by the driver after the tick that made it.
         let (obs, cached) = (&self.obs, &mut self.obs_digest);
         let rec = self.accept.check(c, now_ns, || *cached.get_or_insert_with(|| obs.digest()))?;
+        // Real-time chunking: the frozen steps continue the plan in force, so the chunk is
+        // integrated from where that plan's step `first` starts and runs on its time grid.
+        let frozen = if c.frozen > 0 { Some(self.frozen_splice(c, &rec)?) } else { None };
+        let from = frozen.map_or(rec.pose, |f| self.plan.start_of(f.first));
         // The chunk's own corridor (its planned Δp against its anchors): the monitor's ceiling.
         let d = &mut self.draft;
-        d.integrate(c, &rec.pose);
+        d.integrate(c, &from);
         let (delta, tolerance) = match self.monitor.assess(&d.dp[..d.t], &d.anchors[..d.k]) {
             Ok(a) => (a.delta, Some(a.tolerance)),
             // With the corridor off nothing corridor-related refuses a chunk, a chunk that
@@ -506,7 +556,10 @@ impl<R: Robot> Executor<R> {
             }
         }
         let moving = self.fsm.state() == State::Nominal && self.plan.active;
-        let (skip, start_ns) = self.plan.splice_point(moving, rec.time_ns, now_ns, c.step_period_ns);
+        let (skip, start_ns) = match frozen {
+            Some(f) => (f.skip, f.start_ns),
+            None => self.plan.splice_point(moving, rec.time_ns, now_ns, c.step_period_ns),
+        };
         if skip >= d.t {
             return Err((Fault::Class(FaultClass::ObsTooOld), None));
         }
@@ -532,6 +585,30 @@ impl<R: Robot> Executor<R> {
         let t = self.fsm.accepted();
         self.transition(t, now_ns);
         Ok(skip)
+    }
+
+    /// Where a chunk with frozen steps joins the plan in force (see `ActionChunk::frozen`):
+    /// the plan its observation reported must still be the one executing, in motion, with
+    /// the chunk's step period; it must have had the frozen steps; and each frozen row must be
+    /// that plan's row, bit for bit. Step `i` of the chunk is then the plan's step
+    /// `first + i`, due when that one was; the steps already begun are skipped.
+    fn frozen_splice(&self, c: &ActionChunk, rec: &crate::accept::ObsRecord) -> Result<FrozenSplice, Rejection> {
+        let refuse = Err((Fault::Class(FaultClass::FrozenMismatch), None));
+        let (f, p, r) = (c.frozen as usize, &self.plan, rec.plan);
+        let continues = self.fsm.state() == State::Nominal && p.active && r.seq != 0 && p.seq == r.seq && p.period_ns() == c.step_period_ns;
+        if !continues || f > r.steps || f > c.t as usize || r.first + f > p.t {
+            return refuse;
+        }
+        if (0..f).any(|i| c.actions[i][..PLAN_COLS] != p.row(r.first + i)[..]) {
+            return refuse;
+        }
+        let skip = p.next.saturating_sub(r.first);
+        if skip >= c.t as usize {
+            return Err((Fault::Class(FaultClass::ObsTooOld), None));
+        }
+        // Step i is due at the plan's due(first + i) = due(first) + i·period.
+        let start_ns = p.due(r.first).saturating_sub(c.step_period_ns);
+        Ok(FrozenSplice { first: r.first, skip, start_ns })
     }
 
     /// Point the motion generator at the current step's waypoint (kept while its IK is behind).
@@ -819,11 +896,32 @@ impl<R: Robot> Executor<R> {
             o.episode += 1;
             self.episode_start = false;
         }
-        if wants {
+        if self.sim_clock {
+            flags |= OBS_FLAG_SIM_CLOCK;
+        }
+        // A request whose answer could no longer be accepted is given up: ask again.
+        let max_age = self.accept.max_obs_age_ns();
+        if self.request.is_some_and(|(_, t)| now_ns.saturating_sub(t) > max_age) {
+            self.request = None;
+        }
+        let ask = wants && self.request.is_none();
+        if ask {
             flags |= OBS_FLAG_REQUEST_CHUNK;
         }
         o.flags = flags;
-        o.seq = self.accept.publish(now_ns, pose);
+        // The rest of the plan, for a policy that continues it (real-time chunking).
+        let p = &self.plan;
+        let plan = if p.active && self.fsm.state() == State::Nominal && p.next < p.t { PlanRef { seq: p.seq, first: p.next, steps: p.t - p.next } } else { PlanRef::NONE };
+        o.plan_seq = plan.seq;
+        o.plan_steps = plan.steps as u32;
+        for (i, row) in o.plan.iter_mut().enumerate() {
+            *row = if i < plan.steps { *p.row(plan.first + i) } else { [0.0; PLAN_COLS] };
+        }
+        o.delay_steps = self.accept.delay().steps();
+        o.seq = self.accept.publish(now_ns, pose, plan);
+        if ask {
+            self.request = Some((o.seq, now_ns));
+        }
     }
 
     /// The latest observation (valid after a tick that reported `observation_due`).

@@ -2,6 +2,7 @@
 //! targets solved ahead within a per-tick IK budget. Sized at compile time (T_MAX waypoints);
 //! nothing here allocates.
 
+use corridor::msg::PLAN_COLS;
 use corridor::{ActionChunk, K_MAX, T_MAX, V3};
 use corridor_arm::{pose::rot_exp, ArmLimits, Ik, IkStatus, Kinematics, Pose, ARM_DOF};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -53,6 +54,8 @@ pub struct Draft {
     pub start_ns: u64,
     /// The plan starts in motion (a splice), not from standstill.
     pub moving: bool,
+    /// The pose the waypoints are integrated from (where step 0 starts).
+    pub base: Pose,
     /// World-frame waypoint positions.
     pub pos: [Vector3<f64>; T_MAX],
     /// World-frame waypoint orientations.
@@ -77,6 +80,7 @@ impl Draft {
             skip: 0,
             start_ns: 0,
             moving: false,
+            base: Pose::identity(),
             pos: [Vector3::zeros(); T_MAX],
             rot: [UnitQuaternion::identity(); T_MAX],
             q_first: [[0.0; ARM_DOF]; 2],
@@ -93,6 +97,7 @@ impl Draft {
         self.t = c.t as usize;
         let (t, k) = c.planned_and_anchors(&mut self.dp, &mut self.anchors);
         self.k = k;
+        self.base = *from;
         let mut pos = from.pos;
         let mut rot = from.rot;
         for i in 0..t {
@@ -163,9 +168,14 @@ pub struct Plan {
     pub next: usize,
     /// The motion generator tracks step `next`.
     pub target_set: bool,
+    /// The pose step 0 starts from (the waypoints are integrated from it).
+    base: Pose,
     pos: [Vector3<f64>; T_MAX],
     rot: [UnitQuaternion<f64>; T_MAX],
     grip: [f64; T_MAX],
+    /// The chunk's rows as it sent them (columns `..PLAN_COLS`): what observations report of
+    /// the plan, and what a real-time-chunking chunk's frozen steps are checked against.
+    rows: [[f32; PLAN_COLS]; T_MAX],
     q: [[f64; ARM_DOF]; T_MAX],
     /// Waypoints `first..solved` have joint targets; `ik_q` is the partial solution of `solved`.
     solved: usize,
@@ -214,9 +224,11 @@ impl Plan {
             first: 0,
             next: 0,
             target_set: false,
+            base: Pose::identity(),
             pos: [Vector3::zeros(); T_MAX],
             rot: [UnitQuaternion::identity(); T_MAX],
             grip: [-1.0; T_MAX],
+            rows: [[0.0; PLAN_COLS]; T_MAX],
             q: [[0.0; ARM_DOF]; T_MAX],
             solved: 0,
             ik_q: [0.0; ARM_DOF],
@@ -282,10 +294,12 @@ impl Plan {
         self.first = skip;
         self.next = skip;
         self.target_set = false;
+        self.base = d.base;
         self.pos[..t].copy_from_slice(&d.pos[..t]);
         self.rot[..t].copy_from_slice(&d.rot[..t]);
         for i in 0..t {
             self.grip[i] = c.actions[i][corridor::msg::layout::GRIPPER] as f64;
+            self.rows[i].copy_from_slice(&c.actions[i][..PLAN_COLS]);
         }
         self.q[skip] = d.q_first[0];
         if d.n_first == 2 {
@@ -303,6 +317,24 @@ impl Plan {
         // acceleration and jerk limits, which the plan (written for an arm in motion) ignores.
         self.monitor_from = skip + 1 + if d.moving { 0 } else { grace };
         self.delta = delta;
+    }
+
+    /// The pose step `i` starts from: the waypoint of step `i − 1`, or the base for step 0.
+    pub fn start_of(&self, i: usize) -> Pose {
+        match i.checked_sub(1) {
+            Some(j) if j < self.t => Pose { pos: self.pos[j], rot: self.rot[j] },
+            _ => self.base,
+        }
+    }
+
+    /// Row `i` of the chunk as it was sent (columns `..PLAN_COLS`).
+    pub fn row(&self, i: usize) -> &[f32; PLAN_COLS] {
+        &self.rows[i]
+    }
+
+    /// The chunk step period (ns).
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
     }
 
     /// Steps left after the one in progress, as a fraction of the chunk.

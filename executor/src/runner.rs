@@ -237,10 +237,16 @@ impl<R: Robot> core::fmt::Debug for Io<'_, R> {
 /// `Some(flag)` publishes it on the tick after (the wall-clock loop): an observation tick is
 /// the loop's heaviest after a waypoint switch, with which it mostly coincides, and the record's
 /// timing percentiles cost microseconds, which the next (plain) tick has to spare.
-fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64, telemetry_due: Option<&mut bool>) -> bool {
-    io.source.poll(&mut |c| {
-        let _ = ex.offer_chunk(c, now);
-    });
+fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats, now: u64, telemetry_due: Option<&mut bool>, mut held: Option<&mut Held>) -> bool {
+    match held.as_deref_mut() {
+        Some(h) => {
+            h.release(ex, now);
+            io.source.poll(&mut |c| h.take(ex, c, now));
+        }
+        None => io.source.poll(&mut |c| {
+            let _ = ex.offer_chunk(c, now);
+        }),
+    }
     ex.chunk_queue(io.source.overflowed());
     let info = ex.tick(now);
     let mut asked = false;
@@ -268,6 +274,57 @@ fn iterate<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: &LoopStats
         }
     }
     asked
+}
+
+/// Lockstep: the longest a chunk is held for its stamped arrival after its observation
+/// (simulated ns). A stamp beyond it is not a simulated latency (a policy stamping its host's
+/// monotonic clock, say): such a chunk is offered as it comes.
+pub const HOLD_MAX_NS: u64 = 60_000_000_000;
+
+/// Lockstep: a chunk that answers before its policy's simulated latency has passed (its
+/// `send_time_ns`, in simulated time, is later than now), held until simulated time reaches it
+/// so that the arm keeps executing while the policy "thinks". One slot: a policy asked once
+/// per request has at most one answer in flight.
+#[derive(Debug)]
+pub struct Held {
+    chunk: ActionChunk,
+    full: bool,
+}
+
+impl Default for Held {
+    fn default() -> Self {
+        Self { chunk: ActionChunk::zeroed(), full: false }
+    }
+}
+
+impl Held {
+    /// Offer `c` now, or hold it until its stamp.
+    fn take<R: Robot>(&mut self, ex: &mut Executor<R>, c: &ActionChunk, now: u64) {
+        let due = c.send_time_ns;
+        if due <= now || due.saturating_sub(c.obs_time_ns) > HOLD_MAX_NS {
+            let _ = ex.offer_chunk(c, now);
+            return;
+        }
+        if self.full {
+            // A second answer in flight: the older one is offered now rather than lost.
+            let _ = ex.offer_chunk(&self.chunk, now);
+        }
+        self.chunk = *c;
+        self.full = true;
+    }
+
+    /// Offer the held chunk once simulated time has reached its stamp.
+    fn release<R: Robot>(&mut self, ex: &mut Executor<R>, now: u64) {
+        if self.full && self.chunk.send_time_ns <= now {
+            self.full = false;
+            let _ = ex.offer_chunk(&self.chunk, now);
+        }
+    }
+
+    /// A chunk is held.
+    pub fn holding(&self) -> bool {
+        self.full
+    }
 }
 
 /// The fixed-rate loop: run until the supervisor says stop or `shutdown` is set. Lateness is
@@ -324,7 +381,7 @@ pub fn run<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &mut Io<
         if io.source.take_lost() {
             ex.policy_lost(deadline);
         }
-        iterate(ex, io, stats, deadline, Some(&mut telemetry_due));
+        iterate(ex, io, stats, deadline, Some(&mut telemetry_due), None);
         stats.compute.record(monotonic_ns().saturating_sub(start));
         io.log.forward(ex);
         k += 1;
@@ -363,7 +420,7 @@ pub fn run_paced<R: Robot, C: Clock>(ex: &mut Executor<R>, clock: &mut C, io: &m
         if io.source.take_lost() {
             ex.policy_lost(now);
         }
-        iterate(ex, io, stats, now, Some(&mut telemetry_due));
+        iterate(ex, io, stats, now, Some(&mut telemetry_due), None);
         stats.compute.record(monotonic_ns().saturating_sub(start));
         io.log.forward(ex);
         expected = now + period;
@@ -413,7 +470,9 @@ fn publish_telemetry<R: Robot>(ex: &mut Executor<R>, io: &mut Io<'_, R>, stats: 
 
 /// Lockstep in simulated time: like [`run`], but when an observation asks for a chunk the
 /// clock stands still until one arrives (or `wait` of wall time passes), so evaluation is
-/// deterministic given the policy's answers and as fast as the compute allows. Lateness is
+/// deterministic given the policy's answers and as fast as the compute allows. Observations
+/// carry `OBS_FLAG_SIM_CLOCK`; a chunk stamped to arrive later in simulated time (the
+/// policy's latency, `send_time_ns`) is [`Held`] until then while the arm executes on. Lateness is
 /// zero by construction; compute excludes the wait for the policy. A policy the source reports
 /// gone ends the run once the arm is at rest ([`run_lockstep_with`] for the other options).
 pub fn run_lockstep<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::clock::SimClock, io: &mut Io<'_, R>, stats: &mut LoopStats, wait: std::time::Duration) -> RunEnd {
@@ -431,6 +490,8 @@ pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::cloc
     // A loss reported in an earlier run (episode) still holds until a policy is back.
     let mut lost = io.source.link() == PolicyLink::Gone;
     let mut misses = 0u32;
+    ex.set_simulated_clock(true);
+    let mut held = Held::default();
     loop {
         let now = clock.now_ns();
         let start = monotonic_ns();
@@ -438,7 +499,7 @@ pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::cloc
             ex.policy_lost(now);
             lost = true;
         }
-        let asked = iterate(ex, io, stats, now, None);
+        let asked = iterate(ex, io, stats, now, None, Some(&mut held));
         let mut spent = monotonic_ns().saturating_sub(start);
         stats.lateness.record(0);
         if asked && !lost {
@@ -450,7 +511,7 @@ pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::cloc
                 io.source.poll(&mut |c| {
                     got = true;
                     let t = monotonic_ns();
-                    let _ = ex.offer_chunk(c, now);
+                    held.take(ex, c, now);
                     spent += monotonic_ns().saturating_sub(t);
                 });
                 if !got {
@@ -460,6 +521,7 @@ pub fn run_lockstep_with<R: Robot>(ex: &mut Executor<R>, clock: &mut crate::cloc
             if got {
                 misses = 0;
             } else if io.source.link() != PolicyLink::Gone && !io.shutdown.load(Ordering::Relaxed) {
+                ex.request_unanswered();
                 misses += 1;
                 let wait_ms = opts.wait.as_millis() as u64;
                 if opts.lost_after_misses > 0 && misses >= opts.lost_after_misses {

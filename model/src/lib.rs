@@ -12,6 +12,10 @@
 //! * [`trigger`] and [`runner`]: when to infer (threshold on the remaining chunk, lockstep
 //!   requests, episode starts) and the loop that infers into a loaned sample, validates, stamps
 //!   and sends — a chunk that is not finite or not valid is never sent, only counted.
+//! * [`chunking`] and [`latency`]: what a chunk does about the plan that runs while it is
+//!   computed (drop the passed steps, LeRobot's aggregation, real-time chunking), and a
+//!   simulated inference latency for evaluations; [`feedback`]: the executor's telemetry read
+//!   back (its state changes and the refusals of this policy's chunks).
 //! * [`bench`]: chunk latency including the IPC send.
 //!
 //! Allocation: sessions, tensors and output buffers are made once at load; per chunk the
@@ -20,6 +24,9 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod chunking;
+pub mod feedback;
+pub mod latency;
 /// The bundle's manifest and files, checked without ONNX Runtime (its own crate, so that the
 /// executor validates a bundle exactly as the policy process does).
 pub use corridor_bundle as bundle;
@@ -37,5 +44,8 @@ pub use bundle::{Bundle, BundleError, ImageInput, Manifest};
 pub use expert::ScriptedExpert;
 pub use onnx::{OnnxOptions, OnnxPolicy};
 pub use policy::{ChunkShape, InferError, Policy};
+pub use chunking::Chunking;
+pub use feedback::Feedback;
+pub use latency::Latency;
 pub use runner::{Counters, FrameGate, Runner, RunnerConfig, StepOutcome};
 pub use trigger::{Reason, Trigger};

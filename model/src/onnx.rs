@@ -9,6 +9,12 @@
 //! actions = z ⊙ action_std + action_mean      anchors = anchors_n ⊙ anchor_std + anchor_mean
 //! ```
 //!
+//! With real-time chunking's guidance on (`OnnxOptions::rtc_beta`) and a plan reported in the
+//! observation, each step also pulls the predicted clean chunk `x̂ = z − s·v` toward that plan
+//! Y (normalized) on the soft mask W: `z ← z − Δ·v + Δ·min(β, (1−τ)/(τ r²))·W⊙(Y − x̂)`, τ = 1 − s
+//! (the paper's guidance with the identity in place of the Jacobian ∂x̂/∂z, which ONNX Runtime
+//! cannot give; docs/method.md).
+//!
 //! Sessions, input tensors and (pre-allocated) output tensors are created once in
 //! [`OnnxPolicy::load`] and reused for every chunk.
 
@@ -38,11 +44,14 @@ pub struct OnnxOptions {
     pub intra_threads: usize,
     /// Seed of the noise generator.
     pub seed: u64,
+    /// Real-time chunking's guidance: `Some(β)` steers the sampler toward the plan an
+    /// observation reports over their overlap ([`crate::chunking`]); `None`: unguided.
+    pub rtc_beta: Option<f32>,
 }
 
 impl Default for OnnxOptions {
     fn default() -> Self {
-        Self { ort_lib: None, intra_threads: 1, seed: 0 }
+        Self { ort_lib: None, intra_threads: 1, seed: 0, rtc_beta: None }
     }
 }
 
@@ -189,6 +198,11 @@ pub struct OnnxPolicy {
     planned: [corridor::V3; corridor::T_MAX],
     /// The manifest's chunk smoothing (`None`: σ = 0).
     smoother: Option<crate::smooth::ChunkSmoother>,
+    /// Guidance clip β (`None`: no guidance).
+    rtc_beta: Option<f32>,
+    /// The guidance target (normalized, T×D) and the soft mask (per step), filled per chunk.
+    guide_y: Vec<f32>,
+    guide_w: Vec<f32>,
 }
 
 /// The noise seed of an episode: the policy's base seed mixed with what identifies the scene
@@ -331,6 +345,9 @@ impl OnnxPolicy {
             selector: Box::new(corridor::AnchorSelector::new()),
             planned: [[0.0; 3]; corridor::T_MAX],
             smoother: crate::smooth::ChunkSmoother::new(m.t, m.smooth_sigma),
+            rtc_beta: opts.rtc_beta,
+            guide_y: vec![0.0; tu * du],
+            guide_w: vec![0.0; tu],
             encoder,
             expert,
             encoder_run,
@@ -413,7 +430,26 @@ impl OnnxPolicy {
         Ok(anchors)
     }
 
-    fn sample(&mut self) -> Result<(), InferError> {
+    /// Set up the guidance toward the plan `obs` reports; whether there is any.
+    fn prepare_guidance(&mut self, obs: &Observation) -> bool {
+        let m = &self.manifest;
+        let overlap = (obs.plan_steps as usize).min(m.t);
+        if self.rtc_beta.is_none() || overlap == 0 {
+            return false;
+        }
+        let frozen = crate::chunking::frozen_steps(obs, m.t);
+        crate::chunking::soft_mask(frozen, overlap, &mut self.guide_w);
+        let cols = m.d.min(corridor::msg::PLAN_COLS);
+        for i in 0..m.t {
+            for c in 0..m.d {
+                // Columns the plan does not report are not guided (their weight is 0 below).
+                self.guide_y[i * m.d + c] = if i < overlap && c < cols { (obs.plan[i][c] - m.action.mean[c]) / m.action.std[c] } else { 0.0 };
+            }
+        }
+        true
+    }
+
+    fn sample(&mut self, guided: bool) -> Result<(), InferError> {
         let rt = |e: ort::Error| InferError::Runtime(e.to_string());
         let n_steps = self.manifest.flow_steps;
         let dt = 1.0f32 / n_steps as f32;
@@ -450,9 +486,24 @@ impl OnnxPolicy {
                 return Err(InferError::Runtime(format!("expert `{}` has {} values, expected {}", names.v, v.len(), z.len())));
             }
             let mut finite = true;
-            for (zz, vv) in z.iter_mut().zip(v) {
-                *zz -= dt * vv;
-                finite &= zz.is_finite();
+            match (guided, self.rtc_beta) {
+                (true, Some(beta)) => {
+                    let k = dt * crate::chunking::guidance_weight(s_i, beta);
+                    let (d, cols) = (self.manifest.d, self.manifest.d.min(corridor::msg::PLAN_COLS));
+                    for (j, (zz, vv)) in z.iter_mut().zip(v).enumerate() {
+                        let (row, col) = (j / d, j % d);
+                        let w = if col < cols { self.guide_w[row] } else { 0.0 };
+                        let x_hat = *zz - s_i * vv;
+                        *zz += -dt * vv + k * w * (self.guide_y[j] - x_hat);
+                        finite &= zz.is_finite();
+                    }
+                }
+                _ => {
+                    for (zz, vv) in z.iter_mut().zip(v) {
+                        *zz -= dt * vv;
+                        finite &= zz.is_finite();
+                    }
+                }
             }
             if !finite {
                 return Err(InferError::NonFiniteOutput { tensor: "v" });
@@ -503,7 +554,8 @@ impl Policy for OnnxPolicy {
             self.episode_pending = false;
         }
         let anchors = self.encode(obs)?;
-        self.sample()?;
+        let guided = self.prepare_guidance(obs);
+        self.sample(guided)?;
         let m = &self.manifest;
         let rt = |e: ort::Error| InferError::Runtime(e.to_string());
         let (_, z) = self.z.try_extract_tensor::<f32>().map_err(rt)?;

@@ -5,11 +5,14 @@ use std::num::NonZeroU64;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, FrameError, FrameSpec, ImageFrame, Observation, OBS_FLAG_EPISODE_START};
+use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, FrameError, FrameSpec, ImageFrame, Observation, Telemetry, OBS_FLAG_EPISODE_START, OBS_FLAG_SIM_CLOCK};
 use corridor_ipc::{IpcError, PublishError, Publisher, Subscriber};
 use serde::Serialize;
 
+use crate::chunking::Chunking;
 use crate::clock::monotonic_ns;
+use crate::feedback::Feedback;
+use crate::latency::{Delays, Latency};
 use crate::policy::{InferError, Policy};
 use crate::trigger::{Reason, Trigger};
 
@@ -31,11 +34,15 @@ pub struct RunnerConfig {
     /// the executor scopes sequence numbers to it, so a restarted policy is taken at once and
     /// no earlier chunk can lock it out.
     pub session: Option<NonZeroU64>,
+    /// Inference latency to simulate (an evaluation condition; default none).
+    pub latency: Latency,
+    /// What a chunk does about the plan that runs while it is computed.
+    pub chunking: Chunking,
 }
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default(), first_seq: 1, session: None }
+        Self { threshold: 0.5, lockstep_only: false, limits: ChunkLimits::default(), first_seq: 1, session: None, latency: Latency::default(), chunking: Chunking::Drop }
     }
 }
 
@@ -70,6 +77,14 @@ pub struct Counters {
     /// Observations not answered because one with the same `seq` and digest was answered
     /// already (a replay: the executor publishes each observation once).
     pub replayed_observations: u64,
+    /// Chunks sent with a frozen prefix (real-time chunking), and the steps frozen in all.
+    pub chunks_frozen: u64,
+    /// Steps frozen in all.
+    pub frozen_steps: u64,
+    /// Chunks sent averaged with the plan in force (aggregation).
+    pub chunks_aggregated: u64,
+    /// The largest simulated inference latency applied (ms, 0: none).
+    pub latency_ms_max: u64,
 }
 
 /// Observations answered that a [`Runner`] remembers, to refuse replays of them.
@@ -171,6 +186,12 @@ pub struct Runner<P: Policy> {
     /// `(seq, digest)` of the last [`ANSWERED_KEPT`] observations answered (ring).
     answered: [Option<(u64, u64)>; ANSWERED_KEPT],
     answered_next: usize,
+    chunking: Chunking,
+    delays: Delays,
+    /// When the observation being answered was received (wall clock), for a simulated latency.
+    received: Instant,
+    telemetry: Option<Subscriber<Telemetry>>,
+    feedback: Feedback,
 }
 
 impl<P: Policy> Runner<P> {
@@ -187,7 +208,45 @@ impl<P: Policy> Runner<P> {
         // rand's thread RNG is seeded from the OS: two runs (two processes) draw independent
         // ids; a collision has probability ~2⁻⁶⁴.
         let session = cfg.session.unwrap_or_else(rand::random::<NonZeroU64>).get();
-        Self { policy, trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only), limits: cfg.limits, seq: cfg.first_seq.saturating_sub(1), session, pending_flags: 0, counters: Counters::default(), frames: None, answered: [None; ANSWERED_KEPT], answered_next: 0 }
+        Self {
+            policy,
+            trigger: Trigger::new(t, cfg.threshold, cfg.lockstep_only),
+            limits: cfg.limits,
+            seq: cfg.first_seq.saturating_sub(1),
+            session,
+            pending_flags: 0,
+            counters: Counters::default(),
+            frames: None,
+            answered: [None; ANSWERED_KEPT],
+            answered_next: 0,
+            chunking: cfg.chunking,
+            delays: Delays::new(cfg.latency),
+            received: Instant::now(),
+            telemetry: None,
+            feedback: Feedback::default(),
+        }
+    }
+
+    /// Read the executor's telemetry from `sub` on every step: its state changes and the
+    /// fault counters that rise are logged and counted ([`Runner::feedback`]).
+    pub fn with_feedback(mut self, sub: Subscriber<Telemetry>) -> Self {
+        self.telemetry = Some(sub);
+        self
+    }
+
+    /// What the executor said back so far.
+    pub fn feedback(&self) -> &Feedback {
+        &self.feedback
+    }
+
+    fn read_telemetry(&mut self) {
+        let Some(sub) = self.telemetry.as_ref() else { return };
+        // A receive error is a broken connection: no feedback, the policy runs on.
+        while let Ok(Some(t)) = sub.try_receive() {
+            let rec: Telemetry = *t;
+            drop(t);
+            self.feedback.telemetry(&rec);
+        }
     }
 
     /// Whether the observation `seq` with content `digest` was answered already. The executor
@@ -221,6 +280,7 @@ impl<P: Policy> Runner<P> {
     /// Consume every pending observation, then, if a chunk is due for the newest valid one,
     /// compute it in a loaned sample and send it. Never blocks.
     pub fn step(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>) -> Result<StepOutcome, IpcError> {
+        self.read_telemetry();
         let mut latest: Option<Observation> = None;
         while let Some(sample) = observations.try_receive()? {
             self.counters.observations += 1;
@@ -236,7 +296,11 @@ impl<P: Policy> Runner<P> {
                 tracing::warn!(seq = obs.seq, "observation already answered: a replay, skipped");
                 continue;
             }
-            self.pending_flags |= obs.flags;
+            // Only an episode start carries over to the newest observation: a request is for
+            // the observation that made it, and one superseded while the policy computed is
+            // answered by answering the newest (asking again would re-plan back to back).
+            self.pending_flags |= obs.flags & OBS_FLAG_EPISODE_START;
+            self.feedback.observation(&obs);
             if latest.replace(obs).is_some() {
                 self.counters.superseded_observations += 1;
             }
@@ -244,6 +308,7 @@ impl<P: Policy> Runner<P> {
         let Some(obs) = latest else {
             return Ok(StepOutcome::Idle);
         };
+        self.received = Instant::now();
         Ok(self.answer(&obs, chunks))
     }
 
@@ -285,20 +350,47 @@ impl<P: Policy> Runner<P> {
             }
         }
         let seq = self.seq + 1;
-        let (policy, limits, session) = (&mut self.policy, &self.limits, self.session);
+        let delay_ns = self.delays.draw_ns();
+        let (policy, limits, session, chunking, received) = (&mut self.policy, &self.limits, self.session, self.chunking, self.received);
+        let mut frozen = 0u32;
         let result = chunks.publish_with(|c: &mut ActionChunk| {
             policy.infer(obs, c).map_err(Refusal::Infer)?;
+            match chunking {
+                Chunking::Drop => {}
+                Chunking::Aggregate { old_weight } => crate::chunking::aggregate(c, obs, old_weight),
+                Chunking::Rtc { .. } => crate::chunking::freeze(c, obs, crate::chunking::frozen_steps(obs, c.t as usize)),
+            }
             c.seq = seq;
             c.session = session;
             c.answer(obs);
             c.validate(limits).map_err(Refusal::Invalid)?;
-            // Last: the send time is as close to the send as the API allows.
-            c.send_time_ns = monotonic_ns();
+            if obs.flags & OBS_FLAG_SIM_CLOCK != 0 {
+                // Simulated time: the answer is ready `delay` after the observation, in its clock.
+                c.send_time_ns = obs.time_ns.saturating_add(delay_ns);
+            } else {
+                // The wall clock: a model this slow would answer only now.
+                let ready = received + Duration::from_nanos(delay_ns);
+                let now = Instant::now();
+                if ready > now {
+                    std::thread::sleep(ready - now);
+                }
+                // Last: the send time is as close to the send as the API allows.
+                c.send_time_ns = monotonic_ns();
+            }
+            frozen = c.frozen;
             Ok(())
         });
         match result {
             Ok(reached) => {
                 self.seq = seq;
+                self.counters.latency_ms_max = self.counters.latency_ms_max.max(delay_ns / 1_000_000);
+                if frozen > 0 {
+                    self.counters.chunks_frozen += 1;
+                    self.counters.frozen_steps += u64::from(frozen);
+                }
+                if matches!(self.chunking, Chunking::Aggregate { .. }) && obs.plan_steps > 0 {
+                    self.counters.chunks_aggregated += 1;
+                }
                 self.trigger.sent(obs.seq);
                 self.counters.chunks_sent += 1;
                 self.answered[self.answered_next] = Some((obs.seq, digest));

@@ -99,11 +99,15 @@ pub enum FaultClass {
     /// with that `obs_seq`/`obs_time_ns`: it was computed from other content (a forged or
     /// altered observation carrying a real one's sequence number and time).
     ObsDigest,
+    /// A real-time-chunking chunk's frozen steps are not the plan it claims to continue: the
+    /// plan its observation reported is no longer in force, it froze more steps than that
+    /// plan had, or a frozen row differs from the plan's row.
+    FrozenMismatch,
 }
 
 impl FaultClass {
     /// Number of classes.
-    pub const COUNT: usize = 19;
+    pub const COUNT: usize = 20;
     /// All classes, in index order.
     pub const ALL: [Self; Self::COUNT] = [
         Self::SeqDuplicate,
@@ -125,6 +129,7 @@ impl FaultClass {
         Self::ChunkFlood,
         Self::PolicyGone,
         Self::ObsDigest,
+        Self::FrozenMismatch,
     ];
     /// snake_case names, in the order of [`FaultClass::ALL`].
     pub const NAMES: [&'static str; Self::COUNT] = [
@@ -147,6 +152,7 @@ impl FaultClass {
         "chunk_flood",
         "policy_gone",
         "obs_digest",
+        "frozen_mismatch",
     ];
 
     /// Index into `Telemetry::faults` (and [`FAULT_NAMES`]).

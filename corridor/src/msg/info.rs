@@ -242,7 +242,7 @@ impl ActionChunk {
     /// The layout table.
     pub const INFO: MessageInfo = message_info!(
         ActionChunk,
-        [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, actions, anchors]
+        [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, frozen, reserved, actions, anchors]
     );
     /// [`MessageInfo::layout_hash`] of [`ActionChunk::INFO`].
     pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();
@@ -268,7 +268,11 @@ impl Observation {
             gripper,
             gripper_width,
             goal,
-            object
+            object,
+            plan_seq,
+            plan_steps,
+            delay_steps,
+            plan
         ]
     );
     /// [`MessageInfo::layout_hash`] of [`Observation::INFO`].

@@ -10,7 +10,7 @@ use corridor_ipc::{flags, IpcError, Services};
 use corridor_process::ProcessError;
 use corridor_model::bench::{run_bench, BenchError};
 use corridor_model::chunk_faults::{FaultConfig, FaultKind, PerturbConfig, PerturbError, Perturbed};
-use corridor_model::{BundleError, FrameGate, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_model::{BundleError, Chunking, FrameGate, Latency, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
 
 #[derive(Parser, Debug)]
@@ -79,6 +79,40 @@ struct PolicyArgs {
     /// Anchors K of the scripted expert (at most T) [range: 1 <= x <= 8]
     #[arg(long, default_value_t = 3, value_parser = flags::int::<u32>(1, corridor::K_MAX as u32))]
     expert_k: u32,
+    /// What a chunk does about the plan that keeps running while it is computed (the
+    /// observation reports that plan and the executor's measured delay): `drop` sends it as
+    /// computed (the executor drops the steps that passed); `aggregate` averages the overlap
+    /// with the old plan (LeRobot's async inference); `rtc` freezes the steps that run before
+    /// it arrives and, for a bundle, guides the sampler toward the old plan (real-time chunking)
+    #[arg(long, value_enum, default_value_t = ChunkingArg::Drop)]
+    chunking: ChunkingArg,
+    /// `--chunking aggregate`: weight of the old plan's action [range: 0 <= x <= 1]
+    #[arg(long, default_value_t = f64::from(Chunking::LEROBOT_OLD_WEIGHT), value_parser = flags::real(0.0, 1.0))]
+    aggregate_old_weight: f64,
+    /// `--chunking rtc`: the guidance clip β [range: 0 <= x <= 100]
+    #[arg(long, default_value_t = f64::from(Chunking::RTC_BETA), value_parser = flags::real(0.0, 100.0))]
+    rtc_beta: f64,
+}
+
+/// `--chunking` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum ChunkingArg {
+    /// As computed.
+    Drop,
+    /// LeRobot's weighted average over the overlap.
+    Aggregate,
+    /// Real-time chunking: frozen prefix, guided sampling.
+    Rtc,
+}
+
+impl PolicyArgs {
+    fn chunking(&self) -> Chunking {
+        match self.chunking {
+            ChunkingArg::Drop => Chunking::Drop,
+            ChunkingArg::Aggregate => Chunking::Aggregate { old_weight: self.aggregate_old_weight as f32 },
+            ChunkingArg::Rtc => Chunking::Rtc { beta: self.rtc_beta as f32 },
+        }
+    }
 }
 
 #[derive(Args, Debug)]
@@ -108,6 +142,19 @@ struct RunArgs {
     /// within the bundle's `[image] max_age_ms` [range: 0 <= x <= 3600000]
     #[arg(long, default_value_t = 2000, value_parser = flags::int::<u64>(0, 3_600_000))]
     frame_wait_ms: u64,
+    /// Simulated inference latency (ms): every chunk takes effect this long after the
+    /// observation it answers. In lockstep (`corridor-executor --clock sim`) the chunk is stamped
+    /// to arrive then in simulated time and the arm executes on meanwhile (reproducible,
+    /// independent of load); on the wall clock the policy waits that long before sending
+    /// [range: 0 <= x <= 60000]
+    #[arg(long, default_value_t = 0.0, value_parser = flags::real(0.0, 60_000.0))]
+    latency_ms: f64,
+    /// Uniform jitter of the latency, ± this many ms per chunk (seeded) [range: 0 <= x <= 60000]
+    #[arg(long, default_value_t = 0.0, value_parser = flags::real(0.0, 60_000.0))]
+    latency_jitter_ms: f64,
+    /// Seed of the latency jitter [range: 0 <= x <= 2^64-1]
+    #[arg(long, default_value_t = 0, value_parser = flags::int::<u64>(0, u64::MAX))]
+    latency_seed: u64,
     #[command(flatten)]
     perturb: PerturbArgs,
 }
@@ -241,7 +288,11 @@ enum CliError {
 
 fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, CliError> {
     let dir = p.bundle.as_ref().ok_or(CliError::NoBundle)?;
-    let opts = OnnxOptions { ort_lib: p.ort_lib.clone(), intra_threads: p.threads, seed: p.seed };
+    let rtc_beta = match p.chunking() {
+        Chunking::Rtc { beta } => Some(beta),
+        _ => None,
+    };
+    let opts = OnnxOptions { ort_lib: p.ort_lib.clone(), intra_threads: p.threads, seed: p.seed, rtc_beta };
     Ok(OnnxPolicy::load(dir, &opts)?)
 }
 
@@ -274,7 +325,8 @@ fn serve_loaded<P: Policy>(policy: P, args: &RunArgs, perturb: &PerturbConfig, s
     let observations = services.observation_subscriber()?;
     let chunks = services.chunk_publisher()?;
     let first_seq = args.first_seq.unwrap_or_else(corridor_model::clock::monotonic_ns).max(1);
-    let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, ..RunnerConfig::default() };
+    let latency = Latency { ms: args.latency_ms, jitter_ms: args.latency_jitter_ms, seed: args.latency_seed };
+    let cfg = RunnerConfig { threshold: args.threshold, lockstep_only: args.lockstep, first_seq, latency, chunking: args.policy.chunking(), ..RunnerConfig::default() };
     let waits = Waits { poll: Duration::from_micros(args.poll_us.max(1)), frame: Duration::from_millis(args.frame_wait_ms), stop };
     if !perturb.is_active() {
         // Also when only `--obs-noise 0` was given: the unperturbed path, unchanged.
@@ -330,14 +382,23 @@ fn serve<P: Policy>(
     let Waits { poll, frame: frame_wait, stop } = waits;
     log_ready(&policy, cfg, services);
     let frames = frame_gate(&policy, cfg, services, frame_wait)?;
-    let mut runner = Runner::new(policy, cfg);
+    let mut runner = Runner::new(policy, cfg).with_feedback(services.telemetry_subscriber()?);
     if let Some(g) = frames {
         runner = runner.with_frames(g);
     }
     runner.run(observations, chunks, stop, poll)?;
-    let c = runner.counters();
-    tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
+    log_stopped(&runner);
     Ok(())
+}
+
+/// The closing lines: what the policy did, and what the executor said back.
+fn log_stopped<P: Policy>(runner: &Runner<P>) {
+    let c = runner.counters();
+    let f = runner.feedback();
+    tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), feedback = %serde_json::to_string(f).unwrap_or_default(), "policy stopped");
+    if let Some(line) = f.summary_line() {
+        tracing::warn!("{line}");
+    }
 }
 
 /// [`serve`] with the policy wrapped in [`Perturbed`]: the loop of `Runner::run`, plus telling
@@ -365,7 +426,7 @@ fn serve_perturbed<P: Policy>(
         perturb_seed = perturb.seed,
         "perturbation on: this policy is deliberately degraded"
     );
-    let mut runner = Runner::new(policy, cfg);
+    let mut runner = Runner::new(policy, cfg).with_feedback(services.telemetry_subscriber()?);
     if let Some(g) = frames {
         runner = runner.with_frames(g);
     }
@@ -385,8 +446,7 @@ fn serve_perturbed<P: Policy>(
             tracing::info!(counters = ?runner.counters(), perturbation = ?runner.policy().counters(), "policy running");
         }
     }
-    let c = runner.counters();
-    tracing::info!(counters = %serde_json::to_string(c).unwrap_or_default(), "policy stopped");
+    log_stopped(&runner);
     let p = runner.policy().counters();
     // Warn, like the start line: `corridor run` logs its processes at warn, and a degraded run's
     // counts belong in its log.

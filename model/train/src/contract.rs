@@ -4,7 +4,7 @@
 use corridor::msg::{
     cameras_hash as rust_cameras_hash, layout, task, ActionChunk, ExecutorState, FrameError, FrameSpec, ImageFrame, MessageInfo, Observation, SceneState, StateField, Telemetry,
     CHUNK_ERROR_CLASSES, EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, IMAGE_CHANNELS, IMAGE_PIXELS_MAX, MESSAGES,
-    OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, VIEWS_MAX,
+    OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_SIM_CLOCK, PLAN_COLS, VIEWS_MAX,
 };
 use corridor::{CorridorSpace, CorridorSpec, SelectionMode, D_MAX, JOINTS_MAX};
 use pyo3::exceptions::PyKeyError;
@@ -231,6 +231,8 @@ pub(crate) fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LAYOUT", cols)?;
     m.add("OBS_FLAG_REQUEST_CHUNK", OBS_FLAG_REQUEST_CHUNK)?;
     m.add("OBS_FLAG_EPISODE_START", OBS_FLAG_EPISODE_START)?;
+    m.add("OBS_FLAG_SIM_CLOCK", OBS_FLAG_SIM_CLOCK)?;
+    m.add("PLAN_COLS", PLAN_COLS)?;
     m.add("EXECUTOR_STATE_NAMES", ExecutorState::NAMES.to_vec())?;
     m.add("EXECUTOR_STATES", EXECUTOR_STATES)?;
     m.add("FAULT_NAMES", FAULT_NAMES.to_vec())?;

@@ -1,0 +1,190 @@
+//! What a policy does about its own latency: the plan in force keeps executing while it
+//! computes, so the chunk it sends takes effect some steps after the observation it answers.
+//! The observation reports that plan (`Observation::plan`, `plan_steps`) and the executor's
+//! estimate of the delay (`delay_steps`); docs/method.md ("Latency and real-time chunking").
+//!
+//! * [`Chunking::Drop`]: send the chunk as computed; the executor drops the steps that have
+//!   passed by the time it arrives and splices the rest in (no continuity with the old plan).
+//! * [`Chunking::Aggregate`]: LeRobot's async-inference aggregation, reimplemented from its
+//!   documentation: where the new chunk overlaps the old plan (the same future time steps), the
+//!   sent action is a weighted average, `w_old · old + (1 − w_old) · new` (LeRobot's
+//!   `weighted_average`: 0.3 / 0.7); the executor then drops the passed steps as for `Drop`.
+//! * [`Chunking::Rtc`]: real-time chunking (Black et al. 2025): the steps that will have run
+//!   before the chunk arrives are frozen to the old plan (copied, so the executor can check them
+//!   bit for bit and splice after them), and a flow-matching sampler is guided toward the old
+//!   plan over the rest of the overlap with a soft mask ([`soft_mask`], [`guidance_weight`]).
+
+use corridor::msg::{layout, ActionChunk, Observation, PLAN_COLS};
+
+/// How a chunk answers an observation made while an older plan runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Chunking {
+    /// As computed; the executor drops the passed steps.
+    Drop,
+    /// Overlapping steps averaged with the old plan, `old_weight` on the old one.
+    Aggregate {
+        /// Weight of the old plan's action, in [0, 1].
+        old_weight: f32,
+    },
+    /// Frozen prefix plus guided sampling (the guidance in samplers that support it).
+    Rtc {
+        /// Largest guidance weight β (the paper's 5).
+        beta: f32,
+    },
+}
+
+impl Chunking {
+    /// LeRobot's default aggregation weight on the old chunk.
+    pub const LEROBOT_OLD_WEIGHT: f32 = 0.3;
+    /// The RTC paper's guidance clip β.
+    pub const RTC_BETA: f32 = 5.0;
+
+    /// Short name (logs, summaries).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Drop => "drop",
+            Self::Aggregate { .. } => "aggregate",
+            Self::Rtc { .. } => "rtc",
+        }
+    }
+}
+
+/// The steps of `obs`'s plan a chunk answering it freezes: the executor's delay estimate,
+/// at most the plan's rows and the chunk's length.
+pub fn frozen_steps(obs: &Observation, t: usize) -> usize {
+    (obs.delay_steps as usize).min(obs.plan_steps as usize).min(t)
+}
+
+/// Real-time chunking's hard part: copy the first `frozen` rows of the observation's plan
+/// into `out` (columns `..PLAN_COLS`, exactly as reported) and declare them frozen.
+pub fn freeze(out: &mut ActionChunk, obs: &Observation, frozen: usize) {
+    for (row, plan) in out.actions.iter_mut().zip(&obs.plan).take(frozen) {
+        row[..PLAN_COLS].copy_from_slice(plan);
+    }
+    out.frozen = frozen as u32;
+}
+
+/// LeRobot's aggregation over the overlap of `out` with the observation's plan: every
+/// column of the action and planned Δp, `old_weight · old + (1 − old_weight) · new`; the
+/// gripper stays within its range (a convex combination of two values in it).
+pub fn aggregate(out: &mut ActionChunk, obs: &Observation, old_weight: f32) {
+    let overlap = (obs.plan_steps as usize).min(out.t as usize);
+    for (row, plan) in out.actions.iter_mut().zip(&obs.plan).take(overlap) {
+        for (x, &old) in row[..PLAN_COLS].iter_mut().zip(plan) {
+            *x = old_weight * old + (1.0 - old_weight) * *x;
+        }
+        row[layout::GRIPPER] = row[layout::GRIPPER].clamp(-1.0, 1.0);
+    }
+    out.frozen = 0;
+}
+
+/// The soft mask of real-time chunking over a chunk of `out.len()` steps: 1 on the `frozen`
+/// steps, then decaying exponentially to 0 at the end of the overlap (`overlap` steps of the
+/// old plan are known), 0 after it:
+/// `w_i = c_i (e^{c_i} − 1)/(e − 1)` with `c_i = (overlap − i)/(overlap − frozen + 1)`.
+pub fn soft_mask(frozen: usize, overlap: usize, out: &mut [f32]) {
+    let overlap = overlap.max(frozen);
+    let span = (overlap - frozen + 1) as f32;
+    let e1 = core::f32::consts::E - 1.0;
+    for (i, w) in out.iter_mut().enumerate() {
+        *w = if i < frozen {
+            1.0
+        } else if i < overlap {
+            let c = (overlap - i) as f32 / span;
+            c * (c.exp() - 1.0) / e1
+        } else {
+            0.0
+        };
+    }
+}
+
+/// The guidance weight at flow time `s` (our convention: s = 1 noise, s = 0 data; the paper's
+/// τ = 1 − s): `min(β, (1 − τ)/(τ r²))` with `r² = (1 − τ)²/(τ² + (1 − τ)²)`, β at τ = 0.
+pub fn guidance_weight(s: f32, beta: f32) -> f32 {
+    let tau = 1.0 - s;
+    if tau <= 0.0 {
+        return beta;
+    }
+    let r2 = (1.0 - tau) * (1.0 - tau) / (tau * tau + (1.0 - tau) * (1.0 - tau));
+    if r2 <= 0.0 {
+        return beta;
+    }
+    ((1.0 - tau) / (tau * r2)).min(beta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mask_is_one_on_the_frozen_steps_decays_over_the_overlap_and_is_zero_after() {
+        let mut w = [0.0f32; 20];
+        soft_mask(3, 10, &mut w);
+        assert_eq!(&w[..3], &[1.0, 1.0, 1.0]);
+        // c_3 = 7/8: just below 1; strictly decreasing to the end of the overlap.
+        assert!(w[3] < 1.0 && w[3] > 0.7, "{}", w[3]);
+        assert!(w[3..10].windows(2).all(|p| p[1] < p[0]), "{w:?}");
+        assert!(w[9] > 0.0 && w[9] < 0.1, "{}", w[9]);
+        assert!(w[10..].iter().all(|&x| x == 0.0));
+        // No plan: nothing guided; a frozen count beyond the overlap freezes what there is.
+        soft_mask(0, 0, &mut w);
+        assert!(w.iter().all(|&x| x == 0.0));
+        soft_mask(4, 2, &mut w);
+        assert_eq!(&w[..5], &[1.0, 1.0, 1.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn the_guidance_weight_is_clipped_at_beta_near_noise_and_near_data() {
+        assert_eq!(guidance_weight(1.0, 5.0), 5.0);
+        // τ = 0.5: r² = 0.5, (1 − τ)/(τ r²) = 2.
+        assert!((guidance_weight(0.5, 5.0) - 2.0).abs() < 1e-6);
+        assert_eq!(guidance_weight(0.05, 5.0), 5.0);
+        assert!(guidance_weight(0.5, 1.0) <= 1.0);
+    }
+
+    fn obs_with_plan(rows: usize, value: f32, delay: u32) -> Observation {
+        let mut o = Observation::zeroed();
+        o.plan_seq = 9;
+        o.plan_steps = rows as u32;
+        o.delay_steps = delay;
+        for r in o.plan.iter_mut().take(rows) {
+            r.fill(value);
+            r[layout::GRIPPER] = 1.0;
+        }
+        o
+    }
+
+    #[test]
+    fn freezing_copies_the_reported_rows_exactly_and_no_more() {
+        let o = obs_with_plan(8, 0.004, 6);
+        let mut c = ActionChunk::example();
+        let before = c;
+        let f = frozen_steps(&o, c.t as usize);
+        assert_eq!(f, 6);
+        freeze(&mut c, &o, f);
+        assert_eq!(c.frozen, 6);
+        for i in 0..6 {
+            assert_eq!(c.actions[i][..PLAN_COLS], o.plan[i]);
+            assert_eq!(c.actions[i][PLAN_COLS..], before.actions[i][PLAN_COLS..], "columns past the plan's are the policy's");
+        }
+        assert_eq!(c.actions[6], before.actions[6]);
+        // The delay is capped by the plan's rows and the chunk's length.
+        assert_eq!(frozen_steps(&obs_with_plan(2, 0.0, 6), 50), 2);
+        assert_eq!(frozen_steps(&obs_with_plan(8, 0.0, 6), 4), 4);
+    }
+
+    #[test]
+    fn aggregation_averages_the_overlap_only() {
+        let o = obs_with_plan(5, 0.01, 0);
+        let mut c = ActionChunk::example();
+        let before = c;
+        aggregate(&mut c, &o, 0.3);
+        for i in 0..5 {
+            let want = 0.3 * 0.01 + 0.7 * before.actions[i][0];
+            assert!((c.actions[i][0] - want).abs() < 1e-9);
+            assert!((c.actions[i][layout::GRIPPER] - (0.3 + 0.7 * before.actions[i][layout::GRIPPER])).abs() < 1e-6);
+        }
+        assert_eq!(c.actions[5..], before.actions[5..]);
+        assert_eq!(c.frozen, 0);
+    }
+}
