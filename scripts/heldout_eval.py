@@ -40,6 +40,46 @@ def _load_wilson():
 wilson = _load_wilson()
 
 
+def run_task(exe: Path, task: str, policy: str, bundle: str, episodes: int, seed: int, d: Path, extra: list) -> dict | None:
+    """One `corridor run` of `episodes` scenes of `task` from `seed` into `d`, aggregated; None
+    (after printing why) when it wrote no summary."""
+    cmd = [str(exe), "run", "--policy", policy, "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(d)]
+    if policy == "onnx":
+        cmd += ["--bundle", bundle]
+    cmd += extra
+    t0 = time.time()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.time() - t0
+    sp = d / "summary.json"
+    if not sp.exists():
+        print(f"error: {task}: corridor run wrote no summary (exit {p.returncode}):\n{p.stderr[-2000:]}", file=sys.stderr)
+        return None
+    s = json.loads(sp.read_text())
+    ex = s.get("executor") or {}
+    eps = ex.get("episodes", [])
+    n = len(eps)
+    ok = sum(e["success"] for e in eps)
+    stops = sum(e.get("stops", 0) for e in eps)
+    cstops = sum(e.get("corridor_stops", 0) for e in eps)
+    ep_stopped = sum(1 for e in eps if e.get("stops", 0) > 0)
+    false_stops = sum(1 for e in eps if e["success"] and e.get("stops", 0) > 0)
+    lo, hi = wilson(ok, n)
+    return {"episodes": n, "successes": ok, "rate": ok / max(n, 1), "wilson95": [lo, hi], "stops": stops, "corridor_stops": cstops,
+            "episodes_stopped": ep_stopped, "episodes_corridor_stopped": sum(1 for e in eps if e.get("corridor_stops", 0) > 0),
+            "successful_with_stop": false_stops, "false_stop_rate": false_stops / max(ok, 1),
+            "failed_seeds": [e["seed"] for e in eps if not e["success"]], "latches": (ex.get("transitions_into") or {}).get("latched", 0),
+            "faults": ex.get("faults") or {}, "plan_smoothness": s.get("plan_smoothness"), "wall_s": wall}
+
+
+def print_row(task: str, r: dict) -> None:
+    ok, n, (lo, hi) = r["successes"], r["episodes"], r["wilson95"]
+    sm = r["plan_smoothness"] or {}
+    print(f"{task:<11} {ok:>3}/{n:<3} ({100 * ok / max(n, 1):5.1f} %, Wilson95 {lo:.2f}-{hi:.2f})  stops {r['stops']} (corridor {r['corridor_stops']}) "
+          f"in {r['episodes_stopped']} episodes, {r['successful_with_stop']} successful episodes stopped; "
+          f"jerk {sm.get('mean_squared_jerk', float('nan')):.3g} m2/s6, splice jump mean {sm.get('splice_jump_mean_mps', float('nan')):.4f} m/s  "
+          f"[{r['wall_s']:.0f} s]", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", choices=["onnx", "expert"], default="onnx")
@@ -59,36 +99,11 @@ def main() -> int:
     results = {"policy": a.policy, "bundle": a.bundle if a.policy == "onnx" else None, "seed": a.seed, "episodes": a.episodes,
                "load_before": os.getloadavg()[0], "tasks": {}}
     for task in a.tasks.split(","):
-        d = out / task
-        cmd = [str(exe), "run", "--policy", a.policy, "--task", task, "--episodes", str(a.episodes), "--seed", str(a.seed), "--out", str(d)]
-        if a.policy == "onnx":
-            cmd += ["--bundle", a.bundle]
-        cmd += a.extra
-        t0 = time.time()
-        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        wall = time.time() - t0
-        sp = d / "summary.json"
-        if not sp.exists():
-            print(f"error: {task}: corridor run wrote no summary (exit {p.returncode}):\n{p.stderr[-2000:]}", file=sys.stderr)
+        r = run_task(exe, task, a.policy, a.bundle, a.episodes, a.seed, out / task, a.extra)
+        if r is None:
             return 1
-        s = json.loads(sp.read_text())
-        eps = (s.get("executor") or {}).get("episodes", [])
-        n = len(eps)
-        ok = sum(e["success"] for e in eps)
-        stops = sum(e.get("stops", 0) for e in eps)
-        cstops = sum(e.get("corridor_stops", 0) for e in eps)
-        ep_stopped = sum(1 for e in eps if e.get("stops", 0) > 0)
-        false_stops = sum(1 for e in eps if e["success"] and e.get("stops", 0) > 0)
-        lo, hi = wilson(ok, n)
-        r = {"episodes": n, "successes": ok, "rate": ok / max(n, 1), "wilson95": [lo, hi], "stops": stops, "corridor_stops": cstops,
-             "episodes_stopped": ep_stopped, "successful_with_stop": false_stops,
-             "false_stop_rate": false_stops / max(ok, 1), "failed_seeds": [e["seed"] for e in eps if not e["success"]],
-             "plan_smoothness": s.get("plan_smoothness"), "wall_s": wall}
         results["tasks"][task] = r
-        sm = r["plan_smoothness"] or {}
-        print(f"{task:<11} {ok:>3}/{n:<3} ({100 * ok / max(n, 1):5.1f} %, Wilson95 {lo:.2f}-{hi:.2f})  stops {stops} (corridor {cstops}) in {ep_stopped} episodes, "
-              f"{false_stops} successful episodes stopped; jerk {sm.get('mean_squared_jerk', float('nan')):.3g} m2/s6, "
-              f"splice jump mean {sm.get('splice_jump_mean_mps', float('nan')):.4f} m/s  [{wall:.0f} s]", flush=True)
+        print_row(task, r)
     results["load_after"] = os.getloadavg()[0]
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {out / 'results.json'} (load {results['load_before']:.1f} -> {results['load_after']:.1f})")

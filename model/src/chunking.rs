@@ -27,10 +27,18 @@ pub enum Chunking {
         old_weight: f32,
     },
     /// Frozen prefix plus guided sampling (the guidance in samplers that support it).
-    Rtc {
-        /// Largest guidance weight β (the paper's 5).
-        beta: f32,
-    },
+    Rtc(RtcGuide),
+}
+
+/// Real-time chunking's guidance of a flow-matching sampler.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RtcGuide {
+    /// Largest guidance weight β (the paper's 5).
+    pub beta: f32,
+    /// Steps after the frozen ones over which the soft mask decays to 0 (at most the old
+    /// plan's rest). The paper guides the whole overlap; a short horizon leaves the policy free
+    /// to correct what the old plan would have got wrong further ahead.
+    pub horizon: usize,
 }
 
 impl Chunking {
@@ -38,6 +46,8 @@ impl Chunking {
     pub const LEROBOT_OLD_WEIGHT: f32 = 0.3;
     /// The RTC paper's guidance clip β.
     pub const RTC_BETA: f32 = 5.0;
+    /// The default guidance horizon after the frozen steps.
+    pub const RTC_HORIZON: usize = 8;
 
     /// Short name (logs, summaries).
     pub fn name(&self) -> &'static str {
@@ -78,9 +88,14 @@ pub fn aggregate(out: &mut ActionChunk, obs: &Observation, old_weight: f32) {
     out.frozen = 0;
 }
 
+/// The guided overlap: the old plan's `plan_steps`, at most `horizon` past the frozen ones.
+pub fn guided_overlap(frozen: usize, plan_steps: usize, horizon: usize) -> usize {
+    plan_steps.min(frozen + horizon)
+}
+
 /// The soft mask of real-time chunking over a chunk of `out.len()` steps: 1 on the `frozen`
-/// steps, then decaying exponentially to 0 at the end of the overlap (`overlap` steps of the
-/// old plan are known), 0 after it:
+/// steps, then decaying exponentially to 0 at the end of the overlap (the steps guided,
+/// [`guided_overlap`]), 0 after it:
 /// `w_i = c_i (e^{c_i} − 1)/(e − 1)` with `c_i = (overlap − i)/(overlap − frozen + 1)`.
 pub fn soft_mask(frozen: usize, overlap: usize, out: &mut [f32]) {
     let overlap = overlap.max(frozen);

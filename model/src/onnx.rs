@@ -12,7 +12,7 @@
 //! With real-time chunking's guidance on (`OnnxOptions::rtc_beta`) and a plan reported in the
 //! observation, each step also pulls the predicted clean chunk `x̂ = z − s·v` toward that plan
 //! Y (normalized) on the soft mask W: `z ← z − Δ·v + Δ·min(β, (1−τ)/(τ r²))·W⊙(Y − x̂)`, τ = 1 − s
-//! (the paper's guidance with the identity in place of the Jacobian ∂x̂/∂z, which ONNX Runtime
+//! (the paper's guidance, over a horizon, with the identity in place of the Jacobian ∂x̂/∂z, which ONNX Runtime
 //! cannot give; docs/method.md).
 //!
 //! Sessions, input tensors and (pre-allocated) output tensors are created once in
@@ -44,14 +44,14 @@ pub struct OnnxOptions {
     pub intra_threads: usize,
     /// Seed of the noise generator.
     pub seed: u64,
-    /// Real-time chunking's guidance: `Some(β)` steers the sampler toward the plan an
-    /// observation reports over their overlap ([`crate::chunking`]); `None`: unguided.
-    pub rtc_beta: Option<f32>,
+    /// Real-time chunking's guidance: steers the sampler toward the plan an observation
+    /// reports over their overlap ([`crate::chunking`]); `None`: unguided.
+    pub rtc: Option<crate::chunking::RtcGuide>,
 }
 
 impl Default for OnnxOptions {
     fn default() -> Self {
-        Self { ort_lib: None, intra_threads: 1, seed: 0, rtc_beta: None }
+        Self { ort_lib: None, intra_threads: 1, seed: 0, rtc: None }
     }
 }
 
@@ -198,8 +198,8 @@ pub struct OnnxPolicy {
     planned: [corridor::V3; corridor::T_MAX],
     /// The manifest's chunk smoothing (`None`: σ = 0).
     smoother: Option<crate::smooth::ChunkSmoother>,
-    /// Guidance clip β (`None`: no guidance).
-    rtc_beta: Option<f32>,
+    /// Real-time chunking's guidance (`None`: none).
+    rtc: Option<crate::chunking::RtcGuide>,
     /// The guidance target (normalized, T×D) and the soft mask (per step), filled per chunk.
     guide_y: Vec<f32>,
     guide_w: Vec<f32>,
@@ -345,7 +345,7 @@ impl OnnxPolicy {
             selector: Box::new(corridor::AnchorSelector::new()),
             planned: [[0.0; 3]; corridor::T_MAX],
             smoother: crate::smooth::ChunkSmoother::new(m.t, m.smooth_sigma),
-            rtc_beta: opts.rtc_beta,
+            rtc: opts.rtc,
             guide_y: vec![0.0; tu * du],
             guide_w: vec![0.0; tu],
             encoder,
@@ -433,11 +433,12 @@ impl OnnxPolicy {
     /// Set up the guidance toward the plan `obs` reports; whether there is any.
     fn prepare_guidance(&mut self, obs: &Observation) -> bool {
         let m = &self.manifest;
-        let overlap = (obs.plan_steps as usize).min(m.t);
-        if self.rtc_beta.is_none() || overlap == 0 {
+        let Some(g) = self.rtc else { return false };
+        let frozen = crate::chunking::frozen_steps(obs, m.t);
+        let overlap = crate::chunking::guided_overlap(frozen, (obs.plan_steps as usize).min(m.t), g.horizon);
+        if overlap == 0 {
             return false;
         }
-        let frozen = crate::chunking::frozen_steps(obs, m.t);
         crate::chunking::soft_mask(frozen, overlap, &mut self.guide_w);
         let cols = m.d.min(corridor::msg::PLAN_COLS);
         for i in 0..m.t {
@@ -486,9 +487,9 @@ impl OnnxPolicy {
                 return Err(InferError::Runtime(format!("expert `{}` has {} values, expected {}", names.v, v.len(), z.len())));
             }
             let mut finite = true;
-            match (guided, self.rtc_beta) {
-                (true, Some(beta)) => {
-                    let k = dt * crate::chunking::guidance_weight(s_i, beta);
+            match (guided, self.rtc) {
+                (true, Some(g)) => {
+                    let k = dt * crate::chunking::guidance_weight(s_i, g.beta);
                     let (d, cols) = (self.manifest.d, self.manifest.d.min(corridor::msg::PLAN_COLS));
                     for (j, (zz, vv)) in z.iter_mut().zip(v).enumerate() {
                         let (row, col) = (j / d, j % d);

@@ -10,6 +10,7 @@ use corridor_ipc::{flags, IpcError, Services};
 use corridor_process::ProcessError;
 use corridor_model::bench::{run_bench, BenchError};
 use corridor_model::chunk_faults::{FaultConfig, FaultKind, PerturbConfig, PerturbError, Perturbed};
+use corridor_model::chunking::RtcGuide;
 use corridor_model::{BundleError, Chunking, FrameGate, Latency, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
 
@@ -92,6 +93,10 @@ struct PolicyArgs {
     /// `--chunking rtc`: the guidance clip β [range: 0 <= x <= 100]
     #[arg(long, default_value_t = f64::from(Chunking::RTC_BETA), value_parser = flags::real(0.0, 100.0))]
     rtc_beta: f64,
+    /// `--chunking rtc`: steps after the frozen ones over which the guidance decays to 0
+    /// [range: 0 <= x <= 64]
+    #[arg(long, default_value_t = Chunking::RTC_HORIZON as u32, value_parser = flags::int::<u32>(0, corridor::T_MAX as u32))]
+    rtc_horizon: u32,
 }
 
 /// `--chunking` values.
@@ -110,7 +115,7 @@ impl PolicyArgs {
         match self.chunking {
             ChunkingArg::Drop => Chunking::Drop,
             ChunkingArg::Aggregate => Chunking::Aggregate { old_weight: self.aggregate_old_weight as f32 },
-            ChunkingArg::Rtc => Chunking::Rtc { beta: self.rtc_beta as f32 },
+            ChunkingArg::Rtc => Chunking::Rtc(RtcGuide { beta: self.rtc_beta as f32, horizon: self.rtc_horizon as usize }),
         }
     }
 }
@@ -288,11 +293,11 @@ enum CliError {
 
 fn onnx_policy(p: &PolicyArgs) -> Result<OnnxPolicy, CliError> {
     let dir = p.bundle.as_ref().ok_or(CliError::NoBundle)?;
-    let rtc_beta = match p.chunking() {
-        Chunking::Rtc { beta } => Some(beta),
+    let rtc = match p.chunking() {
+        Chunking::Rtc(g) => Some(g),
         _ => None,
     };
-    let opts = OnnxOptions { ort_lib: p.ort_lib.clone(), intra_threads: p.threads, seed: p.seed, rtc_beta };
+    let opts = OnnxOptions { ort_lib: p.ort_lib.clone(), intra_threads: p.threads, seed: p.seed, rtc };
     Ok(OnnxPolicy::load(dir, &opts)?)
 }
 
