@@ -47,7 +47,7 @@ impl Chunking {
     /// The RTC paper's guidance clip β.
     pub const RTC_BETA: f32 = 5.0;
     /// The default guidance horizon after the frozen steps.
-    pub const RTC_HORIZON: usize = 8;
+    pub const RTC_HORIZON: usize = 4;
 
     /// Short name (logs, summaries).
     pub fn name(&self) -> &'static str {
