@@ -29,6 +29,12 @@ A chunk that is not finite or fails ActionChunk::validate is never sent, only co
 Modes: `--mode onnx --bundle DIR` runs a policy bundle (encoder.onnx, expert.onnx, manifest.toml; \
 see model/README.md) with the flow-matching Euler sampler; `--mode expert` runs the built-in scripted \
 reach/push/pick-place expert.\n\n\
+Latency (docs/method.md, \"Latency and real-time chunking\"): `--latency-ms D` makes every chunk take \
+effect D ms after its observation (in lockstep stamped in simulated time, so the run stays reproducible); \
+`--chunking rtc` freezes the steps of the plan in force that run before the chunk arrives and guides the \
+sampler toward it (real-time chunking), `aggregate` averages the overlap (LeRobot's async inference), \
+`drop` (default) leaves the passed steps to the executor. The executor's telemetry is read back: its \
+state changes and every fault counter that rises are logged, and summed in the closing line.\n\n\
 Evaluation perturbations (off by default; see model/src/chunk_faults.rs): `--obs-noise M` adds \
 Gaussian noise to the observed positions, `--fault KIND` corrupts every chunk from `--fault-at-s` \
 on; the counts are logged at exit (`perturbation stopped`).\n\n\

@@ -37,7 +37,7 @@ MAIN_PYTHON = REPO / ".venv" / "bin" / "python"
 SDK_PATH = REPO / "model" / "train" / "python"
 
 # The names of the extension's contract exports (corridor_vla.wire and corridor_vla.sdk read these).
-_CONSTANTS = ["T_MAX", "K_MAX", "D_MAX", "JOINTS_MAX", "LAYOUT", "OBS_FLAG_REQUEST_CHUNK", "OBS_FLAG_EPISODE_START",
+_CONSTANTS = ["T_MAX", "K_MAX", "D_MAX", "JOINTS_MAX", "LAYOUT", "OBS_FLAG_REQUEST_CHUNK", "OBS_FLAG_EPISODE_START", "OBS_FLAG_SIM_CLOCK", "PLAN_COLS",
               "EXECUTOR_STATE_NAMES", "EXECUTOR_STATES", "FAULT_NAMES", "CHUNK_ERROR_CLASSES", "FAULT_COUNTERS",
               "TASK_NAMES", "STATE_FIELD_NAMES", "SELECTION_NAMES", "DEFAULT_RDP_EPSILON", "SPACE_NAMES", "CORRIDOR_KEYS", "MESSAGES",
               "VIEWS_MAX", "IMAGE_CHANNELS", "IMAGE_PIXELS_MAX", "__version__"]
