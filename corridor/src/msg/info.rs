@@ -134,7 +134,7 @@ impl FieldInfo {
 pub struct MessageInfo {
     /// The Rust type's name (`ActionChunk`).
     pub name: &'static str,
-    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v3`).
+    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v4`).
     pub type_name: &'static str,
     /// `size_of`.
     pub size: usize,

@@ -357,7 +357,7 @@ def test_a_mirror_that_disagrees_with_the_exports_is_refused_at_start(monkeypatc
         MESSAGES = {**sdk._corridor.MESSAGES, "ActionChunk": info}
 
     monkeypatch.setattr(sdk, "_corridor", Fake)
-    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v3 \(4264 bytes\), the Rust "
+    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v4 \(4272 bytes\), the Rust "
                                                 r"extension exports corridor::ActionChunk/v1"):
         sdk.serve(sdk.HoldPolicy(), prefix=_prefix("contract"), connect_timeout_s=0.2)
 
@@ -372,7 +372,7 @@ def test_a_service_of_another_type_is_a_contract_error(tmp_path, monkeypatch):
         monkeypatch.setattr(sdk, "Observation", Longer)
         monkeypatch.setattr(sdk, "check_contract", lambda: None)  # past the start check: the service's own
         with pytest.raises(sdk.ContractError, match=rf"{prefix}/observation exists with another message type than "
-                                                    rf"corridor::Observation/v2 \({ctypes.sizeof(Longer)} bytes\)"):
+                                                    rf"corridor::Observation/v3 \({ctypes.sizeof(Longer)} bytes\)"):
             sdk.serve(sdk.HoldPolicy(), prefix=prefix, connect_timeout_s=20)
     finally:
         _stop(proc)

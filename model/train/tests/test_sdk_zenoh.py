@@ -49,8 +49,8 @@ def test_the_header_is_the_rust_one():
     assert len(h) == zl.HEADER_LEN == 72
     assert h[:4] == b"CVRB"
     assert struct.unpack_from("<HH", h, 4) == (1, 72)
-    assert h[8:56] == b"corridor::ActionChunk/v3".ljust(48, b"\0")
-    assert struct.unpack_from("<IIQ", h, 56) == (4264, 0, wire.ActionChunk.INFO["layout_hash"])
+    assert h[8:56] == b"corridor::ActionChunk/v4".ljust(48, b"\0")
+    assert struct.unpack_from("<IIQ", h, 56) == (4272, 0, wire.ActionChunk.INFO["layout_hash"])
     for cls in (ActionChunk, Observation, Telemetry):
         assert zl.header(cls)[8:56].rstrip(b"\0").decode() == cls.type_name()
 
@@ -58,7 +58,7 @@ def test_the_header_is_the_rust_one():
 def test_messages_roundtrip_bit_for_bit():
     c = _chunk()
     b = zl.encode(c)
-    assert len(b) == 72 + 4264
+    assert len(b) == 72 + 4272
     d = zl.decode(ActionChunk, b)
     assert bytes(d) == bytes(c)
     o = Observation()
@@ -76,8 +76,8 @@ def _with(b: bytes, at: int, patch: bytes) -> bytes:
     ("version", lambda b: _with(b, 4, struct.pack("<H", 2))),
     ("header_length", lambda b: _with(b, 6, struct.pack("<H", 64))),
     ("reserved", lambda b: _with(b, 60, struct.pack("<I", 1))),
-    ("type_name", lambda b: _with(b, 8, b"corridor::Observation/v2")),
-    ("type_name", lambda b: _with(b, 8 + 23, b"4")),
+    ("type_name", lambda b: _with(b, 8, b"corridor::Observation/v3")),
+    ("type_name", lambda b: _with(b, 8 + 23, b"5")),
     ("size", lambda b: _with(b, 56, struct.pack("<I", 4248))),
     ("layout_hash", lambda b: _with(b, 64, struct.pack("<Q", wire.ActionChunk.INFO["layout_hash"] ^ 1))),
     ("payload_length", lambda b: b[:-1]),

@@ -18,8 +18,8 @@ REPO = Path(__file__).resolve().parents[3]
 # Every message of the contract with its versioned type name: a message added on the Rust side
 # fails test_every_message_is_covered until it is listed here (and so read by the tests below).
 TYPE_NAMES = {
-    "ActionChunk": "corridor::ActionChunk/v3",
-    "Observation": "corridor::Observation/v2",
+    "ActionChunk": "corridor::ActionChunk/v4",
+    "Observation": "corridor::Observation/v3",
     "Telemetry": "corridor::Telemetry/v3",
     "SceneState": "corridor::SceneState/v1",
     "ImageFrame": "corridor::ImageFrame/v1",
@@ -108,7 +108,7 @@ def test_a_hand_written_mirror_with_a_moved_field_is_refused():
 
         @staticmethod
         def type_name():
-            return "corridor::ActionChunk/v3"
+            return "corridor::ActionChunk/v4"
 
     with pytest.raises(wire.WireLayoutError, match="size"):
         wire.check_mirror(Old, _corridor.MESSAGES["ActionChunk"])
