@@ -95,16 +95,16 @@ pub(crate) fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<
     let bytes = match name {
         "ActionChunk" => {
             let mut c = ActionChunk::zeroed();
-            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags], [], [actions, anchors]);
+            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, frozen, reserved], [], [actions, anchors]);
             c.as_bytes().to_vec()
         }
         "Observation" => {
             let mut o = Observation::zeroed();
             fill_example!(
                 o: Observation,
-                [seq, time_ns, episode, task_id, n_joints, flags, gripper, gripper_width],
+                [seq, time_ns, episode, task_id, n_joints, flags, gripper, gripper_width, plan_seq, plan_steps, delay_steps],
                 [q, qd, ee_pos, ee_quat, ee_cmd_pos, ee_cmd_quat, goal, object],
-                []
+                [plan]
             );
             o.as_bytes().to_vec()
         }

@@ -126,9 +126,9 @@ def test_contract_constants():
     tel = {f["name"]: f for f in _corridor.MESSAGES["Telemetry"]["fields"]}
     assert tuple(tel["faults"]["shape"]) == (wire.FAULT_COUNTERS,) and wire.FAULT_COUNTERS == 32
     assert tuple(tel["transitions_into"]["shape"]) == (_corridor.EXECUTOR_STATES,)
-    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 19 <= wire.FAULT_COUNTERS
+    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 20 <= wire.FAULT_COUNTERS
     assert wire.FAULT_NAMES[0] == "bad_steps" and wire.FAULT_NAMES[wire.CHUNK_ERROR_CLASSES] == "seq_duplicate"
-    assert wire.FAULT_NAMES[-1] == "obs_digest" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
+    assert wire.FAULT_NAMES[-1] == "frozen_mismatch" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
     assert wire.TASKS == {"reach": 0, "push": 1, "pick_place": 2}
     assert wire.state_field_widths(7) == {"q": 7, "qd": 7, "ee_pos": 3, "ee_quat": 4, "gripper": 1, "object": 3, "goal": 3}
     assert set(wire.STATE_FIELD_NAMES) == set(wire.state_field_widths(1))
