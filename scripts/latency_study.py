@@ -2,7 +2,8 @@
 """Inference latency as an evaluation condition: success, corridor stops, latches and the
 plans' seams per task, for simulated latencies D and three ways of handling them (drop the
 steps that passed, LeRobot's aggregation, real-time chunking), through `corridor run` in
-lockstep (`corridor-policy --latency-ms D --chunking MODE`: reproducible, independent of load).
+lockstep (`corridor-policy --latency-ms D --chunking MODE`: reproducible, independent of load);
+`rtc-pull` is real-time chunking with the paper's guidance term over 4 steps past the frozen ones.
 Writes <out>/results.json and <out>/table.md (the README's latency table).
 
     python3 scripts/latency_study.py --episodes 100                     # the full table
@@ -33,7 +34,13 @@ def _heldout():
 
 
 H = _heldout()
-MODES = {"drop": "(a) drop passed steps", "aggregate": "(b) LeRobot aggregation", "rtc": "(c) real-time chunking"}
+# Each way of handling the latency: its label and the `corridor-policy` options that select it.
+MODES = {
+    "drop": ("(a) drop passed steps", ["--chunking=drop"]),
+    "aggregate": ("(b) LeRobot aggregation", ["--chunking=aggregate"]),
+    "rtc": ("(c) real-time chunking", ["--chunking=rtc"]),
+    "rtc-pull": ("(c′) RTC, the paper's pull over 4 more steps", ["--chunking=rtc", "--rtc-guidance=pull", "--rtc-horizon=4"]),
+}
 
 
 def cell(r: dict) -> str:
@@ -69,7 +76,7 @@ def main() -> int:
     for d_ms in lats:
         for m in modes:
             for task in tasks:
-                extra = ["--clock", a.clock, f"--policy-arg=--latency-ms={d_ms}", f"--policy-arg=--chunking={m}"]
+                extra = ["--clock", a.clock, f"--policy-arg=--latency-ms={d_ms}"] + [f"--policy-arg={x}" for x in MODES[m][1]]
                 r = H.run_task(exe, task, "onnx", a.bundle, a.episodes, a.seed, out / f"{a.clock}-{d_ms}ms-{m}" / task, extra)
                 if r is None:
                     return 1
@@ -99,7 +106,7 @@ def table(results: dict, tasks: list, modes: list, lats: list) -> str:
             latches = sum(c["latches"] for c in cs)
             p95 = max((c["plan_smoothness"] or {}).get("splice_jump_p95_mps", float("nan")) for c in cs)
             jerk = sum((c["plan_smoothness"] or {}).get("mean_squared_jerk", 0.0) for c in cs) / len(cs)
-            rows.append(f"| {d_ms} ms | {MODES[m]} | " + " | ".join(cell(c) for c in cs) + f" | {stopped} / {n} | {latches} | {p95:.3f} | {jerk:.1f} |")
+            rows.append(f"| {d_ms} ms | {MODES[m][0]} | " + " | ".join(cell(c) for c in cs) + f" | {stopped} / {n} | {latches} | {p95:.3f} | {jerk:.1f} |")
     foot = (f"\n{results['episodes']} held-out scenes per task from seed {results['seed']}, shipped bundle, {results['clock']} clock; success with "
             "its Wilson 95 % interval; splice jump p95: the largest of the tasks' p95 of the commanded EE velocity jump at a splice; "
             f"jerk: mean over tasks of the plans' mean squared jerk. `{results['command']}`, {results['date']}, "

@@ -12,7 +12,8 @@
 //! * [`Chunking::Rtc`]: real-time chunking (Black et al. 2025): the steps that will have run
 //!   before the chunk arrives are frozen to the old plan (copied, so the executor can check them
 //!   bit for bit and splice after them), and a flow-matching sampler is guided toward the old
-//!   plan over the rest of the overlap with a soft mask ([`soft_mask`], [`guidance_weight`]).
+//!   plan on them (and, with a horizon, over more of the overlap with a soft mask:
+//!   [`soft_mask`], [`GuideMethod`]).
 
 use corridor::msg::{layout, ActionChunk, Observation, PLAN_COLS};
 
@@ -30,15 +31,32 @@ pub enum Chunking {
     Rtc(RtcGuide),
 }
 
-/// Real-time chunking's guidance of a flow-matching sampler.
+/// Real-time chunking's guidance of a flow-matching sampler toward the reported plan Y, row
+/// weights W from the soft mask ([`soft_mask`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RtcGuide {
-    /// Largest guidance weight β (the paper's 5).
-    pub beta: f32,
+    /// How the sampler is steered.
+    pub method: GuideMethod,
     /// Steps after the frozen ones over which the soft mask decays to 0 (at most the old
-    /// plan's rest). The paper guides the whole overlap; a short horizon leaves the policy free
-    /// to correct what the old plan would have got wrong further ahead.
+    /// plan's rest); 0: only the frozen rows are guided. The paper guides the whole overlap.
     pub horizon: usize,
+}
+
+/// How a guided sampler is steered toward the plan (docs/method.md, "Latency and real-time
+/// chunking").
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GuideMethod {
+    /// Inpainting: after each Euler step the guided rows are set to where the flow path from
+    /// the chunk's own noise ξ to the plan is at the new time, weighted by W:
+    /// `z ← W·((1 − s')Y + s'ξ) + (1 − W)·z`. The network then sees the frozen rows as it
+    /// would see data, and conditions the rest on them.
+    Inpaint,
+    /// The paper's pull toward the plan with its clipped weight β, the identity standing in for
+    /// the network's Jacobian: `z ← z − Δv + Δ·min(β, (1 − τ)/(τ r²))·W ⊙ (Y − x̂)`.
+    Pull {
+        /// Largest guidance weight (the paper's 5).
+        beta: f32,
+    },
 }
 
 impl Chunking {
@@ -46,8 +64,8 @@ impl Chunking {
     pub const LEROBOT_OLD_WEIGHT: f32 = 0.3;
     /// The RTC paper's guidance clip β.
     pub const RTC_BETA: f32 = 5.0;
-    /// The default guidance horizon after the frozen steps.
-    pub const RTC_HORIZON: usize = 4;
+    /// The default guidance horizon after the frozen steps: none (measured, docs/method.md).
+    pub const RTC_HORIZON: usize = 0;
 
     /// Short name (logs, summaries).
     pub fn name(&self) -> &'static str {

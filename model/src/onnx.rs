@@ -9,11 +9,12 @@
 //! actions = z ⊙ action_std + action_mean      anchors = anchors_n ⊙ anchor_std + anchor_mean
 //! ```
 //!
-//! With real-time chunking's guidance on (`OnnxOptions::rtc_beta`) and a plan reported in the
-//! observation, each step also pulls the predicted clean chunk `x̂ = z − s·v` toward that plan
-//! Y (normalized) on the soft mask W: `z ← z − Δ·v + Δ·min(β, (1−τ)/(τ r²))·W⊙(Y − x̂)`, τ = 1 − s
-//! (the paper's guidance, over a horizon, with the identity in place of the Jacobian ∂x̂/∂z, which ONNX Runtime
-//! cannot give; docs/method.md).
+//! With real-time chunking's guidance on (`OnnxOptions::rtc`) and a plan reported in the
+//! observation, each step also steers the rows the soft mask W weights toward that plan Y
+//! (normalized): by inpainting, `z ← W·((1−s')Y + s'ξ) + (1−W)·(z − Δ·v)` with s' the flow time
+//! after the step and ξ the chunk's noise, or by the paper's pull
+//! `z ← z − Δ·v + Δ·min(β, (1−τ)/(τ r²))·W⊙(Y − (z − s·v))`, τ = 1 − s, with the identity in place
+//! of the Jacobian, which ONNX Runtime cannot give ([`crate::chunking::GuideMethod`], docs/method.md).
 //!
 //! Sessions, input tensors and (pre-allocated) output tensors are created once in
 //! [`OnnxPolicy::load`] and reused for every chunk.
@@ -29,6 +30,7 @@ use ort::value::{Outlet, Tensor, TensorElementType, ValueType};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::chunking::GuideMethod;
 use crate::bundle::{AnchorSource, Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
 use corridor_bundle::RuntimeError;
 use crate::noise::fill_standard_normal;
@@ -487,15 +489,25 @@ impl OnnxPolicy {
                 return Err(InferError::Runtime(format!("expert `{}` has {} values, expected {}", names.v, v.len(), z.len())));
             }
             let mut finite = true;
-            match (guided, self.rtc) {
-                (true, Some(g)) => {
-                    let k = dt * crate::chunking::guidance_weight(s_i, g.beta);
+            match (guided, self.rtc.map(|g| g.method)) {
+                (true, Some(method)) => {
                     let (d, cols) = (self.manifest.d, self.manifest.d.min(corridor::msg::PLAN_COLS));
+                    // The flow time after this step, exact at the grid points as above.
+                    let s_next = 1.0f32 - (i + 1) as f32 * dt;
                     for (j, (zz, vv)) in z.iter_mut().zip(v).enumerate() {
                         let (row, col) = (j / d, j % d);
                         let w = if col < cols { self.guide_w[row] } else { 0.0 };
-                        let x_hat = *zz - s_i * vv;
-                        *zz += -dt * vv + k * w * (self.guide_y[j] - x_hat);
+                        match method {
+                            GuideMethod::Inpaint => {
+                                let stepped = *zz - dt * vv;
+                                *zz = w * ((1.0 - s_next) * self.guide_y[j] + s_next * self.noise[j]) + (1.0 - w) * stepped;
+                            }
+                            GuideMethod::Pull { beta } => {
+                                let k = dt * crate::chunking::guidance_weight(s_i, beta);
+                                let x_hat = *zz - s_i * vv;
+                                *zz += -dt * vv + k * w * (self.guide_y[j] - x_hat);
+                            }
+                        }
                         finite &= zz.is_finite();
                     }
                 }

@@ -10,7 +10,7 @@ use corridor_ipc::{flags, IpcError, Services};
 use corridor_process::ProcessError;
 use corridor_model::bench::{run_bench, BenchError};
 use corridor_model::chunk_faults::{FaultConfig, FaultKind, PerturbConfig, PerturbError, Perturbed};
-use corridor_model::chunking::RtcGuide;
+use corridor_model::chunking::{GuideMethod, RtcGuide};
 use corridor_model::{BundleError, Chunking, FrameGate, Latency, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
 use corridor_tasks::ChunkConfig;
 
@@ -96,13 +96,27 @@ struct PolicyArgs {
     /// `--chunking aggregate`: weight of the old plan's action [range: 0 <= x <= 1]
     #[arg(long, default_value_t = f64::from(Chunking::LEROBOT_OLD_WEIGHT), value_parser = flags::real(0.0, 1.0))]
     aggregate_old_weight: f64,
-    /// `--chunking rtc`: the guidance clip β [range: 0 <= x <= 100]
+    /// `--chunking rtc`, a bundle: how the sampler is steered toward the old plan: `inpaint`
+    /// sets the guided rows on the flow path to it after every step; `pull` is the RTC paper's
+    /// guidance term (clipped at --rtc-beta), with the identity for the network's Jacobian
+    #[arg(long, value_enum, default_value_t = GuideArg::Inpaint)]
+    rtc_guidance: GuideArg,
+    /// `--chunking rtc --rtc-guidance pull`: the guidance clip β [range: 0 <= x <= 100]
     #[arg(long, default_value_t = f64::from(Chunking::RTC_BETA), value_parser = flags::real(0.0, 100.0))]
     rtc_beta: f64,
-    /// `--chunking rtc`: steps after the frozen ones over which the guidance decays to 0
-    /// [range: 0 <= x <= 64]
+    /// `--chunking rtc`: steps after the frozen ones that are guided too, with weights
+    /// decaying to 0 (the paper's soft mask); 0 guides the frozen rows only [range: 0 <= x <= 64]
     #[arg(long, default_value_t = Chunking::RTC_HORIZON as u32, value_parser = flags::int::<u32>(0, corridor::T_MAX as u32))]
     rtc_horizon: u32,
+}
+
+/// `--rtc-guidance` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum GuideArg {
+    /// Inpainting on the flow path.
+    Inpaint,
+    /// The RTC paper's guidance term.
+    Pull,
 }
 
 /// `--chunking` values.
@@ -121,7 +135,13 @@ impl PolicyArgs {
         match self.chunking {
             ChunkingArg::Drop => Chunking::Drop,
             ChunkingArg::Aggregate => Chunking::Aggregate { old_weight: self.aggregate_old_weight as f32 },
-            ChunkingArg::Rtc => Chunking::Rtc(RtcGuide { beta: self.rtc_beta as f32, horizon: self.rtc_horizon as usize }),
+            ChunkingArg::Rtc => {
+                let method = match self.rtc_guidance {
+                    GuideArg::Inpaint => GuideMethod::Inpaint,
+                    GuideArg::Pull => GuideMethod::Pull { beta: self.rtc_beta as f32 },
+                };
+                Chunking::Rtc(RtcGuide { method, horizon: self.rtc_horizon as usize })
+            }
         }
     }
 }
