@@ -207,6 +207,16 @@ mod tests {
     }
 
     #[test]
+    fn with_no_delay_measured_and_no_horizon_nothing_is_frozen_or_guided() {
+        // The default `rtc` is then `drop` exactly (lockstep without a simulated latency).
+        let o = obs_with_plan(30, 0.004, 0);
+        assert_eq!(frozen_steps(&o, 50), 0);
+        assert_eq!(guided_overlap(0, 30, Chunking::RTC_HORIZON), 0);
+        assert_eq!(guided_overlap(6, 30, 4), 10);
+        assert_eq!(guided_overlap(6, 8, 4), 8);
+    }
+
+    #[test]
     fn aggregation_averages_the_overlap_only() {
         let o = obs_with_plan(5, 0.01, 0);
         let mut c = ActionChunk::example();
