@@ -40,20 +40,26 @@ def _load_wilson():
 wilson = _load_wilson()
 
 
-def run_task(exe: Path, task: str, policy: str, bundle: str, episodes: int, seed: int, d: Path, extra: list) -> dict | None:
+def run_task(exe: Path, task: str, policy: str, bundle: str, episodes: int, seed: int, d: Path, extra: list, resume: bool = False) -> dict | None:
     """One `corridor run` of `episodes` scenes of `task` from `seed` into `d`, aggregated; None
-    (after printing why) when it wrote no summary."""
+    (after printing why) when it wrote no summary. `resume`: a run of the same command that
+    finished in `d` before (its `command.json`) is read instead of run again."""
     cmd = [str(exe), "run", "--policy", policy, "--task", task, "--episodes", str(episodes), "--seed", str(seed), "--out", str(d)]
     if policy == "onnx":
         cmd += ["--bundle", bundle]
     cmd += extra
+    sp, done = d / "summary.json", d / "command.json"
     t0 = time.time()
-    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    wall = time.time() - t0
-    sp = d / "summary.json"
-    if not sp.exists():
-        print(f"error: {task}: corridor run wrote no summary (exit {p.returncode}):\n{p.stderr[-2000:]}", file=sys.stderr)
-        return None
+    if resume and sp.exists() and done.exists() and json.loads(done.read_text()).get("command") == cmd:
+        wall = json.loads(done.read_text()).get("wall_s", 0.0)
+    else:
+        done.unlink(missing_ok=True)
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        wall = time.time() - t0
+        if not sp.exists():
+            print(f"error: {task}: corridor run wrote no summary (exit {p.returncode}):\n{p.stderr[-2000:]}", file=sys.stderr)
+            return None
+        done.write_text(json.dumps({"command": cmd, "wall_s": wall}) + "\n")
     s = json.loads(sp.read_text())
     ex = s.get("executor") or {}
     eps = ex.get("episodes", [])

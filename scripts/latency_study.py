@@ -6,7 +6,7 @@ lockstep (`corridor-policy --latency-ms D --chunking MODE`: reproducible, indepe
 `rtc-pull` is real-time chunking with the paper's guidance term over 4 steps past the frozen ones.
 Writes <out>/results.json and <out>/table.md (the README's latency table).
 
-    python3 scripts/latency_study.py --episodes 100                     # the full table
+    python3 scripts/latency_study.py --episodes 100                     # the full table (--resume: go on)
     python3 scripts/latency_study.py --latencies 300 --modes rtc --tasks pick_place --episodes 5
 
 Stdlib only; needs the release binaries (see scripts/heldout_eval.py). A wall-clock row:
@@ -58,6 +58,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1000, help="first held-out scene seed")
     ap.add_argument("--clock", choices=["sim", "wall"], default="sim")
     ap.add_argument("--out", default="runs/latency")
+    ap.add_argument("--resume", action="store_true", help="reuse the cells a previous run of the same commands finished in --out")
     a = ap.parse_args()
     exe = ROOT / "target/release/corridor"
     if not exe.exists():
@@ -77,7 +78,7 @@ def main() -> int:
         for m in modes:
             for task in tasks:
                 extra = ["--clock", a.clock, f"--policy-arg=--latency-ms={d_ms}"] + [f"--policy-arg={x}" for x in MODES[m][1]]
-                r = H.run_task(exe, task, "onnx", a.bundle, a.episodes, a.seed, out / f"{a.clock}-{d_ms}ms-{m}" / task, extra)
+                r = H.run_task(exe, task, "onnx", a.bundle, a.episodes, a.seed, out / f"{a.clock}-{d_ms}ms-{m}" / task, extra, a.resume)
                 if r is None:
                     return 1
                 r.update({"latency_ms": d_ms, "mode": m, "task": task})
