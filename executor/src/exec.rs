@@ -640,12 +640,47 @@ impl<R: Robot> Executor<R> {
     }
 
     /// A robot that paces the loop ran `periods` cycles without a command from us: it
-    /// extrapolated the last one at constant acceleration. The motion continues from there
-    /// ([`Motion::extrapolate`]), so that the next command follows on from what the robot did
-    /// rather than steps behind its time (a step back is a velocity discontinuity to the
-    /// robot) or on a profile it did not follow. Call between ticks. Allocates nothing.
+    /// extrapolated the last one at constant acceleration, per cycle on the command stream's
+    /// backward differences (a Franka's documented model). The motion continues from there
+    /// ([`Motion::extrapolate_stream`]), so that the next command follows on from what the robot
+    /// did rather than steps behind its time (a step back is a velocity discontinuity to the
+    /// robot) or on a profile it did not follow: its backward-difference acceleration and jerk
+    /// stay those of a continuous stream (`executor/tests/extrapolation.rs`). Call between
+    /// ticks. Allocates nothing.
     pub fn advance_motion(&mut self, periods: u64) {
-        self.motion.extrapolate(periods);
+        if periods == 0 {
+            return;
+        }
+        let u = &mut self.usage;
+        if u.n < 3 {
+            self.motion.extrapolate(periods);
+            return;
+        }
+        // The robot's model: the last command's backward differences, held at constant
+        // acceleration and integrated per cycle. The written-command record goes on with the
+        // commands it made up, so that the next one is differenced against them.
+        let dt = u.dt;
+        let [q0, q1, q2] = u.last;
+        let (mut q, mut v, mut a) = ([0.0; ARM_DOF], [0.0; ARM_DOF], [0.0; ARM_DOF]);
+        for j in 0..ARM_DOF {
+            q[j] = q0[j];
+            v[j] = (q0[j] - q1[j]) / dt;
+            a[j] = (q0[j] - 2.0 * q1[j] + q2[j]) / (dt * dt);
+        }
+        self.motion.extrapolate_stream(&q, &v, &a, periods);
+        // The command after m made-up cycles (m ≥ 0), or one of the last real ones.
+        let at = |m: i64| -> [f64; ARM_DOF] {
+            match m {
+                -1 => q1,
+                -2 => q2,
+                _ => {
+                    let m = m as f64;
+                    core::array::from_fn(|j| q[j] + m * dt * v[j] + 0.5 * m * (m + 1.0) * a[j] * dt * dt)
+                }
+            }
+        };
+        let n = periods.min(i64::MAX as u64) as i64;
+        u.last = [at(n), at(n - 1), at(n - 2)];
     }
 
     /// The robot reported an error of its own (a reflex, a user stop) and takes no commands

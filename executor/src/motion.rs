@@ -359,6 +359,29 @@ impl Motion {
         }
     }
 
+    /// The robot ran `periods` cycles without a command and extrapolated its command stream
+    /// the way a Franka does (constant acceleration, integrated per cycle on its backward
+    /// differences: `v += a·dt; q += v·dt`), from the last command `q`, its backward-difference
+    /// velocity `v` and acceleration `a`. Continue from there: the next command's backward
+    /// differences then follow on from the robot's own. The continuous-time state handed to the
+    /// generator is the one whose samples have those differences: constant acceleration `a`, and
+    /// the velocity half a cycle ahead of its backward difference (`v + a·dt/2`). Allocates
+    /// nothing.
+    pub fn extrapolate_stream(&mut self, q: &[f64; ARM_DOF], v: &[f64; ARM_DOF], a: &[f64; ARM_DOF], periods: u64) {
+        let (n, dt) = (periods as f64, self.dt);
+        for i in 0..ARM_DOF {
+            let qn = q[i] + n * dt * v[i] + 0.5 * n * (n + 1.0) * a[i] * dt * dt;
+            let vc = v[i] + n * a[i] * dt + 0.5 * a[i] * dt;
+            self.state.q[i] = qn;
+            self.state.qd[i] = vc;
+            self.state.qdd[i] = a[i];
+            self.state.qddd[i] = 0.0;
+            self.input.current_position[i] = qn;
+            self.input.current_velocity[i] = vc;
+            self.input.current_acceleration[i] = a[i];
+        }
+    }
+
     /// Last commanded state.
     pub fn state(&self) -> &JointState {
         &self.state
