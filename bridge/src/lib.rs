@@ -46,6 +46,12 @@ pub enum BridgeError {
     /// The local iceoryx2 services (including: another policy holds the chunk publisher).
     #[error("iceoryx2: {0}")]
     Ipc(#[from] corridor_ipc::IpcError),
+    /// Robot side: a local policy already publishes chunks for the arm.
+    #[error("another policy is already publishing chunks on {service}; one commanding process per arm: stop it first")]
+    ChunkPublisherHeld {
+        /// Full service name.
+        service: String,
+    },
     /// The Zenoh session or a declaration failed.
     #[error("zenoh: {what}: {msg}")]
     Zenoh {

@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 
 use corridor::msg::ImageFrame;
 use corridor::{ActionChunk, Observation, Telemetry};
-use corridor_ipc::{Publisher, Services, Subscriber};
+use corridor_ipc::{Channel, Publisher, PublisherState, Services, Subscriber};
 use serde::Serialize;
 use zenoh::bytes::ZBytes;
 use zenoh::qos::{CongestionControl, Priority};
@@ -281,7 +281,8 @@ enum Take {
 
 /// local → Zenoh.
 struct Outbound<T: WireMessage> {
-    sub: Subscriber<T>,
+    /// The local subscriber; `None` while the side is detached (robot side: no remote policy).
+    sub: Option<Subscriber<T>>,
     publisher: zenoh::pubsub::Publisher<'static>,
     take: Take,
     counters: Arc<Counters>,
@@ -294,7 +295,7 @@ impl<T: WireMessage> std::fmt::Debug for Outbound<T> {
 }
 
 impl<T: WireMessage> Outbound<T> {
-    fn new(session: &Session, sub: Subscriber<T>, key: String, take: Take, priority: Priority, express: bool) -> Result<Self, BridgeError> {
+    fn new(session: &Session, sub: Option<Subscriber<T>>, key: String, take: Take, priority: Priority, express: bool) -> Result<Self, BridgeError> {
         let publisher = session
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Drop)
@@ -318,8 +319,9 @@ impl<T: WireMessage> Outbound<T> {
 
     /// Forward what is pending; returns how many went out.
     fn pump(&self) -> usize {
+        let Some(sub) = &self.sub else { return 0 };
         match self.take {
-            Take::Newest => match self.sub.try_receive_latest() {
+            Take::Newest => match sub.try_receive_latest() {
                 Ok((Some(m), skipped)) => {
                     self.counters.dropped.fetch_add(skipped as u64, Ordering::Relaxed);
                     self.put(&m);
@@ -335,7 +337,7 @@ impl<T: WireMessage> Outbound<T> {
                 let mut n = 0;
                 // Bounded by the local queue's depth: the publisher overwrites, it never grows.
                 loop {
-                    match self.sub.try_receive() {
+                    match sub.try_receive() {
                         Ok(Some(m)) => {
                             self.put(&m);
                             n += 1;
@@ -355,9 +357,13 @@ impl<T: WireMessage> Outbound<T> {
 /// Zenoh → local.
 struct Inbound<T: WireMessage> {
     inbox: Arc<Inbox>,
-    publisher: Publisher<T>,
-    // Kept for its lifetime: dropping it undeclares the Zenoh subscriber.
-    _sub: zenoh::pubsub::Subscriber<()>,
+    key: String,
+    /// The local publisher; `None` while the side is detached (robot side: no remote policy):
+    /// what arrives then is dropped.
+    publisher: Option<Publisher<T>>,
+    /// The Zenoh subscriber; `None` while not subscribed (policy side, observations: no local
+    /// policy). Dropping it undeclares it.
+    sub: Option<zenoh::pubsub::Subscriber<()>>,
 }
 
 impl<T: WireMessage> std::fmt::Debug for Inbound<T> {
@@ -367,9 +373,26 @@ impl<T: WireMessage> std::fmt::Debug for Inbound<T> {
 }
 
 impl<T: WireMessage> Inbound<T> {
-    fn new(session: &Session, publisher: Publisher<T>, key: String, capacity: usize, wake: Arc<Wake>) -> Result<Self, BridgeError> {
+    /// Not yet subscribed on Zenoh ([`Inbound::subscribe`]).
+    fn new(publisher: Option<Publisher<T>>, key: String, capacity: usize, wake: Arc<Wake>) -> Self {
         let inbox = Arc::new(Inbox { queue: Mutex::new(VecDeque::with_capacity(capacity)), capacity, counters: Arc::default(), wake });
-        let ib = inbox.clone();
+        Self { inbox, key, publisher, sub: None }
+    }
+
+    /// [`Inbound::new`] and subscribed at once.
+    fn subscribed(session: &Session, publisher: Option<Publisher<T>>, key: String, capacity: usize, wake: Arc<Wake>) -> Result<Self, BridgeError> {
+        let mut i = Self::new(publisher, key, capacity, wake);
+        i.subscribe(session)?;
+        Ok(i)
+    }
+
+    /// Declare the Zenoh subscriber (if not declared).
+    fn subscribe(&mut self, session: &Session) -> Result<(), BridgeError> {
+        if self.sub.is_some() {
+            return Ok(());
+        }
+        let ib = self.inbox.clone();
+        let key = self.key.clone();
         let sub = session
             .declare_subscriber(key.clone())
             .callback(move |sample| {
@@ -380,7 +403,20 @@ impl<T: WireMessage> Inbound<T> {
             })
             .wait()
             .map_err(|e| BridgeError::Zenoh { what: format!("cannot declare a subscriber on `{key}`"), msg: crate::zenoh_msg(&e) })?;
-        Ok(Self { inbox, publisher, _sub: sub })
+        self.sub = Some(sub);
+        Ok(())
+    }
+
+    /// Undeclare the Zenoh subscriber; what it left in the inbox is dropped.
+    fn unsubscribe(&mut self) {
+        if let Some(sub) = self.sub.take() {
+            if let Err(e) = sub.undeclare().wait() {
+                tracing::warn!("undeclaring the Zenoh subscriber on `{}`: {}", self.key, crate::zenoh_msg(&e));
+            }
+        }
+        while self.inbox.pop().is_some() {
+            self.counters().dropped.fetch_add(1, Ordering::Relaxed);
+        }
     }
 
     fn counters(&self) -> &Counters {
@@ -397,15 +433,21 @@ impl<T: WireMessage> Inbound<T> {
             let c = self.counters();
             match wire::decode::<T>(&bytes) {
                 Err(e) => c.refuse(T::SERVICE, &e),
-                Ok(p) => match self.publisher.publish_with(|m| {
-                    m.bytes_mut().copy_from_slice(p);
-                    Ok::<(), std::convert::Infallible>(())
-                }) {
-                    Ok(_) => {
-                        c.forwarded.fetch_add(1, Ordering::Relaxed);
-                        n += 1;
+                Ok(p) => match &self.publisher {
+                    // Detached: nobody local to hand it to.
+                    None => {
+                        c.dropped.fetch_add(1, Ordering::Relaxed);
                     }
-                    Err(e) => c.fail(&format!("cannot publish a {} locally", T::SERVICE), &e),
+                    Some(publisher) => match publisher.publish_with(|m| {
+                        m.bytes_mut().copy_from_slice(p);
+                        Ok::<(), std::convert::Infallible>(())
+                    }) {
+                        Ok(_) => {
+                            c.forwarded.fetch_add(1, Ordering::Relaxed);
+                            n += 1;
+                        }
+                        Err(e) => c.fail(&format!("cannot publish a {} locally", T::SERVICE), &e),
+                    },
                 },
             }
         }
@@ -414,9 +456,41 @@ impl<T: WireMessage> Inbound<T> {
 }
 
 /// The ports of one side.
+///
+/// Each side stands in for the other side's endpoint on its own bus only while that endpoint is
+/// there, so that a lockstep executor waits for the remote policy as for a local one
+/// ("attached"):
+/// * robot side: while some remote peer subscribes to `{key}/observation` (a remote policy:
+///   `corridor bridge policy` with a policy attached, or the Python SDK over Zenoh), the bridge
+///   holds the executor's `{prefix}/observation` subscriber and the arm's one `{prefix}/chunk`
+///   publisher, exactly what a local policy holds; without one it holds neither, so the
+///   executor waits for a policy before its first episode, and a remote policy that leaves is a
+///   chunk publisher that left: the executor's lost policy.
+/// * policy side: while a local policy is there (a live `{prefix}/chunk` publisher and an
+///   `{prefix}/observation` subscriber, what the executor waits for), the bridge subscribes to
+///   `{key}/observation` on Zenoh; without one it does not, so the robot side sees no remote
+///   policy.
 enum Ports {
-    Robot { obs: Outbound<Observation>, tel: Outbound<Telemetry>, chunk: Inbound<ActionChunk>, image: Option<Outbound<ImageFrame>> },
-    Policy { chunk: Outbound<ActionChunk>, obs: Inbound<Observation>, tel: Inbound<Telemetry>, image: Option<Inbound<ImageFrame>> },
+    Robot {
+        // Kept for its lifetime: dropping it undeclares the listener. First, so that it is
+        // dropped before the publisher it listens on (fields drop in order; the other way
+        // round Zenoh logs an error for a listener the publisher already took along).
+        _matching: zenoh::matching::MatchingListener<()>,
+        obs: Outbound<Observation>,
+        tel: Outbound<Telemetry>,
+        chunk: Inbound<ActionChunk>,
+        image: Option<Outbound<ImageFrame>>,
+        /// A remote peer subscribes to `{key}/observation` (set by the matching listener).
+        remote: Arc<AtomicBool>,
+    },
+    Policy {
+        chunk: Outbound<ActionChunk>,
+        obs: Inbound<Observation>,
+        tel: Inbound<Telemetry>,
+        image: Option<Inbound<ImageFrame>>,
+        /// A local policy is there (set by the watcher thread, [`watch_local_policy`]).
+        local: Arc<AtomicBool>,
+    },
 }
 
 impl Ports {
@@ -424,14 +498,54 @@ impl Ports {
         match self {
             // Inbound first: a chunk waiting is what the arm needs soonest. A frame before the
             // observation on the policy side: a lockstep request's policy then finds its frame.
-            Ports::Robot { obs, tel, chunk, image } => chunk.pump() + obs.pump() + image.as_ref().map_or(0, |i| i.pump()) + tel.pump(),
-            Ports::Policy { chunk, obs, tel, image } => image.as_ref().map_or(0, |i| i.pump()) + obs.pump() + chunk.pump() + tel.pump(),
+            Ports::Robot { obs, tel, chunk, image, .. } => chunk.pump() + obs.pump() + image.as_ref().map_or(0, |i| i.pump()) + tel.pump(),
+            Ports::Policy { chunk, obs, tel, image, .. } => image.as_ref().map_or(0, |i| i.pump()) + obs.pump() + chunk.pump() + tel.pump(),
         }
+    }
+
+    /// Attach to or detach from the local bus as the other side's endpoint came or went.
+    fn follow(&mut self, services: &Services, session: &Session) -> Result<(), BridgeError> {
+        match self {
+            Ports::Robot { obs, chunk, remote, .. } => {
+                let want = remote.load(Ordering::Acquire);
+                if want && chunk.publisher.is_none() {
+                    // The subscriber first: once the executor sees the chunk publisher, its
+                    // first observation has somewhere to go.
+                    obs.sub = Some(services.observation_subscriber()?);
+                    chunk.publisher = Some(services.chunk_publisher()?);
+                    tracing::info!(
+                        "remote policy there (a Zenoh subscriber of {}): holding {} and {} for it, as a local policy would",
+                        obs.publisher.key_expr(),
+                        services.service_name::<ActionChunk>(),
+                        services.service_name::<Observation>()
+                    );
+                } else if !want && chunk.publisher.is_some() {
+                    chunk.publisher = None;
+                    obs.sub = None;
+                    tracing::warn!(
+                        "remote policy gone (no Zenoh subscriber of {} left): closed {}; the executor sees a lost policy",
+                        obs.publisher.key_expr(),
+                        services.service_name::<ActionChunk>()
+                    );
+                }
+            }
+            Ports::Policy { obs, local, .. } => {
+                let want = local.load(Ordering::Acquire);
+                if want && obs.sub.is_none() {
+                    obs.subscribe(session)?;
+                    tracing::info!("local policy there on {}: subscribed to {} for it", services.service_name::<ActionChunk>(), obs.key);
+                } else if !want && obs.sub.is_some() {
+                    obs.unsubscribe();
+                    tracing::warn!("local policy gone from {}: unsubscribed from {}; the robot side sees a lost policy", services.service_name::<ActionChunk>(), obs.key);
+                }
+            }
+        }
+        Ok(())
     }
 
     fn summaries(&self) -> Vec<ChannelSummary> {
         match self {
-            Ports::Robot { obs, tel, chunk, image } => {
+            Ports::Robot { obs, tel, chunk, image, .. } => {
                 let mut v = vec![
                     obs.counters.summary("observation", Direction::Out),
                     tel.counters.summary("telemetry", Direction::Out),
@@ -440,7 +554,7 @@ impl Ports {
                 v.extend(image.as_ref().map(|i| i.counters.summary("image", Direction::Out)));
                 v
             }
-            Ports::Policy { chunk, obs, tel, image } => {
+            Ports::Policy { chunk, obs, tel, image, .. } => {
                 let mut v = vec![
                     chunk.counters.summary("chunk", Direction::Out),
                     obs.counters().summary("observation", Direction::In),
@@ -456,6 +570,37 @@ impl Ports {
 /// Local depth of the observation inbox: the local services' subscriber queue depth.
 const OBSERVATION_INBOX: usize = 4;
 
+/// How often the policy side looks for its local policy: the executor's own period for
+/// watching its policy, so a local policy that leaves is seen as soon on either host.
+const LOCAL_POLICY_PERIOD: Duration = Duration::from_millis(50);
+
+/// The policy side's watcher: every [`LOCAL_POLICY_PERIOD`] it asks iceoryx2 whether a local
+/// policy is there (a live chunk publisher and an observation subscriber, the executor's own
+/// test) and sets `present`, waking the loop on a change. Its own thread and node: the check
+/// reads node files and allocates, which must not delay a chunk in the relay loop (and ports
+/// of this flavour are single-threaded).
+fn watch_local_policy(prefix: String, present: Arc<AtomicBool>, wake: Arc<Wake>, stop: Arc<AtomicBool>) -> Result<std::thread::JoinHandle<()>, BridgeError> {
+    std::thread::Builder::new()
+        .name("bridge-watch".into())
+        .spawn(move || {
+            let services = match Services::builder().prefix(prefix).node_name("corridor-bridge-policy-watch").open() {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::error!("cannot watch for the local policy: {e}; observations are not relayed");
+                    return;
+                }
+            };
+            while !stop.load(Ordering::Relaxed) {
+                let here = services.chunk_publisher_state() == PublisherState::Alive && services.participants(Channel::Observation).subscribers >= 1;
+                if present.swap(here, Ordering::AcqRel) != here {
+                    wake.notify();
+                }
+                std::thread::sleep(LOCAL_POLICY_PERIOD);
+            }
+        })
+        .map_err(|e| BridgeError::Io { what: "cannot start the thread", path: "bridge-watch".into(), msg: e.to_string() })
+}
+
 /// Open the iceoryx2 services and the Zenoh session, then relay until `stop` is set. Returns
 /// the counters (also logged every `report_every` and at the end).
 pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, BridgeError> {
@@ -469,51 +614,79 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
             return Err(BridgeError::KeyExpr { key: k, msg: "wildcards (`*`, `**`, `$*`) are not allowed: one concrete key per arm".into() });
         }
     }
-    // The chunk publisher first, on the robot: it is the arm's one commanding publisher, and a
-    // policy already holding it is the error to report before anything touches the network.
-    let robot_chunk_pub = match cfg.role {
-        Role::Robot => Some(services.chunk_publisher()?),
-        Role::Policy => None,
-    };
+    // On the robot, a policy already commanding the arm is the error to report before anything
+    // touches the network. The bridge takes the chunk publisher only once a remote policy is
+    // there; taking it now to test would show the executor a policy that came and went.
+    if cfg.role == Role::Robot && services.chunk_publisher_state() == PublisherState::Alive {
+        return Err(BridgeError::ChunkPublisherHeld { service: services.service_name::<ActionChunk>() });
+    }
     let session = zenoh::open(cfg.zenoh).wait().map_err(|e| BridgeError::Zenoh { what: "cannot open the Zenoh session".into(), msg: crate::zenoh_msg(&e) })?;
     let wake = Arc::new(Wake::default());
     let cameras = if cfg.images { Some(services.camera_services()?) } else { None };
+    let watch_stop = Arc::new(AtomicBool::new(false));
+    let mut watcher = None;
     // Control data (chunks, observations) at real-time priority, sent at once (express: not
     // batched); frames between them (sent at once, but a 55 KB frame must not delay a chunk);
-    // telemetry below, batched, so it never delays a chunk on the same link.
-    let ports = match (cfg.role, robot_chunk_pub) {
-        (Role::Robot, Some(chunk_pub)) => Ports::Robot {
-            obs: Outbound::new(&session, services.observation_subscriber()?, key("observation"), Take::All, Priority::RealTime, true)?,
-            tel: Outbound::new(&session, services.telemetry_subscriber()?, key("telemetry"), Take::Newest, Priority::DataLow, false)?,
-            chunk: Inbound::new(&session, chunk_pub, key("chunk"), 1, wake.clone())?,
-            image: match &cameras {
-                Some(c) => Some(Outbound::new(&session, c.image_subscriber()?, key("image"), Take::Newest, Priority::InteractiveHigh, true)?),
-                None => None,
-            },
-        },
-        _ => Ports::Policy {
-            chunk: Outbound::new(&session, services.chunk_subscriber()?, key("chunk"), Take::Newest, Priority::RealTime, true)?,
-            obs: Inbound::new(&session, services.observation_publisher()?, key("observation"), OBSERVATION_INBOX, wake.clone())?,
-            tel: Inbound::new(&session, services.telemetry_publisher()?, key("telemetry"), 1, wake.clone())?,
-            image: match &cameras {
-                Some(c) => Some(Inbound::new(&session, c.image_publisher()?, key("image"), 1, wake.clone())?),
-                None => None,
-            },
-        },
+    // telemetry below, batched, so it never delays a chunk on the same link. Frames and
+    // telemetry are relayed whether or not a policy is attached: they are nobody's cue to start.
+    let mut ports = match cfg.role {
+        Role::Robot => {
+            let obs = Outbound::new(&session, None, key("observation"), Take::All, Priority::RealTime, true)?;
+            let remote = Arc::new(AtomicBool::new(false));
+            let (r, w) = (remote.clone(), wake.clone());
+            let matching = obs
+                .publisher
+                .matching_listener()
+                .callback(move |m| {
+                    r.store(m.matching(), Ordering::Release);
+                    w.notify();
+                })
+                .wait()
+                .map_err(|e| BridgeError::Zenoh { what: format!("cannot watch the subscribers of `{}`", key("observation")), msg: crate::zenoh_msg(&e) })?;
+            Ports::Robot {
+                obs,
+                tel: Outbound::new(&session, Some(services.telemetry_subscriber()?), key("telemetry"), Take::Newest, Priority::DataLow, false)?,
+                chunk: Inbound::subscribed(&session, None, key("chunk"), 1, wake.clone())?,
+                image: match &cameras {
+                    Some(c) => Some(Outbound::new(&session, Some(c.image_subscriber()?), key("image"), Take::Newest, Priority::InteractiveHigh, true)?),
+                    None => None,
+                },
+                remote,
+                _matching: matching,
+            }
+        }
+        Role::Policy => {
+            let local = Arc::new(AtomicBool::new(false));
+            watcher = Some(watch_local_policy(cfg.prefix.clone(), local.clone(), wake.clone(), watch_stop.clone())?);
+            Ports::Policy {
+                chunk: Outbound::new(&session, Some(services.chunk_subscriber()?), key("chunk"), Take::Newest, Priority::RealTime, true)?,
+                obs: Inbound::new(Some(services.observation_publisher()?), key("observation"), OBSERVATION_INBOX, wake.clone()),
+                tel: Inbound::subscribed(&session, Some(services.telemetry_publisher()?), key("telemetry"), 1, wake.clone())?,
+                image: match &cameras {
+                    Some(c) => Some(Inbound::subscribed(&session, Some(c.image_publisher()?), key("image"), 1, wake.clone())?),
+                    None => None,
+                },
+                local,
+            }
+        }
     };
     precise_sleeps();
     let channels = if cfg.images { "chunk,observation,telemetry,image" } else { "chunk,observation,telemetry" };
     let peers = || session.info().peers_zid().wait().count();
     tracing::info!(
         role = cfg.role.name(),
-        "relaying iceoryx2 {}/{{{channels}}} ↔ Zenoh {}/{{{channels}}} (Zenoh id {}); polling every {} µs",
+        "relaying iceoryx2 {}/{{{channels}}} ↔ Zenoh {}/{{{channels}}} (Zenoh id {}); polling every {} µs; {}",
         cfg.prefix,
         cfg.key_prefix,
         session.zid(),
-        cfg.poll.as_micros()
+        cfg.poll.as_micros(),
+        match cfg.role {
+            Role::Robot => "waiting for a remote policy before opening the chunk publisher",
+            Role::Policy => "waiting for a local policy before subscribing to observations",
+        }
     );
     let started = Instant::now();
-    let summary = |peers: usize| BridgeSummary {
+    let summary = |ports: &Ports, peers: usize| BridgeSummary {
         role: cfg.role,
         prefix: cfg.prefix.clone(),
         key_prefix: cfg.key_prefix.clone(),
@@ -524,7 +697,12 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
     let mut next_report = started + cfg.report_every;
     let mut last_peers = 0usize;
     let mut next_peer_check = started;
+    let mut failed = None;
     while !stop.load(Ordering::Relaxed) {
+        if let Err(e) = ports.follow(&services, &session) {
+            failed = Some(e);
+            break;
+        }
         let moved = ports.pump();
         let now = Instant::now();
         if now >= next_peer_check {
@@ -541,14 +719,18 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
         }
         if !cfg.report_every.is_zero() && now >= next_report {
             next_report = now + cfg.report_every;
-            tracing::info!("{}", summary(last_peers).line());
+            tracing::info!("{}", summary(&ports, last_peers).line());
         }
         if moved == 0 {
             wake.wait(cfg.poll);
         }
     }
-    let s = summary(peers());
+    let s = summary(&ports, peers());
     tracing::info!("stopping: {}", s.line());
+    watch_stop.store(true, Ordering::Relaxed);
+    if let Some(h) = watcher {
+        let _ = h.join();
+    }
     drop(ports);
     if let Err(e) = session.close().wait() {
         tracing::warn!("closing the Zenoh session: {e}");
@@ -557,7 +739,10 @@ pub fn run(cfg: BridgeConfig, stop: &AtomicBool) -> Result<BridgeSummary, Bridge
         let text = serde_json::to_string_pretty(&s).map_err(|e| BridgeError::Io { what: "cannot serialize the summary", path: p.display().to_string(), msg: e.to_string() })?;
         std::fs::write(p, text).map_err(|e| BridgeError::Io { what: "cannot write", path: p.display().to_string(), msg: e.to_string() })?;
     }
-    Ok(s)
+    match failed {
+        Some(e) => Err(e),
+        None => Ok(s),
+    }
 }
 
 /// Timer slack of 1 µs for this thread, so a 100 µs poll sleeps ~100 µs, not the default

@@ -56,7 +56,7 @@ fn the_robot_bridge_is_refused_when_a_policy_already_commands_the_arm() {
     let (code, err) = run(&["robot", "--prefix", &prefix, "--connect", "tcp/127.0.0.1:9"]);
     assert_eq!(code, Some(2), "{err}");
     let line = last_line(&err);
-    assert!(line.contains("another policy is already publishing chunks on") && line.contains(&format!("pid {}", std::process::id())), "{err}");
+    assert!(line.contains(&format!("another policy is already publishing chunks on {prefix}/chunk")), "{err}");
 }
 
 #[test]
