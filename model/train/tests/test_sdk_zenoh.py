@@ -8,7 +8,10 @@ truncation; random garbage never decodes).
 Against the real processes: ``corridor-executor`` (MuJoCo, lockstep) and ``corridor bridge
 robot`` on one iceoryx2 prefix, and a Python policy served by the SDK straight over Zenoh (no
 iceoryx2, no Rust on its side): 3 reach episodes, every chunk accepted, nothing refused by the
-Rust bridge. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
+Rust bridge. A policy that starts after the executor and the bridge are up is waited for, as a
+local one is: its first observation is the executor's first (the episode start), its ``reset()``
+runs once per episode, and the episodes (chunks, durations) are those of the same run with the
+policy on the executor's own iceoryx2 bus. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
 missing, these skip, and fail under ``CORRIDOR_STRICT=1``.
 """
 
@@ -146,3 +149,91 @@ def test_a_python_policy_on_zenoh_drives_the_executor_through_the_robot_bridge(t
     assert rep["faults"] == {}, rep["faults"]
     assert chunk_in["refused"] == {} and chunk_in["forwarded"] == s.chunks_sent == rep["chunks_accepted"] > 0, (chunk_in, s.to_dict())
     assert s.stop_reason.startswith("no observation for"), s.stop_reason
+
+
+class _Recording(sdk.LinePolicy):
+    """The line policy, counting its resets and recording each observation it answered as
+    (seq, episode, episode start)."""
+
+    def __init__(self):
+        super().__init__()
+        self.resets = 0
+        self.answered = []
+
+    def reset(self):
+        self.resets += 1
+        super().reset()
+
+    def act(self, obs):
+        self.answered.append((obs.seq, obs.episode, obs.episode_start))
+        return super().act(obs)
+
+
+def _wait_for_line(path, needles, timeout_s: float = 60.0) -> str:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        text = path.read_text() if path.exists() else ""
+        for n in needles:
+            if n in text:
+                return n
+        time.sleep(0.02)
+    raise AssertionError(f"none of {needles} in {path} within {timeout_s:g} s:\n{text[-2000:]}")
+
+
+def _late_policy_run(tmp_path, over_zenoh: bool, episodes: int = 2):
+    """Executor (and with ``over_zenoh`` the robot bridge) started and up first; the policy
+    served 0.4 s later. Returns (executor summary, executor log, serve summary, policy)."""
+    corridor, executor = _bin("corridor"), _bin("corridor-executor")
+    tag = "zenoh" if over_zenoh else "local"
+    prefix = f"cvt_pyl_{tag}_{os.getpid()}_{time.monotonic_ns() % 10**9}"
+    key, port = f"cvt/{prefix}", _free_port()
+    exec_summary, exec_err, bridge_err = tmp_path / f"{tag}-executor.json", tmp_path / f"{tag}-executor.err", tmp_path / f"{tag}-bridge.err"
+    procs = []
+    try:
+        if over_zenoh:
+            procs.append(subprocess.Popen([str(corridor), "bridge", "robot", "--prefix", prefix, "--key-prefix", key, "--listen", f"tcp/127.0.0.1:{port}"],
+                                          stdout=subprocess.DEVNULL, stderr=bridge_err.open("w")))
+            _wait_for_line(bridge_err, ["relaying iceoryx2"])
+        ex = subprocess.Popen([str(executor), "--prefix", prefix, "--plant", "mujoco", "--task", "reach", "--episodes", str(episodes), "--clock", "sim",
+                               "--reset-latch-each-episode", "--summary-json", str(exec_summary), "--output", "jsonl"],
+                              stdout=subprocess.DEVNULL, stderr=exec_err.open("w"))
+        procs.append(ex)
+        # Up: waiting for its policy, or (a bridge that passes for one) already running.
+        _wait_for_line(exec_err, ["waiting for a policy to connect", "executor up"])
+        time.sleep(0.4)
+        pol = _Recording()
+        link = zl.ZenohLink(connect=[f"tcp/127.0.0.1:{port}"], key_prefix=key) if over_zenoh else None
+        s = sdk.serve(pol, prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=3, duration_s=240, zenoh=link)
+        rc = ex.wait(timeout=60)
+    finally:
+        for p in procs:
+            _stop(p)
+    log = exec_err.read_text()
+    assert rc == 0, log[-3000:]
+    return json.loads(exec_summary.read_text()), log, s, pol
+
+
+def test_a_policy_that_starts_late_over_zenoh_runs_the_episodes_a_local_one_does(tmp_path):
+    _zenoh()
+    episodes = 2
+    rep, log, s, pol = _late_policy_run(tmp_path, over_zenoh=True, episodes=episodes)
+    local, local_log, ls, lpol = _late_policy_run(tmp_path, over_zenoh=False, episodes=episodes)
+    per_episode = lambda r: [(e["success"], e["chunks"], e["duration_s"]) for e in r["episodes"]]
+    print(f"\nlate policy over Zenoh: {per_episode(rep)}, resets {pol.resets}, first answered {pol.answered[:1]}; "
+          f"local: {per_episode(local)}, resets {lpol.resets}, first answered {lpol.answered[:1]}")
+    # The local run is the reference: the executor waited for its policy.
+    assert lpol.answered[0] == (0, 1, True) and lpol.resets == episodes, (lpol.answered[:3], lpol.resets)
+    assert [e["success"] for e in local["episodes"]] == [True] * episodes, local["episodes"]
+    # Over the bridge the executor waited too: the policy answered the executor's very first
+    # observation, the one flagged as the episode start, and no request went unanswered.
+    assert "waiting for a policy to connect" in log, log[-3000:]
+    assert pol.answered[0] == (0, 1, True), pol.answered[:3]
+    assert "asking again" not in log, log[-3000:]
+    assert pol.resets == s.episodes_started == episodes, (pol.resets, s.episodes_started)
+    assert sum(1 for a in pol.answered if a[2]) == episodes, pol.answered
+    # The same episodes as the local run, chunk for chunk (lockstep: the same observations get
+    # the same answers; a lost first observation would shift the first episode by an
+    # observation period).
+    assert per_episode(rep) == per_episode(local), (per_episode(rep), per_episode(local))
+    assert rep["chunks_accepted"] == local["chunks_accepted"] == s.chunks_sent == ls.chunks_sent, (rep["chunks_accepted"], local["chunks_accepted"])
+    assert rep["faults"] == {} and s.refused == {} and s.bad_observations == 0, (rep["faults"], s.to_dict())
