@@ -184,6 +184,142 @@ fn episodes_complete_with_the_policy_on_another_iceoryx2_bus_over_zenoh() {
     eprintln!("end to end over Zenoh in {:.1} s", t0.elapsed().as_secs_f64());
 }
 
+/// Wait (up to [`BOUND`]) until the log `path` holds one of `needles`.
+fn wait_for_log(path: &Path, needles: &[&str]) {
+    wait_for(BOUND, "a log line", || {
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        needles.iter().any(|n| text.contains(n)).then_some(())
+    })
+    .unwrap_or_else(|e| panic!("{e}: none of {needles:?} in {}", path.display()));
+}
+
+/// A lockstep run whose policy (`corridor-policy --mode expert --lockstep`) starts last:
+/// `executor_args` on the robot bus, then (`bridged`) both bridges, the policy on a bus of its
+/// own, or the policy on the executor's bus; the policy 400 ms after the executor is up.
+struct LateRun {
+    dir: PathBuf,
+    ex: Proc,
+    policy: Proc,
+    bridges: Vec<(Proc, PathBuf)>,
+}
+
+fn late_policy(tag: &str, bridged: bool, executor_args: &[&str]) -> LateRun {
+    let robot = unique_prefix(&format!("{tag}_r"));
+    let dir = test_dir(&robot);
+    let log = |n: &str| Stdio::from(std::fs::File::create(dir.join(n)).expect("log file"));
+    let mut bridges = Vec::new();
+    let policy = if bridged {
+        let policy = unique_prefix(&format!("{tag}_p"));
+        let (key, port) = (format!("cvt/{robot}"), free_port());
+        bridges.push(spawn_bridge("policy", &policy, &key, ("--listen", port), &dir, "bridge-policy"));
+        bridges.push(spawn_bridge("robot", &robot, &key, ("--connect", port), &dir, "bridge-robot"));
+        wait_for_log(&dir.join("bridge-robot.err"), &["Zenoh peer connected"]);
+        policy
+    } else {
+        robot.clone()
+    };
+    let ex = Proc::spawn(
+        "executor",
+        Command::new(workspace_bin("corridor-executor"))
+            .args(["--clock", "sim", "--reset-latch-each-episode", "--prefix", &robot])
+            .args(executor_args)
+            .arg("--summary-json")
+            .arg(dir.join("executor.json"))
+            .stdin(Stdio::null())
+            .stdout(log("executor.out"))
+            .stderr(log("executor.err")),
+    );
+    // Up: waiting for its policy, or (a bridge passing for one) running already.
+    wait_for_log(&dir.join("executor.err"), &["waiting for a policy to connect", "executor up"]);
+    std::thread::sleep(Duration::from_millis(400));
+    let policy = Proc::spawn(
+        "policy",
+        Command::new(workspace_bin("corridor-policy"))
+            .args(["--mode", "expert", "--lockstep", "--prefix", &policy])
+            // Each chunk sent, with the observation and the reason (episode start, request).
+            .env("RUST_LOG", "info,corridor_model=debug")
+            .stdin(Stdio::null())
+            .stdout(log("policy.out"))
+            .stderr(log("policy.err")),
+    );
+    LateRun { dir, ex, policy, bridges }
+}
+
+impl LateRun {
+    fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(name)).unwrap_or_default()
+    }
+
+    /// Stop the policy and the bridges (each a clean exit).
+    fn stop(&mut self) {
+        let st = self.policy.terminate(BOUND).expect("policy stops");
+        assert!(st.success(), "policy exit {st:?}; logs in {}", self.dir.display());
+        for (p, summary) in &mut self.bridges {
+            stop_bridge(p, summary);
+        }
+    }
+}
+
+/// (success, chunks, duration) per episode of an executor summary.
+fn per_episode(s: &serde_json::Value) -> Vec<(bool, u64, f64)> {
+    s["episodes"].as_array().expect("episodes").iter().map(|e| (e["success"] == true, e["chunks"].as_u64().unwrap_or(0), e["duration_s"].as_f64().unwrap_or(0.0))).collect()
+}
+
+#[test]
+fn a_lockstep_executor_waits_for_a_policy_that_starts_behind_both_bridges() {
+    let episodes = 2;
+    let mut runs = Vec::new();
+    for bridged in [false, true] {
+        let mut r = late_policy(if bridged { "zb_late_z" } else { "zb_late_l" }, bridged, &["--task", "pick_place", "--episodes", "2"]);
+        let st = r.ex.wait_timeout(Duration::from_secs(120)).unwrap_or_else(|e| panic!("executor: {e}; logs in {}", r.dir.display()));
+        assert!(st.success(), "executor exit {st:?}; logs in {}", r.dir.display());
+        r.stop();
+        let s: serde_json::Value = serde_json::from_str(&r.log("executor.json")).expect("executor summary");
+        let (ex_log, pol_log) = (r.log("executor.err"), r.log("policy.err"));
+        let sent: Vec<&str> = pol_log.lines().filter(|l| l.contains("chunk sent")).collect();
+        let where_ = if bridged { "behind the bridges" } else { "on the executor's bus" };
+        eprintln!("policy {where_}: {:?}, {} chunks sent, first {:?}", per_episode(&s), sent.len(), sent.first());
+        // The executor waited for the policy, and its first observation (the episode start)
+        // was the policy's first answer: nothing lost, the policy reset at once.
+        assert!(ex_log.contains("waiting for a policy to connect"), "{where_}: the executor did not wait for the policy; logs in {}", r.dir.display());
+        let first = sent.first().unwrap_or_else(|| panic!("{where_}: no chunk sent; logs in {}", r.dir.display()));
+        assert!(first.contains("obs_seq=0") && first.contains("EpisodeStart"), "{where_}: the first chunk answers {first}; logs in {}", r.dir.display());
+        // One reset per episode (each episode start reached the policy), no request unanswered.
+        assert_eq!(sent.iter().filter(|l| l.contains("EpisodeStart")).count(), episodes, "{where_}: episode starts seen by the policy; logs in {}", r.dir.display());
+        assert!(!ex_log.contains("asking again"), "{where_}: a chunk request went unanswered; logs in {}", r.dir.display());
+        assert!(per_episode(&s).iter().all(|e| e.0) && per_episode(&s).len() == episodes, "{where_}: {:?}", per_episode(&s));
+        runs.push(s);
+    }
+    // Lockstep with the same answers: the same episodes, chunk for chunk, to the millisecond.
+    assert_eq!(per_episode(&runs[1]), per_episode(&runs[0]), "behind the bridges vs on the executor's bus");
+    assert_eq!(runs[1]["chunks_accepted"], runs[0]["chunks_accepted"]);
+}
+
+#[test]
+fn a_remote_policy_that_dies_is_a_lost_policy_to_the_executor() {
+    // Many episodes: the run is still going when the policy is killed mid-way.
+    let mut r = late_policy("zb_lost", true, &["--task", "reach", "--episodes", "200"]);
+    wait_for(BOUND, "chunks over the bridges", || r.log("executor.err").contains("to=\"nominal\"").then_some(())).unwrap_or_else(|e| panic!("{e}; logs in {}", r.dir.display()));
+    r.policy.signal(libc::SIGKILL);
+    let killed = Instant::now();
+    let st = r.ex.wait_timeout(BOUND).unwrap_or_else(|e| panic!("executor did not end after its policy died: {e}; logs in {}", r.dir.display()));
+    let took = killed.elapsed();
+    let ex_log = r.log("executor.err");
+    // Seen as a local policy's death is (its chunk publisher gone, within the liveness period
+    // plus the policy bridge's watch), not as 5 unanswered requests of --chunk-wait-ms each.
+    assert_eq!(st.code(), Some(3), "executor exit {st:?} (3: policy lost); logs in {}", r.dir.display());
+    assert!(ex_log.contains("policy gone"), "the executor did not see the policy leave; logs in {}", r.dir.display());
+    assert!(!ex_log.contains("unanswered: lost"), "lost by unanswered requests, not by its departure; logs in {}", r.dir.display());
+    assert!(took < Duration::from_secs(5), "policy loss noticed {took:?} after the kill; logs in {}", r.dir.display());
+    let robot_log = r.log("bridge-robot.err");
+    assert!(robot_log.contains("remote policy gone"), "{robot_log}");
+    for (p, summary) in &mut r.bridges {
+        stop_bridge(p, summary);
+    }
+    let _ = r.policy.wait_timeout(BOUND);
+    eprintln!("policy killed: executor ended {took:?} later (policy lost)");
+}
+
 #[test]
 fn a_cut_link_stops_the_arm_and_a_restarted_bridge_resumes_it() {
     let t0 = Instant::now();
