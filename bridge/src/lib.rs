@@ -17,7 +17,8 @@
 //!   layout hash) and the raw `#[repr(C)]` message; a receiver refuses a header that is not
 //!   its own type, size and layout.
 //! * [`relay`]: the loop ([`relay::run`]) with its counters; the robot side is the arm's one
-//!   chunk publisher.
+//!   chunk publisher while a remote policy is there, and only then (a lockstep executor waits
+//!   for the remote policy as for a local one; one that leaves is a lost policy).
 //! * [`zconfig`]: the Zenoh session from `--connect`/`--listen`/`--zenoh-config`.
 //! * [`cli`]: `corridor bridge robot|policy|bench` (the `corridor-bridge` binary, which `corridor bridge` runs).
 //! * [`bench`]: hand-off and round-trip latency over two bridges on loopback.

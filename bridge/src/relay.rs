@@ -18,6 +18,11 @@
 //!   chunk on the same link. The policy side judges each frame as it would a local one (camera
 //!   names, episode, observation, age: `ImageFrame::check_for`).
 //!
+//! * **attached or not**: the robot side holds the executor's observation subscriber and the
+//!   arm's chunk publisher only while a Zenoh peer subscribes to `{key}/observation` (a remote
+//!   policy); the policy side subscribes to `{key}/observation` only while a local policy is
+//!   there (the `Ports` type).
+//!
 //! Nothing is queued for later: a message is either forwarded at once or dropped for a newer
 //! one. Zenoh publishes with `CongestionControl::Drop` (a stalled link drops instead of
 //! blocking the loop). What a stalled TCP connection delivers late is bounded by the inboxes and
@@ -103,7 +108,8 @@ pub struct ChannelSummary {
     pub direction: Direction,
     /// Messages forwarded.
     pub forwarded: u64,
-    /// Messages dropped because a newer one superseded them before they could be forwarded.
+    /// Messages dropped because a newer one superseded them before they could be forwarded, or
+    /// because they arrived while the side was detached (no policy to hand them to).
     pub dropped: u64,
     /// Messages refused (Zenoh → local only), by reason ([`Reason::name`]); zero counts left out.
     pub refused: std::collections::BTreeMap<&'static str, u64>,
