@@ -407,6 +407,39 @@ fn test_peer(port: u16) -> zenoh::Session {
 }
 
 #[test]
+fn the_robot_bridge_holds_the_chunk_publisher_only_while_a_remote_policy_subscribes() {
+    let robot = unique_prefix("zb_attach");
+    let dir = test_dir(&robot);
+    let key = format!("cvt/{robot}");
+    let port = free_port();
+    let sv = corridor_ipc::Services::builder().prefix(robot.clone()).node_name("zb-attach-look").open().expect("services");
+    let (mut bridge, _summary) = spawn_bridge("robot", &robot, &key, ("--listen", port), &dir, "bridge-robot");
+    wait_for_log(&dir.join("bridge-robot.err"), &["relaying iceoryx2"]);
+    let held = || (sv.chunk_publisher_state(), sv.participants(corridor_ipc::Channel::Observation).subscribers);
+    // No remote policy: the bridge holds neither port, so an executor would wait.
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(held(), (corridor_ipc::PublisherState::Absent, 0), "the bridge holds a policy's ports with no remote policy");
+    // A peer subscribing to the observations is a remote policy: both ports, as a local policy's.
+    let peer = test_peer(port);
+    let sub = peer.declare_subscriber(format!("{key}/observation")).wait().expect("subscriber");
+    wait_for(BOUND, "the bridge attached", || (held() == (corridor_ipc::PublisherState::Alive, 1)).then_some(())).expect("attached for the remote policy");
+    // It leaves: both ports close (to the executor, a policy that closed its chunk publisher).
+    drop(sub);
+    wait_for(BOUND, "the bridge detached", || (held() == (corridor_ipc::PublisherState::Absent, 0)).then_some(())).expect("detached when the remote policy left");
+    // A local policy takes the arm meanwhile; a remote one arriving then is the bridge's
+    // one-line error (exit 2), naming the holder: one commanding process per arm.
+    let local = sv.chunk_publisher().expect("a local policy takes the chunk publisher");
+    let _sub = peer.declare_subscriber(format!("{key}/observation")).wait().expect("subscriber");
+    let st = bridge.wait_timeout(BOUND).expect("the bridge exits");
+    assert_eq!(st.code(), Some(2), "bridge exit {st:?}");
+    let log = std::fs::read_to_string(dir.join("bridge-robot.err")).unwrap_or_default();
+    let last = log.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or_default();
+    assert!(last.contains("another policy is already publishing chunks on") && last.contains(&format!("pid {}", std::process::id())), "{log}");
+    drop(local);
+    let _ = peer.close().wait();
+}
+
+#[test]
 fn a_wrong_layout_hash_is_refused_and_nothing_reaches_the_executor() {
     let robot = unique_prefix("zb_hash");
     let dir = test_dir(&robot);
