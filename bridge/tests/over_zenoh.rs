@@ -406,12 +406,17 @@ fn test_peer(port: u16) -> zenoh::Session {
     zenoh::open(cfg).wait().expect("zenoh session")
 }
 
-#[test]
-fn the_robot_bridge_holds_the_chunk_publisher_only_while_a_remote_policy_subscribes() {
-    let robot = unique_prefix("zb_attach");
+/// A robot prefix of its own, its test directory, its Zenoh key prefix and a free port.
+fn robot_side(tag: &str) -> (String, PathBuf, String, u16) {
+    let robot = unique_prefix(tag);
     let dir = test_dir(&robot);
     let key = format!("cvt/{robot}");
-    let port = free_port();
+    (robot, dir, key, free_port())
+}
+
+#[test]
+fn the_robot_bridge_holds_the_chunk_publisher_only_while_a_remote_policy_subscribes() {
+    let (robot, dir, key, port) = robot_side("zb_attach");
     let sv = corridor_ipc::Services::builder().prefix(robot.clone()).node_name("zb-attach-look").open().expect("services");
     let (mut bridge, _summary) = spawn_bridge("robot", &robot, &key, ("--listen", port), &dir, "bridge-robot");
     wait_for_log(&dir.join("bridge-robot.err"), &["relaying iceoryx2"]);
@@ -441,10 +446,7 @@ fn the_robot_bridge_holds_the_chunk_publisher_only_while_a_remote_policy_subscri
 
 #[test]
 fn a_wrong_layout_hash_is_refused_and_nothing_reaches_the_executor() {
-    let robot = unique_prefix("zb_hash");
-    let dir = test_dir(&robot);
-    let key = format!("cvt/{robot}");
-    let port = free_port();
+    let (robot, dir, key, port) = robot_side("zb_hash");
     let cfg = write_config(&dir);
     let mut watch = Watch::new(&robot, "bridge-hash-watch");
     let mut ex = spawn_executor(&robot, &cfg, &dir, "executor", None);
