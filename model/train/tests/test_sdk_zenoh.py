@@ -11,7 +11,8 @@ iceoryx2, no Rust on its side): 3 reach episodes, every chunk accepted, nothing 
 Rust bridge. A policy that starts after the executor and the bridge are up is waited for, as a
 local one is: its first observation is the executor's first (the episode start), its ``reset()``
 runs once per episode, and the episodes (chunks, durations) are those of the same run with the
-policy on the executor's own iceoryx2 bus. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
+policy on the executor's own iceoryx2 bus. A policy that stops serving is a lost policy to the
+executor at once (its chunk publisher on the robot host closes with it): the run ends, exit code 3. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
 missing, these skip, and fail under ``CORRIDOR_STRICT=1``.
 """
 
@@ -117,14 +118,24 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _robot_host(tag: str):
+    """The two binaries, a fresh iceoryx2 prefix, its Zenoh key prefix and a free port."""
+    corridor, executor = _bin("corridor"), _bin("corridor-executor")
+    prefix = f"cvt_{tag}_{os.getpid()}_{time.monotonic_ns() % 10**9}"
+    return corridor, executor, prefix, f"cvt/{prefix}", _free_port()
+
+
+def _robot_bridge(corridor, prefix: str, key: str, port: int, stderr, *extra: str) -> subprocess.Popen:
+    """``corridor bridge robot`` on ``prefix``, listening on ``port``."""
+    return subprocess.Popen([str(corridor), "bridge", "robot", "--prefix", prefix, "--key-prefix", key, "--listen", f"tcp/127.0.0.1:{port}", *extra],
+                            stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+
+
 def test_a_python_policy_on_zenoh_drives_the_executor_through_the_robot_bridge(tmp_path):
     _zenoh()
-    corridor, executor = _bin("corridor"), _bin("corridor-executor")
-    prefix = f"cvt_pyz_{os.getpid()}_{time.monotonic_ns() % 10**9}"
-    key, port = f"cvt/{prefix}", _free_port()
+    corridor, executor, prefix, key, port = _robot_host("pyz")
     bridge_summary, exec_summary = tmp_path / "bridge.json", tmp_path / "executor.json"
-    bridge = subprocess.Popen([str(corridor), "bridge", "robot", "--prefix", prefix, "--key-prefix", key, "--listen", f"tcp/127.0.0.1:{port}",
-                               "--summary-json", str(bridge_summary)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    bridge = _robot_bridge(corridor, prefix, key, port, subprocess.PIPE, "--summary-json", str(bridge_summary))
     ex = subprocess.Popen([str(executor), "--prefix", prefix, "--plant", "mujoco", "--task", "reach", "--episodes", "3", "--clock", "sim",
                            "--reset-latch-each-episode", "--summary-json", str(exec_summary), "--output", "jsonl"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -183,16 +194,13 @@ def _wait_for_line(path, needles, timeout_s: float = 60.0) -> str:
 def _late_policy_run(tmp_path, over_zenoh: bool, episodes: int = 2):
     """Executor (and with ``over_zenoh`` the robot bridge) started and up first; the policy
     served 0.4 s later. Returns (executor summary, executor log, serve summary, policy)."""
-    corridor, executor = _bin("corridor"), _bin("corridor-executor")
     tag = "zenoh" if over_zenoh else "local"
-    prefix = f"cvt_pyl_{tag}_{os.getpid()}_{time.monotonic_ns() % 10**9}"
-    key, port = f"cvt/{prefix}", _free_port()
+    corridor, executor, prefix, key, port = _robot_host(f"pyl_{tag}")
     exec_summary, exec_err, bridge_err = tmp_path / f"{tag}-executor.json", tmp_path / f"{tag}-executor.err", tmp_path / f"{tag}-bridge.err"
     procs = []
     try:
         if over_zenoh:
-            procs.append(subprocess.Popen([str(corridor), "bridge", "robot", "--prefix", prefix, "--key-prefix", key, "--listen", f"tcp/127.0.0.1:{port}"],
-                                          stdout=subprocess.DEVNULL, stderr=bridge_err.open("w")))
+            procs.append(_robot_bridge(corridor, prefix, key, port, bridge_err.open("w")))
             _wait_for_line(bridge_err, ["relaying iceoryx2"])
         ex = subprocess.Popen([str(executor), "--prefix", prefix, "--plant", "mujoco", "--task", "reach", "--episodes", str(episodes), "--clock", "sim",
                                "--reset-latch-each-episode", "--summary-json", str(exec_summary), "--output", "jsonl"],
@@ -237,3 +245,30 @@ def test_a_policy_that_starts_late_over_zenoh_runs_the_episodes_a_local_one_does
     assert per_episode(rep) == per_episode(local), (per_episode(rep), per_episode(local))
     assert rep["chunks_accepted"] == local["chunks_accepted"] == s.chunks_sent == ls.chunks_sent, (rep["chunks_accepted"], local["chunks_accepted"])
     assert rep["faults"] == {} and s.refused == {} and s.bad_observations == 0, (rep["faults"], s.to_dict())
+
+
+def test_a_python_policy_that_leaves_over_zenoh_is_a_lost_policy_to_the_executor(tmp_path):
+    _zenoh()
+    corridor, executor, prefix, key, port = _robot_host("pyq")
+    exec_err, bridge_err = tmp_path / "executor.err", tmp_path / "bridge.err"
+    bridge = _robot_bridge(corridor, prefix, key, port, bridge_err.open("w"))
+    # Many episodes: the run is still going when the policy leaves.
+    ex = subprocess.Popen([str(executor), "--prefix", prefix, "--plant", "mujoco", "--task", "reach", "--episodes", "200", "--clock", "sim",
+                           "--reset-latch-each-episode"], stdout=subprocess.DEVNULL, stderr=exec_err.open("w"))
+    try:
+        link = zl.ZenohLink(connect=[f"tcp/127.0.0.1:{port}"], key_prefix=key)
+        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="lockstep", connect_timeout_s=30, max_chunks=5, zenoh=link)
+        left = time.monotonic()
+        rc = ex.wait(timeout=30)
+        took = time.monotonic() - left
+    finally:
+        _stop(ex)
+        _stop(bridge)
+    log = exec_err.read_text()
+    assert s.chunks_sent == 5, s.to_dict()
+    # Seen as a local policy's departure is (its chunk publisher closed), not as 5 unanswered
+    # requests of --chunk-wait-ms (2 s) each: the run ends as lost (exit code 3) at once.
+    assert rc == 3, log[-3000:]
+    assert "policy gone" in log and "unanswered: lost" not in log, log[-3000:]
+    assert took < 5.0, (took, log[-3000:])
+    assert "remote policy gone" in bridge_err.read_text()
