@@ -24,8 +24,10 @@
 //!   there (the `Ports` type).
 //!
 //! Nothing is queued for later: a message is either forwarded at once or dropped for a newer
-//! one. Zenoh publishes with `CongestionControl::Drop` (a stalled link drops instead of
-//! blocking the loop). What a stalled TCP connection delivers late is bounded by the inboxes and
+//! one. Zenoh publishes the newest-only channels with `CongestionControl::Drop` (a stalled link
+//! drops instead of blocking the loop) and the observations with `CongestionControl::Block`
+//! (none may be lost; a link blocked for 5 s is closed by Zenoh, and the remote policy is then
+//! gone). What a stalled TCP connection delivers late is bounded by the inboxes and
 //! judged by the executor, which refuses a chunk whose observation is older than its
 //! `max_obs_age_ms` and stops the arm when no valid chunk comes for `stale_after_ms`.
 
@@ -302,9 +304,18 @@ impl<T: WireMessage> std::fmt::Debug for Outbound<T> {
 
 impl<T: WireMessage> Outbound<T> {
     fn new(session: &Session, sub: Option<Subscriber<T>>, key: String, take: Take, priority: Priority, express: bool) -> Result<Self, BridgeError> {
+        // Newest-only channels drop when Zenoh's queue is full (a newer message supersedes the
+        // lost one anyway). A channel forwarding every message (observations: their flags count
+        // one by one) waits for room instead: `Drop` loses a message silently once the queue has
+        // been full for 1 ms (a transmit thread starved of CPU while a lockstep executor
+        // publishes a burst), and a lost request or episode start leaves the executor waiting.
+        let congestion = match take {
+            Take::Newest => CongestionControl::Drop,
+            Take::All => CongestionControl::Block,
+        };
         let publisher = session
             .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Drop)
+            .congestion_control(congestion)
             .priority(priority)
             .express(express)
             .wait()

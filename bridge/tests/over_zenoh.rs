@@ -250,13 +250,13 @@ impl LateRun {
         std::fs::read_to_string(self.dir.join(name)).unwrap_or_default()
     }
 
-    /// Stop the policy and the bridges (each a clean exit).
-    fn stop(&mut self) {
+    /// Stop the policy and the bridges (each a clean exit); the bridges' summaries.
+    fn stop(&mut self) -> Vec<BridgeSummary> {
+        // What the bridges still carry arrives first.
+        std::thread::sleep(Duration::from_millis(300));
         let st = self.policy.terminate(BOUND).expect("policy stops");
         assert!(st.success(), "policy exit {st:?}; logs in {}", self.dir.display());
-        for (p, summary) in &mut self.bridges {
-            stop_bridge(p, summary);
-        }
+        self.bridges.iter_mut().map(|(p, summary)| stop_bridge(p, summary)).collect()
     }
 }
 
@@ -273,7 +273,14 @@ fn a_lockstep_executor_waits_for_a_policy_that_starts_behind_both_bridges() {
         let mut r = late_policy(if bridged { "zb_late_z" } else { "zb_late_l" }, bridged, &["--task", "pick_place", "--episodes", "2"]);
         let st = r.ex.wait_timeout(Duration::from_secs(120)).unwrap_or_else(|e| panic!("executor: {e}; logs in {}", r.dir.display()));
         assert!(st.success(), "executor exit {st:?}; logs in {}", r.dir.display());
-        r.stop();
+        let bridges = r.stop();
+        if let [policy_side, robot_side] = &bridges[..] {
+            // Every observation the robot bridge put on Zenoh reached the policy bridge (its
+            // inbox may drop the oldest for a newer one, counted): none lost on the way.
+            let out = robot_side.channel("observation", Direction::Out).expect("observations out");
+            let inn = policy_side.channel("observation", Direction::In).expect("observations in");
+            assert_eq!(inn.forwarded + inn.dropped, out.forwarded, "observations lost between the bridges: {out:?} {inn:?}; logs in {}", r.dir.display());
+        }
         let s: serde_json::Value = serde_json::from_str(&r.log("executor.json")).expect("executor summary");
         let (ex_log, pol_log) = (r.log("executor.err"), r.log("policy.err"));
         let sent: Vec<&str> = pol_log.lines().filter(|l| l.contains("chunk sent")).collect();
