@@ -17,7 +17,8 @@
 //!   layout hash) and the raw `#[repr(C)]` message; a receiver refuses a header that is not
 //!   its own type, size and layout.
 //! * [`relay`]: the loop ([`relay::run`]) with its counters; the robot side is the arm's one
-//!   chunk publisher.
+//!   chunk publisher while a remote policy is there, and only then (a lockstep executor waits
+//!   for the remote policy as for a local one; one that leaves is a lost policy).
 //! * [`zconfig`]: the Zenoh session from `--connect`/`--listen`/`--zenoh-config`.
 //! * [`cli`]: `corridor bridge robot|policy|bench` (the `corridor-bridge` binary, which `corridor bridge` runs).
 //! * [`bench`]: hand-off and round-trip latency over two bridges on loopback.
@@ -46,6 +47,12 @@ pub enum BridgeError {
     /// The local iceoryx2 services (including: another policy holds the chunk publisher).
     #[error("iceoryx2: {0}")]
     Ipc(#[from] corridor_ipc::IpcError),
+    /// Robot side: a local policy already publishes chunks for the arm.
+    #[error("another policy is already publishing chunks on {service}; one commanding process per arm: stop it first")]
+    ChunkPublisherHeld {
+        /// Full service name.
+        service: String,
+    },
     /// The Zenoh session or a declaration failed.
     #[error("zenoh: {what}: {msg}")]
     Zenoh {
