@@ -34,6 +34,7 @@ mod lanes;
 pub mod loss;
 pub mod monitor;
 pub mod msg;
+pub mod rtc;
 pub mod spec;
 pub mod width;
 

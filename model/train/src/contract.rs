@@ -145,6 +145,31 @@ pub(crate) fn cameras_hash(names: Vec<String>) -> u64 {
     rust_cameras_hash(&refs)
 }
 
+/// Real-time chunking's rows to guide and their weights (`corridor::rtc`): the soft mask over
+/// a chunk of `t` steps when the observation reported `plan_steps` rows of the plan and a delay
+/// of `delay_steps`, guiding `horizon` steps past the frozen ones. Returns `(frozen, weights)`;
+/// the PyTorch serve path steers its sampler with exactly the policy process's weights.
+#[pyfunction]
+pub(crate) fn rtc_mask(delay_steps: u32, plan_steps: u32, t: usize, horizon: usize) -> PyResult<(usize, Vec<f32>)> {
+    if t == 0 || t > corridor::T_MAX || plan_steps as usize > corridor::T_MAX {
+        return Err(value_err(format!("t = {t} and plan_steps = {plan_steps} must be in 1..={0} and 0..={0}", corridor::T_MAX)));
+    }
+    let mut o = Observation::zeroed();
+    (o.delay_steps, o.plan_steps) = (delay_steps, plan_steps);
+    let frozen = corridor::rtc::frozen_steps(&o, t);
+    let overlap = corridor::rtc::guided_overlap(frozen, (plan_steps as usize).min(t), horizon);
+    let mut w = vec![0.0f32; t];
+    corridor::rtc::soft_mask(frozen, overlap, &mut w);
+    Ok((frozen, w))
+}
+
+/// `corridor::rtc::guidance_weight`: the clipped weight of the RTC paper's guidance at flow
+/// time `s` (1 noise, 0 data).
+#[pyfunction]
+pub(crate) fn rtc_guidance_weight(s: f32, beta: f32) -> f32 {
+    corridor::rtc::guidance_weight(s, beta)
+}
+
 /// `corridor::msg::observation_digest` of an observation's bytes (`size_of::<Observation>()` of
 /// them): for holding the SDK's Python digest (`corridor_vla.wire.observation_digest`) to the
 /// Rust one.

@@ -54,10 +54,12 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
+from . import _corridor
 from .wire import DP, GRIPPER, GRIPPER_RANGE
 
 
 @dataclass
+
 class ImageConfig:
     """The image stem of a vision policy (one per view)."""
 
@@ -413,14 +415,33 @@ class CorridorVLA(nn.Module):
     # -- sampling -------------------------------------------------------------------------------
     @torch.no_grad()
     def sample_normalized(self, state: torch.Tensor, task: torch.Tensor, noise: torch.Tensor, steps: int = 10,
-                          image: Optional[torch.Tensor] = None) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Euler from s = 1 to 0 exactly as the Rust sampler: s_i = 1 - i/N, z <- z - v/N."""
+                          image: Optional[torch.Tensor] = None, guide: Optional[Tuple[torch.Tensor, torch.Tensor, Optional[float]]] = None
+                          ) -> Tuple[torch.Tensor, torch.Tensor]:
+        """Euler from s = 1 to 0 exactly as the Rust sampler: s_i = 1 - i/N, z <- z - v/N.
+
+        ``guide = (y, w, beta)``: real-time chunking's guidance toward the plan ``y`` (normalized,
+        like ``z``) with per-element weights ``w`` (the soft mask, broadcast to ``z``), as the Rust
+        sampler does (docs/method.md): ``beta = None`` inpaints, setting the guided rows on the flow
+        path ``w (1 - s') y + w s' noise + (1 - w)(z - v/N)`` after each step; a float pulls,
+        ``z <- z - v/N + min(beta, (1 - tau)/(tau r^2)) / N * w * (y - (z - s v))``."""
         ctx, anchors = self.encoder(state, task) if image is None else self.encoder(state, task, image)
         z = noise.clone()
         dt = torch.tensor(1.0 / steps, dtype=torch.float32)
+        one = torch.tensor(1.0, dtype=torch.float32)
         for i in range(steps):
             s_i = torch.full((z.shape[0],), 1.0, dtype=torch.float32) - torch.tensor(float(i), dtype=torch.float32) * dt
-            z = z - dt * self.expert(ctx, z, s_i)
+            v = self.expert(ctx, z, s_i)
+            if guide is None:
+                z = z - dt * v
+                continue
+            y, w, beta = guide
+            s = s_i[0]
+            if beta is None:
+                s_next = one - torch.tensor(float(i + 1), dtype=torch.float32) * dt
+                z = w * ((one - s_next) * y + s_next * noise) + (one - w) * (z - dt * v)
+            else:
+                k = dt * torch.tensor(_corridor.rtc_guidance_weight(float(s), float(beta)), dtype=torch.float32)
+                z = z + (-dt * v + k * w * (y - (z - s * v)))
         return z, anchors
 
 
