@@ -18,7 +18,10 @@ it to 1e-4):
   de-normalized, the gripper clamped to [-1, 1]; the planned delta p is the chunk's dp columns;
   the K anchors come from the anchor head (x dp_scale);
 * a chunk that fails the executor's bounds is counted and not sent (``invalid_chunks`` in the
-  summary), as ``corridor-policy`` counts it.
+  summary), as ``corridor-policy`` counts it;
+* ``--chunking`` (default ``rtc``) as ``corridor-policy``'s: with a plan and a delay reported in
+  the observation, the sampler is guided with the same weights (``_corridor.rtc_mask``) and the
+  frozen rows are copied exactly; ``aggregate`` averages the overlap with the plan.
 
 A vision checkpoint (trained with an ``[image]`` table) is served with the camera's frames: the
 observation's own frame from ``{prefix}/image`` in lockstep (``corridor-camera serve``, next to
@@ -46,10 +49,13 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import sdk, wire
+from . import _corridor, sdk, wire
 from .noise import SamplerNoise
 from .smooth import smooth_chunk
-from .wire import DP, GRIPPER, K_MAX, T_MAX
+from .wire import DP, GRIPPER, K_MAX, PLAN_COLS, T_MAX
+
+#: ``--chunking`` values, as corridor-policy's.
+CHUNKINGS = ("drop", "aggregate", "rtc")
 
 log = logging.getLogger("corridor_vla.serve")
 
@@ -73,8 +79,19 @@ class TorchPolicy(sdk.Policy):
     """
 
     def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None,
-                 smooth_sigma: Optional[float] = None):
+                 smooth_sigma: Optional[float] = None, chunking: str = "rtc", rtc_guidance: str = "inpaint", rtc_beta: float = 5.0,
+                 rtc_horizon: int = 0, aggregate_old_weight: float = 0.3):
         path = Path(checkpoint)
+        if chunking not in CHUNKINGS or rtc_guidance not in ("inpaint", "pull"):
+            raise CheckpointError(f"chunking {chunking!r} / rtc_guidance {rtc_guidance!r}: one of {CHUNKINGS} / inpaint, pull")
+        if not (0 <= rtc_horizon <= T_MAX and 0.0 <= rtc_beta <= 100.0 and 0.0 <= aggregate_old_weight <= 1.0):
+            raise CheckpointError(f"rtc_horizon {rtc_horizon} in 0..={T_MAX}, rtc_beta {rtc_beta} in [0, 100], "
+                                  f"aggregate_old_weight {aggregate_old_weight} in [0, 1]")
+        # What a chunk does about the plan that runs while it is computed: corridor-policy's
+        # --chunking and its options (docs/method.md, "Latency and real-time chunking").
+        self.chunking, self.rtc_horizon = chunking, int(rtc_horizon)
+        self.rtc_beta = None if rtc_guidance == "inpaint" else float(rtc_beta)
+        self.aggregate_old_weight = np.float32(aggregate_old_weight)
         if not path.exists():
             raise CheckpointError(f"checkpoint {path} not found (python -m corridor_vla.train writes OUT/checkpoint.pt)")
         if not path.is_file():
@@ -189,20 +206,48 @@ class TorchPolicy(sdk.Policy):
                 raise ValueError(f"the observation's frame is not usable: {problem}")
             image = torch.from_numpy(np.array(f.pixels))[None]
         z0 = (self.noise.draw(obs, self.t * self.d) * self.noise_scale).reshape(1, self.t, self.d)
+        raw = obs.raw
+        plan_rows = min(int(raw.plan_steps), self.t)
+        plan = np.ctypeslib.as_array(raw.plan)[:plan_rows].astype(np.float32)  # (rows, PLAN_COLS) as the executor sent them
+        guide, frozen = self._guidance(raw, plan, torch, z0)
         with torch.no_grad():
             z, an = self.model.sample_normalized(torch.from_numpy(st)[None], torch.tensor([obs.task_id], dtype=torch.int64),
-                                                 torch.from_numpy(z0), self.flow_steps, image=image)
+                                                 torch.from_numpy(z0), self.flow_steps, image=image, guide=guide)
         acts = z[0].numpy() * self.action_std + self.action_mean
         # A flow sample that overshoots [-1, 1] a little means fully open/closed (as in Rust).
         acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
         acts = smooth_chunk(acts, self.smooth_sigma)
+        cols = min(self.d, PLAN_COLS)
+        if self.chunking == "rtc":
+            # The frozen rows exactly as reported (the executor checks them bit for bit).
+            acts[:frozen, :cols] = plan[:frozen, :cols]
+        elif self.chunking == "aggregate" and plan_rows:
+            w = self.aggregate_old_weight
+            acts[:plan_rows, :cols] = w * plan[:, :cols] + (np.float32(1.0) - w) * acts[:plan_rows, :cols]
+            acts[:, GRIPPER] = np.clip(acts[:, GRIPPER], *wire.GRIPPER_RANGE)
         if self.chunk_anchor_rule is not None:
             from .data import chunk_anchors
 
             anchors = chunk_anchors(acts[:, DP], *self.chunk_anchor_rule).astype(np.float32)
         else:
             anchors = an[0].numpy() * self.anchor_std
-        return sdk.Chunk(acts[:, : GRIPPER + 1], planned_dp=acts[:, DP], anchors=anchors)
+        return sdk.Chunk(acts[:, : GRIPPER + 1], planned_dp=acts[:, DP], anchors=anchors, frozen=frozen)
+
+    def _guidance(self, raw, plan: np.ndarray, torch, z0: np.ndarray):
+        """The sampler's guidance toward the reported plan and the rows frozen, as corridor-policy
+        computes them (the extension's ``rtc_mask``: the same Rust arithmetic)."""
+        if self.chunking != "rtc" or plan.shape[0] == 0:
+            return None, 0
+        frozen, w = _corridor.rtc_mask(int(raw.delay_steps), int(raw.plan_steps), self.t, self.rtc_horizon)
+        w = np.asarray(w, np.float32)
+        if not w.any():
+            return None, frozen
+        cols = min(self.d, PLAN_COLS)
+        y = np.zeros((self.t, self.d), np.float32)
+        y[: plan.shape[0], :cols] = (plan[:, :cols] - self.action_mean[:cols]) / self.action_std[:cols]
+        wz = np.zeros((self.t, self.d), np.float32)
+        wz[:, :cols] = w[:, None]
+        return (torch.from_numpy(y)[None], torch.from_numpy(wz)[None], self.rtc_beta), frozen
 
     def manifest(self) -> str:
         """The bundle manifest of this checkpoint (what ``corridor_vla.export`` writes)."""
@@ -241,6 +286,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--smooth-sigma", type=float, default=None, help="chunk smoothing in chunk steps, [0, 10] (default: the "
                     "checkpoint's export.smooth_sigma, as corridor_vla.export writes it to the manifest)")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
+    ap.add_argument("--chunking", choices=CHUNKINGS, default="rtc", help="what a chunk does about the plan that runs while it is "
+                    "computed, as corridor-policy --chunking (default rtc: real-time chunking, drop when no delay is measured)")
+    ap.add_argument("--rtc-guidance", choices=("inpaint", "pull"), default="inpaint", help="--chunking rtc: how the sampler is "
+                    "steered toward the plan, as corridor-policy --rtc-guidance")
+    ap.add_argument("--rtc-beta", type=float, default=5.0, help="--rtc-guidance pull: the guidance clip (default 5)")
+    ap.add_argument("--rtc-horizon", type=int, default=0, help="--chunking rtc: steps past the frozen ones guided too (default 0)")
+    ap.add_argument("--aggregate-old-weight", type=float, default=0.3, help="--chunking aggregate: weight of the old plan (default 0.3)")
     ap.add_argument("--manifest-out", metavar="DIR", help="also write DIR/manifest.toml, for corridor-executor --bundle DIR "
                                                            "(enforce the corridor this checkpoint was trained with)")
     sdk.add_serve_arguments(ap)
@@ -252,7 +304,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 2
     t0 = time.monotonic()
     try:
-        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale, smooth_sigma=a.smooth_sigma)
+        pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale, smooth_sigma=a.smooth_sigma,
+                          chunking=a.chunking, rtc_guidance=a.rtc_guidance, rtc_beta=a.rtc_beta, rtc_horizon=a.rtc_horizon,
+                          aggregate_old_weight=a.aggregate_old_weight)
     except CheckpointError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

@@ -41,6 +41,8 @@ D_MIN: int = _COLS["D_MIN"]  # the smallest D carrying the columns above
 
 OBS_FLAG_REQUEST_CHUNK: int = _corridor.OBS_FLAG_REQUEST_CHUNK
 OBS_FLAG_EPISODE_START: int = _corridor.OBS_FLAG_EPISODE_START
+OBS_FLAG_SIM_CLOCK: int = _corridor.OBS_FLAG_SIM_CLOCK  # lockstep: time stamps are simulated
+PLAN_COLS: int = _corridor.PLAN_COLS  # columns of an Observation.plan row
 
 # ---------------------------------------------------------------------------------------------
 # Names of the numbers inside the messages
