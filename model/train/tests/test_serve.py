@@ -140,10 +140,10 @@ def _max_diff(a: List[Tuple[np.ndarray, np.ndarray]], b: List[Tuple[np.ndarray, 
     return np.array(out)
 
 
-def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None, noise_scale=None, smooth_sigma=None):
+def _in_process(checkpoint: Path, observations, seed: int, reseed_at=None, noise_scale=None, smooth_sigma=None, **kw):
     """TorchPolicy.act on each observation, reset at the episode starts in ``reseed_at`` (the
     indices; default every episode start, as the SDK's serve loop does)."""
-    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1, noise_scale=noise_scale, smooth_sigma=smooth_sigma)
+    pol = sv.TorchPolicy(checkpoint, seed=seed, threads=1, noise_scale=noise_scale, smooth_sigma=smooth_sigma, **kw)
     out = []
     for i, o in enumerate(observations):
         if o.flags & OBS_FLAG_EPISODE_START and (reseed_at is None or i in reseed_at):
@@ -179,6 +179,29 @@ def test_served_chunks_equal_corridor_policys_on_the_same_noise(checkpoint, bund
     assert _max_diff(same, rust).max() <= TOL
     no_reseed = _max_diff(_in_process(checkpoint, obs, SEED, reseed_at={0}), rust)
     assert no_reseed[:3].max() <= TOL and no_reseed[3:].min() > 1e-3, no_reseed
+
+
+def test_real_time_chunking_is_applied_alike_in_rust_and_python(checkpoint, bundle):
+    """Observations that report a plan and a delay of 3 steps (real-time chunking, the default of
+    both): corridor-policy and TorchPolicy guide the sampler alike and freeze the same rows, which
+    are the plan's bit for bit; with --chunking pull (the paper's guidance) too. A TorchPolicy that
+    drops instead differs, so the comparison sees the guidance."""
+    _iceoryx2()
+    pb = _bin("corridor-policy")
+    obs = _probes(checkpoint)
+    first = ex.rust_chunks(bundle, pb, obs[:1], SEED)[0][0]
+    plan = first[: max(4, len(first) - 2), : wire.PLAN_COLS]
+    for o in obs[1:]:
+        o.plan_seq, o.plan_steps, o.delay_steps = 1, len(plan), 3
+        np.ctypeslib.as_array(o.plan)[: len(plan)] = plan
+    rust = ex.rust_chunks(bundle, pb, obs, SEED)
+    assert _max_diff(_in_process(checkpoint, obs, SEED), rust).max() <= TOL
+    for acts, _ in rust[1:]:
+        assert np.array_equal(acts[:3, : wire.PLAN_COLS], plan[:3]), "the frozen rows are the plan's"
+    assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="drop")[1:], rust[1:]).min() > 1e-4
+    pull = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--rtc-guidance", "pull", "--rtc-horizon", "4"])
+    assert _max_diff(_in_process(checkpoint, obs, SEED, rtc_guidance="pull", rtc_horizon=4), pull).max() <= TOL
+    assert _max_diff(pull[1:], rust[1:]).min() > 1e-5, "the pull over 4 more rows is another chunk"
 
 
 def test_the_noise_scale_is_applied_alike_in_rust_and_python(checkpoint, tmp_path):

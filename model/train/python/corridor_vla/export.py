@@ -344,15 +344,17 @@ class PolicyExited(RuntimeError):
 
 
 def rust_chunks(bundle: Path, policy_bin: Path, observations: List[Observation], seed: int, timeout_s: float = 20.0,
-                frames: Optional[List] = None):
+                frames: Optional[List] = None, extra: Optional[List[str]] = None):
     """Serve ``bundle`` with the real binary (lockstep) and collect its chunk for each
     observation, in order (``loopback.ExecutorEnd.answers``); ``frames``: the camera frame to
-    publish on ``{prefix}/image`` before each observation (a vision bundle)."""
+    publish on ``{prefix}/image`` before each observation (a vision bundle); ``extra``: more
+    ``corridor-policy`` options."""
     from .loopback import CameraEnd, ExecutorEnd
 
     prefix = f"corridor-export-check-{os.getpid()}-{time.monotonic_ns() % 10**9}"
     proc = subprocess.Popen(
-        [str(policy_bin), "--mode", "onnx", "--bundle", str(bundle), "--lockstep", "--seed", str(seed), "--prefix", prefix, "--poll-us", "200"],
+        [str(policy_bin), "--mode", "onnx", "--bundle", str(bundle), "--lockstep", "--seed", str(seed), "--prefix", prefix, "--poll-us", "200",
+         *(extra or [])],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
     )
 

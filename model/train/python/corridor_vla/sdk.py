@@ -149,9 +149,16 @@ class ObservationView:
     ``task`` (its name), ``goal`` (3,), ``object`` (3,), ``flags``, ``seq``, ``time_ns``,
     ``episode``; :attr:`raw` is the ctypes ``wire.Observation``. :attr:`frame` is the camera
     frame (:class:`FrameView`) that ``serve(..., frames=...)`` picked for it, else None.
+
+    For a policy slower than a chunk step (docs/method.md, "Latency and real-time chunking"):
+    ``plan`` (plan_steps, 10), the rest of the plan the executor runs while the answer is
+    computed (the chunk's rows as it was sent: dpos, drot, gripper, planned dp; row 0 starts where
+    a chunk answering this observation starts), ``plan_seq`` (its chunk, 0 none) and
+    ``delay_steps``, the executor's measured delay in chunk steps. A chunk whose first rows are
+    copies of ``plan[:f]`` declares them with ``Chunk(frozen=f)`` (:func:`freeze` does both).
     """
 
-    __slots__ = ("raw", "q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object", "frame")
+    __slots__ = ("raw", "q", "qd", "ee_pos", "ee_quat", "ee_cmd_pos", "ee_cmd_quat", "goal", "object", "frame", "plan")
 
     def __init__(self, raw: Observation, frame: Optional["FrameView"] = None):
         self.raw = raw
@@ -173,6 +180,7 @@ class ObservationView:
         self.ee_cmd_quat = view("ee_cmd_quat")
         self.goal = view("goal")
         self.object = view("object")
+        self.plan = view("plan", min(int(raw.plan_steps), wire.T_MAX))
 
     seq = property(lambda self: int(self.raw.seq))
     time_ns = property(lambda self: int(self.raw.time_ns))
@@ -182,6 +190,8 @@ class ObservationView:
     flags = property(lambda self: int(self.raw.flags))
     gripper = property(lambda self: float(self.raw.gripper))
     gripper_width = property(lambda self: float(self.raw.gripper_width))
+    plan_seq = property(lambda self: int(self.raw.plan_seq))
+    delay_steps = property(lambda self: int(self.raw.delay_steps))
 
     @property
     def task(self) -> str:
@@ -221,11 +231,27 @@ def observation_problem(o: Observation) -> Optional[str]:
 # What the policy returns
 @dataclass
 class Chunk:
-    """A policy's answer: ``actions`` (T, 7); optional ``planned_dp`` (T, 3) and ``anchors`` (K, 3)."""
+    """A policy's answer: ``actions`` (T, 7); optional ``planned_dp`` (T, 3) and ``anchors`` (K, 3);
+    ``frozen``: its first rows are copies of the observation's ``plan`` (real-time chunking; the
+    executor checks them bit for bit and refuses the chunk as ``frozen_mismatch`` otherwise)."""
 
     actions: Any
     planned_dp: Any = None
     anchors: Any = None
+    frozen: int = 0
+
+
+def freeze(obs: "ObservationView", actions: Any, planned_dp: Any = None, anchors: Any = None) -> Chunk:
+    """Real-time chunking for any policy: the first ``min(obs.delay_steps, len(obs.plan), T)``
+    rows of ``actions`` (and ``planned_dp``, the commanded delta pos when None) replaced by the
+    observation's plan, and declared frozen. The executor has executed those steps of its plan by
+    the time the chunk arrives; it splices the rest after them, from where the arm got to."""
+    a = np.array(_as_f32("actions", actions), dtype=np.float32)
+    p = np.array(a[:, DPOS] if planned_dp is None else _as_f32("planned_dp", planned_dp), dtype=np.float32)
+    f = min(obs.delay_steps, obs.plan.shape[0], a.shape[0])
+    a[:f] = obs.plan[:f, : ACTION_COLS]
+    p[:f] = obs.plan[:f, DP]
+    return Chunk(a, planned_dp=p, anchors=anchors, frozen=f)
 
 
 class Policy:
@@ -262,6 +288,7 @@ class PreparedChunk:
     planned_derived: bool  # planned_dp is the commanded delta pos
     anchors_derived: bool  # anchors chosen by select_anchors on planned_dp
     anchor_indices: Optional[np.ndarray] = None  # the steps they were taken from (derived only)
+    frozen: int = 0  # leading rows copied from the observation's plan
 
     @property
     def t(self) -> int:
@@ -314,8 +341,9 @@ def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSI
     the K = min(k, T) anchors are the plan's steps that ``select_anchors(planned_dp, k, "rdp",
     epsilon)`` picks (of the float32 values sent, as the executor's monitor sees them).
     """
+    frozen = 0
     if isinstance(result, Chunk):
-        actions, planned, anchors = result.actions, result.planned_dp, result.anchors
+        actions, planned, anchors, frozen = result.actions, result.planned_dp, result.anchors, int(result.frozen)
     elif isinstance(result, tuple):
         if not 1 <= len(result) <= 3:
             raise ValueError(f"act() returned a tuple of {len(result)} items; expected (actions[, planned_dp[, anchors]])")
@@ -333,6 +361,8 @@ def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSI
     if t > T_MAX:
         raise ValueError(f"actions has T = {t} steps, too many: at most T_MAX = {T_MAX}")
     _check_finite("actions", a, _COL_NAMES)
+    if not 0 <= frozen <= t:
+        raise ValueError(f"frozen = {frozen} rows, must be in 0..=T = {t} (the rows copied from the observation's plan)")
     g = a[:, GRIPPER].astype(np.float64)
     lo, hi = GRIPPER_RANGE
     out = np.flatnonzero((g < lo) | (g > hi))
@@ -373,7 +403,7 @@ def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSI
         _check_finite("anchors", an)
         _check_norms("anchors", an, limits.max_step_translation, "m", "", "", "chunk.max_step_translation")
         anchors_derived = False
-    return PreparedChunk(np.ascontiguousarray(a), np.ascontiguousarray(p), an, planned_derived, anchors_derived, idx)
+    return PreparedChunk(np.ascontiguousarray(a), np.ascontiguousarray(p), an, planned_derived, anchors_derived, idx, frozen)
 
 
 def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, obs_seq: int, obs_time_ns: int,
@@ -387,7 +417,7 @@ def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, ob
     t, k = pc.t, pc.k
     c.seq, c.session, c.obs_seq, c.obs_time_ns, c.obs_digest = seq, session, obs_seq, obs_time_ns, obs_digest
     c.step_period_ns = step_period_ns
-    c.t, c.d, c.k, c.flags = t, D_SENT, k, 0
+    c.t, c.d, c.k, c.flags, c.frozen = t, D_SENT, k, 0, pc.frozen
     acts = np.ctypeslib.as_array(c.actions)  # (T_MAX, D_MAX) float32 view of the payload
     acts[:t, :ACTION_COLS] = pc.actions
     acts[:t, DP] = pc.planned_dp
