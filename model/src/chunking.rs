@@ -47,6 +47,9 @@ pub struct RtcGuide {
 /// chunking").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum GuideMethod {
+    /// No guidance: the chunk is sampled as without a plan, and only its frozen rows are
+    /// replaced (by the runner) with the plan's.
+    None,
     /// Inpainting: after each Euler step the guided rows are set to where the flow path from
     /// the chunk's own noise ξ to the plan is at the new time, weighted by W:
     /// `z ← W·((1 − s')Y + s'ξ) + (1 − W)·z`. The network then sees the frozen rows as it

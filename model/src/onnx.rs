@@ -435,7 +435,7 @@ impl OnnxPolicy {
     /// Set up the guidance toward the plan `obs` reports; whether there is any.
     fn prepare_guidance(&mut self, obs: &Observation) -> bool {
         let m = &self.manifest;
-        let Some(g) = self.rtc else { return false };
+        let Some(g) = self.rtc.filter(|g| g.method != GuideMethod::None) else { return false };
         let frozen = crate::chunking::frozen_steps(obs, m.t);
         let overlap = crate::chunking::guided_overlap(frozen, (obs.plan_steps as usize).min(m.t), g.horizon);
         if overlap == 0 {
@@ -502,6 +502,7 @@ impl OnnxPolicy {
                                 let stepped = *zz - dt * vv;
                                 *zz = w * ((1.0 - s_next) * self.guide_y[j] + s_next * self.noise[j]) + (1.0 - w) * stepped;
                             }
+                            GuideMethod::None => *zz -= dt * vv,
                             GuideMethod::Pull { beta } => {
                                 let k = dt * crate::chunking::guidance_weight(s_i, beta);
                                 let x_hat = *zz - s_i * vv;

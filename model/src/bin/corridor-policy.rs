@@ -114,6 +114,8 @@ struct PolicyArgs {
 /// `--rtc-guidance` values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum GuideArg {
+    /// None: sampled as without a plan, the frozen rows replaced after.
+    None,
     /// Inpainting on the flow path.
     Inpaint,
     /// The RTC paper's guidance term.
@@ -138,6 +140,7 @@ impl PolicyArgs {
             ChunkingArg::Aggregate => Chunking::Aggregate { old_weight: self.aggregate_old_weight as f32 },
             ChunkingArg::Rtc => {
                 let method = match self.rtc_guidance {
+                    GuideArg::None => GuideMethod::None,
                     GuideArg::Inpaint => GuideMethod::Inpaint,
                     GuideArg::Pull => GuideMethod::Pull { beta: self.rtc_beta as f32 },
                 };
