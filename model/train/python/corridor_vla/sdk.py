@@ -72,6 +72,7 @@ from typing import Any, Callable, Deque, Dict, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import _corridor, select_anchors, wire
+from .feedback import ExecutorFeedback, fault_note
 from .zenoh_link import ZenohConnection, ZenohLink
 from .wire import (
     DP,
@@ -86,6 +87,7 @@ from .wire import (
     ActionChunk,
     ImageFrame,
     Observation,
+    Telemetry,
 )
 
 log = logging.getLogger("corridor_vla.sdk")
@@ -100,6 +102,14 @@ STEP_PERIOD_NS: int = 50_000_000
 #: (``[monitor] selection = "rdp"``, ``rdp_epsilon = 0.001``) and K = 3.
 DEFAULT_K: int = 3
 DEFAULT_EPSILON: float = wire.DEFAULT_RDP_EPSILON
+
+#: ``Observation.flags`` bit: the executor runs simulated time (``--clock sim``), so a chunk's
+#: ``send_time_ns`` is read in that clock. The one place this SDK reads it; until the contract
+#: exports it, the bit is 4.
+OBS_FLAG_SIM_CLOCK: int = getattr(wire, "OBS_FLAG_SIM_CLOCK", 4)
+#: Flags that hold from any observation of a burst until a chunk is computed; the others (the
+#: chunk request) count only on the newest observation.
+ACCUMULATED_FLAGS: int = OBS_FLAG_EPISODE_START
 
 _COL_NAMES = ["dpos x", "dpos y", "dpos z", "drot x", "drot y", "drot z", "gripper"]
 
@@ -377,12 +387,13 @@ def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSI
 
 
 def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, obs_seq: int, obs_time_ns: int,
-                obs_digest: int, step_period_ns: int = STEP_PERIOD_NS) -> None:
+                obs_digest: int, step_period_ns: int = STEP_PERIOD_NS, send_time_ns: Optional[int] = None) -> None:
     """Write ``pc`` into the chunk ``c`` where it lies (the loaned shared memory): numpy views
     over its ``actions``/``anchors`` arrays, no intermediate chunk. ``obs_digest`` is
     :func:`corridor_vla.wire.observation_digest` of the observation answered (the executor
-    refuses a chunk without the digest of what it published). ``send_time_ns`` is stamped last
-    (CLOCK_MONOTONIC, ``time.monotonic_ns()``)."""
+    refuses a chunk without the digest of what it published). ``send_time_ns`` is stamped last:
+    the given one (an executor in simulated time: the observation's time plus the delay the
+    evaluation applies), else CLOCK_MONOTONIC now (``time.monotonic_ns()``)."""
     ctypes.memset(ctypes.addressof(c), 0, ctypes.sizeof(c))  # loaned memory holds an old sample
     t, k = pc.t, pc.k
     c.seq, c.session, c.obs_seq, c.obs_time_ns, c.obs_digest = seq, session, obs_seq, obs_time_ns, obs_digest
@@ -392,7 +403,29 @@ def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, ob
     acts[:t, :ACTION_COLS] = pc.actions
     acts[:t, DP] = pc.planned_dp
     np.ctypeslib.as_array(c.anchors)[:k] = pc.anchors
-    c.send_time_ns = time.monotonic_ns()
+    c.send_time_ns = time.monotonic_ns() if send_time_ns is None else send_time_ns
+
+
+# ---------------------------------------------------------------------------------------------
+# Latency as an evaluation condition
+class Latency:
+    """The delay of each answer: ``ms`` plus a uniform jitter in [-``jitter_ms``, +``jitter_ms``],
+    clamped at 0, one draw per chunk sent from ``numpy.random.default_rng(seed)``: the same
+    seed gives the same delays, chunk for chunk."""
+
+    def __init__(self, ms: float = 0.0, jitter_ms: float = 0.0, seed: int = 0):
+        for name, v in (("latency_ms", ms), ("latency_jitter_ms", jitter_ms)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} = {v!r}: expected a finite number of milliseconds >= 0")
+        if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
+            raise ValueError(f"latency_seed = {seed!r}: expected an integer >= 0")
+        self.ms, self.jitter_ms, self.seed = float(ms), float(jitter_ms), int(seed)
+        self.rng = np.random.default_rng(self.seed)
+
+    def draw_ns(self) -> int:
+        """The next chunk's delay (ns)."""
+        ms = self.ms + float(self.rng.uniform(-self.jitter_ms, self.jitter_ms))
+        return int(round(max(ms, 0.0) * 1e6))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -437,7 +470,7 @@ class Trigger:
 # Services
 def check_contract() -> None:
     """The mirrors' type names and sizes are the Rust exports' (ContractError otherwise)."""
-    for name, cls in (("ActionChunk", ActionChunk), ("Observation", Observation)):
+    for name, cls in (("ActionChunk", ActionChunk), ("Observation", Observation), ("Telemetry", Telemetry)):
         info = _corridor.MESSAGES[name]
         if cls.type_name() != info["type_name"] or ctypes.sizeof(cls) != info["size"]:
             raise ContractError(f"{name}: the mirror is {cls.type_name()} ({ctypes.sizeof(cls)} bytes), the Rust extension "
@@ -464,8 +497,21 @@ def _check_service_type(srv: Any, cls: Any, name: str) -> None:
         raise ContractError(f"{name} carries {tn} ({size} bytes); this SDK speaks {cls.type_name()} ({ctypes.sizeof(cls)} bytes)")
 
 
+def _take(subscriber: Any, cls: Any) -> Optional[Any]:
+    """A copy of the oldest pending sample of ``subscriber`` as ``cls``, or None. The sample
+    goes back at once (a service lends only 2 per subscriber)."""
+    s = subscriber.receive()
+    if s is None:
+        return None
+    m = cls()
+    ctypes.memmove(ctypes.addressof(m), s.payload_ptr, ctypes.sizeof(m))
+    s.delete()
+    return m
+
+
 class Connection:
-    """The node, the observation subscriber and the (single) chunk publisher on ``prefix``."""
+    """The node, the observation subscriber and the (single) chunk publisher on ``prefix``,
+    and the subscriber of the executor's telemetry (None when it cannot be had)."""
 
     def __init__(self, prefix: str, connect_timeout_s: float = 10.0, takeover_timeout_s: float = 1.0):
         try:
@@ -491,6 +537,24 @@ class Connection:
                                            "other settings; stop it (or use another prefix)")
         self.publisher = self._chunk_publisher(takeover_timeout_s)
         self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
+        self.telemetry_name = f"{prefix}/telemetry"
+        self.telemetry = self._telemetry_subscriber()
+
+    def _telemetry_subscriber(self):
+        """The subscriber of the executor's telemetry, or None (warned): the feedback is a
+        report, serving goes on without it. The executor creates its services together, so one
+        try, no wait."""
+        iox2 = self.iox2
+        try:
+            srv = _open_service(iox2, self.node, self.telemetry_name, Telemetry, time.monotonic(), "executor", SdkError)
+            sub = srv.subscriber_builder().buffer_size(4).create()
+        except ContractError:
+            raise
+        except (SdkError, iox2.SubscriberCreateError) as e:
+            log.warning("no executor feedback: cannot subscribe to %s (%s); serving without it", self.telemetry_name, _err_name(e))
+            return None
+        self.telemetry_srv = srv
+        return sub
 
     def _open(self, name: str, cls: Any, deadline: float, timeout_s: float):
         return _open_service(self.iox2, self.node, name, cls, deadline, "executor", lambda what: ExecutorNotFoundError(
@@ -536,13 +600,11 @@ class Connection:
 
     def receive(self) -> Optional[Observation]:
         """The oldest pending observation (a copy; the sample goes back at once), or None."""
-        s = self.subscriber.receive()
-        if s is None:
-            return None
-        o = Observation()
-        ctypes.memmove(ctypes.addressof(o), s.payload_ptr, ctypes.sizeof(o))
-        s.delete()  # give the sample back at once (the service lends only 2)
-        return o
+        return _take(self.subscriber, Observation)
+
+    def receive_telemetry(self) -> Optional[Telemetry]:
+        """The oldest pending telemetry record (a copy), or None (also without a subscriber)."""
+        return None if self.telemetry is None else _take(self.telemetry, Telemetry)
 
     def send(self, fill: Callable[[ActionChunk], None]) -> bool:
         """Loan a chunk, let ``fill`` write it in place, send it; whether anyone heard it."""
@@ -557,7 +619,7 @@ class Connection:
         return self.obs_srv.dynamic_config.number_of_publishers > 0
 
     def close(self) -> None:
-        for a in ("subscriber", "publisher"):
+        for a in ("subscriber", "publisher", "telemetry"):
             p = getattr(self, a, None)
             if p is not None:
                 p.delete()
@@ -748,12 +810,9 @@ class ImageSubscriber:
     def receive(self) -> Optional[FrameView]:
         """The oldest pending frame (a copy; the sample goes back at once), or None. It is also
         kept for :meth:`frame_for`."""
-        s = self.subscriber.receive()
-        if s is None:
+        f = _take(self.subscriber, ImageFrame)
+        if f is None:
             return None
-        f = ImageFrame()
-        ctypes.memmove(ctypes.addressof(f), s.payload_ptr, ctypes.sizeof(f))
-        s.delete()
         v = FrameView(f)
         self.frames.append(v)
         self.received += 1
@@ -833,6 +892,20 @@ class ServeSummary:
     act_ms_max: Optional[float] = None
     reasons: Dict[str, int] = field(default_factory=dict)
     refused: Dict[str, int] = field(default_factory=dict)  # Zenoh samples refused, by reason
+    # Latency as an evaluation condition (serve(latency_ms=...)): the setting and the delays applied.
+    latency_ms: float = 0.0
+    latency_jitter_ms: float = 0.0
+    latency_seed: int = 0
+    delay_ms_p50: Optional[float] = None
+    delay_ms_max: Optional[float] = None
+    # The executor's feedback (its telemetry, corridor_vla.feedback): records read, transitions
+    # into each state and faults by name while serving (only non-zero), the measured delay
+    # (answered observation -> first record running the chunk, executor clock).
+    telemetry_records: int = 0
+    executor_states: Dict[str, int] = field(default_factory=dict)
+    executor_faults: Dict[str, int] = field(default_factory=dict)
+    measured_delay_ms_p50: Optional[float] = None
+    measured_delay_ms_max: Optional[float] = None
 
     def to_dict(self) -> Dict[str, Any]:
         return asdict(self)
@@ -864,7 +937,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
           duration_s: Optional[float] = None, max_chunks: Optional[int] = None, session: Optional[int] = None,
           first_seq: int = 1, step_period_ns: int = STEP_PERIOD_NS, poll_s: float = 0.0002,
           zenoh: Optional[ZenohLink] = None, skip_invalid: bool = False, frames: Optional[ImageSubscriber] = None,
-          frame_timeout_s: float = 1.0) -> ServeSummary:
+          frame_timeout_s: float = 1.0, latency_ms: float = 0.0, latency_jitter_ms: float = 0.0,
+          latency_seed: int = 0) -> ServeSummary:
     """Serve ``policy`` to the executor on ``prefix`` until it goes away; returns the summary.
 
     ``mode``: ``"lockstep"`` answers only the executor's requests (``OBS_FLAG_REQUEST_CHUNK``) and
@@ -892,6 +966,21 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     (in lockstep the observation's own frame, as the Rust runner; in async mode the newest
     within the spec's age bound), waiting up to ``frame_timeout_s``; without one the observation
     is not answered (logged, counted in ``frames_missing``; in lockstep the executor asks again).
+
+    ``latency_ms``, ``latency_jitter_ms``, ``latency_seed``: evaluate under a slower policy. Each
+    chunk sent gets a delay of ``latency_ms`` plus a uniform jitter in +-``latency_jitter_ms``
+    (clamped at 0; :class:`Latency`, seeded: reproducible). An executor in simulated time (the
+    observation carries ``OBS_FLAG_SIM_CLOCK``) gets the chunk at once, stamped ``send_time_ns =
+    obs.time_ns + delay``, and holds it until its clock reaches that; otherwise the SDK sleeps
+    after ``act`` until the delay has passed since the observation was received (not at all if
+    ``act`` took longer) and sends then. The summary has the setting and the delays applied
+    (``delay_ms_p50``/``_max``).
+
+    While serving, the executor's telemetry (``{prefix}/telemetry``) is read as it comes
+    (:class:`corridor_vla.feedback.ExecutorFeedback`): state changes and the first occurrence of
+    each fault are logged, and the summary has the transitions per state
+    (``executor_states``), the faults by name (``executor_faults``, counted from the first
+    record seen) and the measured delay (``measured_delay_ms_p50``/``_max``).
     """
     pol: Policy = policy if isinstance(policy, Policy) else FunctionPolicy(policy)
     kk = int(k if k is not None else getattr(pol, "k", DEFAULT_K))
@@ -901,13 +990,19 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     sess = int(session) if session is not None else _new_session()
     if not 0 < sess < 1 << 64:
         raise ValueError(f"session = {session!r} must be a non-zero u64")
+    lat = Latency(latency_ms, latency_jitter_ms, latency_seed)
     t0 = time.monotonic()
     conn = ZenohConnection(zenoh) if zenoh is not None else Connection(prefix, connect_timeout_s)
-    summ = ServeSummary(prefix=prefix, mode=mode, session=f"{sess:016x}", transport="zenoh" if zenoh is not None else "iceoryx2")
-    log.info("policy session %016x on %s (%s); waiting for observations", sess, prefix, mode)
+    summ = ServeSummary(prefix=prefix, mode=mode, session=f"{sess:016x}", transport="zenoh" if zenoh is not None else "iceoryx2",
+                        latency_ms=lat.ms, latency_jitter_ms=lat.jitter_ms, latency_seed=lat.seed)
+    log.info("policy session %016x on %s (%s); waiting for observations%s", sess, prefix, mode,
+             f"; answers delayed {lat.ms:g} +- {lat.jitter_ms:g} ms (seed {lat.seed})" if lat.ms or lat.jitter_ms else "")
+    fb = ExecutorFeedback()
     seq = int(first_seq) - 1
     acts_ms = []
+    delays_ms = []
     pending = 0
+    latest_rx_ns = 0
     last_obs_t: Optional[float] = None
     last_presence_check = 0.0
     prev_sigterm = None
@@ -923,6 +1018,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     latest_digest = 0
     try:
         while True:
+            _read_feedback(conn, fb)
             now = time.monotonic()
             latest: Optional[Observation] = None
             while True:
@@ -941,10 +1037,14 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                     log.warning("observation %d already answered: a replay, skipped", o.seq)
                     continue
                 latest_digest = digest
-                pending |= int(o.flags)
+                # Only an episode start carries over from an older observation of a burst: a
+                # request the newest observation does not repeat is not one to answer (a slow
+                # policy would otherwise re-plan back to back).
+                pending |= int(o.flags) & ACCUMULATED_FLAGS
                 if latest is not None:
                     summ.superseded_observations += 1
                 latest = o
+                latest_rx_ns = time.monotonic_ns()
             if latest is None:
                 if last_obs_t is None:
                     if now - t0 > connect_timeout_s:
@@ -996,10 +1096,20 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 summ.invalid_chunks += 1
                 log.warning("chunk for observation %d not sent: %s", latest.seq, e)
                 continue
+            delay_ns = lat.draw_ns()
+            delays_ms.append(delay_ns / 1e6)
+            send_ns: Optional[int] = None
+            if int(latest.flags) & OBS_FLAG_SIM_CLOCK:
+                send_ns = int(latest.time_ns) + delay_ns  # the executor holds it until its clock is there
+            else:
+                wait_ns = latest_rx_ns + delay_ns - time.monotonic_ns()
+                if wait_ns > 0:
+                    time.sleep(wait_ns / 1e9)
             reached = conn.send(lambda c: write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq),
                                                       obs_time_ns=int(latest.time_ns), obs_digest=latest_digest,
-                                                      step_period_ns=step_period_ns))
+                                                      step_period_ns=step_period_ns, send_time_ns=send_ns))
             seq += 1
+            fb.sent(seq, int(latest.time_ns))
             answered.append((int(latest.seq), latest_digest))
             trig.sent(int(latest.seq), pc.t)
             if summ.first_seq is None:
@@ -1025,16 +1135,37 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     finally:
         if prev_sigterm is not None:
             signal.signal(signal.SIGTERM, prev_sigterm)
-        summ.refused = conn.refused()
-        conn.close()
+        try:
+            _read_feedback(conn, fb)  # what came after the last observation (the final records)
+        finally:
+            summ.refused = conn.refused()
+            conn.close()
         summ.duration_s = round(time.monotonic() - t0, 3)
         if acts_ms:
             summ.act_ms_p50 = round(float(np.median(acts_ms)), 4)
             summ.act_ms_max = round(float(np.max(acts_ms)), 4)
+        if delays_ms:
+            summ.delay_ms_p50 = round(float(np.median(delays_ms)), 3)
+            summ.delay_ms_max = round(float(np.max(delays_ms)), 3)
+        summ.telemetry_records = fb.records
+        summ.executor_states = fb.transitions()
+        summ.executor_faults = fb.faults()
+        summ.measured_delay_ms_p50, summ.measured_delay_ms_max = fb.delay_ms()
         summ.anchors = _anchor_note(summ, kk, epsilon)
-    log.info("served %d chunks (%d observations) in %.1f s; anchors %s; stop: %s", summ.chunks_sent, summ.observations,
-             summ.duration_s, summ.anchors, summ.stop_reason)
+    faults = summ.executor_faults
+    log.log(logging.WARNING if faults else logging.INFO, "served %d chunks (%d observations) in %.1f s; anchors %s; stop: %s%s",
+            summ.chunks_sent, summ.observations, summ.duration_s, summ.anchors, summ.stop_reason,
+            f"; the executor refused chunks or faulted {sum(faults.values())} times: {fault_note(faults)}" if faults else "")
     return summ
+
+
+def _read_feedback(conn: Any, fb: ExecutorFeedback) -> None:
+    """Hand every pending telemetry record to ``fb`` (non-blocking)."""
+    while True:
+        t = conn.receive_telemetry()
+        if t is None:
+            return
+        fb.record(t)
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM ends serve() like Ctrl-C
@@ -1090,6 +1221,11 @@ def add_serve_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--idle-timeout-s", type=float, default=10.0, help="stop when no observation came this long")
     ap.add_argument("--seconds", type=float, default=None, help="stop after this long")
     ap.add_argument("--summary-json", help="write the serve summary here")
+    lat = ap.add_argument_group("latency (an evaluation condition: each answer delayed, as by a slower model)")
+    lat.add_argument("--latency-ms", type=float, default=0.0, metavar="MS", help="delay of each chunk sent (ms; default 0)")
+    lat.add_argument("--latency-jitter-ms", type=float, default=0.0, metavar="MS",
+                     help="plus a uniform jitter in +-MS per chunk (clamped at a delay of 0)")
+    lat.add_argument("--latency-seed", type=int, default=0, help="seed of the jitter's draws (the same seed, the same delays)")
     z = ap.add_argument_group("Zenoh (a policy on another machine: talk to `corridor bridge robot` directly, no iceoryx2 here)")
     z.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/ROBOT_HOST:7447 (repeatable)")
     z.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447 (repeatable)")
@@ -1112,7 +1248,8 @@ def serve_cli(policy: Policy, a: argparse.Namespace, prog: str, **kw: Any) -> in
         link = ZenohLink(connect=a.zenoh_connect, listen=a.zenoh_listen, config_file=a.zenoh_config, key_prefix=a.key_prefix)
     try:
         s = serve(policy, prefix=a.prefix, mode=a.mode, threshold=a.threshold, connect_timeout_s=a.connect_timeout_s,
-                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds, zenoh=link, **kw)
+                  idle_timeout_s=a.idle_timeout_s, duration_s=a.seconds, zenoh=link, latency_ms=a.latency_ms,
+                  latency_jitter_ms=a.latency_jitter_ms, latency_seed=a.latency_seed, **kw)
     except (SdkError, ValueError, ImportError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 3 if isinstance(e, ExecutorNotFoundError) else 2

@@ -28,7 +28,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence, Type
 
-from .wire import ActionChunk, Observation
+from .wire import ActionChunk, Observation, Telemetry
 
 log = logging.getLogger("corridor_vla.zenoh_link")
 
@@ -142,8 +142,10 @@ class Refusals:
 
 class ZenohConnection:
     """The SDK's connection over Zenoh: observations from ``{key}/observation`` (a ring of 4,
-    oldest dropped: the depth of the local service), chunks to ``{key}/chunk`` (real-time
-    priority, sent at once, dropped rather than queued when the link is congested)."""
+    oldest dropped: the depth of the local service), the executor's telemetry from
+    ``{key}/telemetry`` (the same ring; the robot bridge relays the newest record of each poll),
+    chunks to ``{key}/chunk`` (real-time priority, sent at once, dropped rather than queued when
+    the link is congested)."""
 
     def __init__(self, link: ZenohLink):
         try:
@@ -153,7 +155,7 @@ class ZenohConnection:
                               "scripts/requirements-train.txt)") from e
         self.zenoh = zenoh
         self.link = link
-        for k in ("chunk", "observation"):
+        for k in ("chunk", "observation", "telemetry"):
             key = f"{link.key_prefix}/{k}"
             try:
                 zenoh.KeyExpr(key)
@@ -166,20 +168,29 @@ class ZenohConnection:
         self.session = zenoh.open(link.config())
         self.refusals = Refusals()
         self.subscriber = self.session.declare_subscriber(f"{link.key_prefix}/observation", zenoh.handlers.RingChannel(4))
+        self.telemetry_name = f"zenoh {link.key_prefix}/telemetry"
+        self.telemetry = self.session.declare_subscriber(f"{link.key_prefix}/telemetry", zenoh.handlers.RingChannel(4))
         self.publisher = self.session.declare_publisher(f"{link.key_prefix}/chunk", congestion_control=zenoh.CongestionControl.DROP,
                                                         priority=zenoh.Priority.REAL_TIME, express=True)
         self._chunk = ActionChunk()
 
     def receive(self) -> Optional[Observation]:
         """The oldest pending observation that decodes, or None."""
+        return self._receive(self.subscriber, Observation, "observation")
+
+    def receive_telemetry(self) -> Optional[Telemetry]:
+        """The oldest pending telemetry record that decodes, or None."""
+        return self._receive(self.telemetry, Telemetry, "telemetry record")
+
+    def _receive(self, sub: Any, cls: Type[ctypes.Structure], what: str) -> Optional[Any]:
         while True:
-            s = self.subscriber.handler.try_recv()
+            s = sub.handler.try_recv()
             if s is None:
                 return None
             try:
-                return decode(Observation, s.payload.to_bytes())
+                return decode(cls, s.payload.to_bytes())
             except WireError as e:
-                self.refusals.refuse("observation", e)
+                self.refusals.refuse(what, e)
 
     def send(self, fill: Callable[[ActionChunk], None]) -> bool:
         """Fill a chunk and put it on Zenoh. Zenoh does not say who heard it: True."""
@@ -196,7 +207,7 @@ class ZenohConnection:
         return dict(self.refusals.counts)
 
     def close(self) -> None:
-        for a in ("subscriber", "publisher"):
+        for a in ("subscriber", "telemetry", "publisher"):
             p = getattr(self, a, None)
             if p is not None:
                 p.undeclare()
