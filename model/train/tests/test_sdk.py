@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import ctypes
 import json
+import logging
 import os
 import subprocess
 import sys
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from corridor_vla import select_anchors, wire
-from corridor_vla import sdk
+from corridor_vla import feedback, sdk
 from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
 REPO = Path(__file__).resolve().parents[3]
@@ -201,6 +203,27 @@ def test_trigger_lockstep_answers_requests_and_episode_starts_async_the_threshol
     assert sdk.Trigger("async", 0.0).decide(5, 0) == "no_chunk"
 
 
+def test_write_chunk_stamps_a_given_send_time():
+    c = wire.ActionChunk()
+    sdk.write_chunk(c, sdk.prepare_chunk(_steps(4)), seq=1, session=1, obs_seq=3, obs_time_ns=150_000_000, obs_digest=1,
+                    send_time_ns=270_000_000)
+    assert c.send_time_ns == 270_000_000  # not the monotonic clock: an executor in simulated time reads it in its own
+
+
+def test_latency_draws_are_seeded_clamped_and_checked():
+    a, b = sdk.Latency(30.0, 50.0, seed=3), sdk.Latency(30.0, 50.0, seed=3)
+    da, db = [a.draw_ns() for _ in range(200)], [b.draw_ns() for _ in range(200)]
+    assert da == db  # the same seed, the same delays
+    assert da != [sdk.Latency(30.0, 50.0, seed=4).draw_ns() for _ in range(200)]
+    assert min(da) == 0 and max(da) <= 80_000_000 and len(set(da)) > 100  # clamped at 0; jitter within +-50 ms
+    assert [sdk.Latency(12.5).draw_ns() for _ in range(3)] == [12_500_000] * 3
+    for kw, match in [(dict(ms=-1.0), r"latency_ms = -1.0: expected a finite number of milliseconds >= 0"),
+                      (dict(jitter_ms=float("nan")), r"latency_jitter_ms = nan"),
+                      (dict(seed=-2), r"latency_seed = -2: expected an integer >= 0")]:
+        with pytest.raises(ValueError, match=match):
+            sdk.Latency(**kw)
+
+
 def test_observation_view_reads_the_fields():
     o = wire.Observation()
     o.seq, o.time_ns, o.task_id, o.n_joints, o.flags = 9, 450_000_000, 0, 7, OBS_FLAG_REQUEST_CHUNK
@@ -216,6 +239,178 @@ def test_observation_view_reads_the_fields():
     assert sdk.observation_problem(o) is None
     o.goal[1] = float("nan")
     assert sdk.observation_problem(o) == "non-finite goal"
+
+
+# ---------------------------------------------------------------------------------------------
+# The serve loop against a stand-in for the executor's end
+T0_NS = 1_000_000_000
+SIM = sdk.OBS_FLAG_SIM_CLOCK
+
+
+def _obs(seq: int, flags: int = 0) -> wire.Observation:
+    o = wire.Observation()
+    o.seq, o.time_ns, o.n_joints, o.flags, o.task_id = seq, T0_NS + 50_000_000 * seq, 7, flags, 0
+    o.ee_quat[0] = o.ee_cmd_quat[0] = 1.0
+    o.goal[:] = [0.5, 0.0, 0.3]
+    return o
+
+
+def _tel(seq: int, time_ns: int, state: str, chunk_seq: int = 0, faults=None, transitions=None) -> wire.Telemetry:
+    t = wire.Telemetry()
+    t.seq, t.time_ns, t.chunk_seq = seq, time_ns, chunk_seq
+    t.state = wire.EXECUTOR_STATE_NAMES.index(state)
+    for name, n in (faults or {}).items():
+        t.faults[wire.FAULT_NAMES.index(name)] = n
+    for name, n in (transitions or {}).items():
+        t.transitions_into[wire.EXECUTOR_STATE_NAMES.index(name)] = n
+    return t
+
+
+class FakeExecutor:
+    """The executor's end of the services as serve() sees it (sdk.Connection's methods). Rounds
+    of (observations, telemetry records): one round's observations come in one drain of the
+    loop, as a burst queued while act() computed; its telemetry is read first. Records each chunk
+    sent (a copy) with the monotonic time, and when each observation was handed over."""
+
+    obs_name = "fake/observation"
+
+    def __init__(self, rounds):
+        self.rounds = deque((deque(obs), deque(tel)) for obs, tel in rounds)
+        self.sent = []  # (chunk, monotonic ns at send)
+        self.handed_ns = {}  # obs seq -> monotonic ns
+
+    def receive(self):
+        if not self.rounds:
+            return None
+        obs = self.rounds[0][0]
+        if obs:
+            o = obs.popleft()
+            self.handed_ns[int(o.seq)] = time.monotonic_ns()
+            return o
+        self.rounds.popleft()  # drained: the next round is what comes during act()
+        return None
+
+    def receive_telemetry(self):
+        return self.rounds[0][1].popleft() if self.rounds and self.rounds[0][1] else None
+
+    def send(self, fill):
+        c = wire.ActionChunk()
+        fill(c)
+        self.sent.append((c, time.monotonic_ns()))
+        return True
+
+    def executor_present(self):
+        return bool(self.rounds)
+
+    def refused(self):
+        return {}
+
+    def close(self):
+        pass
+
+
+def _serve_fake(monkeypatch, rounds, policy=None, **kw):
+    fake = FakeExecutor(rounds)
+    monkeypatch.setattr(sdk, "Connection", lambda prefix, timeout: fake)
+    s = sdk.serve(policy or sdk.HoldPolicy(), prefix="fake", connect_timeout_s=2, idle_timeout_s=2, duration_s=20, **kw)
+    assert s.stop_reason.startswith("the executor left"), s.stop_reason
+    return s, fake
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "async"])
+def test_only_the_newest_observation_s_request_is_answered_episode_starts_carry_over(monkeypatch, mode):
+    req, start = OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_EPISODE_START
+    resets = []
+    pol = sdk.FunctionPolicy(lambda obs: _steps(10))
+    pol.reset = lambda: resets.append(1)
+    s, fake = _serve_fake(monkeypatch, [
+        ([_obs(1, start | req)], []),
+        # Requests queued while act() computed, the newest without one: already answered.
+        ([_obs(2, req), _obs(3, req), _obs(4, req), _obs(5)], []),
+        ([_obs(6, start), _obs(7)], []),  # an episode start is not lost behind a newer observation
+        ([_obs(8, req), _obs(9, req)], []),  # a burst of requests: one chunk, for the newest
+    ], pol, mode=mode)
+    assert [int(c.obs_seq) for c, _ in fake.sent] == [1, 7, 9]  # accumulating the request flag also answered 5
+    assert s.reasons == {"episode_start": 2, "requested": 1} and len(resets) == 2
+    assert s.superseded_observations == 5
+
+
+@pytest.mark.parametrize("ms, jitter", [(120.0, 40.0), (5.0, 50.0)], ids=["delay-and-jitter", "clamped-at-zero"])
+def test_in_simulated_time_the_delay_is_a_send_stamp_not_a_sleep(monkeypatch, ms, jitter):
+    n = 12
+    t0 = time.monotonic()
+    s, fake = _serve_fake(monkeypatch, [([_obs(i, SIM | OBS_FLAG_REQUEST_CHUNK)], []) for i in range(1, n + 1)],
+                          latency_ms=ms, latency_jitter_ms=jitter, latency_seed=7)
+    ref = sdk.Latency(ms, jitter, seed=7)
+    want = [ref.draw_ns() for _ in range(n)]
+    got = [int(c.send_time_ns) - int(c.obs_time_ns) for c, _ in fake.sent]
+    assert got == want and min(got) >= 0  # obs.time_ns + delay, the seeded draws in order
+    assert time.monotonic() - t0 < 1.0  # nothing slept (12 x 120 ms would be 1.4 s)
+    assert (s.latency_ms, s.latency_jitter_ms, s.latency_seed) == (ms, jitter, 7)
+    assert s.delay_ms_p50 == round(float(np.median(want)) / 1e6, 3) and s.delay_ms_max == round(max(want) / 1e6, 3)
+
+
+def test_on_a_wall_clock_the_delay_is_slept_from_the_observation_s_arrival(monkeypatch):
+    slow = {3}  # act() on observation 3 takes longer than the delay: no sleep on top
+
+    def act(obs):
+        if obs.seq in slow:
+            time.sleep(0.12)
+        return _steps(10)
+
+    s, fake = _serve_fake(monkeypatch, [([_obs(i, OBS_FLAG_REQUEST_CHUNK)], []) for i in range(1, 5)],
+                          sdk.FunctionPolicy(act), latency_ms=80.0)
+    assert len(fake.sent) == 4
+    for c, sent_ns in fake.sent:
+        waited_ms = (sent_ns - fake.handed_ns[int(c.obs_seq)]) / 1e6
+        if int(c.obs_seq) in slow:
+            assert 120 <= waited_ms < 180, waited_ms  # act's 120 ms, not 120 + 80
+        else:
+            assert 80 <= waited_ms < 150, waited_ms
+        assert fake.handed_ns[int(c.obs_seq)] < c.send_time_ns <= sent_ns  # the monotonic clock at the send
+    assert s.delay_ms_p50 == s.delay_ms_max == 80.0
+
+
+def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, caplog):
+    req = OBS_FLAG_REQUEST_CHUNK
+    o1, o2 = _obs(1, req), _obs(2, req)
+    rounds = [
+        # Attached mid-run: 5 obs_too_old and a latch counted before are not ours.
+        ([o1], [_tel(40, o1.time_ns, "holding", faults={"obs_too_old": 5}, transitions={"latched": 1, "holding": 2})]),
+        ([o2], [_tel(41, o1.time_ns + 50_000_000, "nominal", chunk_seq=1, faults={"obs_too_old": 5},
+                     transitions={"latched": 1, "holding": 2, "nominal": 1})]),
+        ([], [_tel(42, o2.time_ns + 50_000_000, "stopping", chunk_seq=1, faults={"obs_too_old": 7, "plan_mismatch": 1},
+                   transitions={"latched": 1, "holding": 2, "nominal": 1, "stopping": 1}),
+              # One record the queue dropped in between: its transition into holding still counts.
+              _tel(44, o2.time_ns + 150_000_000, "holding", faults={"obs_too_old": 7, "plan_mismatch": 2},
+                   transitions={"latched": 1, "holding": 3, "nominal": 1, "stopping": 1})]),
+    ]
+    with caplog.at_level(logging.INFO, logger="corridor_vla.sdk"):
+        s, fake = _serve_fake(monkeypatch, rounds)
+    assert len(fake.sent) == 2 and s.telemetry_records == 4
+    assert s.executor_faults == {"obs_too_old": 2, "plan_mismatch": 2}
+    assert s.executor_states == {"nominal": 1, "stopping": 1, "holding": 1}
+    # Chunk 1 (answering observation 1) runs from the next record on; chunk 2 never ran.
+    assert s.measured_delay_ms_p50 == s.measured_delay_ms_max == 50.0
+    logs = [(r.levelname, r.getMessage()) for r in caplog.records]
+    assert ("INFO", "executor state holding -> nominal") in logs and ("WARNING", "executor state nominal -> stopping") in logs
+    assert ("INFO", "executor state stopping -> holding") in logs
+    warned = [m for lv, m in logs if lv == "WARNING" and m.startswith("executor fault: ")]
+    assert len(warned) == 2 and "obs_too_old +2 (last chunk sent: seq 2; the executor runs seq 1)" in warned[0]
+    assert "plan_mismatch +1" in warned[1]  # its second increase is only counted
+    assert logs[-1][0] == "WARNING" and logs[-1][1].endswith("the executor refused chunks or faulted 4 times: obs_too_old 2, plan_mismatch 2")
+
+
+def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters():
+    fb = feedback.ExecutorFeedback()
+    fb.record(_tel(10, 1, "nominal", faults={"stale_chunk": 1}))
+    fb.record(_tel(11, 2, "nominal", faults={"stale_chunk": 3}))
+    fb.record(_tel(1, 3, "idle"))  # counters back to zero: another executor took the prefix
+    t = _tel(2, 4, "idle", faults={"stale_chunk": 1})
+    t.faults[wire.FAULT_COUNTERS - 1] = 4  # a class this build has no name for
+    fb.record(t)
+    assert fb.faults() == {"stale_chunk": 3, f"fault{wire.FAULT_COUNTERS - 1}": 4}
+    assert feedback.fault_note(fb.faults()) == f"fault{wire.FAULT_COUNTERS - 1} 4, stale_chunk 3"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -317,10 +512,66 @@ def test_a_python_policy_drives_the_real_executor_in_lockstep(tmp_path, own_plan
     else:
         assert s.anchors_derived == s.chunks_sent == s.planned_from_dpos and "follow your own plan" in s.anchors
     assert pol.calls == s.chunks_sent and pol.resets >= 2  # episode 0's start may precede our subscriber
+    # The executor's feedback: read all along, nothing refused, the arm ran (at least the two
+    # episodes that started after the first record); in lockstep a requested chunk shows in the
+    # record of the step after its observation's (the request's own record goes out before the
+    # chunk is taken), one the executor did not wait for (an episode start's) may show a step later.
+    assert s.telemetry_records > 0 and s.executor_faults == {}, s.to_dict()
+    assert s.executor_states.get("nominal", 0) >= 2 and "stopping" not in s.executor_states, s.executor_states
+    assert s.measured_chunks > 0 and s.measured_delay_ms_p50 == 50.0 and s.measured_delay_ms_max <= 100.0, s.to_dict()
     rate = rep["success_rate"]
     print(f"\nSDK scripted reach ({'own' if own_plan else 'derived'} plan/anchors): success {rate:.2f} over {len(rep['episodes'])} episodes, {rep['chunks_accepted']} chunks accepted, "
           f"act p50 {s.act_ms_p50} ms")
     assert rate == 1.0, rep["episodes"]
+
+
+class MismatchedPlan(ScriptedReach):
+    """The scripted reach, but every other chunk declares a plan 30 mm per step above what it
+    commands: the executor's plan check refuses those (plan_mismatch)."""
+
+    def act(self, obs):
+        out = super().act(obs)
+        if self.calls % 2:
+            return out
+        plan = out[:, 0:3].copy()
+        plan[:, 2] += 0.03
+        return out, plan
+
+
+def test_the_summary_names_the_chunks_the_executor_refused(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("refused")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
+                                         "sim", "--reset-latch-each-episode")
+    try:
+        s = sdk.serve(MismatchedPlan(), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240)
+        rc = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        _stop(proc)
+    assert rc == 0, err[-3000:]
+    faults = json.loads(summary_path.read_text())["faults"]
+    assert faults.get("plan_mismatch", 0) > 0, faults
+    # Every refusal the executor counted while this policy served, by its name (the last one may
+    # come after the last record read).
+    assert set(s.executor_faults) == set(faults) and 0 < s.executor_faults["plan_mismatch"] <= faults["plan_mismatch"], \
+        (s.executor_faults, faults)
+
+
+def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_clock(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("late")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mock", "--task", "reach", "--episodes", "1", "--clock", "wall")
+    try:
+        # 600 ms after each observation arrived, past max_obs_age_ms (500 by default).
+        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="async", connect_timeout_s=30, idle_timeout_s=10, duration_s=3,
+                      latency_ms=600.0)
+    finally:
+        _stop(proc)
+    faults = json.loads(summary_path.read_text())["faults"]
+    assert s.delay_ms_p50 == s.delay_ms_max == 600.0 and s.chunks_sent >= 2
+    assert 0 < s.executor_faults.get("obs_too_old", 0) <= faults.get("obs_too_old", 0), (s.executor_faults, faults)
+    assert s.measured_delay_ms_p50 is None  # no chunk ever ran
 
 
 def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):

@@ -11,8 +11,11 @@ state, the chunk it runs (``chunk_seq``), and cumulative counters of faults (ind
   at WARNING, later ones are only counted;
 - the measured delay of each chunk sent: executor-clock time from the observation it answered
   to the first record whose ``chunk_seq`` is that chunk's seq. Records come once per chunk step,
-  so this is an upper bound within one step (50 ms) of when the executor took the chunk up; a
-  chunk refused, or superseded before a record showed it, has none.
+  so this is an upper bound within one step (50 ms) of when the executor took the chunk up. A
+  chunk refused, or superseded before a record showed it, has none; nor has one sent before a
+  gap in the records' ``seq`` (the subscriber's queue of 4 dropped some, as it does when a
+  lockstep executor runs ahead), or before the first record was read: the first record showing
+  it may be among those missed.
 
 Counts are differences between the first record seen and the last, so a policy attached to a
 running executor does not inherit earlier counts, and a record the subscriber's queue dropped
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from typing import Deque, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Deque, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -55,23 +58,30 @@ class ExecutorFeedback:
         self.state: Optional[int] = None
         self.delays_ns: List[int] = []
         self.last_sent_seq: Optional[int] = None
+        self._last_record_seq: Optional[int] = None
         self._first: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._last: Optional[Tuple[np.ndarray, np.ndarray]] = None
         self._carried = (np.zeros(len(self.fault_names), np.int64), np.zeros(len(self.trans_names), np.int64))
         self._warned: set = set()
-        self._awaited: Deque[Tuple[int, int]] = deque(maxlen=AWAITED_KEPT)  # (chunk seq, its observation's time_ns)
+        # [chunk seq, its observation's time_ns, no record dropped since it was sent]
+        self._awaited: Deque[List[Any]] = deque(maxlen=AWAITED_KEPT)
 
     def state_name(self, s: int) -> str:
         return self.state_names[s] if 0 <= s < len(self.state_names) else f"state{s}"
 
     def sent(self, seq: int, obs_time_ns: int) -> None:
         """Chunk ``seq``, answering the observation stamped ``obs_time_ns``, went out."""
-        self._awaited.append((int(seq), int(obs_time_ns)))
+        # Sent before any record was read: whether records were missed before it is unknown.
+        self._awaited.append([int(seq), int(obs_time_ns), self._last_record_seq is not None])
         self.last_sent_seq = int(seq)
 
     def record(self, t: wire.Telemetry) -> None:
         """Take one telemetry record."""
         self.records += 1
+        if self._last_record_seq is not None and int(t.seq) != self._last_record_seq + 1:
+            for a in self._awaited:
+                a[2] = False
+        self._last_record_seq = int(t.seq)
         faults = np.ctypeslib.as_array(t.faults).astype(np.int64)
         trans = np.ctypeslib.as_array(t.transitions_into).astype(np.int64)
         if self._last is not None and ((faults < self._last[0]).any() or (trans < self._last[1]).any()):
@@ -106,9 +116,9 @@ class ExecutorFeedback:
     def _match_chunk(self, chunk_seq: int, time_ns: int) -> None:
         if not chunk_seq:
             return
-        for i, (seq, obs_ns) in enumerate(self._awaited):
+        for i, (seq, obs_ns, exact) in enumerate(self._awaited):
             if seq == chunk_seq:
-                if time_ns >= obs_ns:
+                if exact and time_ns >= obs_ns:
                     self.delays_ns.append(time_ns - obs_ns)
                 # Sequences only grow: an older chunk not seen by now was refused or superseded.
                 for _ in range(i + 1):

@@ -535,10 +535,11 @@ class Connection:
         if maxp != 1:
             raise ChunkPublisherTakenError(f"{self.chunk_name} admits {maxp} publishers, not 1: it was created by a program with "
                                            "other settings; stop it (or use another prefix)")
-        self.publisher = self._chunk_publisher(takeover_timeout_s)
-        self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
+        # Before the two ports a lockstep executor waits for: it sends no record we miss.
         self.telemetry_name = f"{prefix}/telemetry"
         self.telemetry = self._telemetry_subscriber()
+        self.publisher = self._chunk_publisher(takeover_timeout_s)
+        self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
 
     def _telemetry_subscriber(self):
         """The subscriber of the executor's telemetry, or None (warned): the feedback is a
@@ -906,6 +907,7 @@ class ServeSummary:
     executor_faults: Dict[str, int] = field(default_factory=dict)
     measured_delay_ms_p50: Optional[float] = None
     measured_delay_ms_max: Optional[float] = None
+    measured_chunks: int = 0  # chunks with a measured delay
 
     def to_dict(self) -> Dict[str, Any]:
         return asdict(self)
@@ -1151,6 +1153,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
         summ.executor_states = fb.transitions()
         summ.executor_faults = fb.faults()
         summ.measured_delay_ms_p50, summ.measured_delay_ms_max = fb.delay_ms()
+        summ.measured_chunks = len(fb.delays_ns)
         summ.anchors = _anchor_note(summ, kk, epsilon)
     faults = summ.executor_faults
     log.log(logging.WARNING if faults else logging.INFO, "served %d chunks (%d observations) in %.1f s; anchors %s; stop: %s%s",
