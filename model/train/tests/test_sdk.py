@@ -13,12 +13,14 @@ missing, these tests skip, and fail under ``CORRIDOR_STRICT=1`` (``make test`` b
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import json
 import logging
 import os
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
@@ -574,6 +576,26 @@ def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_cloc
     assert s.measured_delay_ms_p50 is None  # no chunk ever ran
 
 
+def test_without_the_executor_s_telemetry_serving_goes_on_and_says_so(caplog):
+    _iceoryx2()
+    from corridor_vla.loopback import ExecutorEnd  # observation and chunk services, no telemetry
+
+    prefix = _prefix("notel")
+    end = ExecutorEnd(prefix, create=True)
+    result = {}
+    th = threading.Thread(target=lambda: result.update(s=sdk.serve(sdk.HoldPolicy(), prefix=prefix, max_chunks=1, connect_timeout_s=20)))
+    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+        th.start()
+        end.wait_policy()
+        end.publish(_obs(1, OBS_FLAG_REQUEST_CHUNK))
+        c = end.chunk_for(1)
+        th.join(timeout=20)
+    s = result["s"]
+    assert c.seq == 1 and s.chunks_sent == 1 and s.telemetry_records == 0 and s.executor_faults == s.executor_states == {}
+    assert s.measured_delay_ms_p50 is None
+    assert f"no executor feedback: cannot subscribe to {prefix}/telemetry (DoesNotExist); serving without it" in caplog.messages
+
+
 def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
     _iceoryx2()
     prefix = _prefix("second")
@@ -636,3 +658,27 @@ def test_cli_without_executor_exits_3_with_one_line():
                         "0.3"], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 3, r.stderr
     assert "corridor_vla.sdk: error: no executor:" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_cli_latency_options_reach_serve_and_a_bad_one_is_one_line(monkeypatch):
+    got = {}
+
+    def fake_serve(policy, **kw):
+        got.update(kw)
+        return sdk.ServeSummary(prefix=kw["prefix"], mode=kw["mode"], session="1", stop_reason="the executor left")
+
+    monkeypatch.setattr(sdk, "serve", fake_serve)
+    ap = argparse.ArgumentParser()
+    sdk.add_serve_arguments(ap)
+    a = ap.parse_args(["--latency-ms", "150", "--latency-jitter-ms", "25.5", "--latency-seed", "9"])
+    assert sdk.serve_cli(sdk.HoldPolicy(), a, "x") == 0
+    assert (got["latency_ms"], got["latency_jitter_ms"], got["latency_seed"]) == (150.0, 25.5, 9)
+    assert sdk.serve_cli(sdk.HoldPolicy(), ap.parse_args([]), "x") == 0
+    assert (got["latency_ms"], got["latency_jitter_ms"], got["latency_seed"]) == (0.0, 0.0, 0)  # off by default
+
+    monkeypatch.undo()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
+    r = subprocess.run([sys.executable, "-m", "corridor_vla.sdk", "--prefix", _prefix("cli-lat"), "--latency-ms", "-20"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == "corridor_vla.sdk: error: latency_ms = -20.0: expected a finite number of milliseconds >= 0", r.stderr
