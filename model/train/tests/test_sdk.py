@@ -205,6 +205,12 @@ def test_trigger_lockstep_answers_requests_and_episode_starts_async_the_threshol
     assert sdk.Trigger("async", 0.0).decide(5, 0) == "no_chunk"
 
 
+def test_the_sim_clock_flag_is_its_own_bit_and_the_contract_s_once_exported():
+    assert sdk.OBS_FLAG_SIM_CLOCK == getattr(sdk._corridor, "OBS_FLAG_SIM_CLOCK", 4)
+    assert sdk.OBS_FLAG_SIM_CLOCK & (OBS_FLAG_REQUEST_CHUNK | OBS_FLAG_EPISODE_START) == 0
+    assert sdk.ACCUMULATED_FLAGS == OBS_FLAG_EPISODE_START  # the request counts on the newest observation only
+
+
 def test_write_chunk_stamps_a_given_send_time():
     c = wire.ActionChunk()
     sdk.write_chunk(c, sdk.prepare_chunk(_steps(4)), seq=1, session=1, obs_seq=3, obs_time_ns=150_000_000, obs_digest=1,

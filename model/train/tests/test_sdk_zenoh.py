@@ -8,7 +8,7 @@ truncation; random garbage never decodes).
 Against the real processes: ``corridor-executor`` (MuJoCo, lockstep) and ``corridor bridge
 robot`` on one iceoryx2 prefix, and a Python policy served by the SDK straight over Zenoh (no
 iceoryx2, no Rust on its side): 3 reach episodes, every chunk accepted, nothing refused by the
-Rust bridge. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
+Rust bridge, the executor's telemetry read back over Zenoh. Needs ``eclipse-zenoh`` and the binaries (``corridor``, ``corridor-executor``):
 missing, these skip, and fail under ``CORRIDOR_STRICT=1``.
 """
 
@@ -146,3 +146,5 @@ def test_a_python_policy_on_zenoh_drives_the_executor_through_the_robot_bridge(t
     assert rep["faults"] == {}, rep["faults"]
     assert chunk_in["refused"] == {} and chunk_in["forwarded"] == s.chunks_sent == rep["chunks_accepted"] > 0, (chunk_in, s.to_dict())
     assert s.stop_reason.startswith("no observation for"), s.stop_reason
+    # The executor's telemetry came over the bridge too: read, nothing refused.
+    assert s.telemetry_records > 0 and s.executor_faults == {} and s.executor_states.get("nominal", 0) >= 2, s.to_dict()

@@ -39,6 +39,13 @@ Example (reach: move toward the goal, at most 5 mm per step)::
 Run it against ``corridor-executor --clock sim --task reach --prefix corridor`` (lockstep), or
 try the built-in one: ``python -m corridor_vla.sdk --example line --prefix corridor``.
 
+Of the observations that queued while ``act`` computed only the newest is answered, and only if
+it asks (an episode start on any of them carries over). ``serve(..., latency_ms=...)`` delays
+each answer as a slower model would (:class:`Latency`: an evaluation condition, seeded). While
+serving, the executor's telemetry (``{prefix}/telemetry``) is read back
+(:mod:`corridor_vla.feedback`): state changes and faults are logged, and the summary counts the
+transitions, the faults by name and the measured delay.
+
 A vision policy also reads the camera's frames (``{prefix}/image``, ``corridor-camera serve``):
 :class:`ImageSubscriber` receives them (numpy views ``[V, H, W, 3]``) and ``frame_for(obs)``
 picks the frame that may answer an observation by the rule of the Rust
