@@ -409,16 +409,22 @@ def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, ca
     assert logs[-1][0] == "WARNING" and logs[-1][1].endswith("the executor refused chunks or faulted 4 times: obs_too_old 2, plan_mismatch 2")
 
 
-def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters():
+def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters(caplog):
     fb = feedback.ExecutorFeedback()
-    fb.record(_tel(10, 1, "nominal", faults={"stale_chunk": 1}))
-    fb.record(_tel(11, 2, "nominal", faults={"stale_chunk": 3}))
-    fb.record(_tel(1, 3, "idle"))  # counters back to zero: another executor took the prefix
-    t = _tel(2, 4, "idle", faults={"stale_chunk": 1})
+    fb.record(_tel(10, 1, "nominal", faults={"stale_chunk": 1, "obs_too_old": 5}))  # obs_too_old: before our time
+    fb.record(_tel(11, 2, "nominal", faults={"stale_chunk": 3, "obs_too_old": 5}))
+    # Counters back below: another executor took the prefix (its first record we see).
+    t = _tel(2, 4, "idle", faults={"stale_chunk": 1, "obs_too_old": 2})
     t.faults[wire.FAULT_COUNTERS - 1] = 4  # a class this build has no name for
-    fb.record(t)
-    assert fb.faults() == {"stale_chunk": 3, f"fault{wire.FAULT_COUNTERS - 1}": 4}
-    assert feedback.fault_note(fb.faults()) == f"fault{wire.FAULT_COUNTERS - 1} 4, stale_chunk 3"
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+        fb.record(t)
+    assert fb.faults() == {"stale_chunk": 3, "obs_too_old": 2, f"fault{wire.FAULT_COUNTERS - 1}": 4}
+    # stale_chunk was warned of already; the new executor's obs_too_old are ours.
+    assert [m.split(" (")[0].split(";")[0] for m in caplog.messages] == [
+        "executor telemetry counters went backwards: a new executor on this prefix", "executor fault: obs_too_old +2",
+        f"executor fault: fault{wire.FAULT_COUNTERS - 1} +4"]
+    assert feedback.fault_note(fb.faults()) == f"fault{wire.FAULT_COUNTERS - 1} 4, stale_chunk 3, obs_too_old 2"
 
 
 # ---------------------------------------------------------------------------------------------

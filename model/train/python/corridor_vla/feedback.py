@@ -87,7 +87,7 @@ class ExecutorFeedback:
         if self._last is not None and ((faults < self._last[0]).any() or (trans < self._last[1]).any()):
             log.warning("executor telemetry counters went backwards: a new executor on this prefix; counting on from its zero")
             self._carried = (self._carried[0] + self._last[0] - self._first[0], self._carried[1] + self._last[1] - self._first[1])
-            self._first = (np.zeros_like(faults), np.zeros_like(trans))
+            self._first = self._last = (np.zeros_like(faults), np.zeros_like(trans))
         if self._first is None:
             self._first = self._last = (faults, trans)
         before = self.faults()
