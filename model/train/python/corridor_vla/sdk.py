@@ -1114,6 +1114,9 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 wait_ns = latest_rx_ns + delay_ns - time.monotonic_ns()
                 if wait_ns > 0:
                     time.sleep(wait_ns / 1e9)
+            # The records that came while act() ran (or the delay was slept) are read before the
+            # chunk goes out: a gap among them (the queue holds 4) cannot hide this chunk's first one.
+            _read_feedback(conn, fb)
             reached = conn.send(lambda c: write_chunk(c, pc, seq=seq + 1, session=sess, obs_seq=int(latest.seq),
                                                       obs_time_ns=int(latest.time_ns), obs_digest=latest_digest,
                                                       step_period_ns=step_period_ns, send_time_ns=send_ns))
