@@ -277,17 +277,23 @@ def _tel(seq: int, time_ns: int, state: str, chunk_seq: int = 0, faults=None, tr
 class FakeExecutor:
     """The executor's end of the services as serve() sees it (sdk.Connection's methods). Rounds
     of (observations, telemetry records): one round's observations come in one drain of the
-    loop, as a burst queued while act() computed; its telemetry is read first. Records each chunk
-    sent (a copy) with the monotonic time, and when each observation was handed over."""
+    loop, as a burst queued while the previous round's answer was computed; its telemetry comes
+    with them. Records each chunk sent (a copy) with the monotonic time, and when each
+    observation was handed over."""
 
     obs_name = "fake/observation"
 
     def __init__(self, rounds):
         self.rounds = deque((deque(obs), deque(tel)) for obs, tel in rounds)
+        self.drained = False
+        self.published_now = deque()  # telemetry records that go out at once (while act() runs, say)
         self.sent = []  # (chunk, monotonic ns at send)
         self.handed_ns = {}  # obs seq -> monotonic ns
 
     def receive(self):
+        if self.drained and self.rounds:  # the loop comes back for more: the next round
+            self.rounds.popleft()
+            self.drained = False
         if not self.rounds:
             return None
         obs = self.rounds[0][0]
@@ -295,10 +301,12 @@ class FakeExecutor:
             o = obs.popleft()
             self.handed_ns[int(o.seq)] = time.monotonic_ns()
             return o
-        self.rounds.popleft()  # drained: the next round is what comes during act()
+        self.drained = True
         return None
 
     def receive_telemetry(self):
+        if self.published_now:
+            return self.published_now.popleft()
         return self.rounds[0][1].popleft() if self.rounds and self.rounds[0][1] else None
 
     def send(self, fill):
@@ -318,7 +326,7 @@ class FakeExecutor:
 
 
 def _serve_fake(monkeypatch, rounds, policy=None, **kw):
-    fake = FakeExecutor(rounds)
+    fake = rounds if isinstance(rounds, FakeExecutor) else FakeExecutor(rounds)
     monkeypatch.setattr(sdk, "Connection", lambda prefix, timeout: fake)
     s = sdk.serve(policy or sdk.HoldPolicy(), prefix="fake", connect_timeout_s=2, idle_timeout_s=2, duration_s=20, **kw)
     assert s.stop_reason.startswith("the executor left"), s.stop_reason
@@ -407,6 +415,20 @@ def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, ca
     assert len(warned) == 2 and "obs_too_old +2 (last chunk sent: seq 2; the executor runs seq 1)" in warned[0]
     assert "plan_mismatch +1" in warned[1]  # its second increase is only counted
     assert logs[-1][0] == "WARNING" and logs[-1][1].endswith("the executor refused chunks or faulted 4 times: obs_too_old 2, plan_mismatch 2")
+
+
+def test_records_dropped_while_act_ran_do_not_void_the_chunk_s_measured_delay(monkeypatch):
+    o1 = _obs(1, OBS_FLAG_REQUEST_CHUNK)
+    fake = FakeExecutor([([o1], [_tel(1, o1.time_ns, "idle")]),
+                         ([], [_tel(5, o1.time_ns + 150_000_000, "nominal", chunk_seq=1)])])
+
+    def act(obs):  # slow: records 2..4 went out meanwhile, 2 and 3 lost to the full queue
+        fake.published_now.extend([_tel(4, o1.time_ns + 100_000_000, "idle")])
+        return _steps(10)
+
+    s, _ = _serve_fake(monkeypatch, fake, sdk.FunctionPolicy(act))
+    # The gap (2, 3) is seen before chunk 1 goes out: it cannot hide the first record running it.
+    assert s.measured_chunks == 1 and s.measured_delay_ms_p50 == 150.0, s.to_dict()
 
 
 def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters(caplog):
