@@ -15,7 +15,8 @@ state, the chunk it runs (``chunk_seq``), and cumulative counters of faults (ind
   chunk refused, or superseded before a record showed it, has none; nor has one sent before a
   gap in the records' ``seq`` (the subscriber's queue of 4 dropped some, as it does when a
   lockstep executor runs ahead), or before the first record was read: the first record showing
-  it may be among those missed.
+  it may be among those missed. (The serve loop reads the records that came while ``act`` ran
+  before it sends, so the gaps of a slow policy fall before its chunk.)
 
 Counts are differences between the first record seen and the last, so a policy attached to a
 running executor does not inherit earlier counts, and a record the subscriber's queue dropped
