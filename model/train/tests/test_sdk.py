@@ -432,21 +432,22 @@ def test_records_dropped_while_act_ran_do_not_void_the_chunk_s_measured_delay(mo
 
 
 def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters(caplog):
-    fb = feedback.ExecutorFeedback()
+    last = wire.FAULT_COUNTERS - 1
+    fb = feedback.ExecutorFeedback(fault_names=wire.FAULT_NAMES[:last])  # counter `last`: a class this build has no name for
     fb.record(_tel(10, 1, "nominal", faults={"stale_chunk": 1, "obs_too_old": 5}))  # obs_too_old: before our time
     fb.record(_tel(11, 2, "nominal", faults={"stale_chunk": 3, "obs_too_old": 5}))
     # Counters back below: another executor took the prefix (its first record we see).
     t = _tel(2, 4, "idle", faults={"stale_chunk": 1, "obs_too_old": 2})
-    t.faults[wire.FAULT_COUNTERS - 1] = 4  # a class this build has no name for
+    t.faults[last] = 4
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
         fb.record(t)
-    assert fb.faults() == {"stale_chunk": 3, "obs_too_old": 2, f"fault{wire.FAULT_COUNTERS - 1}": 4}
+    assert fb.faults() == {"stale_chunk": 3, "obs_too_old": 2, f"fault{last}": 4}
     # stale_chunk was warned of already; the new executor's obs_too_old are ours.
     assert [m.split(" (")[0].split(";")[0] for m in caplog.messages] == [
         "executor telemetry counters went backwards: a new executor on this prefix", "executor fault: obs_too_old +2",
         f"executor fault: fault{wire.FAULT_COUNTERS - 1} +4"]
-    assert feedback.fault_note(fb.faults()) == f"fault{wire.FAULT_COUNTERS - 1} 4, stale_chunk 3, obs_too_old 2"
+    assert feedback.fault_note(fb.faults()) == f"fault{last} 4, stale_chunk 3, obs_too_old 2"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -599,13 +600,14 @@ def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_cloc
     prefix = _prefix("late")
     proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mock", "--task", "reach", "--episodes", "1", "--clock", "wall")
     try:
-        # 600 ms after each observation arrived, past max_obs_age_ms (500 by default).
-        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="async", connect_timeout_s=30, idle_timeout_s=10, duration_s=3,
-                      latency_ms=600.0)
+        # 1.1 s after each observation arrived: past max_obs_age_ms (500 by default), and past
+        # the 1 s an age limit that follows the policy's delay may grow to.
+        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="async", connect_timeout_s=30, idle_timeout_s=10, duration_s=3.5,
+                      latency_ms=1100.0)
     finally:
         _stop(proc)
     faults = json.loads(summary_path.read_text())["faults"]
-    assert s.delay_ms_p50 == s.delay_ms_max == 600.0 and s.chunks_sent >= 2
+    assert s.delay_ms_p50 == s.delay_ms_max == 1100.0 and s.chunks_sent >= 2
     assert 0 < s.executor_faults.get("obs_too_old", 0) <= faults.get("obs_too_old", 0), (s.executor_faults, faults)
     assert s.measured_delay_ms_p50 is None  # no chunk ever ran
 
