@@ -595,6 +595,36 @@ def test_the_summary_names_the_chunks_the_executor_refused(tmp_path):
         (s.executor_faults, faults)
 
 
+def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("held")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
+                                         "sim", "--reset-latch-each-episode")
+    flags = []
+
+    class Recording(ScriptedReach):
+        def act(self, obs):
+            flags.append(obs.flags)
+            return super().act(obs)
+
+    try:
+        s = sdk.serve(Recording(), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240,
+                      latency_ms=300.0)
+        rc = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        _stop(proc)
+    assert rc == 0, err[-3000:]
+    if not all(f & sdk.OBS_FLAG_SIM_CLOCK for f in flags):
+        pytest.skip("this executor does not flag simulated time (OBS_FLAG_SIM_CLOCK): no lockstep latency to check")
+    rep = json.loads(summary_path.read_text())
+    assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
+    # Stamped 300 ms after its observation, each chunk runs from the first record at or after that
+    # (records every 50 ms): the delay the policy was given is the one the executor applied.
+    assert s.delay_ms_p50 == s.delay_ms_max == 300.0
+    assert s.measured_chunks > 0 and 300.0 <= s.measured_delay_ms_p50 <= s.measured_delay_ms_max <= 350.0, s.to_dict()
+
+
 def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_clock(tmp_path):
     _iceoryx2()
     prefix = _prefix("late")
