@@ -616,7 +616,7 @@ def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path
         _stop(proc)
     assert rc == 0, err[-3000:]
     if not all(f & sdk.OBS_FLAG_SIM_CLOCK for f in flags):
-        pytest.skip("this executor does not flag simulated time (OBS_FLAG_SIM_CLOCK): no lockstep latency to check")
+        _missing("this executor does not flag simulated time (OBS_FLAG_SIM_CLOCK): no lockstep latency to check")
     rep = json.loads(summary_path.read_text())
     assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
     # Stamped 300 ms after its observation, each chunk runs from the first record at or after that
