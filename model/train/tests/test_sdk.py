@@ -2,11 +2,17 @@
 
 Unit tests: what a policy returns is checked (ValueError naming the field), the plan and the
 anchors it leaves out are derived (the anchors are exactly ``select_anchors`` on the planned Δp),
-the chunk is written in place, the trigger answers as the Rust one.
+the chunk is written in place, the trigger answers as the Rust one. The serve loop against a
+stand-in for the executor's end: only the newest observation's request is answered (episode
+starts carry over), latency is a send stamp in simulated time and a sleep on a wall clock (seeded
+draws), the telemetry becomes the summary's feedback (states, faults by name, measured delay).
 
 Against the real executor (``corridor-executor``, MuJoCo, lockstep simulated time): a scripted
-reach served by the SDK runs 3 episodes with every chunk accepted and no rejection; no executor is
-a clear error within the timeout; a second chunk publisher is refused clearly. The binary is
+reach served by the SDK runs 3 episodes with every chunk accepted and no rejection, and its
+feedback names no fault; a policy declaring a plan off its command has its ``plan_mismatch``
+refusals named; a delayed chunk is held to its stamp in lockstep (an executor that flags
+simulated time) and refused as too old on a wall clock; no executor is a clear error within the
+timeout; a second chunk publisher is refused clearly. The binary is
 looked up in ``$CORRIDOR_EXECUTOR``, ``$CARGO_TARGET_DIR/{release,debug}``, ``target/{release,debug}``;
 missing, these tests skip, and fail under ``CORRIDOR_STRICT=1`` (``make test`` builds it first).
 """
