@@ -9,6 +9,13 @@
 //! actions = z ⊙ action_std + action_mean      anchors = anchors_n ⊙ anchor_std + anchor_mean
 //! ```
 //!
+//! With real-time chunking's guidance on (`OnnxOptions::rtc`) and a plan reported in the
+//! observation, each step also steers the rows the soft mask W weights toward that plan Y
+//! (normalized): by inpainting, `z ← W·((1−s')Y + s'ξ) + (1−W)·(z − Δ·v)` with s' the flow time
+//! after the step and ξ the chunk's noise, or by the paper's pull
+//! `z ← z − Δ·v + Δ·min(β, (1−τ)/(τ r²))·W⊙(Y − (z − s·v))`, τ = 1 − s, with the identity in place
+//! of the Jacobian, which ONNX Runtime cannot give ([`crate::chunking::GuideMethod`], docs/method.md).
+//!
 //! Sessions, input tensors and (pre-allocated) output tensors are created once in
 //! [`OnnxPolicy::load`] and reused for every chunk.
 
@@ -23,6 +30,7 @@ use ort::value::{Outlet, Tensor, TensorElementType, ValueType};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::chunking::GuideMethod;
 use crate::bundle::{AnchorSource, Bundle, BundleError, Manifest, ENCODER_FILE, EXPERT_FILE};
 use corridor_bundle::RuntimeError;
 use crate::noise::fill_standard_normal;
@@ -38,11 +46,14 @@ pub struct OnnxOptions {
     pub intra_threads: usize,
     /// Seed of the noise generator.
     pub seed: u64,
+    /// Real-time chunking's guidance: steers the sampler toward the plan an observation
+    /// reports over their overlap ([`crate::chunking`]); `None`: unguided.
+    pub rtc: Option<crate::chunking::RtcGuide>,
 }
 
 impl Default for OnnxOptions {
     fn default() -> Self {
-        Self { ort_lib: None, intra_threads: 1, seed: 0 }
+        Self { ort_lib: None, intra_threads: 1, seed: 0, rtc: None }
     }
 }
 
@@ -189,6 +200,11 @@ pub struct OnnxPolicy {
     planned: [corridor::V3; corridor::T_MAX],
     /// The manifest's chunk smoothing (`None`: σ = 0).
     smoother: Option<crate::smooth::ChunkSmoother>,
+    /// Real-time chunking's guidance (`None`: none).
+    rtc: Option<crate::chunking::RtcGuide>,
+    /// The guidance target (normalized, T×D) and the soft mask (per step), filled per chunk.
+    guide_y: Vec<f32>,
+    guide_w: Vec<f32>,
 }
 
 /// The noise seed of an episode: the policy's base seed mixed with what identifies the scene
@@ -331,6 +347,9 @@ impl OnnxPolicy {
             selector: Box::new(corridor::AnchorSelector::new()),
             planned: [[0.0; 3]; corridor::T_MAX],
             smoother: crate::smooth::ChunkSmoother::new(m.t, m.smooth_sigma),
+            rtc: opts.rtc,
+            guide_y: vec![0.0; tu * du],
+            guide_w: vec![0.0; tu],
             encoder,
             expert,
             encoder_run,
@@ -413,7 +432,27 @@ impl OnnxPolicy {
         Ok(anchors)
     }
 
-    fn sample(&mut self) -> Result<(), InferError> {
+    /// Set up the guidance toward the plan `obs` reports; whether there is any.
+    fn prepare_guidance(&mut self, obs: &Observation) -> bool {
+        let m = &self.manifest;
+        let Some(g) = self.rtc else { return false };
+        let frozen = crate::chunking::frozen_steps(obs, m.t);
+        let overlap = crate::chunking::guided_overlap(frozen, (obs.plan_steps as usize).min(m.t), g.horizon);
+        if overlap == 0 {
+            return false;
+        }
+        crate::chunking::soft_mask(frozen, overlap, &mut self.guide_w);
+        let cols = m.d.min(corridor::msg::PLAN_COLS);
+        for i in 0..m.t {
+            for c in 0..m.d {
+                // Columns the plan does not report are not guided (their weight is 0 below).
+                self.guide_y[i * m.d + c] = if i < overlap && c < cols { (obs.plan[i][c] - m.action.mean[c]) / m.action.std[c] } else { 0.0 };
+            }
+        }
+        true
+    }
+
+    fn sample(&mut self, guided: bool) -> Result<(), InferError> {
         let rt = |e: ort::Error| InferError::Runtime(e.to_string());
         let n_steps = self.manifest.flow_steps;
         let dt = 1.0f32 / n_steps as f32;
@@ -450,9 +489,34 @@ impl OnnxPolicy {
                 return Err(InferError::Runtime(format!("expert `{}` has {} values, expected {}", names.v, v.len(), z.len())));
             }
             let mut finite = true;
-            for (zz, vv) in z.iter_mut().zip(v) {
-                *zz -= dt * vv;
-                finite &= zz.is_finite();
+            match (guided, self.rtc.map(|g| g.method)) {
+                (true, Some(method)) => {
+                    let (d, cols) = (self.manifest.d, self.manifest.d.min(corridor::msg::PLAN_COLS));
+                    // The flow time after this step, exact at the grid points as above.
+                    let s_next = 1.0f32 - (i + 1) as f32 * dt;
+                    for (j, (zz, vv)) in z.iter_mut().zip(v).enumerate() {
+                        let (row, col) = (j / d, j % d);
+                        let w = if col < cols { self.guide_w[row] } else { 0.0 };
+                        match method {
+                            GuideMethod::Inpaint => {
+                                let stepped = *zz - dt * vv;
+                                *zz = w * ((1.0 - s_next) * self.guide_y[j] + s_next * self.noise[j]) + (1.0 - w) * stepped;
+                            }
+                            GuideMethod::Pull { beta } => {
+                                let k = dt * crate::chunking::guidance_weight(s_i, beta);
+                                let x_hat = *zz - s_i * vv;
+                                *zz += -dt * vv + k * w * (self.guide_y[j] - x_hat);
+                            }
+                        }
+                        finite &= zz.is_finite();
+                    }
+                }
+                _ => {
+                    for (zz, vv) in z.iter_mut().zip(v) {
+                        *zz -= dt * vv;
+                        finite &= zz.is_finite();
+                    }
+                }
             }
             if !finite {
                 return Err(InferError::NonFiniteOutput { tensor: "v" });
@@ -503,7 +567,8 @@ impl Policy for OnnxPolicy {
             self.episode_pending = false;
         }
         let anchors = self.encode(obs)?;
-        self.sample()?;
+        let guided = self.prepare_guidance(obs);
+        self.sample(guided)?;
         let m = &self.manifest;
         let rt = |e: ort::Error| InferError::Runtime(e.to_string());
         let (_, z) = self.z.try_extract_tensor::<f32>().map_err(rt)?;

@@ -134,7 +134,7 @@ impl FieldInfo {
 pub struct MessageInfo {
     /// The Rust type's name (`ActionChunk`).
     pub name: &'static str,
-    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v3`).
+    /// The iceoryx2 type name, versioned (`corridor::ActionChunk/v4`).
     pub type_name: &'static str,
     /// `size_of`.
     pub size: usize,
@@ -242,7 +242,7 @@ impl ActionChunk {
     /// The layout table.
     pub const INFO: MessageInfo = message_info!(
         ActionChunk,
-        [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, actions, anchors]
+        [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, frozen, reserved, actions, anchors]
     );
     /// [`MessageInfo::layout_hash`] of [`ActionChunk::INFO`].
     pub const LAYOUT_HASH: u64 = Self::INFO.layout_hash();
@@ -268,7 +268,11 @@ impl Observation {
             gripper,
             gripper_width,
             goal,
-            object
+            object,
+            plan_seq,
+            plan_steps,
+            delay_steps,
+            plan
         ]
     );
     /// [`MessageInfo::layout_hash`] of [`Observation::INFO`].

@@ -4,7 +4,7 @@
 use corridor::msg::{
     cameras_hash as rust_cameras_hash, layout, task, ActionChunk, ExecutorState, FrameError, FrameSpec, ImageFrame, MessageInfo, Observation, SceneState, StateField, Telemetry,
     CHUNK_ERROR_CLASSES, EXECUTOR_STATES, FAULT_COUNTERS, FAULT_NAMES, IMAGE_CHANNELS, IMAGE_PIXELS_MAX, MESSAGES,
-    OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, VIEWS_MAX,
+    OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_SIM_CLOCK, PLAN_COLS, VIEWS_MAX,
 };
 use corridor::{CorridorSpace, CorridorSpec, SelectionMode, D_MAX, JOINTS_MAX};
 use pyo3::exceptions::PyKeyError;
@@ -95,16 +95,16 @@ pub(crate) fn example_bytes<'py>(py: Python<'py>, name: &str) -> PyResult<Bound<
     let bytes = match name {
         "ActionChunk" => {
             let mut c = ActionChunk::zeroed();
-            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags], [], [actions, anchors]);
+            fill_example!(c: ActionChunk, [seq, session, obs_seq, obs_time_ns, obs_digest, send_time_ns, step_period_ns, t, d, k, flags, frozen, reserved], [], [actions, anchors]);
             c.as_bytes().to_vec()
         }
         "Observation" => {
             let mut o = Observation::zeroed();
             fill_example!(
                 o: Observation,
-                [seq, time_ns, episode, task_id, n_joints, flags, gripper, gripper_width],
+                [seq, time_ns, episode, task_id, n_joints, flags, gripper, gripper_width, plan_seq, plan_steps, delay_steps],
                 [q, qd, ee_pos, ee_quat, ee_cmd_pos, ee_cmd_quat, goal, object],
-                []
+                [plan]
             );
             o.as_bytes().to_vec()
         }
@@ -231,6 +231,8 @@ pub(crate) fn add_constants(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LAYOUT", cols)?;
     m.add("OBS_FLAG_REQUEST_CHUNK", OBS_FLAG_REQUEST_CHUNK)?;
     m.add("OBS_FLAG_EPISODE_START", OBS_FLAG_EPISODE_START)?;
+    m.add("OBS_FLAG_SIM_CLOCK", OBS_FLAG_SIM_CLOCK)?;
+    m.add("PLAN_COLS", PLAN_COLS)?;
     m.add("EXECUTOR_STATE_NAMES", ExecutorState::NAMES.to_vec())?;
     m.add("EXECUTOR_STATES", EXECUTOR_STATES)?;
     m.add("FAULT_NAMES", FAULT_NAMES.to_vec())?;

@@ -18,8 +18,8 @@ REPO = Path(__file__).resolve().parents[3]
 # Every message of the contract with its versioned type name: a message added on the Rust side
 # fails test_every_message_is_covered until it is listed here (and so read by the tests below).
 TYPE_NAMES = {
-    "ActionChunk": "corridor::ActionChunk/v3",
-    "Observation": "corridor::Observation/v2",
+    "ActionChunk": "corridor::ActionChunk/v4",
+    "Observation": "corridor::Observation/v3",
     "Telemetry": "corridor::Telemetry/v3",
     "SceneState": "corridor::SceneState/v1",
     "ImageFrame": "corridor::ImageFrame/v1",
@@ -108,7 +108,7 @@ def test_a_hand_written_mirror_with_a_moved_field_is_refused():
 
         @staticmethod
         def type_name():
-            return "corridor::ActionChunk/v3"
+            return "corridor::ActionChunk/v4"
 
     with pytest.raises(wire.WireLayoutError, match="size"):
         wire.check_mirror(Old, _corridor.MESSAGES["ActionChunk"])
@@ -126,9 +126,9 @@ def test_contract_constants():
     tel = {f["name"]: f for f in _corridor.MESSAGES["Telemetry"]["fields"]}
     assert tuple(tel["faults"]["shape"]) == (wire.FAULT_COUNTERS,) and wire.FAULT_COUNTERS == 32
     assert tuple(tel["transitions_into"]["shape"]) == (_corridor.EXECUTOR_STATES,)
-    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 19 <= wire.FAULT_COUNTERS
+    assert len(wire.FAULT_NAMES) == wire.CHUNK_ERROR_CLASSES + 20 <= wire.FAULT_COUNTERS
     assert wire.FAULT_NAMES[0] == "bad_steps" and wire.FAULT_NAMES[wire.CHUNK_ERROR_CLASSES] == "seq_duplicate"
-    assert wire.FAULT_NAMES[-1] == "obs_digest" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
+    assert wire.FAULT_NAMES[-1] == "frozen_mismatch" and len(set(wire.FAULT_NAMES)) == len(wire.FAULT_NAMES)
     assert wire.TASKS == {"reach": 0, "push": 1, "pick_place": 2}
     assert wire.state_field_widths(7) == {"q": 7, "qd": 7, "ee_pos": 3, "ee_quat": 4, "gripper": 1, "object": 3, "goal": 3}
     assert set(wire.STATE_FIELD_NAMES) == set(wire.state_field_widths(1))
