@@ -396,6 +396,7 @@ def test_on_a_wall_clock_the_delay_is_slept_from_the_observation_s_arrival(monke
 def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, caplog):
     req = OBS_FLAG_REQUEST_CHUNK
     o1, o2 = _obs(1, req), _obs(2, req)
+    o1.delay_steps, o2.delay_steps = 4, 2  # the executor's own estimate, in chunk steps
     rounds = [
         # Attached mid-run: 5 obs_too_old and a latch counted before are not ours.
         ([o1], [_tel(40, o1.time_ns, "holding", faults={"obs_too_old": 5}, transitions={"latched": 1, "holding": 2})]),
@@ -414,6 +415,7 @@ def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, ca
     assert s.executor_states == {"nominal": 1, "stopping": 1, "holding": 1}
     # Chunk 1 (answering observation 1) runs from the next record on; chunk 2 never ran.
     assert s.measured_delay_ms_p50 == s.measured_delay_ms_max == 50.0
+    assert (s.delay_steps_max, s.delay_steps_last) == (4, 2)
     logs = [(r.levelname, r.getMessage()) for r in caplog.records]
     assert ("INFO", "executor state holding -> nominal") in logs and ("WARNING", "executor state nominal -> stopping") in logs
     assert ("INFO", "executor state stopping -> holding") in logs
@@ -629,6 +631,7 @@ def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path
     # (records every 50 ms): the delay the policy was given is the one the executor applied.
     assert s.delay_ms_p50 == s.delay_ms_max == 300.0
     assert s.measured_chunks > 0 and 300.0 <= s.measured_delay_ms_p50 <= s.measured_delay_ms_max <= 350.0, s.to_dict()
+    assert s.delay_steps_max == 6  # the executor's own estimate agrees: 300 ms is 6 steps
 
 
 def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_clock(tmp_path):

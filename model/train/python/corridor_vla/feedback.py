@@ -58,6 +58,8 @@ class ExecutorFeedback:
         self.records = 0
         self.state: Optional[int] = None
         self.delays_ns: List[int] = []
+        self.delay_steps_max = 0  # the executor's own estimate (Observation.delay_steps), largest and last
+        self.delay_steps_last = 0
         self.last_sent_seq: Optional[int] = None
         self._last_record_seq: Optional[int] = None
         self._first: Optional[Tuple[np.ndarray, np.ndarray]] = None
@@ -75,6 +77,11 @@ class ExecutorFeedback:
         # Sent before any record was read: whether records were missed before it is unknown.
         self._awaited.append([int(seq), int(obs_time_ns), self._last_record_seq is not None])
         self.last_sent_seq = int(seq)
+
+    def observation(self, o: wire.Observation) -> None:
+        """Note the executor's delay estimate an observation carries (chunk steps)."""
+        self.delay_steps_last = int(o.delay_steps)
+        self.delay_steps_max = max(self.delay_steps_max, self.delay_steps_last)
 
     def record(self, t: wire.Telemetry) -> None:
         """Take one telemetry record."""

@@ -915,6 +915,8 @@ class ServeSummary:
     measured_delay_ms_p50: Optional[float] = None
     measured_delay_ms_max: Optional[float] = None
     measured_chunks: int = 0  # chunks with a measured delay
+    delay_steps_max: int = 0  # the executor's own delay estimate (Observation.delay_steps, chunk steps): largest, last
+    delay_steps_last: int = 0
 
     def to_dict(self) -> Dict[str, Any]:
         return asdict(self)
@@ -1054,6 +1056,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                     summ.superseded_observations += 1
                 latest = o
                 latest_rx_ns = time.monotonic_ns()
+                fb.observation(o)
             if latest is None:
                 if last_obs_t is None:
                     if now - t0 > connect_timeout_s:
@@ -1164,6 +1167,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
         summ.executor_faults = fb.faults()
         summ.measured_delay_ms_p50, summ.measured_delay_ms_max = fb.delay_ms()
         summ.measured_chunks = len(fb.delays_ns)
+        summ.delay_steps_max, summ.delay_steps_last = fb.delay_steps_max, fb.delay_steps_last
         summ.anchors = _anchor_note(summ, kk, epsilon)
     faults = summ.executor_faults
     log.log(logging.WARNING if faults else logging.INFO, "served %d chunks (%d observations) in %.1f s; anchors %s; stop: %s%s",
