@@ -1049,8 +1049,8 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                     continue
                 latest_digest = digest
                 # Only an episode start carries over from an older observation of a burst: a
-                # request the newest observation does not repeat is not one to answer (a slow
-                # policy would otherwise re-plan back to back).
+                # request the newest observation does not repeat is not answered late (the chunk
+                # computed meanwhile, or the next one due, answers it).
                 pending |= int(o.flags) & ACCUMULATED_FLAGS
                 if latest is not None:
                     summ.superseded_observations += 1
