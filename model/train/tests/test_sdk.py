@@ -2,30 +2,40 @@
 
 Unit tests: what a policy returns is checked (ValueError naming the field), the plan and the
 anchors it leaves out are derived (the anchors are exactly ``select_anchors`` on the planned Δp),
-the chunk is written in place, the trigger answers as the Rust one.
+the chunk is written in place, the trigger answers as the Rust one. The serve loop against a
+stand-in for the executor's end: only the newest observation's request is answered (episode
+starts carry over), latency is a send stamp in simulated time and a sleep on a wall clock (seeded
+draws), the telemetry becomes the summary's feedback (states, faults by name, measured delay).
 
 Against the real executor (``corridor-executor``, MuJoCo, lockstep simulated time): a scripted
-reach served by the SDK runs 3 episodes with every chunk accepted and no rejection; no executor is
-a clear error within the timeout; a second chunk publisher is refused clearly. The binary is
+reach served by the SDK runs 3 episodes with every chunk accepted and no rejection, and its
+feedback names no fault; a policy declaring a plan off its command has its ``plan_mismatch``
+refusals named; a delayed chunk is held to its stamp in lockstep (an executor that flags
+simulated time) and refused as too old on a wall clock; no executor is a clear error within the
+timeout; a second chunk publisher is refused clearly. The binary is
 looked up in ``$CORRIDOR_EXECUTOR``, ``$CARGO_TARGET_DIR/{release,debug}``, ``target/{release,debug}``;
 missing, these tests skip, and fail under ``CORRIDOR_STRICT=1`` (``make test`` builds it first).
 """
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import json
+import logging
 import os
 import subprocess
 import sys
+import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from corridor_vla import select_anchors, wire
-from corridor_vla import sdk
+from corridor_vla import feedback, sdk
 from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
 REPO = Path(__file__).resolve().parents[3]
@@ -201,6 +211,33 @@ def test_trigger_lockstep_answers_requests_and_episode_starts_async_the_threshol
     assert sdk.Trigger("async", 0.0).decide(5, 0) == "no_chunk"
 
 
+def test_the_sim_clock_flag_is_its_own_bit_and_the_contract_s_once_exported():
+    assert sdk.OBS_FLAG_SIM_CLOCK == getattr(sdk._corridor, "OBS_FLAG_SIM_CLOCK", 4)
+    assert sdk.OBS_FLAG_SIM_CLOCK & (OBS_FLAG_REQUEST_CHUNK | OBS_FLAG_EPISODE_START) == 0
+    assert sdk.ACCUMULATED_FLAGS == OBS_FLAG_EPISODE_START  # the request counts on the newest observation only
+
+
+def test_write_chunk_stamps_a_given_send_time():
+    c = wire.ActionChunk()
+    sdk.write_chunk(c, sdk.prepare_chunk(_steps(4)), seq=1, session=1, obs_seq=3, obs_time_ns=150_000_000, obs_digest=1,
+                    send_time_ns=270_000_000)
+    assert c.send_time_ns == 270_000_000  # not the monotonic clock: an executor in simulated time reads it in its own
+
+
+def test_latency_draws_are_seeded_clamped_and_checked():
+    a, b = sdk.Latency(30.0, 50.0, seed=3), sdk.Latency(30.0, 50.0, seed=3)
+    da, db = [a.draw_ns() for _ in range(200)], [b.draw_ns() for _ in range(200)]
+    assert da == db  # the same seed, the same delays
+    assert da != [sdk.Latency(30.0, 50.0, seed=4).draw_ns() for _ in range(200)]
+    assert min(da) == 0 and max(da) <= 80_000_000 and len(set(da)) > 100  # clamped at 0; jitter within +-50 ms
+    assert [sdk.Latency(12.5).draw_ns() for _ in range(3)] == [12_500_000] * 3
+    for kw, match in [(dict(ms=-1.0), r"latency_ms = -1.0: expected a finite number of milliseconds >= 0"),
+                      (dict(jitter_ms=float("nan")), r"latency_jitter_ms = nan"),
+                      (dict(seed=-2), r"latency_seed = -2: expected an integer >= 0")]:
+        with pytest.raises(ValueError, match=match):
+            sdk.Latency(**kw)
+
+
 def test_observation_view_reads_the_fields():
     o = wire.Observation()
     o.seq, o.time_ns, o.task_id, o.n_joints, o.flags = 9, 450_000_000, 0, 7, OBS_FLAG_REQUEST_CHUNK
@@ -216,6 +253,209 @@ def test_observation_view_reads_the_fields():
     assert sdk.observation_problem(o) is None
     o.goal[1] = float("nan")
     assert sdk.observation_problem(o) == "non-finite goal"
+
+
+# ---------------------------------------------------------------------------------------------
+# The serve loop against a stand-in for the executor's end
+T0_NS = 1_000_000_000
+SIM = sdk.OBS_FLAG_SIM_CLOCK
+
+
+def _obs(seq: int, flags: int = 0) -> wire.Observation:
+    o = wire.Observation()
+    o.seq, o.time_ns, o.n_joints, o.flags, o.task_id = seq, T0_NS + 50_000_000 * seq, 7, flags, 0
+    o.ee_quat[0] = o.ee_cmd_quat[0] = 1.0
+    o.goal[:] = [0.5, 0.0, 0.3]
+    return o
+
+
+def _tel(seq: int, time_ns: int, state: str, chunk_seq: int = 0, faults=None, transitions=None) -> wire.Telemetry:
+    t = wire.Telemetry()
+    t.seq, t.time_ns, t.chunk_seq = seq, time_ns, chunk_seq
+    t.state = wire.EXECUTOR_STATE_NAMES.index(state)
+    for name, n in (faults or {}).items():
+        t.faults[wire.FAULT_NAMES.index(name)] = n
+    for name, n in (transitions or {}).items():
+        t.transitions_into[wire.EXECUTOR_STATE_NAMES.index(name)] = n
+    return t
+
+
+class FakeExecutor:
+    """The executor's end of the services as serve() sees it (sdk.Connection's methods). Rounds
+    of (observations, telemetry records): one round's observations come in one drain of the
+    loop, as a burst queued while the previous round's answer was computed; its telemetry comes
+    with them. Records each chunk sent (a copy) with the monotonic time, and when each
+    observation was handed over."""
+
+    obs_name = "fake/observation"
+
+    def __init__(self, rounds):
+        self.rounds = deque((deque(obs), deque(tel)) for obs, tel in rounds)
+        self.drained = False
+        self.published_now = deque()  # telemetry records that go out at once (while act() runs, say)
+        self.sent = []  # (chunk, monotonic ns at send)
+        self.handed_ns = {}  # obs seq -> monotonic ns
+
+    def receive(self):
+        if self.drained and self.rounds:  # the loop comes back for more: the next round
+            self.rounds.popleft()
+            self.drained = False
+        if not self.rounds:
+            return None
+        obs = self.rounds[0][0]
+        if obs:
+            o = obs.popleft()
+            self.handed_ns[int(o.seq)] = time.monotonic_ns()
+            return o
+        self.drained = True
+        return None
+
+    def receive_telemetry(self):
+        if self.published_now:
+            return self.published_now.popleft()
+        return self.rounds[0][1].popleft() if self.rounds and self.rounds[0][1] else None
+
+    def send(self, fill):
+        c = wire.ActionChunk()
+        fill(c)
+        self.sent.append((c, time.monotonic_ns()))
+        return True
+
+    def executor_present(self):
+        return bool(self.rounds)
+
+    def refused(self):
+        return {}
+
+    def close(self):
+        pass
+
+
+def _serve_fake(monkeypatch, rounds, policy=None, **kw):
+    fake = rounds if isinstance(rounds, FakeExecutor) else FakeExecutor(rounds)
+    monkeypatch.setattr(sdk, "Connection", lambda prefix, timeout: fake)
+    s = sdk.serve(policy or sdk.HoldPolicy(), prefix="fake", connect_timeout_s=2, idle_timeout_s=2, duration_s=20, **kw)
+    assert s.stop_reason.startswith("the executor left"), s.stop_reason
+    return s, fake
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "async"])
+def test_only_the_newest_observation_s_request_is_answered_episode_starts_carry_over(monkeypatch, mode):
+    req, start = OBS_FLAG_REQUEST_CHUNK, OBS_FLAG_EPISODE_START
+    resets = []
+    pol = sdk.FunctionPolicy(lambda obs: _steps(10))
+    pol.reset = lambda: resets.append(1)
+    s, fake = _serve_fake(monkeypatch, [
+        ([_obs(1, start | req)], []),
+        # Requests queued while act() computed, the newest without one: already answered.
+        ([_obs(2, req), _obs(3, req), _obs(4, req), _obs(5)], []),
+        ([_obs(6, start), _obs(7)], []),  # an episode start is not lost behind a newer observation
+        ([_obs(8, req), _obs(9, req)], []),  # a burst of requests: one chunk, for the newest
+    ], pol, mode=mode)
+    assert [int(c.obs_seq) for c, _ in fake.sent] == [1, 7, 9]  # accumulating the request flag also answered 5
+    assert s.reasons == {"episode_start": 2, "requested": 1} and len(resets) == 2
+    assert s.superseded_observations == 5
+
+
+@pytest.mark.parametrize("ms, jitter", [(120.0, 40.0), (5.0, 50.0)], ids=["delay-and-jitter", "clamped-at-zero"])
+def test_in_simulated_time_the_delay_is_a_send_stamp_not_a_sleep(monkeypatch, ms, jitter):
+    n = 12
+    t0 = time.monotonic()
+    s, fake = _serve_fake(monkeypatch, [([_obs(i, SIM | OBS_FLAG_REQUEST_CHUNK)], []) for i in range(1, n + 1)],
+                          latency_ms=ms, latency_jitter_ms=jitter, latency_seed=7)
+    ref = sdk.Latency(ms, jitter, seed=7)
+    want = [ref.draw_ns() for _ in range(n)]
+    got = [int(c.send_time_ns) - int(c.obs_time_ns) for c, _ in fake.sent]
+    assert got == want and min(got) >= 0  # obs.time_ns + delay, the seeded draws in order
+    assert time.monotonic() - t0 < 1.0  # nothing slept (12 x 120 ms would be 1.4 s)
+    assert (s.latency_ms, s.latency_jitter_ms, s.latency_seed) == (ms, jitter, 7)
+    assert s.delay_ms_p50 == round(float(np.median(want)) / 1e6, 3) and s.delay_ms_max == round(max(want) / 1e6, 3)
+
+
+def test_on_a_wall_clock_the_delay_is_slept_from_the_observation_s_arrival(monkeypatch):
+    slow = {3}  # act() on observation 3 takes longer than the delay: no sleep on top
+
+    def act(obs):
+        if obs.seq in slow:
+            time.sleep(0.12)
+        return _steps(10)
+
+    s, fake = _serve_fake(monkeypatch, [([_obs(i, OBS_FLAG_REQUEST_CHUNK)], []) for i in range(1, 5)],
+                          sdk.FunctionPolicy(act), latency_ms=80.0)
+    assert len(fake.sent) == 4
+    for c, sent_ns in fake.sent:
+        waited_ms = (sent_ns - fake.handed_ns[int(c.obs_seq)]) / 1e6
+        if int(c.obs_seq) in slow:
+            assert 120 <= waited_ms < 180, waited_ms  # act's 120 ms, not 120 + 80
+        else:
+            assert 80 <= waited_ms < 150, waited_ms
+        assert fake.handed_ns[int(c.obs_seq)] < c.send_time_ns <= sent_ns  # the monotonic clock at the send
+    assert s.delay_ms_p50 == s.delay_ms_max == 80.0
+
+
+def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, caplog):
+    req = OBS_FLAG_REQUEST_CHUNK
+    o1, o2 = _obs(1, req), _obs(2, req)
+    o1.delay_steps, o2.delay_steps = 4, 2  # the executor's own estimate, in chunk steps
+    rounds = [
+        # Attached mid-run: 5 obs_too_old and a latch counted before are not ours.
+        ([o1], [_tel(40, o1.time_ns, "holding", faults={"obs_too_old": 5}, transitions={"latched": 1, "holding": 2})]),
+        ([o2], [_tel(41, o1.time_ns + 50_000_000, "nominal", chunk_seq=1, faults={"obs_too_old": 5},
+                     transitions={"latched": 1, "holding": 2, "nominal": 1})]),
+        ([], [_tel(42, o2.time_ns + 50_000_000, "stopping", chunk_seq=1, faults={"obs_too_old": 7, "plan_mismatch": 1},
+                   transitions={"latched": 1, "holding": 2, "nominal": 1, "stopping": 1}),
+              # One record the queue dropped in between: its transition into holding still counts.
+              _tel(44, o2.time_ns + 150_000_000, "holding", faults={"obs_too_old": 7, "plan_mismatch": 2},
+                   transitions={"latched": 1, "holding": 3, "nominal": 1, "stopping": 1})]),
+    ]
+    with caplog.at_level(logging.INFO, logger="corridor_vla.sdk"):
+        s, fake = _serve_fake(monkeypatch, rounds)
+    assert len(fake.sent) == 2 and s.telemetry_records == 4
+    assert s.executor_faults == {"obs_too_old": 2, "plan_mismatch": 2}
+    assert s.executor_states == {"nominal": 1, "stopping": 1, "holding": 1}
+    # Chunk 1 (answering observation 1) runs from the next record on; chunk 2 never ran.
+    assert s.measured_delay_ms_p50 == s.measured_delay_ms_max == 50.0
+    assert (s.delay_steps_max, s.delay_steps_last) == (4, 2)
+    logs = [(r.levelname, r.getMessage()) for r in caplog.records]
+    assert ("INFO", "executor state holding -> nominal") in logs and ("WARNING", "executor state nominal -> stopping") in logs
+    assert ("INFO", "executor state stopping -> holding") in logs
+    warned = [m for lv, m in logs if lv == "WARNING" and m.startswith("executor fault: ")]
+    assert len(warned) == 2 and "obs_too_old +2 (last chunk sent: seq 2; the executor runs seq 1)" in warned[0]
+    assert "plan_mismatch +1" in warned[1]  # its second increase is only counted
+    assert logs[-1][0] == "WARNING" and logs[-1][1].endswith("the executor refused chunks or faulted 4 times: obs_too_old 2, plan_mismatch 2")
+
+
+def test_records_dropped_while_act_ran_do_not_void_the_chunk_s_measured_delay(monkeypatch):
+    o1 = _obs(1, OBS_FLAG_REQUEST_CHUNK)
+    fake = FakeExecutor([([o1], [_tel(1, o1.time_ns, "idle")]),
+                         ([], [_tel(5, o1.time_ns + 150_000_000, "nominal", chunk_seq=1)])])
+
+    def act(obs):  # slow: records 2..4 went out meanwhile, 2 and 3 lost to the full queue
+        fake.published_now.extend([_tel(4, o1.time_ns + 100_000_000, "idle")])
+        return _steps(10)
+
+    s, _ = _serve_fake(monkeypatch, fake, sdk.FunctionPolicy(act))
+    # The gap (2, 3) is seen before chunk 1 goes out: it cannot hide the first record running it.
+    assert s.measured_chunks == 1 and s.measured_delay_ms_p50 == 150.0, s.to_dict()
+
+
+def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters(caplog):
+    last = wire.FAULT_COUNTERS - 1
+    fb = feedback.ExecutorFeedback(fault_names=wire.FAULT_NAMES[:last])  # counter `last`: a class this build has no name for
+    fb.record(_tel(10, 1, "nominal", faults={"stale_chunk": 1, "obs_too_old": 5}))  # obs_too_old: before our time
+    fb.record(_tel(11, 2, "nominal", faults={"stale_chunk": 3, "obs_too_old": 5}))
+    # Counters back below: another executor took the prefix (its first record we see).
+    t = _tel(2, 4, "idle", faults={"stale_chunk": 1, "obs_too_old": 2})
+    t.faults[last] = 4
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+        fb.record(t)
+    assert fb.faults() == {"stale_chunk": 3, "obs_too_old": 2, f"fault{last}": 4}
+    # stale_chunk was warned of already; the new executor's obs_too_old are ours.
+    assert [m.split(" (")[0].split(";")[0] for m in caplog.messages] == [
+        "executor telemetry counters went backwards: a new executor on this prefix", "executor fault: obs_too_old +2",
+        f"executor fault: fault{wire.FAULT_COUNTERS - 1} +4"]
+    assert feedback.fault_note(fb.faults()) == f"fault{last} 4, stale_chunk 3, obs_too_old 2"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -317,10 +557,118 @@ def test_a_python_policy_drives_the_real_executor_in_lockstep(tmp_path, own_plan
     else:
         assert s.anchors_derived == s.chunks_sent == s.planned_from_dpos and "follow your own plan" in s.anchors
     assert pol.calls == s.chunks_sent and pol.resets >= 2  # episode 0's start may precede our subscriber
+    # The executor's feedback: read all along, nothing refused, the arm ran (at least the two
+    # episodes that started after the first record); in lockstep a requested chunk shows in the
+    # record of the step after its observation's (the request's own record goes out before the
+    # chunk is taken), one the executor did not wait for (an episode start's) may show a step later.
+    assert s.telemetry_records > 0 and s.executor_faults == {}, s.to_dict()
+    assert s.executor_states.get("nominal", 0) >= 2 and "stopping" not in s.executor_states, s.executor_states
+    assert s.measured_chunks > 0 and s.measured_delay_ms_p50 == 50.0 and s.measured_delay_ms_max <= 100.0, s.to_dict()
     rate = rep["success_rate"]
     print(f"\nSDK scripted reach ({'own' if own_plan else 'derived'} plan/anchors): success {rate:.2f} over {len(rep['episodes'])} episodes, {rep['chunks_accepted']} chunks accepted, "
           f"act p50 {s.act_ms_p50} ms")
     assert rate == 1.0, rep["episodes"]
+
+
+class MismatchedPlan(ScriptedReach):
+    """The scripted reach, but every other chunk declares a plan 30 mm per step above what it
+    commands: the executor's plan check refuses those (plan_mismatch)."""
+
+    def act(self, obs):
+        out = super().act(obs)
+        if self.calls % 2:
+            return out
+        plan = out[:, 0:3].copy()
+        plan[:, 2] += 0.03
+        return out, plan
+
+
+def test_the_summary_names_the_chunks_the_executor_refused(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("refused")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
+                                         "sim", "--reset-latch-each-episode")
+    try:
+        s = sdk.serve(MismatchedPlan(), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240)
+        rc = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        _stop(proc)
+    assert rc == 0, err[-3000:]
+    faults = json.loads(summary_path.read_text())["faults"]
+    assert faults.get("plan_mismatch", 0) > 0, faults
+    # Every refusal the executor counted while this policy served, by its name (the last one may
+    # come after the last record read).
+    assert set(s.executor_faults) == set(faults) and 0 < s.executor_faults["plan_mismatch"] <= faults["plan_mismatch"], \
+        (s.executor_faults, faults)
+
+
+def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("held")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
+                                         "sim", "--reset-latch-each-episode")
+    flags = []
+
+    class Recording(ScriptedReach):
+        def act(self, obs):
+            flags.append(obs.flags)
+            return super().act(obs)
+
+    try:
+        s = sdk.serve(Recording(), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240,
+                      latency_ms=300.0)
+        rc = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        _stop(proc)
+    assert rc == 0, err[-3000:]
+    if not all(f & sdk.OBS_FLAG_SIM_CLOCK for f in flags):
+        _missing("this executor does not flag simulated time (OBS_FLAG_SIM_CLOCK): no lockstep latency to check")
+    rep = json.loads(summary_path.read_text())
+    assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
+    # Stamped 300 ms after its observation, each chunk runs from the first record at or after that
+    # (records every 50 ms): the delay the policy was given is the one the executor applied.
+    assert s.delay_ms_p50 == s.delay_ms_max == 300.0
+    assert s.measured_chunks > 0 and 300.0 <= s.measured_delay_ms_p50 <= s.measured_delay_ms_max <= 350.0, s.to_dict()
+    assert s.delay_steps_max == 6  # the executor's own estimate agrees: 300 ms is 6 steps
+
+
+def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_clock(tmp_path):
+    _iceoryx2()
+    prefix = _prefix("late")
+    proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mock", "--task", "reach", "--episodes", "1", "--clock", "wall")
+    try:
+        # 1.1 s after each observation arrived: past max_obs_age_ms (500 by default), and past
+        # the 1 s an age limit that follows the policy's delay may grow to.
+        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="async", connect_timeout_s=30, idle_timeout_s=10, duration_s=3.5,
+                      latency_ms=1100.0)
+    finally:
+        _stop(proc)
+    faults = json.loads(summary_path.read_text())["faults"]
+    assert s.delay_ms_p50 == s.delay_ms_max == 1100.0 and s.chunks_sent >= 2
+    assert 0 < s.executor_faults.get("obs_too_old", 0) <= faults.get("obs_too_old", 0), (s.executor_faults, faults)
+    assert s.measured_delay_ms_p50 is None  # no chunk ever ran
+
+
+def test_without_the_executor_s_telemetry_serving_goes_on_and_says_so(caplog):
+    _iceoryx2()
+    from corridor_vla.loopback import ExecutorEnd  # observation and chunk services, no telemetry
+
+    prefix = _prefix("notel")
+    end = ExecutorEnd(prefix, create=True)
+    result = {}
+    th = threading.Thread(target=lambda: result.update(s=sdk.serve(sdk.HoldPolicy(), prefix=prefix, max_chunks=1, connect_timeout_s=20)))
+    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+        th.start()
+        end.wait_policy()
+        end.publish(_obs(1, OBS_FLAG_REQUEST_CHUNK))
+        c = end.chunk_for(1)
+        th.join(timeout=20)
+    s = result["s"]
+    assert c.seq == 1 and s.chunks_sent == 1 and s.telemetry_records == 0 and s.executor_faults == s.executor_states == {}
+    assert s.measured_delay_ms_p50 is None
+    assert f"no executor feedback: cannot subscribe to {prefix}/telemetry (DoesNotExist); serving without it" in caplog.messages
 
 
 def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
@@ -385,3 +733,27 @@ def test_cli_without_executor_exits_3_with_one_line():
                         "0.3"], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 3, r.stderr
     assert "corridor_vla.sdk: error: no executor:" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_cli_latency_options_reach_serve_and_a_bad_one_is_one_line(monkeypatch):
+    got = {}
+
+    def fake_serve(policy, **kw):
+        got.update(kw)
+        return sdk.ServeSummary(prefix=kw["prefix"], mode=kw["mode"], session="1", stop_reason="the executor left")
+
+    monkeypatch.setattr(sdk, "serve", fake_serve)
+    ap = argparse.ArgumentParser()
+    sdk.add_serve_arguments(ap)
+    a = ap.parse_args(["--latency-ms", "150", "--latency-jitter-ms", "25.5", "--latency-seed", "9"])
+    assert sdk.serve_cli(sdk.HoldPolicy(), a, "x") == 0
+    assert (got["latency_ms"], got["latency_jitter_ms"], got["latency_seed"]) == (150.0, 25.5, 9)
+    assert sdk.serve_cli(sdk.HoldPolicy(), ap.parse_args([]), "x") == 0
+    assert (got["latency_ms"], got["latency_jitter_ms"], got["latency_seed"]) == (0.0, 0.0, 0)  # off by default
+
+    monkeypatch.undo()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
+    r = subprocess.run([sys.executable, "-m", "corridor_vla.sdk", "--prefix", _prefix("cli-lat"), "--latency-ms", "-20"],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == "corridor_vla.sdk: error: latency_ms = -20.0: expected a finite number of milliseconds >= 0", r.stderr

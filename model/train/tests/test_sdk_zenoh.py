@@ -8,7 +8,8 @@ truncation; random garbage never decodes).
 Against the real processes: ``corridor-executor`` (MuJoCo, lockstep) and ``corridor bridge
 robot`` on one iceoryx2 prefix, and a Python policy served by the SDK straight over Zenoh (no
 iceoryx2, no Rust on its side): 3 reach episodes, every chunk accepted, nothing refused by the
-Rust bridge. A policy that starts after the executor and the bridge are up is waited for, as a
+Rust bridge, the executor's telemetry read back over Zenoh. A policy that starts after the
+executor and the bridge are up is waited for, as a
 local one is: its first observation is the executor's first (the episode start), its ``reset()``
 runs once per episode, and the episodes (chunks, durations) are those of the same run with the
 policy on the executor's own iceoryx2 bus. A policy that stops serving is a lost policy to the
@@ -160,6 +161,8 @@ def test_a_python_policy_on_zenoh_drives_the_executor_through_the_robot_bridge(t
     assert rep["faults"] == {}, rep["faults"]
     assert chunk_in["refused"] == {} and chunk_in["forwarded"] == s.chunks_sent == rep["chunks_accepted"] > 0, (chunk_in, s.to_dict())
     assert s.stop_reason.startswith("no observation for"), s.stop_reason
+    # The executor's telemetry came over the bridge too: read, nothing refused.
+    assert s.telemetry_records > 0 and s.executor_faults == {} and s.executor_states.get("nominal", 0) >= 2, s.to_dict()
 
 
 class _Recording(sdk.LinePolicy):
