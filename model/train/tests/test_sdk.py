@@ -634,6 +634,51 @@ def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path
     assert s.delay_steps_max == 6  # the executor's own estimate agrees: 300 ms is 6 steps
 
 
+def test_sdk_freeze_continues_the_plan_and_a_forged_frozen_row_is_refused(tmp_path):
+    """Real-time chunking for any SDK policy, 300 ms in lockstep: ``sdk.freeze`` copies the rows
+    the executor runs before the chunk arrives and declares them; the executor takes every such
+    chunk. A policy that declares the same rows frozen but changes one of them (by one float32
+    ulp) is refused as frozen_mismatch, and its summary says so."""
+    _iceoryx2()
+    frozen = []
+
+    class Freezing(ScriptedReach):
+        def __init__(self, forge: bool):
+            super().__init__()
+            self.forge = forge
+
+        def act(self, obs):
+            c = sdk.freeze(obs, super().act(obs))
+            frozen.append(c.frozen)
+            if self.forge and c.frozen:
+                c.actions[0, 1] = np.nextafter(c.actions[0, 1], np.float32(1.0))
+            return c
+
+    results = {}
+    for forge in (False, True):
+        prefix = _prefix(f"freeze-{forge}")
+        proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
+                                             "sim", "--reset-latch-each-episode")
+        frozen.clear()
+        try:
+            s = sdk.serve(Freezing(forge), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240,
+                          latency_ms=300.0)
+            rc = proc.wait(timeout=60)
+            _, err = proc.communicate(timeout=10)
+        finally:
+            _stop(proc)
+        assert rc == 0, err[-3000:]
+        results[forge] = (s, json.loads(summary_path.read_text()), list(frozen))
+    s, rep, fr = results[False]
+    assert max(fr) == 6, f"300 ms = 6 steps frozen once a plan runs: {fr}"
+    assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
+    s, rep, fr = results[True]
+    forged = sum(1 for f in fr if f)
+    # Each forged chunk the executor was offered (the last may come after the run ends) is refused.
+    assert forged > 0 and 0 < rep["faults"].get("frozen_mismatch", 0) <= forged and set(rep["faults"]) == {"frozen_mismatch"}, (fr, rep["faults"])
+    assert s.executor_faults.get("frozen_mismatch", 0) > 0, s.executor_faults
+
+
 def test_a_delay_beyond_the_executor_s_observation_age_is_refused_on_a_wall_clock(tmp_path):
     _iceoryx2()
     prefix = _prefix("late")

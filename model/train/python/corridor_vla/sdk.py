@@ -113,7 +113,7 @@ DEFAULT_EPSILON: float = wire.DEFAULT_RDP_EPSILON
 #: ``Observation.flags`` bit: the executor runs simulated time (``--clock sim``), so a chunk's
 #: ``send_time_ns`` is read in that clock. The one place this SDK reads it; until the contract
 #: exports it, the bit is 4.
-OBS_FLAG_SIM_CLOCK: int = getattr(wire, "OBS_FLAG_SIM_CLOCK", 4)
+OBS_FLAG_SIM_CLOCK: int = wire.OBS_FLAG_SIM_CLOCK
 #: Flags that hold from any observation of a burst until a chunk is computed; the others (the
 #: chunk request) count only on the newest observation.
 ACCUMULATED_FLAGS: int = OBS_FLAG_EPISODE_START
