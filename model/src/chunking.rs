@@ -141,7 +141,7 @@ mod tests {
 
     #[test]
     fn with_no_delay_measured_and_no_horizon_nothing_is_frozen_or_guided() {
-        // The default `rtc` is then `drop` exactly (lockstep without a simulated latency).
+        // `rtc` is then `drop` exactly (lockstep without a simulated latency).
         let o = obs_with_plan(30, 0.004, 0);
         assert_eq!(frozen_steps(&o, 50), 0);
         assert_eq!(guided_overlap(0, 30, Chunking::RTC_HORIZON), 0);

@@ -33,7 +33,7 @@ Latency (docs/method.md, \"Latency and real-time chunking\"): `--latency-ms D` m
 effect D ms after its observation (in lockstep stamped in simulated time, so the run stays reproducible); \
 `--chunking rtc` freezes the steps of the plan in force that run before the chunk arrives and guides the \
 sampler toward it (real-time chunking), `aggregate` averages the overlap (LeRobot's async inference), \
-`drop` leaves the passed steps to the executor; `rtc` is the default. The executor's telemetry is read back: its \
+`drop` (default) leaves the passed steps to the executor. The executor's telemetry is read back: its \
 state changes and every fault counter that rises are logged, and summed in the closing line.\n\n\
 Evaluation perturbations (off by default; see model/src/chunk_faults.rs): `--obs-noise M` adds \
 Gaussian noise to the observed positions, `--fault KIND` corrupts every chunk from `--fault-at-s` \
@@ -91,8 +91,9 @@ struct PolicyArgs {
     /// computed (the executor drops the steps that passed); `aggregate` averages the overlap
     /// with the old plan (LeRobot's async inference); `rtc` freezes the steps that run before
     /// it arrives and, for a bundle, guides the sampler toward the old plan (real-time chunking;
-    /// with no delay measured, as in lockstep without --latency-ms, it is `drop` exactly)
-    #[arg(long, value_enum, default_value_t = ChunkingArg::Rtc)]
+    /// with no delay measured, as in lockstep without --latency-ms, it is `drop` exactly). The
+    /// README's latency table says what each gains and costs
+    #[arg(long, value_enum, default_value_t = ChunkingArg::Drop)]
     chunking: ChunkingArg,
     /// `--chunking aggregate`: weight of the old plan's action [range: 0 <= x <= 1]
     #[arg(long, default_value_t = f64::from(Chunking::LEROBOT_OLD_WEIGHT), value_parser = flags::real(0.0, 1.0))]

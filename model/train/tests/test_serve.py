@@ -182,10 +182,10 @@ def test_served_chunks_equal_corridor_policys_on_the_same_noise(checkpoint, bund
 
 
 def test_real_time_chunking_is_applied_alike_in_rust_and_python(checkpoint, bundle):
-    """Observations that report a plan and a delay of 3 steps (real-time chunking, the default of
-    both): corridor-policy and TorchPolicy guide the sampler alike and freeze the same rows, which
-    are the plan's bit for bit; with --chunking pull (the paper's guidance) too. A TorchPolicy that
-    drops instead differs, so the comparison sees the guidance."""
+    """Observations that report a plan and a delay of 3 steps, --chunking rtc: corridor-policy and
+    TorchPolicy guide the sampler alike and freeze the same rows, which are the plan's bit for bit;
+    with the paper's pull too. A TorchPolicy that drops instead differs, so the comparison sees
+    the guidance."""
     _iceoryx2()
     pb = _bin("corridor-policy")
     obs = _probes(checkpoint)
@@ -194,13 +194,13 @@ def test_real_time_chunking_is_applied_alike_in_rust_and_python(checkpoint, bund
     for o in obs[1:]:
         o.plan_seq, o.plan_steps, o.delay_steps = 1, len(plan), 3
         np.ctypeslib.as_array(o.plan)[: len(plan)] = plan
-    rust = ex.rust_chunks(bundle, pb, obs, SEED)
-    assert _max_diff(_in_process(checkpoint, obs, SEED), rust).max() <= TOL
+    rust = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--chunking", "rtc"])
+    assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="rtc"), rust).max() <= TOL
     for acts, _ in rust[1:]:
         assert np.array_equal(acts[:3, : wire.PLAN_COLS], plan[:3]), "the frozen rows are the plan's"
     assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="drop")[1:], rust[1:]).min() > 1e-4
-    pull = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--rtc-guidance", "pull", "--rtc-horizon", "4"])
-    assert _max_diff(_in_process(checkpoint, obs, SEED, rtc_guidance="pull", rtc_horizon=4), pull).max() <= TOL
+    pull = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--chunking", "rtc", "--rtc-guidance", "pull", "--rtc-horizon", "4"])
+    assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="rtc", rtc_guidance="pull", rtc_horizon=4), pull).max() <= TOL
     assert _max_diff(pull[1:], rust[1:]).min() > 1e-5, "the pull over 4 more rows is another chunk"
 
 

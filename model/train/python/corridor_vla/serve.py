@@ -19,7 +19,7 @@ it to 1e-4):
   the K anchors come from the anchor head (x dp_scale);
 * a chunk that fails the executor's bounds is counted and not sent (``invalid_chunks`` in the
   summary), as ``corridor-policy`` counts it;
-* ``--chunking`` (default ``rtc``) as ``corridor-policy``'s: with a plan and a delay reported in
+* ``--chunking`` (default ``drop``) as ``corridor-policy``'s: with a plan and a delay reported in
   the observation, the sampler is guided with the same weights (``_corridor.rtc_mask``) and the
   frozen rows are copied exactly; ``aggregate`` averages the overlap with the plan.
 
@@ -79,7 +79,7 @@ class TorchPolicy(sdk.Policy):
     """
 
     def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None,
-                 smooth_sigma: Optional[float] = None, chunking: str = "rtc", rtc_guidance: str = "inpaint", rtc_beta: float = 5.0,
+                 smooth_sigma: Optional[float] = None, chunking: str = "drop", rtc_guidance: str = "inpaint", rtc_beta: float = 5.0,
                  rtc_horizon: int = 0, aggregate_old_weight: float = 0.3):
         path = Path(checkpoint)
         if chunking not in CHUNKINGS or rtc_guidance not in ("inpaint", "pull"):
@@ -286,8 +286,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--smooth-sigma", type=float, default=None, help="chunk smoothing in chunk steps, [0, 10] (default: the "
                     "checkpoint's export.smooth_sigma, as corridor_vla.export writes it to the manifest)")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
-    ap.add_argument("--chunking", choices=CHUNKINGS, default="rtc", help="what a chunk does about the plan that runs while it is "
-                    "computed, as corridor-policy --chunking (default rtc: real-time chunking, drop when no delay is measured)")
+    ap.add_argument("--chunking", choices=CHUNKINGS, default="drop", help="what a chunk does about the plan that runs while it is "
+                    "computed, as corridor-policy --chunking (default drop; rtc: real-time chunking)")
     ap.add_argument("--rtc-guidance", choices=("inpaint", "pull"), default="inpaint", help="--chunking rtc: how the sampler is "
                     "steered toward the plan, as corridor-policy --rtc-guidance")
     ap.add_argument("--rtc-beta", type=float, default=5.0, help="--rtc-guidance pull: the guidance clip (default 5)")
