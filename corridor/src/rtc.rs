@@ -50,6 +50,22 @@ pub fn guidance_weight(s: f32, beta: f32) -> f32 {
     ((1.0 - tau) / (tau * r2)).min(beta)
 }
 
+/// The catch-up's share per step over `out.len()` steps: Hann weights, `sin²(π(j + ½)/n)`
+/// normalized to sum to 1, so the correction's rate rises from 0 and falls back to 0 and adds
+/// no velocity step of its own at either end of it.
+pub fn catch_up_weights(out: &mut [f32]) {
+    let n = out.len();
+    let mut total = 0.0f32;
+    for (j, w) in out.iter_mut().enumerate() {
+        let s = libm::sinf(core::f32::consts::PI * (j as f32 + 0.5) / n as f32);
+        *w = s * s;
+        total += *w;
+    }
+    if total > 0.0 {
+        out.iter_mut().for_each(|w| *w /= total);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -78,6 +94,18 @@ mod tests {
         assert!((guidance_weight(0.5, 5.0) - 2.0).abs() < 1e-6);
         assert_eq!(guidance_weight(0.05, 5.0), 5.0);
         assert!(guidance_weight(0.5, 1.0) <= 1.0);
+    }
+
+    #[test]
+    fn the_catch_up_weights_sum_to_one_and_rise_and_fall_symmetrically() {
+        let mut w = [0.0f32; 10];
+        catch_up_weights(&mut w);
+        assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(w[0] < w[2] && w[2] < w[4] && (w[4] - w[5]).abs() < 1e-7 && (w[0] - w[9]).abs() < 1e-7, "{w:?}");
+        let mut one = [0.0f32; 1];
+        catch_up_weights(&mut one);
+        assert_eq!(one, [1.0]);
+        catch_up_weights(&mut []);
     }
 
     #[test]

@@ -106,7 +106,12 @@ fn a_frozen_chunk_is_spliced_after_its_frozen_steps_without_a_jump() {
         let from = s.rec.len();
         let c = rtc_chunk(&o, 100, frozen, [0.03, 0.04, 0.0]);
         assert_eq!(s.ex.offer_chunk(&c, s.now), Ok(()), "frozen {frozen}");
-        assert_eq!(skipped_of_last_accept(&mut s), Some(6), "the six steps that passed are skipped");
+        // Arriving at the end of step 6 (observations are on the plan's grid), before the tick
+        // that moves the plan on: dropping skips the six steps whose time has passed; a frozen
+        // chunk joins the plan's own step count, where step 5 is still the one in progress (its
+        // waypoint is the plan's, reached this tick).
+        let want = if frozen > 0 { 5 } else { 6 };
+        assert_eq!(skipped_of_last_accept(&mut s), Some(want), "frozen {frozen}");
         let at_splice = s.ex.observation().ee_cmd_pos;
         s.run(1500);
         check_limits(&s.rec[from.saturating_sub(5)..], s.ex.robot().limits(), 1e-3);

@@ -53,6 +53,8 @@ fn a_max_seq_chunk_from_another_session_cannot_lock_the_policy_out() {
     assert_eq!(s.ex.offer_chunk(&chunk_now(&s, ROGUE, u64::MAX), s.now), Ok(()));
 
     serve(&mut s, LEGIT, &mut seq, 5000);
+    // Deliver what is still in flight (the last answer may be), asking for nothing new.
+    s.run(100);
     assert!(s.rejected.is_empty(), "the legitimate policy's chunks after the rogue one: {:?}", s.rejected);
     assert_eq!(s.ex.fault_count(Fault::Class(FaultClass::SeqRegression)), 0);
     assert!(s.ex.chunks_accepted() >= before + 1 + 3, "accepted {} → {}", before, s.ex.chunks_accepted());

@@ -77,10 +77,13 @@ fn a_late_chunk_drops_the_passed_steps_but_not_more_than_the_overlap() {
         }
     });
     assert_eq!(skipped, Some(0), "from standstill: start at the first step");
-    // while moving: a chunk from an observation 160 ms old drops the 3 steps that passed
+    // while moving: a chunk from an observation 160–210 ms old (the latest observation is up to
+    // one observation period old when read) drops the 3–4 steps that passed
     s.run(1000);
     let obs1 = *s.ex.observation();
     s.run(160);
+    let passed = ((s.now - obs1.time_ns) / STEP_NS) as u16;
+    assert!((3..=4).contains(&passed), "{passed}");
     let c = line_chunk(&obs1, 2, [0.05, 0.0, 0.0]);
     s.ex.offer_chunk(&c, s.now).unwrap();
     let mut skipped = None;
@@ -89,7 +92,7 @@ fn a_late_chunk_drops_the_passed_steps_but_not_more_than_the_overlap() {
             skipped = Some(k)
         }
     });
-    assert_eq!(skipped, Some(3));
+    assert_eq!(skipped, Some(passed));
     s.run(500);
     check_limits(&s.rec, s.ex.robot().limits(), 1e-3);
     // a chunk whose observation is older than max_obs_age is refused

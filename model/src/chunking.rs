@@ -16,7 +16,7 @@
 //!   [`soft_mask`], [`GuideMethod`]).
 
 use corridor::msg::{layout, ActionChunk, Observation, PLAN_COLS};
-pub use corridor::rtc::{frozen_steps, guidance_weight, guided_overlap, soft_mask};
+pub use corridor::rtc::{catch_up_weights, frozen_steps, guidance_weight, guided_overlap, soft_mask};
 
 /// How a chunk answers an observation made while an older plan runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,6 +41,11 @@ pub struct RtcGuide {
     /// Steps after the frozen ones over which the soft mask decays to 0 (at most the old
     /// plan's rest); 0: only the frozen rows are guided. The paper guides the whole overlap.
     pub horizon: usize,
+    /// Catch-up: what the policy's own first rows would have moved beyond the frozen rows
+    /// (Δpos, Δrot and planned Δp summed over the frozen steps, the policy's minus the plan's)
+    /// is added back over this many steps after them, so the chunk rejoins the path the policy
+    /// planned instead of running it shifted; 0: off ([`freeze_with_catch_up`]).
+    pub catch_up: usize,
 }
 
 /// How a guided sampler is steered toward the plan (docs/method.md, "Latency and real-time
@@ -70,6 +75,8 @@ impl Chunking {
     pub const RTC_BETA: f32 = 5.0;
     /// The default guidance horizon after the frozen steps: none (measured, docs/method.md).
     pub const RTC_HORIZON: usize = 0;
+    /// The default catch-up after the frozen steps (docs/method.md).
+    pub const RTC_CATCH_UP: usize = 10;
 
     /// Short name (logs, summaries).
     pub fn name(&self) -> &'static str {
@@ -88,6 +95,36 @@ pub fn freeze(out: &mut ActionChunk, obs: &Observation, frozen: usize) {
         row[..PLAN_COLS].copy_from_slice(plan);
     }
     out.frozen = frozen as u32;
+}
+
+/// [`freeze`], then the catch-up: the difference between the rows the policy computed for the
+/// frozen steps and the plan's (summed per motion column: Δpos, Δrot, planned Δp) is spread
+/// over the next `steps` rows (fewer if the chunk ends first) with the weights of
+/// [`catch_up_weights`]. The frozen steps then run
+/// as the executor will run them, and the chunk still arrives where the policy planned to be, a
+/// `1/steps` share of the difference per step instead of the jump that dropping the passed
+/// steps makes at once. The gripper is not touched.
+pub fn freeze_with_catch_up(out: &mut ActionChunk, obs: &Observation, frozen: usize, steps: usize) {
+    const MOTION: [usize; 9] = [0, 1, 2, 3, 4, 5, layout::DP.start, layout::DP.start + 1, layout::DP.start + 2];
+    let mut diff = [0.0f32; 9];
+    for (row, plan) in out.actions.iter().zip(&obs.plan).take(frozen) {
+        for (d, &c) in diff.iter_mut().zip(&MOTION) {
+            *d += row[c] - plan[c];
+        }
+    }
+    freeze(out, obs, frozen);
+    let end = (frozen + steps).min(out.t as usize);
+    let n = end.saturating_sub(frozen);
+    if n == 0 {
+        return;
+    }
+    let mut w = [0.0f32; corridor::T_MAX];
+    catch_up_weights(&mut w[..n]);
+    for (row, &w) in out.actions[frozen..end].iter_mut().zip(&w[..n]) {
+        for (d, &c) in diff.iter().zip(&MOTION) {
+            row[c] += d * w;
+        }
+    }
 }
 
 /// LeRobot's aggregation over the overlap of `out` with the observation's plan: every
@@ -137,6 +174,23 @@ mod tests {
         // The delay is capped by the plan's rows and the chunk's length.
         assert_eq!(frozen_steps(&obs_with_plan(2, 0.0, 6), 50), 2);
         assert_eq!(frozen_steps(&obs_with_plan(8, 0.0, 6), 4), 4);
+    }
+
+    #[test]
+    fn the_catch_up_keeps_the_frozen_rows_and_restores_where_the_policy_planned_to_be() {
+        let o = obs_with_plan(20, 0.001, 6);
+        let mut c = ActionChunk::example();
+        let planned: f32 = (0..16).map(|i| c.actions[i][0]).sum();
+        freeze_with_catch_up(&mut c, &o, 6, 10);
+        assert_eq!(c.frozen, 6);
+        for i in 0..6 {
+            assert_eq!(c.actions[i][..PLAN_COLS], o.plan[i], "frozen rows exactly the plan's");
+        }
+        // Over the frozen steps and the catch-up, Δpos x sums to what the policy planned.
+        let got: f32 = (0..16).map(|i| c.actions[i][0]).sum();
+        assert!((got - planned).abs() < 1e-6, "{got} vs {planned}");
+        // The gripper is left as computed after the frozen rows.
+        assert_eq!(c.actions[7][layout::GRIPPER], ActionChunk::example().actions[7][layout::GRIPPER]);
     }
 
     #[test]

@@ -358,7 +358,7 @@ impl<P: Policy> Runner<P> {
             match chunking {
                 Chunking::Drop => {}
                 Chunking::Aggregate { old_weight } => crate::chunking::aggregate(c, obs, old_weight),
-                Chunking::Rtc(_) => crate::chunking::freeze(c, obs, crate::chunking::frozen_steps(obs, c.t as usize)),
+                Chunking::Rtc(g) => crate::chunking::freeze_with_catch_up(c, obs, crate::chunking::frozen_steps(obs, c.t as usize), g.catch_up),
             }
             c.seq = seq;
             c.session = session;

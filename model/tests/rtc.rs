@@ -29,7 +29,7 @@ fn gap(c: &ActionChunk, o: &Observation, rows: std::ops::Range<usize>) -> f64 {
 
 #[test]
 fn guidance_without_a_plan_changes_nothing_and_with_one_pulls_the_frozen_rows_to_it() {
-    let inpaint = Some(RtcGuide { method: GuideMethod::Inpaint, horizon: 0 });
+    let inpaint = Some(RtcGuide { method: GuideMethod::Inpaint, horizon: 0, catch_up: 0 });
     let o = observation(5, 2);
     let plain = chunk(&mut policy(None), &o);
     assert_eq!(chunk(&mut policy(inpaint), &o), plain, "no plan reported: the guided sampler is the plain one");
@@ -44,7 +44,7 @@ fn guidance_without_a_plan_changes_nothing_and_with_one_pulls_the_frozen_rows_to
     }
     let unguided = gap(&chunk(&mut policy(None), &o2), &o2, 0..6);
     for method in [GuideMethod::Inpaint, GuideMethod::Pull { beta: 5.0 }] {
-        let c = chunk(&mut policy(Some(RtcGuide { method, horizon: 0 })), &o2);
+        let c = chunk(&mut policy(Some(RtcGuide { method, horizon: 0, catch_up: 0 })), &o2);
         let guided = gap(&c, &o2, 0..6);
         // The manifest's smoothing mixes the row after the frozen ones into the last of them,
         // so "near": well under the unguided distance, not equal.

@@ -98,10 +98,11 @@ struct PolicyArgs {
     /// `--chunking aggregate`: weight of the old plan's action [range: 0 <= x <= 1]
     #[arg(long, default_value_t = f64::from(Chunking::LEROBOT_OLD_WEIGHT), value_parser = flags::real(0.0, 1.0))]
     aggregate_old_weight: f64,
-    /// `--chunking rtc`, a bundle: how the sampler is steered toward the old plan: `inpaint`
-    /// sets the guided rows on the flow path to it after every step; `pull` is the RTC paper's
-    /// guidance term (clipped at --rtc-beta), with the identity for the network's Jacobian
-    #[arg(long, value_enum, default_value_t = GuideArg::Inpaint)]
+    /// `--chunking rtc`, a bundle: how the sampler is steered toward the old plan: `none`
+    /// samples as without one (the frozen rows are replaced after); `inpaint` sets the guided
+    /// rows on the flow path to it after every step; `pull` is the RTC paper's guidance term
+    /// (clipped at --rtc-beta), with the identity for the network's Jacobian
+    #[arg(long, value_enum, default_value_t = GuideArg::None)]
     rtc_guidance: GuideArg,
     /// `--chunking rtc --rtc-guidance pull`: the guidance clip β [range: 0 <= x <= 100]
     #[arg(long, default_value_t = f64::from(Chunking::RTC_BETA), value_parser = flags::real(0.0, 100.0))]
@@ -110,6 +111,11 @@ struct PolicyArgs {
     /// decaying to 0 (the paper's soft mask); 0 guides the frozen rows only [range: 0 <= x <= 64]
     #[arg(long, default_value_t = Chunking::RTC_HORIZON as u32, value_parser = flags::int::<u32>(0, corridor::T_MAX as u32))]
     rtc_horizon: u32,
+    /// `--chunking rtc`: add what the policy's own rows would have moved during the frozen
+    /// steps back over this many steps after them (0: off), so the chunk rejoins the path it
+    /// planned [range: 0 <= x <= 64]
+    #[arg(long, default_value_t = Chunking::RTC_CATCH_UP as u32, value_parser = flags::int::<u32>(0, corridor::T_MAX as u32))]
+    rtc_catch_up: u32,
 }
 
 /// `--rtc-guidance` values.
@@ -145,7 +151,7 @@ impl PolicyArgs {
                     GuideArg::Inpaint => GuideMethod::Inpaint,
                     GuideArg::Pull => GuideMethod::Pull { beta: self.rtc_beta as f32 },
                 };
-                Chunking::Rtc(RtcGuide { method, horizon: self.rtc_horizon as usize })
+                Chunking::Rtc(RtcGuide { method, horizon: self.rtc_horizon as usize, catch_up: self.rtc_catch_up as usize })
             }
         }
     }

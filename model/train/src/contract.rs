@@ -163,6 +163,18 @@ pub(crate) fn rtc_mask(delay_steps: u32, plan_steps: u32, t: usize, horizon: usi
     Ok((frozen, w))
 }
 
+/// `corridor::rtc::catch_up_weights` over `n` steps (0..=T_MAX): the real-time-chunking
+/// catch-up's share per step.
+#[pyfunction]
+pub(crate) fn rtc_catch_up_weights(n: usize) -> PyResult<Vec<f32>> {
+    if n > corridor::T_MAX {
+        return Err(value_err(format!("n = {n} steps, at most T_MAX = {}", corridor::T_MAX)));
+    }
+    let mut w = vec![0.0f32; n];
+    corridor::rtc::catch_up_weights(&mut w);
+    Ok(w)
+}
+
 /// `corridor::rtc::guidance_weight`: the clipped weight of the RTC paper's guidance at flow
 /// time `s` (1 noise, 0 data).
 #[pyfunction]

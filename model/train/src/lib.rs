@@ -43,6 +43,7 @@ fn _corridor(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(contract::observation_digest, m)?)?;
     m.add_function(wrap_pyfunction!(contract::rtc_mask, m)?)?;
     m.add_function(wrap_pyfunction!(contract::rtc_guidance_weight, m)?)?;
+    m.add_function(wrap_pyfunction!(contract::rtc_catch_up_weights, m)?)?;
     m.add("T_MAX", T_MAX)?;
     m.add("K_MAX", K_MAX)?;
     contract::add_constants(m)?;

@@ -183,9 +183,9 @@ def test_served_chunks_equal_corridor_policys_on_the_same_noise(checkpoint, bund
 
 def test_real_time_chunking_is_applied_alike_in_rust_and_python(checkpoint, bundle):
     """Observations that report a plan and a delay of 3 steps, --chunking rtc: corridor-policy and
-    TorchPolicy guide the sampler alike and freeze the same rows, which are the plan's bit for bit;
-    with the paper's pull too. A TorchPolicy that drops instead differs, so the comparison sees
-    the guidance."""
+    TorchPolicy freeze the same rows, which are the plan's bit for bit, and catch up alike; with
+    inpainting and the paper's pull (guided samplers) too. A TorchPolicy that drops, or does not
+    catch up, differs, so the comparison sees each."""
     _iceoryx2()
     pb = _bin("corridor-policy")
     obs = _probes(checkpoint)
@@ -199,6 +199,9 @@ def test_real_time_chunking_is_applied_alike_in_rust_and_python(checkpoint, bund
     for acts, _ in rust[1:]:
         assert np.array_equal(acts[:3, : wire.PLAN_COLS], plan[:3]), "the frozen rows are the plan's"
     assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="drop")[1:], rust[1:]).min() > 1e-4
+    assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="rtc", rtc_catch_up=0)[1:], rust[1:]).min() > 1e-6, "the catch-up is applied"
+    inpaint = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--chunking", "rtc", "--rtc-guidance", "inpaint"])
+    assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="rtc", rtc_guidance="inpaint"), inpaint).max() <= TOL
     pull = ex.rust_chunks(bundle, pb, obs, SEED, extra=["--chunking", "rtc", "--rtc-guidance", "pull", "--rtc-horizon", "4"])
     assert _max_diff(_in_process(checkpoint, obs, SEED, chunking="rtc", rtc_guidance="pull", rtc_horizon=4), pull).max() <= TOL
     assert _max_diff(pull[1:], rust[1:]).min() > 1e-5, "the pull over 4 more rows is another chunk"

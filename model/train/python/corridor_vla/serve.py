@@ -54,8 +54,9 @@ from .noise import SamplerNoise
 from .smooth import smooth_chunk
 from .wire import DP, GRIPPER, K_MAX, PLAN_COLS, T_MAX
 
-#: ``--chunking`` values, as corridor-policy's.
+#: ``--chunking`` and ``--rtc-guidance`` values, as corridor-policy's.
 CHUNKINGS = ("drop", "aggregate", "rtc")
+GUIDANCES = ("none", "inpaint", "pull")
 
 log = logging.getLogger("corridor_vla.serve")
 
@@ -79,18 +80,18 @@ class TorchPolicy(sdk.Policy):
     """
 
     def __init__(self, checkpoint: str | Path, seed: int = 0, threads: Optional[int] = None, noise_scale: Optional[float] = None,
-                 smooth_sigma: Optional[float] = None, chunking: str = "drop", rtc_guidance: str = "inpaint", rtc_beta: float = 5.0,
-                 rtc_horizon: int = 0, aggregate_old_weight: float = 0.3):
+                 smooth_sigma: Optional[float] = None, chunking: str = "drop", rtc_guidance: str = "none", rtc_beta: float = 5.0,
+                 rtc_horizon: int = 0, rtc_catch_up: int = 10, aggregate_old_weight: float = 0.3):
         path = Path(checkpoint)
-        if chunking not in CHUNKINGS or rtc_guidance not in ("inpaint", "pull"):
-            raise CheckpointError(f"chunking {chunking!r} / rtc_guidance {rtc_guidance!r}: one of {CHUNKINGS} / inpaint, pull")
-        if not (0 <= rtc_horizon <= T_MAX and 0.0 <= rtc_beta <= 100.0 and 0.0 <= aggregate_old_weight <= 1.0):
-            raise CheckpointError(f"rtc_horizon {rtc_horizon} in 0..={T_MAX}, rtc_beta {rtc_beta} in [0, 100], "
-                                  f"aggregate_old_weight {aggregate_old_weight} in [0, 1]")
+        if chunking not in CHUNKINGS or rtc_guidance not in GUIDANCES:
+            raise CheckpointError(f"chunking {chunking!r} / rtc_guidance {rtc_guidance!r}: one of {CHUNKINGS} / {GUIDANCES}")
+        if not (0 <= rtc_horizon <= T_MAX and 0 <= rtc_catch_up <= T_MAX and 0.0 <= rtc_beta <= 100.0 and 0.0 <= aggregate_old_weight <= 1.0):
+            raise CheckpointError(f"rtc_horizon {rtc_horizon} and rtc_catch_up {rtc_catch_up} in 0..={T_MAX}, rtc_beta {rtc_beta} "
+                                  f"in [0, 100], aggregate_old_weight {aggregate_old_weight} in [0, 1]")
         # What a chunk does about the plan that runs while it is computed: corridor-policy's
         # --chunking and its options (docs/method.md, "Latency and real-time chunking").
-        self.chunking, self.rtc_horizon = chunking, int(rtc_horizon)
-        self.rtc_beta = None if rtc_guidance == "inpaint" else float(rtc_beta)
+        self.chunking, self.rtc_horizon, self.rtc_catch_up = chunking, int(rtc_horizon), int(rtc_catch_up)
+        self.rtc_guidance, self.rtc_beta = rtc_guidance, (None if rtc_guidance == "inpaint" else float(rtc_beta))
         self.aggregate_old_weight = np.float32(aggregate_old_weight)
         if not path.exists():
             raise CheckpointError(f"checkpoint {path} not found (python -m corridor_vla.train writes OUT/checkpoint.pt)")
@@ -219,8 +220,19 @@ class TorchPolicy(sdk.Policy):
         acts = smooth_chunk(acts, self.smooth_sigma)
         cols = min(self.d, PLAN_COLS)
         if self.chunking == "rtc":
-            # The frozen rows exactly as reported (the executor checks them bit for bit).
+            # The catch-up: what the sampled rows moved beyond the plan's during the frozen steps,
+            # added back after them (corridor-policy's freeze_with_catch_up), then the frozen rows
+            # exactly as reported (the executor checks them bit for bit).
+            motion = [*range(6), *range(DP.start, DP.stop)]
+            diff = np.zeros(len(motion), np.float32)
+            for i in range(frozen):
+                diff += acts[i, motion] - plan[i, motion]
             acts[:frozen, :cols] = plan[:frozen, :cols]
+            n = min(frozen + self.rtc_catch_up, self.t) - frozen
+            if frozen and n > 0:
+                w = np.asarray(_corridor.rtc_catch_up_weights(n), np.float32)
+                for j in range(n):
+                    acts[frozen + j, motion] += diff * w[j]
         elif self.chunking == "aggregate" and plan_rows:
             w = self.aggregate_old_weight
             acts[:plan_rows, :cols] = w * plan[:, :cols] + (np.float32(1.0) - w) * acts[:plan_rows, :cols]
@@ -238,6 +250,9 @@ class TorchPolicy(sdk.Policy):
         computes them (the extension's ``rtc_mask``: the same Rust arithmetic)."""
         if self.chunking != "rtc" or plan.shape[0] == 0:
             return None, 0
+        if self.rtc_guidance == "none":
+            frozen, _ = _corridor.rtc_mask(int(raw.delay_steps), int(raw.plan_steps), self.t, 0)
+            return None, frozen
         frozen, w = _corridor.rtc_mask(int(raw.delay_steps), int(raw.plan_steps), self.t, self.rtc_horizon)
         w = np.asarray(w, np.float32)
         if not w.any():
@@ -288,10 +303,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1: the executor shares the machine)")
     ap.add_argument("--chunking", choices=CHUNKINGS, default="drop", help="what a chunk does about the plan that runs while it is "
                     "computed, as corridor-policy --chunking (default drop; rtc: real-time chunking)")
-    ap.add_argument("--rtc-guidance", choices=("inpaint", "pull"), default="inpaint", help="--chunking rtc: how the sampler is "
-                    "steered toward the plan, as corridor-policy --rtc-guidance")
+    ap.add_argument("--rtc-guidance", choices=GUIDANCES, default="none", help="--chunking rtc: how the sampler is "
+                    "steered toward the plan, as corridor-policy --rtc-guidance (default none)")
     ap.add_argument("--rtc-beta", type=float, default=5.0, help="--rtc-guidance pull: the guidance clip (default 5)")
     ap.add_argument("--rtc-horizon", type=int, default=0, help="--chunking rtc: steps past the frozen ones guided too (default 0)")
+    ap.add_argument("--rtc-catch-up", type=int, default=10, help="--chunking rtc: steps over which the chunk rejoins the path "
+                    "its policy planned after the frozen ones (default 10)")
     ap.add_argument("--aggregate-old-weight", type=float, default=0.3, help="--chunking aggregate: weight of the old plan (default 0.3)")
     ap.add_argument("--manifest-out", metavar="DIR", help="also write DIR/manifest.toml, for corridor-executor --bundle DIR "
                                                            "(enforce the corridor this checkpoint was trained with)")
@@ -306,7 +323,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         pol = TorchPolicy(a.checkpoint, seed=a.seed, threads=a.threads, noise_scale=a.noise_scale, smooth_sigma=a.smooth_sigma,
                           chunking=a.chunking, rtc_guidance=a.rtc_guidance, rtc_beta=a.rtc_beta, rtc_horizon=a.rtc_horizon,
-                          aggregate_old_weight=a.aggregate_old_weight)
+                          rtc_catch_up=a.rtc_catch_up, aggregate_old_weight=a.aggregate_old_weight)
     except CheckpointError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2
