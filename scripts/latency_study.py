@@ -3,7 +3,7 @@
 plans' seams per task, for simulated latencies D and three ways of handling them (drop the
 steps that passed, LeRobot's aggregation, real-time chunking), through `corridor run` in
 lockstep (`corridor-policy --latency-ms D --chunking MODE`: reproducible, independent of load);
-`rtc-pull` is real-time chunking with the paper's guidance term over 4 steps past the frozen ones.
+`rtc-inpaint` and `rtc-pull` are real-time chunking with a guided sampler instead of the catch-up.
 Writes <out>/results.json and <out>/table.md (the README's latency table).
 
     python3 scripts/latency_study.py --episodes 100                     # the full table (--resume: go on)
@@ -38,8 +38,9 @@ H = _heldout()
 MODES = {
     "drop": ("(a) drop passed steps", ["--chunking=drop"]),
     "aggregate": ("(b) LeRobot aggregation", ["--chunking=aggregate"]),
-    "rtc": ("(c) real-time chunking", ["--chunking=rtc"]),
-    "rtc-pull": ("(c′) RTC, the paper's pull over 4 more steps", ["--chunking=rtc", "--rtc-guidance=pull", "--rtc-horizon=4"]),
+    "rtc": ("(c) real-time chunking: frozen prefix, catch-up", ["--chunking=rtc"]),
+    "rtc-inpaint": ("(c′) RTC, inpainting the frozen rows, no catch-up", ["--chunking=rtc", "--rtc-guidance=inpaint", "--rtc-catch-up=0"]),
+    "rtc-pull": ("(c″) RTC, the paper's pull over 4 more steps", ["--chunking=rtc", "--rtc-guidance=pull", "--rtc-horizon=4", "--rtc-catch-up=0"]),
 }
 
 
@@ -53,7 +54,7 @@ def main() -> int:
     ap.add_argument("--bundle", default="model/bundles/default")
     ap.add_argument("--tasks", default=",".join(H.TASKS))
     ap.add_argument("--latencies", default="0,100,200,300,500", help="ms, comma-separated")
-    ap.add_argument("--modes", default=",".join(MODES))
+    ap.add_argument("--modes", default="drop,aggregate,rtc,rtc-inpaint")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=1000, help="first held-out scene seed")
     ap.add_argument("--clock", choices=["sim", "wall"], default="sim")

@@ -582,11 +582,12 @@ impl<R: Robot> Executor<R> {
         self.last_accept_obs_ns = rec.time_ns;
         self.last_accept_ns = now_ns;
         // A start from standstill puts the plan on a time grid of its own: observations move to
-        // it, so that each one is made at a step boundary and the plan rows it reports start
-        // where a chunk answering it starts (a splice in motion keeps the grid).
+        // it (the next one is made now, at the plan's start), so that each one is made at a step
+        // boundary and the plan rows it reports start where a chunk answering it starts. A start
+        // already on the observations' grid, and a splice in motion, keep it.
         let obs_period = (self.cfg.obs_period_ms * 1e6) as u64;
-        if !moving && obs_period == c.step_period_ns {
-            self.next_obs_ns = now_ns + obs_period;
+        if !moving && obs_period == c.step_period_ns && self.next_obs_ns.abs_diff(now_ns) % obs_period != 0 {
+            self.next_obs_ns = now_ns;
         }
         self.set_target(now_ns);
         let t = self.fsm.accepted();
