@@ -36,7 +36,7 @@ import pytest
 
 from corridor_vla import select_anchors, wire
 from corridor_vla import feedback, sdk
-from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
+from corridor_vla.wire import GRIPPER, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
 REPO = Path(__file__).resolve().parents[3]
 STRICT = bool(os.environ.get("CORRIDOR_STRICT"))
@@ -632,6 +632,28 @@ def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path
     assert s.delay_ms_p50 == s.delay_ms_max == 300.0
     assert s.measured_chunks > 0 and 300.0 <= s.measured_delay_ms_p50 <= s.measured_delay_ms_max <= 350.0, s.to_dict()
     assert s.delay_steps_max == 6  # the executor's own estimate agrees: 300 ms is 6 steps
+
+
+def test_sdk_freeze_copies_the_plan_and_catches_up_as_corridor_policy_does():
+    """The frozen rows are the plan's exactly; after them the catch-up restores, over 10 rows,
+    the motion the policy's own rows had during the frozen steps (its summed dpos is kept), with
+    the extension's weights; catch_up=0 leaves the rows after the frozen ones as computed."""
+    o = wire.Observation()
+    o.n_joints, o.plan_seq, o.plan_steps, o.delay_steps = 7, 3, 20, 6
+    plan = np.ctypeslib.as_array(o.plan)
+    plan[:20, 0] = 0.001
+    plan[:20, GRIPPER] = 1.0
+    view = sdk.ObservationView(o)
+    acts = np.zeros((30, 7), np.float32)
+    acts[:, 0] = 0.004
+    c = sdk.freeze(view, acts)
+    assert c.frozen == 6 and np.array_equal(c.actions[:6], plan[:6, :7]) and np.array_equal(c.planned_dp[:6], plan[:6, 7:10])
+    assert abs(float(c.actions[:16, 0].sum()) - float(acts[:16, 0].sum())) < 1e-6
+    w = np.asarray(sdk._corridor.rtc_catch_up_weights(10), np.float32)
+    assert np.allclose(c.actions[6:16, 0], 0.004 + w * 6 * 0.003, atol=1e-7)
+    c0 = sdk.freeze(view, acts, catch_up=0)
+    assert np.array_equal(c0.actions[6:], acts[6:])
+    assert sdk.prepare_chunk(c).frozen == 6
 
 
 def test_sdk_freeze_continues_the_plan_and_a_forged_frozen_row_is_refused(tmp_path):

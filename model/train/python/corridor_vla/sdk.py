@@ -258,16 +258,28 @@ class Chunk:
     frozen: int = 0
 
 
-def freeze(obs: "ObservationView", actions: Any, planned_dp: Any = None, anchors: Any = None) -> Chunk:
+def freeze(obs: "ObservationView", actions: Any, planned_dp: Any = None, anchors: Any = None, catch_up: int = 10) -> Chunk:
     """Real-time chunking for any policy: the first ``min(obs.delay_steps, len(obs.plan), T)``
     rows of ``actions`` (and ``planned_dp``, the commanded delta pos when None) replaced by the
     observation's plan, and declared frozen. The executor has executed those steps of its plan by
-    the time the chunk arrives; it splices the rest after them, from where the arm got to."""
+    the time the chunk arrives; it splices the rest after them, from where the arm got to.
+    ``catch_up``: what the policy's own rows would have moved beyond the plan's during the frozen
+    steps is added back over this many rows after them (``corridor-policy --rtc-catch-up``, the
+    same weights), so the chunk still gets to where the policy planned; 0: off."""
     a = np.array(_as_f32("actions", actions), dtype=np.float32)
     p = np.array(a[:, DPOS] if planned_dp is None else _as_f32("planned_dp", planned_dp), dtype=np.float32)
-    f = min(obs.delay_steps, obs.plan.shape[0], a.shape[0])
+    t = a.shape[0]
+    f = min(obs.delay_steps, obs.plan.shape[0], t)
+    motion = np.concatenate([a[:, :6], p], axis=1)  # dpos, drot, planned dp
+    plan_motion = np.concatenate([obs.plan[:f, :6], obs.plan[:f, DP]], axis=1)
+    diff = (motion[:f] - plan_motion).sum(axis=0, dtype=np.float32)
     a[:f] = obs.plan[:f, : ACTION_COLS]
     p[:f] = obs.plan[:f, DP]
+    n = min(f + int(catch_up), t) - f
+    if f and n > 0:
+        w = np.asarray(_corridor.rtc_catch_up_weights(n), np.float32)[:, None]
+        a[f:f + n, :6] += w * diff[:6]
+        p[f:f + n] += w * diff[6:]
     return Chunk(a, planned_dp=p, anchors=anchors, frozen=f)
 
 
