@@ -26,6 +26,8 @@ LAYOUT: dict[str, Any]
 """Extended-action columns: DPOS, DROT, DP as (start, stop); GRIPPER, D_MIN ints; GRIPPER_RANGE (lo, hi)."""
 OBS_FLAG_REQUEST_CHUNK: int
 OBS_FLAG_EPISODE_START: int
+OBS_FLAG_SIM_CLOCK: int
+PLAN_COLS: int
 EXECUTOR_STATE_NAMES: list[str]
 """Executor state names, indexed by ``Telemetry.state``."""
 EXECUTOR_STATES: int
@@ -63,6 +65,19 @@ def example_bytes(name: str) -> bytes:
 def observation_digest(data: bytes) -> int:
     """``corridor::msg::observation_digest``: FNV-1a 64 of an Observation's bytes (exactly
     ``size_of`` of them), the ``obs_digest`` a chunk answering it carries."""
+
+def rtc_mask(delay_steps: int, plan_steps: int, t: int, horizon: int) -> tuple[int, list[float]]:
+    """``corridor::rtc``: the rows a chunk of ``t`` steps freezes when the observation reported
+    ``plan_steps`` rows and a delay of ``delay_steps``, and the soft mask over the chunk guiding
+    ``horizon`` steps past them: ``(frozen, weights)``."""
+
+def rtc_guidance_weight(s: float, beta: float) -> float:
+    """``corridor::rtc::guidance_weight``: the RTC paper's clipped guidance weight at flow time
+    ``s`` (1 noise, 0 data)."""
+
+def rtc_catch_up_weights(n: int) -> list[float]:
+    """``corridor::rtc::catch_up_weights``: the catch-up's share per step over ``n`` steps (Hann
+    weights summing to 1)."""
 
 def cameras_hash(names: list[str]) -> int:
     """``corridor::msg::cameras_hash``: FNV-1a 64 of the camera names in view order (each name's
