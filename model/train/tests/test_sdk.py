@@ -603,11 +603,24 @@ def test_the_summary_names_the_chunks_the_executor_refused(tmp_path):
         (s.executor_faults, faults)
 
 
-def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path):
-    _iceoryx2()
-    prefix = _prefix("held")
+def _lockstep_reach_at_300_ms(policy, tag: str, tmp_path):
+    """Two lockstep MuJoCo reach episodes served by ``policy`` at a simulated 300 ms of latency:
+    the serve summary and the executor's run summary (the executor exited 0)."""
+    prefix = _prefix(tag)
     proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
                                          "sim", "--reset-latch-each-episode")
+    try:
+        s = sdk.serve(policy, prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240, latency_ms=300.0)
+        rc = proc.wait(timeout=60)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        _stop(proc)
+    assert rc == 0, err[-3000:]
+    return s, json.loads(summary_path.read_text())
+
+
+def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path):
+    _iceoryx2()
     flags = []
 
     class Recording(ScriptedReach):
@@ -615,17 +628,9 @@ def test_in_lockstep_the_executor_holds_a_delayed_chunk_until_its_stamp(tmp_path
             flags.append(obs.flags)
             return super().act(obs)
 
-    try:
-        s = sdk.serve(Recording(), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240,
-                      latency_ms=300.0)
-        rc = proc.wait(timeout=60)
-        _, err = proc.communicate(timeout=10)
-    finally:
-        _stop(proc)
-    assert rc == 0, err[-3000:]
+    s, rep = _lockstep_reach_at_300_ms(Recording(), "held", tmp_path)
     if not all(f & sdk.OBS_FLAG_SIM_CLOCK for f in flags):
         _missing("this executor does not flag simulated time (OBS_FLAG_SIM_CLOCK): no lockstep latency to check")
-    rep = json.loads(summary_path.read_text())
     assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
     # Stamped 300 ms after its observation, each chunk runs from the first record at or after that
     # (records every 50 ms): the delay the policy was given is the one the executor applied.
@@ -678,19 +683,9 @@ def test_sdk_freeze_continues_the_plan_and_a_forged_frozen_row_is_refused(tmp_pa
 
     results = {}
     for forge in (False, True):
-        prefix = _prefix(f"freeze-{forge}")
-        proc, summary_path = _start_executor(prefix, tmp_path, "--plant", "mujoco", "--task", "reach", "--episodes", "2", "--clock",
-                                             "sim", "--reset-latch-each-episode")
         frozen.clear()
-        try:
-            s = sdk.serve(Freezing(forge), prefix=prefix, mode="lockstep", connect_timeout_s=30, idle_timeout_s=20, duration_s=240,
-                          latency_ms=300.0)
-            rc = proc.wait(timeout=60)
-            _, err = proc.communicate(timeout=10)
-        finally:
-            _stop(proc)
-        assert rc == 0, err[-3000:]
-        results[forge] = (s, json.loads(summary_path.read_text()), list(frozen))
+        s, rep = _lockstep_reach_at_300_ms(Freezing(forge), f"freeze-{forge}", tmp_path)
+        results[forge] = (s, rep, list(frozen))
     s, rep, fr = results[False]
     assert max(fr) == 6, f"300 ms = 6 steps frozen once a plan runs: {fr}"
     assert rep["faults"] == {} and s.executor_faults == {} and rep["success_rate"] == 1.0, (rep["faults"], rep["episodes"])
