@@ -43,7 +43,7 @@ setup-franka: $(FRANKA_STAMP)
 
 # One test at a time: each starts a franky-sim (a 1 kHz Python loop) on its own loopback address.
 test-franka: setup-franka
-	$(CARGO) test -p corridor-franka -- --test-threads 1
+	$(CARGO) test -p corridor-franka --features stand-in -- --test-threads 1
 
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
 # Its inputs: the crate itself and every source of the contract it exports (corridor/src and

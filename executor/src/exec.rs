@@ -147,6 +147,9 @@ pub struct Executor<R: Robot> {
     events_dropped: u64,
     telemetry: Telemetry,
     usage: LimitUse,
+    /// The arm refused the last write: a run of refusals (a robot in an error state refuses
+    /// every one) is one `plant_error`.
+    write_refused: bool,
     flood: Flood,
     ticks: u64,
 }
@@ -288,6 +291,7 @@ impl<R: Robot> Executor<R> {
             events_dropped: 0,
             telemetry: Telemetry::zeroed(),
             usage: LimitUse::new(period_s),
+            write_refused: false,
             flood: Flood::default(),
             ticks: 0,
         };
@@ -632,6 +636,11 @@ impl<R: Robot> Executor<R> {
     /// Stop the arm: brake within the limits, then hold (or latch after repeated faults).
     fn fallback(&mut self, f: Fault, now_ns: u64) {
         self.count(f);
+        self.stop_for(f, now_ns);
+    }
+
+    /// [`Executor::fallback`] for a fault already counted.
+    fn stop_for(&mut self, f: Fault, now_ns: u64) {
         if f == Fault::Class(FaultClass::StaleChunk) {
             // The chunk stream died (policy killed or stalled): a restarted policy may number
             // its chunks from the start again.
@@ -692,7 +701,8 @@ impl<R: Robot> Executor<R> {
     }
 
     /// The robot reported an error of its own (a reflex, a user stop) and takes no commands
-    /// until it is recovered: a stopping fault counted as `plant_error` that latches once the
+    /// until it is recovered: a stopping fault counted as `plant_error` (once, with the writes
+    /// it refuses until then) that latches once the
     /// arm is at rest, whatever the fault count, since only the operator may clear a robot's
     /// error ([`Executor::reset_latch`], then the robot's own recovery). Call once per error,
     /// between ticks; nothing while latched. Allocates nothing.
@@ -700,7 +710,18 @@ impl<R: Robot> Executor<R> {
         if self.fsm.state() == State::Latched {
             return;
         }
-        self.fallback(Fault::Class(FaultClass::PlantError), now_ns);
+        // The robot refusing the tick's write is how the error usually shows first: that was
+        // this error's count.
+        let f = Fault::Class(FaultClass::PlantError);
+        if self.write_refused {
+            if self.fsm.state() != State::Stopping {
+                self.stop_for(f, now_ns);
+            }
+        } else {
+            self.fallback(f, now_ns);
+        }
+        // The writes it refuses until it is recovered are this error's.
+        self.write_refused = true;
         self.fsm.escalate();
     }
 
@@ -873,15 +894,17 @@ impl<R: Robot> Executor<R> {
         if self.robot.write_joint_targets(&q).is_ok() {
             let Self { usage, robot, .. } = self;
             usage.written(&q, robot.limits());
+            self.write_refused = false;
         } else {
             // The arm keeps its last accepted command: so does the motion, from rest there,
             // so that whatever follows (the brake, a hold, a resume) continues from what the
             // arm was actually commanded.
             if self.fsm.state() == State::Nominal {
                 self.fallback(Fault::Class(FaultClass::PlantError), now_ns);
-            } else {
+            } else if !self.write_refused {
                 self.count(Fault::Class(FaultClass::PlantError));
             }
+            self.write_refused = true;
             self.robot.read(&mut self.arm);
             let q_cmd = self.arm.q_cmd;
             self.motion.reset(&q_cmd);

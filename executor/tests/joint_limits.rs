@@ -41,6 +41,9 @@ struct LagArm {
     /// Every accepted joint command, one per tick (since the last `clear`).
     stream: Vec<[f64; ARM_DOF]>,
     refused: u64,
+    /// Runs of consecutive refusals (the executor counts each run once).
+    refusal_runs: u64,
+    last_refused: bool,
     first_refusal: Option<(usize, CommandError)>,
 }
 
@@ -58,6 +61,8 @@ impl LagArm {
             ee: PandaDh::default().ee_pose(&q0),
             stream: Vec::with_capacity(1 << 16),
             refused: 0,
+            refusal_runs: 0,
+            last_refused: false,
             first_refusal: None,
         }
     }
@@ -87,10 +92,15 @@ impl Robot for LagArm {
             Ok(q) => {
                 self.q_cmd = q;
                 self.stream.push(q);
+                self.last_refused = false;
                 Ok(())
             }
             Err(e) => {
                 self.refused += 1;
+                if !self.last_refused {
+                    self.refusal_runs += 1;
+                }
+                self.last_refused = true;
                 if self.first_refusal.is_none() {
                     self.first_refusal = Some((self.stream.len(), e.clone()));
                 }
@@ -367,7 +377,7 @@ fn sequence(limits: ArmLimits, seed: u64, ticks: usize) -> Outcome {
     }
     out.refused = arm.refused;
     out.first_refusal = arm.first_refusal.as_ref().map(|(k, e)| (*k, e.to_string()));
-    assert!(ex.fault_count(Fault::Class(FaultClass::PlantError)) >= arm.refused, "every refused write is counted");
+    assert!(ex.fault_count(Fault::Class(FaultClass::PlantError)) >= arm.refusal_runs, "every run of refused writes is counted");
     out
 }
 

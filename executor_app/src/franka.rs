@@ -46,15 +46,20 @@ impl PacedFranka {
         RobotClock { time_ns: self.time_ns.clone(), offset }
     }
 
-    /// Command the robot's own desired posture (q_d) again. The executor starts by holding the
+    /// Start the arm's motion (connected idle, [`FrankaArm::connect_idle`]) and answer its
+    /// first state with the robot's own desired posture q_d: the executor starts by holding the
     /// measured posture, which differs from the command in force by the joint controller's
-    /// tracking error: a step a real robot refuses. Call before the first step, then
-    /// [`Executor::restart_holding_command`]. Sends it (one step): the robot held it through
-    /// the cycles since the motion started, and a path that starts now starts from there.
-    pub fn hold_desired(&mut self) -> Result<(), CommandError> {
+    /// tracking error (a step a real robot refuses). Call when every cycle from now on will be
+    /// answered, then [`Executor::restart_holding_command`]. An arm already in motion only
+    /// gets q_d again.
+    pub fn start_motion(&mut self) -> Result<(), MoveToError> {
+        if !self.arm.in_motion() {
+            self.arm.start_motion().map_err(MoveToError::Start)?;
+        }
         let q_d = self.arm.robot_state().q_d;
         self.write_joint_targets(&q_d)?;
         self.step();
+        self.refresh();
         Ok(())
     }
 
@@ -141,9 +146,12 @@ impl Clock for RobotClock {
     fn sleep_until(&mut self, _deadline_ns: u64) {}
 }
 
-/// Why [`move_to`] did not arrive.
+/// Why [`move_to`] did not arrive, or [`PacedFranka::start_motion`] did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum MoveToError {
+    /// The robot refused to start the motion (or the link failed while starting it).
+    #[error("starting the joint-position motion: {0}")]
+    Start(#[source] corridor_franka::FrankaError),
     /// The link to the robot was lost.
     #[error("moving to the start posture: {0}")]
     Stopped(String),
@@ -156,7 +164,7 @@ pub enum MoveToError {
 }
 
 /// A quintic per joint from the current command (its velocity and acceleration) to `goal` at
-/// rest, at the robot's time; its duration is the shortest of 0.1 s × 1.1^k whose positions
+/// rest, at the robot's time; its duration is the shortest of 10 ms × 1.1^k whose positions
 /// stay within the limits and whose velocity, acceleration and jerk stay within half of them.
 #[derive(Debug, Clone, Copy)]
 struct Quintic {
@@ -166,11 +174,21 @@ struct Quintic {
 
 impl Quintic {
     fn new(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], limits: &ArmLimits) -> Option<Self> {
+        Self::within_fraction(q0, v0, a0, q1, limits, 0.5)
+    }
+
+    /// [`Quintic::new`] for a motion already under way: half the limits if it can, else up to
+    /// 0.9 of them (a path resumed at speed may need more to turn than a fresh one is given).
+    fn resumed(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], limits: &ArmLimits) -> Option<Self> {
+        Self::new(q0, v0, a0, q1, limits).or_else(|| Self::within_fraction(q0, v0, a0, q1, limits, 0.9))
+    }
+
+    fn within_fraction(q0: &[f64; ARM_DOF], v0: &[f64; ARM_DOF], a0: &[f64; ARM_DOF], q1: &[f64; ARM_DOF], limits: &ArmLimits, fraction: f64) -> Option<Self> {
         // Shortest first: with a starting velocity a longer path overshoots further.
-        let mut duration = 0.1;
-        for _ in 0..100 {
+        let mut duration = 0.01;
+        for _ in 0..150 {
             let me = Self::with_duration(q0, v0, a0, q1, duration);
-            if me.within(limits, 0.5, v0, a0) {
+            if me.within(limits, fraction, v0, a0) {
                 return Some(me);
             }
             duration *= 1.1;
@@ -228,9 +246,18 @@ impl Quintic {
 /// [`Executor::restart_holding_command`]. An arm that is (or becomes) faulted but connected is
 /// left where it is: the episode latches the executor, and the rest is the operator's. `stop`
 /// (SIGINT/SIGTERM) ends the motion early.
+///
+/// Cycles the robot runs without a command from here (the work since the executor's last tick,
+/// a late wake-up) it extrapolates from our last command at constant acceleration; the path
+/// then starts afresh from where that took the command stream (unless it was holding), so that
+/// the next command continues the robot's own motion instead of a path it did not follow.
 pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: f64, stop: impl Fn() -> bool) -> Result<(), MoveToError> {
     let cmd = *ex.command();
     let robot = ex.robot_mut();
+    // Answer the robot's current cycle, not one that passed during the episode's report.
+    if robot.arm.skip_stale(STALE_STATE) {
+        robot.refresh();
+    }
     if let Some(f) = robot.arm.fault() {
         if f.is_connection_lost() {
             return Err(MoveToError::Stopped(f.to_string()));
@@ -238,18 +265,30 @@ pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: 
         return Ok(());
     }
     let goal = corridor_arm::check_joint_targets(goal, robot.arm.limits())?;
+    let limits = *robot.arm.limits();
+    let dt = robot.arm.timestep();
     let mut st = ArmState::default();
     robot.arm.read(&mut st);
     // The executor's motion state is what it last wrote, unless a refused write left it behind.
     let same = (0..ARM_DOF).all(|i| (cmd.q[i] - st.q_cmd[i]).abs() < 1e-9);
     let (v0, a0) = if same { (cmd.qd, cmd.qdd) } else { ([0.0; ARM_DOF], [0.0; ARM_DOF]) };
-    let path = Quintic::new(&st.q_cmd, &v0, &a0, &goal, robot.arm.limits()).ok_or(MoveToError::NoPath)?;
+    let mut path = Quintic::resumed(&st.q_cmd, &v0, &a0, &goal, &limits).ok_or(MoveToError::NoPath)?;
     // The command in force answered the previous state: the path starts there, so that its
     // first point is one cycle on (a repeated command would be a step in velocity).
-    let t0 = st.time - robot.arm.timestep();
+    let mut t0 = st.time - dt;
     let mut q = [0.0; ARM_DOF];
     loop {
         robot.arm.read(&mut st);
+        let gap = robot.arm.uncommanded_cycles();
+        let c = robot.arm.command_continued(gap);
+        // Holding (every backward difference zero), the robot's extrapolation is the hold itself.
+        if gap > 0 && c.v.iter().chain(&c.a).any(|x| *x != 0.0) {
+            // The continuous motion whose samples have those backward differences: constant
+            // acceleration, the velocity half a cycle ahead of its backward difference.
+            let v: [f64; ARM_DOF] = core::array::from_fn(|i| c.v[i] + 0.5 * c.a[i] * dt);
+            path = Quintic::resumed(&c.q, &v, &c.a, &goal, &limits).ok_or(MoveToError::NoPath)?;
+            t0 = st.time - dt;
+        }
         let t = st.time - t0;
         if t >= path.duration + settle_s || stop() {
             return Ok(());
@@ -267,6 +306,9 @@ pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: 
         }
     }
 }
+
+/// A state older than this when a path starts is a cycle already gone (the robot's cycle is 1 ms).
+const STALE_STATE: std::time::Duration = std::time::Duration::from_micros(500);
 
 /// An episode of `task` on a virtual scene: the observation carries the scene's goal and
 /// object; success is the task's predicate on the measured end effector (the FK of the

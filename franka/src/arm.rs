@@ -5,7 +5,7 @@ use corridor_arm::{check_gripper, check_joint_targets, ArmLimits, ArmState, Comm
 use crate::error::FrankaError;
 use crate::gripper::GripperWorker;
 use crate::robot::{Config, FrankaRobot, LoopStats};
-use crate::stream::{StreamCheck, StreamExcess, StreamPeaks};
+use crate::stream::{StreamCheck, StreamExcess, StreamPeaks, StreamState};
 use crate::wire::{CollisionBehavior, RobotMode, RobotState, DEFAULT_JOINT_IMPEDANCE};
 
 /// libfranka's examples' home posture for the FR3 and the Panda.
@@ -75,8 +75,21 @@ impl FrankaArm {
     /// Connects to the robot at `host`, sends the collision and impedance settings, and starts
     /// the joint-position motion holding the current position. A robot already in an error
     /// state is refused ([`FrankaError::Faulted`]): clear it first (the robot's Desk, or
-    /// [`FrankaRobot::automatic_error_recovery`]).
+    /// [`FrankaRobot::automatic_error_recovery`]). The motion runs from here on: every cycle
+    /// needs an answer ([`Robot::step`]); see [`FrankaArm::connect_idle`] for a caller with
+    /// set-up work left.
     pub fn connect(host: &str, cfg: ArmConfig) -> Result<Self, FrankaError> {
+        let mut me = Self::connect_idle(host, cfg)?;
+        me.start_motion()?;
+        Ok(me)
+    }
+
+    /// [`FrankaArm::connect`] without starting the motion: the robot streams its state and
+    /// [`Robot::step`] only reads it until [`FrankaArm::start_motion`]. A running motion needs
+    /// a command every cycle (a Franka stops it after a few dozen missed ones), so a process
+    /// that still has set-up to do (services, threads, scenes) connects idle and starts the
+    /// motion last.
+    pub fn connect_idle(host: &str, cfg: ArmConfig) -> Result<Self, FrankaError> {
         let robot = FrankaRobot::connect(host, cfg.robot)?;
         let mut me = Self {
             robot,
@@ -96,8 +109,24 @@ impl FrankaArm {
         if let Some(k) = &cfg.joint_impedance {
             me.robot.set_joint_impedance(k)?;
         }
-        me.start()?;
+        // Until a motion starts, the command in force is the robot's own.
+        me.target = me.robot.state().q_d;
+        me.update();
         Ok(me)
+    }
+
+    /// Starts the joint-position motion holding the robot's desired position (its start-pose
+    /// check). From here on every cycle needs an answer ([`Robot::step`]).
+    pub fn start_motion(&mut self) -> Result<(), FrankaError> {
+        if self.fault.is_some() {
+            return Err(FrankaError::Usage("the Franka stopped with an error (FrankaArm::fault); recover explicitly"));
+        }
+        self.start()
+    }
+
+    /// The joint-position motion is running (started and not ended or aborted).
+    pub fn in_motion(&self) -> bool {
+        self.robot.in_motion()
     }
 
     fn ensure_not_faulted(&self) -> Result<(), FrankaError> {
@@ -147,6 +176,12 @@ impl FrankaArm {
             self.update();
             return r;
         }
+        if !self.robot.in_motion() {
+            // Connected idle: nothing to answer.
+            let r = self.robot.read_state().map(|_| ());
+            self.update();
+            return r;
+        }
         self.check.push(&self.target, self.robot.state().message_id);
         let r = self.robot.send_joint_command(&self.target, false).and_then(|()| self.robot.read_state().map(|_| ()));
         self.update();
@@ -164,6 +199,44 @@ impl FrankaArm {
     /// fractions of the limits.
     pub fn stream_peaks(&self) -> StreamPeaks {
         self.check.peaks
+    }
+
+    /// When the newest state arrived more than `max_age` ago (work between cycles took longer
+    /// than one), read the robot's current one instead of answering a cycle that is gone (its
+    /// command would come too late); the cycles in between were the robot's to extrapolate
+    /// ([`FrankaArm::uncommanded_cycles`]). Returns whether it read. A failure is kept as the
+    /// arm's fault, as in [`Robot::step`].
+    pub fn skip_stale(&mut self, max_age: std::time::Duration) -> bool {
+        if self.fault.is_some() || !self.robot.in_motion() || self.robot.state_age() <= max_age {
+            return false;
+        }
+        let r = self.robot.read_state().map(|_| ());
+        self.update();
+        if let Err(e) = r {
+            self.keep_fault(e);
+        }
+        true
+    }
+
+    fn keep_fault(&mut self, e: FrankaError) {
+        if self.fault.is_none() {
+            self.link_lost = e.is_connection_lost();
+            tracing::error!(error = %e, "Franka arm stopped");
+            self.fault = Some(e);
+        }
+    }
+
+    /// Cycles the robot ran without a command since the last one we sent, up to the newest
+    /// state (which the next command answers): it extrapolated those ([`StreamCheck`]).
+    pub fn uncommanded_cycles(&self) -> u64 {
+        self.robot.state().message_id.saturating_sub(self.check.last_id()).saturating_sub(1)
+    }
+
+    /// The command stream as the robot continues it after `cycles` cycles without a command
+    /// (its constant-acceleration extrapolation of our last command): where a path that
+    /// resumes must start. Allocates nothing.
+    pub fn command_continued(&self, cycles: u64) -> StreamState {
+        self.check.continued(cycles)
     }
 
     /// The error that stopped the arm, if any.
@@ -278,11 +351,7 @@ impl Robot for FrankaArm {
     }
     fn step(&mut self) {
         if let Err(e) = self.try_step() {
-            if self.fault.is_none() {
-                self.link_lost = e.is_connection_lost();
-                tracing::error!(error = %e, "Franka arm stopped");
-                self.fault = Some(e);
-            }
+            self.keep_fault(e);
         }
     }
     fn make_kinematics(&self) -> Box<dyn Kinematics + Send> {

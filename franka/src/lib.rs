@@ -48,6 +48,8 @@ pub mod error;
 pub mod gripper;
 mod net;
 pub mod robot;
+#[cfg(feature = "stand-in")]
+pub mod stand_in;
 pub mod stream;
 pub mod wire;
 
@@ -55,5 +57,5 @@ pub use arm::{ArmConfig, FrankaArm, FRANKA_HOME};
 pub use error::FrankaError;
 pub use gripper::{Gripper, GripperDrive, GripperWorker};
 pub use robot::{Config, FrankaRobot, LoopStats};
-pub use stream::{StreamCheck, StreamExcess, StreamPeaks};
+pub use stream::{StreamCheck, StreamExcess, StreamPeaks, StreamState};
 pub use wire::{CollisionBehavior, ErrorFlags, MoveRequest, MoveStatus, RobotMode, RobotState};

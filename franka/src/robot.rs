@@ -155,7 +155,12 @@ impl FrankaRobot {
         self.latency
     }
 
-    /// Whether a motion runs.
+    /// How long ago the newest state arrived (the one the next command answers).
+    pub fn state_age(&self) -> Duration {
+        self.received_at.elapsed()
+    }
+
+    /// A motion is running (started, not ended or aborted).
     pub fn in_motion(&self) -> bool {
         self.phase != Phase::Idle
     }

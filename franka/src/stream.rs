@@ -48,6 +48,18 @@ pub struct StreamPeaks {
     pub jerk: f64,
 }
 
+/// A point of the command stream: the position and its backward differences (Δt = 1 ms), as
+/// the robot sees them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StreamState {
+    /// Commanded positions [rad].
+    pub q: [f64; ARM_DOF],
+    /// Backward-difference velocity [rad/s].
+    pub v: [f64; ARM_DOF],
+    /// Backward-difference acceleration [rad/s²].
+    pub a: [f64; ARM_DOF],
+}
+
 /// The command stream's derivatives checked against an arm's limits.
 #[derive(Debug, Clone)]
 pub struct StreamCheck {
@@ -80,17 +92,32 @@ impl StreamCheck {
         self.peaks = StreamPeaks::default();
     }
 
+    /// The cycle the last checked command answered.
+    pub fn last_id(&self) -> u64 {
+        self.id
+    }
+
+    /// Where the robot's extrapolation takes the command stream after `cycles` cycles without a
+    /// command: position, backward-difference velocity and acceleration, as [`StreamCheck::push`]
+    /// continues it before differencing the next command. Allocates nothing.
+    pub fn continued(&self, cycles: u64) -> StreamState {
+        let (mut q, mut v, a) = (self.q, self.v, self.a);
+        for _ in 0..cycles.min(MAX_EXTRAPOLATED) {
+            for i in 0..ARM_DOF {
+                v[i] += a[i] * DT;
+                q[i] += v[i] * DT;
+            }
+        }
+        StreamState { q, v, a }
+    }
+
     /// Checks the command answering cycle `id` (after the previous command's cycle); `true`
     /// when it is inside every limit. Allocates nothing.
     pub fn push(&mut self, q_c: &[f64; ARM_DOF], id: u64) -> bool {
-        let missing = id.saturating_sub(self.id).saturating_sub(1).min(MAX_EXTRAPOLATED);
+        let missing = id.saturating_sub(self.id).saturating_sub(1);
         self.id = id;
-        for _ in 0..missing {
-            for i in 0..ARM_DOF {
-                self.v[i] += self.a[i] * DT;
-                self.q[i] += self.v[i] * DT;
-            }
-        }
+        let c = self.continued(missing);
+        (self.q, self.v) = (c.q, c.v);
         let l = &self.limits;
         let (mut pos, mut vel, mut acc, mut jerk) = (false, false, false, false);
         for i in 0..ARM_DOF {
@@ -176,6 +203,28 @@ mod tests {
             assert!(c.push(&q, 1 + k), "tick {k}: {:?}", c.peaks);
         }
         assert!(c.peaks.acceleration < 0.2 && c.peaks.jerk < 0.2, "{:?}", c.peaks);
+    }
+
+    #[test]
+    fn commanding_the_continuation_is_what_the_robot_would_have_done() {
+        // Mid-motion, after 4 missed cycles: the command the robot's own extrapolation reaches
+        // one cycle later has the held acceleration and no jerk.
+        let mut c = StreamCheck::new(ArmLimits::fr3());
+        c.start(&Q0, 1);
+        let mut id = 1;
+        for k in 0..300u64 {
+            let mut q = Q0;
+            q[0] += 0.1 * min_jerk(k as f64 / 1000.0);
+            id = 1 + k;
+            assert!(c.push(&q, id));
+        }
+        let before = c.continued(0);
+        assert_eq!(before.q, c.q);
+        let next = c.continued(5);
+        let peaks = c.peaks;
+        assert!(c.push(&next.q, id + 5));
+        assert!((c.a[0] - before.a[0]).abs() < 1e-6 && (c.v[0] - next.v[0]).abs() < 1e-9, "{:?} vs {:?}", c.a, before.a);
+        assert_eq!(c.peaks.jerk, peaks.jerk, "no jerk of its own");
     }
 
     #[test]

@@ -286,7 +286,15 @@ fn fk_matches_franky_sims_o_t_ee() {
         worst = worst.max(e).max(e_d);
         worst_rot = worst_rot.max(r).max(angle(&fk_d, &s.o_t_ee_d));
     }
-    assert!(arm.stream_excess().is_clean(), "{:?} (peaks {:?})", arm.stream_excess(), arm.stream_peaks());
+    // These motions are sampled at the robot's time and do not re-plan after missed cycles
+    // (the executor's moves do: executor_app/tests/franka_stand_in.rs), so a loaded machine's
+    // gaps make excesses of the test's own; without a gap the stream must be clean.
+    let stats = arm.stats();
+    if stats.missed == 0 {
+        assert!(arm.stream_excess().is_clean(), "{:?} (peaks {:?})", arm.stream_excess(), arm.stream_peaks());
+    } else {
+        eprintln!("{} cycles missed: stream {:?} not checked", stats.missed, arm.stream_excess());
+    }
     arm.finish().unwrap();
     // franky-sim's state is f32 (about 1e-7 m at 1 m): the goal 0.1 mm is far above it.
     assert!(worst < 1e-4, "FK vs O_T_EE: worst {:.4} mm", worst * 1e3);

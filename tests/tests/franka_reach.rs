@@ -6,7 +6,10 @@
 //!   posture, success from the FK of the measured joints) all succeed, and the summary reports
 //!   the robot link;
 //! * franky-sim SIGKILLed mid-episode: the executor stops with one clear error line and a
-//!   non-zero exit.
+//!   non-zero exit;
+//! * a reflex (from a stand-in robot, `franka-stand-in`: franky-sim has none) stops the
+//!   executor under `plant_error` and latches it; the robot's error is recovered only after the
+//!   operator's reset, and the next episode then runs.
 //!
 //! One at a time: franky-sim is a 1 kHz Python loop on a shared machine.
 #![allow(clippy::unwrap_used, dead_code)]
@@ -57,7 +60,7 @@ fn reach_episodes_on_franky_sim_succeed() {
     // Loose bound: franky-sim and this test share 2 cores with other builds.
     assert!(rate > 0.9, "command success rate {rate}");
     let excess = link["stream_excess"].as_array().unwrap();
-    assert_eq!((excess[0].as_u64(), excess[1].as_u64()), (Some(0), Some(0)), "position/velocity excess in the command stream: {link}");
+    assert!(excess.iter().all(|x| x.as_u64() == Some(0)), "commands a real FR3 would refuse (position, velocity, acceleration, jerk): {link}");
 }
 
 #[test]
@@ -86,4 +89,68 @@ fn franky_sim_killed_mid_episode_stops_the_executor_with_a_clear_error() {
     assert!(last.contains("the link to the Franka was lost") || last.contains("moving to the start posture"), "{last}");
     assert!(last.contains("the robot closed the connection") || last.contains("no robot state"), "{last}");
     assert!(dt < Duration::from_secs(3), "{dt:?}");
+}
+
+/// The stand-in robot on a loopback address of its own, raising one reflex after `reflex_after`
+/// commands; returns it and the line reader of its stdout (past its `LISTENING` line).
+fn stand_in(ip: &str, reflex_after: u32) -> (Proc, std::sync::mpsc::Receiver<String>) {
+    let mut cmd = Command::new(workspace_bin("franka-stand-in"));
+    cmd.args(["--ip", ip, "--reflex-after", &reflex_after.to_string()]).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::inherit());
+    let mut p = Proc::spawn("franka-stand-in", &mut cmd);
+    let lines = line_reader(p.take_stdout().unwrap());
+    let first = lines.recv_timeout(Duration::from_secs(10)).expect("the stand-in listening");
+    assert!(first.starts_with("LISTENING"), "{first}");
+    (p, lines)
+}
+
+fn robot_error_run(ip: &str, reset_each_episode: bool) -> (Vec<String>, serde_json::Value, String) {
+    let _g = serial();
+    // About 1.5 s in: during the first episode's move to its start posture or its chunks.
+    let (mut robot, robot_lines) = stand_in(ip, 1500);
+    let prefix = unique_prefix(if reset_each_episode { "franka_reflex_reset" } else { "franka_reflex" });
+    let dir = test_dir(&prefix);
+    let _policy = spawn_policy(&prefix, &dir, "policy");
+    let mut cmd = Command::new(workspace_bin("corridor-executor"));
+    cmd.args(["--robot", "franka", "--franka-host", ip, "--franka-state-timeout-ms", "500", "--task", "reach", "--seed", "1000", "--prefix", &prefix])
+        .args(["--episodes", "2", "--summary-json"])
+        .arg(dir.join("summary.json"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap());
+    if reset_each_episode {
+        cmd.arg("--reset-latch-each-episode");
+    }
+    let mut ex = Proc::spawn("executor", &mut cmd);
+    let lines = line_reader(ex.take_stdout().unwrap());
+    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
+    let out: Vec<String> = lines.try_iter().collect();
+    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    eprintln!("exit {status}\n{}\n{err}", out.join("\n"));
+    let done = robot_lines.recv_timeout(Duration::from_secs(10)).expect("the stand-in's DONE line");
+    let _ = robot.wait_timeout(Duration::from_secs(5));
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    (out.into_iter().filter(|l| l.starts_with("episode ")).collect(), s, done)
+}
+
+fn plant_errors(s: &serde_json::Value) -> u64 {
+    s["faults"]["plant_error"].as_u64().unwrap_or_else(|| panic!("no plant_error count in {}", s["faults"]))
+}
+
+#[test]
+fn a_reflex_latches_the_executor_and_the_next_episode_runs_after_the_operators_reset() {
+    let (episodes, s, done) = robot_error_run("127.0.43.1", true);
+    assert_eq!(episodes.len(), 2, "{episodes:?}");
+    assert!(!episodes[0].contains("SUCCESS") && episodes[0].contains("latched"), "{}", episodes[0]);
+    assert!(episodes[1].contains("SUCCESS"), "{}", episodes[1]);
+    assert_eq!(plant_errors(&s), 1, "{}", s["faults"]);
+    assert_eq!(done, "DONE reflexes 1 recoveries 1");
+}
+
+#[test]
+fn without_the_operators_reset_a_reflex_is_never_recovered() {
+    let (episodes, s, done) = robot_error_run("127.0.43.2", false);
+    assert_eq!(episodes.len(), 2, "{episodes:?}");
+    assert!(episodes.iter().all(|l| !l.contains("SUCCESS") && l.contains("latched")), "{episodes:?}");
+    assert_eq!(plant_errors(&s), 1, "{}", s["faults"]);
+    assert_eq!(done, "DONE reflexes 1 recoveries 0");
 }

@@ -352,21 +352,24 @@ fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCod
         return Err(CliError::FrankaUnsupported(what));
     }
     let robot = Config { state_timeout: std::time::Duration::from_millis(cli.franka_state_timeout_ms), ..Config::default() };
-    let arm = FrankaArm::connect(host, ArmConfig { robot, ..ArmConfig::default() })?;
+    // Connected idle: the motion starts once nothing but the loop is left to do, since a
+    // running motion needs a command every cycle.
+    let arm = FrankaArm::connect_idle(host, ArmConfig { robot, ..ArmConfig::default() })?;
     tracing::info!(host, "Franka connected; its state packets are the clock");
     let robot = PacedFranka::new(arm);
     let mut clock = robot.clock();
     let mut p = Process::start(&cli.process, cfg, robot, "corridor-executor")?;
-    p.executor().robot_mut().hold_desired().map_err(|e| CliError::MoveToStart { episode: 0, source: e.into() })?;
+    // The scene the simulated arm would sample for each seed (the same home posture), sampled
+    // now: it solves IK, which has no place between two cycles.
+    let scenes: Vec<_> = (0..cli.episodes).map(|ep| task.sample_scene(cli.seed + u64::from(ep), &corridor_arm::PANDA_HOME)).collect();
+    p.executor().robot_mut().start_motion().map_err(|source| CliError::MoveToStart { episode: 0, source })?;
     p.executor().restart_holding_command(clock.now_ns());
     tracing::info!(task = %task, episodes = cli.episodes, "running episodes on the Franka; waiting for chunks from the policy");
-    for ep in 0..cli.episodes {
+    for (ep, scene) in (0..cli.episodes).zip(scenes) {
         if app::shutdown_requested() {
             break;
         }
         let seed = cli.seed + u64::from(ep);
-        // The scene the simulated arm would sample for this seed (the same home posture).
-        let scene = task.sample_scene(seed, &corridor_arm::PANDA_HOME);
         if cli.reset_latch_each_episode && p.executor().state() == corridor_executor::State::Latched {
             // The harness as the operator: the latch, then the robot's own error.
             let now = clock.now_ns();
