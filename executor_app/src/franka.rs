@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use corridor::Observation;
-use corridor_arm::{ArmLimits, ArmState, CommandError, Kinematics, PandaDh, Robot, ARM_DOF};
+use corridor_arm::{ArmLimits, ArmState, CommandError, Kinematics, PandaDh, Pose, Robot, ARM_DOF};
 use corridor_executor::clock::{monotonic_ns, Clock};
 use corridor_executor::runner::{Stop, Supervisor};
 use corridor_executor::{Executor, State};
@@ -310,6 +310,93 @@ pub fn move_to(ex: &mut Executor<PacedFranka>, goal: &[f64; ARM_DOF], settle_s: 
 /// A state older than this when a path starts is a cycle already gone (the robot's cycle is 1 ms).
 const STALE_STATE: std::time::Duration = std::time::Duration::from_micros(500);
 
+/// Where the objects are, from outside the robot: a simulator's side channel (franky-sim with
+/// `scripts/franky_objects.py`; a real setup would have a camera or motion capture here). 8
+/// little-endian f64 over UDP: to it `[1, x, y, z, yaw, bin x, bin y, 0]` places the cube at rest
+/// and moves the bin; from it `[2, x, y, z, qw, qx, qy, qz]`, the cube's pose in the robot's base
+/// frame, every simulation step. Non-blocking; reading it allocates nothing.
+#[derive(Debug)]
+pub struct ObjectLink {
+    sock: std::net::UdpSocket,
+    pose: Option<Pose>,
+}
+
+/// Why the [`ObjectLink`] failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ObjectLinkError {
+    /// The socket.
+    #[error("the objects' side channel at {addr}: {source}")]
+    Io {
+        /// The simulator's address.
+        addr: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// No pose at the placed position came back.
+    #[error("the objects' side channel at {addr} did not report the cube where it was placed (is scripts/franky_objects.py running there?)")]
+    NotPlaced {
+        /// The simulator's address.
+        addr: String,
+    },
+}
+
+const OBJECT_MSG: usize = 64;
+
+impl ObjectLink {
+    /// Opens the side channel to `addr` (`HOST:PORT`).
+    pub fn connect(addr: &str) -> Result<Self, ObjectLinkError> {
+        let io = |source| ObjectLinkError::Io { addr: addr.to_string(), source };
+        let sock = std::net::UdpSocket::bind(("0.0.0.0", 0)).map_err(io)?;
+        sock.connect(addr).map_err(io)?;
+        sock.set_nonblocking(true).map_err(io)?;
+        Ok(Self { sock, pose: None })
+    }
+
+    /// Asks the simulator to place the cube at `object` (at rest; its yaw from the rotation)
+    /// and the bin at `bin`; [`ObjectLink::placed`] confirms it. Does not wait: the robot's
+    /// cycles go on meanwhile (send it before the move to the start posture).
+    pub fn place(&mut self, object: &Pose, bin: &[f64; 3]) -> Result<(), ObjectLinkError> {
+        let (_, _, yaw) = object.rot.euler_angles();
+        let p = object.pos;
+        let msg = [1.0, p.x, p.y, p.z, yaw, bin[0], bin[1], 0.0];
+        let mut b = [0u8; OBJECT_MSG];
+        for (i, x) in msg.iter().enumerate() {
+            b[8 * i..8 * i + 8].copy_from_slice(&x.to_le_bytes());
+        }
+        self.pose = None;
+        self.sock.send(&b).map_err(|source| ObjectLinkError::Io { addr: self.addr(), source })?;
+        Ok(())
+    }
+
+    /// The simulator reports the cube within 2 mm of `at` (after [`ObjectLink::place`]).
+    pub fn placed(&mut self, at: &Pose) -> Result<(), ObjectLinkError> {
+        match self.poll() {
+            Some(q) if (q.pos - at.pos).norm() < 2e-3 => Ok(()),
+            _ => Err(ObjectLinkError::NotPlaced { addr: self.addr() }),
+        }
+    }
+
+    fn addr(&self) -> String {
+        self.sock.peer_addr().map_or_else(|_| "?".to_string(), |a| a.to_string())
+    }
+
+    /// Reads what arrived; the newest pose, if any has.
+    pub fn poll(&mut self) -> Option<Pose> {
+        let mut b = [0u8; OBJECT_MSG];
+        while let Ok(n) = self.sock.recv(&mut b) {
+            if n != OBJECT_MSG {
+                continue;
+            }
+            let f = |i: usize| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap_or([0; 8]));
+            if f(0) == 2.0 {
+                self.pose = Some(Pose::from_pos_quat(&[f(1), f(2), f(3)], &[f(4), f(5), f(6), f(7)]));
+            }
+        }
+        self.pose
+    }
+}
+
 /// An episode of `task` on a virtual scene: the observation carries the scene's goal and
 /// object; success is the task's predicate on the measured end effector (the FK of the
 /// measured joints); the task's time limit ends it. A robot error enters the executor's
@@ -327,13 +414,30 @@ pub struct FrankaEpisode {
     pub success: bool,
     robot_error_seen: bool,
     link_lost: Option<String>,
+    objects: Option<ObjectLink>,
 }
 
 impl FrankaEpisode {
     /// An episode of `scene` starting at `start_ns`.
     pub fn new(scene: Scene, start_ns: u64) -> Self {
         let task = scene.task;
-        Self { task, scene, start_ns, limit_ns: (task.time_limit() * 1e9) as u64, success: false, robot_error_seen: false, link_lost: None }
+        Self { task, scene, start_ns, limit_ns: (task.time_limit() * 1e9) as u64, success: false, robot_error_seen: false, link_lost: None, objects: None }
+    }
+
+    /// The same, with the objects where `objects` says they are (its cube placed at the scene's
+    /// before this call): the observation and the success test then use the measured cube.
+    pub fn with_objects(mut self, objects: ObjectLink) -> Self {
+        self.objects = Some(objects);
+        self
+    }
+
+    /// The objects' link back, after the episode.
+    pub fn take_objects(&mut self) -> Option<ObjectLink> {
+        self.objects.take()
+    }
+
+    fn object(&mut self) -> Pose {
+        self.objects.as_mut().and_then(ObjectLink::poll).unwrap_or(self.scene.object)
     }
 
     /// The task.
@@ -351,7 +455,7 @@ impl Supervisor<PacedFranka> for FrankaEpisode {
     fn observe(&mut self, _robot: &PacedFranka, obs: &mut Observation) {
         obs.task_id = u32::from(self.task.id());
         obs.goal = [self.scene.goal.x, self.scene.goal.y, self.scene.goal.z];
-        let o = self.scene.object.pos;
+        let o = self.object().pos;
         obs.object = [o.x, o.y, o.z];
     }
 
@@ -382,7 +486,8 @@ impl Supervisor<PacedFranka> for FrankaEpisode {
         }
         let mut st = ArmState::default();
         ex.robot().read(&mut st);
-        let w = WorldView { ee: st.ee, gripper_cmd: st.gripper_cmd, gripper_width: st.gripper_width, object: self.scene.object, goal: self.scene.goal };
+        let object = self.object();
+        let w = WorldView { ee: st.ee, gripper_cmd: st.gripper_cmd, gripper_width: st.gripper_width, object, goal: self.scene.goal };
         if self.task.is_success(&w) {
             self.success = true;
             return Stop::Stop;
@@ -397,6 +502,46 @@ impl Supervisor<PacedFranka> for FrankaEpisode {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_object_link_places_the_cube_and_reads_its_pose() {
+        let sim = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        sim.set_read_timeout(Some(std::time::Duration::from_secs(2))).unwrap();
+        let mut link = ObjectLink::connect(&sim.local_addr().unwrap().to_string()).unwrap();
+        let cube = Pose::from_pos_quat(&[0.5, 0.1, 0.025], &[(0.15f64).cos(), 0.0, 0.0, (0.15f64).sin()]);
+        link.place(&cube, &[0.45, -0.15, 0.0]).unwrap();
+        let mut b = [0u8; 128];
+        let (n, from) = sim.recv_from(&mut b).unwrap();
+        assert_eq!(n, OBJECT_MSG);
+        let f = |i: usize| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap());
+        assert_eq!((f(0), f(1), f(2), f(3), f(5), f(6)), (1.0, 0.5, 0.1, 0.025, 0.45, -0.15));
+        assert!((f(4) - 0.3).abs() < 1e-12, "yaw {}", f(4));
+        // Nothing heard yet: not placed.
+        assert!(matches!(link.placed(&cube), Err(ObjectLinkError::NotPlaced { .. })));
+        let send = |p: [f64; 7]| {
+            let mut m = [0u8; OBJECT_MSG];
+            for (i, x) in [2.0].iter().chain(&p).enumerate() {
+                m[8 * i..8 * i + 8].copy_from_slice(&x.to_le_bytes());
+            }
+            sim.send_to(&m, from).unwrap();
+        };
+        let wait = |link: &mut ObjectLink, x: f64| {
+            for _ in 0..1000 {
+                if link.poll().is_some_and(|p| p.pos.x == x) {
+                    return;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            panic!("no pose with x = {x}");
+        };
+        send([0.5005, 0.1, 0.0248, 1.0, 0.0, 0.0, 0.0]);
+        wait(&mut link, 0.5005);
+        link.placed(&cube).unwrap();
+        // The newest pose wins; one 5 mm away is not the placement.
+        send([0.505, 0.1, 0.025, 1.0, 0.0, 0.0, 0.0]);
+        wait(&mut link, 0.505);
+        assert!(link.placed(&cube).is_err());
+    }
 
     #[test]
     fn the_quintic_meets_its_boundary_conditions_within_the_limits() {

@@ -7,6 +7,9 @@
 //!   the robot link;
 //! * franky-sim SIGKILLed mid-episode: the executor stops with one clear error line and a
 //!   non-zero exit;
+//! * pick_place with the cube and bin in franky-sim's scene (scripts/franky_objects.py, its
+//!   side channel telling the executor where the cube is) and the Franka Hand: the scripted
+//!   expert grasps the cube and drops it in the bin;
 //! * a reflex (from a stand-in robot, `franka-stand-in`: franky-sim has none) stops the
 //!   executor under `plant_error` and latches it; the robot's error is recovered only after the
 //!   operator's reset, and the next episode then runs.
@@ -153,4 +156,41 @@ fn without_the_operators_reset_a_reflex_is_never_recovered() {
     assert!(episodes.iter().all(|l| !l.contains("SUCCESS") && l.contains("latched")), "{episodes:?}");
     assert_eq!(plant_errors(&s), 1, "{}", s["faults"]);
     assert_eq!(done, "DONE reflexes 1 recoveries 0");
+}
+
+#[test]
+fn pick_place_on_franky_sim_with_its_cube_and_bin_succeeds() {
+    let _g = serial();
+    let h = host(3);
+    let sim = FrankySim::start_with_objects(&h, 47011);
+    let prefix = unique_prefix("franka_pick");
+    let dir = test_dir(&prefix);
+    // The expert at its default trigger: with `--threshold 1.0` (spawn_policy's) it re-plans on
+    // every observation, which franky-sim's tracking lag makes a stream of corrections.
+    let mut pcmd = Command::new(workspace_bin("corridor-policy"));
+    pcmd.args(["--mode", "expert", "--prefix", &prefix])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("policy.err")).map(Stdio::from).unwrap());
+    let _policy = Proc::spawn("policy", &mut pcmd);
+    let mut cmd = Command::new(workspace_bin("corridor-executor"));
+    cmd.args(["--robot", "franka", "--franka-host", &sim.host, "--franka-objects", &format!("{}:47011", sim.host), "--franka-state-timeout-ms", "500"])
+        .args(["--task", "pick_place", "--seed", "1000", "--episodes", "1", "--prefix", &prefix, "--summary-json"])
+        .arg(dir.join("summary.json"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap());
+    let mut ex = Proc::spawn("executor", &mut cmd);
+    let lines = line_reader(ex.take_stdout().unwrap());
+    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
+    let out: Vec<String> = lines.try_iter().collect();
+    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    eprintln!("{}", out.join("\n"));
+    assert!(status.success(), "executor failed ({status}):\n{}\n{err}", out.join("\n"));
+    let episodes: Vec<&String> = out.iter().filter(|l| l.starts_with("episode ")).collect();
+    assert_eq!(episodes.len(), 1, "{out:?}");
+    assert!(episodes[0].contains("SUCCESS"), "the cube did not end in the bin: {}\n{err}", episodes[0]);
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let excess = s["robot_link"]["stream_excess"].as_array().unwrap();
+    assert!(excess.iter().all(|x| x.as_u64() == Some(0)), "{}", s["robot_link"]);
 }

@@ -124,6 +124,9 @@ fn executor_command(a: &RunArgs, plan: &Plan) -> Command {
     if let Some(h) = &a.franka_host {
         ecmd.arg("--franka-host").arg(h);
     }
+    if let Some(o) = &a.franka_objects {
+        ecmd.arg("--franka-objects").arg(o);
+    }
     if let Some(c) = &a.executor_config {
         ecmd.arg("--config").arg(c);
     }

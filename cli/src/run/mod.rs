@@ -73,12 +73,17 @@ pub struct RunArgs {
     #[arg(long, value_enum)]
     pub clock: Option<ClockKind>,
     /// Arm the executor drives: the simulated one, or a Franka at `--franka-host` (the robot's
-    /// state packets are the clock; reach on a virtual goal).
+    /// state packets are the clock; reach on a virtual goal, the other tasks with
+    /// `--franka-objects`).
     #[arg(long, value_enum, default_value = "mujoco")]
     pub robot: RobotKind,
     /// `--robot franka`: the robot's address (its FCI address, or franky-sim's `--hostname`).
     #[arg(long, value_name = "HOST")]
     pub franka_host: Option<String>,
+    /// `--robot franka`: the objects' side channel of a simulator (`HOST:PORT` of
+    /// scripts/franky_objects.py: franky-sim with a cube and a bin), for push and pick_place.
+    #[arg(long, value_name = "HOST:PORT", requires = "franka_host")]
+    pub franka_objects: Option<String>,
     /// Executor configuration (TOML; `corridor-executor --print-config` shows every key).
     #[arg(long)]
     pub executor_config: Option<PathBuf>,

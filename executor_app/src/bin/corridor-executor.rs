@@ -50,7 +50,7 @@ enum RobotKind {
     /// The simulated arm (`--plant`).
     Mujoco,
     /// A Franka (FR3/Panda) at `--franka-host` over the libfranka network protocol: the robot's
-    /// state packets are the clock; episodes run on the task's virtual scene (reach).
+    /// state packets are the clock; episodes run on the task's scene, its objects measured with `--franka-objects`.
     Franka,
 }
 
@@ -72,7 +72,7 @@ enum PlantKind {
 /// (`{prefix}/observation`) at the chunk-step rate and telemetry (`{prefix}/telemetry`). Runs
 /// episodes of a task on the headless MuJoCo arm: the scene's ground truth (cube, goal) goes
 /// into the observation; success ends an episode. With `--robot franka` it drives a Franka
-/// instead, paced by the robot's state packets (reach on a virtual goal; docs/franka.md).
+/// instead, paced by the robot's state packets (reach on a virtual goal, the other tasks with `--franka-objects`; docs/franka.md).
 ///
 /// SIGINT/SIGTERM stop cleanly (summary printed, exit 130); SIGUSR1 resets a latched executor.
 #[derive(Debug, Parser)]
@@ -89,6 +89,11 @@ struct Cli {
     /// `--robot franka`: no robot state for this long is an error (ms) [range: 1 <= x <= 10000]
     #[arg(long, value_name = "MS", default_value_t = 100, value_parser = flags::int::<u64>(1, 10_000))]
     franka_state_timeout_ms: u64,
+    /// `--robot franka`: where the objects are, from a simulator's side channel (`HOST:PORT` of
+    /// scripts/franky_objects.py, franky-sim with a cube and a bin). Without it the object is
+    /// the scene's sampled one, not measured: only reach (its goal is virtual) can succeed.
+    #[arg(long, value_name = "HOST:PORT", requires = "franka_host")]
+    franka_objects: Option<String>,
     /// Plant to drive (`--robot mujoco`).
     #[arg(long, value_enum, default_value = "mujoco")]
     plant: PlantKind,
@@ -230,6 +235,8 @@ enum CliError {
     FrankaUnsupported(&'static str),
     #[error("Franka: {0}")]
     Franka(#[from] corridor_franka::FrankaError),
+    #[error(transparent)]
+    Objects(#[from] app::franka::ObjectLinkError),
     #[error("episode {episode}: {source}")]
     MoveToStart {
         episode: u32,
@@ -334,11 +341,11 @@ fn episodes<P: Plant>(cli: &Cli, cfg: ExecutorConfig, task: Task, plant: P) -> R
 /// Episodes on a Franka: each samples the task's scene for its seed, moves the arm to the
 /// scene's start posture (a smooth motion of its own: a real arm cannot be teleported), then
 /// runs the policy's chunks paced by the robot until success (judged from the FK of the measured
-/// joints against the virtual goal) or the time limit.
+/// joints against the goal, and of the measured cube with `--franka-objects`) or the time limit.
 fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCode, CliError> {
-    use app::franka::{move_to, FrankaEpisode, PacedFranka};
+    use app::franka::{move_to, FrankaEpisode, ObjectLink, PacedFranka};
     use corridor_executor::clock::Clock;
-    use corridor_franka::{ArmConfig, Config, FrankaArm};
+    use corridor_franka::{ArmConfig, Config, FrankaArm, Gripper, GripperDrive, GripperWorker};
     let host = cli.franka_host.as_deref().ok_or(CliError::NeedsFrankaHost)?;
     if cli.process.clock == app::ClockKind::Sim {
         return Err(CliError::FrankaLockstep);
@@ -354,8 +361,16 @@ fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCod
     let robot = Config { state_timeout: std::time::Duration::from_millis(cli.franka_state_timeout_ms), ..Config::default() };
     // Connected idle: the motion starts once nothing but the loop is left to do, since a
     // running motion needs a command every cycle.
-    let arm = FrankaArm::connect_idle(host, ArmConfig { robot, ..ArmConfig::default() })?;
+    let mut arm = FrankaArm::connect_idle(host, ArmConfig { robot, ..ArmConfig::default() })?;
     tracing::info!(host, "Franka connected; its state packets are the clock");
+    if task != Task::Reach {
+        // The gripper's commands block for the whole finger motion: a worker thread runs them.
+        let mut g = Gripper::connect(host, std::time::Duration::from_secs(2))?;
+        g.homing()?;
+        arm.attach_gripper(GripperWorker::spawn(g, GripperDrive::default(), -1.0));
+        tracing::info!(host, "Franka Hand connected and homed");
+    }
+    let mut objects = cli.franka_objects.as_deref().map(ObjectLink::connect).transpose()?;
     let robot = PacedFranka::new(arm);
     let mut clock = robot.clock();
     let mut p = Process::start(&cli.process, cfg, robot, "corridor-executor")?;
@@ -378,13 +393,22 @@ fn franka_episodes(cli: &Cli, cfg: ExecutorConfig, task: Task) -> Result<ExitCod
                 p.executor().robot_mut().arm_mut().recover()?;
             }
         }
+        if let Some(o) = objects.as_mut() {
+            let g = scene.goal;
+            o.place(&scene.object, &[g.x, g.y, g.z])?;
+        }
         move_to(p.executor(), &scene.q0, 0.3, app::shutdown_requested).map_err(|source| CliError::MoveToStart { episode: ep, source })?;
         let now = clock.now_ns();
         let accepted_before = p.executor().chunks_accepted();
         let faults_before = *p.executor().faults();
         p.executor().restart_holding_command(now);
         let mut sup = FrankaEpisode::new(scene, now);
+        if let Some(mut o) = objects.take() {
+            o.placed(&scene.object)?;
+            sup = sup.with_objects(o);
+        }
         p.run_paced(&mut sup, &mut clock);
+        objects = sup.take_objects();
         if let Some(error) = sup.link_lost() {
             return Err(CliError::FrankaLost { episode: ep, error: error.to_string() });
         }

@@ -39,9 +39,22 @@ pub struct FrankySim {
 
 impl FrankySim {
     pub fn start(host: &str) -> Self {
-        let bin = venv_bin("franky-sim");
-        let mut child = Command::new(bin)
-            .args(["--simulator", "mujoco", "--hostname", host])
+        let mut cmd = Command::new(venv_bin("franky-sim"));
+        cmd.args(["--simulator", "mujoco", "--hostname", host]);
+        Self::spawn(cmd, host)
+    }
+
+    /// franky-sim with the task library's cube and bin (scripts/franky_objects.py), its objects'
+    /// side channel on `host:port`.
+    pub fn start_with_objects(host: &str, port: u16) -> Self {
+        let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scripts/franky_objects.py");
+        let mut cmd = Command::new(venv_bin("python"));
+        cmd.arg(script).args(["--hostname", host, "--object-port", &port.to_string()]);
+        Self::spawn(cmd, host)
+    }
+
+    fn spawn(mut cmd: Command, host: &str) -> Self {
+        let mut child = cmd
             .env("PYTHONUNBUFFERED", "1")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
