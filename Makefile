@@ -6,6 +6,7 @@ VENV_STAMP := .venv/.stamp-runtime
 
 FRANKA_STAMP := .venv-franka/.stamp-franka
 EXT_STAMP := .venv/.stamp-corridor-vla
+SDK_STAMP := .venv/.stamp-sdk
 TRAIN_STAMP := .venv/.stamp-train
 
 .PHONY: setup setup-train setup-franka test-franka ext test test-rust test-nostd test-py demo demo-vision demo-expert demo-corridor train train-rounds train-vision eval eval-quick bench bench-py bench-table clean help
@@ -29,7 +30,11 @@ help:
 $(NATIVE_STAMP) $(VENV_STAMP): scripts/setup.sh scripts/requirements-runtime.txt
 	bash scripts/setup.sh runtime
 
-setup: $(NATIVE_STAMP) $(VENV_STAMP)
+# The Python SDK (sdk/, pure Python) installed editable into .venv; corridor_vla depends on it.
+$(SDK_STAMP): $(VENV_STAMP) sdk/pyproject.toml
+	bash scripts/setup.sh sdk
+
+setup: $(NATIVE_STAMP) $(VENV_STAMP) $(SDK_STAMP)
 
 setup-train: setup
 	bash scripts/setup.sh train
@@ -48,7 +53,7 @@ test-franka: setup-franka
 # The pyo3 extension (corridor_vla) built with maturin into .venv.
 # Its inputs: the crate itself and every source of the contract it exports (corridor/src and
 # corridor/src/msg, and any folder added below them), so a contract edit rebuilds it.
-$(EXT_STAMP): $(VENV_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml corridor/Cargo.toml $(wildcard model/train/src/*.rs model/train/src/*/*.rs corridor/src/*.rs corridor/src/*/*.rs corridor/src/*/*/*.rs)
+$(EXT_STAMP): $(VENV_STAMP) $(SDK_STAMP) model/train/build.sh model/train/Cargo.toml model/train/pyproject.toml corridor/Cargo.toml $(wildcard model/train/src/*.rs model/train/src/*/*.rs corridor/src/*.rs corridor/src/*/*.rs corridor/src/*/*/*.rs)
 	bash model/train/build.sh
 	touch $@
 
@@ -57,11 +62,15 @@ ext: $(EXT_STAMP)
 test: setup setup-franka test-nostd test-rust test-franka test-py
 
 # The Python suites need PyTorch (setup-train), the extension, and (for the training smoke run,
-# the Rust/PyTorch parity check and the SDK over Zenoh) the release sim-bridge, corridor-policy
-# corridor and corridor-bridge (`corridor bridge robot`) binaries.
+# the Rust/PyTorch parity check, the SDK over Zenoh and the SDK installed in a fresh venv) the
+# release sim-bridge, corridor-executor, corridor-policy, corridor and corridor-bridge
+# (`corridor bridge robot`) binaries. sdk/tests installs the SDK from PyPI's numpy and iceoryx2
+# (pip's cache) into a venv of its own.
 test-py: setup-train ext
 	$(CARGO) build --release -q -p corridor-record --bin sim-bridge -p corridor-executor-app --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge
-	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
+	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests sdk/tests
+	# The LeRobot suite's tests that need no lerobot (the SDK side of its contract); all of it: make test-lerobot.
+	cd model/train/lerobot && CORRIDOR_STRICT=1 ../../../.venv/bin/python -m pytest -q -rs -m without_lerobot tests
 
 bench-py: setup-train ext
 	.venv/bin/python model/train/bench.py

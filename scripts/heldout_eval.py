@@ -20,10 +20,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# The task names as the Rust contract exports them (the extension's dump that the LeRobot tools
-# read, checked against the extension by model/train/tests/test_lerobot_contract.py): this
-# script runs on the system Python, without the extension.
-TASKS = json.loads((ROOT / "model/train/lerobot/corridor_lerobot/wire_contract.json").read_text())["TASK_NAMES"]
+# The task names of the Rust contract, from the SDK's contract file (the Rust crate writes it and
+# corridor/tests/sdk_contract.rs keeps it fresh): this script runs on the system Python.
+TASKS = json.loads((ROOT / "sdk/corridor_sdk/contract.json").read_text())["TASK_NAMES"]
 
 
 def _load_wilson():

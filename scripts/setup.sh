@@ -3,7 +3,8 @@
 #
 #   scripts/setup.sh runtime   MuJoCo 3.17.0 and ONNX Runtime 1.31.1 native libraries, extracted
 #                              from their PyPI wheels into .native/, and a small .venv (numpy,
-#                              pytest, onnx, pyarrow, maturin) for tests and tools.
+#                              pytest, onnx, pyarrow, maturin) for tests and tools, and the
+#                              Python SDK (sdk/, corridor-sdk) installed editable into it.
 #   scripts/setup.sh train     PyTorch into the same .venv (about 5 GB with its CUDA libraries).
 #
 # Nothing is downloaded at run time; each step is skipped when its stamp file is present.
@@ -29,6 +30,18 @@ venv() {
   if [ ! -f "$stamp" ] || [ "$ROOT/scripts/requirements-runtime.txt" -nt "$stamp" ]; then
     log "installing runtime/test Python packages into .venv"
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -r "$ROOT/scripts/requirements-runtime.txt"
+    touch "$stamp"
+  fi
+}
+
+# The pure-Python SDK (sdk/), editable: corridor_vla depends on it (model/train/pyproject.toml),
+# and its own dependencies (numpy, iceoryx2 0.10) come with it.
+sdk() {
+  venv
+  local stamp="$VENV/.stamp-sdk"
+  if [ ! -f "$stamp" ] || [ "$ROOT/sdk/pyproject.toml" -nt "$stamp" ]; then
+    log "installing the SDK (sdk/, editable) into .venv"
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT/sdk"
     touch "$stamp"
   fi
 }
@@ -88,7 +101,8 @@ train() {
 }
 
 case "${1:-runtime}" in
-  runtime) venv; native ;;
+  runtime) venv; native; sdk ;;
+  sdk) sdk ;;
   train) train ;;
-  *) die "usage: scripts/setup.sh runtime|train" ;;
+  *) die "usage: scripts/setup.sh runtime|sdk|train" ;;
 esac

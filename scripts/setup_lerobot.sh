@@ -2,7 +2,8 @@
 # Project-local, idempotent install of the LeRobot interop venv (make lerobot-setup).
 #
 #   scripts/setup_lerobot.sh        .venv-lerobot/ with lerobot==0.6.1 and its PyTorch
-#                                   (scripts/requirements-lerobot.txt), plus model/train/lerobot
+#                                   (scripts/requirements-lerobot.txt), the project's SDK
+#                                   (sdk/, editable), plus model/train/lerobot
 #                                   (corridor_lerobot) on its path
 #
 # Why a venv of its own: lerobot 0.6.1 requires Python >= 3.12 (its sources use 3.12 syntax)
@@ -37,7 +38,7 @@ find_python() {
   return 1
 }
 
-if [ -f "$STAMP" ] && [ "$STAMP" -nt "$REQ" ] && [ -x "$VENV/bin/python" ]; then
+if [ -f "$STAMP" ] && [ "$STAMP" -nt "$REQ" ] && [ "$STAMP" -nt "$ROOT/sdk/pyproject.toml" ] && [ -x "$VENV/bin/python" ]; then
   log ".venv-lerobot is up to date"
   exit 0
 fi
@@ -52,9 +53,11 @@ is_py312 "$VENV/bin/python" || die "$VENV has Python < 3.12; remove it and run a
 log "installing lerobot==0.6.1 and PyTorch into .venv-lerobot (large download; CPU only is used)"
 "$VENV/bin/python" -m pip install --quiet --no-cache-dir --disable-pip-version-check -r "$REQ"
 
+# corridor_lerobot serves through the SDK (pure Python; its numpy and iceoryx2 are pinned above).
+"$VENV/bin/python" -m pip install --quiet --no-cache-dir --disable-pip-version-check -e "$ROOT/sdk"
 # model/train/lerobot holds corridor_lerobot (converter, policy worker, gRPC bench): on the
 # venv's path through a .pth file, so the sources stay editable and nothing is built.
 SITE="$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 echo "$ROOT/model/train/lerobot" > "$SITE/corridor_lerobot.pth"
-"$VENV/bin/python" -c 'import lerobot, corridor_lerobot; print("lerobot", lerobot.__version__)' | sed 's/^/[setup-lerobot] /'
+"$VENV/bin/python" -c 'import lerobot, corridor_lerobot, corridor_sdk; print("lerobot", lerobot.__version__)' | sed 's/^/[setup-lerobot] /'
 touch "$STAMP"

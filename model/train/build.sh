@@ -5,8 +5,8 @@
 #
 # `maturin develop` makes an editable install: the compiled corridor_vla/_corridor*.so is placed
 # next to the Python sources in model/train/python/ (git-ignored), so edits to the .py files
-# take effect without rebuilding. The install step pulls nothing from PyPI: numpy, the only
-# dependency, is in .venv already (make setup).
+# take effect without rebuilding. The install step pulls nothing from PyPI: numpy and corridor-sdk
+# (sdk/, editable), the dependencies, are in .venv already (make setup).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"

@@ -1,6 +1,6 @@
 import sys
 import numpy as np
-from corridor_vla.sdk import Policy, serve
+from corridor_sdk import Policy, serve
 
 class Reach(Policy):
     def act(self, obs):                          # numpy views: obs.goal, obs.ee_cmd_pos, obs.q, obs.qd, ...

@@ -1,6 +1,7 @@
 """Values with one definition and several readers: the task names, the RDP epsilon default, the
 action columns and the Wilson interval. Each reader here is checked against the one definition
-(the Rust exports of ``corridor_vla._corridor``, or ``corridor_vla.stats``)."""
+(the Rust exports of ``corridor_vla._corridor``, which the SDK's contract file also holds, or
+``corridor_vla.stats``)."""
 
 from __future__ import annotations
 
@@ -10,15 +11,17 @@ import statistics
 import sys
 from pathlib import Path
 
-from corridor_vla import _corridor, reference, sdk, stats, study, torch_ops, wire
+import corridor_sdk
+from corridor_sdk import anchors as sdk_anchors
+from corridor_sdk import wire as sdk_wire
+
+from corridor_vla import _corridor, reference, stats, study, torch_ops, wire
 from corridor_vla import train as tr
 from corridor_vla.data import load_dataset
 
 REPO = Path(__file__).resolve().parents[3]
 LEROBOT = REPO / "model" / "train" / "lerobot"
 sys.path.insert(0, str(LEROBOT))
-
-from corridor_lerobot import contract  # noqa: E402
 
 
 def _script(name: str):
@@ -37,7 +40,7 @@ def test_task_names_are_the_rust_exports():
     assert names == ("reach", "push", "pick_place")  # corridor::msg task ids 0, 1, 2
     assert wire.TASK_NAMES == names and tuple(study.TASKS) == names
     assert tuple(_script("heldout_eval").TASKS) == names
-    assert contract.task_names() == names
+    assert sdk_wire.TASK_NAMES == names
     from corridor_lerobot import evaluate, export
 
     assert tuple(export.TASK_NAMES) == names
@@ -46,14 +49,15 @@ def test_task_names_are_the_rust_exports():
 
 def test_the_rdp_epsilon_default_is_the_rust_one():
     eps = _corridor.DEFAULT_RDP_EPSILON
-    assert eps == 1e-3 and wire.DEFAULT_RDP_EPSILON == eps and sdk.DEFAULT_EPSILON == eps
+    assert eps == 1e-3 and wire.DEFAULT_RDP_EPSILON == eps and corridor_sdk.DEFAULT_EPSILON == eps
     assert tr.DEFAULTS["data"]["epsilon"] == eps
     assert tr.load_config(REPO / "model" / "train" / "configs" / "default.toml")["data"]["epsilon"] == eps
     assert _default(load_dataset, "epsilon") == eps and _default(torch_ops.select_anchors, "epsilon") == eps
-    # The numpy reference stands alone (the LeRobot stand-in loads it without the extension).
-    assert _default(reference.select_anchors, "epsilon") == eps
-    assert _default(reference.select_anchors_one, "epsilon") == eps
-    assert contract.load_snapshot()["DEFAULT_RDP_EPSILON"] == eps
+    # The numpy selection is the SDK's (no extension there); the reference re-exports it.
+    assert reference.select_anchors is sdk_anchors.select_anchors
+    assert _default(sdk_anchors.select_anchors, "epsilon") == eps
+    assert _default(sdk_anchors.select_anchors_one, "epsilon") == eps
+    assert sdk_wire.CONTRACT["DEFAULT_RDP_EPSILON"] == eps
 
 
 def test_the_lerobot_server_and_the_transport_bench_take_the_columns_from_the_contract():

@@ -1,4 +1,4 @@
-"""corridor_vla.sdk: the Python policy SDK.
+"""corridor_sdk: the Python policy SDK (the package in sdk/).
 
 Unit tests: what a policy returns is checked (ValueError naming the field), the plan and the
 anchors it leaves out are derived (the anchors are exactly ``select_anchors`` on the planned Δp),
@@ -34,8 +34,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from corridor_vla import select_anchors, wire
-from corridor_vla import feedback, sdk
+import corridor_sdk as sdk
+from corridor_sdk import cli as sdk_cli
+from corridor_sdk import feedback, iox
+from corridor_sdk import loop as sdk_loop
+
+# The extension's (Rust) selection and weights: what the SDK's numpy ports are held to.
+from corridor_vla import _corridor, select_anchors, wire
 from corridor_vla.wire import GRIPPER, OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
 REPO = Path(__file__).resolve().parents[3]
@@ -211,8 +216,18 @@ def test_trigger_lockstep_answers_requests_and_episode_starts_async_the_threshol
     assert sdk.Trigger("async", 0.0).decide(5, 0) == "no_chunk"
 
 
+def test_the_catch_up_weights_are_the_rust_ones():
+    """freeze's catch-up shares (the SDK computes them in numpy) against corridor::rtc::catch_up_weights."""
+    for n in (0, 1, 2, 3, 7, 10, 33, 64):
+        got, want = sdk.catch_up_weights(n), np.asarray(_corridor.rtc_catch_up_weights(n), np.float32)
+        assert got.dtype == np.float32 and got.shape == (n,)
+        np.testing.assert_allclose(got, want, rtol=2e-6, atol=0, err_msg=f"n = {n}")
+    with pytest.raises(ValueError, match="at most T_MAX = 64"):
+        sdk.catch_up_weights(65)
+
+
 def test_the_sim_clock_flag_is_its_own_bit_and_the_contract_s_once_exported():
-    assert sdk.OBS_FLAG_SIM_CLOCK == getattr(sdk._corridor, "OBS_FLAG_SIM_CLOCK", 4)
+    assert sdk.OBS_FLAG_SIM_CLOCK == _corridor.OBS_FLAG_SIM_CLOCK == 4
     assert sdk.OBS_FLAG_SIM_CLOCK & (OBS_FLAG_REQUEST_CHUNK | OBS_FLAG_EPISODE_START) == 0
     assert sdk.ACCUMULATED_FLAGS == OBS_FLAG_EPISODE_START  # the request counts on the newest observation only
 
@@ -295,6 +310,7 @@ class FakeExecutor:
         self.published_now = deque()  # telemetry records that go out at once (while act() runs, say)
         self.sent = []  # (chunk, monotonic ns at send)
         self.handed_ns = {}  # obs seq -> monotonic ns
+        self.waits = 0  # calls of wait(): the one place the serve loop waits for an observation
 
     def receive(self):
         if self.drained and self.rounds:  # the loop comes back for more: the next round
@@ -309,6 +325,10 @@ class FakeExecutor:
             return o
         self.drained = True
         return None
+
+    def wait(self, timeout_s):
+        self.waits += 1
+        time.sleep(timeout_s)
 
     def receive_telemetry(self):
         if self.published_now:
@@ -333,10 +353,20 @@ class FakeExecutor:
 
 def _serve_fake(monkeypatch, rounds, policy=None, **kw):
     fake = rounds if isinstance(rounds, FakeExecutor) else FakeExecutor(rounds)
-    monkeypatch.setattr(sdk, "Connection", lambda prefix, timeout: fake)
+    monkeypatch.setattr(sdk_loop, "Connection", lambda prefix, timeout: fake)
     s = sdk.serve(policy or sdk.HoldPolicy(), prefix="fake", connect_timeout_s=2, idle_timeout_s=2, duration_s=20, **kw)
     assert s.stop_reason.startswith("the executor left"), s.stop_reason
     return s, fake
+
+
+def test_with_nothing_pending_the_loop_waits_on_the_transport(monkeypatch):
+    """The serve loop waits for an observation only through the transport's wait() (where an
+    event-driven wake-up plugs in), with its poll interval as the timeout."""
+    fake = FakeExecutor([([], []), ([], []), ([_obs(1, OBS_FLAG_REQUEST_CHUNK | OBS_FLAG_EPISODE_START)], [])])
+    timeouts = []
+    fake.wait = lambda timeout_s: timeouts.append(timeout_s)
+    s, _ = _serve_fake(monkeypatch, fake, poll_s=0.003)
+    assert s.chunks_sent == 1 and timeouts[:2] == [0.003, 0.003], (s.chunks_sent, timeouts)
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "async"])
@@ -408,7 +438,7 @@ def test_the_executor_s_telemetry_becomes_the_summary_s_feedback(monkeypatch, ca
               _tel(44, o2.time_ns + 150_000_000, "holding", faults={"obs_too_old": 7, "plan_mismatch": 2},
                    transitions={"latched": 1, "holding": 3, "nominal": 1, "stopping": 1})]),
     ]
-    with caplog.at_level(logging.INFO, logger="corridor_vla.sdk"):
+    with caplog.at_level(logging.INFO, logger="corridor_sdk"):
         s, fake = _serve_fake(monkeypatch, rounds)
     assert len(fake.sent) == 2 and s.telemetry_records == 4
     assert s.executor_faults == {"obs_too_old": 2, "plan_mismatch": 2}
@@ -448,7 +478,7 @@ def test_feedback_counts_on_across_a_new_executor_and_names_unknown_counters(cap
     t = _tel(2, 4, "idle", faults={"stale_chunk": 1, "obs_too_old": 2})
     t.faults[last] = 4
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+    with caplog.at_level(logging.WARNING, logger="corridor_sdk"):
         fb.record(t)
     assert fb.faults() == {"stale_chunk": 3, "obs_too_old": 2, f"fault{last}": 4}
     # stale_chunk was warned of already; the new executor's obs_too_old are ours.
@@ -654,7 +684,7 @@ def test_sdk_freeze_copies_the_plan_and_catches_up_as_corridor_policy_does():
     c = sdk.freeze(view, acts)
     assert c.frozen == 6 and np.array_equal(c.actions[:6], plan[:6, :7]) and np.array_equal(c.planned_dp[:6], plan[:6, 7:10])
     assert abs(float(c.actions[:16, 0].sum()) - float(acts[:16, 0].sum())) < 1e-6
-    w = np.asarray(sdk._corridor.rtc_catch_up_weights(10), np.float32)
+    w = np.asarray(_corridor.rtc_catch_up_weights(10), np.float32)
     assert np.allclose(c.actions[6:16, 0], 0.004 + w * 6 * 0.003, atol=1e-7)
     c0 = sdk.freeze(view, acts, catch_up=0)
     assert np.array_equal(c0.actions[6:], acts[6:])
@@ -721,7 +751,7 @@ def test_without_the_executor_s_telemetry_serving_goes_on_and_says_so(caplog):
     end = ExecutorEnd(prefix, create=True)
     result = {}
     th = threading.Thread(target=lambda: result.update(s=sdk.serve(sdk.HoldPolicy(), prefix=prefix, max_chunks=1, connect_timeout_s=20)))
-    with caplog.at_level(logging.WARNING, logger="corridor_vla.sdk"):
+    with caplog.at_level(logging.WARNING, logger="corridor_sdk"):
         th.start()
         end.wait_policy()
         end.publish(_obs(1, OBS_FLAG_REQUEST_CHUNK))
@@ -740,7 +770,7 @@ def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
     holder = None
     try:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
-        holder = subprocess.Popen([sys.executable, "-m", "corridor_vla.sdk", "--example", "hold", "--mode", "async", "--prefix", prefix,
+        holder = subprocess.Popen([sys.executable, "-m", "corridor_sdk", "--example", "hold", "--mode", "async", "--prefix", prefix,
                                    "--connect-timeout-s", "30", "--seconds", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True, env=env)
         deadline = time.monotonic() + 30
@@ -760,15 +790,11 @@ def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
 
 # ---------------------------------------------------------------------------------------------
 # Contract checks and the CLI
-def test_a_mirror_that_disagrees_with_the_exports_is_refused_at_start(monkeypatch):
-    info = dict(sdk._corridor.MESSAGES["ActionChunk"], type_name="corridor::ActionChunk/v1")
-
-    class Fake:
-        MESSAGES = {**sdk._corridor.MESSAGES, "ActionChunk": info}
-
-    monkeypatch.setattr(sdk, "_corridor", Fake)
-    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v4 \(4272 bytes\), the Rust "
-                                                r"extension exports corridor::ActionChunk/v1"):
+def test_a_mirror_that_disagrees_with_the_contract_is_refused_at_start(monkeypatch):
+    info = dict(sdk.wire.CONTRACT["MESSAGES"]["ActionChunk"], type_name="corridor::ActionChunk/v1")
+    monkeypatch.setitem(sdk.wire.CONTRACT, "MESSAGES", {**sdk.wire.CONTRACT["MESSAGES"], "ActionChunk": info})
+    with pytest.raises(sdk.ContractError, match=r"ActionChunk: the mirror is corridor::ActionChunk/v4 \(4272 bytes\), the contract "
+                                                r"file says corridor::ActionChunk/v1"):
         sdk.serve(sdk.HoldPolicy(), prefix=_prefix("contract"), connect_timeout_s=0.2)
 
 
@@ -779,8 +805,8 @@ def test_a_service_of_another_type_is_a_contract_error(tmp_path, monkeypatch):
     try:
         fields = [(n, t) for n, t in wire.Observation._fields_] + [("extra", ctypes.c_uint64)]
         Longer = type("Observation", (ctypes.Structure,), {"_fields_": fields, "type_name": staticmethod(lambda: wire.Observation.type_name())})
-        monkeypatch.setattr(sdk, "Observation", Longer)
-        monkeypatch.setattr(sdk, "check_contract", lambda: None)  # past the start check: the service's own
+        monkeypatch.setattr(iox, "Observation", Longer)
+        monkeypatch.setattr(iox, "check_contract", lambda: None)  # past the start check: the service's own
         with pytest.raises(sdk.ContractError, match=rf"{prefix}/observation exists with another message type than "
                                                     rf"corridor::Observation/v3 \({ctypes.sizeof(Longer)} bytes\)"):
             sdk.serve(sdk.HoldPolicy(), prefix=prefix, connect_timeout_s=20)
@@ -791,10 +817,10 @@ def test_a_service_of_another_type_is_a_contract_error(tmp_path, monkeypatch):
 def test_cli_without_executor_exits_3_with_one_line():
     _iceoryx2()
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
-    r = subprocess.run([sys.executable, "-m", "corridor_vla.sdk", "--example", "line", "--prefix", _prefix("cli"), "--connect-timeout-s",
+    r = subprocess.run([sys.executable, "-m", "corridor_sdk", "--example", "line", "--prefix", _prefix("cli"), "--connect-timeout-s",
                         "0.3"], capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 3, r.stderr
-    assert "corridor_vla.sdk: error: no executor:" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "corridor_sdk: error: no executor:" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_cli_latency_options_reach_serve_and_a_bad_one_is_one_line(monkeypatch):
@@ -804,7 +830,7 @@ def test_cli_latency_options_reach_serve_and_a_bad_one_is_one_line(monkeypatch):
         got.update(kw)
         return sdk.ServeSummary(prefix=kw["prefix"], mode=kw["mode"], session="1", stop_reason="the executor left")
 
-    monkeypatch.setattr(sdk, "serve", fake_serve)
+    monkeypatch.setattr(sdk_cli, "serve", fake_serve)
     ap = argparse.ArgumentParser()
     sdk.add_serve_arguments(ap)
     a = ap.parse_args(["--latency-ms", "150", "--latency-jitter-ms", "25.5", "--latency-seed", "9"])
@@ -815,7 +841,7 @@ def test_cli_latency_options_reach_serve_and_a_bad_one_is_one_line(monkeypatch):
 
     monkeypatch.undo()
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sdk.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
-    r = subprocess.run([sys.executable, "-m", "corridor_vla.sdk", "--prefix", _prefix("cli-lat"), "--latency-ms", "-20"],
+    r = subprocess.run([sys.executable, "-m", "corridor_sdk", "--prefix", _prefix("cli-lat"), "--latency-ms", "-20"],
                        capture_output=True, text=True, timeout=60, env=env)
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip() == "corridor_vla.sdk: error: latency_ms = -20.0: expected a finite number of milliseconds >= 0", r.stderr
+    assert r.stderr.strip() == "corridor_sdk: error: latency_ms = -20.0: expected a finite number of milliseconds >= 0", r.stderr

@@ -1,4 +1,4 @@
-"""corridor_vla.sdk, the camera path of a vision policy: ``{prefix}/image`` frames over iceoryx2.
+"""corridor_sdk, the camera path of a vision policy: ``{prefix}/image`` frames over iceoryx2.
 
 * The frame check (``sdk.frame_problem``) is the Rust ``ImageFrame::check_for``: the same verdict
   on every case of the camera's own test and on thousands of random frame/observation pairs
@@ -27,7 +27,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from corridor_vla import _corridor, sdk, wire
+import corridor_sdk as sdk
+
+from corridor_vla import _corridor, wire
 from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
 from test_sdk import REPO, _bin, _executor, _iceoryx2, _missing, _prefix, _stop, reach_rows  # noqa: F401

@@ -1,4 +1,4 @@
-"""corridor_vla.zenoh_link: the bridge's wire format in Python, and the SDK over Zenoh.
+"""corridor_sdk.zenoh_link: the bridge's wire format in Python, and the SDK over Zenoh.
 
 Unit tests: the header is the one ``bridge/src/wire.rs`` documents (offsets, values from the Rust
 layout tables), messages round-trip bit for bit, and every refusal reason of the Rust side is
@@ -29,7 +29,10 @@ import time
 
 import pytest
 
-from corridor_vla import sdk, wire, zenoh_link as zl
+import corridor_sdk as sdk
+from corridor_sdk import zenoh_link as zl
+
+from corridor_vla import wire
 from corridor_vla.wire import ActionChunk, Observation, Telemetry
 from test_sdk import _bin, _missing, _stop
 

@@ -44,7 +44,9 @@ else:
     pytest.importorskip("torch")
 
 from corridor_vla import export as ex  # noqa: E402
-from corridor_vla import sdk, wire  # noqa: E402
+import corridor_sdk as sdk  # noqa: E402
+
+from corridor_vla import wire  # noqa: E402
 from corridor_vla import serve as sv  # noqa: E402
 from corridor_vla import train as tr  # noqa: E402
 from corridor_vla.loopback import ExecutorEnd  # noqa: E402

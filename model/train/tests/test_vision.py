@@ -299,7 +299,7 @@ def test_serve_samples_a_vision_checkpoint_from_the_observations_frame(trained, 
     """corridor_vla.serve's TorchPolicy on a vision checkpoint: the chunk for an observation and
     its frame is the export check's PyTorch chunk (same state fields, noise and image); without
     a frame, or with another observation's, it refuses; its manifest is the export's."""
-    from corridor_vla import sdk
+    import corridor_sdk as sdk
     from corridor_vla.noise import SamplerNoise
     from corridor_vla.serve import TorchPolicy
 

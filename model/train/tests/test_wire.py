@@ -1,6 +1,7 @@
-"""corridor_vla.wire: the ctypes mirrors built from the Rust layout tables read Rust-filled
-messages byte for byte, their layout hash recomputed in Python is the Rust one, an altered
-layout is refused, and the name lists are the Rust ones."""
+"""corridor_vla.wire (the SDK's corridor_sdk.wire): the SDK's contract file is what the Rust
+extension exports, the ctypes mirrors built from the layout tables read Rust-filled messages
+byte for byte, their layout hash recomputed in Python is the Rust one, an altered layout is
+refused, and the name lists are the Rust ones."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+import corridor_sdk.wire
 
 from corridor_vla import _corridor, wire
 
@@ -26,6 +29,30 @@ TYPE_NAMES = {
 }
 NAMES = list(TYPE_NAMES)
 DTYPES = {"u8": np.uint8, "u32": np.uint32, "u64": np.uint64, "f32": np.float32, "f64": np.float64}
+
+
+def _plain(x):
+    """A JSON value of an extension export (tuples as lists, keys as strings)."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def test_the_sdk_contract_file_is_what_the_extension_exports():
+    """The SDK reads contract.json (the Rust crate writes it; corridor/tests/sdk_contract.rs keeps it
+    fresh); here every constant and table the extension exports is the file's, value for value."""
+    contract = corridor_sdk.wire.CONTRACT
+    exported = [n for n in dir(_corridor) if n.isupper() and not callable(getattr(_corridor, n))]
+    assert {"T_MAX", "MESSAGES", "TASK_NAMES", "FAULT_NAMES", "LAYOUT", "OBS_FLAG_SIM_CLOCK"} <= set(exported)
+    stale = [n for n in exported if contract.get(n) != _plain(getattr(_corridor, n))]
+    assert not stale, (f"sdk/corridor_sdk/contract.json differs from the extension's exports in {stale}: regenerate it with "
+                       "`CORRIDOR_WRITE_SDK_CONTRACT=1 cargo test -p corridor --test sdk_contract` (and make ext)")
+    assert contract["MESSAGE_NAMES"] == list(_corridor.MESSAGES)
+    for n in range(1, _corridor.JOINTS_MAX + 1):
+        assert contract["state_field_widths"][str(n)] == dict(_corridor.state_field_widths(n))
+    assert wire.Observation is corridor_sdk.wire.Observation  # one set of mirrors
 
 
 def test_every_message_is_covered():
@@ -192,8 +219,8 @@ def test_image_frame_capacity_and_cameras_hash():
             h = ((h ^ b) * 0x100000001B3) & ((1 << 64) - 1)
         return h
 
-    for names in (["front", "side"], ["side", "front"], ["front"], []):
-        assert wire.cameras_hash(names) == fnv(names)
+    for names in (["front", "side"], ["side", "front"], ["front"], [], ["wrist ü"]):
+        assert wire.cameras_hash(names) == fnv(names) == _corridor.cameras_hash(names)
     assert wire.cameras_hash(["front", "side"]) != wire.cameras_hash(["side", "front"])
 
 

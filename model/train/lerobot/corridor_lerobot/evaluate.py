@@ -24,11 +24,13 @@ import time
 from pathlib import Path
 from typing import Optional, Sequence
 
-from . import contract
+from corridor_sdk.wire import TASKS
 
-TASK_IDS = {n: i for i, n in enumerate(contract.task_names())}  # Observation.task_id of each task
+from .repo import REPO, project_module
 
-wilson = contract.sdk_file("stats").wilson  # corridor_vla.stats.wilson, the project's one Wilson interval
+TASK_IDS = dict(TASKS)  # Observation.task_id of each task (the Rust contract's)
+
+wilson = project_module("stats").wilson  # corridor_vla.stats.wilson, the project's one Wilson interval
 
 
 def executor_path() -> Path:
@@ -36,7 +38,7 @@ def executor_path() -> Path:
     if env:
         return Path(env)
     for prof in ("release", "debug"):
-        p = contract.REPO / "target" / prof / "corridor-executor"
+        p = REPO / "target" / prof / "corridor-executor"
         if p.exists():
             return p
     raise FileNotFoundError("corridor-executor is not built (cargo build --release -p corridor-executor-app --bin corridor-executor)")

@@ -27,10 +27,11 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from . import contract
+from corridor_sdk.wire import TASK_NAMES as _TASK_NAMES
+
 from .features import ACTION_NAMES, ENV_NAMES, ENV_PARTS, FPS, STATE_NAMES, STATE_PARTS, vector
 
-TASK_NAMES = list(contract.task_names())  # by task_index, the recordings' Observation.task_id
+TASK_NAMES = list(_TASK_NAMES)  # by task_index, the recordings' Observation.task_id
 
 # (LeRobot feature, parquet column, width, dtype, names): our columns carried along unchanged.
 EXTRAS = [

@@ -2,7 +2,7 @@
 
 A LeRobot policy sees ``observation.state`` and ``observation.environment_state``; both are built
 from fields of the executor's ``corridor::Observation`` (the names below are its field names, the
-ones ``corridor_vla.sdk.ObservationView`` exposes), so a policy trained on the converted dataset
+ones ``corridor_sdk.ObservationView`` exposes), so a policy trained on the converted dataset
 gets at run time exactly what it was trained on:
 
 - ``observation.state`` (11): joint positions ``q`` (7), the gripper command in force

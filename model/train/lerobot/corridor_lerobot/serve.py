@@ -14,8 +14,8 @@ normalization and batching), ``policy.predict_action_chunk``, and its post-proce
 then means "follow your own plan"). A row beyond the executor's per-step bounds is scaled back
 to them (counted: ``rows_limited``) and the gripper clamped to [-1, 1] (``gripper_clamped``).
 
-The SDK is ``corridor_vla.sdk`` from ``model/train/python``, imported without its compiled
-extension (:mod:`corridor_lerobot.contract`).
+The SDK is ``corridor_sdk`` (``pip install ./sdk``, pure Python: no compiled extension, so it
+runs in this Python 3.12 venv).
 """
 
 from __future__ import annotations
@@ -30,18 +30,15 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import contract
 from .features import ENV_PARTS, STATE_PARTS, vector
 
 log = logging.getLogger("corridor_lerobot.serve")
 
 def sdk():
-    """``corridor_vla.sdk``, imported (with the contract stand-in when needed)."""
-    how = contract.install()
-    from corridor_vla import sdk as _sdk
+    """``corridor_sdk``, imported on first use (the CLI's errors need no iceoryx2)."""
+    import corridor_sdk
 
-    log.debug("corridor_vla.sdk with %s", how)
-    return _sdk
+    return corridor_sdk
 
 
 def load_policy(path: Path, device: str = "cpu"):
@@ -79,7 +76,7 @@ def make(path: Path, steps: Optional[int] = None, device: str = "cpu"):
     import torch
 
     S = sdk()
-    from corridor_vla.wire import DPOS, DROT, GRIPPER, GRIPPER_RANGE  # the columns, from the contract
+    from corridor_sdk.wire import DPOS, DROT, GRIPPER, GRIPPER_RANGE  # the columns, from the contract
 
     policy, pre, post, cfg = load_policy(path, device)
     n_out = int(getattr(cfg, "n_action_steps", None) or getattr(cfg, "chunk_size", None) or getattr(cfg, "horizon"))

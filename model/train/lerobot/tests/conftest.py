@@ -1,8 +1,10 @@
 """The LeRobot interop tests run in .venv-lerobot (make lerobot-setup; make test-lerobot).
 
-Under another interpreter (e.g. the main .venv, Python 3.11) lerobot 0.6.1 is not importable and
-every test here skips, saying so. ``CORRIDOR_STRICT=1`` turns the skips for missing binaries into
-failures (as in model/train/tests).
+The tests marked ``without_lerobot`` need no ``lerobot`` import (the SDK side of the contract,
+the converter's input checks, the CLIs' argument errors): ``make test`` runs them in the main
+.venv (``pytest -m without_lerobot``), so the LeRobot path's contract cannot rot unseen. Under an
+interpreter without lerobot 0.6.1 every other test here skips, saying so. ``CORRIDOR_STRICT=1``
+turns the skips for missing binaries into failures (as in model/train/tests).
 """
 
 from __future__ import annotations
@@ -30,11 +32,16 @@ except Exception as e:  # noqa: BLE001 - any import failure means: not the LeRob
            ".venv-lerobot/bin/python -m pytest (make lerobot-setup, make test-lerobot)"
 
 
+def pytest_configure(config):
+    config.addinivalue_line("markers", "without_lerobot: needs no lerobot import (also run by make test, in the main .venv)")
+
+
 def pytest_collection_modifyitems(config, items):
     if LEROBOT is None:
         mark = pytest.mark.skip(reason=_WHY)
         for it in items:
-            it.add_marker(mark)
+            if it.get_closest_marker("without_lerobot") is None:
+                it.add_marker(mark)
 
 
 def missing(reason: str) -> None:

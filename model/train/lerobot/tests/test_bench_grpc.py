@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 
 def test_a_short_run_writes_the_schema(tmp_path):
     out = tmp_path / "b.json"
@@ -25,6 +27,7 @@ def test_a_short_run_writes_the_schema(tmp_path):
     assert d["payload"]["chunk_bytes"] > 50 * 10 * 4
 
 
+@pytest.mark.without_lerobot
 def test_bad_arguments_are_refused():
     r = subprocess.run([sys.executable, "-m", "corridor_lerobot.bench_grpc", "--iters", "0"], capture_output=True, text=True,
                        timeout=120)

@@ -1,5 +1,5 @@
 """End to end: a recording converted, a tiny ACT trained by lerobot-train for a few steps, served
-through corridor_vla.sdk (no compiled extension in this process) to the real corridor-executor
+through corridor_sdk (no compiled extension in this process) to the real corridor-executor
 for one lockstep episode. It proves the plumbing, not a success rate (model/train/lerobot/README.md
 has that)."""
 

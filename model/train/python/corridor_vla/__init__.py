@@ -15,8 +15,11 @@ one ``T - 1``; Huber uses PyTorch's SmoothL1 convention with ``beta``; ``L_buf``
 paper's constant ``1/K sum_k``; ``w_tau = 2 tau / (T (T + 1))`` with ``tau = index + 1``.
 
 The wire contract of the Rust crate (message layouts as ctypes mirrors, task ids, executor
-states, fault names, action columns) is in :mod:`corridor_vla.wire`; serving your own Python policy
-to the executor over iceoryx2 (write ``act(obs)``, call ``serve``) is :mod:`corridor_vla.sdk`.
+states, fault names, action columns) is in :mod:`corridor_vla.wire`, the SDK's
+(:mod:`corridor_sdk.wire`) plus what needs the extension. Serving your own Python policy to the
+executor over iceoryx2 (write ``act(obs)``, call ``serve``) is the separate, pure-Python package
+``corridor_sdk`` (``pip install ./sdk``), which this package depends on (``corridor_vla.sdk``
+re-exports it).
 
 PyTorch adapters (autograd Functions and ``nn.Module`` losses) live in
 :mod:`corridor_vla.torch_ops`; a plain PyTorch/numpy implementation of the same formulas, for

@@ -17,6 +17,8 @@ from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from corridor_sdk.iox import take
+
 from .wire import ActionChunk, ImageFrame, Observation
 
 
@@ -89,13 +91,7 @@ class ExecutorEnd:
 
     def receive(self) -> Optional[ActionChunk]:
         """The oldest pending chunk (a copy; the sample goes back at once), or None."""
-        s = self.chunk_sub.receive()
-        if s is None:
-            return None
-        c = ActionChunk()
-        ctypes.memmove(ctypes.addressof(c), s.payload_ptr, ctypes.sizeof(c))
-        s.delete()
-        return c
+        return take(self.chunk_sub, ActionChunk)
 
     def chunk_for(self, obs_seq: int, timeout_s: float = 20.0, alive: Optional[Callable[[], None]] = None,
                   idle: Callable[[], None] = lambda: time.sleep(0.0005)) -> ActionChunk:

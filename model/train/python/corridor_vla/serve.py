@@ -3,7 +3,7 @@
     python -m corridor_vla.serve --checkpoint runs/train/checkpoint.pt [--seed S] [--prefix P] \\
         [--mode lockstep|async] [--threads N] [--manifest-out DIR]
 
-The project's own policy through the Python SDK (``corridor_vla.sdk``): each chunk is the flow
+The project's own policy through the Python SDK (``corridor_sdk``): each chunk is the flow
 sampler of ``CorridorVLA.sample_normalized`` on the checkpoint's weights, and it is the chunk
 ``corridor-policy --mode onnx --bundle B --seed S`` sends for the bundle ``corridor_vla.export``
 makes of the same checkpoint, given the same observations (to float rounding; the tests hold
@@ -49,7 +49,9 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from . import _corridor, sdk, wire
+import corridor_sdk as sdk
+
+from . import _corridor, wire
 from .noise import SamplerNoise
 from .smooth import smooth_chunk
 from .wire import DP, GRIPPER, K_MAX, PLAN_COLS, T_MAX

@@ -1,4 +1,4 @@
-"""What the executor tells a policy while it serves: its telemetry, read by :func:`corridor_vla.sdk.serve`.
+"""What the executor tells a policy while it serves: its telemetry, read by :func:`corridor_sdk.serve`.
 
 The executor publishes one ``Telemetry`` record per chunk step on ``{prefix}/telemetry``: its
 state, the chunk it runs (``chunk_seq``), and cumulative counters of faults (indexed as
@@ -34,7 +34,7 @@ import numpy as np
 
 from . import wire
 
-log = logging.getLogger("corridor_vla.sdk")
+log = logging.getLogger("corridor_sdk")
 
 #: States whose entry is logged at WARNING: the arm is being stopped, or stays stopped.
 WARN_STATES = ("stopping", "latched")

@@ -1,4 +1,4 @@
-"""The corridor bridge's Zenoh wire format in Python, and a Zenoh transport for :mod:`corridor_vla.sdk`.
+"""The corridor bridge's Zenoh wire format in Python, and a Zenoh transport for :mod:`corridor_sdk`.
 
 A Python policy on a GPU host can talk to ``corridor bridge robot`` (on the robot host, next to
 the executor) directly over Zenoh, with no Rust on the GPU host::
@@ -6,16 +6,16 @@ the executor) directly over Zenoh, with no Rust on the GPU host::
     # robot host
     corridor bridge robot --listen tcp/0.0.0.0:7447
     # GPU host
-    python -m corridor_vla.sdk --example line --zenoh-connect tcp/ROBOT_HOST:7447
+    python -m corridor_sdk --example line --zenoh-connect tcp/ROBOT_HOST:7447
 
 Each message on a Zenoh key (``{key_prefix}/chunk``, ``/observation``, ``/telemetry``) is a
 72-byte header and the raw bytes of the ``#[repr(C)]`` message, exactly as
 ``bridge/src/wire.rs`` lays it out (magic ``CVRB``, header version 1, header length 72, the type
 name zero-padded to 48 bytes, payload size, 4 reserved zero bytes, layout hash; little-endian).
-The type name, size and layout hash come from the Rust layout tables (:mod:`corridor_vla.wire`),
+The type name, size and layout hash come from the Rust layout tables (:mod:`corridor_sdk.wire`),
 so a mirror that drifts from the Rust contract is refused on both sides.
 
-Needs the ``eclipse-zenoh`` package (1.10, scripts/requirements-train.txt), imported only when a
+Needs the ``eclipse-zenoh`` package (1.10: ``pip install corridor-sdk[zenoh]``), imported only when a
 Zenoh link is opened.
 """
 
@@ -24,13 +24,14 @@ from __future__ import annotations
 import ctypes
 import logging
 import struct
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional, Sequence, Type
 
 from .wire import ActionChunk, Observation, Telemetry
 
-log = logging.getLogger("corridor_vla.zenoh_link")
+log = logging.getLogger("corridor_sdk.zenoh_link")
 
 MAGIC = b"CVRB"
 HEADER_VERSION = 1
@@ -54,7 +55,7 @@ class WireError(ValueError):
 
 
 def header(cls: Type[ctypes.Structure]) -> bytes:
-    """The 72 header bytes of message class ``cls`` (:data:`corridor_vla.wire.MESSAGES`)."""
+    """The 72 header bytes of message class ``cls`` (:data:`corridor_sdk.wire.MESSAGES`)."""
     name = cls.type_name().encode()
     if len(name) > TYPE_NAME_LEN:
         raise ValueError(f"type name {cls.type_name()!r} longer than {TYPE_NAME_LEN} bytes")
@@ -151,8 +152,8 @@ class ZenohConnection:
         try:
             import zenoh
         except ImportError as e:
-            raise ImportError("the eclipse-zenoh package is not installed (pip install eclipse-zenoh==1.10.2; "
-                              "scripts/requirements-train.txt)") from e
+            raise ImportError("the eclipse-zenoh package is not installed: pip install 'corridor-sdk[zenoh]' "
+                              "(eclipse-zenoh 1.10, the version of the robot bridge)") from e
         self.zenoh = zenoh
         self.link = link
         for k in ("chunk", "observation", "telemetry"):
@@ -177,6 +178,10 @@ class ZenohConnection:
     def receive(self) -> Optional[Observation]:
         """The oldest pending observation that decodes, or None."""
         return self._receive(self.subscriber, Observation, "observation")
+
+    def wait(self, timeout_s: float) -> None:
+        """Wait for the next observation, at most ``timeout_s`` (see ``Connection.wait``): sleeps."""
+        time.sleep(timeout_s)
 
     def receive_telemetry(self) -> Optional[Telemetry]:
         """The oldest pending telemetry record that decodes, or None."""

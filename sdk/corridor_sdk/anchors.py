@@ -1,0 +1,143 @@
+"""Anchor selection in numpy: the corridor core's (``corridor/src/anchors.rs``), step for step.
+
+The SDK derives a chunk's anchors with it when a policy gives none. Conventions (docs/method.md):
+anchors are 0-based step indices ``i = tau - 1``, strictly increasing, the last one ``T - 1``;
+the selection works on the cumulative points ``P_0 = 0, P_1, ..., P_T`` (step ``i`` ends at point
+``i + 1``); RDP(eps) prunes, a DP picks the K anchors minimising the worst distance of the points
+to the segment spanning them; ties go to the earliest ``tau_{K-1}``, then ``tau_{K-2}``, ...
+
+It repeats the core's floating-point operations in the same order, so its indices and errors
+agree exactly with the Rust extension's (``model/train/tests/test_anchors.py`` holds it to them
+on fixed seeded chunks, with and without RDP pruning, and to brute force).
+"""
+
+from __future__ import annotations
+
+from typing import Tuple
+
+import numpy as np
+
+from .wire import DEFAULT_RDP_EPSILON
+
+
+
+def cumulative_points(dp: np.ndarray) -> np.ndarray:
+    """``P_0 = 0, P_1, ..., P_T`` (T + 1, 3) of one chunk's displacements (T, 3), in float64."""
+    dp = np.asarray(dp, dtype=np.float64)
+    return np.concatenate([np.zeros((1, 3)), np.cumsum(dp, axis=0)], axis=0)
+
+
+def _segment_d2(pts: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """Squared distances of the points strictly between ``lo`` and ``hi`` (hi - lo >= 2) to the
+    segment ``pts[lo] -> pts[hi]``, each component expression in the core's order (for exact
+    agreement)."""
+    a = pts[lo]
+    ab = pts[hi] - a
+    l2 = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+    inv = 1.0 / l2 if l2 > 0.0 else 0.0
+    p = pts[lo + 1 : hi]
+    ap = p - a
+    t = np.clip((ap[:, 0] * ab[0] + ap[:, 1] * ab[1] + ap[:, 2] * ab[2]) * inv, 0.0, 1.0)
+    e = p - (a + ab * t[:, None])
+    return e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]
+
+
+def span_cost(pts: np.ndarray, lo: int, hi: int) -> float:
+    """Worst distance of the points strictly between ``lo`` and ``hi`` to the segment
+    ``pts[lo] -> pts[hi]``."""
+    if hi - lo < 2:
+        return 0.0
+    return float(np.sqrt(max(0.0, float(_segment_d2(pts, lo, hi).max()))))
+
+
+def polyline_error(dp: np.ndarray, anchors) -> float:
+    """The selection objective: worst span cost of the polyline ``0, P[a_1 + 1], ..., P[a_K + 1]``."""
+    pts = cumulative_points(dp)
+    lo, worst = 0, 0.0
+    for a in anchors:
+        hi = int(a) + 1
+        worst = max(worst, span_cost(pts, lo, hi))
+        lo = hi
+    return worst
+
+
+def rdp_keep(pts: np.ndarray, epsilon: float) -> np.ndarray:
+    """Ramer-Douglas-Peucker on ``pts`` (T + 1, 3): a boolean mask of the kept points."""
+    n = len(pts) - 1
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[0] = keep[n] = True
+    stack = [(0, n)] if n >= 2 else []
+    while stack:
+        lo, hi = stack.pop()
+        d2 = _segment_d2(pts, lo, hi)
+        j = int(np.argmax(d2))  # first maximum, like the core
+        if np.sqrt(d2[j]) > epsilon:
+            at = lo + 1 + j
+            keep[at] = True
+            if at - lo >= 2:
+                stack.append((lo, at))
+            if hi - at >= 2:
+                stack.append((at, hi))
+    return keep
+
+
+# corridor::anchors::TIE_RTOL: errors within this relative tolerance count as equal.
+TIE_RTOL = 1e-9
+
+
+def _minimax(pts: np.ndarray, nodes: np.ndarray, k: int) -> Tuple[np.ndarray, float]:
+    """DP over candidate ``nodes`` (point indices, nodes[0] = 0, nodes[-1] = T) picking k >= 1."""
+    m = len(nodes) - 1
+    cost = np.zeros((m + 1, m + 1))
+    for a in range(m):
+        for b in range(a + 1, m + 1):
+            cost[a, b] = span_cost(pts, int(nodes[a]), int(nodes[b]))
+    f = np.full((k + 1, m + 1), np.inf)
+    f[1, 1:] = cost[0, 1:]
+    for j in range(2, k + 1):
+        for b in range(j, m + 1):
+            f[j, b] = min(max(f[j - 1, a], cost[a, b]) for a in range(j - 1, b))
+    opt = f[k, m]
+    # Ties under the core's relative tolerance (corridor::anchors::TIE_RTOL).
+    extent = max((float(np.linalg.norm(pts[n])) for n in range(1, int(nodes[m]) + 1)), default=0.0)
+    bound = opt + TIE_RTOL * (opt + extent)
+    idx = np.zeros(k, dtype=np.int64)
+    cur = m
+    for j in range(k, 1, -1):
+        idx[j - 1] = nodes[cur] - 1
+        pick = j - 1
+        for a in range(j - 1, cur):
+            if f[j - 1, a] <= bound and cost[a, cur] <= bound:
+                pick = a
+                break
+        cur = pick
+    idx[0] = nodes[cur] - 1
+    err = max(span_cost(pts, int(lo), int(hi)) for lo, hi in zip(np.concatenate([[0], idx[:-1] + 1]), idx + 1))
+    return idx, float(err)
+
+
+def select_anchors_one(dp: np.ndarray, k: int, mode: str = "rdp", epsilon: float = DEFAULT_RDP_EPSILON) -> Tuple[np.ndarray, float]:
+    """Anchors (K,) int64 and the achieved worst-case error of one chunk ``dp`` (T, 3)."""
+    t = len(dp)
+    if not 1 <= k <= t:
+        raise ValueError(f"need 1 <= k <= T, got k = {k}, T = {t}")
+    if mode == "uniform":
+        idx = np.array([(2 * kk * t + k) // (2 * k) - 1 for kk in range(1, k + 1)], dtype=np.int64)
+        return idx, polyline_error(dp, idx)
+    if mode != "rdp":
+        raise ValueError(f"mode must be 'rdp' or 'uniform', got {mode!r}")
+    pts = cumulative_points(dp)
+    keep = rdp_keep(pts, epsilon)
+    cand = np.flatnonzero(keep[1:]) + 1
+    if len(cand) < k:
+        cand = np.arange(1, t + 1)
+    return _minimax(pts, np.concatenate([[0], cand]), k)
+
+
+def select_anchors(dp: np.ndarray, k: int, mode: str = "rdp", epsilon: float = DEFAULT_RDP_EPSILON) -> Tuple[np.ndarray, np.ndarray]:
+    """Batched :func:`select_anchors_one`: ``(indices (B, K) int64, max_error (B,) float64)``."""
+    dp = np.asarray(dp)
+    out = [select_anchors_one(c, k, mode, epsilon) for c in dp]
+    if not out:
+        return np.zeros((0, k), dtype=np.int64), np.zeros(0)
+    return np.stack([o[0] for o in out]), np.array([o[1] for o in out])

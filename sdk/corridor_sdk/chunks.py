@@ -1,0 +1,247 @@
+"""What the policy returns: a chunk, checked against the executor's bounds and written in place.
+
+:func:`prepare_chunk` turns what ``act`` returned into float32 rows as the executor reads them,
+filling in the plan (the commanded delta pos) and the anchors (the corridor's own selection) a
+policy left out, and raises a :class:`ValueError` naming the field, the step and the bound when
+the executor would refuse it; :func:`write_chunk` writes it into a loaned sample; :func:`freeze`
+is real-time chunking for any policy.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Optional, Sequence
+
+import numpy as np
+
+from . import wire
+from .anchors import select_anchors
+from .wire import DP, DPOS, DROT, GRIPPER, GRIPPER_RANGE, K_MAX, T_MAX, ActionChunk
+
+if TYPE_CHECKING:
+    from .observation import ObservationView
+
+#: Columns a policy returns per step: delta pos 3, delta rot 3, gripper 1.
+ACTION_COLS: int = GRIPPER + 1
+#: Width D of the chunks the SDK sends: the actions plus the planned delta p (``wire.D_MIN``).
+D_SENT: int = wire.D_MIN
+#: Duration of one chunk step (ns): 50 ms, a 20 Hz policy.
+STEP_PERIOD_NS: int = 50_000_000
+#: The anchor selection the SDK derives anchors with: the executor monitor's default
+#: (``[monitor] selection = "rdp"``, ``rdp_epsilon = 0.001``) and K = 3.
+DEFAULT_K: int = 3
+DEFAULT_EPSILON: float = wire.DEFAULT_RDP_EPSILON
+
+_COL_NAMES = ["dpos x", "dpos y", "dpos z", "drot x", "drot y", "drot z", "gripper"]
+
+
+# Limits a chunk must respect (the executor's `[chunk]` defaults, `corridor-executor
+# --print-config`; corridor::msg::ChunkLimits::default, from the contract). Checked here so that a
+# policy bug is a ValueError in the policy process rather than a counted rejection in the executor.
+@dataclass(frozen=True)
+class ChunkLimits:
+    max_step_translation: float = wire.CHUNK_LIMITS["max_step_translation"]  # m per step: commanded delta pos, planned delta p, anchors
+    max_step_rotation: float = wire.CHUNK_LIMITS["max_step_rotation"]  # rad per step
+
+
+@dataclass
+class Chunk:
+    """A policy's answer: ``actions`` (T, 7); optional ``planned_dp`` (T, 3) and ``anchors`` (K, 3);
+    ``frozen``: its first rows are copies of the observation's ``plan`` (real-time chunking; the
+    executor checks them bit for bit and refuses the chunk as ``frozen_mismatch`` otherwise)."""
+
+    actions: Any
+    planned_dp: Any = None
+    anchors: Any = None
+    frozen: int = 0
+
+
+def catch_up_weights(n: int) -> np.ndarray:
+    """``corridor::rtc::catch_up_weights`` over ``n`` steps (float32, summing to 1): the share of
+    real-time chunking's catch-up per step, ``sin^2(pi (j + 0.5) / n)`` normalized, computed in
+    float32 in the core's order (it agrees with the Rust weights to within float32 rounding)."""
+    if not 0 <= n <= T_MAX:
+        raise ValueError(f"n = {n} steps, at most T_MAX = {T_MAX}")
+    pi = np.float32(math.pi)
+    w = np.sin(pi * (np.arange(n, dtype=np.float32) + np.float32(0.5)) / np.float32(n)) if n else np.zeros(0, np.float32)
+    w = (w * w).astype(np.float32)
+    total = np.float32(0.0)
+    for x in w:  # sequential, as the core sums
+        total = np.float32(total + x)
+    return (w / total).astype(np.float32) if total > 0 else w
+
+
+def freeze(obs: "ObservationView", actions: Any, planned_dp: Any = None, anchors: Any = None, catch_up: int = 10) -> Chunk:
+    """Real-time chunking for any policy: the first ``min(obs.delay_steps, len(obs.plan), T)``
+    rows of ``actions`` (and ``planned_dp``, the commanded delta pos when None) replaced by the
+    observation's plan, and declared frozen. The executor has executed those steps of its plan by
+    the time the chunk arrives; it splices the rest after them, from where the arm got to.
+    ``catch_up``: what the policy's own rows would have moved beyond the plan's during the frozen
+    steps is added back over this many rows after them (``corridor-policy --rtc-catch-up``, the
+    same weights), so the chunk still gets to where the policy planned; 0: off."""
+    a = np.array(_as_f32("actions", actions), dtype=np.float32)
+    p = np.array(a[:, DPOS] if planned_dp is None else _as_f32("planned_dp", planned_dp), dtype=np.float32)
+    t = a.shape[0]
+    f = min(obs.delay_steps, obs.plan.shape[0], t)
+    motion = np.concatenate([a[:, :6], p], axis=1)  # dpos, drot, planned dp
+    plan_motion = np.concatenate([obs.plan[:f, :6], obs.plan[:f, DP]], axis=1)
+    diff = (motion[:f] - plan_motion).sum(axis=0, dtype=np.float32)
+    a[:f] = obs.plan[:f, : ACTION_COLS]
+    p[:f] = obs.plan[:f, DP]
+    n = min(f + int(catch_up), t) - f
+    if f and n > 0:
+        w = catch_up_weights(n)[:, None]
+        a[f:f + n, :6] += w * diff[:6]
+        p[f:f + n] += w * diff[6:]
+    return Chunk(a, planned_dp=p, anchors=anchors, frozen=f)
+
+
+@dataclass
+class PreparedChunk:
+    """A checked chunk, float32 as it goes on the wire."""
+
+    actions: np.ndarray  # (T, 7)
+    planned_dp: np.ndarray  # (T, 3)
+    anchors: np.ndarray  # (K, 3)
+    planned_derived: bool  # planned_dp is the commanded delta pos
+    anchors_derived: bool  # anchors chosen by select_anchors on planned_dp
+    anchor_indices: Optional[np.ndarray] = None  # the steps they were taken from (derived only)
+    frozen: int = 0  # leading rows copied from the observation's plan
+
+    @property
+    def t(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def k(self) -> int:
+        return int(self.anchors.shape[0])
+
+
+def _as_f32(name: str, x: Any) -> np.ndarray:
+    try:
+        a = np.asarray(x)
+    except Exception as e:  # ragged lists, objects
+        raise ValueError(f"{name}: not an array ({e})") from None
+    if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{name} must be a numeric array, got dtype {a.dtype}")
+    with np.errstate(over="ignore"):
+        return a.astype(np.float32)  # what the executor reads (a float64 beyond f32 becomes inf: caught below)
+
+
+def _check_finite(name: str, a: np.ndarray, col_names: Optional[Sequence[str]] = None) -> None:
+    finite = np.isfinite(a)
+    if finite.all():  # the common case, one reduction
+        return
+    bad = np.argwhere(~finite)
+    if bad.size:
+        i = tuple(int(v) for v in bad[0])
+        what = f" ({col_names[i[1]]})" if col_names is not None and len(i) == 2 else ""
+        raise ValueError(f"{name}[{', '.join(map(str, i))}]{what} is not finite ({a[i]}); every value must be finite")
+
+
+def _check_norms(name: str, rows: np.ndarray, limit: float, unit: str, sub: str, label: str, key: str) -> None:
+    r = rows.astype(np.float64)
+    norms = np.sqrt(np.add.reduce(r * r, axis=1))  # np.linalg.norm(r, axis=1), without its dispatch
+    if norms.max() <= limit:  # the common case (rows are finite here: checked before)
+        return
+    over = np.flatnonzero(norms > limit)
+    if over.size:
+        i = int(over[0])
+        raise ValueError(f"{name}[{i}{sub}]{label} has norm {norms[i]:.6g} {unit}, more than {limit:g} {unit} per step "
+                         f"(the executor's {key}); {over.size} step(s) over")
+
+
+def prepare_chunk(result: Any, k: int = DEFAULT_K, epsilon: float = DEFAULT_EPSILON, limits: ChunkLimits = ChunkLimits()) -> PreparedChunk:
+    """Check a policy's answer and fill in what it left out; ValueError naming the field otherwise.
+
+    ``result``: actions (T, 7), a :class:`Chunk`, or a tuple ``(actions, planned_dp[, anchors])``.
+    Without ``planned_dp`` the commanded delta pos (columns 0..3) is the plan; without ``anchors``
+    the K = min(k, T) anchors are the plan's steps that ``select_anchors(planned_dp, k, "rdp",
+    epsilon)`` picks (of the float32 values sent, as the executor's monitor sees them).
+    """
+    frozen = 0
+    if isinstance(result, Chunk):
+        actions, planned, anchors, frozen = result.actions, result.planned_dp, result.anchors, int(result.frozen)
+    elif isinstance(result, tuple):
+        if not 1 <= len(result) <= 3:
+            raise ValueError(f"act() returned a tuple of {len(result)} items; expected (actions[, planned_dp[, anchors]])")
+        actions, planned, anchors = (tuple(result) + (None, None))[:3]
+    else:
+        actions, planned, anchors = result, None, None
+    if actions is None:
+        raise ValueError("actions is None; act() must return actions of shape (T, 7)")
+    a = _as_f32("actions", actions)
+    if a.ndim != 2 or a.shape[1] != ACTION_COLS:
+        raise ValueError(f"actions must have shape (T, {ACTION_COLS}) [dpos 3, drot 3, gripper], got {a.shape}")
+    t = a.shape[0]
+    if t == 0:
+        raise ValueError("actions has T = 0 steps; at least 1")
+    if t > T_MAX:
+        raise ValueError(f"actions has T = {t} steps, too many: at most T_MAX = {T_MAX}")
+    _check_finite("actions", a, _COL_NAMES)
+    if not 0 <= frozen <= t:
+        raise ValueError(f"frozen = {frozen} rows, must be in 0..=T = {t} (the rows copied from the observation's plan)")
+    g = a[:, GRIPPER].astype(np.float64)
+    lo, hi = GRIPPER_RANGE
+    out = np.flatnonzero((g < lo) | (g > hi))
+    if out.size:
+        i = int(out[0])
+        raise ValueError(f"actions[{i}, {GRIPPER}] (gripper) = {g[i]:g} is outside [{lo:g}, {hi:g}] (-1 open, +1 closed)")
+    _check_norms("actions", a[:, DPOS], limits.max_step_translation, "m", f", {DPOS.start}:{DPOS.stop}", " (dpos)", "chunk.max_step_translation")
+    _check_norms("actions", a[:, DROT], limits.max_step_rotation, "rad", f", {DROT.start}:{DROT.stop}", " (drot)", "chunk.max_step_rotation")
+
+    if planned is None:
+        p = np.ascontiguousarray(a[:, DPOS])
+        planned_derived = True
+    else:
+        p = _as_f32("planned_dp", planned)
+        if p.shape != (t, 3):
+            raise ValueError(f"planned_dp must have shape (T, 3) = ({t}, 3) like actions, got {p.shape}")
+        _check_finite("planned_dp", p)
+        _check_norms("planned_dp", p, limits.max_step_translation, "m", "", "", "chunk.max_step_translation")
+        planned_derived = False
+
+    idx = None
+    if anchors is None:
+        kk = int(k)
+        if kk < 1 or kk > K_MAX:
+            raise ValueError(f"k = {kk} anchors not in 1..={K_MAX}")
+        kk = min(kk, t)
+        sel, _ = select_anchors(np.ascontiguousarray(p, dtype=np.float64)[None], kk, "rdp", float(epsilon))
+        idx = sel[0]
+        an = np.ascontiguousarray(p[idx])
+        anchors_derived = True
+    else:
+        an = _as_f32("anchors", anchors)
+        if an.ndim != 2 or an.shape[1] != 3:
+            raise ValueError(f"anchors must have shape (K, 3), got {an.shape}")
+        kk = an.shape[0]
+        if kk < 1 or kk > min(K_MAX, t):
+            raise ValueError(f"anchors has K = {kk}; K must be in 1..=min(K_MAX = {K_MAX}, T = {t})")
+        _check_finite("anchors", an)
+        _check_norms("anchors", an, limits.max_step_translation, "m", "", "", "chunk.max_step_translation")
+        anchors_derived = False
+    return PreparedChunk(np.ascontiguousarray(a), np.ascontiguousarray(p), an, planned_derived, anchors_derived, idx, frozen)
+
+
+def write_chunk(c: ActionChunk, pc: PreparedChunk, *, seq: int, session: int, obs_seq: int, obs_time_ns: int,
+                obs_digest: int, step_period_ns: int = STEP_PERIOD_NS, send_time_ns: Optional[int] = None) -> None:
+    """Write ``pc`` into the chunk ``c`` where it lies (the loaned shared memory): numpy views
+    over its ``actions``/``anchors`` arrays, no intermediate chunk. ``obs_digest`` is
+    :func:`corridor_sdk.wire.observation_digest` of the observation answered (the executor
+    refuses a chunk without the digest of what it published). ``send_time_ns`` is stamped last:
+    the given one (an executor in simulated time: the observation's time plus the delay the
+    evaluation applies), else CLOCK_MONOTONIC now (``time.monotonic_ns()``)."""
+    ctypes.memset(ctypes.addressof(c), 0, ctypes.sizeof(c))  # loaned memory holds an old sample
+    t, k = pc.t, pc.k
+    c.seq, c.session, c.obs_seq, c.obs_time_ns, c.obs_digest = seq, session, obs_seq, obs_time_ns, obs_digest
+    c.step_period_ns = step_period_ns
+    c.t, c.d, c.k, c.flags, c.frozen = t, D_SENT, k, 0, pc.frozen
+    acts = np.ctypeslib.as_array(c.actions)  # (T_MAX, D_MAX) float32 view of the payload
+    acts[:t, :ACTION_COLS] = pc.actions
+    acts[:t, DP] = pc.planned_dp
+    np.ctypeslib.as_array(c.anchors)[:k] = pc.anchors
+    c.send_time_ns = time.monotonic_ns() if send_time_ns is None else send_time_ns
