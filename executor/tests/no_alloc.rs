@@ -2,7 +2,8 @@
 //! `offer_chunk`, `tick`, `observation` and `telemetry` over more than 100,000 ticks that include
 //! chunk switches (with trajectories prefetched on the helper thread and calculated at the
 //! switch), rejected chunks, starvation and a full fallback cycle (Nominal → Stopping →
-//! Holding → Nominal).
+//! Holding → Nominal). The wake-up notification that goes with each observation published
+//! (`corridor_ipc::wake`) adds no allocation to the publish, with and without a listener.
 mod common;
 
 use common::line_chunk;
@@ -175,4 +176,69 @@ fn the_whole_runner_loop_allocates_nothing() {
     }
     assert!(ex.chunks_accepted() >= 10, "chunk switches happened: {}", ex.chunks_accepted());
     assert_eq!(sup.allocs, 0, "allocations in 20,000 loop iterations");
+}
+
+/// The executor's sink sends each observation with corridor-ipc's observation publisher, which
+/// notifies `{prefix}/wake` after the send (what wakes a blocked policy). The notification
+/// allocates nothing: an observation publish allocates exactly what a telemetry publish (no
+/// notifier) does, with no listener (what the wake-up costs when no policy blocks on it), with a
+/// listener that takes every wake-up, and with one that takes none (the notifier sends nothing
+/// more once a wake-up is pending, so the publisher never waits on a full socket: 5,000 sends
+/// return and the listener then finds one wake-up, not 5,000). Only the first send after a port
+/// joins (subscriber, listener) connects it, outside the counts, as in any iceoryx2 publisher.
+///
+/// The baseline is not zero: iceoryx2 0.10 allocates the shared state of every sample it loans
+/// (a 48-byte reference-counted cell, `ChunkMutSharedState`), so each publish allocates once.
+/// That is the publish's own, measured here so that the day it goes the test still holds.
+#[test]
+fn an_observations_wake_up_adds_no_allocation_to_its_publish() {
+    use std::time::Duration;
+
+    use corridor::{Observation, Telemetry};
+    use corridor_ipc::{Message, Publisher, Services, Subscriber};
+
+    const N: u64 = 5_000;
+    let prefix = format!("no-alloc-wake-{}-{}", std::process::id(), corridor_ipc::time::monotonic_ns());
+    let services = Services::builder().prefix(prefix).node_name("no-alloc-wake").open().expect("services");
+    let observations = (services.observation_publisher().expect("observation publisher"), services.observation_subscriber().expect("observation subscriber"));
+    let telemetry = (services.telemetry_publisher().expect("telemetry publisher"), services.telemetry_subscriber().expect("telemetry subscriber"));
+    /// Send one message; the allocation events of the send.
+    fn send<T: Message>((publisher, subscriber): &(Publisher<T>, Subscriber<T>), msg: &T) -> u64 {
+        let (r, n) = count(|| publisher.send_copy(msg));
+        assert_eq!(r.expect("send"), 1, "the subscriber got the message");
+        while subscriber.try_receive().expect("receive").is_some() {}
+        n.events()
+    }
+    let (obs, tel) = (Observation::zeroed(), Telemetry::zeroed());
+    // The first sends connect the subscribers.
+    send(&observations, &obs);
+    send(&telemetry, &tel);
+
+    let baseline: u64 = (0..N).map(|_| send(&telemetry, &tel)).sum();
+    let alone: u64 = (0..N).map(|_| send(&observations, &obs)).sum();
+
+    // A listener that takes every wake-up.
+    let wake = services.wake_listener().expect("wake listener");
+    send(&observations, &obs); // connects the listener
+    assert!(wake.wait(Duration::from_secs(5)).expect("wait"), "the connecting send woke the listener");
+    let mut woken = 0u64;
+    let mut with_listener = 0u64;
+    for _ in 0..N {
+        with_listener += send(&observations, &obs);
+        woken += u64::from(wake.wait(Duration::from_secs(5)).expect("wait"));
+    }
+
+    // A listener that takes none.
+    let ignored: u64 = (0..N).map(|_| send(&observations, &obs)).sum();
+    assert!(wake.wait(Duration::ZERO).expect("wait"), "woken by the ignored sends");
+    assert!(!wake.wait(Duration::ZERO).expect("wait"), "all of them one wake-up, taken");
+
+    assert!(is_counting());
+    assert_eq!(woken, N, "every observation woke the listener");
+    assert_eq!(observations.0.wake_errors(), 0, "no notification failed");
+    assert_eq!(
+        (alone, with_listener, ignored),
+        (baseline, baseline, baseline),
+        "allocations in {N} observation publishes (no listener, a listener taking each wake-up, one taking none) against {N} telemetry publishes"
+    );
 }

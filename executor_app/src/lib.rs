@@ -611,7 +611,7 @@ impl<R: Robot> Process<R> {
             self.ex.faults(),
             self.ex.transitions(),
             Timing { lateness: &self.stats.lateness, compute: &self.stats.compute, overruns: self.stats.overruns },
-            self.source.errors + self.sink.2,
+            self.source.errors + self.sink.2 + self.sink.0.wake_errors(),
             self.log.dropped + self.ex.events_dropped(),
         );
         if self.args.clock == ClockKind::Wall {

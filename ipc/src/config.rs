@@ -6,6 +6,7 @@ use iceoryx2::prelude::{LogLevel, NodeName, SignalHandlingMode};
 use iceoryx2::service::port_factory::PortFactory as _;
 
 use crate::services::open_service;
+use crate::wake::open_wake;
 use crate::{iceoryx2_config, security, ActionChunk, IpcError, Observation, ServiceKind, Services, Telemetry};
 use crate::{CHUNK_TAKEOVER_TIMEOUT, DEFAULT_PREFIX};
 
@@ -140,7 +141,7 @@ impl ServicesBuilder {
         self
     }
 
-    /// Create the node and open or create the three services.
+    /// Create the node and open or create the three services and the wake-up.
     pub fn open(self) -> Result<Services, IpcError> {
         let c = &self.config;
         for (what, v) in [
@@ -175,17 +176,19 @@ impl ServicesBuilder {
         let chunk = open_service::<ActionChunk>(&node, c)?;
         let observation = open_service::<Observation>(&node, c)?;
         let telemetry = open_service::<Telemetry>(&node, c)?;
+        // With the observation service, so whoever finds that one finds its wake-up too.
+        let wake = open_wake(&node, c)?;
         // iceoryx2 created what was missing (0750 directories): narrow ours, and check that
         // its files of this node and these services are owner-only.
         let node_id = node.id().value();
         for d in security::directories(&iox_config, Some(node_id)) {
             security::secure_dir(&d)?;
         }
-        let hashes = [chunk.service_hash().as_str(), observation.service_hash().as_str(), telemetry.service_hash().as_str()];
+        let hashes = [chunk.service_hash().as_str(), observation.service_hash().as_str(), telemetry.service_hash().as_str(), wake.service_hash().as_str()];
         if let Some(e) = security::exposed_files(&iox_config, node_id, &hashes).into_iter().next() {
             return Err(IpcError::Permissions { path: e.path, mode: e.mode });
         }
-        Ok(Services { node, config: self.config, takeover: self.takeover, chunk, observation, telemetry })
+        Ok(Services { node, config: self.config, takeover: self.takeover, chunk, observation, telemetry, wake })
     }
 }
 

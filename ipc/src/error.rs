@@ -4,7 +4,10 @@ use std::path::PathBuf;
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::listener::{ListenerCreateError, ListenerWaitError};
+use iceoryx2::port::notifier::NotifierCreateError;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 
 use crate::CHUNK_PUBLISHERS;
@@ -116,4 +119,23 @@ pub enum IpcError {
     /// Receiving failed (too many samples borrowed, or a broken connection).
     #[error("cannot receive a sample: {0}")]
     Receive(#[source] ReceiveError),
+    /// The wake-up event service could not be opened or created (one of that name with
+    /// smaller capacities exists).
+    #[error("cannot open or create event service `{name}`: {source}")]
+    Event {
+        /// Service name.
+        name: String,
+        /// Cause.
+        #[source]
+        source: EventOpenOrCreateError,
+    },
+    /// The observation publisher's wake-up notifier could not be created.
+    #[error("cannot create the wake-up notifier: {0}")]
+    Notifier(#[source] NotifierCreateError),
+    /// A wake-up listener could not be created (e.g. `max_subscribers` listeners exist).
+    #[error("cannot create a wake-up listener: {0}")]
+    Listener(#[source] ListenerCreateError),
+    /// Waiting for a wake-up failed.
+    #[error("cannot wait for a wake-up: {0}")]
+    Wait(#[source] ListenerWaitError),
 }

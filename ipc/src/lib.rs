@@ -11,6 +11,10 @@
 //! | `{prefix}/scene`         | [`SceneState`]                  | executor (sim)| camera         |
 //! | `{prefix}/image`         | [`ImageFrame`]                  | camera        | vision policy  |
 //!
+//! and one event service, opened with the three: `{prefix}/wake`, which the observation
+//! publisher notifies after every observation it sends, so a policy blocks on a
+//! [`WakeListener`] instead of polling ([`wake`]).
+//!
 //! The prefix defaults to [`DEFAULT_PREFIX`] (`"corridor"`); tests pass a unique one so they can
 //! run in parallel without seeing each other's samples.
 //!
@@ -54,7 +58,8 @@
 //! ## Hot-path contract
 //! [`ServicesBuilder::open`] and the `*_publisher`/`*_subscriber` constructors allocate and may
 //! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
-//! [`Publisher::publish_with`] and [`Publisher::send_copy`] do not allocate and never block:
+//! [`Publisher::publish_with`] and [`Publisher::send_copy`] (with the observation publisher's
+//! wake-up notification) do not allocate and never block:
 //! they either return a sample, `None`, or an error value (all error types are `Copy`).
 //! A publisher loans the sample for its next message ahead of time, right after each send (see
 //! [Loan-ahead](Publisher#loan-ahead)): that is where a publish spends its loan, not before the
@@ -78,6 +83,7 @@ mod message;
 mod publisher;
 mod services;
 mod subscriber;
+pub mod wake;
 
 pub mod flags;
 pub mod security;
@@ -97,6 +103,7 @@ pub use publisher::{PublishError, Publisher};
 pub use security::{cleanup_dead_nodes, iceoryx2_config, DeadNodeCleanup};
 pub use services::{CameraServices, Channel, Participants, PublisherState, Services};
 pub use subscriber::{Received, Subscriber};
+pub use wake::WakeListener;
 
 /// Publishers the chunk service admits: one commanding process per arm.
 pub const CHUNK_PUBLISHERS: usize = 1;

@@ -65,6 +65,10 @@ pub struct Publisher<T: Message> {
     /// failed (then the next publish loans, and reports the error if it fails again).
     spare: core::cell::Cell<Option<iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>>>,
     inner: iceoryx2::port::publisher::Publisher<ServiceKind, T, ()>,
+    /// Notified after every send (the observation publisher: [`crate::wake`]).
+    wake: Option<iceoryx2::port::notifier::Notifier<ServiceKind>>,
+    /// Notifications that failed.
+    wake_errors: core::cell::Cell<u64>,
 }
 
 impl<T: Message> Debug for Publisher<T> {
@@ -72,7 +76,7 @@ impl<T: Message> Debug for Publisher<T> {
         let spare = self.spare.take();
         let armed = spare.is_some();
         self.spare.set(spare);
-        f.debug_struct("Publisher").field("inner", &self.inner).field("spare_loaned", &armed).finish()
+        f.debug_struct("Publisher").field("inner", &self.inner).field("spare_loaned", &armed).field("wakes", &self.wake.is_some()).finish()
     }
 }
 
@@ -100,9 +104,21 @@ fn demote(p: *const u8, len: usize) {
 
 impl<T: Message> Publisher<T> {
     pub(crate) fn new(inner: iceoryx2::port::publisher::Publisher<ServiceKind, T, ()>) -> Self {
-        let p = Self { spare: core::cell::Cell::new(None), inner };
+        let p = Self { spare: core::cell::Cell::new(None), inner, wake: None, wake_errors: core::cell::Cell::new(0) };
         p.loan_ahead();
         p
+    }
+
+    /// Notify `wake` after every send from now on.
+    pub(crate) fn with_wake(mut self, wake: iceoryx2::port::notifier::Notifier<ServiceKind>) -> Self {
+        self.wake = Some(wake);
+        self
+    }
+
+    /// Wake-up notifications that failed (see [`crate::wake`]); the messages themselves were
+    /// sent. Always 0 for a publisher that notifies nobody.
+    pub fn wake_errors(&self) -> u64 {
+        self.wake_errors.get()
     }
 
     /// Loan and zero the next sample, unless one is waiting. A failure is not an error here:
@@ -120,11 +136,18 @@ impl<T: Message> Publisher<T> {
         }
     }
 
-    /// Send `sample` and demote its lines (still mapped: the publisher's data segment lives as
-    /// long as the publisher).
+    /// Send `sample`, wake the listeners (if this publisher has a notifier) and demote the
+    /// sample's lines (still mapped: the publisher's data segment lives as long as the
+    /// publisher). The notification goes after the send, so a woken listener finds the message.
     fn send_sample(&self, sample: iceoryx2::sample_mut::SampleMut<ServiceKind, T, ()>) -> Result<usize, IpcError> {
         let p = sample.payload() as *const T as *const u8;
         let r = sample.send().map_err(IpcError::Send);
+        if let (Ok(_), Some(n)) = (&r, &self.wake) {
+            // Never fatal: a listener that misses a wake-up finds the message at its timeout.
+            if n.notify().is_err() {
+                self.wake_errors.set(self.wake_errors.get() + 1);
+            }
+        }
         demote(p, core::mem::size_of::<T>());
         r
     }

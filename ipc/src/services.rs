@@ -9,6 +9,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 
 use crate::{ActionChunk, ImageFrame, IpcError, Message, Observation, Publisher, SceneState, ServiceKind, ServicesBuilder, ServicesConfig, Subscriber, Telemetry};
+use crate::wake::{self, WakeListener};
 use crate::{CHUNK_PUBLISHERS, EXECUTOR_PUBLISHERS};
 
 pub(crate) fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesConfig) -> Result<PortFactory<ServiceKind, T, ()>, IpcError> {
@@ -39,7 +40,7 @@ pub(crate) fn open_service<T: Message>(node: &Node<ServiceKind>, c: &ServicesCon
 
 const _: () = assert!(CHUNK_PUBLISHERS == 1 && EXECUTOR_PUBLISHERS == 1);
 
-/// The node and the three services. Create ports from it at start-up; it must outlive them
+/// The node, the three services and the observation wake-up (`{prefix}/wake`). Create ports from it at start-up; it must outlive them
 /// (ports keep the node's resources referenced, so dropping it early is safe but pointless).
 ///
 /// # Example
@@ -79,6 +80,7 @@ pub struct Services {
     pub(crate) chunk: PortFactory<ServiceKind, ActionChunk, ()>,
     pub(crate) observation: PortFactory<ServiceKind, Observation, ()>,
     pub(crate) telemetry: PortFactory<ServiceKind, Telemetry, ()>,
+    pub(crate) wake: iceoryx2::service::port_factory::event::PortFactory<ServiceKind>,
 }
 
 impl Services {
@@ -191,13 +193,20 @@ impl Services {
     }
     /// Publisher of observations (the executor): the service's single publisher slot, taken
     /// over from a dead holder like [`Services::chunk_publisher`]; held by a live process:
-    /// [`IpcError::ExecutorPublisherTaken`].
+    /// [`IpcError::ExecutorPublisherTaken`]. It notifies `{prefix}/wake` after every
+    /// observation it sends ([`crate::wake`]).
     pub fn observation_publisher(&self) -> Result<Publisher<Observation>, IpcError> {
-        self.exclusive_publisher(&self.observation, |service, holders| IpcError::ExecutorPublisherTaken { service, holders })
+        let p = self.exclusive_publisher(&self.observation, |service, holders| IpcError::ExecutorPublisherTaken { service, holders })?;
+        Ok(p.with_wake(wake::notifier(&self.wake)?))
     }
     /// Subscriber of observations (the policy).
     pub fn observation_subscriber(&self) -> Result<Subscriber<Observation>, IpcError> {
         make_subscriber(&self.observation, self.config.subscriber_buffer)
+    }
+    /// A listener of `{prefix}/wake`: blocks until the next observation is published, so a
+    /// policy waits without polling ([`WakeListener::wait`]).
+    pub fn wake_listener(&self) -> Result<WakeListener, IpcError> {
+        WakeListener::new(&self.wake)
     }
     /// Publisher of telemetry (the executor): single, as [`Services::observation_publisher`].
     pub fn telemetry_publisher(&self) -> Result<Publisher<Telemetry>, IpcError> {

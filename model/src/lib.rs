@@ -47,5 +47,5 @@ pub use policy::{ChunkShape, InferError, Policy};
 pub use chunking::Chunking;
 pub use feedback::Feedback;
 pub use latency::Latency;
-pub use runner::{Counters, FrameGate, Runner, RunnerConfig, StepOutcome};
+pub use runner::{Counters, FrameGate, Idle, Runner, RunnerConfig, StepOutcome, WAKE_TIMEOUT};
 pub use trigger::{Reason, Trigger};

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use corridor::msg::{ActionChunk, ChunkError, ChunkLimits, FrameError, FrameSpec, ImageFrame, Observation, Telemetry, OBS_FLAG_EPISODE_START, OBS_FLAG_SIM_CLOCK};
-use corridor_ipc::{IpcError, PublishError, Publisher, Subscriber};
+use corridor_ipc::{IpcError, PublishError, Publisher, Subscriber, WakeListener};
 use serde::Serialize;
 
 use crate::chunking::Chunking;
@@ -131,6 +131,50 @@ impl FrameGate {
                 Err(e) if !pulled || Instant::now() >= deadline => return Err(e),
                 Err(_) => std::thread::sleep(Duration::from_micros(100)),
             }
+        }
+    }
+}
+
+/// The longest an idle policy blocks on the observation wake-up before it polls anyway: bounds
+/// how late it sees an observation whose publisher notifies nobody (a stand-in for the
+/// executor) and how late it reads its stop flag after a signal that did not interrupt the wait.
+pub const WAKE_TIMEOUT: Duration = Duration::from_millis(10);
+
+/// How the loop waits while no observation is pending: blocked on the executor's wake-up
+/// (`{prefix}/wake`, [`corridor_ipc::wake`]) when it has a listener, else sleeping between polls.
+#[derive(Debug)]
+pub struct Idle {
+    wake: Option<WakeListener>,
+    timeout: Duration,
+    poll: Duration,
+}
+
+impl Idle {
+    /// Block on `wake` for at most `timeout`; without a listener (or when waiting fails), sleep
+    /// `poll` instead.
+    pub fn new(wake: Option<WakeListener>, timeout: Duration, poll: Duration) -> Self {
+        Self { wake, timeout, poll }
+    }
+
+    /// Sleep `poll` between polls (no wake-up).
+    pub fn polling(poll: Duration) -> Self {
+        Self::new(None, Duration::ZERO, poll)
+    }
+
+    /// Whether the loop blocks on the wake-up.
+    pub fn wakes(&self) -> bool {
+        self.wake.is_some()
+    }
+
+    /// Wait until an observation may be pending.
+    pub fn wait(&self) {
+        match &self.wake {
+            Some(w) => {
+                if w.wait(self.timeout).is_err() {
+                    std::thread::sleep(self.poll);
+                }
+            }
+            None => std::thread::sleep(self.poll),
         }
     }
 }
@@ -423,13 +467,13 @@ impl<P: Policy> Runner<P> {
         }
     }
 
-    /// Run until `stop` is set: [`Runner::step`], sleeping `poll` when idle.
-    pub fn run(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>, stop: &AtomicBool, poll: Duration) -> Result<(), IpcError> {
+    /// Run until `stop` is set: [`Runner::step`], waiting on `idle` when no chunk went out.
+    pub fn run(&mut self, observations: &Subscriber<Observation>, chunks: &Publisher<ActionChunk>, stop: &AtomicBool, idle: &Idle) -> Result<(), IpcError> {
         let mut last_report = Instant::now();
         tracing::info!(session = format_args!("{:016x}", self.session), first_seq = self.seq + 1, "policy session");
         while !stop.load(Ordering::Relaxed) {
             match self.step(observations, chunks)? {
-                StepOutcome::Idle | StepOutcome::Waiting => std::thread::sleep(poll),
+                StepOutcome::Idle | StepOutcome::Waiting => idle.wait(),
                 StepOutcome::Sent { .. } | StepOutcome::Dropped { .. } => {}
             }
             if last_report.elapsed() >= Duration::from_secs(10) {

@@ -157,7 +157,7 @@ pub struct RunSummary {
     pub compute_hist_ns: Vec<(u64, u64)>,
     /// Ticks run.
     pub ticks: u64,
-    /// IPC send/receive errors.
+    /// IPC send/receive errors (and failed observation wake-ups).
     pub ipc_errors: u64,
     /// Log events lost because the logger fell behind.
     pub events_dropped: u64,

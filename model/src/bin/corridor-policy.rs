@@ -11,7 +11,7 @@ use corridor_process::ProcessError;
 use corridor_model::bench::{run_bench, BenchError};
 use corridor_model::chunk_faults::{FaultConfig, FaultKind, PerturbConfig, PerturbError, Perturbed};
 use corridor_model::chunking::{GuideMethod, RtcGuide};
-use corridor_model::{BundleError, Chunking, FrameGate, Latency, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome};
+use corridor_model::{BundleError, Chunking, FrameGate, Idle, Latency, OnnxOptions, OnnxPolicy, Policy, Runner, RunnerConfig, ScriptedExpert, StepOutcome, WAKE_TIMEOUT};
 use corridor_tasks::ChunkConfig;
 
 #[derive(Parser, Debug)]
@@ -170,7 +170,9 @@ struct RunArgs {
     /// Only infer on OBS_FLAG_REQUEST_CHUNK / OBS_FLAG_EPISODE_START (and before the first chunk).
     #[arg(long)]
     lockstep: bool,
-    /// Sleep between polls when no observation is pending (µs) [range: 1 <= x <= 1000000]
+    /// Sleep between polls when no observation is pending and the executor's wake-up event
+    /// (`{prefix}/wake`) cannot be had; with it the policy blocks until the next observation
+    /// (µs) [range: 1 <= x <= 1000000]
     #[arg(long, default_value_t = 500, value_parser = flags::int::<u64>(1, 1_000_000))]
     poll_us: u64,
     /// Sequence number of the first chunk (default: the monotonic clock in ns, so a restarted
@@ -428,9 +430,20 @@ fn serve<P: Policy>(
     if let Some(g) = frames {
         runner = runner.with_frames(g);
     }
-    runner.run(observations, chunks, stop, poll)?;
+    runner.run(observations, chunks, stop, &idle(services, poll))?;
     log_stopped(&runner);
     Ok(())
+}
+
+/// Block on the executor's wake-up between observations; poll every `poll` without it.
+fn idle(services: &Services, poll: Duration) -> Idle {
+    match services.wake_listener() {
+        Ok(w) => Idle::new(Some(w), WAKE_TIMEOUT, poll),
+        Err(e) => {
+            tracing::warn!(error = %e, poll_us = poll.as_micros() as u64, "no wake-up listener: polling for observations");
+            Idle::polling(poll)
+        }
+    }
 }
 
 /// The closing lines: what the policy did, and what the executor said back.
@@ -473,6 +486,7 @@ fn serve_perturbed<P: Policy>(
         runner = runner.with_frames(g);
     }
     tracing::info!(session = format_args!("{:016x}", runner.session()), first_seq = cfg.first_seq, "policy session");
+    let idle = idle(services, poll);
     let mut last_report = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let outcome = runner.step(observations, chunks)?;
@@ -480,7 +494,7 @@ fn serve_perturbed<P: Policy>(
         runner.policy_mut().note(&outcome);
         match outcome {
             StepOutcome::Sent { seq, obs_seq, .. } if corrupted => tracing::debug!(seq, obs_seq, "chunk sent corrupted"),
-            StepOutcome::Idle | StepOutcome::Waiting => std::thread::sleep(poll),
+            StepOutcome::Idle | StepOutcome::Waiting => idle.wait(),
             StepOutcome::Sent { .. } | StepOutcome::Dropped { .. } => {}
         }
         if last_report.elapsed() >= Duration::from_secs(10) {

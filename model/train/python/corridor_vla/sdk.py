@@ -1118,7 +1118,21 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 if duration_s is not None and now - t0 > duration_s:
                     summ.stop_reason = f"duration {duration_s:g} s"
                     break
-                time.sleep(poll_s)
+                # Block on the executor's observation wake-up (corridor_sdk.wake) when it can be had,
+                # 50 ms at most (the checks above run that often); without it, sleep poll_s.
+                waiter = getattr(conn, "waiter", False)
+                if waiter is False:
+                    conn.waiter = waiter = None
+                    if zenoh is None:
+                        try:
+                            from corridor_sdk.wake import ObservationWaiter
+                            conn.waiter = waiter = ObservationWaiter(prefix, node=conn.node)
+                        except (ImportError, RuntimeError) as e:  # not installed, or no wake-up service
+                            log.info("polling for observations every %g s (no wake-up: %s)", poll_s, e)
+                if waiter is None:
+                    time.sleep(poll_s)
+                else:
+                    waiter.wait(0.05)
                 continue
             last_obs_t = now
             flags = pending | int(latest.flags)
