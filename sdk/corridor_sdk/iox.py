@@ -16,6 +16,7 @@ from typing import Any, Callable, Dict, Optional
 
 from . import wire
 from .errors import ChunkPublisherTakenError, ContractError, ExecutorNotFoundError, SdkError
+from .wake import ObservationWaiter, WakeError
 from .wire import ActionChunk, Observation, Telemetry
 
 log = logging.getLogger("corridor_sdk")
@@ -104,9 +105,16 @@ def open_service(iox2: Any, node: Any, name: str, cls: Any, deadline: float, pee
         return srv
 
 
+#: The longest a wait on the executor's wake-up blocks: the serve loop's timeout and presence
+#: checks run at least this often.
+WAKE_TIMEOUT_S = 0.05
+
+
 class Connection:
     """The node, the observation subscriber and the (single) chunk publisher on ``prefix``,
-    and the subscriber of the executor's telemetry (None when it cannot be had)."""
+    the subscriber of the executor's telemetry (None when it cannot be had), and the listener of
+    its observation wake-up ``{prefix}/wake`` (:mod:`corridor_sdk.wake`; None, polling, when the
+    executor offers none)."""
 
     def __init__(self, prefix: str, connect_timeout_s: float = 10.0, takeover_timeout_s: float = 1.0):
         iox2 = import_iceoryx2()
@@ -126,7 +134,19 @@ class Connection:
         self.telemetry_name = f"{prefix}/telemetry"
         self.telemetry = self._telemetry_subscriber()
         self.publisher = self._chunk_publisher(takeover_timeout_s)
+        # The waiter before the subscriber: a notification of the first observation is not missed.
+        self.waiter = self._waiter()
         self.subscriber = self.obs_srv.subscriber_builder().buffer_size(4).create()
+
+    def _waiter(self) -> Optional[ObservationWaiter]:
+        """The listener of the executor's observation wake-up, or None (logged): an executor
+        without it (an older one, a stand-in) is served by polling. Created with the other
+        services, so one try, no wait."""
+        try:
+            return ObservationWaiter(self.prefix, node=self.node)
+        except WakeError as e:
+            log.info("no observation wake-up (%s): polling for observations", e)
+            return None
 
     def _telemetry_subscriber(self):
         """The subscriber of the executor's telemetry, or None (warned): the feedback is a
@@ -190,12 +210,15 @@ class Connection:
         """The oldest pending observation (a copy; the sample goes back at once), or None."""
         return take(self.subscriber, Observation)
 
-    def wait(self, timeout_s: float) -> None:
-        """Wait for the next observation, at most ``timeout_s``; :func:`corridor_sdk.serve` calls
-        it when nothing is pending, then reads again. This is the one place the serve loop waits:
-        today it sleeps ``timeout_s`` (the loop's ``poll_s``) and polls again; an iceoryx2 event
-        listener woken by the executor's notification on each observation plugs in here."""
-        time.sleep(timeout_s)
+    def wait(self, poll_s: float) -> None:
+        """Wait for the next observation; :func:`corridor_sdk.serve` calls it when nothing is
+        pending, then reads again (the one place the serve loop waits). With the executor's
+        wake-up it blocks in the kernel until the executor notifies an observation, at most
+        :data:`WAKE_TIMEOUT_S`; without it, it sleeps ``poll_s`` and the loop polls again."""
+        if self.waiter is None:
+            time.sleep(poll_s)
+        else:
+            self.waiter.wait(WAKE_TIMEOUT_S)
 
     def receive_telemetry(self) -> Optional[Telemetry]:
         """The oldest pending telemetry record (a copy), or None (also without a subscriber)."""
@@ -214,6 +237,9 @@ class Connection:
         return self.obs_srv.dynamic_config.number_of_publishers > 0
 
     def close(self) -> None:
+        if getattr(self, "waiter", None) is not None:
+            self.waiter.close()
+            self.waiter = None
         for a in ("subscriber", "publisher", "telemetry"):
             p = getattr(self, a, None)
             if p is not None:

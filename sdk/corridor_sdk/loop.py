@@ -188,6 +188,11 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
     when another process holds ``{prefix}/chunk``, :class:`ContractError` on a type mismatch, and
     the ValueError of :func:`prepare_chunk` (naming the field) when ``act`` returns a bad chunk.
 
+    Between observations the loop waits on the transport (``Connection.wait``): over iceoryx2 it
+    blocks on the executor's observation wake-up (``{prefix}/wake``, :mod:`corridor_sdk.wake`),
+    so it costs no CPU and answers as soon as an observation is there; an executor without the
+    wake-up, and Zenoh, are polled every ``poll_s``.
+
     ``zenoh``: talk to ``corridor bridge robot`` over Zenoh instead of iceoryx2 (a policy on
     another machine, :mod:`corridor_sdk.zenoh_link`); ``prefix`` is then only a label. The
     executor's absence over a network is a silence, so ``idle_timeout_s`` ends the run.
