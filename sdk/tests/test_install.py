@@ -21,31 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
+from sdk_helpers import REPO, executor, missing, native_env
 
-REPO = Path(__file__).resolve().parents[2]
 README = REPO / "README.md"
-STRICT = bool(os.environ.get("CORRIDOR_STRICT"))
-
-
-def _missing(reason: str) -> None:
-    if STRICT:
-        pytest.fail(reason)
-    pytest.skip(reason)
-
-
-def _executor() -> Path:
-    env = os.environ.get("CORRIDOR_EXECUTOR")
-    if env:
-        return Path(env)
-    roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
-    for root in [*roots, REPO / "target"]:
-        for prof in ("release", "debug"):
-            p = root / prof / "corridor-executor"
-            if p.exists():
-                return p
-    _missing("corridor-executor is not built (cargo build --release -p corridor-executor-app --bin corridor-executor)")
-    raise AssertionError("unreachable")
 
 
 def readme_install_section() -> str:
@@ -85,12 +63,12 @@ def _pip_install(venv: Path, env: dict, cwd: Path) -> None:
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=cwd)
     if r.returncode != 0 and re.search(r"(?i)could not find a version|connection|network|resolve host|timed out", r.stderr):
         # Not the package's fault; still a failure under make test (CORRIDOR_STRICT): the registry is required.
-        _missing(f"pip could not reach the package registry: {r.stderr.strip().splitlines()[-1]}")
+        missing(f"pip could not reach the package registry: {r.stderr.strip().splitlines()[-1]}")
     assert r.returncode == 0, r.stderr[-3000:]
 
 
 def test_pip_install_sdk_in_a_fresh_venv_runs_the_readme_example_3_of_3(tmp_path):
-    exe = _executor()
+    exe = executor()
     pip_line, example = readme_blocks()
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
@@ -114,7 +92,8 @@ def test_pip_install_sdk_in_a_fresh_venv_runs_the_readme_example_3_of_3(tmp_path
     prefix = f"sdk-install-{os.getpid()}-{time.monotonic_ns() % 10**9}"
     summary = tmp_path / "executor.json"
     ex = subprocess.Popen([str(exe), "--clock", "sim", "--task", "reach", "--episodes", "3", "--prefix", prefix,
-                           "--summary-json", str(summary)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                           "--summary-json", str(summary)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          env=native_env(dict(os.environ)))
     try:
         pol = subprocess.run([py, "example.py", prefix], capture_output=True, text=True, timeout=300, env=env, cwd=work)
         rc_exec = ex.wait(timeout=120)

@@ -32,13 +32,7 @@ sys.path.insert(0, str(SDK))
 
 from corridor_sdk.wake import ObservationWaiter, WakeError, service_name  # noqa: E402
 
-STRICT = bool(os.environ.get("CORRIDOR_STRICT"))
-
-
-def _missing(reason: str) -> None:
-    if STRICT:
-        pytest.fail(reason)
-    pytest.skip(reason)
+from sdk_helpers import executor, missing as _missing, native_env  # noqa: E402
 
 
 def _iox2():
@@ -63,28 +57,11 @@ def _wire():
 
 
 def _executor() -> Path:
-    env = os.environ.get("CORRIDOR_EXECUTOR")
-    if env:
-        if not Path(env).exists():
-            _missing(f"CORRIDOR_EXECUTOR={env} does not exist")
-        return Path(env)
-    roots = [Path(os.environ["CARGO_TARGET_DIR"])] if os.environ.get("CARGO_TARGET_DIR") else []
-    roots.append(REPO / "target")
-    for root in roots:
-        for prof in ("release", "debug"):
-            p = root / prof / "corridor-executor"
-            if p.exists():
-                return p
-    _missing("corridor-executor not built (cargo build --release -p corridor-executor-app --bin corridor-executor)")
-    raise AssertionError("unreachable")
+    return executor()
 
 
 def _env() -> dict:
-    env = dict(os.environ)
-    native = REPO / ".native"
-    libs = [str(native / "mujoco" / "lib"), str(native / "onnxruntime" / "lib")]
-    env["LD_LIBRARY_PATH"] = os.pathsep.join(libs + ([env["LD_LIBRARY_PATH"]] if env.get("LD_LIBRARY_PATH") else []))
-    return env
+    return native_env(dict(os.environ))
 
 
 def _prefix(tag: str) -> str:

@@ -216,6 +216,13 @@ def test_trigger_lockstep_answers_requests_and_episode_starts_async_the_threshol
     assert sdk.Trigger("async", 0.0).decide(5, 0) == "no_chunk"
 
 
+def test_corridor_vla_sdk_is_the_package_re_exported():
+    from corridor_vla import sdk as old
+
+    assert old.serve is sdk.serve and old.Policy is sdk.Policy and old.main is sdk.main
+    assert set(sdk.__all__) <= set(dir(old))
+
+
 def test_the_catch_up_weights_are_the_rust_ones():
     """freeze's catch-up shares (the SDK computes them in numpy) against corridor::rtc::catch_up_weights."""
     for n in (0, 1, 2, 3, 7, 10, 33, 64):
@@ -761,6 +768,29 @@ def test_without_the_executor_s_telemetry_serving_goes_on_and_says_so(caplog):
     assert c.seq == 1 and s.chunks_sent == 1 and s.telemetry_records == 0 and s.executor_faults == s.executor_states == {}
     assert s.measured_delay_ms_p50 is None
     assert f"no executor feedback: cannot subscribe to {prefix}/telemetry (DoesNotExist); serving without it" in caplog.messages
+
+
+def test_over_iceoryx2_the_loop_blocks_on_the_executor_s_wake_up(tmp_path, monkeypatch):
+    """Between observations serve() waits on the executor's observation wake-up ({prefix}/wake)
+    and is woken by the observations (without the service it would poll: no waiter at all)."""
+    _iceoryx2()
+    woken = []
+
+    class Counting(iox.ObservationWaiter):
+        def wait(self, timeout_s):
+            got = super().wait(timeout_s)
+            woken.append(got)
+            return got
+
+    monkeypatch.setattr(iox, "ObservationWaiter", Counting)
+    prefix = _prefix("wake")
+    proc, summary = _start_executor(prefix, tmp_path, "--plant", "mock", "--task", "reach", "--episodes", "1", "--clock", "sim")
+    try:
+        s = sdk.serve(sdk.LinePolicy(), prefix=prefix, mode="lockstep", connect_timeout_s=20, idle_timeout_s=20)
+    finally:
+        _stop(proc)
+    assert s.chunks_sent > 0 and s.stop_reason.startswith("the executor left"), s.to_dict()
+    assert woken.count(True) > 0, woken  # woken by observations, not only by the timeout
 
 
 def test_a_second_chunk_publisher_is_refused_clearly(tmp_path):
