@@ -58,8 +58,9 @@ def _fresh_env(venv: Path) -> dict:
     return env
 
 
-def _pip_install(venv: Path, env: dict, cwd: Path) -> None:
-    cmd = [str(venv / "bin" / "python"), "-m", "pip", "install", "--disable-pip-version-check", "--quiet", str(REPO / "sdk")]
+def _pip_install(pip_line: str, venv: Path, env: dict, cwd: Path) -> None:
+    """The README's pip line, run in ``cwd`` (a copy of the repository's sdk/ is there)."""
+    cmd = [str(venv / "bin" / "python"), "-m", *pip_line.split(), "--disable-pip-version-check", "--quiet"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env, cwd=cwd)
     if r.returncode != 0 and re.search(r"(?i)could not find a version|connection|network|resolve host|timed out", r.stderr):
         # Not the package's fault; still a failure under make test (CORRIDOR_STRICT): the registry is required.
@@ -74,9 +75,11 @@ def test_pip_install_sdk_in_a_fresh_venv_runs_the_readme_example_3_of_3(tmp_path
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     env = _fresh_env(venv)
     assert shutil.which("cargo", path=env["PATH"]) is None, "the fresh environment must not have cargo"
-    work = tmp_path / "user"  # outside the repository: nothing imports from the source tree
-    work.mkdir()
-    _pip_install(venv, env, work)
+    # A user's clone, outside the repository: nothing imports from the source tree, and pip's
+    # in-place build writes nothing into it.
+    work = tmp_path / "user"
+    shutil.copytree(REPO / "sdk", work / "sdk", ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__", "tests"))
+    _pip_install(pip_line, venv, env, work)
 
     py = str(venv / "bin" / "python")
     probe = ("import importlib.util, json, corridor_sdk, numpy, iceoryx2; "
