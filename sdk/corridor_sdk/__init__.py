@@ -87,13 +87,13 @@ from .iox import Connection, check_contract
 from .loop import ACCUMULATED_FLAGS, ANSWERED_KEPT, Latency, ServeSummary, Trigger, serve
 from .observation import ObservationView, observation_problem
 from .policy import FunctionPolicy, Policy
-from .wire import OBS_FLAG_SIM_CLOCK
+from .wire import OBS_FLAG_SIM_CLOCK, ActionChunk, ImageFrame, Observation, Telemetry
 from .zenoh_link import ZenohConnection, ZenohLink
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ACCUMULATED_FLAGS", "ACTION_COLS", "ANSWERED_KEPT", "CameraNotFoundError", "Chunk", "ChunkLimits", "ChunkPublisherTakenError",
+    "ACCUMULATED_FLAGS", "ACTION_COLS", "ActionChunk", "ImageFrame", "Observation", "Telemetry", "ANSWERED_KEPT", "CameraNotFoundError", "Chunk", "ChunkLimits", "ChunkPublisherTakenError",
     "Connection", "ContractError", "DEFAULT_EPSILON", "DEFAULT_K", "D_SENT", "EXAMPLES", "ExecutorNotFoundError", "FrameError",
     "FrameSpec", "FrameView", "FunctionPolicy", "HoldPolicy", "ImageSubscriber", "Latency", "LinePolicy", "NoFrameError",
     "OBS_FLAG_SIM_CLOCK", "ObservationView", "Policy", "PreparedChunk", "STEP_PERIOD_NS", "SdkError", "ServeSummary", "Trigger",
