@@ -61,7 +61,9 @@ test: setup setup-franka test-nostd test-rust test-franka test-py
 # corridor and corridor-bridge (`corridor bridge robot`) binaries.
 test-py: setup-train ext
 	$(CARGO) build --release -q -p corridor-record --bin sim-bridge -p corridor-executor-app --bin corridor-executor -p corridor-model --bin corridor-policy -p corridor-cli --bin corridor -p corridor-bridge --bin corridor-bridge
-	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs model/train/tests
+	# sdk/ on the path: sdk.serve blocks on corridor_sdk.wake, the executor's observation wake-up.
+	CORRIDOR_STRICT=1 PYTHONPATH=sdk .venv/bin/python -m pytest -q -rs model/train/tests
+	CORRIDOR_STRICT=1 .venv/bin/python -m pytest -q -rs sdk/tests
 
 bench-py: setup-train ext
 	.venv/bin/python model/train/bench.py

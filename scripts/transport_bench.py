@@ -2,7 +2,8 @@
 """Side-by-side transport bench (docs/sdk.md, "Transports side by side"): the same payload, the same machine, two processes.
 
     .venv/bin/python scripts/transport_bench.py [--iters 2000] [--warmup 200] [--gap-us 1000] \\
-        [--json runs/transport_bench.json] [--md runs/transport_bench.md] [--only sdk,zenoh,lerobot,ws]
+        [--json runs/transport_bench.json] [--md runs/transport_bench.md] [--only sdk,zenoh,lerobot,ws] \\
+        [--sdk-idle wake|spin]
 
 Payload: the real messages, ``ActionChunk`` (T = 50 steps, D = 10 float32 columns, K = 3 anchors)
 and ``Observation`` (``corridor_vla.wire``, the mirrors of ``corridor::msg``). Two figures per
@@ -26,7 +27,12 @@ Transports:
     as corridor-ipc sizes the services) polls, yielding between tries, and copies it out. Round
     trip: the policy process runs the SDK's own serve loop (``sdk.serve``, lockstep, the policy
     returning a fixed ``Chunk`` with its plan and anchors, so the SDK's checks of every chunk
-    are in the figure; ``poll_s = 0``: the loop yields instead of sleeping 200 us between polls).
+    are in the figure). ``--sdk-idle wake`` (default): the executor end notifies
+    ``{prefix}/wake`` after each observation, as corridor-ipc's observation publisher does, and
+    the serve loop blocks on it (``corridor_sdk.wake``); ``spin``: no wake-up service, the loop
+    polls without sleeping (``poll_s = 0``, yielding), the figure before the wake-up existed. The
+    row also has the serve loop's CPU while it waits for an observation (``idle_cpu_pct``: its
+    process CPU time over 2 s before the first observation, in % of one core).
 (b) ``zenoh``: ``corridor bridge bench`` (Rust: the policy's iceoryx2 -> policy bridge -> Zenoh TCP
     loopback -> robot bridge -> the executor's iceoryx2, bridges polling every 100 us), run as
     it is and its ``--json`` read back.
@@ -42,7 +48,8 @@ Transports:
     pushes chunks, stamped before packing; the client unpacks, then stamps.
 
 Output: a markdown table (p50/p90/p99 per figure and transport, and each transport's p50 over
-(a)'s), the goals (a) >= 100x faster than (c) at p50, (b) <= 200 us p50, and the 1-minute load
+(a)'s), the goals (a) >= 100x faster than (c) at p50, (a)'s round trip p50 <= 50 us and
+p99 <= 200 us, (a)'s serve loop <= 2 % of a core while waiting, (b) <= 200 us p50, and the 1-minute load
 average before and after each transport; the same as JSON with ``--json``.
 """
 
@@ -50,6 +57,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import ctypes
 import json
 import os
 import platform
@@ -85,9 +93,15 @@ def quantiles(ns: List[int]) -> Dict[str, Any]:
 
 def _py_env() -> Dict[str, str]:
     env = dict(os.environ)
-    pkg = str(REPO / "model" / "train" / "python")
-    env["PYTHONPATH"] = os.pathsep.join([pkg] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    pkgs = [str(REPO / "model" / "train" / "python"), str(REPO / "sdk")]
+    env["PYTHONPATH"] = os.pathsep.join(pkgs + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     return env
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU time (s) of process ``pid`` so far (/proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _child(role: str, a: argparse.Namespace, *extra: str) -> subprocess.Popen:
@@ -208,10 +222,11 @@ def _sdk_serve_policy(a) -> int:
 
 def bench_sdk(a) -> Dict[str, Any]:
     from corridor_vla.loopback import ExecutorEnd
-    from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
 
     total = a.warmup + a.iters
-    row: Dict[str, Any] = {"transport": "sdk-iceoryx2", "label": "(a) Python SDK over iceoryx2", "load_before": load1()}
+    wake = a.sdk_idle == "wake"
+    row: Dict[str, Any] = {"transport": "sdk-iceoryx2", "label": "(a) Python SDK over iceoryx2" + (", woken by events" if wake else ", polling"),
+                           "sdk_idle": a.sdk_idle, "load_before": load1()}
 
     # hand-off
     prefix = f"tbench-sdk-{os.getpid()}-h"
@@ -243,23 +258,56 @@ def bench_sdk(a) -> Dict[str, Any]:
     row["handoff_lost"] = total - seen
 
     # round trip
-    prefix = f"tbench-sdk-{os.getpid()}-r"
+    rtt, lost, row["idle_cpu_pct"] = _roundtrip(a, "sdk-serve-policy", wake, "r")
+    row["roundtrip_us"] = quantiles(rtt)
+    row["roundtrip_lost"] = lost
+    row["load_after"] = load1()
+    row["notes"] = ("hand-off: stamp before the loan, chunk written in place (sdk.write_chunk), sent, copied out by the executor end; "
+                    "round trip through sdk.serve (lockstep) including its chunk checks (prepare_chunk), "
+                    + ("blocked on {prefix}/wake between observations" if wake else "polling without sleeping (poll_s = 0)")
+                    + f"; serve loop CPU while waiting {row['idle_cpu_pct']} % of a core")
+    return row
+
+
+def _roundtrip(a, role: str, wake: bool, tag: str):
+    """The round trip against the policy child ``role``: observations published (and, with
+    ``wake``, ``{prefix}/wake`` notified, as corridor-ipc does) by an executor end, each answered
+    before the next. Returns the round trips (ns, after warm-up), the observations left
+    unanswered, and the child's CPU while it waited for the first observation (% of a core)."""
+    from corridor_vla.loopback import ExecutorEnd
+    from corridor_vla.wire import OBS_FLAG_EPISODE_START, OBS_FLAG_REQUEST_CHUNK
+
+    total = a.warmup + a.iters
+    prefix = f"tbench-{tag}-{os.getpid()}-r"
     end = ExecutorEnd(prefix, create=True)
-    p = _child("sdk-serve-policy", a, "--prefix", prefix)
+    notifier = None
+    if wake:
+        sys.path.insert(0, str(REPO / "sdk"))
+        from corridor_sdk.wake import WakeNotifier
+
+        notifier = WakeNotifier(prefix, node=end.node)  # before the policy connects, as an executor's
+    p = _child(role, a, "--prefix", prefix)
     rtt: List[int] = []
     lost = 0
     try:
         def alive() -> None:
             if p.poll() is not None:
-                raise RuntimeError(f"the SDK policy exited {p.returncode}: {p.communicate()[1][-1500:]}")
+                raise RuntimeError(f"the policy ({role}) exited {p.returncode}: {p.communicate()[1][-1500:]}")
 
         end.wait_policy(60, alive)
+        # Connected, nothing published yet: the policy waits.
+        time.sleep(0.5)
+        c0, t0 = _cpu_s(p.pid), time.monotonic()
+        time.sleep(2.0)
+        idle_cpu = round(100 * (_cpu_s(p.pid) - c0) / (time.monotonic() - t0), 2)
         gap = a.gap_us * 1e-6
         for i in range(total):
             time.sleep(gap)
             o = observation(i + 1, OBS_FLAG_REQUEST_CHUNK | (OBS_FLAG_EPISODE_START if i == 0 else 0))
             o.time_ns = time.monotonic_ns()
             end.publish(o)
+            if notifier is not None:
+                notifier.notify()
             want = i + 1
 
             def got():
@@ -270,17 +318,66 @@ def bench_sdk(a) -> Dict[str, Any]:
 
             t1 = _spin_until(time.monotonic() + 2.0, got)
             if t1 is None:
+                alive()
                 lost += 1
             elif i >= a.warmup:
                 rtt.append(t1 - int(o.time_ns))
     finally:
-        end.close()  # the SDK sees its executor leave and returns
-    _finish(p, "sdk serve policy")
+        if notifier is not None:
+            notifier.close()
+        end.close()  # the policy sees its executor leave and returns
+    _finish(p, f"policy ({role})")
+    return rtt, lost, idle_cpu
+
+
+def _floor_policy(a) -> int:
+    """Child: the transport alone. Blocked on ``{prefix}/wake``; woken, it copies the newest
+    observation out and answers with a chunk written once in advance (only its seq and the
+    observation's seq and time set): no chunk checks, no digest, no serve loop."""
+    from corridor_vla import sdk, wire
+
+    sys.path.insert(0, str(REPO / "sdk"))
+    from corridor_sdk.wake import ObservationWaiter
+
+    conn = sdk.Connection(a.prefix, connect_timeout_s=30)
+    waiter = ObservationWaiter(a.prefix, node=conn.node)
+    acts, plan, anchors = fixed_chunk()
+    proto = wire.ActionChunk()
+    sdk.write_chunk(proto, sdk.prepare_chunk(sdk.Chunk(acts, plan, anchors)), seq=1, session=0xF100, obs_seq=0, obs_time_ns=0, obs_digest=0)
+    size = ctypes.sizeof(proto)
+    seq, last = 0, time.monotonic()
+    while time.monotonic() - last < 30 and conn.executor_present():
+        o = None
+        while True:
+            x = conn.receive()
+            if x is None:
+                break
+            o = x
+        if o is None:
+            waiter.wait(0.05)
+            continue
+        last = time.monotonic()
+        seq += 1
+
+        def fill(c, o=o, seq=seq):
+            ctypes.memmove(ctypes.addressof(c), ctypes.addressof(proto), size)
+            c.seq, c.obs_seq, c.obs_time_ns = seq, o.seq, o.time_ns
+
+        conn.send(fill)
+    waiter.close()
+    conn.close()
+    print(json.dumps({"answered": seq}))
+    return 0
+
+
+def bench_floor(a) -> Dict[str, Any]:
+    """(a0): the round trip of (a) without the SDK: the transport's floor from Python."""
+    row: Dict[str, Any] = {"transport": "iceoryx2-floor", "label": "(a0) iceoryx2 from Python, woken by events, no SDK checks", "load_before": load1()}
+    rtt, row["roundtrip_lost"], row["idle_cpu_pct"] = _roundtrip(a, "floor-policy", True, "floor")
     row["roundtrip_us"] = quantiles(rtt)
-    row["roundtrip_lost"] = lost
     row["load_after"] = load1()
-    row["notes"] = ("hand-off: stamp before the loan, chunk written in place (sdk.write_chunk), sent, copied out by the executor end; "
-                    "round trip through sdk.serve (lockstep, poll_s = 0) including its chunk checks (prepare_chunk)")
+    row["notes"] = ("round trip only: the policy process blocked on {prefix}/wake, the newest observation copied out, a chunk written "
+                    f"in advance copied into the loan (no prepare_chunk, no digest); CPU while waiting {row['idle_cpu_pct']} % of a core")
     return row
 
 
@@ -534,6 +631,20 @@ def goals(rows: Dict[str, Dict[str, Any]]) -> List[Dict[str, Any]]:
         else:
             g.update(met=None, why="(c) or (a) not measured" + (f": {c['not_measured']}" if c and c.get("not_measured") else ""))
         out.append(g)
+    rt = (a or {}).get("roundtrip_us", {})
+    for q, bound in (("p50", 50), ("p99", 200)):
+        g = {"goal": f"(a) round trip {q} <= {bound} us"}
+        if q in rt:
+            g.update(value=rt[q], unit="µs", met=rt[q] <= bound)
+        else:
+            g.update(met=None, why="(a) not measured")
+        out.append(g)
+    g = {"goal": "(a) serve loop CPU while waiting <= 2 % of a core"}
+    if a and "idle_cpu_pct" in a:
+        g.update(value=a["idle_cpu_pct"], unit="%", met=a["idle_cpu_pct"] <= 2)
+    else:
+        g.update(met=None, why="(a) not measured")
+    out.append(g)
     for fig in ("handoff_us", "roundtrip_us"):
         g = {"goal": f"(b) <= 200 us p50, {fig[:-3]}"}
         if b and "p50" in b.get(fig, {}):
@@ -549,7 +660,7 @@ def markdown(rep: Dict[str, Any]) -> str:
     base = rows.get("sdk", {})
     lines = ["| transport | hand-off p50 / p90 / p99 (µs) | round trip p50 / p90 / p99 (µs) | hand-off p50 ÷ (a) | round trip p50 ÷ (a) | load 1 min |",
              "|---|---|---|---|---|---|"]
-    for key in ("sdk", "zenoh", "lerobot", "ws"):
+    for key in ("sdk", "floor", "zenoh", "lerobot", "ws"):
         r = rows.get(key)
         if r is None:
             continue
@@ -565,6 +676,8 @@ def markdown(rep: Dict[str, Any]) -> str:
             lines.append(f"- {g['goal']}: not evaluated ({g['why']})")
         elif "ratio" in g:
             lines.append(f"- {g['goal']}: {g['ratio']}× — {'met' if g['met'] else '**missed**'}")
+        elif "value" in g:
+            lines.append(f"- {g['goal']}: {g['value']} {g['unit']} — {'met' if g['met'] else '**missed**'}")
         else:
             lines.append(f"- {g['goal']}: {g['p50_us']} µs — {'met' if g['met'] else '**missed**'}")
     m = rep["machine"]
@@ -583,7 +696,7 @@ def _cpu_name() -> str:
     return platform.processor() or "?"
 
 
-BENCHES = {"sdk": bench_sdk, "zenoh": bench_zenoh, "lerobot": bench_lerobot, "ws": bench_ws}
+BENCHES = {"sdk": bench_sdk, "floor": bench_floor, "zenoh": bench_zenoh, "lerobot": bench_lerobot, "ws": bench_ws}
 
 
 def main(argv=None) -> int:
@@ -591,15 +704,18 @@ def main(argv=None) -> int:
     ap.add_argument("--iters", type=int, default=2000, help="measured samples per figure")
     ap.add_argument("--warmup", type=int, default=200, help="unmeasured samples first")
     ap.add_argument("--gap-us", type=int, default=1000, help="pause between samples (µs)")
-    ap.add_argument("--only", default="sdk,zenoh,lerobot,ws", help="comma-separated subset of sdk,zenoh,lerobot,ws")
+    ap.add_argument("--only", default="sdk,zenoh,lerobot,ws", help="comma-separated subset of sdk,floor,zenoh,lerobot,ws")
     ap.add_argument("--corridor-bin", help="the corridor binary (default target/release/corridor)")
+    ap.add_argument("--sdk-idle", choices=("wake", "spin"), default="wake",
+                    help="(a)'s serve loop between observations: blocked on the executor end's wake-up, or polling without sleeping")
     ap.add_argument("--json", help="write the report as JSON here")
     ap.add_argument("--md", help="write the markdown table here")
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--prefix", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.role:
-        return {"sdk-handoff-policy": _sdk_handoff_policy, "sdk-serve-policy": _sdk_serve_policy, "ws-server": _ws_server}[a.role](a)
+        return {"sdk-handoff-policy": _sdk_handoff_policy, "sdk-serve-policy": _sdk_serve_policy, "floor-policy": _floor_policy,
+                "ws-server": _ws_server}[a.role](a)
     if a.iters < 1 or a.warmup < 0 or a.gap_us < 0:
         ap.error("--iters >= 1, --warmup >= 0, --gap-us >= 0")
     sys.path.insert(0, str(REPO / "model" / "train" / "python"))

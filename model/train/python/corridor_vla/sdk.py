@@ -1123,7 +1123,7 @@ def serve(policy: Union[Policy, Callable[[ObservationView], Any]], prefix: str =
                 waiter = getattr(conn, "waiter", False)
                 if waiter is False:
                     conn.waiter = waiter = None
-                    if zenoh is None:
+                    if zenoh is None and getattr(conn, "node", None) is not None:
                         try:
                             from corridor_sdk.wake import ObservationWaiter
                             conn.waiter = waiter = ObservationWaiter(prefix, node=conn.node)
