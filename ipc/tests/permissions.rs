@@ -1,7 +1,8 @@
 //! The files the services live in are readable and writable by the owning user only: every
 //! shared-memory file this process maps under /dev/shm or whose name carries one of its ports,
-//! the services' static configs in iceoryx2's service directory, this node's files, and the
-//! directories they are in (narrowed by corridor-ipc from iceoryx2's 0750).
+//! the services' static configs in iceoryx2's service directory, the wake-up listener's socket,
+//! this node's files, and the directories they are in (narrowed by corridor-ipc from iceoryx2's
+//! 0750).
 
 use std::collections::BTreeSet;
 use std::os::unix::fs::MetadataExt;
@@ -38,10 +39,13 @@ fn service_files_are_owner_only() {
     let (cp, cs) = (services.chunk_publisher().expect("pub"), services.chunk_subscriber().expect("sub"));
     let (op, os) = (services.observation_publisher().expect("pub"), services.observation_subscriber().expect("sub"));
     let (tp, ts) = (services.telemetry_publisher().expect("pub"), services.telemetry_subscriber().expect("sub"));
+    // The observation publisher's wake-up notifier, and a listener (its socket and event state).
+    let wake = services.wake_listener().expect("listener");
     cp.send_copy(&ActionChunk::zeroed()).expect("send");
     op.send_copy(&Observation::zeroed()).expect("send");
     tp.send_copy(&Telemetry::zeroed()).expect("send");
     assert!(cs.try_receive().expect("rx").is_some() && os.try_receive().expect("rx").is_some() && ts.try_receive().expect("rx").is_some());
+    assert!(wake.wait(std::time::Duration::from_secs(5)).expect("wait"), "the observation woke the listener");
 
     // This node's own directory: its details, and one tag per service and per port.
     let node_id = services.node().id().value();
@@ -52,15 +56,15 @@ fn service_files_are_owner_only() {
     };
     let service_hashes = tagged(".service_tag");
     let port_ids = tagged(".port_tag");
-    assert_eq!(service_hashes.len(), 3, "one tag per service: {tags:?}");
-    assert_eq!(port_ids.len(), 6, "one tag per port: {tags:?}");
+    assert_eq!(service_hashes.len(), 4, "one tag per service (three publish-subscribe, the wake-up): {tags:?}");
+    assert_eq!(port_ids.len(), 8, "one tag per port (three publishers, three subscribers, a notifier, a listener): {tags:?}");
 
     let mut files: BTreeSet<PathBuf> = tags.into_iter().collect();
     // The node's monitor files.
     files.extend(entries(&security::node_dir(&cfg)).into_iter().filter(|p| name(p).starts_with(&format!("{prefix}{node_id}."))));
     // The services' static configs.
     let service_files: Vec<PathBuf> = entries(&security::service_dir(&cfg)).into_iter().filter(|p| service_hashes.iter().any(|h| name(p).starts_with(&format!("{prefix}{h}")))).collect();
-    assert_eq!(service_files.len(), 3, "{service_files:?}");
+    assert_eq!(service_files.len(), 4, "{service_files:?}");
     files.extend(service_files);
     // Shared memory: what this process maps (dynamic service state, data segments,
     // connections), and every file named after one of its ports (data segments, connections).
@@ -69,8 +73,13 @@ fn service_files_are_owner_only() {
     let by_port: Vec<PathBuf> = entries(Path::new(SHM_DIR)).into_iter().filter(|p| port_ids.iter().any(|id| name(p).contains(&format!("_{id}")))).collect();
     let kinds = |suffix: &str| mapped.iter().chain(&by_port).filter(|p| name(p).ends_with(suffix)).collect::<BTreeSet<_>>().len();
     assert!(kinds(".dynamic") >= 3 && kinds(".data") >= 3 && kinds(".connection") >= 3, "shared memory of 3 services, 3 publishers, 3 connections: {mapped:?} {by_port:?}");
+    assert!(by_port.iter().any(|p| name(p).ends_with(".event_mgmt")), "the listener's event state: {by_port:?}");
     files.extend(mapped);
     files.extend(by_port);
+    // The listener's socket, in iceoryx2's root directory, named after its port.
+    let sockets: Vec<PathBuf> = entries(&security::root_dir(&cfg)).into_iter().filter(|p| name(p).ends_with(".event") && port_ids.iter().any(|id| name(p).contains(id))).collect();
+    assert_eq!(sockets.len(), 1, "one listener socket: {sockets:?}");
+    files.extend(sockets);
 
     let counter = security::global_counter_suffix(&cfg);
     let mut exposed = Vec::new();
