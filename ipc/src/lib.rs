@@ -59,8 +59,11 @@
 //! [`ServicesBuilder::open`] and the `*_publisher`/`*_subscriber` constructors allocate and may
 //! take locks. Afterwards [`Subscriber::try_receive`], [`Subscriber::try_receive_latest`],
 //! [`Publisher::publish_with`] and [`Publisher::send_copy`] (with the observation publisher's
-//! wake-up notification) do not allocate and never block:
+//! wake-up notification) never block, and allocate nothing of their own:
 //! they either return a sample, `None`, or an error value (all error types are `Copy`).
+//! iceoryx2 0.10 itself allocates once per loan, the sample's 48-byte shared state
+//! (`ChunkMutSharedState`, a reference-counted cell), so each publish allocates once
+//! (`executor/tests/no_alloc.rs` measures it as the baseline the wake-up adds nothing to).
 //! A publisher loans the sample for its next message ahead of time, right after each send (see
 //! [Loan-ahead](Publisher#loan-ahead)): that is where a publish spends its loan, not before the
 //! message goes out.
