@@ -2,7 +2,7 @@
 //! (tests/franka_reach.rs), what franky-sim cannot do: raise a reflex.
 //!
 //! ```text
-//! franka-stand-in --ip 127.0.43.1 [--port 1337] [--reflex-after N]
+//! franka-stand-in [--ip 127.0.43.1] [--port 1337] [--reflex-after N]
 //! ```
 //! Serves one client (`corridor_franka::stand_in`), prints `LISTENING ip port` once it
 //! listens, and on the client hanging up `DONE reflexes R recoveries A` (the reflexes it
@@ -16,8 +16,8 @@ use corridor_ipc::flags;
 #[derive(Debug, clap::Parser)]
 #[command(name = "franka-stand-in")]
 struct Cli {
-    /// Address to listen on.
-    #[arg(long)]
+    /// Address to listen on (a loopback address of the test's own).
+    #[arg(long, default_value = "127.0.0.1")]
     ip: IpAddr,
     /// TCP port [range: 0 <= x <= 65535]; a Franka's is 1337.
     #[arg(long, default_value_t = 1337, value_parser = flags::int::<u16>(0, 65535))]
