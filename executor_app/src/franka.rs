@@ -389,17 +389,21 @@ impl ObjectLink {
                 continue;
             }
             let f = |i: usize| f64::from_le_bytes(b[8 * i..8 * i + 8].try_into().unwrap_or([0; 8]));
-            if f(0) == 2.0 {
-                self.pose = Some(Pose::from_pos_quat(&[f(1), f(2), f(3)], &[f(4), f(5), f(6), f(7)]));
+            let (p, q) = ([f(1), f(2), f(3)], [f(4), f(5), f(6), f(7)]);
+            // Only a pose that is one (finite, a unit quaternion up to rounding) replaces the last.
+            let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if f(0) == 2.0 && p.iter().chain(&q).all(|x| x.is_finite()) && (norm - 1.0).abs() < 1e-3 {
+                self.pose = Some(Pose::from_pos_quat(&p, &q));
             }
         }
         self.pose
     }
 }
 
-/// An episode of `task` on a virtual scene: the observation carries the scene's goal and
-/// object; success is the task's predicate on the measured end effector (the FK of the
-/// measured joints); the task's time limit ends it. A robot error enters the executor's
+/// An episode of `task` on the task library's scene: the observation carries the scene's goal
+/// and object (the measured cube with [`FrankaEpisode::with_objects`]); success is the task's
+/// predicate on the measured end effector (the FK of the measured joints); the task's time
+/// limit ends it. A robot error enters the executor's
 /// fallback and latches ([`Executor::robot_error`]); after the operator's reset (SIGUSR1
 /// clears the latch) the robot's error is recovered and the executor restarts holding the
 /// new command. A lost link ends the episode ([`FrankaEpisode::link_lost`]).
@@ -541,6 +545,13 @@ mod tests {
         send([0.505, 0.1, 0.025, 1.0, 0.0, 0.0, 0.0]);
         wait(&mut link, 0.505);
         assert!(link.placed(&cube).is_err());
+        // What is not a pose is ignored: the last one stands.
+        send([f64::NAN, 0.1, 0.025, 1.0, 0.0, 0.0, 0.0]);
+        send([0.6, 0.1, 0.025, 0.0, 0.0, 0.0, 0.0]);
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        assert_eq!(link.poll().map(|p| p.pos.x), Some(0.505));
+        send([0.507, 0.1, 0.025, 1.0, 0.0, 0.0, 0.0]);
+        wait(&mut link, 0.507);
     }
 
     #[test]
