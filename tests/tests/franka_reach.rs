@@ -27,16 +27,44 @@ use std::time::{Duration, Instant};
 use corridor_tests::{line_reader, spawn_policy, test_dir, unique_prefix, workspace_bin, Proc};
 use franky::{host, serial, FrankySim};
 
-fn executor(sim_host: &str, prefix: &str, dir: &Path, episodes: u32) -> Proc {
+/// `corridor-executor --robot franka` at `host`: `episodes` of `task` from seed 1000, then `extra`.
+fn executor(host: &str, prefix: &str, dir: &Path, task: &str, episodes: u32, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(workspace_bin("corridor-executor"));
-    cmd.args(["--robot", "franka", "--franka-host", sim_host, "--franka-state-timeout-ms", "500", "--task", "reach", "--seed", "1000", "--prefix", prefix])
+    cmd.args(["--robot", "franka", "--franka-host", host, "--franka-state-timeout-ms", "500", "--task", task, "--seed", "1000", "--prefix", prefix])
         .args(["--episodes", &episodes.to_string()])
+        .args(extra)
         .arg("--summary-json")
         .arg(dir.join("summary.json"))
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap_or_else(|_| Stdio::null()));
     Proc::spawn("executor", &mut cmd)
+}
+
+/// What a finished executor left: its exit, stdout lines and stderr.
+struct Finished {
+    status: std::process::ExitStatus,
+    out: Vec<String>,
+    err: String,
+}
+
+impl Finished {
+    /// Waits (at most 120 s) for `ex` to end.
+    fn wait(mut ex: Proc, dir: &Path) -> Self {
+        let lines = line_reader(ex.take_stdout().unwrap());
+        let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
+        let out: Vec<String> = lines.try_iter().collect();
+        let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+        Self { status, out, err }
+    }
+
+    fn episodes(&self) -> Vec<&String> {
+        self.out.iter().filter(|l| l.starts_with("episode ")).collect()
+    }
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
 #[test]
@@ -46,17 +74,14 @@ fn reach_episodes_on_franky_sim_succeed() {
     let prefix = unique_prefix("franka_reach");
     let dir = test_dir(&prefix);
     let _policy = spawn_policy(&prefix, &dir, "policy");
-    let mut ex = executor(&sim.host, &prefix, &dir, 3);
-    let lines = line_reader(ex.take_stdout().unwrap());
-    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
-    let out: Vec<String> = lines.try_iter().collect();
-    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    let run = Finished::wait(executor(&sim.host, &prefix, &dir, "reach", 3, &[]), &dir);
+    let (status, out, err) = (run.status, &run.out, &run.err);
     assert!(status.success(), "executor failed ({status}):\n{}\n{err}", out.join("\n"));
-    let episodes: Vec<&String> = out.iter().filter(|l| l.starts_with("episode ")).collect();
+    let episodes = run.episodes();
     eprintln!("{}", out.join("\n"));
     assert_eq!(episodes.len(), 3, "{out:?}");
     assert!(episodes.iter().all(|l| l.contains("SUCCESS")), "{episodes:?}");
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s = summary(&dir);
     assert_eq!(s["success_rate"], 1.0);
     let link = &s["robot_link"];
     let rate = link["command_success_rate"].as_f64().unwrap();
@@ -73,7 +98,7 @@ fn franky_sim_killed_mid_episode_stops_the_executor_with_a_clear_error() {
     let prefix = unique_prefix("franka_kill");
     let dir = test_dir(&prefix);
     let _policy = spawn_policy(&prefix, &dir, "policy");
-    let mut ex = executor(&sim.host, &prefix, &dir, 50);
+    let mut ex = executor(&sim.host, &prefix, &dir, "reach", 50, &[]);
     let lines = line_reader(ex.take_stdout().unwrap());
     // The first episode done, then 2 s on: the next one's chunks (after its ~1.5 s move to the
     // start posture) on a quiet machine, its move on a loaded one. Kill the robot there.
@@ -113,26 +138,13 @@ fn robot_error_run(ip: &str, reset_each_episode: bool) -> (Vec<String>, serde_js
     let prefix = unique_prefix(if reset_each_episode { "franka_reflex_reset" } else { "franka_reflex" });
     let dir = test_dir(&prefix);
     let _policy = spawn_policy(&prefix, &dir, "policy");
-    let mut cmd = Command::new(workspace_bin("corridor-executor"));
-    cmd.args(["--robot", "franka", "--franka-host", ip, "--franka-state-timeout-ms", "500", "--task", "reach", "--seed", "1000", "--prefix", &prefix])
-        .args(["--episodes", "2", "--summary-json"])
-        .arg(dir.join("summary.json"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap());
-    if reset_each_episode {
-        cmd.arg("--reset-latch-each-episode");
-    }
-    let mut ex = Proc::spawn("executor", &mut cmd);
-    let lines = line_reader(ex.take_stdout().unwrap());
-    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
-    let out: Vec<String> = lines.try_iter().collect();
-    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
-    eprintln!("exit {status}\n{}\n{err}", out.join("\n"));
+    let extra: &[&str] = if reset_each_episode { &["--reset-latch-each-episode"] } else { &[] };
+    let run = Finished::wait(executor(ip, &prefix, &dir, "reach", 2, extra), &dir);
+    eprintln!("exit {}\n{}\n{}", run.status, run.out.join("\n"), run.err);
     let done = robot_lines.recv_timeout(Duration::from_secs(10)).expect("the stand-in's DONE line");
     let _ = robot.wait_timeout(Duration::from_secs(5));
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
-    (out.into_iter().filter(|l| l.starts_with("episode ")).collect(), s, done)
+    let s = summary(&dir);
+    (run.episodes().into_iter().cloned().collect(), s, done)
 }
 
 fn plant_errors(s: &serde_json::Value) -> u64 {
@@ -173,24 +185,15 @@ fn pick_place_on_franky_sim_with_its_cube_and_bin_succeeds() {
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(dir.join("policy.err")).map(Stdio::from).unwrap());
     let _policy = Proc::spawn("policy", &mut pcmd);
-    let mut cmd = Command::new(workspace_bin("corridor-executor"));
-    cmd.args(["--robot", "franka", "--franka-host", &sim.host, "--franka-objects", &format!("{}:47011", sim.host), "--franka-state-timeout-ms", "500"])
-        .args(["--task", "pick_place", "--seed", "1000", "--episodes", "1", "--prefix", &prefix, "--summary-json"])
-        .arg(dir.join("summary.json"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(dir.join("executor.err")).map(Stdio::from).unwrap());
-    let mut ex = Proc::spawn("executor", &mut cmd);
-    let lines = line_reader(ex.take_stdout().unwrap());
-    let status = ex.wait_timeout(Duration::from_secs(120)).unwrap();
-    let out: Vec<String> = lines.try_iter().collect();
-    let err = std::fs::read_to_string(dir.join("executor.err")).unwrap_or_default();
+    let objects = format!("{}:47011", sim.host);
+    let run = Finished::wait(executor(&sim.host, &prefix, &dir, "pick_place", 1, &["--franka-objects", &objects]), &dir);
+    let (status, out, err) = (run.status, &run.out, &run.err);
     eprintln!("{}", out.join("\n"));
     assert!(status.success(), "executor failed ({status}):\n{}\n{err}", out.join("\n"));
-    let episodes: Vec<&String> = out.iter().filter(|l| l.starts_with("episode ")).collect();
+    let episodes = run.episodes();
     assert_eq!(episodes.len(), 1, "{out:?}");
     assert!(episodes[0].contains("SUCCESS"), "the cube did not end in the bin: {}\n{err}", episodes[0]);
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s = summary(&dir);
     let excess = s["robot_link"]["stream_excess"].as_array().unwrap();
     assert!(excess.iter().all(|x| x.as_u64() == Some(0)), "{}", s["robot_link"]);
 }
