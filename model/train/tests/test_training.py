@@ -153,6 +153,14 @@ def test_train_smoke_loss_decreases_then_export_parity(demos, tmp_path):
     info = ex.export_bundle(out / "checkpoint.pt", bundle)
     assert {"encoder.onnx", "expert.onnx", "manifest.toml"} <= {p.name for p in bundle.iterdir()}
     assert info["bytes"] < 5 * 1024 * 1024
+    # The export writes portable graphs (no CPU-dependent operator; corridor_vla.portable), and the
+    # Rust parity below is checked on them.
+    import onnx
+
+    from corridor_vla import portable
+
+    for g in portable.GRAPHS:
+        assert portable.cpu_dependent_ops(onnx.load(str(bundle / g))) == [], g
     pb = _binary("corridor-policy")
     if pb is None:
         _missing("corridor-policy not built: parity not checked")

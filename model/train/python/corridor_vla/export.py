@@ -56,7 +56,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from . import wire
+from . import portable, wire
 from .data import FIELD_WIDTHS, N_JOINTS, STATE_FIELDS, Stats, chunk_anchors
 from .noise import SamplerNoise, rust_noise  # noqa: F401  (rust_noise: re-exported, the tests' and users' name)
 from .policy import EnsembleVLA, LossConfig
@@ -272,6 +272,9 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
         torch.onnx.export(_ExpertGraph(model), (ctx, torch.zeros(1, t, dd), torch.ones(1)), str(outp / "expert.onnx"),
                           input_names=["context", "z", "s"], output_names=["v"], opset_version=OPSET, dynamo=False,
                           do_constant_folding=True)
+    # Softmax written out so the graphs give the same bits on every x86-64-v3 CPU (corridor_vla.portable).
+    for g in portable.GRAPHS:
+        portable.make_portable(outp / g)
     text = manifest_text(cfg, stats, step_ms, ck.get("frames"))
     members = checkpoint_list(checkpoint)
     if len(members) > 1:
