@@ -154,3 +154,32 @@ def test_with_softmax_fused_back_the_recordings_differ(tmp_path):
     onnx.save(model, str(fused / "expert.onnx"))
     native, other = _record([], fused, tmp_path / "native"), _record(emulated, fused, tmp_path / "emulated")
     assert native != other, "with Softmax fused back the recordings agree: the emulated CPU took the same kernel"
+
+
+def test_the_divergence_script_finds_a_changed_operator(tmp_path):
+    """scripts/ort_divergence.py, natively: two dumps of one bundle agree; a copy whose first
+    expert Softmax is fused back is named as the first difference; `isolate` runs every operator."""
+    script = REPO / "scripts/ort_divergence.py"
+    py = str(Path(os.sys.executable))
+
+    def run(*args):
+        return subprocess.run([py, str(script), *map(str, args)], capture_output=True, text=True, timeout=300)
+
+    src = REPO / "model/bundles/takeover-r0"
+    other = tmp_path / "fused"
+    shutil.copytree(src, other)
+    model = onnx.load(str(other / "expert.onnx"))
+    assert _fuse_softmax(model) == 3
+    onnx.save(model, str(other / "expert.onnx"))
+    for name, b in (("a", src), ("b", src)):
+        assert run("dump", "--bundle", b, "--opt", "disable", "--draws", "1", "--out", tmp_path / f"{name}.npz").returncode == 0
+    same = run("compare", tmp_path / "a.npz", tmp_path / "b.npz")
+    assert same.returncode == 0 and "0 of" in same.stdout, same.stdout + same.stderr
+    # Fused and portable graphs hold different tensors (the decomposition's intermediates): compare
+    # the graph outputs only, which both have.
+    for name, b in (("pa", src), ("fa", other)):
+        assert run("dump", "--bundle", b, "--final-only", "--draws", "2", "--out", tmp_path / f"{name}.npz").returncode == 0
+    diff = run("compare", tmp_path / "pa.npz", tmp_path / "fa.npz")
+    assert diff.returncode == 1 and "first difference: expert/0/v" in diff.stdout, diff.stdout + diff.stderr
+    iso = run("isolate", "--bundle", src, "--ref", tmp_path / "a.npz", "--out", tmp_path / "iso.npz")
+    assert iso.returncode == 0 and "operators run alone" in iso.stdout, iso.stdout + iso.stderr
