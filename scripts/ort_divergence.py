@@ -10,8 +10,8 @@ and under an emulated CPU without AVX-512 (docs/reproducibility.md):
     qemu-x86_64 -cpu Haswell $(which python) scripts/ort_divergence.py dump ... --out avx2.npz
     python scripts/ort_divergence.py compare native.npz avx2.npz
 
-`--opt` picks ONNX Runtime's graph optimization level (the bundle's sessions use `all`, its
-default). With `--final-only` only the graph outputs are dumped, so the optimizer may fuse as it
+`--opt` picks ONNX Runtime's graph optimization level (the product's sessions use `extended`:
+`all` adds the NCHWc layout, whose convolutions give other bits on another CPU). With `--final-only` only the graph outputs are dumped, so the optimizer may fuse as it
 does in the product; without it every node output is a graph output, which keeps most fusions
 from happening and maps the difference to one operator.
 
@@ -74,11 +74,13 @@ def dump(bundle: Path, out: Path, opt: str, final_only: bool, seed: int, draws: 
         if not final_only:
             inferred = onnx.shape_inference.infer_shapes(model)
             known = {v.name: v for v in list(inferred.graph.value_info) + list(inferred.graph.output)}
-            names = []
+            names, untyped = [], []
             for node in model.graph.node:
                 for o in node.output:
-                    if o and o in known and node.op_type != "Constant":
-                        names.append(o)
+                    if o and node.op_type != "Constant":
+                        (names if o in known else untyped).append(o)
+            if untyped:
+                print(f"{g}: {len(untyped)} node outputs have no inferred type and are not dumped: {untyped[:5]}", file=sys.stderr)
             del model.graph.output[:]
             model.graph.output.extend(known[n] for n in names)
         sess = _session(model.SerializeToString(), opt)
@@ -88,8 +90,9 @@ def dump(bundle: Path, out: Path, opt: str, final_only: bool, seed: int, draws: 
             arrays.update({f"{g}/{d}/{k}": v for k, v in feeds.items()})
             for n, v in zip(names, sess.run(names, feeds)):
                 arrays[f"{g}/{d}/{n}"] = np.asarray(v)
+    arrays["meta/final_only"] = np.array(final_only)
     np.savez(out, **arrays)
-    print(f"wrote {out}: {len(arrays)} tensors ({opt}, {'outputs only' if final_only else 'every node'})")
+    print(f"wrote {out}: {len(arrays) - 1} tensors ({opt}, {'outputs only' if final_only else 'every node'})")
 
 
 def isolate(bundle: Path, ref: Path, out: Path) -> None:
@@ -100,6 +103,7 @@ def isolate(bundle: Path, ref: Path, out: Path) -> None:
 
     r = np.load(ref)
     arrays: dict[str, np.ndarray] = {}
+    ran, skipped = 0, []
     for g in GRAPHS:
         model = onnx.load(str(bundle / f"{g}.onnx"))
         inits = {i.name: i for i in model.graph.initializer}
@@ -109,6 +113,7 @@ def isolate(bundle: Path, ref: Path, out: Path) -> None:
                 continue
             key = lambda n: f"{g}/0/{n}"
             if not all(o in ("",) or key(o) in r.files for o in node.output):
+                skipped.append(f"{g}: {node.op_type} {node.name} (an output not in {ref})")
                 continue
             ins, feeds, init, pre = [], {}, [], []
             for i in node.input:
@@ -120,6 +125,7 @@ def isolate(bundle: Path, ref: Path, out: Path) -> None:
                     pre.append(consts[i])
                 else:
                     if key(i) not in r.files:
+                        skipped.append(f"{g}: {node.op_type} {node.name} (input {i} not in {ref})")
                         break
                     v = r[key(i)]
                     ins.append(helper.make_tensor_value_info(i, helper.np_dtype_to_tensor_dtype(v.dtype), list(v.shape)))
@@ -129,13 +135,16 @@ def isolate(bundle: Path, ref: Path, out: Path) -> None:
                 gr = helper.make_graph(pre + [node], "one", ins, outs, initializer=init)
                 m = helper.make_model(gr, opset_imports=model.opset_import, ir_version=model.ir_version)
                 sess = _session(m.SerializeToString(), "disable")
+                ran += 1
                 for o, v in zip([o.name for o in outs], sess.run(None, feeds)):
                     arrays[f"{g}/0/{o}"] = np.asarray(v)
     np.savez(out, **arrays)
-    print(f"wrote {out}: {len(arrays)} operators run alone on the inputs of {ref}")
+    print(f"wrote {out}: {ran} operators run alone ({len(arrays)} output tensors) on the inputs of {ref}; {len(skipped)} skipped")
+    for line in skipped:
+        print(f"  skipped: {line}")
 
 
-def time_bundles(a: Path, b: Path, rounds: int, iters: int) -> None:
+def time_bundles(a: Path, b: Path, rounds: int, iters: int, opt_a: str = "extended", opt_b: str = "extended") -> None:
     """Median time per run of each graph of two bundles, measured in alternating rounds in one
     process (a ratio, not an absolute figure, on a shared machine)."""
     import time
@@ -145,21 +154,39 @@ def time_bundles(a: Path, b: Path, rounds: int, iters: int) -> None:
     res: dict[tuple[str, str], list[float]] = {}
     sessions = {}
     feeds = {}
-    for tag, bundle in (("a", a), ("b", b)):
+    for tag, bundle, opt in (("a", a, opt_a), ("b", b, opt_b)):
         for g in GRAPHS:
             model = onnx.load(str(bundle / f"{g}.onnx"))
-            sessions[tag, g] = _session(model.SerializeToString(), "all")
-            feeds[g] = _inputs(model.graph, np.random.default_rng(0))
+            sessions[tag, g] = _session(model.SerializeToString(), opt)
+            feeds[tag, g] = _inputs(model.graph, np.random.default_rng(0))
     for _ in range(rounds):
         for key, sess in sessions.items():
-            f = feeds[key[1]]
+            f = feeds[key]
             t0 = time.perf_counter()
             for _ in range(iters):
                 sess.run(None, f)
             res.setdefault(key, []).append((time.perf_counter() - t0) / iters * 1e6)
     for g in GRAPHS:
         ma, mb = np.median(res["a", g]), np.median(res["b", g])
-        print(f"{g}: {a} {ma:.1f} µs, {b} {mb:.1f} µs per run (median of {rounds} rounds of {iters}); ratio b/a {mb / ma:.3f}")
+        print(f"{g}: {a} ({opt_a}) {ma:.1f} µs, {b} ({opt_b}) {mb:.1f} µs per run (median of {rounds} rounds of {iters}); ratio b/a {mb / ma:.3f}")
+
+
+_INT = {2: np.int16, 4: np.int32, 8: np.int64}
+
+
+def _ulps(x: np.ndarray, y: np.ndarray) -> int:
+    """Largest distance in units in the last place between finite values (the bit patterns mapped
+    to one monotone integer line, so -0 and +0 are 0 apart and a sign change counts the steps
+    through zero)."""
+    it = _INT[x.itemsize]
+    bits = 8 * x.itemsize
+
+    def line(v):
+        i = v.view(it).astype(np.int64)
+        return np.where(i < 0, -(i & ((1 << (bits - 1)) - 1)), i)
+
+    ok = np.isfinite(x) & np.isfinite(y)
+    return int(np.abs(line(x[ok]) - line(y[ok])).max()) if ok.any() else 0
 
 
 def _same(x: np.ndarray, y: np.ndarray) -> bool:
@@ -195,7 +222,8 @@ def compare(a_path: Path, b_path: Path, bundle: Path | None, show_all: bool) -> 
         return 2
     first = None
     differing = 0
-    for k in a.files:
+    tensors = [k for k in a.files if not k.startswith("meta/")]
+    for k in tensors:
         x, y = a[k], b[k]
         if _same(x, y):
             continue
@@ -204,12 +232,18 @@ def compare(a_path: Path, b_path: Path, bundle: Path | None, show_all: bool) -> 
             print(f"  differs: {k}")
         if first is None:
             first = k
-            diff = np.abs(x.astype(np.float64) - y.astype(np.float64))
-            ulps = np.abs(x.view(np.int32).astype(np.int64) - y.view(np.int32).astype(np.int64)) if x.dtype == np.float32 else diff
-            print(f"first difference: {k}: {int((diff > 0).sum())} of {x.size} values, "
-                  f"max |Δ| {diff.max():.3g}, max {int(ulps.max())} ulp")
-    print(f"{differing} of {len(a.files)} tensors differ")
+            if x.dtype.kind == "f":
+                n_diff = int((x.view(_INT[x.itemsize]) != y.view(_INT[x.itemsize])).sum())
+                diff = np.abs(x.astype(np.float64) - y.astype(np.float64))
+                print(f"first difference: {k}: {n_diff} of {x.size} values, max |Δ| {np.nanmax(diff):.3g}, "
+                      f"max {_ulps(x, y)} ulp")
+            else:
+                print(f"first difference: {k}: {int((x != y).sum())} of {x.size} values (integers)")
+    print(f"{differing} of {len(tensors)} tensors differ")
     if differing and bundle is not None:
+        if "meta/final_only" in a.files and bool(a["meta/final_only"]):
+            print("the dumps hold the graph outputs only (--final-only): no operator can be named; dump every node")
+            return 1
         own = _own_differences(bundle, a, b)
         print(f"operators that differ on equal inputs: {len(own)}")
         for line in own:
@@ -223,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     d = sub.add_parser("dump", help="run the bundle's graphs on seeded inputs and write every tensor")
     d.add_argument("--bundle", type=Path, required=True, help="policy bundle folder (encoder.onnx, expert.onnx)")
     d.add_argument("--out", type=Path, required=True, help="the .npz to write")
-    d.add_argument("--opt", choices=OPT_LEVELS, default="all", help="graph optimization level (default: all, as the product)")
+    d.add_argument("--opt", choices=OPT_LEVELS, default="extended", help="graph optimization level (default: extended, as the product's sessions)")
     d.add_argument("--final-only", action="store_true", help="dump the graph outputs only (optimizer free to fuse)")
     d.add_argument("--seed", type=int, default=0, help="seed of the inputs")
     d.add_argument("--draws", type=int, default=4, help="input draws per graph")
@@ -236,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("b", type=Path)
     t.add_argument("--rounds", type=int, default=21)
     t.add_argument("--iters", type=int, default=200)
+    t.add_argument("--opt-a", choices=OPT_LEVELS, default="extended", help="graph optimization level of a")
+    t.add_argument("--opt-b", choices=OPT_LEVELS, default="extended", help="graph optimization level of b")
     c = sub.add_parser("compare", help="name the first tensor two dumps disagree on (exit 1 if any)")
     c.add_argument("a", type=Path)
     c.add_argument("b", type=Path)
@@ -250,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         dump(args.bundle, args.out, args.opt, args.final_only, args.seed, args.draws)
         return 0
     if args.cmd == "time":
-        time_bundles(args.a, args.b, args.rounds, args.iters)
+        time_bundles(args.a, args.b, args.rounds, args.iters, args.opt_a, args.opt_b)
         return 0
     if args.cmd == "isolate":
         isolate(args.bundle, args.ref, args.out)

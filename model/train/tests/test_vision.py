@@ -178,7 +178,8 @@ def test_the_encoder_reads_every_view_and_the_state_encoder_is_unchanged():
     with pytest.raises(ValueError, match="needs the camera frames"):
         m.encoder(st, tk)
     # The state policy: the same parameters, in the same order and initialization, as without the
-    # vision code (the shipped model re-trains bit for bit; test_training and make train check the rest).
+    # vision code (a training of the state recipe gives the same weights with or without it; test_training
+    # and make train check the rest).
     state_cfg = tr._merge({"model": VISION["model"]})
     torch.manual_seed(0)
     a = tr.build_model(state_cfg)

@@ -272,7 +272,7 @@ def export_bundle(checkpoint: str | Path, out: str | Path, metrics: Optional[str
         torch.onnx.export(_ExpertGraph(model), (ctx, torch.zeros(1, t, dd), torch.ones(1)), str(outp / "expert.onnx"),
                           input_names=["context", "z", "s"], output_names=["v"], opset_version=OPSET, dynamo=False,
                           do_constant_folding=True)
-    # Softmax written out so the graphs give the same bits on every x86-64-v3 CPU (corridor_vla.portable).
+    # Softmax written out so the graphs give the same bits on AVX-512 and AVX2 CPUs (corridor_vla.portable).
     for g in portable.GRAPHS:
         portable.make_portable(outp / g)
     text = manifest_text(cfg, stats, step_ms, ck.get("frames"))

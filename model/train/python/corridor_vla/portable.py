@@ -1,10 +1,12 @@
-"""Bundle graphs that give the same bits on every x86-64 CPU ONNX Runtime runs on.
+"""Bundle graphs that give the same bits on AVX-512 and AVX2 CPUs.
 
 ONNX Runtime's CPU ``Softmax`` picks its kernel by the CPU it finds (AVX-512 or AVX2), and the
-two sum the exponentials in another order: on the same input they differ by up to 2 ulp. In a
+two sum the exponentials in another order: on the same input they differ by up to 4 ulp. In a
 closed loop that is enough for a takeover recording, and so everything trained on it, to differ
-between two machines. Every other operator our graphs use gave the same bits on both (docs/
-reproducibility.md has the check, ``scripts/ort_divergence.py``).
+between two machines. Every other operator of our graphs, run alone, gave the same bits on both
+(an AMD EPYC with AVX-512 and QEMU's emulated Haswell; docs/reproducibility.md has the check,
+``scripts/ort_divergence.py``), with the sessions' optimization level (``extended``: the NCHWc
+layout of ``all`` makes convolutions CPU-dependent too).
 
 ``decompose_softmax`` writes each ``Softmax`` as ``Exp(x - ReduceMax(x)) / ReduceSum(...)``,
 operators whose CPU kernels do not depend on the instruction set. The result agrees with the
@@ -29,44 +31,74 @@ def _opset(model) -> int:
     return next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 0)
 
 
+def _subgraphs(graph):
+    """The graph and every graph nested in its nodes' attributes (If/Loop/Scan bodies)."""
+    yield graph
+    for n in graph.node:
+        for a in n.attribute:
+            for g in ([a.g] if a.HasField("g") else []) + list(a.graphs):
+                yield from _subgraphs(g)
+
+
 def decompose_softmax(model) -> int:
-    """Replace every ``Softmax`` node of ``model`` (an ``onnx.ModelProto``, changed in place) by
-    its decomposition; returns how many were replaced."""
+    """Replace every top-level ``Softmax`` node of ``model`` (an ``onnx.ModelProto``, changed in
+    place) by its decomposition; returns how many were replaced. A ``Softmax`` inside a subgraph or
+    a function is refused (ValueError): our exports hold none, and ``--check`` names it."""
     import onnx
     from onnx import helper
 
+    graph = model.graph
+    if not any(n.op_type == "Softmax" for n in graph.node):
+        nested = [n for g in list(_subgraphs(graph))[1:] for n in g.node if n.op_type == "Softmax"]
+        nested += [n for f in model.functions for n in f.node if n.op_type == "Softmax"]
+        if nested:
+            raise ValueError(f"{len(nested)} Softmax node(s) inside subgraphs or functions: not rewritten")
+        return 0
     opset = _opset(model)
     if opset < 13:
         raise ValueError(f"opset {opset}: the decomposition is written for opset >= 13 (Softmax over one axis)")
+    taken = {n.name for g in _subgraphs(graph) for n in g.node}
+    taken |= {t for g in _subgraphs(graph) for n in g.node for t in list(n.input) + list(n.output)}
+    taken |= {i.name for i in graph.initializer} | {i.name for i in graph.input}
+
+    def fresh(base: str) -> str:
+        name, i = base, 1
+        while name in taken:
+            i += 1
+            name = f"{base}_{i}"
+        taken.add(name)
+        return name
+
     nodes = []
     replaced = 0
-    for n in model.graph.node:
+    for n in graph.node:
         if n.op_type != "Softmax":
             nodes.append(n)
             continue
         replaced += 1
         axis = next((a.i for a in n.attribute if a.name == "axis"), -1)
         x, y = n.input[0], n.output[0]
-        p = f"{n.name or y}/portable"
-        axes = f"{p}/axes"
+        p = fresh(f"{n.name or y}/portable")
+        axes, mx, sh, ex, sm = (fresh(f"{p}/{k}") for k in ("axes", "max", "shifted", "exp", "sum"))
         nodes.append(helper.make_node("Constant", [], [axes], name=f"{p}/axes_const",
                                       value=helper.make_tensor(axes, onnx.TensorProto.INT64, [1], [axis])))
         if opset >= 18:
-            nodes.append(helper.make_node("ReduceMax", [x, axes], [f"{p}/max"], name=f"{p}/max", keepdims=1))
+            nodes.append(helper.make_node("ReduceMax", [x, axes], [mx], name=f"{p}/max", keepdims=1))
         else:
-            nodes.append(helper.make_node("ReduceMax", [x], [f"{p}/max"], name=f"{p}/max", axes=[axis], keepdims=1))
-        nodes.append(helper.make_node("Sub", [x, f"{p}/max"], [f"{p}/shifted"], name=f"{p}/sub"))
-        nodes.append(helper.make_node("Exp", [f"{p}/shifted"], [f"{p}/exp"], name=f"{p}/exp"))
-        nodes.append(helper.make_node("ReduceSum", [f"{p}/exp", axes], [f"{p}/sum"], name=f"{p}/sum", keepdims=1))
-        nodes.append(helper.make_node("Div", [f"{p}/exp", f"{p}/sum"], [y], name=f"{p}/div"))
-    del model.graph.node[:]
-    model.graph.node.extend(nodes)
+            nodes.append(helper.make_node("ReduceMax", [x], [mx], name=f"{p}/max", axes=[axis], keepdims=1))
+        nodes.append(helper.make_node("Sub", [x, mx], [sh], name=f"{p}/sub"))
+        nodes.append(helper.make_node("Exp", [sh], [ex], name=f"{p}/exp"))
+        nodes.append(helper.make_node("ReduceSum", [ex, axes], [sm], name=f"{p}/sum", keepdims=1))
+        nodes.append(helper.make_node("Div", [ex, sm], [y], name=f"{p}/div"))
+    del graph.node[:]
+    graph.node.extend(nodes)
     return replaced
 
 
 def cpu_dependent_ops(model) -> List[str]:
-    """Names of the nodes whose operator is in ``CPU_DEPENDENT``."""
-    return [n.name or n.output[0] for n in model.graph.node if n.op_type in CPU_DEPENDENT]
+    """Names of the nodes whose operator is in ``CPU_DEPENDENT``, subgraphs and functions included."""
+    nodes = [n for g in _subgraphs(model.graph) for n in g.node] + [n for f in model.functions for n in f.node]
+    return [n.name or n.output[0] for n in nodes if n.op_type in CPU_DEPENDENT]
 
 
 def make_portable(path: Path) -> int:
