@@ -25,6 +25,7 @@ use std::sync::Mutex;
 use corridor::msg::{layout, ActionChunk, Observation};
 use ort::environment::Environment;
 use ort::memory::Allocator;
+use ort::session::builder::GraphOptimizationLevel;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
 use ort::value::{Outlet, Tensor, TensorElementType, ValueType};
 use rand::SeedableRng;
@@ -155,6 +156,11 @@ fn session(env: &Environment, path: &Path, threads: usize) -> Result<Session, Bu
         .with_intra_threads(threads)
         .map_err(|e| graph_err(e.to_string()))?
         .with_inter_threads(1)
+        .map_err(|e| graph_err(e.to_string()))?
+        // Fusions, not the NCHWc layout of level 3: its convolution kernels block by the CPU's
+        // vector width, so a vision encoder gave other bits on AVX-512 and AVX2 (docs/
+        // reproducibility.md; state bundles give the same bits at both levels).
+        .with_optimization_level(GraphOptimizationLevel::Level2)
         .map_err(|e| graph_err(e.to_string()))?;
     b.commit_from_file(path).map_err(|e| graph_err(e.to_string().replace('\n', " ")))
 }

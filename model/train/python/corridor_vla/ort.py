@@ -54,13 +54,16 @@ def onnxruntime():
 
 
 class BundleSessions:
-    """The two graphs of a bundle in ONNX Runtime (one intra-op thread, as the Rust policy)."""
+    """The two graphs of a bundle in ONNX Runtime (one intra-op thread and the optimization level
+    of the Rust policy)."""
 
     def __init__(self, bundle: str | Path):
         ort = onnxruntime()
         opt = ort.SessionOptions()
         opt.intra_op_num_threads = 1
         opt.inter_op_num_threads = 1
+        # As the Rust policy: fusions, not the NCHWc layout (CPU-dependent; docs/reproducibility.md).
+        opt.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
         b = Path(bundle)
         self.encoder = ort.InferenceSession(str(b / "encoder.onnx"), opt, providers=["CPUExecutionProvider"])
         self.expert = ort.InferenceSession(str(b / "expert.onnx"), opt, providers=["CPUExecutionProvider"])
