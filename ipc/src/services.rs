@@ -169,22 +169,18 @@ impl Services {
             n += 1;
             CallbackProgression::Continue
         });
-        if n == 0 {
-            return PublisherState::Absent;
-        }
-        let mut state = PublisherState::Alive;
+        let (mut dead, mut seen) = (false, false);
         let listed = self.chunk.nodes(|node| {
             if ids.iter().flatten().any(|id| id == node.node_id()) {
                 if let iceoryx2::node::NodeState::Dead(_) = node {
-                    state = PublisherState::Dead;
+                    dead = true;
                     return CallbackProgression::Stop;
                 }
+                seen = true;
             }
             CallbackProgression::Continue
         });
-        // A node list that cannot be read says nothing about the policy: not a death.
-        let _ = listed;
-        state
+        publisher_state(n, dead, seen, listed.is_ok())
     }
 
     /// Subscriber of action chunks (the executor).
@@ -300,6 +296,25 @@ pub enum Channel {
     Telemetry,
 }
 
+/// The verdict of [`Services::chunk_publisher_state`] from what it read: `publishers` ports
+/// registered, whether one's node is listed dead, whether one's node is listed at all (alive, or
+/// in a state that says nothing), whether the node list could be read.
+///
+/// A registered port whose node is no longer listed belongs to a dead node being cleaned up (a
+/// node is listed before it opens ports, and removed after a clean exit closed them): dead, not
+/// alive. Read as alive, a policy killed once was seen alive again and then gone again, and the
+/// executor counted one death twice.
+fn publisher_state(publishers: usize, dead: bool, seen: bool, list_read: bool) -> PublisherState {
+    if publishers == 0 {
+        PublisherState::Absent
+    } else if dead || (list_read && !seen) {
+        PublisherState::Dead
+    } else {
+        // A node list that cannot be read says nothing about the policy: not a death.
+        PublisherState::Alive
+    }
+}
+
 /// The chunk publisher as [`Services::chunk_publisher_state`] sees it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PublisherState {
@@ -333,4 +348,20 @@ fn make_subscriber<T: Message>(f: &PortFactory<ServiceKind, T, ()>, buffer: usiz
         .create()
         .map_err(|source| IpcError::Subscriber { service: T::SERVICE, source })?;
     Ok(Subscriber::new(inner))
+}
+
+#[cfg(test)]
+mod publisher_state_tests {
+    use super::{publisher_state, PublisherState};
+
+    #[test]
+    fn a_port_whose_node_is_gone_from_the_list_is_dead_not_alive() {
+        assert_eq!(publisher_state(0, false, false, true), PublisherState::Absent);
+        assert_eq!(publisher_state(1, false, true, true), PublisherState::Alive);
+        assert_eq!(publisher_state(1, true, true, true), PublisherState::Dead);
+        // The race that counted one death twice: the dead node's files removed, its port still listed.
+        assert_eq!(publisher_state(1, false, false, true), PublisherState::Dead);
+        // An unreadable node list is no evidence of a death.
+        assert_eq!(publisher_state(1, false, false, false), PublisherState::Alive);
+    }
 }
